@@ -1,0 +1,594 @@
+//! The one TOML configuration file, a section per service.
+//!
+//! Every value has a default for the simulated rig, so an empty file (or no
+//! file) runs the demo. Every value is checked when it is loaded, and an error
+//! names the key, the value and what was allowed, for example
+//! `arm.segment_mm = 0: must be between 0.5 and 50`.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Everything a detangle process can be told, one section per service.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Where the shared memory lives.
+    pub ipc: IpcConfig,
+    /// The person and the hair: pain threshold and geometry.
+    pub session: SessionConfig,
+    /// The load cell.
+    pub sensor: SensorConfig,
+    /// The curl estimator.
+    pub camera: CameraConfig,
+    /// Algorithm 1.
+    pub controller: ControllerConfig,
+    /// The arm bridge.
+    pub arm: ArmConfig,
+    /// The independent stop.
+    pub watchdog: WatchdogConfig,
+    /// The simulated rig.
+    pub rig: RigConfig,
+}
+
+/// Where iceoryx2 keeps its files, so that instances never collide.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Prefix of every shared-memory file (`/dev/shm/<prefix>…`).
+    pub prefix: String,
+    /// Directory for iceoryx2's node and service files.
+    pub root_path: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            prefix: "detangle_".into(),
+            root_path: "/tmp/detangle/iceoryx2/".into(),
+        }
+    }
+}
+
+/// The person being brushed and where their hair hangs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionConfig {
+    /// The pain threshold F_T, newtons: no stroke may pull harder.
+    pub pain_threshold_n: f64,
+    /// Length of the hair section `l_0`, millimetres.
+    pub hair_length_mm: f64,
+    /// Machine Z of the hair's free end, millimetres.
+    pub free_end_z_mm: f64,
+    /// Strokes after which a session ends unfinished.
+    pub max_strokes: u32,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            pain_threshold_n: 10.0,
+            hair_length_mm: 200.0,
+            free_end_z_mm: 20.0,
+            max_strokes: 60,
+        }
+    }
+}
+
+/// The load cell on its serial line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Serial device of the load-cell amplifier.
+    pub port: String,
+    /// Baud rate of that line.
+    pub baud: u32,
+    /// Unit of the numbers the board prints.
+    pub unit: ForceUnit,
+    /// Samples per second the board sends.
+    pub rate_hz: f64,
+    /// Largest force the load cell measures, newtons; beyond it a reading is invalid.
+    pub range_n: f64,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            port: "/tmp/detangle/loadcell".into(),
+            baud: 115_200,
+            unit: ForceUnit::Newtons,
+            rate_hz: 1000.0,
+            range_n: 50.0,
+        }
+    }
+}
+
+/// Units a load-cell board may print its readings in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForceUnit {
+    /// Newtons.
+    Newtons,
+    /// Grams-force.
+    Grams,
+    /// Kilograms-force.
+    Kilograms,
+}
+
+impl ForceUnit {
+    /// Newtons per unit.
+    pub fn newtons_per_unit(self) -> f64 {
+        const G: f64 = 9.806_65;
+        match self {
+            ForceUnit::Newtons => 1.0,
+            ForceUnit::Grams => G / 1000.0,
+            ForceUnit::Kilograms => G,
+        }
+    }
+}
+
+/// Where the camera's frames come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// An image file of the hair. Empty: render the synthetic wig instead.
+    pub image: String,
+    /// Curl `R/P` of the synthetic wig rendered when no image is given.
+    pub synthetic_curl: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            image: String::new(),
+            synthetic_curl: RigConfig::default().curl,
+        }
+    }
+}
+
+/// Algorithm 1's parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Steepness `k` of the start-length sigmoid, eq. (3).
+    pub k: f64,
+    /// Centre `c` of the sigmoid, eq. (3).
+    pub c: f64,
+    /// Shortest stroke, as a fraction of the hair length.
+    pub min_fraction: f64,
+    /// Peak-force change below which full-length strokes count as done, newtons (eq. 4).
+    pub finish_delta_n: f64,
+    /// Brushing speed, millimetres per minute.
+    pub feed_mm_per_min: f64,
+    /// How far below the free end a stroke ends, millimetres.
+    pub overshoot_mm: f64,
+    /// Longest the controller waits for the arm to finish one motion, seconds.
+    pub motion_timeout_s: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            k: 8.5,
+            c: 0.5,
+            min_fraction: 0.05,
+            finish_delta_n: 0.4,
+            feed_mm_per_min: 6000.0,
+            overshoot_mm: 15.0,
+            motion_timeout_s: 30.0,
+        }
+    }
+}
+
+/// How the arm bridge drives a GRBL controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Serial device of the GRBL board.
+    pub port: String,
+    /// Baud rate of that line.
+    pub baud: u32,
+    /// The realtime byte sent on STOP.
+    pub stop_action: StopAction,
+    /// Feed rate for moves clear of the hair, millimetres per minute.
+    pub travel_feed_mm_per_min: f64,
+    /// Machine X at which the brush is in the hair (X = 0 is clear of it), millimetres.
+    pub engage_x_mm: f64,
+    /// Longest single jog of a stroke, millimetres.
+    pub segment_mm: f64,
+    /// How often the arm's status is polled, hertz.
+    pub status_hz: f64,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            port: "/tmp/detangle/arm".into(),
+            baud: 115_200,
+            stop_action: StopAction::JogCancel,
+            travel_feed_mm_per_min: 15_000.0,
+            engage_x_mm: 30.0,
+            segment_mm: 5.0,
+            status_hz: 50.0,
+        }
+    }
+}
+
+/// How GRBL is told to stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopAction {
+    /// `0x85`: decelerate and discard every queued jog.
+    JogCancel,
+    /// `!`: decelerate and hold; the queue stays until cancelled.
+    FeedHold,
+}
+
+/// The independent stop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WatchdogConfig {
+    /// Longest gap between valid samples before a STOP, milliseconds.
+    /// 0: three sample periods of `sensor.rate_hz`, never less than 2 ms.
+    pub stale_after_ms: f64,
+    /// How often the safety state is published even when nothing changes, hertz.
+    pub publish_hz: f64,
+}
+
+impl Default for WatchdogConfig {
+    fn default() -> Self {
+        Self {
+            stale_after_ms: 0.0,
+            publish_hz: 100.0,
+        }
+    }
+}
+
+/// The simulated wig and hardware.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// True curl `R/P` of the simulated wig.
+    pub curl: f64,
+    /// How tangled the wig starts, relative to the default wig.
+    pub tangle: f64,
+    /// Share of the tangle a stroke removes from the hair it passes.
+    pub removal: f64,
+    /// Standard deviation of the load cell's noise, newtons.
+    pub noise_n: f64,
+    /// Seed of the noise, so a run is reproducible.
+    pub seed: u64,
+    /// Acceleration of each arm axis, millimetres per second squared (GRBL `$120`…).
+    pub accel_mm_per_s2: f64,
+    /// Fastest feed the arm accepts, millimetres per minute (GRBL `$110`…).
+    pub max_feed_mm_per_min: f64,
+    /// Where the rig writes its record of arm positions and realtime bytes. Empty: none.
+    pub record: String,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self {
+            curl: 0.12,
+            tangle: 1.0,
+            removal: 0.5,
+            noise_n: 0.03,
+            seed: 1,
+            accel_mm_per_s2: 2000.0,
+            max_feed_mm_per_min: 20_000.0,
+            record: String::new(),
+        }
+    }
+}
+
+/// Why a configuration could not be used.
+#[derive(Debug)]
+pub enum ConfigError {
+    /// The file could not be read.
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for this configuration (unknown key, wrong type…).
+    Parse {
+        /// The file, or `<string>`.
+        origin: String,
+        /// The parser's message, which names the key and line.
+        message: String,
+    },
+    /// A value lies outside what is allowed.
+    Invalid {
+        /// `section.key`.
+        key: &'static str,
+        /// The value as written.
+        value: String,
+        /// What would have been accepted.
+        allowed: String,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Read { path, source } => {
+                write!(f, "cannot read configuration {}: {source}", path.display())
+            }
+            ConfigError::Parse { origin, message } => {
+                write!(f, "configuration {origin}: {}", message.trim_end())
+            }
+            ConfigError::Invalid {
+                key,
+                value,
+                allowed,
+            } => write!(f, "{key} = {value}: {allowed}"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            ConfigError::Read { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+impl Config {
+    /// Reads and checks a configuration file; `None` gives the built-in defaults.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        let Some(path) = path else {
+            return Ok(Config::default());
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Config::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks configuration text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML, as a process started with it would read it.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("every configuration value has a TOML form")
+    }
+
+    /// The staleness bound the watchdog enforces, nanoseconds.
+    pub fn stale_after_ns(&self) -> u64 {
+        let ms = if self.watchdog.stale_after_ms > 0.0 {
+            self.watchdog.stale_after_ms
+        } else {
+            (3000.0 / self.sensor.rate_hz).max(2.0)
+        };
+        (ms * 1e6) as u64
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let ipc = &self.ipc;
+        check_name("ipc.prefix", &ipc.prefix)?;
+        check_absolute("ipc.root_path", &ipc.root_path)?;
+
+        let s = &self.session;
+        range("session.pain_threshold_n", s.pain_threshold_n, 0.5, 100.0)?;
+        range("session.hair_length_mm", s.hair_length_mm, 20.0, 1500.0)?;
+        range("session.free_end_z_mm", s.free_end_z_mm, 0.0, 1000.0)?;
+        range("session.max_strokes", s.max_strokes as f64, 1.0, 1000.0)?;
+
+        let sensor = &self.sensor;
+        check_path("sensor.port", &sensor.port)?;
+        check_baud("sensor.baud", sensor.baud)?;
+        range("sensor.rate_hz", sensor.rate_hz, 10.0, 2000.0)?;
+        range("sensor.range_n", sensor.range_n, 1.0, 10_000.0)?;
+        if sensor.range_n <= s.pain_threshold_n {
+            return Err(ConfigError::Invalid {
+                key: "sensor.range_n",
+                value: sensor.range_n.to_string(),
+                allowed: format!(
+                    "must exceed session.pain_threshold_n ({}), or a painful pull could not be measured",
+                    s.pain_threshold_n
+                ),
+            });
+        }
+
+        range("camera.synthetic_curl", self.camera.synthetic_curl, 0.0, 1.0)?;
+
+        let c = &self.controller;
+        range("controller.k", c.k, 0.1, 100.0)?;
+        range("controller.c", c.c, 0.0, 1.0)?;
+        range("controller.min_fraction", c.min_fraction, 0.01, 0.5)?;
+        range("controller.finish_delta_n", c.finish_delta_n, 0.01, 5.0)?;
+        range("controller.feed_mm_per_min", c.feed_mm_per_min, 60.0, 30_000.0)?;
+        range("controller.overshoot_mm", c.overshoot_mm, 0.0, 100.0)?;
+        range("controller.motion_timeout_s", c.motion_timeout_s, 1.0, 600.0)?;
+        if c.overshoot_mm > s.free_end_z_mm {
+            return Err(ConfigError::Invalid {
+                key: "controller.overshoot_mm",
+                value: c.overshoot_mm.to_string(),
+                allowed: format!(
+                    "must not exceed session.free_end_z_mm ({}), or strokes would end below machine zero",
+                    s.free_end_z_mm
+                ),
+            });
+        }
+
+        let arm = &self.arm;
+        check_path("arm.port", &arm.port)?;
+        check_baud("arm.baud", arm.baud)?;
+        range("arm.travel_feed_mm_per_min", arm.travel_feed_mm_per_min, 60.0, 30_000.0)?;
+        range("arm.engage_x_mm", arm.engage_x_mm, 1.0, 200.0)?;
+        range("arm.segment_mm", arm.segment_mm, 0.5, 50.0)?;
+        range("arm.status_hz", arm.status_hz, 5.0, 200.0)?;
+
+        let w = &self.watchdog;
+        if w.stale_after_ms != 0.0 {
+            range("watchdog.stale_after_ms", w.stale_after_ms, 2.0, 1000.0)?;
+        }
+        range("watchdog.publish_hz", w.publish_hz, 10.0, 1000.0)?;
+
+        let r = &self.rig;
+        range("rig.curl", r.curl, 0.0, 1.0)?;
+        range("rig.tangle", r.tangle, 0.0, 5.0)?;
+        range("rig.removal", r.removal, 0.01, 1.0)?;
+        range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
+        range("rig.accel_mm_per_s2", r.accel_mm_per_s2, 10.0, 50_000.0)?;
+        range("rig.max_feed_mm_per_min", r.max_feed_mm_per_min, 60.0, 60_000.0)?;
+        for (key, feed) in [
+            ("controller.feed_mm_per_min", c.feed_mm_per_min),
+            ("arm.travel_feed_mm_per_min", arm.travel_feed_mm_per_min),
+        ] {
+            if feed > r.max_feed_mm_per_min {
+                return Err(ConfigError::Invalid {
+                    key,
+                    value: feed.to_string(),
+                    allowed: format!(
+                        "must not exceed rig.max_feed_mm_per_min ({})",
+                        r.max_feed_mm_per_min
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+fn range(key: &'static str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: value.to_string(),
+            allowed: format!("must be between {min} and {max}"),
+        })
+    }
+}
+
+fn check_baud(key: &'static str, baud: u32) -> Result<(), ConfigError> {
+    const ALLOWED: [u32; 10] = [
+        9600, 19_200, 38_400, 57_600, 115_200, 230_400, 250_000, 460_800, 921_600, 1_000_000,
+    ];
+    if ALLOWED.contains(&baud) {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: baud.to_string(),
+            allowed: format!("must be one of {ALLOWED:?}"),
+        })
+    }
+}
+
+fn check_path(key: &'static str, path: &str) -> Result<(), ConfigError> {
+    if path.is_empty() {
+        Err(ConfigError::Invalid {
+            key,
+            value: "\"\"".into(),
+            allowed: "must name a serial device, such as /dev/ttyUSB0".into(),
+        })
+    } else {
+        Ok(())
+    }
+}
+
+fn check_absolute(key: &'static str, path: &str) -> Result<(), ConfigError> {
+    if path.starts_with('/') && path.ends_with('/') {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: format!("{path:?}"),
+            allowed: "must be an absolute directory path ending in '/'".into(),
+        })
+    }
+}
+
+fn check_name(key: &'static str, name: &str) -> Result<(), ConfigError> {
+    let allowed = |c: char| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.';
+    if (1..=32).contains(&name.len()) && name.chars().all(allowed) {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key,
+            value: format!("{name:?}"),
+            allowed: "must be 1 to 32 characters of A-Z, a-z, 0-9, '_', '-' or '.'".into(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_the_defaults() {
+        let config = Config::parse("", "test").unwrap();
+        assert_eq!(config, Config::default());
+    }
+
+    #[test]
+    fn defaults_survive_a_round_trip() {
+        let text = Config::default().to_toml();
+        assert_eq!(Config::parse(&text, "test").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn out_of_range_value_names_key_and_range() {
+        let err = Config::parse("[arm]\nsegment_mm = 0\n", "test").unwrap_err();
+        assert_eq!(err.to_string(), "arm.segment_mm = 0: must be between 0.5 and 50");
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Config::parse("[arm]\nsegmnt_mm = 3\n", "test").unwrap_err();
+        assert!(err.to_string().contains("segmnt_mm"), "{err}");
+    }
+
+    #[test]
+    fn wrong_enum_value_lists_what_is_allowed() {
+        let err = Config::parse("[arm]\nstop_action = \"brake\"\n", "test").unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("jog-cancel") && text.contains("feed-hold"), "{text}");
+    }
+
+    #[test]
+    fn nan_is_rejected() {
+        let err = Config::parse("[session]\npain_threshold_n = nan\n", "test").unwrap_err();
+        assert!(err.to_string().starts_with("session.pain_threshold_n = NaN"), "{err}");
+    }
+
+    #[test]
+    fn sensor_range_must_cover_the_pain_threshold() {
+        let err = Config::parse("[sensor]\nrange_n = 5\n", "test").unwrap_err();
+        assert!(err.to_string().starts_with("sensor.range_n = 5"), "{err}");
+    }
+
+    #[test]
+    fn staleness_defaults_to_three_periods_but_at_least_two_ms() {
+        let mut config = Config::default();
+        config.sensor.rate_hz = 100.0;
+        assert_eq!(config.stale_after_ns(), 30_000_000);
+        config.sensor.rate_hz = 2000.0;
+        assert_eq!(config.stale_after_ns(), 2_000_000);
+        config.watchdog.stale_after_ms = 50.0;
+        assert_eq!(config.stale_after_ns(), 50_000_000);
+    }
+
+    #[test]
+    fn missing_file_is_named() {
+        let err = Config::load(Some(Path::new("/nonexistent/detangle.toml"))).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/detangle.toml"), "{err}");
+    }
+}

@@ -1,0 +1,255 @@
+//! The iceoryx2 plumbing every process uses: one node per process, and the
+//! topics with the settings every process must open them with.
+//!
+//! Settings live here, once, because iceoryx2 refuses to open a service whose
+//! settings differ from its creator's: whichever process starts first creates
+//! each service, and every other process must ask for exactly the same.
+
+use std::fmt;
+use std::marker::PhantomData;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use crate::config::IpcConfig;
+use crate::messages::{
+    ArmState, CurlEstimate, ForceSample, Heartbeat, SafetyState, StrokeCommand, StrokeReport,
+};
+
+/// The iceoryx2 service flavour detangle uses: shared memory between processes.
+pub type Service = iceoryx2::service::ipc::Service;
+
+/// A publish-subscribe topic: its versioned name and the settings every
+/// process opens it with.
+#[derive(Debug)]
+pub struct Topic<T> {
+    /// Versioned service name; bump the version when the payload changes.
+    pub name: &'static str,
+    /// How many samples a subscriber holds before the oldest is overwritten.
+    pub buffer: usize,
+    /// How many past samples a late subscriber receives (1 for state topics).
+    pub history: usize,
+    /// How many processes may publish at once (a restarted publisher may
+    /// briefly overlap its dead predecessor).
+    pub max_publishers: usize,
+    payload: PhantomData<fn() -> T>,
+}
+
+impl<T> Topic<T> {
+    const fn new(name: &'static str, buffer: usize, history: usize, max_publishers: usize) -> Self {
+        Self {
+            name,
+            buffer,
+            history,
+            max_publishers,
+            payload: PhantomData,
+        }
+    }
+}
+
+/// Every load-cell sample, sensor → watchdog and controller. One second of
+/// samples at 1 kHz is buffered so a busy controller loses none.
+pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v1/force", 1024, 0, 2);
+/// The curl ratio, camera → controller; a late controller still gets the last one.
+pub const CURL: Topic<CurlEstimate> = Topic::new("detangle/v1/curl", 4, 1, 2);
+/// Motions, controller → arm bridge.
+pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v1/stroke-command", 8, 0, 2);
+/// The arm's state, arm bridge → controller.
+pub const ARM_STATE: Topic<ArmState> = Topic::new("detangle/v1/arm-state", 64, 1, 2);
+/// The latched STOP, watchdog → arm bridge and controller.
+pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v1/safety", 64, 1, 2);
+/// Liveness of every process, for the demo, the tests and (later) the recorder.
+pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256, 0, 16);
+/// One line per stroke, controller → whoever shows the session.
+pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v1/stroke-report", 256, 0, 2);
+
+const MAX_SUBSCRIBERS: usize = 8;
+
+/// Why an iceoryx2 node, service or port could not be made.
+#[derive(Debug)]
+pub struct IpcError {
+    /// What was being opened, e.g. `publisher of detangle/v1/force`.
+    pub what: String,
+    /// What iceoryx2 said.
+    pub reason: String,
+}
+
+impl fmt::Display for IpcError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "cannot open the {}: {}", self.what, self.reason)
+    }
+}
+
+impl std::error::Error for IpcError {}
+
+fn failed(what: impl Into<String>) -> impl FnOnce(&dyn fmt::Debug) -> IpcError {
+    let what = what.into();
+    move |reason| IpcError {
+        what,
+        reason: format!("{reason:?}"),
+    }
+}
+
+/// The iceoryx2 configuration for this instance: the prefix and root path
+/// from the detangle configuration, so that instances (and tests) never see
+/// each other's files.
+pub fn iceoryx_config(ipc: &IpcConfig) -> Result<iceoryx2::config::Config, IpcError> {
+    let mut config = iceoryx2::config::Config::default();
+    config.global.prefix = FileName::new(ipc.prefix.as_bytes()).map_err(|e| failed("ipc.prefix")(&e))?;
+    let root = Path::new(ipc.root_path.as_bytes()).map_err(|e| failed("ipc.root_path")(&e))?;
+    config.global.set_root_path(&root);
+    Ok(config)
+}
+
+/// Creates this process's node, with iceoryx2's own signal handling off
+/// (each process handles SIGINT/SIGTERM itself through [`crate::process`]),
+/// then removes whatever dead processes of this instance left behind so that
+/// a restart is never blocked by stale shared memory.
+pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<Service>, IpcError> {
+    set_log_level(LogLevel::Warn);
+    let config = iceoryx_config(ipc)?;
+    let node_name = NodeName::new(name).map_err(|e| failed("node name")(&e))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()
+        .map_err(|e| failed(format!("node {name}"))(&e))?;
+    node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+/// Opens (or creates) a topic with its fixed settings.
+///
+/// Safe overflow stays on: a subscriber that stops reading or is killed loses
+/// its oldest samples instead of blocking the publisher.
+pub fn open<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<PortFactory<Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = ServiceName::new(topic.name).map_err(|e| failed(topic.name)(&e))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(topic.buffer)
+        .history_size(topic.history)
+        .max_publishers(topic.max_publishers)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| failed(format!("service {}", topic.name))(&e))
+}
+
+/// A publisher on `topic`.
+pub fn publisher<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<Publisher<Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    open(node, topic)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| failed(format!("publisher of {}", topic.name))(&e))
+}
+
+/// A subscriber on `topic` with the topic's full buffer.
+pub fn subscriber<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<Subscriber<Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    open(node, topic)?
+        .subscriber_builder()
+        .buffer_size(topic.buffer)
+        .create()
+        .map_err(|e| failed(format!("subscriber of {}", topic.name))(&e))
+}
+
+/// Sends one message, logging instead of failing: a message that cannot be
+/// delivered must not take its publisher down.
+pub fn send<T>(publisher: &Publisher<Service, T, ()>, message: T)
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    if let Err(e) = publisher.send_copy(message) {
+        tracing::warn!(error = ?e, "send failed");
+    }
+}
+
+/// Takes every waiting sample from `subscriber`, oldest first.
+pub fn drain<T>(subscriber: &Subscriber<Service, T, ()>, mut each: impl FnMut(&T))
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    loop {
+        match subscriber.receive() {
+            Ok(Some(sample)) => each(sample.payload()),
+            Ok(None) => break,
+            Err(e) => {
+                tracing::warn!(error = ?e, "receive failed");
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Stamper;
+    use iceoryx2::port::update_connections::UpdateConnections;
+
+    fn test_ipc(tag: &str) -> IpcConfig {
+        IpcConfig {
+            prefix: format!("dtu{}{tag}_", std::process::id()),
+            root_path: format!("/tmp/detangle-unit-{}/", std::process::id()),
+        }
+    }
+
+    #[test]
+    fn a_sample_crosses_a_topic() {
+        let ipc = test_ipc("a");
+        let node = node(&ipc, "unit-test").unwrap();
+        let subscriber = subscriber(&node, &FORCE).unwrap();
+        let publisher = publisher(&node, &FORCE).unwrap();
+        let sample = ForceSample {
+            stamp: Stamper::default().next(),
+            force_n: 4.5,
+        };
+        send(&publisher, sample);
+        let mut got = vec![];
+        drain(&subscriber, |s| got.push(*s));
+        assert_eq!(got, vec![sample]);
+    }
+
+    #[test]
+    fn a_late_subscriber_gets_the_last_state() {
+        let ipc = test_ipc("b");
+        let node = node(&ipc, "unit-test").unwrap();
+        let publisher = publisher(&node, &CURL).unwrap();
+        let estimate = CurlEstimate {
+            stamp: Stamper::default().next(),
+            curl_ratio: 0.3,
+            sum_abs_gx: 10.0,
+            sum_abs_gy: 3.0,
+            image_width: 4,
+            image_height: 4,
+            crop: Default::default(),
+        };
+        send(&publisher, estimate);
+        let subscriber = subscriber(&node, &CURL).unwrap();
+        publisher.update_connections().unwrap();
+        let mut got = vec![];
+        drain(&subscriber, |s| got.push(*s));
+        assert_eq!(got, vec![estimate]);
+    }
+
+    #[test]
+    fn a_bad_prefix_is_reported() {
+        let ipc = IpcConfig {
+            prefix: "bad/prefix".into(),
+            root_path: "/tmp/x/".into(),
+        };
+        let err = node(&ipc, "unit-test").unwrap_err();
+        assert!(err.to_string().contains("ipc.prefix"), "{err}");
+    }
+}

@@ -1,0 +1,16 @@
+//! The contract every detangle process shares: message types, service names,
+//! configuration, the monotonic clock, the iceoryx2 plumbing and the paper's
+//! model as plain functions.
+//!
+//! A service depends on this crate and on its own libraries, never on another
+//! service, so that what crosses a process boundary is defined exactly once.
+#![deny(missing_docs)]
+
+pub mod clock;
+pub mod config;
+pub mod ipc;
+pub mod messages;
+pub mod model;
+pub mod process;
+
+pub use config::Config;

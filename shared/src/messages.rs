@@ -1,0 +1,339 @@
+//! The messages that cross process boundaries.
+//!
+//! Every message is fixed-size `#[repr(C)]` plain data so that iceoryx2 can
+//! hand it from one process to another without copying or serialising, and
+//! each carries an explicit type name so that the same struct compiled into
+//! two binaries is recognised as one type when a service is opened.
+//! Every message starts with a [`Stamp`]: when it was made (machine-wide
+//! monotonic clock) and its place in its publisher's sequence.
+
+use iceoryx2::prelude::*;
+
+use crate::clock;
+
+/// When a message was made and where it stands in its publisher's sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.Stamp")]
+pub struct Stamp {
+    /// Monotonic clock, nanoseconds, when the message was made.
+    pub timestamp_ns: u64,
+    /// Counts up by one per message from the same publisher, starting at 1.
+    pub sequence: u64,
+}
+
+/// Hands out stamps with consecutive sequence numbers for one publisher.
+#[derive(Debug, Default)]
+pub struct Stamper {
+    sent: u64,
+}
+
+impl Stamper {
+    /// Stamps the next message with the current time.
+    pub fn next(&mut self) -> Stamp {
+        self.next_at(clock::now_ns())
+    }
+
+    /// Stamps the next message with a time taken earlier, such as the moment
+    /// a serial line was read.
+    pub fn next_at(&mut self, timestamp_ns: u64) -> Stamp {
+        self.sent += 1;
+        Stamp {
+            timestamp_ns,
+            sequence: self.sent,
+        }
+    }
+}
+
+/// One reading of the load cell in the brush, in newtons, pulling positive.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.ForceSample")]
+pub struct ForceSample {
+    /// Stamped on the host when the line was read.
+    pub stamp: Stamp,
+    /// Force along the brushing direction, newtons.
+    pub force_n: f64,
+}
+
+/// A rectangle of pixels, used for the crop the curl ratio was taken from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.PixelRect")]
+pub struct PixelRect {
+    /// Left edge, pixels.
+    pub x: u32,
+    /// Top edge, pixels.
+    pub y: u32,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+}
+
+/// The camera's estimate of how curly the hair is (eq. 5), with what it was
+/// computed from so that a recording can be checked afterwards.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.CurlEstimate")]
+pub struct CurlEstimate {
+    /// Stamped when the estimate was computed.
+    pub stamp: Stamp,
+    /// `R_C = min(1, Σ|Gy| / Σ|Gx|)`: 0 for straight hair, 1 for tight curls.
+    pub curl_ratio: f64,
+    /// Σ|Gx| over the crop.
+    pub sum_abs_gx: f64,
+    /// Σ|Gy| over the crop.
+    pub sum_abs_gy: f64,
+    /// Width of the whole image, pixels.
+    pub image_width: u32,
+    /// Height of the whole image, pixels.
+    pub image_height: u32,
+    /// The part of the image that was measured.
+    pub crop: PixelRect,
+}
+
+/// What the controller asks the arm bridge to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.MotionKind")]
+pub enum MotionKind {
+    /// Travel clear of the hair to `start_z_mm`, engage, brush down to `end_z_mm`, disengage.
+    Stroke,
+    /// Disengage and travel to `start_z_mm`, touching no hair.
+    Park,
+}
+
+/// One motion for the arm bridge; heights are machine Z in millimetres.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.StrokeCommand")]
+pub struct StrokeCommand {
+    /// Stamped when the controller sent it.
+    pub stamp: Stamp,
+    /// The controller's number for this motion; the arm reports it back.
+    pub stroke: u32,
+    /// Stroke or park.
+    pub kind: MotionKind,
+    /// Machine Z where the brush enters the hair, millimetres.
+    pub start_z_mm: f64,
+    /// Machine Z where the stroke ends, below the free end, millimetres.
+    pub end_z_mm: f64,
+    /// Brushing feed rate, millimetres per minute.
+    pub feed_mm_per_min: f64,
+}
+
+/// Where the arm bridge is in carrying out the current motion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.ArmPhase")]
+pub enum ArmPhase {
+    /// Not yet talking to the arm.
+    Connecting,
+    /// At rest; `stroke` is the last motion it completed (0 for none).
+    Idle,
+    /// Travelling clear of the hair to the start of `stroke`.
+    Approaching,
+    /// Brushing down through the hair.
+    Stroking,
+    /// Disengaging from the hair at the end of `stroke`.
+    Retracting,
+    /// Halted by a STOP; `stop_cause` says why. Motion is refused.
+    Stopped,
+}
+
+/// What the arm bridge reports about the arm.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.ArmState")]
+pub struct ArmState {
+    /// Stamped when the arm's status was read.
+    pub stamp: Stamp,
+    /// The motion the phase refers to.
+    pub stroke: u32,
+    /// Where the arm is in that motion.
+    pub phase: ArmPhase,
+    /// Machine Z of the brush, millimetres.
+    pub z_mm: f64,
+    /// Machine X of the brush (0 = clear of the hair), millimetres.
+    pub x_mm: f64,
+    /// Why the arm is stopped, when it is.
+    pub stop_cause: StopCause,
+}
+
+/// Why a STOP was latched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.StopCause")]
+pub enum StopCause {
+    /// No STOP.
+    None,
+    /// A force sample reached the pain threshold F_T.
+    ForceThreshold,
+    /// No valid force sample arrived within the staleness bound.
+    StaleSamples,
+    /// A force sample was not a number or outside the sensor's range.
+    InvalidSample,
+}
+
+impl StopCause {
+    /// A short name for logs and tables.
+    pub fn describe(self) -> &'static str {
+        match self {
+            StopCause::None => "none",
+            StopCause::ForceThreshold => "force reached the pain threshold",
+            StopCause::StaleSamples => "force samples stopped arriving",
+            StopCause::InvalidSample => "invalid force sample",
+        }
+    }
+}
+
+/// The watchdog's verdict, published on every change and at a fixed rate so
+/// that its absence is noticed.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.SafetyState")]
+pub struct SafetyState {
+    /// Stamped when the watchdog published it.
+    pub stamp: Stamp,
+    /// True while a STOP is latched.
+    pub latched: bool,
+    /// Why, when latched.
+    pub cause: StopCause,
+    /// The force of the sample that tripped the STOP, newtons (0 otherwise).
+    pub force_n: f64,
+    /// When that sample was read, so the stop latency can be measured.
+    pub sample_timestamp_ns: u64,
+}
+
+/// Which process a heartbeat comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.Role")]
+pub enum Role {
+    /// The load-cell reader.
+    Sensor,
+    /// The curl estimator.
+    Camera,
+    /// Algorithm 1.
+    Controller,
+    /// The arm bridge.
+    Arm,
+    /// The independent stop.
+    Watchdog,
+    /// The simulated hardware.
+    Rig,
+}
+
+impl Role {
+    /// Every role, in the order the demo starts them.
+    pub const ALL: [Role; 6] = [
+        Role::Rig,
+        Role::Watchdog,
+        Role::Sensor,
+        Role::Arm,
+        Role::Camera,
+        Role::Controller,
+    ];
+
+    /// The process's name, which is also its binary's suffix.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Sensor => "sensor",
+            Role::Camera => "camera",
+            Role::Controller => "controller",
+            Role::Arm => "arm",
+            Role::Watchdog => "watchdog",
+            Role::Rig => "rig",
+        }
+    }
+}
+
+/// "I am alive and my channels are open", sent by every process at a fixed rate.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.Heartbeat")]
+pub struct Heartbeat {
+    /// Stamped when sent.
+    pub stamp: Stamp,
+    /// Who sent it.
+    pub role: Role,
+    /// The sender's process id, to tell a restarted process from its predecessor.
+    pub pid: u32,
+}
+
+/// How a brushing session stands after a stroke.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionOutcome")]
+pub enum SessionOutcome {
+    /// More strokes follow.
+    Brushing,
+    /// The finish test of eq. (4) holds.
+    Finished,
+    /// The configured stroke limit was reached before the finish test held.
+    StrokeLimit,
+    /// A STOP latched and brushing cannot go on.
+    Stopped,
+    /// The arm stopped answering or refused a motion.
+    ArmFault,
+}
+
+impl SessionOutcome {
+    /// A sentence for the operator.
+    pub fn describe(self) -> &'static str {
+        match self {
+            SessionOutcome::Brushing => "brushing",
+            SessionOutcome::Finished => "finished: full-length strokes no longer change the peak force",
+            SessionOutcome::StrokeLimit => "not finished: the stroke limit was reached",
+            SessionOutcome::Stopped => "not finished: the watchdog latched a STOP",
+            SessionOutcome::ArmFault => "not finished: the arm did not complete a motion",
+        }
+    }
+}
+
+/// The controller's account of one completed stroke.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.StrokeReport")]
+pub struct StrokeReport {
+    /// Stamped when the stroke ended.
+    pub stamp: Stamp,
+    /// Stroke number, from 1.
+    pub stroke: u32,
+    /// Start height as a fraction of the hair length, measured up from the free end.
+    pub start_fraction: f64,
+    /// The largest force seen during the stroke, newtons.
+    pub peak_force_n: f64,
+    /// True when a STOP cut the stroke short.
+    pub stopped: bool,
+    /// The start fraction Algorithm 1 chose for the next stroke.
+    pub next_fraction: f64,
+    /// Nanoseconds since the session's first stroke began.
+    pub session_elapsed_ns: u64,
+    /// Whether the session goes on.
+    pub outcome: SessionOutcome,
+    /// The STOP cause when `stopped`.
+    pub stop_cause: StopCause,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamper_counts_from_one() {
+        let mut stamper = Stamper::default();
+        let a = stamper.next_at(5);
+        let b = stamper.next();
+        assert_eq!((a.sequence, a.timestamp_ns), (1, 5));
+        assert_eq!(b.sequence, 2);
+    }
+
+    #[test]
+    fn type_names_are_explicit() {
+        // SAFETY: type_name only returns the literal from the attribute.
+        let name = unsafe { <ForceSample as ZeroCopySend>::type_name() };
+        assert_eq!(name, "detangle.v1.ForceSample");
+    }
+}

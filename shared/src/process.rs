@@ -1,0 +1,183 @@
+//! What every detangle process does the same way: read `--config`, start
+//! logging, turn SIGINT/SIGTERM into a clean shutdown, create its node and
+//! send its heartbeat.
+//!
+//! A service's `main` is one call to [`main`] with its role and its `run`.
+
+use std::error::Error;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::Node;
+
+use crate::config::Config;
+use crate::ipc::{self, Service};
+use crate::messages::{Heartbeat, Role, Stamper};
+
+/// How often a process says it is alive.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
+/// Set once SIGINT or SIGTERM arrives; every main loop checks it.
+#[derive(Debug, Clone)]
+pub struct Shutdown(Arc<AtomicBool>);
+
+impl Shutdown {
+    /// Installs the SIGINT/SIGTERM handler. iceoryx2's own handling is
+    /// disabled on every node (see [`ipc::node`]), so this one is not replaced.
+    pub fn install() -> Result<Shutdown, ctrlc::Error> {
+        let flag = Arc::new(AtomicBool::new(false));
+        let handler_flag = flag.clone();
+        ctrlc::set_handler(move || handler_flag.store(true, Ordering::SeqCst))?;
+        Ok(Shutdown(flag))
+    }
+
+    /// True once a shutdown was asked for.
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+
+    /// Asks for a shutdown from inside the process.
+    pub fn request(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+}
+
+/// Sends this process's heartbeat whenever [`HEARTBEAT_PERIOD`] has passed.
+pub struct HeartbeatSender {
+    publisher: Publisher<Service, Heartbeat, ()>,
+    stamper: Stamper,
+    role: Role,
+    last: Option<Instant>,
+}
+
+impl HeartbeatSender {
+    /// Opens the heartbeat topic for `role`.
+    pub fn new(node: &Node<Service>, role: Role) -> Result<HeartbeatSender, ipc::IpcError> {
+        Ok(HeartbeatSender {
+            publisher: ipc::publisher(node, &ipc::HEARTBEAT)?,
+            stamper: Stamper::default(),
+            role,
+            last: None,
+        })
+    }
+
+    /// Sends a heartbeat if one is due; call it from the main loop.
+    pub fn tick(&mut self) {
+        if self.last.is_some_and(|t| t.elapsed() < HEARTBEAT_PERIOD) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        let beat = Heartbeat {
+            stamp: self.stamper.next(),
+            role: self.role,
+            pid: std::process::id(),
+        };
+        ipc::send(&self.publisher, beat);
+    }
+}
+
+/// What a running service is handed: its configuration, its node, the
+/// shutdown flag and its heartbeat.
+pub struct Context {
+    /// The checked configuration.
+    pub config: Config,
+    /// This process's iceoryx2 node.
+    pub node: Node<Service>,
+    /// Set on SIGINT/SIGTERM.
+    pub shutdown: Shutdown,
+    /// Call `tick()` from the main loop once the channels are open.
+    pub heartbeat: HeartbeatSender,
+}
+
+/// Runs a service: reads `--config FILE`, starts logging, installs the
+/// signal handler, creates the node and hands all of it to `run`. Any error
+/// is logged and turned into exit code 1.
+pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> ExitCode {
+    init_logging();
+    match start(role).and_then(|mut context| run(&mut context)) {
+        Ok(()) => {
+            tracing::info!(process = role.name(), "stopped");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!(process = role.name(), error = %e, "failed");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn start(role: Role) -> Result<Context, Box<dyn Error>> {
+    let config = Config::load(config_path_from_args(role)?.as_deref())?;
+    let shutdown = Shutdown::install()?;
+    let node = ipc::node(&config.ipc, &format!("detangle-{}", role.name()))?;
+    let heartbeat = HeartbeatSender::new(&node, role)?;
+    Ok(Context {
+        config,
+        node,
+        shutdown,
+        heartbeat,
+    })
+}
+
+/// Starts `tracing` on stderr, one line per event; `DETANGLE_LOG` (or
+/// `RUST_LOG`) sets the filter, `info` by default.
+pub fn init_logging() {
+    let filter = std::env::var("DETANGLE_LOG")
+        .or_else(|_| std::env::var("RUST_LOG"))
+        .unwrap_or_else(|_| "info".into());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+fn config_path_from_args(role: Role) -> Result<Option<PathBuf>, String> {
+    parse_args(role, std::env::args().skip(1))
+}
+
+fn parse_args(role: Role, mut args: impl Iterator<Item = String>) -> Result<Option<PathBuf>, String> {
+    let usage = format!("usage: detangle-{} [--config FILE]", role.name());
+    let mut path = None;
+    while let Some(arg) = args.next() {
+        match arg.as_str() {
+            "--config" | "-c" => match args.next() {
+                Some(p) => path = Some(PathBuf::from(p)),
+                None => return Err(format!("--config needs a file; {usage}")),
+            },
+            "--help" | "-h" => {
+                println!("{usage}");
+                std::process::exit(0);
+            }
+            other => return Err(format!("unknown argument {other:?}; {usage}")),
+        }
+    }
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(list: &[&str]) -> impl Iterator<Item = String> {
+        list.iter().map(|s| s.to_string()).collect::<Vec<_>>().into_iter()
+    }
+
+    #[test]
+    fn config_flag_is_read() {
+        let path = parse_args(Role::Sensor, args(&["--config", "/etc/d.toml"])).unwrap();
+        assert_eq!(path, Some(PathBuf::from("/etc/d.toml")));
+        assert_eq!(parse_args(Role::Sensor, args(&[])).unwrap(), None);
+    }
+
+    #[test]
+    fn bad_arguments_are_named() {
+        let err = parse_args(Role::Arm, args(&["--confg"])).unwrap_err();
+        assert!(err.contains("\"--confg\"") && err.contains("detangle-arm"), "{err}");
+        assert!(parse_args(Role::Arm, args(&["--config"])).is_err());
+    }
+}
