@@ -403,16 +403,31 @@ impl Config {
             });
         }
 
-        range("camera.synthetic_curl", self.camera.synthetic_curl, 0.0, 1.0)?;
+        range(
+            "camera.synthetic_curl",
+            self.camera.synthetic_curl,
+            0.0,
+            1.0,
+        )?;
 
         let c = &self.controller;
         range("controller.k", c.k, 0.1, 100.0)?;
         range("controller.c", c.c, 0.0, 1.0)?;
         range("controller.min_fraction", c.min_fraction, 0.01, 0.5)?;
         range("controller.finish_delta_n", c.finish_delta_n, 0.01, 5.0)?;
-        range("controller.feed_mm_per_min", c.feed_mm_per_min, 60.0, 30_000.0)?;
+        range(
+            "controller.feed_mm_per_min",
+            c.feed_mm_per_min,
+            60.0,
+            30_000.0,
+        )?;
         range("controller.overshoot_mm", c.overshoot_mm, 0.0, 100.0)?;
-        range("controller.motion_timeout_s", c.motion_timeout_s, 1.0, 600.0)?;
+        range(
+            "controller.motion_timeout_s",
+            c.motion_timeout_s,
+            1.0,
+            600.0,
+        )?;
         if c.overshoot_mm > s.free_end_z_mm {
             return Err(ConfigError::Invalid {
                 key: "controller.overshoot_mm",
@@ -427,7 +442,12 @@ impl Config {
         let arm = &self.arm;
         check_path("arm.port", &arm.port)?;
         check_baud("arm.baud", arm.baud)?;
-        range("arm.travel_feed_mm_per_min", arm.travel_feed_mm_per_min, 60.0, 30_000.0)?;
+        range(
+            "arm.travel_feed_mm_per_min",
+            arm.travel_feed_mm_per_min,
+            60.0,
+            30_000.0,
+        )?;
         range("arm.engage_x_mm", arm.engage_x_mm, 1.0, 200.0)?;
         range("arm.segment_mm", arm.segment_mm, 0.5, 50.0)?;
         range("arm.status_hz", arm.status_hz, 5.0, 200.0)?;
@@ -444,7 +464,12 @@ impl Config {
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
         range("rig.accel_mm_per_s2", r.accel_mm_per_s2, 10.0, 50_000.0)?;
-        range("rig.max_feed_mm_per_min", r.max_feed_mm_per_min, 60.0, 60_000.0)?;
+        range(
+            "rig.max_feed_mm_per_min",
+            r.max_feed_mm_per_min,
+            60.0,
+            60_000.0,
+        )?;
         for (key, feed) in [
             ("controller.feed_mm_per_min", c.feed_mm_per_min),
             ("arm.travel_feed_mm_per_min", arm.travel_feed_mm_per_min),
@@ -547,7 +572,10 @@ mod tests {
     #[test]
     fn out_of_range_value_names_key_and_range() {
         let err = Config::parse("[arm]\nsegment_mm = 0\n", "test").unwrap_err();
-        assert_eq!(err.to_string(), "arm.segment_mm = 0: must be between 0.5 and 50");
+        assert_eq!(
+            err.to_string(),
+            "arm.segment_mm = 0: must be between 0.5 and 50"
+        );
     }
 
     #[test]
@@ -560,13 +588,20 @@ mod tests {
     fn wrong_enum_value_lists_what_is_allowed() {
         let err = Config::parse("[arm]\nstop_action = \"brake\"\n", "test").unwrap_err();
         let text = err.to_string();
-        assert!(text.contains("jog-cancel") && text.contains("feed-hold"), "{text}");
+        assert!(
+            text.contains("jog-cancel") && text.contains("feed-hold"),
+            "{text}"
+        );
     }
 
     #[test]
     fn nan_is_rejected() {
         let err = Config::parse("[session]\npain_threshold_n = nan\n", "test").unwrap_err();
-        assert!(err.to_string().starts_with("session.pain_threshold_n = NaN"), "{err}");
+        assert!(
+            err.to_string()
+                .starts_with("session.pain_threshold_n = NaN"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -589,6 +624,9 @@ mod tests {
     #[test]
     fn missing_file_is_named() {
         let err = Config::load(Some(Path::new("/nonexistent/detangle.toml"))).unwrap_err();
-        assert!(err.to_string().contains("/nonexistent/detangle.toml"), "{err}");
+        assert!(
+            err.to_string().contains("/nonexistent/detangle.toml"),
+            "{err}"
+        );
     }
 }

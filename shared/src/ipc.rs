@@ -97,7 +97,8 @@ fn failed(what: impl Into<String>) -> impl FnOnce(&dyn fmt::Debug) -> IpcError {
 /// each other's files.
 pub fn iceoryx_config(ipc: &IpcConfig) -> Result<iceoryx2::config::Config, IpcError> {
     let mut config = iceoryx2::config::Config::default();
-    config.global.prefix = FileName::new(ipc.prefix.as_bytes()).map_err(|e| failed("ipc.prefix")(&e))?;
+    config.global.prefix =
+        FileName::new(ipc.prefix.as_bytes()).map_err(|e| failed("ipc.prefix")(&e))?;
     let root = Path::new(ipc.root_path.as_bytes()).map_err(|e| failed("ipc.root_path")(&e))?;
     config.global.set_root_path(&root);
     Ok(config)
@@ -125,7 +126,10 @@ pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<Service>, IpcError> {
 ///
 /// Safe overflow stays on: a subscriber that stops reading or is killed loses
 /// its oldest samples instead of blocking the publisher.
-pub fn open<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<PortFactory<Service, T, ()>, IpcError>
+pub fn open<T>(
+    node: &Node<Service>,
+    topic: &Topic<T>,
+) -> Result<PortFactory<Service, T, ()>, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
@@ -142,7 +146,10 @@ where
 }
 
 /// A publisher on `topic`.
-pub fn publisher<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<Publisher<Service, T, ()>, IpcError>
+pub fn publisher<T>(
+    node: &Node<Service>,
+    topic: &Topic<T>,
+) -> Result<Publisher<Service, T, ()>, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
@@ -153,7 +160,10 @@ where
 }
 
 /// A subscriber on `topic` with the topic's full buffer.
-pub fn subscriber<T>(node: &Node<Service>, topic: &Topic<T>) -> Result<Subscriber<Service, T, ()>, IpcError>
+pub fn subscriber<T>(
+    node: &Node<Service>,
+    topic: &Topic<T>,
+) -> Result<Subscriber<Service, T, ()>, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {

@@ -43,6 +43,11 @@ impl Stamper {
             sequence: self.sent,
         }
     }
+
+    /// How many stamps were handed out.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
 }
 
 /// One reading of the load cell in the brush, in newtons, pulling positive.
@@ -140,6 +145,9 @@ pub enum ArmPhase {
     Retracting,
     /// Halted by a STOP; `stop_cause` says why. Motion is refused.
     Stopped,
+    /// The arm refused or lost `stroke` (a GRBL `error:`/`ALARM:`, or the
+    /// serial line went away); the motion was abandoned.
+    Fault,
 }
 
 /// What the arm bridge reports about the arm.
@@ -284,7 +292,9 @@ impl SessionOutcome {
     pub fn describe(self) -> &'static str {
         match self {
             SessionOutcome::Brushing => "brushing",
-            SessionOutcome::Finished => "finished: full-length strokes no longer change the peak force",
+            SessionOutcome::Finished => {
+                "finished: full-length strokes no longer change the peak force"
+            }
             SessionOutcome::StrokeLimit => "not finished: the stroke limit was reached",
             SessionOutcome::Stopped => "not finished: the watchdog latched a STOP",
             SessionOutcome::ArmFault => "not finished: the arm did not complete a motion",

@@ -75,7 +75,9 @@ pub struct StrokeResult {
 /// a shorter stroke followed by a first full one from ending the session
 /// before a full-length stroke has been repeated.
 pub fn is_finished(previous: StrokeResult, last: StrokeResult, delta_n: f64) -> bool {
-    previous.fraction >= 1.0 && last.fraction >= 1.0 && (last.peak_n - previous.peak_n).abs() < delta_n
+    previous.fraction >= 1.0
+        && last.fraction >= 1.0
+        && (last.peak_n - previous.peak_n).abs() < delta_n
 }
 
 #[cfg(test)]
@@ -142,11 +144,17 @@ mod tests {
 
     #[test]
     fn finished_needs_two_full_strokes_with_a_small_change() {
-        let full = |peak_n| StrokeResult { fraction: 1.0, peak_n };
+        let full = |peak_n| StrokeResult {
+            fraction: 1.0,
+            peak_n,
+        };
         assert!(is_finished(full(3.0), full(3.3), 0.4));
         assert!(!is_finished(full(3.0), full(3.45), 0.4));
         assert!(!is_finished(full(3.0), full(2.5), 0.4));
-        let short = StrokeResult { fraction: 0.9, peak_n: 3.0 };
+        let short = StrokeResult {
+            fraction: 0.9,
+            peak_n: 3.0,
+        };
         assert!(!is_finished(short, full(3.1), 0.4));
         assert!(!is_finished(full(3.1), short, 0.4));
     }

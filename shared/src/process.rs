@@ -140,7 +140,10 @@ fn config_path_from_args(role: Role) -> Result<Option<PathBuf>, String> {
     parse_args(role, std::env::args().skip(1))
 }
 
-fn parse_args(role: Role, mut args: impl Iterator<Item = String>) -> Result<Option<PathBuf>, String> {
+fn parse_args(
+    role: Role,
+    mut args: impl Iterator<Item = String>,
+) -> Result<Option<PathBuf>, String> {
     let usage = format!("usage: detangle-{} [--config FILE]", role.name());
     let mut path = None;
     while let Some(arg) = args.next() {
@@ -164,7 +167,10 @@ mod tests {
     use super::*;
 
     fn args(list: &[&str]) -> impl Iterator<Item = String> {
-        list.iter().map(|s| s.to_string()).collect::<Vec<_>>().into_iter()
+        list.iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .into_iter()
     }
 
     #[test]
@@ -177,7 +183,10 @@ mod tests {
     #[test]
     fn bad_arguments_are_named() {
         let err = parse_args(Role::Arm, args(&["--confg"])).unwrap_err();
-        assert!(err.contains("\"--confg\"") && err.contains("detangle-arm"), "{err}");
+        assert!(
+            err.contains("\"--confg\"") && err.contains("detangle-arm"),
+            "{err}"
+        );
         assert!(parse_args(Role::Arm, args(&["--config"])).is_err());
     }
 }

@@ -1,0 +1,198 @@
+//! Algorithm 1 as a plain struct: which stroke comes next, and when the hair
+//! is done. No IPC here, so a whole session can be run in a unit test.
+
+use detangle_shared::config::{ControllerConfig, SessionConfig};
+use detangle_shared::messages::SessionOutcome;
+use detangle_shared::model::{self, StrokeResult, StrokeRule};
+
+/// One stroke to carry out, in machine coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedStroke {
+    /// Stroke number, from 1.
+    pub stroke: u32,
+    /// Start height as a fraction of the hair length.
+    pub fraction: f64,
+    /// Machine Z where the brush enters the hair, millimetres.
+    pub start_z_mm: f64,
+    /// Machine Z where the stroke ends, below the free end, millimetres.
+    pub end_z_mm: f64,
+}
+
+/// What Algorithm 1 decided after a stroke.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    /// The next stroke's start fraction.
+    pub next_fraction: f64,
+    /// Whether the session goes on.
+    pub outcome: SessionOutcome,
+}
+
+/// The state of one brushing session.
+#[derive(Debug)]
+pub struct Brushing {
+    rule: StrokeRule,
+    finish_delta_n: f64,
+    hair_length_mm: f64,
+    free_end_z_mm: f64,
+    overshoot_mm: f64,
+    max_strokes: u32,
+    fraction: f64,
+    strokes_done: u32,
+    previous: Option<StrokeResult>,
+}
+
+impl Brushing {
+    /// Starts a session for hair with curl ratio `curl_ratio`: the first
+    /// stroke's length comes from the sigmoid of eq. (3).
+    pub fn new(
+        curl_ratio: f64,
+        controller: &ControllerConfig,
+        session: &SessionConfig,
+    ) -> Brushing {
+        let initial = model::start_fraction(curl_ratio, controller.k, controller.c)
+            .clamp(controller.min_fraction, 1.0);
+        Brushing {
+            rule: StrokeRule {
+                initial_fraction: initial,
+                pain_threshold_n: session.pain_threshold_n,
+                min_fraction: controller.min_fraction,
+            },
+            finish_delta_n: controller.finish_delta_n,
+            hair_length_mm: session.hair_length_mm,
+            free_end_z_mm: session.free_end_z_mm,
+            overshoot_mm: controller.overshoot_mm,
+            max_strokes: session.max_strokes,
+            fraction: initial,
+            strokes_done: 0,
+            previous: None,
+        }
+    }
+
+    /// The stroke to do next.
+    pub fn next_stroke(&self) -> PlannedStroke {
+        PlannedStroke {
+            stroke: self.strokes_done + 1,
+            fraction: self.fraction,
+            start_z_mm: self.free_end_z_mm + self.fraction * self.hair_length_mm,
+            end_z_mm: self.free_end_z_mm - self.overshoot_mm,
+        }
+    }
+
+    /// Where the brush is parked when the session ends: above the root, clear of the hair.
+    pub fn park_z_mm(&self) -> f64 {
+        self.free_end_z_mm + self.hair_length_mm
+    }
+
+    /// Records the stroke just done, whose largest force was `peak_n`, and
+    /// decides the next length (Algorithm 1) and whether the hair is done (eq. 4).
+    pub fn complete(&mut self, peak_n: f64) -> Decision {
+        let last = StrokeResult {
+            fraction: self.fraction,
+            peak_n,
+        };
+        self.strokes_done += 1;
+        self.fraction = self.rule.next_fraction(self.fraction, peak_n);
+        let finished = self
+            .previous
+            .is_some_and(|previous| model::is_finished(previous, last, self.finish_delta_n));
+        self.previous = Some(last);
+        let outcome = if finished {
+            SessionOutcome::Finished
+        } else if self.strokes_done >= self.max_strokes {
+            SessionOutcome::StrokeLimit
+        } else {
+            SessionOutcome::Brushing
+        };
+        Decision {
+            next_fraction: self.fraction,
+            outcome,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn brushing(curl_ratio: f64) -> Brushing {
+        Brushing::new(
+            curl_ratio,
+            &ControllerConfig::default(),
+            &SessionConfig::default(),
+        )
+    }
+
+    #[test]
+    fn the_first_stroke_follows_the_sigmoid() {
+        let b = brushing(0.3);
+        let planned = b.next_stroke();
+        let expected = model::start_fraction(0.3, 8.5, 0.5);
+        assert_eq!(planned.stroke, 1);
+        assert!((planned.fraction - expected).abs() < 1e-12);
+        let session = SessionConfig::default();
+        let start = session.free_end_z_mm + expected * session.hair_length_mm;
+        assert!((planned.start_z_mm - start).abs() < 1e-9);
+        assert_eq!(
+            planned.end_z_mm,
+            session.free_end_z_mm - ControllerConfig::default().overshoot_mm
+        );
+    }
+
+    #[test]
+    fn light_strokes_grow_until_full_length_then_finish() {
+        let mut b = brushing(0.5);
+        let mut outcomes = vec![];
+        for _ in 0..10 {
+            let decision = b.complete(1.0);
+            outcomes.push(decision.outcome);
+            if decision.outcome != SessionOutcome::Brushing {
+                break;
+            }
+        }
+        // 0.5 → 0.5 + 0.5·0.8 = 0.9 → 1 → 1 (finished on the second full stroke).
+        assert_eq!(
+            outcomes,
+            [
+                SessionOutcome::Brushing,
+                SessionOutcome::Brushing,
+                SessionOutcome::Brushing,
+                SessionOutcome::Finished
+            ]
+        );
+    }
+
+    #[test]
+    fn a_changing_peak_keeps_brushing() {
+        let mut b = brushing(0.0);
+        b.complete(1.0);
+        b.complete(1.0);
+        assert_eq!(b.next_stroke().fraction, 1.0);
+        assert_eq!(b.complete(2.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(1.5).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(1.3).outcome, SessionOutcome::Finished);
+    }
+
+    #[test]
+    fn the_stroke_limit_ends_an_unfinished_session() {
+        let session = SessionConfig {
+            max_strokes: 3,
+            ..SessionConfig::default()
+        };
+        let mut b = Brushing::new(0.9, &ControllerConfig::default(), &session);
+        assert_eq!(b.complete(7.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(7.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(7.0).outcome, SessionOutcome::StrokeLimit);
+    }
+
+    #[test]
+    fn strokes_are_numbered_and_lengths_follow_the_rule() {
+        let mut b = brushing(0.5);
+        let first = b.next_stroke();
+        let decision = b.complete(8.0);
+        // 0.5 + 0.5 · (1 − 8/5) = 0.2
+        assert!((decision.next_fraction - 0.2).abs() < 1e-12);
+        let second = b.next_stroke();
+        assert_eq!((first.stroke, second.stroke), (1, 2));
+        assert!((second.fraction - 0.2).abs() < 1e-12);
+    }
+}

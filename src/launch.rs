@@ -1,0 +1,328 @@
+//! Starts every detangle process as a child, waits until each says it is
+//! ready, follows the session's stroke reports, and shuts the children down
+//! so that no process and no shared-memory file of the instance is left.
+
+use std::collections::HashSet;
+use std::fmt;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use detangle_shared::Config;
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::{Heartbeat, Role, StrokeReport};
+use detangle_shared::process::Shutdown;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::Node;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+
+/// How long a child gets to exit after SIGTERM before it is killed.
+const TERM_GRACE: Duration = Duration::from_secs(5);
+
+/// Why a session could not be run.
+#[derive(Debug)]
+pub enum LaunchError {
+    /// A file of the run directory could not be written or read.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A process binary could not be started.
+    Spawn {
+        /// The binary.
+        binary: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A child exited while the session needed it.
+    ChildExited {
+        /// Which process.
+        role: Role,
+        /// How it ended.
+        status: String,
+        /// The end of its log.
+        log_tail: String,
+    },
+    /// Not every process said it was ready in time.
+    NotReady {
+        /// The processes still silent.
+        missing: Vec<Role>,
+    },
+    /// Nothing was heard from the controller for too long.
+    Silent {
+        /// How long, seconds.
+        seconds: u64,
+    },
+    /// The operator asked to stop.
+    Interrupted,
+    /// The session's own iceoryx2 ports could not be opened.
+    Ipc(ipc::IpcError),
+}
+
+impl fmt::Display for LaunchError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LaunchError::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            LaunchError::Spawn { binary, source } => {
+                write!(
+                    f,
+                    "cannot start {}: {source} (build it with cargo build --release)",
+                    binary.display()
+                )
+            }
+            LaunchError::ChildExited {
+                role,
+                status,
+                log_tail,
+            } => {
+                write!(
+                    f,
+                    "detangle-{} exited ({status}); its log ends:\n{log_tail}",
+                    role.name()
+                )
+            }
+            LaunchError::NotReady { missing } => {
+                let names: Vec<_> = missing
+                    .iter()
+                    .map(|r| format!("detangle-{}", r.name()))
+                    .collect();
+                write!(f, "not ready in time: {}", names.join(", "))
+            }
+            LaunchError::Silent { seconds } => write!(f, "no stroke report for {seconds} s"),
+            LaunchError::Interrupted => write!(f, "interrupted"),
+            LaunchError::Ipc(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for LaunchError {}
+
+impl From<ipc::IpcError> for LaunchError {
+    fn from(e: ipc::IpcError) -> Self {
+        LaunchError::Ipc(e)
+    }
+}
+
+/// Points a configuration at a run directory: its own iceoryx2 instance
+/// (prefix and root path) and its own pseudo-terminal links, so that runs
+/// never collide.
+pub fn isolate(config: &mut Config, run_dir: &Path, prefix: &str) {
+    config.ipc.prefix = prefix.to_string();
+    config.ipc.root_path = format!("{}/iceoryx2/", run_dir.display());
+    config.sensor.port = run_dir.join("loadcell").display().to_string();
+    config.arm.port = run_dir.join("arm").display().to_string();
+}
+
+/// The running processes of one session.
+pub struct System {
+    config: Config,
+    run_dir: PathBuf,
+    children: Vec<(Role, Child)>,
+    node: Node<Service>,
+    heartbeats: Subscriber<Service, Heartbeat, ()>,
+    reports: Subscriber<Service, StrokeReport, ()>,
+}
+
+/// What was left behind after shutdown; empty when everything was clean.
+#[derive(Debug, Default)]
+pub struct Leftovers {
+    /// Children that had to be killed after ignoring SIGTERM.
+    pub killed: Vec<Role>,
+    /// Children that exited with an error.
+    pub failed: Vec<(Role, String)>,
+    /// Shared-memory files of the instance still in `/dev/shm`.
+    pub shm_files: Vec<PathBuf>,
+}
+
+impl Leftovers {
+    /// True when every child exited cleanly on its own and no file remained.
+    pub fn is_clean(&self) -> bool {
+        self.killed.is_empty() && self.failed.is_empty() && self.shm_files.is_empty()
+    }
+}
+
+impl System {
+    /// Writes `config` into `run_dir` and starts every process from
+    /// `bin_dir`, in [`Role::ALL`] order, each logging to `run_dir/<name>.log`.
+    pub fn start(config: Config, bin_dir: &Path, run_dir: &Path) -> Result<System, LaunchError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| LaunchError::Io { path, source }
+        };
+        std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
+        let config_path = run_dir.join("detangle.toml");
+        std::fs::write(&config_path, config.to_toml()).map_err(io(&config_path))?;
+
+        let node = ipc::node(&config.ipc, "detangle-launcher")?;
+        let heartbeats = ipc::subscriber(&node, &ipc::HEARTBEAT)?;
+        let reports = ipc::subscriber(&node, &ipc::STROKE_REPORT)?;
+        let mut system = System {
+            config,
+            run_dir: run_dir.to_path_buf(),
+            children: vec![],
+            node,
+            heartbeats,
+            reports,
+        };
+        for role in Role::ALL {
+            let binary = bin_dir.join(format!("detangle-{}", role.name()));
+            let log_path = system.log_path(role);
+            let log = File::create(&log_path).map_err(io(&log_path))?;
+            let log_err = log.try_clone().map_err(io(&log_path))?;
+            let child = Command::new(&binary)
+                .arg("--config")
+                .arg(&config_path)
+                .stdin(Stdio::null())
+                .stdout(log)
+                .stderr(log_err)
+                .spawn()
+                .map_err(|source| LaunchError::Spawn { binary, source })?;
+            system.children.push((role, child));
+        }
+        Ok(system)
+    }
+
+    /// The configuration the children run with.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The log file of one process.
+    pub fn log_path(&self, role: Role) -> PathBuf {
+        self.run_dir.join(format!("{}.log", role.name()))
+    }
+
+    /// The process id of one child.
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.children
+            .iter()
+            .find(|(r, _)| *r == role)
+            .map(|(_, c)| c.id())
+    }
+
+    /// Waits until every process has sent a heartbeat.
+    pub fn wait_ready(
+        &mut self,
+        timeout: Duration,
+        shutdown: &Shutdown,
+    ) -> Result<(), LaunchError> {
+        let deadline = Instant::now() + timeout;
+        let mut ready = HashSet::new();
+        while ready.len() < Role::ALL.len() {
+            self.check_children(shutdown)?;
+            ipc::drain(&self.heartbeats, |beat| {
+                ready.insert(beat.role);
+            });
+            if Instant::now() > deadline {
+                let missing = Role::ALL
+                    .into_iter()
+                    .filter(|r| !ready.contains(r))
+                    .collect();
+                return Err(LaunchError::NotReady { missing });
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+
+    /// Waits for the controller's next stroke report; `silence` bounds the
+    /// wait, so a stuck session ends with a message instead of hanging.
+    pub fn next_report(
+        &mut self,
+        silence: Duration,
+        shutdown: &Shutdown,
+    ) -> Result<StrokeReport, LaunchError> {
+        let deadline = Instant::now() + silence;
+        loop {
+            self.check_children(shutdown)?;
+            if let Ok(Some(report)) = self.reports.receive() {
+                return Ok(*report.payload());
+            }
+            ipc::drain(&self.heartbeats, |_| {});
+            if Instant::now() > deadline {
+                return Err(LaunchError::Silent {
+                    seconds: silence.as_secs(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn check_children(&mut self, shutdown: &Shutdown) -> Result<(), LaunchError> {
+        if shutdown.requested() {
+            return Err(LaunchError::Interrupted);
+        }
+        for (role, child) in &mut self.children {
+            if let Ok(Some(status)) = child.try_wait() {
+                let log_tail = tail(&self.run_dir.join(format!("{}.log", role.name())), 10);
+                return Err(LaunchError::ChildExited {
+                    role: *role,
+                    status: status.to_string(),
+                    log_tail,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Stops every child (SIGTERM, in reverse start order; SIGKILL after a
+    /// grace period), then reports what, if anything, was left behind.
+    pub fn shutdown(self) -> Leftovers {
+        let System {
+            config,
+            mut children,
+            node,
+            heartbeats,
+            reports,
+            ..
+        } = self;
+        drop((heartbeats, reports, node));
+        let mut leftovers = Leftovers::default();
+        for (role, child) in children.iter_mut().rev() {
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            let deadline = Instant::now() + TERM_GRACE;
+            let status = loop {
+                match child.try_wait() {
+                    Ok(Some(status)) => break Some(status),
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    _ => break None,
+                }
+            };
+            match status {
+                Some(status) if status.success() => {}
+                Some(status) => leftovers.failed.push((*role, status.to_string())),
+                None => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    leftovers.killed.push(*role);
+                }
+            }
+        }
+        leftovers.shm_files = shm_files(&config.ipc.prefix);
+        leftovers
+    }
+}
+
+/// The instance's files in `/dev/shm`.
+pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return vec![];
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+        .map(|e| e.path())
+        .collect()
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}

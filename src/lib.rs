@@ -1,0 +1,9 @@
+//! The operator's side of detangle: starting the processes of a session on
+//! the simulated rig, following it, and shutting everything down cleanly.
+//!
+//! The `detangle` binary and the system tests in `tests/` both use this, so
+//! the tests run a session exactly as the demo does.
+#![deny(missing_docs)]
+
+pub mod launch;
+pub mod table;
