@@ -564,6 +564,12 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_configuration_is_the_defaults() {
+        let text = include_str!("../../deploy/detangle.toml");
+        assert_eq!(Config::parse(text, "deploy/detangle.toml").unwrap(), Config::default());
+    }
+
+    #[test]
     fn defaults_survive_a_round_trip() {
         let text = Config::default().to_toml();
         assert_eq!(Config::parse(&text, "test").unwrap(), Config::default());

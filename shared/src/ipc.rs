@@ -222,7 +222,7 @@ mod tests {
         let subscriber = subscriber(&node, &FORCE).unwrap();
         let publisher = publisher(&node, &FORCE).unwrap();
         let sample = ForceSample {
-            stamp: Stamper::default().next(),
+            stamp: Stamper::default().stamp(),
             force_n: 4.5,
         };
         send(&publisher, sample);
@@ -237,7 +237,7 @@ mod tests {
         let node = node(&ipc, "unit-test").unwrap();
         let publisher = publisher(&node, &CURL).unwrap();
         let estimate = CurlEstimate {
-            stamp: Stamper::default().next(),
+            stamp: Stamper::default().stamp(),
             curl_ratio: 0.3,
             sum_abs_gx: 10.0,
             sum_abs_gy: 3.0,

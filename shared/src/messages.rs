@@ -30,13 +30,13 @@ pub struct Stamper {
 
 impl Stamper {
     /// Stamps the next message with the current time.
-    pub fn next(&mut self) -> Stamp {
-        self.next_at(clock::now_ns())
+    pub fn stamp(&mut self) -> Stamp {
+        self.stamp_at(clock::now_ns())
     }
 
     /// Stamps the next message with a time taken earlier, such as the moment
     /// a serial line was read.
-    pub fn next_at(&mut self, timestamp_ns: u64) -> Stamp {
+    pub fn stamp_at(&mut self, timestamp_ns: u64) -> Stamp {
         self.sent += 1;
         Stamp {
             timestamp_ns,
@@ -334,8 +334,8 @@ mod tests {
     #[test]
     fn stamper_counts_from_one() {
         let mut stamper = Stamper::default();
-        let a = stamper.next_at(5);
-        let b = stamper.next();
+        let a = stamper.stamp_at(5);
+        let b = stamper.stamp();
         assert_eq!((a.sequence, a.timestamp_ns), (1, 5));
         assert_eq!(b.sequence, 2);
     }

@@ -72,7 +72,7 @@ impl HeartbeatSender {
         }
         self.last = Some(Instant::now());
         let beat = Heartbeat {
-            stamp: self.stamper.next(),
+            stamp: self.stamper.stamp(),
             role: self.role,
             pid: std::process::id(),
         };

@@ -205,3 +205,23 @@ mod tests {
         assert_eq!((left.image_width, left.image_height), (w, h));
     }
 }
+#[cfg(test)]
+mod table {
+    use super::*;
+    use crate::synthetic::WigImage;
+    #[test]
+    #[ignore]
+    fn print_table() {
+        let p: f64 = std::env::var("P").map(|s| s.parse().unwrap()).unwrap_or(48.0);
+        let n: u32 = std::env::var("N").map(|s| s.parse().unwrap()).unwrap_or(120);
+        let sw: f64 = std::env::var("SW").map(|s| s.parse().unwrap()).unwrap_or(2.0);
+        for c in [0.0, 0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0] {
+            let t = std::time::Instant::now();
+            let img = WigImage { curl: c, pitch_px: p, strands: n, strand_width_px: sw, ..WigImage::default() }.render();
+            let dt = t.elapsed();
+            let m = measure(&img, None).unwrap();
+            println!("{c:5} {:.3} raw {:.3} render {:?} measure {:?}", m.curl_ratio, m.sum_abs_gy / m.sum_abs_gx, dt, t.elapsed() - dt);
+            if c == 0.3 { img.save("/tmp/camx/wig03.png").unwrap(); }
+        }
+    }
+}

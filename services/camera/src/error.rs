@@ -59,6 +59,14 @@ pub enum CameraError {
         /// Image height, pixels.
         height: u32,
     },
+    /// Measuring a named image failed; `source` says why.
+    #[error("{input}: {source}")]
+    Measuring {
+        /// Which image: `camera image PATH` or `synthetic wig of curl C`.
+        input: String,
+        /// The measurement's own error.
+        source: Box<CameraError>,
+    },
     /// The crop has no horizontal gradient at all (a flat image, a lens
     /// cap, a blown-out frame), where `Σ|Gy| / Σ|Gx|` means nothing.
     #[error(

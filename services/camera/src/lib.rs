@@ -1,1 +1,175 @@
-//! placeholder
+//! The camera service: judges how curly the hair is from one image (eq. 5
+//! of Hughes et al. 2021) and publishes the curl ratio `R_C` for the
+//! controller, which picks the first stroke's length from it (eq. 3).
+//!
+//! The image is a file named in `camera.image` or, when none is given, a
+//! synthetic wig of curl `camera.synthetic_curl` (no build or CI machine has
+//! a webcam). Everything but [`run`] is plain code without IPC.
+#![deny(missing_docs)]
+
+pub mod curl;
+pub mod error;
+pub mod file;
+pub mod synthetic;
+
+use std::error::Error;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use detangle_shared::config::CameraConfig;
+use detangle_shared::ipc;
+use detangle_shared::messages::{CurlEstimate, Stamp, Stamper};
+use detangle_shared::process::Context;
+use iceoryx2::port::update_connections::UpdateConnections;
+
+pub use curl::{CurlMeasurement, measure};
+pub use error::{CameraError, Crop};
+pub use file::load;
+pub use synthetic::WigImage;
+
+/// How often the same estimate is published again, so that a subscriber
+/// that missed the history still gets it and sees the camera is alive.
+pub const REPUBLISH_PERIOD: Duration = Duration::from_secs(1);
+
+/// How long the main loop sleeps between heartbeats and connection updates.
+const POLL: Duration = Duration::from_millis(10);
+
+/// Measures the hair the configuration points at: the image file in
+/// `camera.image`, or the synthetic wig of curl `camera.synthetic_curl`.
+///
+/// Returns the measurement and a name for its input, for the log. A failure
+/// to measure is wrapped in [`CameraError::Measuring`] so the message says
+/// which image it was.
+pub fn estimate(camera: &CameraConfig) -> Result<(CurlMeasurement, String), CameraError> {
+    let (image, input) = if camera.image.is_empty() {
+        let wig = WigImage {
+            curl: camera.synthetic_curl,
+            ..WigImage::default()
+        };
+        (wig.render(), format!("synthetic wig of curl {}", camera.synthetic_curl))
+    } else {
+        (load(Path::new(&camera.image))?, format!("camera image {}", camera.image))
+    };
+    match measure(&image, None) {
+        Ok(measurement) => Ok((measurement, input)),
+        Err(source) => Err(CameraError::Measuring {
+            input,
+            source: Box::new(source),
+        }),
+    }
+}
+
+/// The message for a measurement, stamped `stamp`.
+fn to_message(m: &CurlMeasurement, stamp: Stamp) -> CurlEstimate {
+    CurlEstimate {
+        stamp,
+        curl_ratio: m.curl_ratio,
+        sum_abs_gx: m.sum_abs_gx,
+        sum_abs_gy: m.sum_abs_gy,
+        image_width: m.image_width,
+        image_height: m.image_height,
+        crop: m.crop,
+    }
+}
+
+/// The camera process: measures once, publishes the estimate on
+/// [`ipc::CURL`] (history 1, so a controller that starts later still gets
+/// it), then heartbeats and republishes it every [`REPUBLISH_PERIOD`] until
+/// shutdown.
+///
+/// The heartbeat starts only after the first estimate is out: it is how the
+/// demo knows the camera is ready. A bad image fails before anything is
+/// published.
+pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
+    let (measurement, input) = estimate(&ctx.config.camera)?;
+    let publisher = ipc::publisher(&ctx.node, &ipc::CURL)?;
+    tracing::info!(
+        input = %input,
+        curl_ratio = measurement.curl_ratio,
+        sum_abs_gx = measurement.sum_abs_gx,
+        sum_abs_gy = measurement.sum_abs_gy,
+        width = measurement.image_width,
+        height = measurement.image_height,
+        crop = %Crop(measurement.crop),
+        "curl estimated"
+    );
+    let mut stamper = Stamper::default();
+    ipc::send(&publisher, to_message(&measurement, stamper.stamp()));
+    let mut last_sent = Instant::now();
+    while !ctx.shutdown.requested() {
+        ctx.heartbeat.tick();
+        if let Err(e) = publisher.update_connections() {
+            tracing::warn!(error = ?e, "updating connections failed");
+        }
+        std::thread::sleep(POLL);
+        if last_sent.elapsed() >= REPUBLISH_PERIOD {
+            ipc::send(&publisher, to_message(&measurement, stamper.stamp()));
+            last_sent = Instant::now();
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use detangle_shared::messages::PixelRect;
+
+    #[test]
+    fn the_default_configuration_measures_the_synthetic_wig() {
+        let camera = CameraConfig::default();
+        let (m, input) = estimate(&camera).unwrap();
+        assert_eq!((m.image_width, m.image_height), (640, 480));
+        assert!(m.curl_ratio > 0.0 && m.curl_ratio <= 1.0, "{m:?}");
+        assert!(input.contains("synthetic"), "{input}");
+    }
+
+    #[test]
+    fn a_configured_image_that_is_missing_is_named() {
+        let camera = CameraConfig {
+            image: "/nonexistent/wig.png".into(),
+            ..CameraConfig::default()
+        };
+        let err = estimate(&camera).unwrap_err();
+        assert_eq!(err.to_string(), "camera image /nonexistent/wig.png does not exist");
+    }
+
+    #[test]
+    fn a_flat_image_file_names_the_file() {
+        let path = std::env::temp_dir().join(format!("detangle-camera-{}-flat.png", std::process::id()));
+        image::GrayImage::from_pixel(8, 8, image::Luma([90])).save(&path).unwrap();
+        let camera = CameraConfig {
+            image: path.display().to_string(),
+            ..CameraConfig::default()
+        };
+        let err = estimate(&camera).unwrap_err();
+        std::fs::remove_file(&path).unwrap();
+        let text = err.to_string();
+        assert!(text.starts_with(&format!("camera image {}: ", path.display())), "{text}");
+        assert!(text.contains("is flat"), "{text}");
+    }
+
+    #[test]
+    fn the_message_carries_the_measurement() {
+        let m = CurlMeasurement {
+            curl_ratio: 0.4,
+            sum_abs_gx: 10.0,
+            sum_abs_gy: 4.0,
+            image_width: 64,
+            image_height: 48,
+            crop: PixelRect {
+                x: 1,
+                y: 2,
+                width: 3,
+                height: 4,
+            },
+        };
+        let stamp = Stamper::default().stamp_at(7);
+        let message = to_message(&m, stamp);
+        assert_eq!(message.stamp, stamp);
+        assert_eq!(message.curl_ratio, 0.4);
+        assert_eq!((message.sum_abs_gx, message.sum_abs_gy), (10.0, 4.0));
+        assert_eq!((message.image_width, message.image_height), (64, 48));
+        assert_eq!(message.crop, m.crop);
+    }
+}

@@ -128,7 +128,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     loop {
         let planned = brushing.next_stroke();
         let command = StrokeCommand {
-            stamp: stamper.next(),
+            stamp: stamper.stamp(),
             stroke: planned.stroke,
             kind: MotionKind::Stroke,
             start_z_mm: planned.start_z_mm,
@@ -170,7 +170,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             || decision.outcome == SessionOutcome::StrokeLimit
         {
             let park = StrokeCommand {
-                stamp: stamper.next(),
+                stamp: stamper.stamp(),
                 stroke: planned.stroke + 1,
                 kind: MotionKind::Park,
                 start_z_mm: brushing.park_z_mm(),
@@ -182,7 +182,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         ipc::send(
             &ports.reports,
             StrokeReport {
-                stamp: report_stamper.next(),
+                stamp: report_stamper.stamp(),
                 stroke: planned.stroke,
                 start_fraction: planned.fraction,
                 peak_force_n: peak_n,

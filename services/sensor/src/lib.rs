@@ -54,7 +54,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                             Ok(force_n) => ipc::send(
                                 &publisher,
                                 ForceSample {
-                                    stamp: stamper.next_at(read_at),
+                                    stamp: stamper.stamp_at(read_at),
                                     force_n,
                                 },
                             ),

@@ -75,7 +75,7 @@ fn safety_state(state: State, stamper: &mut Stamper) -> SafetyState {
         State::Latched(trip) => (true, trip.cause, trip.force_n, trip.at_ns),
     };
     SafetyState {
-        stamp: stamper.next(),
+        stamp: stamper.stamp(),
         latched,
         cause,
         force_n,
