@@ -304,6 +304,10 @@ impl System {
                 }
             }
         }
+        // SAFETY: every child has exited and been reaped, and this process's
+        // own node is dropped: nothing uses the private instance any more.
+        // Should the removal fail, the file shows up in `shm_files` below.
+        let _ = unsafe { ipc::remove_instance(&config.ipc) };
         leftovers.shm_files = shm_files(&config.ipc.prefix);
         leftovers
     }

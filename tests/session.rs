@@ -34,9 +34,9 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let prefix = format!("dtsys{}_", std::process::id());
     let mut config = Config::default();
     launch::isolate(&mut config, &dir, &prefix);
-    // A machine running the test suite in parallel can hold a process off the
-    // CPU for tens of milliseconds; the default three-sample staleness bound
-    // is for a robot PC with a reserved core, not for a shared CI runner.
+    // This test judges the brushing, not the staleness bound: on a shared CI
+    // machine a process can be held off the CPU for longer than the default
+    // bound, and a STOP for that would say nothing about the session.
     config.watchdog.stale_after_ms = 250.0;
     let pain_threshold_n = config.session.pain_threshold_n;
 

@@ -225,12 +225,23 @@ pub enum StopAction {
     FeedHold,
 }
 
+/// The floor of the automatic staleness bound, milliseconds.
+///
+/// Serial data reaches a process without real-time scheduling in bursts: on
+/// a pseudo-terminal the kernel hands bytes over from a worker thread, and a
+/// USB serial adapter delivers whole frames. Gaps of 4–6 ms were measured at
+/// 1 kHz on an idle two-core machine, so a 3 ms bound would STOP sessions
+/// for nothing. 20 ms is 2 mm of travel at the default brushing speed; a
+/// robot PC with a reserved core can set `watchdog.stale_after_ms` lower.
+pub const MIN_AUTO_STALE_MS: f64 = 20.0;
+
 /// The independent stop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct WatchdogConfig {
     /// Longest gap between valid samples before a STOP, milliseconds.
-    /// 0: three sample periods of `sensor.rate_hz`, never less than 2 ms.
+    /// 0: three sample periods of `sensor.rate_hz`, never less than
+    /// [`MIN_AUTO_STALE_MS`].
     pub stale_after_ms: f64,
     /// How often the safety state is published even when nothing changes, hertz.
     pub publish_hz: f64,
@@ -370,7 +381,7 @@ impl Config {
         let ms = if self.watchdog.stale_after_ms > 0.0 {
             self.watchdog.stale_after_ms
         } else {
-            (3000.0 / self.sensor.rate_hz).max(2.0)
+            (3000.0 / self.sensor.rate_hz).max(MIN_AUTO_STALE_MS)
         };
         (ms * 1e6) as u64
     }
@@ -566,7 +577,10 @@ mod tests {
     #[test]
     fn the_shipped_configuration_is_the_defaults() {
         let text = include_str!("../../deploy/detangle.toml");
-        assert_eq!(Config::parse(text, "deploy/detangle.toml").unwrap(), Config::default());
+        assert_eq!(
+            Config::parse(text, "deploy/detangle.toml").unwrap(),
+            Config::default()
+        );
     }
 
     #[test]
@@ -617,12 +631,12 @@ mod tests {
     }
 
     #[test]
-    fn staleness_defaults_to_three_periods_but_at_least_two_ms() {
+    fn staleness_defaults_to_three_periods_but_at_least_the_floor() {
         let mut config = Config::default();
-        config.sensor.rate_hz = 100.0;
-        assert_eq!(config.stale_after_ns(), 30_000_000);
+        config.sensor.rate_hz = 10.0;
+        assert_eq!(config.stale_after_ns(), 300_000_000);
         config.sensor.rate_hz = 2000.0;
-        assert_eq!(config.stale_after_ns(), 2_000_000);
+        assert_eq!(config.stale_after_ns(), 20_000_000);
         config.watchdog.stale_after_ms = 50.0;
         assert_eq!(config.stale_after_ns(), 50_000_000);
     }

@@ -122,6 +122,23 @@ pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<Service>, IpcError> {
     Ok(node)
 }
 
+/// Removes the one file iceoryx2 keeps for an instance after its last node
+/// is gone: the persistent node counter (`…node.<version>.global_mgmt` in
+/// `/dev/shm`). It blocks nothing, but a private instance such as a demo's
+/// or a test's should leave no file behind.
+///
+/// # Safety
+///
+/// No process may still be using the instance: iceoryx2 draws node ids from
+/// this counter, so removing it under a live process could repeat an id.
+pub unsafe fn remove_instance(ipc: &IpcConfig) -> Result<(), IpcError> {
+    let config = iceoryx_config(ipc)?;
+    // SAFETY: the caller guarantees that no process uses the instance.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Service>(&config) }
+        .map(|_| ())
+        .map_err(|e| failed("instance's node counter")(&e))
+}
+
 /// Opens (or creates) a topic with its fixed settings.
 ///
 /// Safe overflow stays on: a subscriber that stops reading or is killed loses
@@ -215,6 +232,23 @@ mod tests {
         }
     }
 
+    fn files_of(ipc: &IpcConfig) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|name| name.starts_with(&ipc.prefix))
+            .collect()
+    }
+
+    /// Drops the node and checks that the instance leaves no file.
+    fn close(ipc: &IpcConfig, node: Node<Service>) {
+        drop(node);
+        // SAFETY: this test's instance has no other process.
+        unsafe { remove_instance(ipc) }.unwrap();
+        assert_eq!(files_of(ipc), Vec::<String>::new());
+    }
+
     #[test]
     fn a_sample_crosses_a_topic() {
         let ipc = test_ipc("a");
@@ -229,6 +263,8 @@ mod tests {
         let mut got = vec![];
         drain(&subscriber, |s| got.push(*s));
         assert_eq!(got, vec![sample]);
+        drop((subscriber, publisher));
+        close(&ipc, node);
     }
 
     #[test]
@@ -251,6 +287,8 @@ mod tests {
         let mut got = vec![];
         drain(&subscriber, |s| got.push(*s));
         assert_eq!(got, vec![estimate]);
+        drop((subscriber, publisher));
+        close(&ipc, node);
     }
 
     #[test]

@@ -46,7 +46,8 @@ pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlMeasure
     if crop.width == 0 || crop.height == 0 {
         return Err(CameraError::EmptyCrop { crop: Crop(crop) });
     }
-    let fits = |start: u32, size: u32, limit: u32| start.checked_add(size).is_some_and(|end| end <= limit);
+    let fits =
+        |start: u32, size: u32, limit: u32| start.checked_add(size).is_some_and(|end| end <= limit);
     if !fits(crop.x, crop.width, width) || !fits(crop.y, crop.height, height) {
         return Err(CameraError::CropOutside {
             crop: Crop(crop),
@@ -56,7 +57,10 @@ pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlMeasure
     }
     let part = image::imageops::crop_imm(image, crop.x, crop.y, crop.width, crop.height).to_image();
     let sum_abs = |gradient: image::ImageBuffer<image::Luma<i16>, Vec<i16>>| {
-        gradient.pixels().map(|p| u64::from(p[0].unsigned_abs())).sum::<u64>() as f64
+        gradient
+            .pixels()
+            .map(|p| u64::from(p[0].unsigned_abs()))
+            .sum::<u64>() as f64
     };
     let sum_abs_gx = sum_abs(horizontal_sobel(&part));
     let sum_abs_gy = sum_abs(vertical_sobel(&part));
@@ -95,14 +99,25 @@ mod tests {
         measure(&wig(curl).render(), None).unwrap().curl_ratio
     }
 
+    /// The side view of a helix, `x = R sin(2π y / P)`, has mean slope
+    /// `|dx/dy| = 4 R / P`, and an edge's `|Gy| / |Gx|` is its slope, so
+    /// `R_C ≈ min(1, 4 · curl)`: it rises until curl 0.25 and stays at 1.
     #[test]
-    fn curl_ratio_rises_with_the_wig_curl() {
+    fn curl_ratio_rises_with_the_wig_curl_until_it_saturates() {
         let curls = [0.0, 0.05, 0.1, 0.2, 0.3, 0.5];
         let ratios: Vec<f64> = curls.iter().map(|&c| ratio(c)).collect();
         for pair in ratios.windows(2) {
-            assert!(pair[1] > pair[0], "R_C {ratios:?} for curl {curls:?}");
+            let rises = pair[1] > pair[0] || (pair[0] == 1.0 && pair[1] == 1.0);
+            assert!(rises, "R_C {ratios:?} for curl {curls:?}");
         }
         assert!(ratios[5] >= 0.6, "R_C {ratios:?} for curl {curls:?}");
+        for (&curl, &r) in curls
+            .iter()
+            .zip(&ratios)
+            .filter(|&(&c, _)| (0.05..=0.2).contains(&c))
+        {
+            assert!((r / (4.0 * curl) - 1.0).abs() < 0.1, "curl {curl}: R_C {r}");
+        }
     }
 
     #[test]
@@ -139,8 +154,13 @@ mod tests {
 
     #[test]
     fn horizontal_stripes_alone_are_flat_too() {
-        let stripes = GrayImage::from_fn(64, 48, |_, y| image::Luma([if y % 8 < 4 { 40 } else { 200 }]));
-        assert!(matches!(measure(&stripes, None), Err(CameraError::Flat { .. })));
+        let stripes = GrayImage::from_fn(64, 48, |_, y| {
+            image::Luma([if y % 8 < 4 { 40 } else { 200 }])
+        });
+        assert!(matches!(
+            measure(&stripes, None),
+            Err(CameraError::Flat { .. })
+        ));
     }
 
     #[test]
@@ -153,14 +173,20 @@ mod tests {
             height: 10,
         };
         let err = measure(&image, Some(crop)).unwrap_err();
-        assert_eq!(err.to_string(), "camera crop 600x10+100+0 lies outside the 640x480 image");
+        assert_eq!(
+            err.to_string(),
+            "camera crop 600x10+100+0 lies outside the 640x480 image"
+        );
         let far = PixelRect {
             x: u32::MAX,
             y: 0,
             width: 2,
             height: 2,
         };
-        assert!(matches!(measure(&image, Some(far)), Err(CameraError::CropOutside { .. })));
+        assert!(matches!(
+            measure(&image, Some(far)),
+            Err(CameraError::CropOutside { .. })
+        ));
     }
 
     #[test]
@@ -173,7 +199,10 @@ mod tests {
             height: 10,
         };
         let err = measure(&image, Some(crop)).unwrap_err();
-        assert_eq!(err.to_string(), "camera crop 0x10+5+6 is empty: it must be at least 1x1 pixels");
+        assert_eq!(
+            err.to_string(),
+            "camera crop 0x10+5+6 is empty: it must be at least 1x1 pixels"
+        );
     }
 
     #[test]
@@ -205,23 +234,33 @@ mod tests {
         assert_eq!((left.image_width, left.image_height), (w, h));
     }
 }
+
+/// The table of `R_C` against the synthetic wig's curl, at the default
+/// 640×480: `cargo test -p detangle-camera curl_table -- --ignored --nocapture`.
 #[cfg(test)]
 mod table {
     use super::*;
     use crate::synthetic::WigImage;
+
     #[test]
-    #[ignore]
-    fn print_table() {
-        let p: f64 = std::env::var("P").map(|s| s.parse().unwrap()).unwrap_or(48.0);
-        let n: u32 = std::env::var("N").map(|s| s.parse().unwrap()).unwrap_or(120);
-        let sw: f64 = std::env::var("SW").map(|s| s.parse().unwrap()).unwrap_or(2.0);
-        for c in [0.0, 0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0] {
-            let t = std::time::Instant::now();
-            let img = WigImage { curl: c, pitch_px: p, strands: n, strand_width_px: sw, ..WigImage::default() }.render();
-            let dt = t.elapsed();
-            let m = measure(&img, None).unwrap();
-            println!("{c:5} {:.3} raw {:.3} render {:?} measure {:?}", m.curl_ratio, m.sum_abs_gy / m.sum_abs_gx, dt, t.elapsed() - dt);
-            if c == 0.3 { img.save("/tmp/camx/wig03.png").unwrap(); }
+    #[ignore = "prints a table; slow in a debug build"]
+    fn curl_table() {
+        println!("curl  R_C    Σ|Gy|/Σ|Gx|");
+        for curl in [0.0, 0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0] {
+            let m = measure(
+                &WigImage {
+                    curl,
+                    ..WigImage::default()
+                }
+                .render(),
+                None,
+            )
+            .unwrap();
+            println!(
+                "{curl:<5} {:.3}  {:.3}",
+                m.curl_ratio,
+                m.sum_abs_gy / m.sum_abs_gx
+            );
         }
     }
 }

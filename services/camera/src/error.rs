@@ -111,6 +111,9 @@ mod tests {
             width: 640,
             height: 480,
         };
-        assert_eq!(err.to_string(), "camera crop 600x10+100+0 lies outside the 640x480 image");
+        assert_eq!(
+            err.to_string(),
+            "camera crop 600x10+100+0 lies outside the 640x480 image"
+        );
     }
 }

@@ -50,8 +50,14 @@ fn describe_start(bytes: &[u8]) -> String {
         return "the file is empty".into();
     }
     let head = &bytes[..bytes.len().min(8)];
-    if head.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace()) {
-        format!("it starts with the text {:?}", String::from_utf8_lossy(head))
+    if head
+        .iter()
+        .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+    {
+        format!(
+            "it starts with the text {:?}",
+            String::from_utf8_lossy(head)
+        )
     } else {
         let hex: Vec<String> = head.iter().map(|b| format!("{b:02x}")).collect();
         format!("it starts with the bytes {}", hex.join(" "))
@@ -68,7 +74,8 @@ mod tests {
 
     impl TempDir {
         fn new(name: &str) -> TempDir {
-            let dir = std::env::temp_dir().join(format!("detangle-camera-{}-{name}", std::process::id()));
+            let dir =
+                std::env::temp_dir().join(format!("detangle-camera-{}-{name}", std::process::id()));
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).unwrap();
             TempDir(dir)
@@ -98,7 +105,9 @@ mod tests {
     fn a_colour_png_is_converted_to_grey() {
         let dir = TempDir::new("rgb");
         let path = dir.0.join("wig.png");
-        image::RgbImage::from_pixel(4, 3, image::Rgb([200, 200, 200])).save(&path).unwrap();
+        image::RgbImage::from_pixel(4, 3, image::Rgb([200, 200, 200]))
+            .save(&path)
+            .unwrap();
         let grey = load(&path).unwrap();
         assert_eq!(grey.dimensions(), (4, 3));
         assert!(grey.pixels().all(|p| p[0] == 200));
@@ -109,7 +118,10 @@ mod tests {
         let path = Path::new("/nonexistent/detangle/wig.png");
         let err = load(path).unwrap_err();
         assert!(matches!(err, CameraError::Missing { .. }), "{err:?}");
-        assert_eq!(err.to_string(), "camera image /nonexistent/detangle/wig.png does not exist");
+        assert_eq!(
+            err.to_string(),
+            "camera image /nonexistent/detangle/wig.png does not exist"
+        );
     }
 
     #[test]
@@ -117,7 +129,10 @@ mod tests {
         let dir = TempDir::new("dir");
         let err = load(&dir.0).unwrap_err();
         assert!(matches!(err, CameraError::Unreadable { .. }), "{err:?}");
-        assert!(err.to_string().contains(&dir.0.display().to_string()), "{err}");
+        assert!(
+            err.to_string().contains(&dir.0.display().to_string()),
+            "{err}"
+        );
     }
 
     #[test]
@@ -129,7 +144,10 @@ mod tests {
         assert!(matches!(err, CameraError::UnknownFormat { .. }), "{err:?}");
         let text = err.to_string();
         assert!(text.contains(&path.display().to_string()), "{text}");
-        assert!(text.contains("not a PNG") && text.contains("\"hello, t\""), "{text}");
+        assert!(
+            text.contains("not a PNG") && text.contains("\"hello, t\""),
+            "{text}"
+        );
     }
 
     #[test]
@@ -151,6 +169,9 @@ mod tests {
         let err = load(&path).unwrap_err();
         assert!(matches!(err, CameraError::Corrupt { .. }), "{err:?}");
         let text = err.to_string();
-        assert!(text.contains(&path.display().to_string()) && text.contains("truncated"), "{text}");
+        assert!(
+            text.contains(&path.display().to_string()) && text.contains("truncated"),
+            "{text}"
+        );
     }
 }

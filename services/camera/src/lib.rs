@@ -46,9 +46,15 @@ pub fn estimate(camera: &CameraConfig) -> Result<(CurlMeasurement, String), Came
             curl: camera.synthetic_curl,
             ..WigImage::default()
         };
-        (wig.render(), format!("synthetic wig of curl {}", camera.synthetic_curl))
+        (
+            wig.render(),
+            format!("synthetic wig of curl {}", camera.synthetic_curl),
+        )
     } else {
-        (load(Path::new(&camera.image))?, format!("camera image {}", camera.image))
+        (
+            load(Path::new(&camera.image))?,
+            format!("camera image {}", camera.image),
+        )
     };
     match measure(&image, None) {
         Ok(measurement) => Ok((measurement, input)),
@@ -113,7 +119,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use detangle_shared::messages::PixelRect;
+    use detangle_shared::config::{Config, IpcConfig};
+    use detangle_shared::messages::{PixelRect, Role};
+    use detangle_shared::process::{HeartbeatSender, Shutdown};
 
     #[test]
     fn the_default_configuration_measures_the_synthetic_wig() {
@@ -131,13 +139,19 @@ mod tests {
             ..CameraConfig::default()
         };
         let err = estimate(&camera).unwrap_err();
-        assert_eq!(err.to_string(), "camera image /nonexistent/wig.png does not exist");
+        assert_eq!(
+            err.to_string(),
+            "camera image /nonexistent/wig.png does not exist"
+        );
     }
 
     #[test]
     fn a_flat_image_file_names_the_file() {
-        let path = std::env::temp_dir().join(format!("detangle-camera-{}-flat.png", std::process::id()));
-        image::GrayImage::from_pixel(8, 8, image::Luma([90])).save(&path).unwrap();
+        let path =
+            std::env::temp_dir().join(format!("detangle-camera-{}-flat.png", std::process::id()));
+        image::GrayImage::from_pixel(8, 8, image::Luma([90]))
+            .save(&path)
+            .unwrap();
         let camera = CameraConfig {
             image: path.display().to_string(),
             ..CameraConfig::default()
@@ -145,7 +159,10 @@ mod tests {
         let err = estimate(&camera).unwrap_err();
         std::fs::remove_file(&path).unwrap();
         let text = err.to_string();
-        assert!(text.starts_with(&format!("camera image {}: ", path.display())), "{text}");
+        assert!(
+            text.starts_with(&format!("camera image {}: ", path.display())),
+            "{text}"
+        );
         assert!(text.contains("is flat"), "{text}");
     }
 
@@ -171,5 +188,74 @@ mod tests {
         assert_eq!((message.sum_abs_gx, message.sum_abs_gy), (10.0, 4.0));
         assert_eq!((message.image_width, message.image_height), (64, 48));
         assert_eq!(message.crop, m.crop);
+    }
+
+    /// `run` end to end over real shared memory: a bad image fails before
+    /// anything is published; a good one is published, heartbeats follow,
+    /// the estimate is republished with a new stamp, and shutdown ends it.
+    /// (One test only: the signal handler can be installed once per process.)
+    #[test]
+    fn run_publishes_then_heartbeats_until_shutdown() {
+        let ipc = IpcConfig {
+            prefix: format!("dtcam{}_", std::process::id()),
+            root_path: format!("/tmp/detangle-camera-unit-{}/", std::process::id()),
+        };
+        let instance = ipc.clone();
+        let node = ipc::node(&ipc, "camera-under-test").unwrap();
+        let heartbeat = HeartbeatSender::new(&node, Role::Camera).unwrap();
+        let mut config = Config {
+            ipc: ipc.clone(),
+            ..Config::default()
+        };
+        config.camera.image = "/nonexistent/wig.png".into();
+        let mut ctx = Context {
+            config,
+            node,
+            shutdown: Shutdown::install().unwrap(),
+            heartbeat,
+        };
+
+        let err = run(&mut ctx).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/wig.png"), "{err}");
+        let probe = ipc::subscriber(&ctx.node, &ipc::CURL).unwrap();
+        let mut early = 0;
+        ipc::drain(&probe, |_| early += 1);
+        assert_eq!(early, 0, "nothing may be published for a bad image");
+        drop(probe);
+
+        ctx.config.camera.image.clear();
+        ctx.config.camera.synthetic_curl = 0.1;
+        let shutdown = ctx.shutdown.clone();
+        let listener = std::thread::spawn(move || {
+            let node = ipc::node(&ipc, "controller-stand-in").unwrap();
+            let curl = ipc::subscriber(&node, &ipc::CURL).unwrap();
+            let beats = ipc::subscriber(&node, &ipc::HEARTBEAT).unwrap();
+            let (mut estimates, mut camera_beats) = (Vec::new(), 0);
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while (estimates.len() < 2 || camera_beats == 0) && Instant::now() < deadline {
+                ipc::drain(&curl, |e: &CurlEstimate| estimates.push(*e));
+                ipc::drain(&beats, |b| {
+                    camera_beats += usize::from(b.role == Role::Camera)
+                });
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            shutdown.request();
+            (estimates, camera_beats)
+        });
+        run(&mut ctx).unwrap();
+        let (estimates, camera_beats) = listener.join().unwrap();
+        assert!(camera_beats > 0, "no heartbeat");
+        assert!(estimates.len() >= 2, "{estimates:?}");
+        let (first, second) = (estimates[0], estimates[1]);
+        assert_eq!((first.image_width, first.image_height), (640, 480));
+        assert!((first.curl_ratio - 0.4).abs() < 0.05, "{first:?}");
+        assert_eq!(second.curl_ratio, first.curl_ratio);
+        assert_eq!(second.stamp.sequence, first.stamp.sequence + 1);
+        assert!(second.stamp.timestamp_ns > first.stamp.timestamp_ns);
+        drop(ctx);
+        // SAFETY: both nodes of this test's private instance are gone.
+        unsafe { ipc::remove_instance(&instance) }.unwrap();
+        let _ =
+            std::fs::remove_dir_all(format!("/tmp/detangle-camera-unit-{}", std::process::id()));
     }
 }

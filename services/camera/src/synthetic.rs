@@ -20,7 +20,7 @@ pub struct WigImage {
     pub height: u32,
     /// Curl `R/P`: the helix radius over its pitch. 0 is straight hair.
     pub curl: f64,
-    /// Helix pitch `P`: the height of one turn, pixels.
+    /// Helix pitch `P`: the height of one turn, pixels; must be positive.
     pub pitch_px: f64,
     /// How many strands hang across the image.
     pub strands: u32,
@@ -220,7 +220,11 @@ mod tests {
     fn same_seed_same_image_and_another_seed_another() {
         let a = small(0.2).render();
         assert_eq!(a, small(0.2).render());
-        let other = WigImage { seed: 2, ..small(0.2) }.render();
+        let other = WigImage {
+            seed: 2,
+            ..small(0.2)
+        }
+        .render();
         assert_ne!(a, other);
         assert_eq!(a.dimensions(), (160, 120));
     }
@@ -237,7 +241,11 @@ mod tests {
 
     #[test]
     fn straight_hair_is_the_same_in_every_row_but_for_noise() {
-        let image = WigImage { noise: 0.0, ..small(0.0) }.render();
+        let image = WigImage {
+            noise: 0.0,
+            ..small(0.0)
+        }
+        .render();
         let (w, h) = image.dimensions();
         // The vignette changes slowly down the image; strands do not move.
         for x in 0..w {

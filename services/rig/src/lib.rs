@@ -1,1 +1,110 @@
-//! placeholder
+//! `detangle-rig`: the simulated rig that stands in for the hardware in the
+//! demo and the tests. It presents a load cell and a GRBL 1.1 arm
+//! controller on pseudo-terminals, linked at the configured device paths,
+//! so the real sensor and arm-bridge services run against it unchanged; a
+//! simulated hair turns the arm's motion into the load cell's force.
+#![deny(missing_docs)]
+
+pub mod error;
+pub mod gcode;
+pub mod grbl;
+pub mod hair;
+pub mod loadcell;
+pub mod motion;
+pub mod noise;
+pub mod pty;
+pub mod record;
+pub mod settings;
+pub mod sim;
+pub mod status;
+
+use std::error::Error;
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use detangle_shared::clock::now_ns;
+use detangle_shared::process::Context;
+
+use crate::error::RigError;
+use crate::pty::{ExclusiveWatch, Link, Pty};
+use crate::record::Recorder;
+
+/// How often the main thread checks for shutdown and sends its heartbeat.
+const MAIN_PERIOD: Duration = Duration::from_millis(10);
+/// How often the terminals are checked for an exclusive flag left by a dead client.
+const RECLAIM_PERIOD: Duration = Duration::from_millis(250);
+
+/// Runs the rig until shutdown: opens the two terminals, links them at
+/// `sensor.port` and `arm.port`, starts the real-time loop and sends the
+/// heartbeat (which tells the demo the devices are ready). The links are
+/// removed on the way out, whatever the outcome.
+pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
+    let config = ctx.config.clone();
+    let loadcell = Pty::open("sensor.port")?;
+    let arm = Pty::open("arm.port")?;
+    let _loadcell_link = Link::create("sensor.port", &config.sensor.port, loadcell.path())?;
+    let _arm_link = Link::create("arm.port", &config.arm.port, arm.path())?;
+    tracing::info!(
+        loadcell = %loadcell.path().display(),
+        link = %config.sensor.port,
+        unit = ?config.sensor.unit,
+        rate_hz = config.sensor.rate_hz,
+        "load cell ready"
+    );
+    tracing::info!(arm = %arm.path().display(), link = %config.arm.port, "arm ready");
+    {
+        let mut stdout = std::io::stdout().lock();
+        writeln!(
+            stdout,
+            "loadcell {} -> {}",
+            loadcell.path().display(),
+            config.sensor.port
+        )?;
+        writeln!(
+            stdout,
+            "arm {} -> {}",
+            arm.path().display(),
+            config.arm.port
+        )?;
+        stdout.flush()?;
+    }
+    let recorder = match config.rig.record.as_str() {
+        "" => None,
+        path => Some(Recorder::create(path, now_ns())?),
+    };
+
+    let watches = [loadcell.exclusive_watch()?, arm.exclusive_watch()?];
+    let stop = Arc::new(AtomicBool::new(false));
+    let sim = sim::spawn(&config, loadcell, arm, recorder, stop.clone())?;
+    let mut last_reclaim = Instant::now();
+    while !ctx.shutdown.requested() && !sim.is_finished() {
+        ctx.heartbeat.tick();
+        if last_reclaim.elapsed() >= RECLAIM_PERIOD {
+            last_reclaim = Instant::now();
+            reclaim(&watches);
+        }
+        std::thread::sleep(MAIN_PERIOD);
+    }
+    stop.store(true, Ordering::Relaxed);
+    // The loop returns early only with an error; after a stop it returns Ok.
+    match sim.join() {
+        Ok(result) => Ok(result?),
+        Err(_) => Err(RigError::LoopPanicked.into()),
+    }
+}
+
+/// Clears exclusive-open flags left on the terminals by clients that died.
+fn reclaim(watches: &[ExclusiveWatch]) {
+    for watch in watches {
+        match watch.release_abandoned_exclusive() {
+            Ok(true) => tracing::info!(
+                key = watch.key(),
+                "cleared exclusive mode left by a client that died"
+            ),
+            Ok(false) => {}
+            Err(e) => tracing::warn!(key = watch.key(), error = %e, "cannot check exclusive mode"),
+        }
+    }
+}

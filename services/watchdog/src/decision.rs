@@ -48,6 +48,7 @@ pub struct Watchdog {
     state: State,
     last_valid_ns: u64,
     last_sequence: u64,
+    longest_gap_ns: u64,
 }
 
 impl Watchdog {
@@ -58,12 +59,19 @@ impl Watchdog {
             state: State::Unarmed,
             last_valid_ns: 0,
             last_sequence: 0,
+            longest_gap_ns: 0,
         }
     }
 
     /// Where it stands now.
     pub fn state(&self) -> State {
         self.state
+    }
+
+    /// The longest gap seen between two valid samples since arming,
+    /// nanoseconds: how close the line came to the staleness bound.
+    pub fn longest_gap_ns(&self) -> u64 {
+        self.longest_gap_ns
     }
 
     /// Judges one sample; returns the trip if this sample latched a STOP.
@@ -77,10 +85,14 @@ impl Watchdog {
         } else if force_n >= self.limits.pain_threshold_n {
             StopCause::ForceThreshold
         } else {
-            self.last_valid_ns = at_ns;
             if self.state == State::Unarmed {
                 self.state = State::Armed;
+            } else {
+                self.longest_gap_ns = self
+                    .longest_gap_ns
+                    .max(at_ns.saturating_sub(self.last_valid_ns));
             }
+            self.last_valid_ns = at_ns;
             return None;
         };
         self.latch(Trip {
@@ -179,6 +191,14 @@ mod tests {
         let trip = w.on_tick(1_000 + 3_000_001).unwrap();
         assert_eq!(trip.cause, StopCause::StaleSamples);
         assert_eq!(trip.at_ns, 1_000 + 3_000_000);
+    }
+
+    #[test]
+    fn the_longest_gap_between_valid_samples_is_kept() {
+        let mut w = armed();
+        assert_eq!(w.on_sample(&sample(2, 1_500_000, 1.0)), None);
+        assert_eq!(w.on_sample(&sample(3, 2_000_000, 1.0)), None);
+        assert_eq!(w.longest_gap_ns(), 1_499_000);
     }
 
     #[test]

@@ -65,6 +65,11 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         ctx.heartbeat.tick();
         std::thread::sleep(POLL);
     }
+    tracing::info!(
+        longest_gap_ms = watchdog.longest_gap_ns() as f64 / 1e6,
+        stale_after_ms = limits.stale_after_ns as f64 / 1e6,
+        "watchdog done"
+    );
     Ok(())
 }
 

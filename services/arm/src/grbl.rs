@@ -1,0 +1,437 @@
+//! GRBL 1.1's serial protocol: reading what the controller says (`ok`,
+//! `error:N`, `ALARM:N`, status reports, the banner) and writing the jogs that
+//! move it.
+//!
+//! Plain functions on text, no I/O, so that every quirk of the protocol is
+//! pinned down by a unit test rather than discovered on the arm.
+
+use std::fmt;
+
+/// Realtime byte: ask for a status report. GRBL answers at once, whatever it is doing.
+pub const STATUS_QUERY: u8 = b'?';
+/// Realtime byte: decelerate to a stop and hold; the planner keeps its blocks.
+pub const FEED_HOLD: u8 = b'!';
+/// Realtime byte: decelerate to a stop and discard every queued jog.
+pub const JOG_CANCEL: u8 = 0x85;
+/// `Bf:` blocks available when GRBL's 16-block planner is empty (one block is reserved).
+pub const PLANNER_BLOCKS_WHEN_EMPTY: u16 = 15;
+/// Size of GRBL's serial receive buffer, bytes.
+pub const RX_BUFFER_BYTES: usize = 128;
+
+/// What GRBL says it is doing, the first field of a status report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MachineState {
+    /// At rest with an empty planner.
+    Idle,
+    /// Running a G-code program (detangle never sends one).
+    Run,
+    /// Running jogs.
+    Jog,
+    /// Feed hold: `complete` once the axes have stopped (`Hold:0`), still
+    /// decelerating before (`Hold:1`).
+    Hold {
+        /// True for `Hold:0`: stopped and ready to resume or be cancelled.
+        complete: bool,
+    },
+    /// Locked after an alarm; motion is refused until it is unlocked.
+    Alarm,
+    /// Safety door opened, with GRBL's sub-state 0–3.
+    Door(u8),
+    /// G-code check mode.
+    Check,
+    /// Homing cycle.
+    Home,
+    /// Sleep mode.
+    Sleep,
+}
+
+/// Machine position, millimetres (`MPos:`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Position {
+    /// X: 0 is clear of the hair, positive engages the brush.
+    pub x: f64,
+    /// Y, unused by detangle but reported by GRBL.
+    pub y: f64,
+    /// Z: height of the brush.
+    pub z: f64,
+}
+
+/// GRBL's buffers as reported in `Bf:B,R`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Buffers {
+    /// Planner blocks available, [`PLANNER_BLOCKS_WHEN_EMPTY`] when nothing is queued.
+    pub blocks_free: u16,
+    /// Bytes free in the serial receive buffer.
+    pub rx_free: u16,
+}
+
+impl Buffers {
+    /// Motion blocks in the planner, including the one running.
+    pub fn blocks_queued(&self) -> usize {
+        PLANNER_BLOCKS_WHEN_EMPTY.saturating_sub(self.blocks_free) as usize
+    }
+}
+
+/// One status report, `<State|MPos:x,y,z|Bf:B,R|...>`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Status {
+    /// What GRBL is doing.
+    pub state: MachineState,
+    /// Where the axes are.
+    pub position: Position,
+    /// The planner and receive buffers, when GRBL reports them (`$10` bit 1).
+    pub buffers: Option<Buffers>,
+}
+
+impl Status {
+    /// At rest with nothing queued: every block GRBL accepted has been run.
+    pub fn at_rest(&self) -> bool {
+        self.state == MachineState::Idle
+            && self
+                .buffers
+                .is_none_or(|b| b.blocks_free >= PLANNER_BLOCKS_WHEN_EMPTY)
+    }
+}
+
+/// One line from GRBL.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Response {
+    /// The oldest line not yet answered was accepted (for a jog: it entered the planner).
+    Ok,
+    /// The oldest line not yet answered was refused, with GRBL's error code.
+    Error(u16),
+    /// GRBL raised an alarm and stopped; it refuses motion until unlocked.
+    Alarm(u16),
+    /// A status report, the answer to `?`.
+    Status(Status),
+    /// The banner GRBL prints after a reset, with its version (`1.1h`).
+    Welcome(String),
+    /// A bracketed message such as `[MSG:'$H'|'$X' to unlock]`, without the brackets.
+    Feedback(String),
+}
+
+/// A line from GRBL that is not what GRBL 1.1 sends.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("GRBL line {line:?}: {reason}")]
+pub struct ParseError {
+    /// The line as received.
+    pub line: String,
+    /// What was wrong and what was expected.
+    pub reason: String,
+}
+
+fn malformed(line: &str, reason: impl Into<String>) -> ParseError {
+    ParseError {
+        line: line.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Parses one line from GRBL (without its line ending).
+pub fn parse_line(line: &str) -> Result<Response, ParseError> {
+    let text = line.trim_end_matches(['\r', '\n']);
+    if text == "ok" {
+        Ok(Response::Ok)
+    } else if let Some(code) = text.strip_prefix("error:") {
+        parse_code(text, code).map(Response::Error)
+    } else if let Some(code) = text.strip_prefix("ALARM:") {
+        parse_code(text, code).map(Response::Alarm)
+    } else if text.starts_with('<') {
+        parse_status(text).map(Response::Status)
+    } else if let Some(rest) = text.strip_prefix("Grbl ") {
+        let version = rest.split_whitespace().next().unwrap_or_default();
+        Ok(Response::Welcome(version.to_string()))
+    } else if let Some(inner) = text.strip_prefix('[').and_then(|t| t.strip_suffix(']')) {
+        Ok(Response::Feedback(inner.to_string()))
+    } else {
+        Err(malformed(
+            text,
+            "not a GRBL 1.1 response: expected ok, error:N, ALARM:N, <status>, [message] or the Grbl banner",
+        ))
+    }
+}
+
+fn parse_code(line: &str, code: &str) -> Result<u16, ParseError> {
+    code.parse().map_err(|_| {
+        malformed(
+            line,
+            format!("code {code:?} is not a number from 0 to 65535"),
+        )
+    })
+}
+
+/// Parses a status report, `<State|MPos:x,y,z|Bf:B,R|...>`; fields other
+/// than the state, `MPos` and `Bf` are skipped.
+pub fn parse_status(report: &str) -> Result<Status, ParseError> {
+    let inner = report
+        .strip_prefix('<')
+        .and_then(|r| r.strip_suffix('>'))
+        .ok_or_else(|| malformed(report, "a status report is enclosed in '<' and '>'"))?;
+    let mut fields = inner.split('|');
+    let state_text = fields.next().unwrap_or_default();
+    let state = parse_state(state_text).ok_or_else(|| {
+        malformed(
+            report,
+            format!(
+                "unknown state {state_text:?}: expected Idle, Run, Jog, Hold:0, Hold:1, Alarm, Door:0-3, Check, Home or Sleep"
+            ),
+        )
+    })?;
+    let mut position = None;
+    let mut buffers = None;
+    for field in fields {
+        if let Some(values) = field.strip_prefix("MPos:") {
+            let [x, y, z] = parse_numbers::<f64, 3>(values)
+                .filter(|v| v.iter().all(|n| n.is_finite()))
+                .ok_or_else(|| {
+                    malformed(
+                        report,
+                        format!("MPos {values:?} must be three finite numbers x,y,z"),
+                    )
+                })?;
+            position = Some(Position { x, y, z });
+        } else if let Some(values) = field.strip_prefix("Bf:") {
+            let [blocks_free, rx_free] = parse_numbers::<u16, 2>(values).ok_or_else(|| {
+                malformed(
+                    report,
+                    format!("Bf {values:?} must be two whole numbers: blocks,bytes"),
+                )
+            })?;
+            buffers = Some(Buffers {
+                blocks_free,
+                rx_free,
+            });
+        } else if field.starts_with("WPos:") {
+            return Err(malformed(
+                report,
+                "reports WPos; detangle needs MPos (set GRBL $10=3 for MPos and Bf)",
+            ));
+        }
+    }
+    let position = position
+        .ok_or_else(|| malformed(report, "has no MPos field (set GRBL $10=3 for MPos and Bf)"))?;
+    Ok(Status {
+        state,
+        position,
+        buffers,
+    })
+}
+
+fn parse_state(text: &str) -> Option<MachineState> {
+    Some(match text {
+        "Idle" => MachineState::Idle,
+        "Run" => MachineState::Run,
+        "Jog" => MachineState::Jog,
+        "Hold:0" => MachineState::Hold { complete: true },
+        "Hold:1" => MachineState::Hold { complete: false },
+        "Alarm" => MachineState::Alarm,
+        "Check" => MachineState::Check,
+        "Home" => MachineState::Home,
+        "Sleep" => MachineState::Sleep,
+        _ => {
+            let sub: u8 = text.strip_prefix("Door:")?.parse().ok()?;
+            if sub > 3 {
+                return None;
+            }
+            MachineState::Door(sub)
+        }
+    })
+}
+
+fn parse_numbers<T: std::str::FromStr + Copy + Default, const N: usize>(
+    text: &str,
+) -> Option<[T; N]> {
+    let mut out = [T::default(); N];
+    let mut parts = text.split(',');
+    for slot in &mut out {
+        *slot = parts.next()?.trim().parse().ok()?;
+    }
+    parts.next().is_none().then_some(out)
+}
+
+/// The axes detangle moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    /// In and out of the hair.
+    X,
+    /// Up and down along the hair.
+    Z,
+}
+
+impl Axis {
+    /// This axis's coordinate in `position`.
+    pub fn of(self, position: &Position) -> f64 {
+        match self {
+            Axis::X => position.x,
+            Axis::Z => position.z,
+        }
+    }
+}
+
+impl fmt::Display for Axis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Axis::X => "X",
+            Axis::Z => "Z",
+        })
+    }
+}
+
+/// An absolute jog of one axis, e.g. `$J=G90 Z115.000 F6000.000` (no line ending).
+pub fn jog_line(axis: Axis, target_mm: f64, feed_mm_per_min: f64) -> String {
+    format!(
+        "$J=G90 {axis}{} F{}",
+        millimetres(target_mm),
+        millimetres(feed_mm_per_min)
+    )
+}
+
+/// A number with three decimals, never `-0.000`.
+fn millimetres(value: f64) -> String {
+    let text = format!("{value:.3}");
+    if text == "-0.000" {
+        "0.000".into()
+    } else {
+        text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn status(text: &str) -> Status {
+        match parse_line(text).unwrap() {
+            Response::Status(s) => s,
+            other => panic!("not a status: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn status_reports_of_every_state_are_read() {
+        let cases = [
+            ("Idle", MachineState::Idle),
+            ("Run", MachineState::Run),
+            ("Jog", MachineState::Jog),
+            ("Hold:0", MachineState::Hold { complete: true }),
+            ("Hold:1", MachineState::Hold { complete: false }),
+            ("Alarm", MachineState::Alarm),
+            ("Door:2", MachineState::Door(2)),
+            ("Check", MachineState::Check),
+            ("Home", MachineState::Home),
+            ("Sleep", MachineState::Sleep),
+        ];
+        for (text, state) in cases {
+            let s = status(&format!(
+                "<{text}|MPos:1.500,0.000,-120.250|Bf:13,101|FS:6000,0>"
+            ));
+            assert_eq!(s.state, state, "{text}");
+            assert_eq!(
+                s.position,
+                Position {
+                    x: 1.5,
+                    y: 0.0,
+                    z: -120.25
+                }
+            );
+            assert_eq!(
+                s.buffers,
+                Some(Buffers {
+                    blocks_free: 13,
+                    rx_free: 101
+                })
+            );
+            assert_eq!(s.buffers.unwrap().blocks_queued(), 2);
+        }
+    }
+
+    #[test]
+    fn buffers_and_other_fields_are_optional() {
+        let s =
+            status("<Idle|MPos:0.000,0.000,5.000|FS:0,0|WCO:0.000,0.000,0.000|Ov:100,100,100>\r");
+        assert_eq!(s.buffers, None);
+        assert!(s.at_rest());
+        assert_eq!(s.position.z, 5.0);
+    }
+
+    #[test]
+    fn at_rest_needs_idle_and_an_empty_planner() {
+        assert!(status("<Idle|MPos:0,0,0|Bf:15,128>").at_rest());
+        assert!(!status("<Idle|MPos:0,0,0|Bf:14,128>").at_rest());
+        assert!(!status("<Jog|MPos:0,0,0|Bf:15,128>").at_rest());
+    }
+
+    #[test]
+    fn malformed_status_reports_are_errors_not_panics() {
+        let bad = [
+            "<Idle|MPos:0,0,0",
+            "<Walking|MPos:0,0,0|Bf:15,128>",
+            "<Hold|MPos:0,0,0>",
+            "<Door:7|MPos:0,0,0>",
+            "<Idle|MPos:0,0>",
+            "<Idle|MPos:0,0,0,0>",
+            "<Idle|MPos:a,b,c>",
+            "<Idle|MPos:NaN,0,0>",
+            "<Idle|MPos:0,0,0|Bf:15>",
+            "<Idle|MPos:0,0,0|Bf:-1,128>",
+            "<Idle|WPos:0,0,0>",
+            "<Idle|Bf:15,128>",
+            "<Idle,MPos:0.000,0.000,0.000,WPos:0.000,0.000,0.000>",
+            "<>",
+            "<|||>",
+        ];
+        for line in bad {
+            let err = parse_line(line).unwrap_err();
+            assert_eq!(err.line, line);
+            assert!(err.to_string().contains(line), "{err}");
+        }
+        let err = parse_line("<Walking|MPos:0,0,0>").unwrap_err();
+        assert!(err.reason.contains("Hold:0"), "{err}");
+        let err = parse_line("<Idle|WPos:0,0,0>").unwrap_err();
+        assert!(err.reason.contains("$10"), "{err}");
+    }
+
+    #[test]
+    fn acknowledgements_errors_and_alarms_are_read() {
+        assert_eq!(parse_line("ok").unwrap(), Response::Ok);
+        assert_eq!(parse_line("ok\r").unwrap(), Response::Ok);
+        assert_eq!(parse_line("error:15").unwrap(), Response::Error(15));
+        assert_eq!(parse_line("ALARM:2").unwrap(), Response::Alarm(2));
+        assert!(
+            parse_line("error:x")
+                .unwrap_err()
+                .reason
+                .contains("not a number")
+        );
+        assert!(parse_line("ALARM:").is_err());
+        assert!(parse_line("okay").is_err());
+        assert!(parse_line("").is_err());
+    }
+
+    #[test]
+    fn banner_and_messages_are_read() {
+        assert_eq!(
+            parse_line("Grbl 1.1h ['$' for help]").unwrap(),
+            Response::Welcome("1.1h".into())
+        );
+        assert_eq!(
+            parse_line("[MSG:'$H'|'$X' to unlock]").unwrap(),
+            Response::Feedback("MSG:'$H'|'$X' to unlock".into())
+        );
+    }
+
+    #[test]
+    fn jogs_are_absolute_with_three_decimals() {
+        assert_eq!(jog_line(Axis::X, 0.0, 15000.0), "$J=G90 X0.000 F15000.000");
+        assert_eq!(
+            jog_line(Axis::Z, 115.0, 6000.0),
+            "$J=G90 Z115.000 F6000.000"
+        );
+        assert_eq!(
+            jog_line(Axis::Z, 12.34567, 600.5),
+            "$J=G90 Z12.346 F600.500"
+        );
+        assert_eq!(jog_line(Axis::X, -0.0001, 100.0), "$J=G90 X0.000 F100.000");
+        assert_eq!(jog_line(Axis::Z, -3.5, 100.0), "$J=G90 Z-3.500 F100.000");
+    }
+}

@@ -1,0 +1,42 @@
+//! Why the rig could not start or had to stop, each error naming the
+//! configuration key and the path it was about.
+
+use std::io;
+
+/// Everything that can go wrong in the rig, with the input it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    /// A pseudo-terminal could not be opened or set up.
+    #[error("{key}: cannot {what} a pseudo-terminal: {source}")]
+    Pty {
+        /// The configuration key the terminal stands in for (`sensor.port`, `arm.port`).
+        key: &'static str,
+        /// What was being done (`open`, `set raw mode on`…).
+        what: &'static str,
+        /// What the OS said.
+        source: nix::Error,
+    },
+    /// Something already sits where a device link should go, and it is not a link.
+    #[error("{key} {path}: exists and is not a symlink")]
+    NotASymlink {
+        /// The configuration key of the path.
+        key: &'static str,
+        /// The path.
+        path: String,
+    },
+    /// A file operation on a configured path failed.
+    #[error("{key} {path}: cannot {what}: {source}")]
+    Io {
+        /// The configuration key of the path (`arm.port`, `rig.record`…).
+        key: &'static str,
+        /// The path.
+        path: String,
+        /// What was being done.
+        what: &'static str,
+        /// What the OS said.
+        source: io::Error,
+    },
+    /// The real-time loop panicked (its message went to stderr).
+    #[error("rig loop panicked")]
+    LoopPanicked,
+}

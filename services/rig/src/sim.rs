@@ -1,0 +1,366 @@
+//! The rig's real-time loop: one thread owns the arm, the hair, the load
+//! cell and both terminals, steps the simulation at 1 kHz on the monotonic
+//! clock, and wakes at once when the arm's client writes, so realtime bytes
+//! act without waiting for the next step.
+//!
+//! Time is kept causal for the record: before bytes are read, the
+//! simulation is brought up to the present, so a byte stamped at its read
+//! only changes the steps after it (to within the microseconds a read takes).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use detangle_shared::Config;
+use detangle_shared::clock::now_ns;
+use nix::errno::Errno;
+use nix::poll::{PollFd, PollFlags, ppoll};
+use nix::sys::time::TimeSpec;
+
+use crate::error::RigError;
+use crate::grbl::{Event, Grbl, STATUS_QUERY};
+use crate::hair::Hair;
+use crate::loadcell::LoadCell;
+use crate::pty::{Delivery, Pty};
+use crate::record::{Recorder, Row};
+use crate::settings::Settings;
+
+/// Length of one simulation step, nanoseconds (1 kHz).
+pub const STEP_NS: u64 = 1_000_000;
+/// Interval of `pos` rows while the arm moves, nanoseconds.
+const POSITION_EVERY_NS: u64 = 5_000_000;
+/// The pull whose crossings the record marks, newtons.
+const FORCE_MARK_N: f64 = 1.0;
+
+/// The simulation and its two devices.
+struct Sim {
+    grbl: Grbl,
+    hair: Hair,
+    cell: LoadCell,
+    loadcell: Pty,
+    arm: Pty,
+    recorder: Option<Recorder>,
+    start_ns: u64,
+    steps: u64,
+    last_position_row_ns: u64,
+    was_moving: bool,
+    above_mark: bool,
+    /// The load-cell client stopped reading (its unread lines were
+    /// discarded) and has not caught up since.
+    cell_idle: bool,
+}
+
+/// Starts the real-time loop on its own thread; it runs until `stop` is
+/// set, then flushes the record. It returns an error only if a device or
+/// the record fails.
+pub fn spawn(
+    config: &Config,
+    loadcell: Pty,
+    arm: Pty,
+    recorder: Option<Recorder>,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<JoinHandle<Result<(), RigError>>> {
+    let start_ns = now_ns();
+    let sim = Sim {
+        grbl: Grbl::new(Settings::new(&config.rig)),
+        hair: Hair::new(config),
+        cell: LoadCell::new(&config.sensor, start_ns),
+        loadcell,
+        arm,
+        recorder,
+        start_ns,
+        steps: 0,
+        last_position_row_ns: start_ns,
+        was_moving: false,
+        above_mark: false,
+        cell_idle: false,
+    };
+    std::thread::Builder::new()
+        .name("rig-loop".into())
+        .spawn(move || sim.run(&stop))
+}
+
+impl Sim {
+    fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
+        let [x, _, z] = self.grbl.position();
+        self.hair.advance(x, z);
+        let start = self.start_ns;
+        self.record(start, Row::Position(self.grbl.state().name()))?;
+        self.send_to_arm()?;
+        while !stop.load(Ordering::Relaxed) {
+            let now = now_ns();
+            self.advance_to(now)?;
+            self.read_arm()?;
+            self.send_to_arm()?;
+            self.housekeeping(now)?;
+            self.wait()?;
+        }
+        match &mut self.recorder {
+            Some(recorder) => recorder.flush(now_ns()),
+            None => Ok(()),
+        }
+    }
+
+    fn step_time(&self, step: u64) -> u64 {
+        self.start_ns + step * STEP_NS
+    }
+
+    /// Runs every step due by `now`, with the load-cell samples due
+    /// between them, so that each sample reads the hair as it was then.
+    fn advance_to(&mut self, now: u64) -> Result<(), RigError> {
+        while self.step_time(self.steps + 1) <= now {
+            self.steps += 1;
+            let t = self.step_time(self.steps);
+            self.grbl.step(STEP_NS as f64 * 1e-9);
+            let [x, _, z] = self.grbl.position();
+            self.hair.advance(x, z);
+            self.record_events(t)?;
+            self.record_step(t)?;
+            self.send_samples(t)?;
+        }
+        self.send_samples(now)
+    }
+
+    fn record_step(&mut self, t: u64) -> Result<(), RigError> {
+        let moving = self.grbl.speed_mm_per_min() > 0.0;
+        let due = t - self.last_position_row_ns >= POSITION_EVERY_NS;
+        if (moving && due) || (self.was_moving && !moving) {
+            self.last_position_row_ns = t;
+            self.record(t, Row::Position(self.grbl.state().name()))?;
+        }
+        self.was_moving = moving;
+        let above = self.hair.force_n() >= FORCE_MARK_N;
+        if above != self.above_mark {
+            self.above_mark = above;
+            self.record(t, Row::Force(above))?;
+        }
+        Ok(())
+    }
+
+    fn send_samples(&mut self, t: u64) -> Result<(), RigError> {
+        while self.cell.take_due(t) {
+            let line = self.cell.line(self.hair.sample_n());
+            let key = self.loadcell.key();
+            let fail = |what| move |source| RigError::Pty { key, what, source };
+            let unread = self
+                .loadcell
+                .unread()
+                .map_err(fail("count the unread bytes of"))?;
+            let mut discarded = unread > self.cell.backlog_limit_bytes();
+            if discarded {
+                self.loadcell.discard_unread().map_err(fail("flush"))?;
+            } else if unread == 0 {
+                self.cell_idle = false;
+            }
+            discarded |= self
+                .loadcell
+                .send(line.as_bytes())
+                .map_err(fail("write to"))?
+                != Delivery::Sent;
+            if discarded && !self.cell_idle {
+                self.cell_idle = true;
+                tracing::info!(
+                    key,
+                    "load-cell client not reading: unread samples discarded"
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Feeds everything the arm's client wrote to the controller, and
+    /// records what it was, stamped as it was read.
+    fn read_arm(&mut self) -> Result<(), RigError> {
+        let mut buf = [0u8; 1024];
+        loop {
+            let n = self.arm.read(&mut buf).map_err(|source| RigError::Pty {
+                key: self.arm.key(),
+                what: "read from",
+                source,
+            })?;
+            if n == 0 {
+                return Ok(());
+            }
+            let t = now_ns();
+            self.grbl.receive(&buf[..n]);
+            self.record_events(t)?;
+        }
+    }
+
+    /// Records what the controller received: realtime bytes when they
+    /// arrived, lines when they were executed (a line waiting for planner
+    /// space is executed by a later step).
+    fn record_events(&mut self, t: u64) -> Result<(), RigError> {
+        for event in self.grbl.take_events() {
+            match event {
+                Event::Realtime(STATUS_QUERY) => {}
+                Event::Realtime(byte) => self.record(t, Row::Realtime(byte))?,
+                Event::Line(line) => self.record(t, Row::Line(&line))?,
+            }
+        }
+        Ok(())
+    }
+
+    fn send_to_arm(&mut self) -> Result<(), RigError> {
+        let out = self.grbl.take_output();
+        if out.is_empty() {
+            return Ok(());
+        }
+        let key = self.arm.key();
+        match self.arm.send(&out).map_err(|source| RigError::Pty {
+            key,
+            what: "write to",
+            source,
+        })? {
+            Delivery::Sent => {}
+            Delivery::Replaced => {
+                tracing::warn!(key, "arm client not reading: unread replies discarded")
+            }
+            Delivery::Dropped => tracing::warn!(key, bytes = out.len(), "arm replies lost"),
+        }
+        Ok(())
+    }
+
+    fn housekeeping(&mut self, now: u64) -> Result<(), RigError> {
+        if let Some(recorder) = &mut self.recorder {
+            recorder.flush_if_due(now)?;
+        }
+        Ok(())
+    }
+
+    /// Sleeps until the next step or sample is due, or the arm's client writes.
+    fn wait(&self) -> Result<(), RigError> {
+        let next = self.step_time(self.steps + 1).min(self.cell.next_due_ns());
+        let timeout = Duration::from_nanos(next.saturating_sub(now_ns()));
+        let mut fds = [PollFd::new(self.arm.master(), PollFlags::POLLIN)];
+        match ppoll(&mut fds, Some(TimeSpec::from_duration(timeout)), None) {
+            Ok(_) | Err(Errno::EINTR) => Ok(()),
+            Err(source) => Err(RigError::Pty {
+                key: self.arm.key(),
+                what: "poll",
+                source,
+            }),
+        }
+    }
+
+    fn record(&mut self, t: u64, row: Row) -> Result<(), RigError> {
+        match &mut self.recorder {
+            Some(recorder) => recorder.row(t, self.grbl.position(), row),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::fs::{File, OpenOptions};
+    use std::io::{Read, Write};
+    use std::os::fd::AsFd;
+    use std::time::Instant;
+
+    use nix::poll::{PollTimeout, poll};
+
+    /// Reads from `file` until `done` accepts what was read, or fails after `timeout`.
+    fn read_until(file: &mut File, timeout: Duration, done: impl Fn(&str) -> bool) -> String {
+        let deadline = Instant::now() + timeout;
+        let mut text = String::new();
+        while !done(&text) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            assert!(!left.is_zero(), "timed out; read so far: {text:?}");
+            let mut fds = [PollFd::new(file.as_fd(), PollFlags::POLLIN)];
+            let ms = u16::try_from(left.as_millis()).unwrap_or(u16::MAX);
+            if poll(&mut fds, PollTimeout::from(ms)).unwrap() == 0 {
+                continue;
+            }
+            let mut buf = [0u8; 512];
+            let n = file.read(&mut buf).unwrap();
+            text.push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+        text
+    }
+
+    #[test]
+    fn clients_open_the_devices_like_serial_ports() {
+        let dir = std::env::temp_dir().join(format!("detangle-rig-sim-{}", std::process::id()));
+        let mut config = Config::default();
+        config.rig.record = dir.join("record.csv").to_str().unwrap().to_string();
+        let loadcell = Pty::open("sensor.port").unwrap();
+        let arm = Pty::open("arm.port").unwrap();
+        let arm_link =
+            crate::pty::Link::create("arm.port", dir.join("arm").to_str().unwrap(), arm.path())
+                .unwrap();
+        let cell_path = loadcell.path().to_path_buf();
+        let recorder = Recorder::create(&config.rig.record, now_ns()).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let handle = spawn(&config, loadcell, arm, Some(recorder), stop.clone()).unwrap();
+
+        // The arm, through its symlink: banner, status report, a jog.
+        let mut arm = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(arm_link.path())
+            .unwrap();
+        let banner = read_until(&mut arm, Duration::from_secs(5), |t| {
+            t.contains("for help]\r\n")
+        });
+        assert!(banner.contains("Grbl 1.1h ['$' for help]"), "{banner}");
+        arm.write_all(b"?").unwrap();
+        let report = read_until(&mut arm, Duration::from_secs(5), |t| t.ends_with(">\r\n"));
+        assert_eq!(report, "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n");
+        arm.write_all(b"$J=G91 Z5 F3000\n").unwrap();
+        assert_eq!(
+            read_until(&mut arm, Duration::from_secs(5), |t| t.ends_with("\r\n")),
+            "ok\r\n"
+        );
+        std::thread::sleep(Duration::from_millis(400));
+        arm.write_all(b"?").unwrap();
+        let report = read_until(&mut arm, Duration::from_secs(5), |t| t.ends_with(">\r\n"));
+        assert!(
+            report.starts_with("<Idle|MPos:0.000,0.000,5.000|"),
+            "{report}"
+        );
+
+        // The load cell, by its device path: whole lines, 4 decimals, 1 kHz.
+        let mut cell = OpenOptions::new().read(true).open(&cell_path).unwrap();
+        let backlog = read_until(&mut cell, Duration::from_secs(5), |t| {
+            t.matches('\n').count() > 300
+        });
+        let started = Instant::now();
+        let text = read_until(&mut cell, Duration::from_secs(5), |t| {
+            t.matches('\n').count() >= 1000
+        });
+        let elapsed = started.elapsed().as_secs_f64();
+        assert!(
+            (0.8..1.3).contains(&elapsed),
+            "1000 samples took {elapsed} s"
+        );
+        let text = backlog + &text;
+        let lines: Vec<&str> = text.lines().collect();
+        for line in &lines[..lines.len() - 1] {
+            let force: f64 = line.parse().unwrap_or_else(|_| panic!("{line:?}"));
+            assert!(force.abs() < 0.5, "{force}");
+            assert_eq!(line.split_once('.').unwrap().1.len(), 4, "{line:?}");
+        }
+
+        stop.store(true, Ordering::Relaxed);
+        handle.join().unwrap().unwrap();
+        let record = std::fs::read_to_string(&config.rig.record).unwrap();
+        assert!(
+            record.starts_with("t_ns,event,x_mm,z_mm,detail\n"),
+            "{record}"
+        );
+        assert!(
+            record.contains(",line,0.0000,0.0000,$J=G91 Z5 F3000\n"),
+            "{record}"
+        );
+        assert!(record.contains(",pos,0.0000,5.0000,Idle\n"), "{record}");
+        assert!(
+            record.lines().filter(|l| l.contains(",pos,")).count() > 10,
+            "{record}"
+        );
+        drop(arm_link);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
