@@ -67,6 +67,8 @@ enum MotionEnd {
     Done,
     Stopped(StopCause),
     Fault,
+    /// SIGINT/SIGTERM arrived; the arm bridge stops the arm on its own shutdown.
+    Interrupted,
 }
 
 /// Runs one brushing session, then idles until shutdown.
@@ -135,7 +137,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             end_z_mm: planned.end_z_mm,
             feed_mm_per_min: ctx.config.controller.feed_mm_per_min,
         };
-        let end = carry_out(ctx, &ports, &mut view, command)?;
+        let end = carry_out(ctx, &ports, &mut view, command);
         let peak_n = view.peak_n;
         let elapsed = clock::since_ns(session_start);
         let (decision, stopped, stop_cause) = match end {
@@ -156,6 +158,10 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                 false,
                 StopCause::None,
             ),
+            MotionEnd::Interrupted => {
+                tracing::info!(stroke = planned.stroke, "shut down during the stroke");
+                return Ok(());
+            }
         };
         tracing::info!(
             stroke = planned.stroke,
@@ -177,7 +183,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                 end_z_mm: brushing.park_z_mm(),
                 feed_mm_per_min: ctx.config.controller.feed_mm_per_min,
             };
-            carry_out(ctx, &ports, &mut view, park)?;
+            if let MotionEnd::Interrupted = carry_out(ctx, &ports, &mut view, park) {
+                return Ok(());
+            }
         }
         ipc::send(
             &ports.reports,
@@ -213,7 +221,7 @@ fn carry_out(
     ports: &Ports,
     view: &mut View,
     command: StrokeCommand,
-) -> Result<MotionEnd, Box<dyn Error>> {
+) -> MotionEnd {
     let timeout = Duration::from_secs_f64(ctx.config.controller.motion_timeout_s);
     view.update(ports);
     view.peak_n = f64::NEG_INFINITY;
@@ -221,18 +229,18 @@ fn carry_out(
     let sent = Instant::now();
     loop {
         if ctx.shutdown.requested() {
-            return Err("shut down during a stroke".into());
+            return MotionEnd::Interrupted;
         }
         ctx.heartbeat.tick();
         view.update(ports);
         if let Some(cause) = view.latched() {
-            return Ok(MotionEnd::Stopped(cause));
+            return MotionEnd::Stopped(cause);
         }
         if let Some(arm) = view.arm.filter(|a| a.stroke == command.stroke) {
             match arm.phase {
-                ArmPhase::Idle => return Ok(MotionEnd::Done),
-                ArmPhase::Stopped => return Ok(MotionEnd::Stopped(arm.stop_cause)),
-                ArmPhase::Fault | ArmPhase::Connecting => return Ok(MotionEnd::Fault),
+                ArmPhase::Idle => return MotionEnd::Done,
+                ArmPhase::Stopped => return MotionEnd::Stopped(arm.stop_cause),
+                ArmPhase::Fault | ArmPhase::Connecting => return MotionEnd::Fault,
                 ArmPhase::Approaching | ArmPhase::Stroking | ArmPhase::Retracting => {}
             }
         }
@@ -242,7 +250,7 @@ fn carry_out(
                 timeout_s = timeout.as_secs_f64(),
                 "arm did not finish the motion"
             );
-            return Ok(MotionEnd::Fault);
+            return MotionEnd::Fault;
         }
         std::thread::sleep(POLL);
     }
