@@ -4,38 +4,23 @@
 //! Straight hair hanging down is all vertical edges, which the horizontal
 //! derivative `Gx` sees; curls turn the edges, and `Gy` grows with them.
 
-use detangle_shared::messages::PixelRect;
+use detangle_shared::messages::{CurlEstimate, PixelRect, Stamp};
 use detangle_shared::model;
 use image::GrayImage;
 use imageproc::gradients::{horizontal_sobel, vertical_sobel};
 
 use crate::error::{CameraError, Crop};
 
-/// A curl ratio and everything it was computed from, so that a log line or
-/// a recording can be checked afterwards.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CurlMeasurement {
-    /// `R_C`, 0 for straight hair to 1 for tight curls.
-    pub curl_ratio: f64,
-    /// Σ|Gx| over the crop (Sobel, 8-bit grey levels).
-    pub sum_abs_gx: f64,
-    /// Σ|Gy| over the crop.
-    pub sum_abs_gy: f64,
-    /// Width of the whole image, pixels.
-    pub image_width: u32,
-    /// Height of the whole image, pixels.
-    pub image_height: u32,
-    /// The part of the image that was measured.
-    pub crop: PixelRect,
-}
-
 /// Measures the curl ratio of `image` inside `crop` (the whole image when
 /// `None`), as the paper does: crop to the hair first, then take gradients.
+/// The estimate carries the sums, the image size and the crop so that a log
+/// line or a recording can be checked afterwards; its stamp is left for the
+/// publisher to set.
 ///
 /// Fails when the crop is empty or reaches past the image, and when the crop
 /// has no horizontal gradient at all, so that no NaN or infinity ever leaves
 /// the camera.
-pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlMeasurement, CameraError> {
+pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlEstimate, CameraError> {
     let (width, height) = image.dimensions();
     let crop = crop.unwrap_or(PixelRect {
         x: 0,
@@ -69,7 +54,8 @@ pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlMeasure
         width,
         height,
     })?;
-    Ok(CurlMeasurement {
+    Ok(CurlEstimate {
+        stamp: Stamp::default(),
         curl_ratio,
         sum_abs_gx,
         sum_abs_gy,

@@ -18,11 +18,11 @@ use std::time::{Duration, Instant};
 
 use detangle_shared::config::CameraConfig;
 use detangle_shared::ipc;
-use detangle_shared::messages::{CurlEstimate, Stamp, Stamper};
+use detangle_shared::messages::{CurlEstimate, Stamper};
 use detangle_shared::process::Context;
 use iceoryx2::port::update_connections::UpdateConnections;
 
-pub use curl::{CurlMeasurement, measure};
+pub use curl::measure;
 pub use error::{CameraError, Crop};
 pub use file::load;
 pub use synthetic::WigImage;
@@ -40,7 +40,7 @@ const POLL: Duration = Duration::from_millis(10);
 /// Returns the measurement and a name for its input, for the log. A failure
 /// to measure is wrapped in [`CameraError::Measuring`] so the message says
 /// which image it was.
-pub fn estimate(camera: &CameraConfig) -> Result<(CurlMeasurement, String), CameraError> {
+pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, String), CameraError> {
     let (image, input) = if camera.image.is_empty() {
         let wig = WigImage {
             curl: camera.synthetic_curl,
@@ -62,19 +62,6 @@ pub fn estimate(camera: &CameraConfig) -> Result<(CurlMeasurement, String), Came
             input,
             source: Box::new(source),
         }),
-    }
-}
-
-/// The message for a measurement, stamped `stamp`.
-fn to_message(m: &CurlMeasurement, stamp: Stamp) -> CurlEstimate {
-    CurlEstimate {
-        stamp,
-        curl_ratio: m.curl_ratio,
-        sum_abs_gx: m.sum_abs_gx,
-        sum_abs_gy: m.sum_abs_gy,
-        image_width: m.image_width,
-        image_height: m.image_height,
-        crop: m.crop,
     }
 }
 
@@ -100,7 +87,13 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         "curl estimated"
     );
     let mut stamper = Stamper::default();
-    ipc::send(&publisher, to_message(&measurement, stamper.stamp()));
+    ipc::send(
+        &publisher,
+        CurlEstimate {
+            stamp: stamper.stamp(),
+            ..measurement
+        },
+    );
     let mut last_sent = Instant::now();
     while !ctx.shutdown.requested() {
         ctx.heartbeat.tick();
@@ -109,7 +102,13 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         }
         std::thread::sleep(POLL);
         if last_sent.elapsed() >= REPUBLISH_PERIOD {
-            ipc::send(&publisher, to_message(&measurement, stamper.stamp()));
+            ipc::send(
+                &publisher,
+                CurlEstimate {
+                    stamp: stamper.stamp(),
+                    ..measurement
+                },
+            );
             last_sent = Instant::now();
         }
     }
@@ -120,7 +119,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 mod tests {
     use super::*;
     use detangle_shared::config::{Config, IpcConfig};
-    use detangle_shared::messages::{PixelRect, Role};
+    use detangle_shared::messages::Role;
     use detangle_shared::process::{HeartbeatSender, Shutdown};
 
     #[test]
@@ -166,34 +165,6 @@ mod tests {
         assert!(text.contains("is flat"), "{text}");
     }
 
-    #[test]
-    fn the_message_carries_the_measurement() {
-        let m = CurlMeasurement {
-            curl_ratio: 0.4,
-            sum_abs_gx: 10.0,
-            sum_abs_gy: 4.0,
-            image_width: 64,
-            image_height: 48,
-            crop: PixelRect {
-                x: 1,
-                y: 2,
-                width: 3,
-                height: 4,
-            },
-        };
-        let stamp = Stamper::default().stamp_at(7);
-        let message = to_message(&m, stamp);
-        assert_eq!(message.stamp, stamp);
-        assert_eq!(message.curl_ratio, 0.4);
-        assert_eq!((message.sum_abs_gx, message.sum_abs_gy), (10.0, 4.0));
-        assert_eq!((message.image_width, message.image_height), (64, 48));
-        assert_eq!(message.crop, m.crop);
-    }
-
-    /// `run` end to end over real shared memory: a bad image fails before
-    /// anything is published; a good one is published, heartbeats follow,
-    /// the estimate is republished with a new stamp, and shutdown ends it.
-    /// (One test only: the signal handler can be installed once per process.)
     #[test]
     fn run_publishes_then_heartbeats_until_shutdown() {
         let ipc = IpcConfig {
