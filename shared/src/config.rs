@@ -40,6 +40,8 @@ pub struct IpcConfig {
     pub prefix: String,
     /// Directory for iceoryx2's node and service files.
     pub root_path: String,
+    /// How the stop path (watchdog, and the arm bridge's stop thread) waits.
+    pub wait_mode: WaitMode,
 }
 
 impl Default for IpcConfig {
@@ -47,8 +49,20 @@ impl Default for IpcConfig {
         Self {
             prefix: "detangle_".into(),
             root_path: "/tmp/detangle/iceoryx2/".into(),
+            wait_mode: WaitMode::Event,
         }
     }
+}
+
+/// How a process on the stop path waits for its next message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitMode {
+    /// Sleep until an iceoryx2 event (or a deadline) wakes the process.
+    Event,
+    /// Poll without sleeping: lowest latency, for a core reserved with
+    /// `isolcpus` on the robot PC; it burns that core.
+    Spin,
 }
 
 /// The person being brushed and where their hair hangs.
@@ -165,6 +179,11 @@ pub struct ControllerConfig {
     pub overshoot_mm: f64,
     /// Longest the controller waits for the arm to finish one motion, seconds.
     pub motion_timeout_s: f64,
+    /// How long each lease on a motion lasts, milliseconds; the controller
+    /// renews it four times per lease while the motion runs.
+    pub lease_ms: f64,
+    /// Longest the controller keeps asking the watchdog to clear a STOP, seconds.
+    pub clear_timeout_s: f64,
 }
 
 impl Default for ControllerConfig {
@@ -177,6 +196,8 @@ impl Default for ControllerConfig {
             feed_mm_per_min: 6000.0,
             overshoot_mm: 15.0,
             motion_timeout_s: 30.0,
+            lease_ms: 100.0,
+            clear_timeout_s: 10.0,
         }
     }
 }
@@ -199,6 +220,9 @@ pub struct ArmConfig {
     pub segment_mm: f64,
     /// How often the arm's status is polled, hertz.
     pub status_hz: f64,
+    /// How long the watchdog's safety state may be missing before the arm
+    /// bridge treats the watchdog as dead and stops, milliseconds.
+    pub watchdog_timeout_ms: f64,
 }
 
 impl Default for ArmConfig {
@@ -211,6 +235,7 @@ impl Default for ArmConfig {
             engage_x_mm: 30.0,
             segment_mm: 5.0,
             status_hz: 50.0,
+            watchdog_timeout_ms: 50.0,
         }
     }
 }
@@ -243,8 +268,20 @@ pub struct WatchdogConfig {
     /// 0: three sample periods of `sensor.rate_hz`, never less than
     /// [`MIN_AUTO_STALE_MS`].
     pub stale_after_ms: f64,
-    /// How often the safety state is published even when nothing changes, hertz.
+    /// How often the safety state is published even when nothing changes,
+    /// hertz: it is the watchdog's heartbeat, which the arm bridge watches.
     pub publish_hz: f64,
+    /// Largest allowed jump in the sensor's sequence numbers (1 = no sample
+    /// may be lost); a larger one is an invalid sample.
+    pub max_sequence_gap: u64,
+    /// How often the watchdog checks that the sensor process is alive, milliseconds.
+    pub sensor_check_ms: f64,
+    /// Readings that stay exactly the same this long mean a stuck sensor, milliseconds.
+    pub stuck_after_ms: f64,
+    /// A STOP clears only once the force stayed below this share of F_T…
+    pub release_fraction: f64,
+    /// …for this long, milliseconds.
+    pub release_dwell_ms: f64,
 }
 
 impl Default for WatchdogConfig {
@@ -252,6 +289,11 @@ impl Default for WatchdogConfig {
         Self {
             stale_after_ms: 0.0,
             publish_hz: 100.0,
+            max_sequence_gap: 16,
+            sensor_check_ms: 10.0,
+            stuck_after_ms: 100.0,
+            release_fraction: 0.5,
+            release_dwell_ms: 200.0,
         }
     }
 }
@@ -462,12 +504,29 @@ impl Config {
         range("arm.engage_x_mm", arm.engage_x_mm, 1.0, 200.0)?;
         range("arm.segment_mm", arm.segment_mm, 0.5, 50.0)?;
         range("arm.status_hz", arm.status_hz, 5.0, 200.0)?;
+        range("arm.watchdog_timeout_ms", arm.watchdog_timeout_ms, 5.0, 5000.0)?;
 
         let w = &self.watchdog;
         if w.stale_after_ms != 0.0 {
             range("watchdog.stale_after_ms", w.stale_after_ms, 2.0, 1000.0)?;
         }
         range("watchdog.publish_hz", w.publish_hz, 10.0, 1000.0)?;
+        range("watchdog.max_sequence_gap", w.max_sequence_gap as f64, 1.0, 1e6)?;
+        range("watchdog.sensor_check_ms", w.sensor_check_ms, 1.0, 1000.0)?;
+        range("watchdog.stuck_after_ms", w.stuck_after_ms, 10.0, 10_000.0)?;
+        range("watchdog.release_fraction", w.release_fraction, 0.05, 0.95)?;
+        range("watchdog.release_dwell_ms", w.release_dwell_ms, 0.0, 10_000.0)?;
+        let period_ms = 1000.0 / w.publish_hz;
+        if arm.watchdog_timeout_ms < 2.0 * period_ms {
+            return Err(ConfigError::Invalid {
+                key: "arm.watchdog_timeout_ms",
+                value: arm.watchdog_timeout_ms.to_string(),
+                allowed: format!(
+                    "must be at least two periods of watchdog.publish_hz ({} ms), or a live watchdog would look dead",
+                    2.0 * period_ms
+                ),
+            });
+        }
 
         let r = &self.rig;
         range("rig.curl", r.curl, 0.0, 1.0)?;
@@ -639,6 +698,12 @@ mod tests {
         assert_eq!(config.stale_after_ns(), 20_000_000);
         config.watchdog.stale_after_ms = 50.0;
         assert_eq!(config.stale_after_ns(), 50_000_000);
+    }
+
+    #[test]
+    fn the_watchdog_timeout_must_span_two_safety_periods() {
+        let err = Config::parse("[arm]\nwatchdog_timeout_ms = 15\n", "test").unwrap_err();
+        assert!(err.to_string().starts_with("arm.watchdog_timeout_ms = 15: must be at least two periods"), "{err}");
     }
 
     #[test]

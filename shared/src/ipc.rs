@@ -8,6 +8,8 @@
 use std::fmt;
 use std::marker::PhantomData;
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -15,7 +17,8 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::IpcConfig;
 use crate::messages::{
-    ArmState, CurlEstimate, ForceSample, Heartbeat, SafetyState, StrokeCommand, StrokeReport,
+    ArmState, ClearRequest, CurlEstimate, ForceSample, Heartbeat, Lease, RigCommand, SafetyState,
+    StopReport, StrokeCommand, StrokeReport,
 };
 
 /// The iceoryx2 service flavour detangle uses: shared memory between processes.
@@ -65,7 +68,34 @@ pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256,
 /// One line per stroke, controller → whoever shows the session.
 pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v1/stroke-report", 256, 0, 2);
 
+/// Requests to clear a latched STOP, controller (or operator) → watchdog.
+pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v1/clear-request", 16, 0, 4);
+/// Leases on the running motion, controller → arm bridge.
+pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
+/// Every STOP the arm bridge carried out, with its timing.
+pub const STOP_REPORT: Topic<StopReport> = Topic::new("detangle/v1/stop-report", 256, 0, 2);
+/// Faults for the simulated rig to inject (tests and benchmarks only).
+pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v1/rig-command", 16, 0, 4);
+
+/// An event service: a wake-up without data, for a process that sleeps
+/// until something happens.
+#[derive(Debug)]
+pub struct Event {
+    /// Versioned service name.
+    pub name: &'static str,
+}
+
+/// Rung by the sensor after every sample it publishes; the watchdog sleeps on it.
+pub const FORCE_EVENT: Event = Event {
+    name: "detangle/v1/force-event",
+};
+/// Rung by the watchdog the instant it latches a STOP; the arm bridge's stop thread sleeps on it.
+pub const STOP_EVENT: Event = Event {
+    name: "detangle/v1/stop-event",
+};
+
 const MAX_SUBSCRIBERS: usize = 8;
+const MAX_EVENT_PORTS: usize = 8;
 
 /// Why an iceoryx2 node, service or port could not be made.
 #[derive(Debug)]
@@ -162,6 +192,45 @@ where
         .map_err(|e| failed(format!("service {}", topic.name))(&e))
 }
 
+fn open_event(
+    node: &Node<Service>,
+    event: &Event,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>, IpcError> {
+    let name = ServiceName::new(event.name).map_err(|e| failed(event.name)(&e))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(MAX_EVENT_PORTS)
+        .max_listeners(MAX_EVENT_PORTS)
+        .disable_notifier_created_event()
+        .disable_notifier_dropped_event()
+        .disable_notifier_dead_event()
+        .open_or_create()
+        .map_err(|e| failed(format!("event {}", event.name))(&e))
+}
+
+/// A notifier on `event`.
+pub fn notifier(node: &Node<Service>, event: &Event) -> Result<Notifier<Service>, IpcError> {
+    open_event(node, event)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| failed(format!("notifier of {}", event.name))(&e))
+}
+
+/// A listener on `event`.
+pub fn listener(node: &Node<Service>, event: &Event) -> Result<Listener<Service>, IpcError> {
+    open_event(node, event)?
+        .listener_builder()
+        .create()
+        .map_err(|e| failed(format!("listener of {}", event.name))(&e))
+}
+
+/// Rings `notifier`, logging instead of failing, as [`send`] does.
+pub fn notify(notifier: &Notifier<Service>) {
+    if let Err(e) = notifier.notify() {
+        tracing::warn!(error = ?e, "notify failed");
+    }
+}
+
 /// A publisher on `topic`.
 pub fn publisher<T>(
     node: &Node<Service>,
@@ -229,6 +298,7 @@ mod tests {
         IpcConfig {
             prefix: format!("dtu{}{tag}_", std::process::id()),
             root_path: format!("/tmp/detangle-unit-{}/", std::process::id()),
+            ..IpcConfig::default()
         }
     }
 
@@ -292,10 +362,29 @@ mod tests {
     }
 
     #[test]
+    fn an_event_wakes_its_listener() {
+        let ipc = test_ipc("c");
+        let node = node(&ipc, "unit-test").unwrap();
+        let listener = listener(&node, &STOP_EVENT).unwrap();
+        let notifier = notifier(&node, &STOP_EVENT).unwrap();
+        let mut woken = 0;
+        listener.try_wait(|_| woken += 1).unwrap();
+        assert_eq!(woken, 0);
+        notify(&notifier);
+        listener
+            .timed_wait(|_| woken += 1, std::time::Duration::from_secs(1))
+            .unwrap();
+        assert_eq!(woken, 1);
+        drop((listener, notifier));
+        close(&ipc, node);
+    }
+
+    #[test]
     fn a_bad_prefix_is_reported() {
         let ipc = IpcConfig {
             prefix: "bad/prefix".into(),
             root_path: "/tmp/x/".into(),
+            ..IpcConfig::default()
         };
         let err = node(&ipc, "unit-test").unwrap_err();
         assert!(err.to_string().contains("ipc.prefix"), "{err}");

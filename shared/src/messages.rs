@@ -180,8 +180,24 @@ pub enum StopCause {
     ForceThreshold,
     /// No valid force sample arrived within the staleness bound.
     StaleSamples,
-    /// A force sample was not a number or outside the sensor's range.
+    /// A force sample was not a number, outside the sensor's range, or out
+    /// of sequence (going backwards, or a gap larger than allowed).
     InvalidSample,
+    /// The sensor process is gone (its iceoryx2 node is dead or missing).
+    SensorGone,
+    /// The readings stopped changing: a frozen amplifier or firmware (a live
+    /// load cell always shows some noise).
+    StuckSensor,
+    /// The watchdog has just started: it begins latched and, like any STOP,
+    /// clears only on request once the force has been calm for the dwell time.
+    Startup,
+    /// Seen by the arm bridge: the watchdog's safety state stopped arriving,
+    /// and a dead watchdog is a STOP.
+    WatchdogSilent,
+    /// Seen by the arm bridge: the controller's lease on the motion ran
+    /// out, so the motion was cancelled (a controller that stops renewing
+    /// may be dead).
+    LeaseExpired,
 }
 
 impl StopCause {
@@ -192,6 +208,11 @@ impl StopCause {
             StopCause::ForceThreshold => "force reached the pain threshold",
             StopCause::StaleSamples => "force samples stopped arriving",
             StopCause::InvalidSample => "invalid force sample",
+            StopCause::SensorGone => "the sensor process is gone",
+            StopCause::StuckSensor => "the force readings stopped changing",
+            StopCause::Startup => "the watchdog has started and not yet been cleared",
+            StopCause::WatchdogSilent => "the watchdog went silent",
+            StopCause::LeaseExpired => "the controller's lease ran out",
         }
     }
 }
@@ -212,6 +233,120 @@ pub struct SafetyState {
     pub force_n: f64,
     /// When that sample was read, so the stop latency can be measured.
     pub sample_timestamp_ns: u64,
+    /// Sequence number of the last clear request answered (0 for none).
+    pub clear_request: u64,
+    /// Why that request was refused; [`ClearRefusal::None`] when it was granted.
+    pub clear_refusal: ClearRefusal,
+}
+
+/// Why the watchdog refused to clear a STOP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.ClearRefusal")]
+pub enum ClearRefusal {
+    /// Not refused: the STOP was cleared (or there was nothing to answer).
+    None,
+    /// There was no STOP to clear.
+    NotLatched,
+    /// The force is at or above the release level.
+    ForceTooHigh,
+    /// The force has not yet stayed below the release level for the dwell time.
+    DwellNotMet,
+    /// Valid samples are not arriving.
+    NoSamples,
+    /// The sensor process is gone.
+    SensorGone,
+}
+
+impl ClearRefusal {
+    /// A sentence for logs and the operator.
+    pub fn describe(self) -> &'static str {
+        match self {
+            ClearRefusal::None => "cleared",
+            ClearRefusal::NotLatched => "no STOP is latched",
+            ClearRefusal::ForceTooHigh => "the force is still above the release level",
+            ClearRefusal::DwellNotMet => "the force has not stayed below the release level for the dwell time",
+            ClearRefusal::NoSamples => "valid force samples are not arriving",
+            ClearRefusal::SensorGone => "the sensor process is gone",
+        }
+    }
+}
+
+/// A request to the watchdog to clear its latched STOP. The answer comes in
+/// the next [`SafetyState`], which names this request's sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.ClearRequest")]
+pub struct ClearRequest {
+    /// Stamped when sent; the sequence number identifies the request.
+    pub stamp: Stamp,
+    /// Who asks.
+    pub requester: Role,
+}
+
+/// The controller's permission for the arm to go on with `stroke` until
+/// `valid_until_ns`: if the controller stops renewing it (it died or hung),
+/// the arm bridge cancels the motion when it runs out.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.Lease")]
+pub struct Lease {
+    /// Stamped when granted.
+    pub stamp: Stamp,
+    /// The motion the lease covers.
+    pub stroke: u32,
+    /// Monotonic nanoseconds until which the motion may go on.
+    pub valid_until_ns: u64,
+}
+
+/// The arm bridge's account of one STOP it carried out, with the times
+/// along the stop path so that its latency can be measured and recorded.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.StopReport")]
+pub struct StopReport {
+    /// Stamped when published.
+    pub stamp: Stamp,
+    /// Why the arm was stopped.
+    pub cause: StopCause,
+    /// When the sensor read the sample that tripped the STOP (or when the
+    /// staleness bound ran out), monotonic nanoseconds.
+    pub trigger_ns: u64,
+    /// When the watchdog published the STOP.
+    pub latched_ns: u64,
+    /// When the arm bridge wrote the stop byte to the arm.
+    pub written_ns: u64,
+    /// The byte written: `0x85` (jog cancel) or `!` (feed hold).
+    pub stop_byte: u8,
+}
+
+/// What the simulated rig should do wrong on its load-cell line, for fault
+/// injection and the latency benchmark. Real hardware never listens to this.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.LineFault")]
+pub enum LineFault {
+    /// One sample of `force_n` (above F_T to trip a STOP).
+    Spike,
+    /// The reading freezes at its current value for the duration.
+    Stuck,
+    /// Nothing is sent for the duration.
+    Silence,
+}
+
+/// A fault for the rig to inject now.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.RigCommand")]
+pub struct RigCommand {
+    /// Stamped when sent.
+    pub stamp: Stamp,
+    /// Which fault.
+    pub fault: LineFault,
+    /// The spike's force, newtons.
+    pub force_n: f64,
+    /// How long a stuck value or silence lasts, milliseconds.
+    pub duration_ms: u32,
 }
 
 /// Which process a heartbeat comes from.

@@ -170,6 +170,7 @@ mod tests {
         let ipc = IpcConfig {
             prefix: format!("dtcam{}_", std::process::id()),
             root_path: format!("/tmp/detangle-camera-unit-{}/", std::process::id()),
+            ..IpcConfig::default()
         };
         let instance = ipc.clone();
         let node = ipc::node(&ipc, "camera-under-test").unwrap();

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
 use detangle_shared::ipc;
-use detangle_shared::messages::{SafetyState, Stamper, StopCause};
+use detangle_shared::messages::{ClearRefusal, SafetyState, Stamper, StopCause};
 use detangle_shared::process::Context;
 
 use decision::{Limits, State, Watchdog};
@@ -85,5 +85,7 @@ fn safety_state(state: State, stamper: &mut Stamper) -> SafetyState {
         cause,
         force_n,
         sample_timestamp_ns,
+        clear_request: 0,
+        clear_refusal: ClearRefusal::None,
     }
 }
