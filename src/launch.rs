@@ -149,6 +149,16 @@ impl System {
     /// Writes `config` into `run_dir` and starts every process from
     /// `bin_dir`, in [`Role::ALL`] order, each logging to `run_dir/<name>.log`.
     pub fn start(config: Config, bin_dir: &Path, run_dir: &Path) -> Result<System, LaunchError> {
+        System::start_some(config, bin_dir, run_dir, &Role::ALL)
+    }
+
+    /// Like [`System::start`], but only the processes in `roles`, in that order.
+    pub fn start_some(
+        config: Config,
+        bin_dir: &Path,
+        run_dir: &Path,
+        roles: &[Role],
+    ) -> Result<System, LaunchError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| LaunchError::Io { path, source }
@@ -168,22 +178,60 @@ impl System {
             heartbeats,
             reports,
         };
-        for role in Role::ALL {
-            let binary = bin_dir.join(format!("detangle-{}", role.name()));
-            let log_path = system.log_path(role);
-            let log = File::create(&log_path).map_err(io(&log_path))?;
-            let log_err = log.try_clone().map_err(io(&log_path))?;
-            let child = Command::new(&binary)
-                .arg("--config")
-                .arg(&config_path)
-                .stdin(Stdio::null())
-                .stdout(log)
-                .stderr(log_err)
-                .spawn()
-                .map_err(|source| LaunchError::Spawn { binary, source })?;
-            system.children.push((role, child));
+        for &role in roles {
+            system.spawn(role, bin_dir)?;
         }
         Ok(system)
+    }
+
+    /// Starts (or restarts) one process from `bin_dir`; its log is appended
+    /// to `run_dir/<name>.log`.
+    pub fn spawn(&mut self, role: Role, bin_dir: &Path) -> Result<(), LaunchError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| LaunchError::Io { path, source }
+        };
+        let binary = bin_dir.join(format!("detangle-{}", role.name()));
+        let log_path = self.log_path(role);
+        let log = File::options()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(io(&log_path))?;
+        let log_err = log.try_clone().map_err(io(&log_path))?;
+        let child = Command::new(&binary)
+            .arg("--config")
+            .arg(self.run_dir.join("detangle.toml"))
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(log_err)
+            .spawn()
+            .map_err(|source| LaunchError::Spawn { binary, source })?;
+        self.children.retain(|(r, _)| *r != role);
+        self.children.push((role, child));
+        Ok(())
+    }
+
+    /// Sends `signal` to one child: SIGKILL or SIGSTOP for fault injection,
+    /// SIGCONT to thaw a frozen one.
+    pub fn signal(&mut self, role: Role, signal: Signal) {
+        if let Some(pid) = self.pid(role) {
+            let _ = kill(Pid::from_raw(pid as i32), signal);
+        }
+    }
+
+    /// Kills one child with SIGKILL and reaps it, as a crash would end it.
+    pub fn crash(&mut self, role: Role) {
+        if let Some((_, child)) = self.children.iter_mut().find(|(r, _)| *r == role) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        self.children.retain(|(r, _)| *r != role);
+    }
+
+    /// The node this launcher uses, for tests that open ports of their own.
+    pub fn node(&self) -> &Node<Service> {
+        &self.node
     }
 
     /// The configuration the children run with.
@@ -204,24 +252,18 @@ impl System {
             .map(|(_, c)| c.id())
     }
 
-    /// Waits until every process has sent a heartbeat.
-    pub fn wait_ready(
-        &mut self,
-        timeout: Duration,
-        shutdown: &Shutdown,
-    ) -> Result<(), LaunchError> {
+    /// Waits until every started process has sent a heartbeat.
+    pub fn wait_ready(&mut self, timeout: Duration, shutdown: &Shutdown) -> Result<(), LaunchError> {
         let deadline = Instant::now() + timeout;
+        let expected: Vec<Role> = self.children.iter().map(|(role, _)| *role).collect();
         let mut ready = HashSet::new();
-        while ready.len() < Role::ALL.len() {
+        while !expected.iter().all(|r| ready.contains(r)) {
             self.check_children(shutdown)?;
             ipc::drain(&self.heartbeats, |beat| {
                 ready.insert(beat.role);
             });
             if Instant::now() > deadline {
-                let missing = Role::ALL
-                    .into_iter()
-                    .filter(|r| !ready.contains(r))
-                    .collect();
+                let missing = expected.into_iter().filter(|r| !ready.contains(r)).collect();
                 return Err(LaunchError::NotReady { missing });
             }
             std::thread::sleep(Duration::from_millis(10));

@@ -5,5 +5,6 @@
 //! the tests run a session exactly as the demo does.
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod launch;
 pub mod table;

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use detangle::launch::{self, System};
 use detangle::table::{self, Summary};
 use detangle_shared::Config;
+use detangle_shared::config::WaitMode;
 use detangle_shared::messages::SessionOutcome;
 use detangle_shared::process::Shutdown;
 
@@ -31,6 +32,47 @@ enum Command {
         #[arg(long)]
         keep: bool,
     },
+    /// Measure latencies on the real processes.
+    Bench {
+        #[command(subcommand)]
+        bench: Bench,
+    },
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// The force-to-stop path (sensor → watchdog → arm bridge), beside a raw
+    /// iceoryx2 one-hop baseline measured in the same run.
+    Stop {
+        /// Configuration file (TOML); the built-in defaults otherwise.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Trips (and baseline samples) per wait mode.
+        #[arg(long, default_value_t = 10_000)]
+        trips: usize,
+        /// Wait modes to measure.
+        #[arg(long, value_enum, default_values_t = [Mode::Event, Mode::Spin])]
+        mode: Vec<Mode>,
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+/// A wait mode on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Mode {
+    Event,
+    Spin,
+}
+
+impl From<Mode> for WaitMode {
+    fn from(mode: Mode) -> WaitMode {
+        match mode {
+            Mode::Event => WaitMode::Event,
+            Mode::Spin => WaitMode::Spin,
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -46,6 +88,15 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo { config, keep } => demo(config, keep),
+        Command::Bench {
+            bench:
+                Bench::Stop {
+                    config,
+                    trips,
+                    mode,
+                    json,
+                },
+        } => bench_stop(config, trips, &mode, json),
     }
 }
 
@@ -55,10 +106,7 @@ fn demo(config_path: Option<PathBuf>, keep: bool) -> Result<ExitCode> {
     let pid = std::process::id();
     let run_dir = std::env::temp_dir().join(format!("detangle-demo-{pid}"));
     launch::isolate(&mut config, &run_dir, &format!("dtdemo{pid}_"));
-    let bin_dir = std::env::current_exe()?
-        .parent()
-        .context("locating the detangle binaries")?
-        .to_path_buf();
+    let bin_dir = bin_dir()?;
     let pain_threshold_n = config.session.pain_threshold_n;
 
     println!("detangle demo: run directory {}", run_dir.display());
@@ -96,6 +144,35 @@ fn demo(config_path: Option<PathBuf>, keep: bool) -> Result<ExitCode> {
     } else {
         ExitCode::FAILURE
     })
+}
+
+fn bench_stop(
+    config_path: Option<PathBuf>,
+    trips: usize,
+    modes: &[Mode],
+    json: Option<PathBuf>,
+) -> Result<ExitCode> {
+    if trips == 0 {
+        bail!("--trips 0: must be at least 1");
+    }
+    let config = Config::load(config_path.as_deref())?;
+    let shutdown = Shutdown::install().context("installing the Ctrl-C handler")?;
+    let modes: Vec<WaitMode> = modes.iter().map(|&m| m.into()).collect();
+    let figures = detangle::bench::run(&config, &bin_dir()?, &modes, trips, &shutdown)?;
+    print!("{}", detangle::bench::table(&figures, trips));
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&figures)?;
+        std::fs::write(&path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The directory of the detangle binaries: the one this binary lives in.
+fn bin_dir() -> Result<PathBuf> {
+    Ok(std::env::current_exe()?
+        .parent()
+        .context("locating the detangle binaries")?
+        .to_path_buf())
 }
 
 fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, launch::LaunchError> {

@@ -2,60 +2,30 @@
 //! real processes, real shared memory and real pseudo-terminals, exactly as
 //! `detangle demo` runs it.
 
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+mod util;
 
-use detangle::launch::{self, System};
-use detangle_shared::Config;
-use detangle_shared::messages::{Role, SessionOutcome, StrokeReport};
-use detangle_shared::process::Shutdown;
+use std::time::Duration;
+
+use detangle_shared::messages::{Role, SessionOutcome};
 use nix::sys::signal::kill;
 use nix::unistd::Pid;
-
-/// Longest a whole session may take before the test gives up.
-const SESSION_DEADLINE: Duration = Duration::from_secs(180);
-
-fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_detangle-rig"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn run_dir(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+use util::Harness;
 
 #[test]
 fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
-    let dir = run_dir("session");
-    let prefix = format!("dtsys{}_", std::process::id());
-    let mut config = Config::default();
-    launch::isolate(&mut config, &dir, &prefix);
-    // This test judges the brushing, not the staleness bound: on a shared CI
-    // machine a process can be held off the CPU for longer than the default
-    // bound, and a STOP for that would say nothing about the session.
-    config.watchdog.stale_after_ms = 250.0;
+    let dir = util::run_dir("session");
+    let config = util::config("session", &dir);
+    let prefix = config.ipc.prefix.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
+    let mut h = Harness::start(config, &dir);
+    let pids: Vec<u32> = Role::ALL.iter().map(|r| h.system.pid(*r).unwrap()).collect();
+    let last = h.wait_for_end(Duration::from_secs(180));
+    let (seen, leftovers) = h.shutdown();
+    let last = last.unwrap();
 
-    let shutdown = Shutdown::install().unwrap();
-    let mut system = System::start(config, &bin_dir(), &dir).unwrap();
-    let pids: Vec<u32> = Role::ALL.iter().map(|r| system.pid(*r).unwrap()).collect();
-    let session = follow(&mut system, &shutdown);
-    let logs = Role::ALL.map(|r| system.log_path(r));
-    let leftovers = system.shutdown();
-    let reports = session.unwrap_or_else(|e| panic!("{e}\nlogs in {}", dir.display()));
-
-    let last = reports.last().unwrap();
-    assert_eq!(last.outcome, SessionOutcome::Finished, "{reports:#?}");
-    for report in &reports {
-        assert!(
-            !report.stopped,
-            "stroke {} was stopped: {report:?}",
-            report.stroke
-        );
+    assert_eq!(last.outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    for report in &seen.reports {
+        assert!(!report.stopped, "stroke {} was stopped: {report:?}", report.stroke);
         assert!(
             report.peak_force_n < pain_threshold_n,
             "stroke {} peaked at {} N",
@@ -63,38 +33,15 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
             report.peak_force_n
         );
     }
-    let strokes: Vec<u32> = reports.iter().map(|r| r.stroke).collect();
-    assert_eq!(strokes, (1..=reports.len() as u32).collect::<Vec<_>>());
-    assert_eq!(
-        reports[reports.len() - 2].start_fraction,
-        1.0,
-        "finished on a full stroke"
-    );
+    let strokes: Vec<u32> = seen.reports.iter().map(|r| r.stroke).collect();
+    assert_eq!(strokes, (1..=seen.reports.len() as u32).collect::<Vec<_>>());
+    let before_last = &seen.reports[seen.reports.len() - 2];
+    assert_eq!(before_last.start_fraction, 1.0, "finished on a repeated full stroke");
 
-    assert!(leftovers.is_clean(), "{leftovers:?}; logs: {logs:?}");
+    assert!(leftovers.is_clean(), "{leftovers:?}; logs in {}", dir.display());
     for pid in pids {
-        assert!(
-            kill(Pid::from_raw(pid as i32), None).is_err(),
-            "process {pid} still runs"
-        );
+        assert!(kill(Pid::from_raw(pid as i32), None).is_err(), "process {pid} still runs");
     }
-    assert!(launch::shm_files(&prefix).is_empty());
+    assert!(detangle::launch::shm_files(&prefix).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-fn follow(
-    system: &mut System,
-    shutdown: &Shutdown,
-) -> Result<Vec<StrokeReport>, launch::LaunchError> {
-    system.wait_ready(Duration::from_secs(60), shutdown)?;
-    let started = Instant::now();
-    let mut reports = vec![];
-    while started.elapsed() < SESSION_DEADLINE {
-        let report = system.next_report(Duration::from_secs(60), shutdown)?;
-        reports.push(report);
-        if report.outcome != SessionOutcome::Brushing {
-            break;
-        }
-    }
-    Ok(reports)
 }

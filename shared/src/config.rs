@@ -182,7 +182,8 @@ pub struct ControllerConfig {
     /// How long each lease on a motion lasts, milliseconds; the controller
     /// renews it four times per lease while the motion runs.
     pub lease_ms: f64,
-    /// Longest the controller keeps asking the watchdog to clear a STOP, seconds.
+    /// Longest the controller waits, after a STOP or a fault, for the
+    /// watchdog to clear and the arm to be idle again, seconds.
     pub clear_timeout_s: f64,
 }
 

@@ -2,8 +2,11 @@
 //! stroke through the arm bridge, reads each stroke's peak force from the
 //! force samples, and stops when the finish test of eq. (4) holds.
 //!
-//! It is not on the stop path: the watchdog stops the arm without it. It only
-//! notices a STOP and ends the session.
+//! It is not on the stop path: the watchdog stops the arm without it. It
+//! notices a STOP, asks the watchdog to clear it once the force is calm,
+//! retracts, and goes on with the length Algorithm 1 gives (`b_l · F_T /
+//! f_max` after a stroke that reached F_T). Every motion runs under a lease
+//! it renews, so that if the controller dies the arm stops within one lease.
 #![deny(missing_docs)]
 
 pub mod algorithm;
@@ -12,10 +15,11 @@ use std::error::Error;
 use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
+use detangle_shared::config::Config;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    ArmPhase, ArmState, CurlEstimate, ForceSample, MotionKind, SafetyState, SessionOutcome,
-    Stamper, StopCause, StrokeCommand, StrokeReport,
+    ArmPhase, ArmState, ClearRefusal, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind,
+    Role, SafetyState, SessionOutcome, Stamper, StopCause, StrokeCommand, StrokeReport,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::publisher::Publisher;
@@ -25,6 +29,11 @@ use iceoryx2::service::port_factory::PortFactory as _;
 use algorithm::Brushing;
 
 const POLL: Duration = Duration::from_millis(1);
+/// How often a clear request is repeated while the watchdog refuses it.
+const CLEAR_RETRY: Duration = Duration::from_millis(100);
+/// Motions in a row that may fail (arm bridge restarted, lease lost) before
+/// the session gives up.
+const MAX_MOTION_FAULTS: u32 = 5;
 
 /// The controller's ports.
 struct Ports {
@@ -33,6 +42,8 @@ struct Ports {
     arm: Subscriber<Service, ArmState, ()>,
     safety: Subscriber<Service, SafetyState, ()>,
     commands: Publisher<Service, StrokeCommand, ()>,
+    leases: Publisher<Service, Lease, ()>,
+    clears: Publisher<Service, ClearRequest, ()>,
     reports: Publisher<Service, StrokeReport, ()>,
 }
 
@@ -60,15 +71,29 @@ impl View {
     fn latched(&self) -> Option<StopCause> {
         self.safety.filter(|s| s.latched).map(|s| s.cause)
     }
+
+    fn arm_idle(&self) -> bool {
+        self.arm.is_some_and(|a| a.phase == ArmPhase::Idle)
+    }
 }
 
 /// How one motion ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum MotionEnd {
     Done,
+    /// A STOP latched (or the arm reported one) during the motion.
     Stopped(StopCause),
+    /// The arm abandoned the motion, or lost it (a restarted bridge), or
+    /// did not finish in time.
     Fault,
     /// SIGINT/SIGTERM arrived; the arm bridge stops the arm on its own shutdown.
     Interrupted,
+}
+
+/// Why the session could not go on.
+enum Halt {
+    Interrupted,
+    Outcome(SessionOutcome, String),
 }
 
 /// Runs one brushing session, then idles until shutdown.
@@ -80,178 +105,294 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         arm: ipc::subscriber(&ctx.node, &ipc::ARM_STATE)?,
         safety: ipc::subscriber(&ctx.node, &ipc::SAFETY)?,
         commands: ipc::publisher(&ctx.node, &ipc::STROKE_COMMAND)?,
+        leases: ipc::publisher(&ctx.node, &ipc::LEASE)?,
+        clears: ipc::publisher(&ctx.node, &ipc::CLEAR_REQUEST)?,
         reports: ipc::publisher(&ctx.node, &ipc::STROKE_REPORT)?,
     };
-    let mut view = View::default();
+    let mut session = Session {
+        ctx,
+        ports,
+        view: View::default(),
+        motions: Stamper::default(),
+        commands: Stamper::default(),
+        leases: Stamper::default(),
+        clears: Stamper::default(),
+        reports: Stamper::default(),
+    };
 
-    // Ready: the curl ratio is known, the arm bridge listens and is idle, the
-    // watchdog is armed and force samples flow.
+    // Ready: the curl ratio is known, the arm bridge listens, force samples flow.
     let mut waiting_since = Instant::now();
     loop {
-        if ctx.shutdown.requested() {
+        if session.idle_step() {
             return Ok(());
         }
-        ctx.heartbeat.tick();
-        view.update(&ports);
-        let arm_idle = view.arm.is_some_and(|a| a.phase == ArmPhase::Idle);
+        let view = &session.view;
         let listening = command_service.dynamic_config().number_of_subscribers() > 0;
-        if view.curl.is_some()
-            && arm_idle
-            && listening
-            && view.latched().is_none()
-            && view.samples > 0
-        {
+        if view.curl.is_some() && view.arm_idle() && listening && view.samples > 0 {
             break;
         }
         if waiting_since.elapsed() > Duration::from_secs(5) {
             tracing::info!(
                 curl = view.curl.is_some(),
-                arm_idle,
-                watchdog_armed = view.safety.is_some() && view.latched().is_none(),
+                arm_idle = view.arm_idle(),
                 force_samples = view.samples,
                 "waiting to start"
             );
             waiting_since = Instant::now();
         }
-        std::thread::sleep(POLL);
     }
 
-    let curl_ratio = view.curl.map(|c| c.curl_ratio).unwrap_or_default();
-    let mut brushing = Brushing::new(curl_ratio, &ctx.config.controller, &ctx.config.session);
-    let mut stamper = Stamper::default();
-    let mut report_stamper = Stamper::default();
-    let session_start = clock::now_ns();
-    tracing::info!(
-        curl_ratio,
-        first_fraction = brushing.next_stroke().fraction,
-        "session starts"
-    );
-
-    loop {
-        let planned = brushing.next_stroke();
-        let command = StrokeCommand {
-            stamp: stamper.stamp(),
-            stroke: planned.stroke,
-            kind: MotionKind::Stroke,
-            start_z_mm: planned.start_z_mm,
-            end_z_mm: planned.end_z_mm,
-            feed_mm_per_min: ctx.config.controller.feed_mm_per_min,
-        };
-        let end = carry_out(ctx, &ports, &mut view, command);
-        let peak_n = view.peak_n;
-        let elapsed = clock::since_ns(session_start);
-        let (decision, stopped, stop_cause) = match end {
-            MotionEnd::Done => (brushing.complete(peak_n), false, StopCause::None),
-            MotionEnd::Stopped(cause) => (
-                algorithm::Decision {
-                    next_fraction: planned.fraction,
-                    outcome: SessionOutcome::Stopped,
-                },
-                true,
-                cause,
-            ),
-            MotionEnd::Fault => (
-                algorithm::Decision {
-                    next_fraction: planned.fraction,
-                    outcome: SessionOutcome::ArmFault,
-                },
-                false,
-                StopCause::None,
-            ),
-            MotionEnd::Interrupted => {
-                tracing::info!(stroke = planned.stroke, "shut down during the stroke");
-                return Ok(());
-            }
-        };
-        tracing::info!(
-            stroke = planned.stroke,
-            fraction = planned.fraction,
-            peak_n,
-            stopped,
-            next_fraction = decision.next_fraction,
-            outcome = decision.outcome.describe(),
-            "stroke done"
-        );
-        if decision.outcome == SessionOutcome::Finished
-            || decision.outcome == SessionOutcome::StrokeLimit
-        {
-            let park = StrokeCommand {
-                stamp: stamper.stamp(),
-                stroke: planned.stroke + 1,
-                kind: MotionKind::Park,
-                start_z_mm: brushing.park_z_mm(),
-                end_z_mm: brushing.park_z_mm(),
-                feed_mm_per_min: ctx.config.controller.feed_mm_per_min,
-            };
-            if let MotionEnd::Interrupted = carry_out(ctx, &ports, &mut view, park) {
-                return Ok(());
-            }
-        }
-        ipc::send(
-            &ports.reports,
-            StrokeReport {
-                stamp: report_stamper.stamp(),
-                stroke: planned.stroke,
-                start_fraction: planned.fraction,
-                peak_force_n: peak_n,
-                stopped,
-                next_fraction: decision.next_fraction,
-                session_elapsed_ns: elapsed,
-                outcome: decision.outcome,
-                stop_cause,
-            },
-        );
-        if decision.outcome != SessionOutcome::Brushing {
-            tracing::info!(outcome = decision.outcome.describe(), "session over");
-            break;
+    match session.brush() {
+        Ok(()) | Err(Halt::Interrupted) => {}
+        Err(Halt::Outcome(outcome, why)) => {
+            tracing::warn!(outcome = outcome.describe(), why, "session over");
         }
     }
-
-    while !ctx.shutdown.requested() {
-        ctx.heartbeat.tick();
-        view.update(&ports);
+    while !session.idle_step() {
         std::thread::sleep(Duration::from_millis(10));
     }
     Ok(())
 }
 
-/// Sends one motion and follows it to its end, measuring the peak force on the way.
-fn carry_out(
-    ctx: &mut Context,
-    ports: &Ports,
-    view: &mut View,
-    command: StrokeCommand,
-) -> MotionEnd {
-    let timeout = Duration::from_secs_f64(ctx.config.controller.motion_timeout_s);
-    view.update(ports);
-    view.peak_n = f64::NEG_INFINITY;
-    ipc::send(&ports.commands, command);
-    let sent = Instant::now();
-    loop {
-        if ctx.shutdown.requested() {
-            return MotionEnd::Interrupted;
-        }
-        ctx.heartbeat.tick();
-        view.update(ports);
-        if let Some(cause) = view.latched() {
-            return MotionEnd::Stopped(cause);
-        }
-        if let Some(arm) = view.arm.filter(|a| a.stroke == command.stroke) {
-            match arm.phase {
-                ArmPhase::Idle => return MotionEnd::Done,
-                ArmPhase::Stopped => return MotionEnd::Stopped(arm.stop_cause),
-                ArmPhase::Fault | ArmPhase::Connecting => return MotionEnd::Fault,
-                ArmPhase::Approaching | ArmPhase::Stroking | ArmPhase::Retracting => {}
+/// One brushing session and everything it talks to.
+struct Session<'a> {
+    ctx: &'a mut Context,
+    ports: Ports,
+    view: View,
+    motions: Stamper,
+    commands: Stamper,
+    leases: Stamper,
+    clears: Stamper,
+    reports: Stamper,
+}
+
+impl Session<'_> {
+    fn config(&self) -> &Config {
+        &self.ctx.config
+    }
+
+    /// One look around while waiting: heartbeat, fresh messages, a short
+    /// sleep. True once a shutdown was asked for.
+    fn idle_step(&mut self) -> bool {
+        self.ctx.heartbeat.tick();
+        self.view.update(&self.ports);
+        std::thread::sleep(POLL);
+        self.ctx.shutdown.requested()
+    }
+
+    /// Algorithm 1 from the first stroke to the finish test.
+    fn brush(&mut self) -> Result<(), Halt> {
+        let curl_ratio = self.view.curl.map(|c| c.curl_ratio).unwrap_or_default();
+        let mut brushing = Brushing::new(curl_ratio, &self.config().controller, &self.config().session);
+        let session_start = clock::now_ns();
+        let mut attempts = 0u32;
+        let mut faults_in_a_row = 0;
+        tracing::info!(curl_ratio, first_fraction = brushing.next_stroke().fraction, "session starts");
+        self.settle()?;
+
+        loop {
+            let planned = brushing.next_stroke();
+            let end = self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm);
+            let peak_n = self.view.peak_n;
+            attempts += 1;
+            let (next_fraction, mut outcome, stop_cause) = match end {
+                MotionEnd::Interrupted => return Err(Halt::Interrupted),
+                MotionEnd::Done => {
+                    faults_in_a_row = 0;
+                    let decision = brushing.complete(peak_n);
+                    (decision.next_fraction, decision.outcome, StopCause::None)
+                }
+                // A stroke cut short at F_T counts: Algorithm 1 shortens the next one.
+                MotionEnd::Stopped(StopCause::ForceThreshold) => {
+                    let decision = brushing.complete(peak_n);
+                    (decision.next_fraction, decision.outcome, StopCause::ForceThreshold)
+                }
+                // Any other STOP (a sensor or watchdog fault) says nothing about
+                // the hair: the same stroke is tried again.
+                MotionEnd::Stopped(cause) => (planned.fraction, SessionOutcome::Brushing, cause),
+                MotionEnd::Fault => {
+                    faults_in_a_row += 1;
+                    let outcome = if faults_in_a_row >= MAX_MOTION_FAULTS {
+                        SessionOutcome::ArmFault
+                    } else {
+                        SessionOutcome::Brushing
+                    };
+                    (planned.fraction, outcome, StopCause::None)
+                }
+            };
+            let stopped = matches!(end, MotionEnd::Stopped(_));
+            let elapsed = clock::since_ns(session_start);
+            tracing::info!(
+                stroke = attempts,
+                fraction = planned.fraction,
+                peak_n,
+                stopped,
+                cause = stop_cause.describe(),
+                next_fraction,
+                outcome = outcome.describe(),
+                "stroke done"
+            );
+            let recovered = match end {
+                MotionEnd::Stopped(_) if outcome == SessionOutcome::Brushing => {
+                    self.settle().and_then(|()| self.retract())
+                }
+                MotionEnd::Fault if outcome == SessionOutcome::Brushing => self.settle(),
+                _ => Ok(()),
+            };
+            if let Err(Halt::Outcome(halted, why)) = &recovered {
+                tracing::warn!(why, "cannot go on");
+                outcome = *halted;
+            }
+            if matches!(outcome, SessionOutcome::Finished | SessionOutcome::StrokeLimit) {
+                let park_z = brushing.park_z_mm();
+                if self.carry_out(MotionKind::Park, park_z, park_z) == MotionEnd::Interrupted {
+                    return Err(Halt::Interrupted);
+                }
+            }
+            let report = StrokeReport {
+                stamp: self.reports.stamp(),
+                stroke: attempts,
+                start_fraction: planned.fraction,
+                peak_force_n: peak_n,
+                stopped,
+                next_fraction,
+                session_elapsed_ns: elapsed,
+                outcome,
+                stop_cause,
+            };
+            ipc::send(&self.ports.reports, report);
+            if let Err(Halt::Interrupted) = recovered {
+                return Err(Halt::Interrupted);
+            }
+            if outcome != SessionOutcome::Brushing {
+                tracing::info!(outcome = outcome.describe(), "session over");
+                return Ok(());
             }
         }
-        if sent.elapsed() > timeout {
-            tracing::warn!(
-                stroke = command.stroke,
-                timeout_s = timeout.as_secs_f64(),
-                "arm did not finish the motion"
-            );
-            return MotionEnd::Fault;
+    }
+
+    /// Waits until no STOP is latched and the arm bridge is idle, asking the
+    /// watchdog to clear its STOP meanwhile and repeating the request while
+    /// it refuses (the force must first stay calm for the dwell time). A
+    /// restarted watchdog starts latched and a dead one leaves the arm
+    /// stopped, so both are waited out here. Gives up after
+    /// `controller.clear_timeout_s`, naming the last reason.
+    fn settle(&mut self) -> Result<(), Halt> {
+        let timeout = Duration::from_secs_f64(self.config().controller.clear_timeout_s);
+        let deadline = Instant::now() + timeout;
+        let mut asked: Option<(u64, Instant)> = None;
+        let mut refusal = ClearRefusal::None;
+        loop {
+            if self.idle_step() {
+                return Err(Halt::Interrupted);
+            }
+            let latched = self.view.safety.is_some_and(|s| s.latched);
+            if !latched && self.view.arm_idle() {
+                return Ok(());
+            }
+            if let Some(safety) = self.view.safety
+                && asked.is_some_and(|(sequence, _)| safety.clear_request == sequence)
+                && safety.clear_refusal != refusal
+            {
+                refusal = safety.clear_refusal;
+                tracing::info!(reason = refusal.describe(), "clear refused; asking again");
+            }
+            if Instant::now() > deadline {
+                let why = if latched {
+                    format!("the watchdog would not clear the STOP: {}", refusal.describe())
+                } else if let Some(arm) = self.view.arm.filter(|a| a.phase == ArmPhase::Stopped) {
+                    format!("the arm stays stopped: {}", arm.stop_cause.describe())
+                } else {
+                    "the arm bridge did not become idle".to_string()
+                };
+                return Err(Halt::Outcome(SessionOutcome::Stopped, why));
+            }
+            if latched && asked.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY) {
+                let stamp = self.clears.stamp();
+                let request = ClearRequest {
+                    stamp,
+                    requester: Role::Controller,
+                };
+                ipc::send(&self.ports.clears, request);
+                asked = Some((stamp.sequence, Instant::now()));
+            }
         }
-        std::thread::sleep(POLL);
+    }
+
+    /// Pulls the brush out of the hair where it stands, before the next stroke.
+    fn retract(&mut self) -> Result<(), Halt> {
+        let z = self.view.arm.map(|a| a.z_mm).unwrap_or(self.config().session.free_end_z_mm);
+        match self.carry_out(MotionKind::Park, z, z) {
+            MotionEnd::Interrupted => Err(Halt::Interrupted),
+            _ => Ok(()),
+        }
+    }
+
+    /// Sends one motion under a lease, renews the lease while it runs, and
+    /// follows it to its end, measuring the peak force on the way.
+    fn carry_out(&mut self, kind: MotionKind, start_z_mm: f64, end_z_mm: f64) -> MotionEnd {
+        let lease_ns = (self.config().controller.lease_ms * 1e6) as u64;
+        let renew_every = Duration::from_nanos(lease_ns / 4);
+        let timeout = Duration::from_secs_f64(self.config().controller.motion_timeout_s);
+        let stroke = self.motions.stamp().sequence as u32;
+        self.view.update(&self.ports);
+        self.view.peak_n = f64::NEG_INFINITY;
+        self.renew_lease(stroke, lease_ns);
+        let command = StrokeCommand {
+            stamp: self.commands.stamp(),
+            stroke,
+            kind,
+            start_z_mm,
+            end_z_mm,
+            feed_mm_per_min: self.config().controller.feed_mm_per_min,
+        };
+        ipc::send(&self.ports.commands, command);
+        let sent = Instant::now();
+        let mut renewed = Instant::now();
+        let mut acknowledged = false;
+        loop {
+            if self.idle_step() {
+                return MotionEnd::Interrupted;
+            }
+            if renewed.elapsed() >= renew_every {
+                self.renew_lease(stroke, lease_ns);
+                renewed = Instant::now();
+            }
+            if let Some(cause) = self.view.latched() {
+                return MotionEnd::Stopped(cause);
+            }
+            if let Some(arm) = self.view.arm {
+                if arm.stroke == stroke {
+                    acknowledged = true;
+                    match arm.phase {
+                        ArmPhase::Idle => return MotionEnd::Done,
+                        ArmPhase::Stopped => return MotionEnd::Stopped(arm.stop_cause),
+                        ArmPhase::Fault | ArmPhase::Connecting => return MotionEnd::Fault,
+                        ArmPhase::Approaching | ArmPhase::Stroking | ArmPhase::Retracting => {}
+                    }
+                } else if acknowledged || arm.phase == ArmPhase::Connecting {
+                    // The bridge took the motion and now speaks of another:
+                    // it restarted and the motion is lost.
+                    tracing::warn!(stroke, arm_stroke = arm.stroke, "the arm bridge lost the motion");
+                    return MotionEnd::Fault;
+                }
+            }
+            if sent.elapsed() > timeout {
+                tracing::warn!(stroke, timeout_s = timeout.as_secs_f64(), "arm did not finish the motion");
+                return MotionEnd::Fault;
+            }
+        }
+    }
+
+    fn renew_lease(&mut self, stroke: u32, lease_ns: u64) {
+        let stamp = self.leases.stamp();
+        ipc::send(
+            &self.ports.leases,
+            Lease {
+                stamp,
+                stroke,
+                valid_until_ns: stamp.timestamp_ns + lease_ns,
+            },
+        );
     }
 }

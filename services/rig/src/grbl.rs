@@ -6,12 +6,18 @@
 //! [`Grbl::step`] advances time, and the replies collect until
 //! [`Grbl::take_output`]. The serial line itself is the caller's business.
 //!
-//! Where detangle's design asks more than GRBL 1.1 gives, the rig follows
-//! the design: a feed hold during a jog holds (keeping the planner's blocks
-//! until `~` resumes or `0x85` discards them) rather than cancelling the
-//! jog, and a jog cancel also discards jog lines received before it that
-//! still wait for planner space, answering each `ok`, so that nothing sent
-//! before a stop moves the arm after it.
+//! As in GRBL 1.1, a feed hold `!` during a jog cancels the jog exactly as
+//! a jog cancel `0x85` does: the arm decelerates to a stop, every queued jog
+//! is flushed, and the state goes from `Jog` to `Idle` (never `Hold`). As
+//! jogging is the only motion simulated, a feed hold holds (`Hold:0`) only
+//! when it arrives while idle, until `~` resumes.
+//!
+//! Two departures remain. Where detangle's design asks more than GRBL 1.1
+//! gives, the rig follows the design: a jog cancel (or a feed hold during a
+//! jog) also discards jog lines received before it that still wait for
+//! planner space, answering each `ok`, so that nothing sent before a stop
+//! moves the arm after it. And a jog cancel ends a feed hold taken while
+//! idle, where GRBL ignores `0x85` outside `Jog` and only `~` ends the hold.
 
 use std::collections::VecDeque;
 
@@ -58,14 +64,11 @@ pub enum Event {
 pub enum State {
     /// At rest with nothing to do.
     Idle,
-    /// Running jogs (also while a jog cancel decelerates).
+    /// Running jogs (also while a jog cancel, or a feed hold, decelerates
+    /// them to a stop).
     Jog,
-    /// Feed hold; `stopped` once the deceleration is over (`Hold:0`), not
-    /// yet while decelerating (`Hold:1`).
-    Hold {
-        /// The arm has come to rest.
-        stopped: bool,
-    },
+    /// Feed hold taken while idle, at rest (`Hold:0`).
+    Hold,
 }
 
 impl State {
@@ -74,17 +77,9 @@ impl State {
         match self {
             State::Idle => "Idle",
             State::Jog => "Jog",
-            State::Hold { stopped: true } => "Hold:0",
-            State::Hold { stopped: false } => "Hold:1",
+            State::Hold => "Hold:0",
         }
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Mode {
-    Idle,
-    Jog,
-    Hold,
 }
 
 /// How a line was answered.
@@ -132,8 +127,9 @@ impl Line {
 pub struct Grbl {
     settings: Settings,
     motion: Motion,
-    mode: Mode,
-    /// A jog cancel is decelerating; the planner is flushed when it stops.
+    mode: State,
+    /// A jog cancel (or a feed hold during a jog) is decelerating; the
+    /// planner is flushed when it stops.
     cancelling: bool,
     rx: VecDeque<u8>,
     overflowing: bool,
@@ -155,7 +151,7 @@ impl Grbl {
         Grbl {
             settings,
             motion: Motion::new([0.0; 3]),
-            mode: Mode::Idle,
+            mode: State::Idle,
             cancelling: false,
             rx: VecDeque::with_capacity(RX_BUFFER_SIZE),
             overflowing: false,
@@ -202,13 +198,12 @@ impl Grbl {
     /// Advances the arm by `dt_s` seconds, then plans a waiting jog if a
     /// block finished and made room for it.
     pub fn step(&mut self, dt_s: f64) {
-        let brake = self.cancelling || self.mode == Mode::Hold;
-        self.motion.step(dt_s, brake);
+        self.motion.step(dt_s, self.cancelling);
         if self.cancelling && self.motion.speed_mm_per_s() == 0.0 {
             self.finish_cancel();
         }
-        if self.mode == Mode::Jog && self.motion.queued() == 0 {
-            self.mode = Mode::Idle;
+        if self.mode == State::Jog && self.motion.queued() == 0 {
+            self.mode = State::Idle;
         }
         if self.motion.queued() < PLANNER_BLOCKS
             && let Some(block) = self.waiting.take()
@@ -241,13 +236,7 @@ impl Grbl {
 
     /// The state a status report would show now.
     pub fn state(&self) -> State {
-        match self.mode {
-            Mode::Idle => State::Idle,
-            Mode::Jog => State::Jog,
-            Mode::Hold => State::Hold {
-                stopped: self.motion.speed_mm_per_s() == 0.0,
-            },
-        }
+        self.mode
     }
 
     /// The status report `?` answers:
@@ -271,19 +260,16 @@ impl Grbl {
                 let report = self.status_report();
                 self.out.extend_from_slice(report.as_bytes());
             }
-            FEED_HOLD => {
-                if self.mode == Mode::Idle || (self.mode == Mode::Jog && !self.cancelling) {
-                    self.mode = Mode::Hold;
-                }
-            }
+            FEED_HOLD => match self.mode {
+                // GRBL turns a feed hold during a jog into a jog cancel.
+                State::Jog => self.jog_cancel(),
+                // Nothing moves (jogs are refused while holding).
+                State::Idle => self.mode = State::Hold,
+                State::Hold => {}
+            },
             CYCLE_START => {
-                let stopped = self.motion.speed_mm_per_s() == 0.0;
-                if self.mode == Mode::Hold && stopped && !self.cancelling {
-                    self.mode = if self.motion.queued() > 0 {
-                        Mode::Jog
-                    } else {
-                        Mode::Idle
-                    };
+                if self.mode == State::Hold {
+                    self.mode = State::Idle;
                 }
             }
             JOG_CANCEL => self.jog_cancel(),
@@ -292,7 +278,7 @@ impl Grbl {
     }
 
     fn jog_cancel(&mut self) {
-        if self.mode == Mode::Idle {
+        if self.mode == State::Idle {
             return;
         }
         if self.waiting.take().is_some() {
@@ -309,12 +295,12 @@ impl Grbl {
     fn finish_cancel(&mut self) {
         self.motion.clear();
         self.cancelling = false;
-        self.mode = Mode::Idle;
+        self.mode = State::Idle;
     }
 
     fn soft_reset(&mut self) {
         self.motion.clear();
-        self.mode = Mode::Idle;
+        self.mode = State::Idle;
         self.cancelling = false;
         self.waiting = None;
         self.rx.clear();
@@ -368,7 +354,7 @@ impl Grbl {
         match system {
             "" => self.out.extend_from_slice(HELP.as_bytes()),
             "$" => {
-                if self.mode == Mode::Hold {
+                if self.mode == State::Hold {
                     return Err(GrblError::IdleError);
                 }
                 let report = self.settings.report();
@@ -383,7 +369,7 @@ impl Grbl {
                 if !system.starts_with(|c: char| c.is_ascii_digit()) {
                     return Err(GrblError::InvalidStatement);
                 }
-                if self.mode != Mode::Idle {
+                if self.mode != State::Idle {
                     return Err(GrblError::IdleError);
                 }
                 self.settings.set(system)?;
@@ -393,7 +379,7 @@ impl Grbl {
     }
 
     fn jog(&mut self, body: &str) -> Result<Reply, GrblError> {
-        if self.mode == Mode::Hold {
+        if self.mode == State::Hold {
             return Err(GrblError::IdleError);
         }
         let jog = gcode::parse_jog(body)?;
@@ -421,8 +407,8 @@ impl Grbl {
 
     fn plan(&mut self, block: Block) {
         self.motion.push(block);
-        if self.mode == Mode::Idle {
-            self.mode = Mode::Jog;
+        if self.mode == State::Idle {
+            self.mode = State::Jog;
         }
     }
 }
@@ -576,36 +562,11 @@ mod tests {
         assert!(status(&mut g).contains("|Bf:0,128|"));
     }
 
-    #[test]
-    fn feed_hold_holds_and_cycle_start_resumes() {
-        let mut g = grbl();
-        send(&mut g, b"$J=G91Z100F6000\n");
-        run(&mut g, 0.3);
-        assert_eq!(send(&mut g, b"!"), "");
-        g.step(DT);
-        assert_eq!(g.state(), State::Hold { stopped: false });
-        assert!(status(&mut g).starts_with("<Hold:1|"));
-        run(&mut g, 0.1);
-        assert_eq!(g.state(), State::Hold { stopped: true });
-        let held = status(&mut g);
-        assert!(
-            held.starts_with("<Hold:0|") && held.contains("|Bf:14,") && held.contains("|FS:0,0>"),
-            "{held}"
-        );
-        // Jogs are refused while holding.
-        assert_eq!(send(&mut g, b"$J=X1F100\n"), "error:8\r\n");
-        let z = g.position()[2];
-        run(&mut g, 0.1);
-        assert_eq!(g.position()[2], z);
-        send(&mut g, b"~");
-        g.step(DT);
-        assert_eq!(g.state(), State::Jog);
-        run_until_idle(&mut g);
-        assert_eq!(g.position(), [0.0, 0.0, 100.0]);
-    }
-
-    #[test]
-    fn jog_cancel_decelerates_and_flushes_every_queued_jog() {
+    /// A long jog at 200 mm/s with the planner full and lines waiting
+    /// behind it, then `stop_byte`: the arm decelerates within `v²/2a`,
+    /// every queued and waiting jog is flushed and answered, and the state
+    /// goes from `Jog` to `Idle`. Returns the controller, stopped.
+    fn stop_a_jog(stop_byte: u8) -> Grbl {
         let mut g = grbl();
         send(&mut g, b"$J=Z500F12000\n");
         let mut lines = String::new();
@@ -621,9 +582,10 @@ mod tests {
         assert!((v - 200.0).abs() < 1e-9, "{v}");
         let z0 = g.position()[2];
         // The waiting jog is answered, the lines behind it too, and none moves the arm.
-        let out = send(&mut g, &[JOG_CANCEL]);
+        let out = send(&mut g, &[stop_byte]);
         assert_eq!(out.matches("ok").count(), 6, "{out}");
         assert_eq!(g.state(), State::Jog);
+        assert!(status(&mut g).starts_with("<Jog|"));
         run(&mut g, 0.2);
         assert_eq!(g.state(), State::Idle);
         let travelled = g.position()[2] - z0;
@@ -631,7 +593,7 @@ mod tests {
         assert!(status(&mut g).contains("|Bf:15,128|"));
         run(&mut g, 0.5);
         assert_eq!(g.position()[2], z0 + travelled);
-        // Jogs sent after the cancel run normally, from where the arm stopped.
+        // Jogs sent after the stop run normally, from where the arm stopped.
         assert_eq!(send(&mut g, b"$J=G91Z1F600\n"), "ok\r\n");
         run_until_idle(&mut g);
         assert!((g.position()[2] - (z0 + travelled + 1.0)).abs() < 1e-9);
@@ -642,37 +604,87 @@ mod tests {
             .collect();
         assert_eq!(
             rt,
-            vec![Event::Realtime(JOG_CANCEL), Event::Realtime(STATUS_QUERY)]
+            vec![
+                Event::Realtime(stop_byte),
+                Event::Realtime(STATUS_QUERY),
+                Event::Realtime(STATUS_QUERY)
+            ]
         );
+        g
     }
 
     #[test]
-    fn jog_cancel_from_hold_discards_and_goes_idle() {
-        let mut g = grbl();
-        send(&mut g, b"$J=G91X50F6000\n$J=G91X50F6000\n");
-        run(&mut g, 0.2);
-        send(&mut g, b"!");
-        run(&mut g, 0.2);
-        assert_eq!(g.state(), State::Hold { stopped: true });
-        let x = g.position()[0];
-        send(&mut g, &[JOG_CANCEL]);
-        assert_eq!(g.state(), State::Idle);
-        assert!(status(&mut g).contains("|Bf:15,128|"));
+    fn jog_cancel_decelerates_and_flushes_every_queued_jog() {
+        stop_a_jog(JOG_CANCEL);
+    }
+
+    #[test]
+    fn feed_hold_during_a_jog_cancels_it() {
+        let mut g = stop_a_jog(FEED_HOLD);
+        // Nothing is held, so there is nothing to resume.
+        let at = g.position();
         send(&mut g, b"~");
         run(&mut g, 0.2);
-        assert_eq!(g.position()[0], x);
+        assert_eq!((g.state(), g.position()), (State::Idle, at));
     }
 
     #[test]
-    fn feed_hold_when_idle_is_hold_0_and_resume_returns_to_idle() {
+    fn feed_hold_during_a_jog_matches_jog_cancel_step_for_step() {
+        let mut hold = grbl();
+        let mut cancel = grbl();
+        let jogs = b"$J=G91X40Z30F6000\n$J=G91X40Z30F6000\n";
+        assert_eq!(send(&mut hold, jogs), "ok\r\nok\r\n");
+        assert_eq!(send(&mut cancel, jogs), "ok\r\nok\r\n");
+        run(&mut hold, 0.15);
+        run(&mut cancel, 0.15);
+        assert_eq!(hold.state(), State::Jog);
+        // Mid-line too: the rest of the line still arrives after the stop.
+        let (before, after): (&[u8], &[u8]) = (b"$J=G91X1", b"F600\n");
+        for (g, stop) in [(&mut hold, FEED_HOLD), (&mut cancel, JOG_CANCEL)] {
+            g.receive(before);
+            g.receive(&[stop]);
+            g.receive(after);
+        }
+        for _ in 0..300 {
+            assert_eq!(text(&mut hold), text(&mut cancel));
+            assert_eq!(hold.state(), cancel.state());
+            assert_eq!(hold.position(), cancel.position());
+            assert_eq!(hold.speed_mm_per_min(), cancel.speed_mm_per_min());
+            hold.step(DT);
+            cancel.step(DT);
+        }
+        assert_eq!(hold.state(), State::Idle);
+        assert_eq!(status(&mut hold), status(&mut cancel));
+    }
+
+    #[test]
+    fn feed_hold_when_idle_is_hold_0_until_cycle_start() {
         let mut g = grbl();
         send(&mut g, b"!");
-        assert!(status(&mut g).starts_with("<Hold:0|"));
+        assert_eq!(g.state(), State::Hold);
+        let held = status(&mut g);
+        assert_eq!(held, "<Hold:0|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n");
+        // Jogs and the settings report are refused while holding.
+        assert_eq!(send(&mut g, b"$J=X1F100\n"), "error:8\r\n");
+        assert_eq!(send(&mut g, b"$$\n"), "error:8\r\n");
+        send(&mut g, b"!");
+        assert_eq!(g.state(), State::Hold);
         send(&mut g, b"~");
         assert_eq!(g.state(), State::Idle);
         // A jog cancel when idle does nothing.
         send(&mut g, &[JOG_CANCEL]);
         assert_eq!(send(&mut g, b"$J=X1F600\n"), "ok\r\n");
+    }
+
+    #[test]
+    fn jog_cancel_ends_a_hold_taken_while_idle() {
+        let mut g = grbl();
+        send(&mut g, b"!");
+        send(&mut g, &[JOG_CANCEL]);
+        assert_eq!(g.state(), State::Idle);
+        assert_eq!(send(&mut g, b"$J=X1F600\n"), "ok\r\n");
+        run_until_idle(&mut g);
+        assert_eq!(g.position(), [1.0, 0.0, 0.0]);
     }
 
     #[test]

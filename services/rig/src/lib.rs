@@ -2,7 +2,9 @@
 //! demo and the tests. It presents a load cell and a GRBL 1.1 arm
 //! controller on pseudo-terminals, linked at the configured device paths,
 //! so the real sensor and arm-bridge services run against it unchanged; a
-//! simulated hair turns the arm's motion into the load cell's force.
+//! simulated hair turns the arm's motion into the load cell's force. Tests
+//! and benchmarks inject faults on the load-cell line by publishing a
+//! `RigCommand` on `ipc::RIG_COMMAND`.
 #![deny(missing_docs)]
 
 pub mod error;
@@ -22,26 +24,35 @@ use std::error::Error;
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
 use std::time::{Duration, Instant};
 
 use detangle_shared::clock::now_ns;
+use detangle_shared::ipc;
+use detangle_shared::messages::RigCommand;
 use detangle_shared::process::Context;
 
 use crate::error::RigError;
+use crate::loadcell::Fault;
 use crate::pty::{ExclusiveWatch, Link, Pty};
 use crate::record::Recorder;
 
-/// How often the main thread checks for shutdown and sends its heartbeat.
+/// How often the main thread checks for shutdown and fault commands and
+/// sends its heartbeat.
 const MAIN_PERIOD: Duration = Duration::from_millis(10);
 /// How often the terminals are checked for an exclusive flag left by a dead client.
 const RECLAIM_PERIOD: Duration = Duration::from_millis(250);
 
 /// Runs the rig until shutdown: opens the two terminals, links them at
-/// `sensor.port` and `arm.port`, starts the real-time loop and sends the
-/// heartbeat (which tells the demo the devices are ready). The links are
-/// removed on the way out, whatever the outcome.
+/// `sensor.port` and `arm.port`, starts the real-time loop, hands it every
+/// fault commanded on `ipc::RIG_COMMAND`, and sends the heartbeat (which
+/// tells the demo the devices are ready). The links are removed on the way
+/// out, whatever the outcome.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let config = ctx.config.clone();
+    // Listening before the devices appear, so no command sent once they
+    // exist is missed.
+    let commands = ipc::subscriber(&ctx.node, &ipc::RIG_COMMAND)?;
     let loadcell = Pty::open("sensor.port")?;
     let arm = Pty::open("arm.port")?;
     let _loadcell_link = Link::create("sensor.port", &config.sensor.port, loadcell.path())?;
@@ -77,10 +88,19 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 
     let watches = [loadcell.exclusive_watch()?, arm.exclusive_watch()?];
     let stop = Arc::new(AtomicBool::new(false));
-    let sim = sim::spawn(&config, loadcell, arm, recorder, stop.clone())?;
+    let (faults, fault_receiver) = std::sync::mpsc::channel();
+    let sim = sim::spawn(
+        &config,
+        loadcell,
+        arm,
+        recorder,
+        fault_receiver,
+        stop.clone(),
+    )?;
     let mut last_reclaim = Instant::now();
     while !ctx.shutdown.requested() && !sim.is_finished() {
         ctx.heartbeat.tick();
+        ipc::drain(&commands, |command| forward(command, &faults));
         if last_reclaim.elapsed() >= RECLAIM_PERIOD {
             last_reclaim = Instant::now();
             reclaim(&watches);
@@ -93,6 +113,14 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         Ok(result) => Ok(result?),
         Err(_) => Err(RigError::LoopPanicked.into()),
     }
+}
+
+/// Hands a commanded fault to the real-time loop.
+fn forward(command: &RigCommand, faults: &Sender<Fault>) {
+    let fault = Fault::from(command);
+    tracing::info!(%fault, sequence = command.stamp.sequence, "fault commanded");
+    // Fails only once the loop has ended, and then the rig is stopping.
+    let _ = faults.send(fault);
 }
 
 /// Clears exclusive-open flags left on the terminals by clients that died.

@@ -4,18 +4,28 @@
 //!
 //! Columns `t_ns,event,x_mm,z_mm,detail`; events:
 //! - `pos`: the arm's position, every 5 ms while it moves and once when it
-//!   comes to rest; detail is the GRBL state (`Jog`, `Hold:1`, `Idle`…).
+//!   comes to rest; detail is the GRBL state (`Jog`, `Hold:0`, `Idle`).
+//!   The position columns of every row are where the arm was at `t_ns`.
 //! - `rt`: a realtime byte as it arrived (`!`, `~`, `0x85`, `0x18`; status
 //!   queries `?` are left out).
 //! - `line`: a command line, without its line end, when it was executed
 //!   (at once, or when planner space let a waiting jog in).
 //! - `force`: the hair's pull crossing 1 N, detail `up` or `down`.
+//! - `fault`: an injected load-cell fault starting, detail `spike <force_n>`
+//!   (newtons), `stuck <ms>` or `silence <ms>`.
+//! - `spike`: the spike's line written to the load cell's terminal, stamped
+//!   just before the write; detail is the line as sent, without its line end.
+//!   With the next `rt` row it gives the rig-to-rig stop latency.
+//!
+//! Rows collect in memory and reach the file only when [`Recorder::flush`]
+//! runs, so recording a row never waits on the disk.
 
 use std::borrow::Cow;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 
 use crate::error::RigError;
+use crate::loadcell::Fault;
 use crate::motion::Vec3;
 
 /// The first line of every record.
@@ -37,12 +47,18 @@ pub enum Row<'a> {
     Line(&'a str),
     /// The pull rose through 1 N (`true`) or fell through it.
     Force(bool),
+    /// A load-cell fault started.
+    Fault(Fault),
+    /// The spike's line (without its line end) was written.
+    Spike(&'a str),
 }
 
 /// Writes the record file.
 #[derive(Debug)]
 pub struct Recorder {
-    out: BufWriter<File>,
+    file: File,
+    /// Rows not yet written to the file.
+    rows: Vec<u8>,
     path: String,
     last_flush_ns: u64,
 }
@@ -67,28 +83,32 @@ impl Recorder {
         }
         let file = File::create(path).map_err(fail("create"))?;
         let mut recorder = Recorder {
-            out: BufWriter::new(file),
+            file,
+            rows: Vec::with_capacity(64 * 1024),
             path: path.to_string(),
             last_flush_ns: now_ns,
         };
-        recorder.write(HEADER.as_bytes())?;
+        recorder.rows.extend_from_slice(HEADER.as_bytes());
         recorder.flush(now_ns)?;
         Ok(recorder)
     }
 
-    /// Adds a row stamped `t_ns` with the arm at `position`.
-    pub fn row(&mut self, t_ns: u64, position: Vec3, row: Row) -> Result<(), RigError> {
+    /// Adds a row stamped `t_ns` with the arm at `position`, in memory.
+    pub fn row(&mut self, t_ns: u64, position: Vec3, row: Row) {
         let (event, detail): (&str, Cow<str>) = match row {
             Row::Position(state) => ("pos", state.into()),
             Row::Realtime(byte) => ("rt", realtime_name(byte)),
             Row::Line(line) => ("line", csv_field(line)),
             Row::Force(up) => ("force", if up { "up" } else { "down" }.into()),
+            Row::Fault(fault) => ("fault", fault.to_string().into()),
+            Row::Spike(line) => ("spike", csv_field(line)),
         };
-        let text = format!(
-            "{t_ns},{event},{:.4},{:.4},{detail}\n",
+        // Writing to a Vec cannot fail.
+        let _ = writeln!(
+            self.rows,
+            "{t_ns},{event},{:.4},{:.4},{detail}",
             position[0], position[2]
         );
-        self.write(text.as_bytes())
     }
 
     /// Writes buffered rows out if the last flush was [`FLUSH_PERIOD_NS`] ago.
@@ -102,22 +122,14 @@ impl Recorder {
     /// Writes buffered rows out now.
     pub fn flush(&mut self, now_ns: u64) -> Result<(), RigError> {
         self.last_flush_ns = now_ns;
-        let result = self.out.flush();
-        result.map_err(|source| self.error("write", source))
-    }
-
-    fn write(&mut self, bytes: &[u8]) -> Result<(), RigError> {
-        let result = self.out.write_all(bytes);
-        result.map_err(|source| self.error("write", source))
-    }
-
-    fn error(&self, what: &'static str, source: std::io::Error) -> RigError {
-        RigError::Io {
+        let result = self.file.write_all(&self.rows);
+        self.rows.clear();
+        result.map_err(|source| RigError::Io {
             key: KEY,
             path: self.path.clone(),
-            what,
+            what: "write",
             source,
-        }
+        })
     }
 }
 
@@ -150,13 +162,17 @@ mod tests {
         let path_str = path.to_str().unwrap();
         let mut recorder = Recorder::create(path_str, 0).unwrap();
         let at = [1.5, 2.0, -0.25];
-        recorder.row(10, at, Row::Position("Jog")).unwrap();
-        recorder.row(11, at, Row::Realtime(0x85)).unwrap();
-        recorder.row(12, at, Row::Realtime(0x18)).unwrap();
-        recorder.row(13, at, Row::Realtime(b'!')).unwrap();
-        recorder.row(14, at, Row::Line("$J=G91 Z-5 F6000")).unwrap();
-        recorder.row(15, at, Row::Line("a,\"b\"")).unwrap();
-        recorder.row(16, at, Row::Force(true)).unwrap();
+        recorder.row(10, at, Row::Position("Jog"));
+        recorder.row(11, at, Row::Realtime(0x85));
+        recorder.row(12, at, Row::Realtime(0x18));
+        recorder.row(13, at, Row::Realtime(b'!'));
+        recorder.row(14, at, Row::Line("$J=G91 Z-5 F6000"));
+        recorder.row(15, at, Row::Line("a,\"b\""));
+        recorder.row(16, at, Row::Force(true));
+        recorder.row(17, at, Row::Fault(Fault::Spike { force_n: 25.0 }));
+        recorder.row(18, at, Row::Spike("25.0000"));
+        recorder.row(19, at, Row::Fault(Fault::Stuck { duration_ms: 200 }));
+        recorder.row(20, at, Row::Fault(Fault::Silence { duration_ms: 50 }));
         // Not yet due: rows wait in memory.
         recorder.flush_if_due(FLUSH_PERIOD_NS - 1).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), HEADER);
@@ -171,7 +187,11 @@ mod tests {
              13,rt,1.5000,-0.2500,!\n\
              14,line,1.5000,-0.2500,$J=G91 Z-5 F6000\n\
              15,line,1.5000,-0.2500,\"a,\"\"b\"\"\"\n\
-             16,force,1.5000,-0.2500,up\n"
+             16,force,1.5000,-0.2500,up\n\
+             17,fault,1.5000,-0.2500,spike 25\n\
+             18,spike,1.5000,-0.2500,25.0000\n\
+             19,fault,1.5000,-0.2500,stuck 200\n\
+             20,fault,1.5000,-0.2500,silence 50\n"
         );
         std::fs::remove_file(&path).unwrap();
     }

@@ -1,14 +1,19 @@
 //! The rig's real-time loop: one thread owns the arm, the hair, the load
 //! cell and both terminals, steps the simulation at 1 kHz on the monotonic
 //! clock, and wakes at once when the arm's client writes, so realtime bytes
-//! act without waiting for the next step.
+//! act without waiting for the next step. Faults for the load-cell line
+//! arrive on a channel, which the loop looks at once per pass without ever
+//! waiting on it.
 //!
-//! Time is kept causal for the record: before bytes are read, the
-//! simulation is brought up to the present, so a byte stamped at its read
-//! only changes the steps after it (to within the microseconds a read takes).
+//! Time is kept causal for the record: bytes from the arm's client are read
+//! first and stamped as they are read, then the simulation is brought up to
+//! that stamp, and only then do the bytes act, so they change only the steps
+//! after it. Nothing slow runs on this thread: rows of the record collect in
+//! memory and reach the file after the pass's writes to the terminals.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Receiver;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -21,7 +26,7 @@ use nix::sys::time::TimeSpec;
 use crate::error::RigError;
 use crate::grbl::{Event, Grbl, STATUS_QUERY};
 use crate::hair::Hair;
-use crate::loadcell::LoadCell;
+use crate::loadcell::{Fault, LineFaults, LoadCell};
 use crate::pty::{Delivery, Pty};
 use crate::record::{Recorder, Row};
 use crate::settings::Settings;
@@ -38,8 +43,12 @@ struct Sim {
     grbl: Grbl,
     hair: Hair,
     cell: LoadCell,
+    lines: LineFaults,
+    faults: Receiver<Fault>,
     loadcell: Pty,
     arm: Pty,
+    /// What the arm's client wrote, read in this pass.
+    arm_input: Vec<u8>,
     recorder: Option<Recorder>,
     start_ns: u64,
     steps: u64,
@@ -52,13 +61,15 @@ struct Sim {
 }
 
 /// Starts the real-time loop on its own thread; it runs until `stop` is
-/// set, then flushes the record. It returns an error only if a device or
-/// the record fails.
+/// set, then flushes the record. Each fault sent on `faults` starts on the
+/// load-cell line as soon as the loop takes it. It returns an error only if
+/// a device or the record fails.
 pub fn spawn(
     config: &Config,
     loadcell: Pty,
     arm: Pty,
     recorder: Option<Recorder>,
+    faults: Receiver<Fault>,
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<JoinHandle<Result<(), RigError>>> {
     let start_ns = now_ns();
@@ -66,8 +77,11 @@ pub fn spawn(
         grbl: Grbl::new(Settings::new(&config.rig)),
         hair: Hair::new(config),
         cell: LoadCell::new(&config.sensor, start_ns),
+        lines: LineFaults::new(&config.sensor),
+        faults,
         loadcell,
         arm,
+        arm_input: Vec::with_capacity(1024),
         recorder,
         start_ns,
         steps: 0,
@@ -86,12 +100,17 @@ impl Sim {
         let [x, _, z] = self.grbl.position();
         self.hair.advance(x, z);
         let start = self.start_ns;
-        self.record(start, Row::Position(self.grbl.state().name()))?;
+        self.record(start, Row::Position(self.grbl.state().name()));
         self.send_to_arm()?;
         while !stop.load(Ordering::Relaxed) {
-            let now = now_ns();
+            let read_ns = self.read_arm()?;
+            let now = read_ns.unwrap_or_else(now_ns);
             self.advance_to(now)?;
-            self.read_arm()?;
+            if let Some(t) = read_ns {
+                self.grbl.receive(&self.arm_input);
+                self.record_events(t);
+            }
+            self.take_faults();
             self.send_to_arm()?;
             self.housekeeping(now)?;
             self.wait()?;
@@ -115,32 +134,39 @@ impl Sim {
             self.grbl.step(STEP_NS as f64 * 1e-9);
             let [x, _, z] = self.grbl.position();
             self.hair.advance(x, z);
-            self.record_events(t)?;
-            self.record_step(t)?;
+            self.record_events(t);
+            self.record_step(t);
             self.send_samples(t)?;
         }
         self.send_samples(now)
     }
 
-    fn record_step(&mut self, t: u64) -> Result<(), RigError> {
+    fn record_step(&mut self, t: u64) {
         let moving = self.grbl.speed_mm_per_min() > 0.0;
         let due = t - self.last_position_row_ns >= POSITION_EVERY_NS;
         if (moving && due) || (self.was_moving && !moving) {
             self.last_position_row_ns = t;
-            self.record(t, Row::Position(self.grbl.state().name()))?;
+            self.record(t, Row::Position(self.grbl.state().name()));
         }
         self.was_moving = moving;
         let above = self.hair.force_n() >= FORCE_MARK_N;
         if above != self.above_mark {
             self.above_mark = above;
-            self.record(t, Row::Force(above))?;
+            self.record(t, Row::Force(above));
         }
-        Ok(())
     }
 
+    /// Sends every sample due by `t`, as the line faults make it: a silent
+    /// line skips its samples. A spike's line is recorded with the time it
+    /// was written.
     fn send_samples(&mut self, t: u64) -> Result<(), RigError> {
         while self.cell.take_due(t) {
-            let line = self.cell.line(self.hair.sample_n());
+            // The noise is drawn for every sample, faulty or not, so that a
+            // fault leaves the readings after it as they would have been.
+            let reading = self.hair.sample_n();
+            let Some(line) = self.lines.line(t, reading) else {
+                continue;
+            };
             let key = self.loadcell.key();
             let fail = |what| move |source| RigError::Pty { key, what, source };
             let unread = self
@@ -153,11 +179,19 @@ impl Sim {
             } else if unread == 0 {
                 self.cell_idle = false;
             }
-            discarded |= self
+            let written_ns = now_ns();
+            let delivery = self
                 .loadcell
-                .send(line.as_bytes())
-                .map_err(fail("write to"))?
-                != Delivery::Sent;
+                .send(line.text.as_bytes())
+                .map_err(fail("write to"))?;
+            if line.spike
+                && delivery != Delivery::Dropped
+                && let Some(recorder) = &mut self.recorder
+            {
+                let text = line.text.trim_end();
+                recorder.row(written_ns, self.grbl.position(), Row::Spike(text));
+            }
+            discarded |= delivery != Delivery::Sent;
             if discarded && !self.cell_idle {
                 self.cell_idle = true;
                 tracing::info!(
@@ -169,9 +203,11 @@ impl Sim {
         Ok(())
     }
 
-    /// Feeds everything the arm's client wrote to the controller, and
-    /// records what it was, stamped as it was read.
-    fn read_arm(&mut self) -> Result<(), RigError> {
+    /// Reads everything the arm's client wrote into `arm_input`; returns
+    /// when the first of it was read, or `None` if nothing was waiting.
+    fn read_arm(&mut self) -> Result<Option<u64>, RigError> {
+        self.arm_input.clear();
+        let mut read_ns = None;
         let mut buf = [0u8; 1024];
         loop {
             let n = self.arm.read(&mut buf).map_err(|source| RigError::Pty {
@@ -180,26 +216,33 @@ impl Sim {
                 source,
             })?;
             if n == 0 {
-                return Ok(());
+                return Ok(read_ns);
             }
-            let t = now_ns();
-            self.grbl.receive(&buf[..n]);
-            self.record_events(t)?;
+            read_ns.get_or_insert_with(now_ns);
+            self.arm_input.extend_from_slice(&buf[..n]);
         }
     }
 
     /// Records what the controller received: realtime bytes when they
     /// arrived, lines when they were executed (a line waiting for planner
     /// space is executed by a later step).
-    fn record_events(&mut self, t: u64) -> Result<(), RigError> {
+    fn record_events(&mut self, t: u64) {
         for event in self.grbl.take_events() {
             match event {
                 Event::Realtime(STATUS_QUERY) => {}
-                Event::Realtime(byte) => self.record(t, Row::Realtime(byte))?,
-                Event::Line(line) => self.record(t, Row::Line(&line))?,
+                Event::Realtime(byte) => self.record(t, Row::Realtime(byte)),
+                Event::Line(line) => self.record(t, Row::Line(&line)),
             }
         }
-        Ok(())
+    }
+
+    /// Starts every fault sent since the last pass, each recorded as it starts.
+    fn take_faults(&mut self) {
+        while let Ok(fault) = self.faults.try_recv() {
+            let t = now_ns();
+            self.lines.start(fault, t);
+            self.record(t, Row::Fault(fault));
+        }
     }
 
     fn send_to_arm(&mut self) -> Result<(), RigError> {
@@ -244,10 +287,9 @@ impl Sim {
         }
     }
 
-    fn record(&mut self, t: u64, row: Row) -> Result<(), RigError> {
-        match &mut self.recorder {
-            Some(recorder) => recorder.row(t, self.grbl.position(), row),
-            None => Ok(()),
+    fn record(&mut self, t: u64, row: Row) {
+        if let Some(recorder) = &mut self.recorder {
+            recorder.row(t, self.grbl.position(), row);
         }
     }
 }
@@ -294,7 +336,8 @@ mod tests {
         let cell_path = loadcell.path().to_path_buf();
         let recorder = Recorder::create(&config.rig.record, now_ns()).unwrap();
         let stop = Arc::new(AtomicBool::new(false));
-        let handle = spawn(&config, loadcell, arm, Some(recorder), stop.clone()).unwrap();
+        let (_faults, faults) = std::sync::mpsc::channel();
+        let handle = spawn(&config, loadcell, arm, Some(recorder), faults, stop.clone()).unwrap();
 
         // The arm, through its symlink: banner, status report, a jog.
         let mut arm = OpenOptions::new()

@@ -1,6 +1,9 @@
 //! The sensor service: reads the load-cell board on its serial line and
 //! publishes every sample, stamped on the host the moment it was read.
 //!
+//! After the samples of each read are published it rings
+//! [`ipc::FORCE_EVENT`] once, which wakes the watchdog.
+//!
 //! When the device vanishes the sensor stops publishing (so the watchdog's
 //! staleness STOP fires), says so in its log, and reopens with backoff.
 #![deny(missing_docs)]
@@ -28,6 +31,7 @@ const MAX_BACKOFF: Duration = Duration::from_secs(1);
 /// Runs the sensor until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let publisher = ipc::publisher(&ctx.node, &ipc::FORCE)?;
+    let force_event = ipc::notifier(&ctx.node, &ipc::FORCE_EVENT)?;
     let mut stamper = Stamper::default();
     let mut splitter = LineSplitter::default();
     let mut rejected = 0u64;
@@ -49,6 +53,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                 }
                 Ok(n) => {
                     let read_at = clock::now_ns();
+                    let sent_before = stamper.sent();
                     splitter.feed(&buffer[..n], |line| match line {
                         Line::Text(text) => match parse::parse_force(text, config.unit) {
                             Ok(force_n) => ipc::send(
@@ -65,6 +70,11 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                         },
                         Line::Overlong => rejected += 1,
                     });
+                    // One ring per read, once its samples are all published:
+                    // the watchdog sleeps on it.
+                    if stamper.sent() > sent_before {
+                        ipc::notify(&force_event);
+                    }
                 }
                 Err(e) if e.kind() == ErrorKind::TimedOut || e.kind() == ErrorKind::Interrupted => {
                 }

@@ -1,11 +1,15 @@
-//! The watchdog's decision, as a plain struct: given force samples and the
-//! passing of time, when must the arm stop?
+//! The watchdog's decision, as a plain struct: given force samples, the
+//! sensor's liveness and the passing of time, must the arm stop, and may a
+//! STOP be cleared?
 //!
-//! It starts unarmed and counts as stopped until the first valid sample, so
-//! the arm never moves before the force is watched. Once armed, any trip
-//! latches: nothing here ever clears a STOP.
+//! It starts latched ([`StopCause::Startup`]). Any trip latches, and a latch
+//! keeps its first cause. Nothing clears itself: only
+//! [`Watchdog::on_clear_request`] does, and only once the samples have been
+//! calm for the dwell time. Every time is monotonic nanoseconds on the
+//! machine-wide clock the sensor stamps its samples with.
 
-use detangle_shared::messages::{ForceSample, StopCause};
+use detangle_shared::config::Config;
+use detangle_shared::messages::{ClearRefusal, ForceSample, StopCause};
 
 /// The limits the watchdog enforces.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,8 +18,33 @@ pub struct Limits {
     pub pain_threshold_n: f64,
     /// The sensor's range, newtons: a reading beyond ±range is invalid.
     pub range_n: f64,
-    /// Longest allowed gap after the last valid sample, nanoseconds.
+    /// Longest allowed time without a valid sample, nanoseconds.
     pub stale_after_ns: u64,
+    /// Largest allowed step between consecutive sequence numbers.
+    pub max_sequence_gap: u64,
+    /// Readings exactly unchanged this long mean a stuck sensor, nanoseconds.
+    pub stuck_after_ns: u64,
+    /// A STOP clears only while the force stays below this, newtons…
+    pub release_n: f64,
+    /// …and has done so for this long, nanoseconds.
+    pub release_dwell_ns: u64,
+}
+
+impl Limits {
+    /// The limits a checked configuration sets.
+    pub fn from_config(config: &Config) -> Limits {
+        let w = &config.watchdog;
+        let pain_threshold_n = config.session.pain_threshold_n;
+        Limits {
+            pain_threshold_n,
+            range_n: config.sensor.range_n,
+            stale_after_ns: config.stale_after_ns(),
+            max_sequence_gap: w.max_sequence_gap,
+            stuck_after_ns: (w.stuck_after_ms * 1e6) as u64,
+            release_n: w.release_fraction * pain_threshold_n,
+            release_dwell_ns: (w.release_dwell_ms * 1e6) as u64,
+        }
+    }
 }
 
 /// A latched STOP and what caused it.
@@ -23,21 +52,21 @@ pub struct Limits {
 pub struct Trip {
     /// Why.
     pub cause: StopCause,
-    /// The force of the offending sample, newtons (0 for staleness).
+    /// The force of the offending sample, newtons (0 when no sample was at
+    /// fault: startup, staleness, sensor gone).
     pub force_n: f64,
-    /// When the offending sample was read, or when the staleness bound ran
-    /// out, monotonic nanoseconds; the stop latency is measured from here.
+    /// When the offending sample was read, when the staleness bound ran
+    /// out, or when the fault was seen, monotonic nanoseconds; the stop
+    /// latency is measured from here.
     pub at_ns: u64,
 }
 
 /// Where the watchdog stands.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum State {
-    /// No valid sample yet: motion is not allowed.
-    Unarmed,
-    /// Samples are flowing and within limits.
+    /// Cleared: samples are flowing and within limits, motion is allowed.
     Armed,
-    /// A STOP is latched.
+    /// A STOP is latched; motion is refused.
     Latched(Trip),
 }
 
@@ -46,21 +75,46 @@ pub enum State {
 pub struct Watchdog {
     limits: Limits,
     state: State,
-    last_valid_ns: u64,
-    last_sequence: u64,
+    sensor_alive: bool,
+    /// Sequence number of the last sample, whatever it was: the baseline
+    /// the next one is checked against.
+    last_sequence: Option<u64>,
+    /// When the last valid sample was read.
+    last_valid_ns: Option<u64>,
+    /// The force of the last sample, valid or not.
+    latest_force_n: Option<f64>,
+    /// Since when every sample was valid, in sequence, fresh and below the
+    /// release level; `None` right after one that was not.
+    calm_since_ns: Option<u64>,
+    /// The current run of exactly equal readings: its value and when it began.
+    run: Option<(f64, u64)>,
     longest_gap_ns: u64,
 }
 
 impl Watchdog {
-    /// A watchdog that waits, unarmed, for its first sample.
-    pub fn new(limits: Limits) -> Watchdog {
+    /// A watchdog that has just started at `now_ns`: latched with
+    /// [`StopCause::Startup`], with the sensor not yet seen alive.
+    pub fn new(limits: Limits, now_ns: u64) -> Watchdog {
         Watchdog {
             limits,
-            state: State::Unarmed,
-            last_valid_ns: 0,
-            last_sequence: 0,
+            state: State::Latched(Trip {
+                cause: StopCause::Startup,
+                force_n: 0.0,
+                at_ns: now_ns,
+            }),
+            sensor_alive: false,
+            last_sequence: None,
+            last_valid_ns: None,
+            latest_force_n: None,
+            calm_since_ns: None,
+            run: None,
             longest_gap_ns: 0,
         }
+    }
+
+    /// The limits it enforces.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
     }
 
     /// Where it stands now.
@@ -68,31 +122,71 @@ impl Watchdog {
         self.state
     }
 
-    /// The longest gap seen between two valid samples since arming,
-    /// nanoseconds: how close the line came to the staleness bound.
+    /// True while a STOP is latched.
+    pub fn is_latched(&self) -> bool {
+        matches!(self.state, State::Latched(_))
+    }
+
+    /// Since when the samples have been calm (valid, in sequence, fresh and
+    /// below the release level), or `None` if the last one was not.
+    pub fn calm_since_ns(&self) -> Option<u64> {
+        self.calm_since_ns
+    }
+
+    /// The longest gap seen between two valid samples, nanoseconds: how
+    /// close the line came to the staleness bound.
     pub fn longest_gap_ns(&self) -> u64 {
         self.longest_gap_ns
     }
 
     /// Judges one sample; returns the trip if this sample latched a STOP.
+    ///
+    /// While latched, samples are still judged, to know whether a clear may
+    /// be granted; there a lower sequence number (a restarted sensor counts
+    /// from 1 again) becomes the new baseline instead of an invalid sample.
     pub fn on_sample(&mut self, sample: &ForceSample) -> Option<Trip> {
         let force_n = sample.force_n;
         let at_ns = sample.stamp.timestamp_ns;
-        let sequence_ok = sample.stamp.sequence > self.last_sequence;
-        self.last_sequence = self.last_sequence.max(sample.stamp.sequence);
-        let cause = if !force_n.is_finite() || force_n.abs() > self.limits.range_n || !sequence_ok {
-            StopCause::InvalidSample
-        } else if force_n >= self.limits.pain_threshold_n {
-            StopCause::ForceThreshold
-        } else {
-            if self.state == State::Unarmed {
-                self.state = State::Armed;
-            } else {
-                self.longest_gap_ns = self
-                    .longest_gap_ns
-                    .max(at_ns.saturating_sub(self.last_valid_ns));
+        let sequence = sample.stamp.sequence;
+        let limits = self.limits;
+
+        let restarted = self.last_sequence.is_some_and(|last| sequence < last);
+        let in_sequence = match self.last_sequence {
+            None => true,
+            Some(last) if sequence > last => sequence - last <= limits.max_sequence_gap,
+            Some(_) => restarted && self.is_latched(),
+        };
+        self.last_sequence = Some(sequence);
+        self.latest_force_n = Some(force_n);
+        let valid = in_sequence && force_n.is_finite() && force_n.abs() <= limits.range_n;
+
+        let fresh = match self.last_valid_ns {
+            Some(last) => at_ns.saturating_sub(last) <= limits.stale_after_ns,
+            None => false,
+        };
+        if valid {
+            if let Some(last) = self.last_valid_ns {
+                let gap = at_ns.saturating_sub(last);
+                self.longest_gap_ns = self.longest_gap_ns.max(gap);
             }
-            self.last_valid_ns = at_ns;
+            self.last_valid_ns = Some(at_ns);
+        }
+
+        let stuck = self.stuck(force_n, at_ns);
+        let calm = valid && !stuck && force_n < limits.release_n;
+        self.calm_since_ns = match self.calm_since_ns {
+            _ if !calm => None,
+            Some(since) if fresh && !restarted => Some(since),
+            _ => Some(at_ns),
+        };
+
+        let cause = if !valid {
+            StopCause::InvalidSample
+        } else if force_n >= limits.pain_threshold_n {
+            StopCause::ForceThreshold
+        } else if stuck {
+            StopCause::StuckSensor
+        } else {
             return None;
         };
         self.latch(Trip {
@@ -102,21 +196,84 @@ impl Watchdog {
         })
     }
 
-    /// Checks the staleness bound at `now_ns`; returns the trip if it ran out.
+    /// Checks the staleness bound at `now_ns`; returns the trip if it ran
+    /// out, timed at the deadline itself.
     pub fn on_tick(&mut self, now_ns: u64) -> Option<Trip> {
-        let deadline = self.last_valid_ns + self.limits.stale_after_ns;
-        if self.state == State::Armed && now_ns > deadline {
-            return self.latch(Trip {
-                cause: StopCause::StaleSamples,
-                force_n: 0.0,
-                at_ns: deadline,
-            });
+        if self.is_latched() {
+            return None;
         }
-        None
+        let deadline = self.last_valid_ns.unwrap_or(0) + self.limits.stale_after_ns;
+        if now_ns <= deadline {
+            return None;
+        }
+        self.latch(Trip {
+            cause: StopCause::StaleSamples,
+            force_n: 0.0,
+            at_ns: deadline,
+        })
+    }
+
+    /// Takes the result of a look at the sensor process at `now_ns`; returns
+    /// the trip if its absence latched a STOP. A missing sensor also breaks
+    /// the calm.
+    pub fn on_sensor_check(&mut self, alive: bool, now_ns: u64) -> Option<Trip> {
+        self.sensor_alive = alive;
+        if alive {
+            return None;
+        }
+        self.calm_since_ns = None;
+        self.latch(Trip {
+            cause: StopCause::SensorGone,
+            force_n: 0.0,
+            at_ns: now_ns,
+        })
+    }
+
+    /// Answers a request, at `now_ns`, to clear the latched STOP. A refusal
+    /// leaves everything as it was; a grant arms the watchdog.
+    pub fn on_clear_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
+        let limits = &self.limits;
+        if !self.is_latched() {
+            return Err(ClearRefusal::NotLatched);
+        }
+        if !self.sensor_alive {
+            return Err(ClearRefusal::SensorGone);
+        }
+        if self
+            .last_valid_ns
+            .is_none_or(|last| now_ns.saturating_sub(last) > limits.stale_after_ns)
+        {
+            return Err(ClearRefusal::NoSamples);
+        }
+        if self.latest_force_n.is_some_and(|f| f >= limits.release_n) {
+            return Err(ClearRefusal::ForceTooHigh);
+        }
+        if self
+            .calm_since_ns
+            .is_none_or(|since| now_ns.saturating_sub(since) < limits.release_dwell_ns)
+        {
+            return Err(ClearRefusal::DwellNotMet);
+        }
+        self.state = State::Armed;
+        Ok(())
+    }
+
+    /// Follows the run of exactly equal readings; true once it has lasted
+    /// the stuck window.
+    fn stuck(&mut self, force_n: f64, at_ns: u64) -> bool {
+        match self.run {
+            Some((value, since)) if value == force_n => {
+                at_ns.saturating_sub(since) >= self.limits.stuck_after_ns
+            }
+            _ => {
+                self.run = Some((force_n, at_ns));
+                false
+            }
+        }
     }
 
     fn latch(&mut self, trip: Trip) -> Option<Trip> {
-        if matches!(self.state, State::Latched(_)) {
+        if self.is_latched() {
             return None;
         }
         self.state = State::Latched(trip);
@@ -129,10 +286,16 @@ mod tests {
     use super::*;
     use detangle_shared::messages::Stamp;
 
+    const MS: u64 = 1_000_000;
+
     const LIMITS: Limits = Limits {
         pain_threshold_n: 10.0,
         range_n: 50.0,
-        stale_after_ns: 3_000_000,
+        stale_after_ns: 20 * MS,
+        max_sequence_gap: 16,
+        stuck_after_ns: 100 * MS,
+        release_n: 5.0,
+        release_dwell_ns: 200 * MS,
     };
 
     fn sample(sequence: u64, timestamp_ns: u64, force_n: f64) -> ForceSample {
@@ -145,76 +308,402 @@ mod tests {
         }
     }
 
-    fn armed() -> Watchdog {
-        let mut w = Watchdog::new(LIMITS);
-        assert_eq!(w.on_sample(&sample(1, 1_000, 0.5)), None);
+    /// A simulated load cell: one sample per millisecond, counting up.
+    struct Line {
+        sequence: u64,
+        t: u64,
+    }
+
+    impl Line {
+        fn new() -> Line {
+            Line { sequence: 0, t: 0 }
+        }
+
+        /// The next sample, `force_n`, one millisecond after the last.
+        fn send(&mut self, w: &mut Watchdog, force_n: f64) -> Option<Trip> {
+            self.sequence += 1;
+            self.t += MS;
+            w.on_sample(&sample(self.sequence, self.t, force_n))
+        }
+
+        /// `ms` calm samples with a little noise, none of which may trip.
+        fn calm(&mut self, w: &mut Watchdog, ms: u64) {
+            for i in 0..ms {
+                let force_n = 1.0 + 0.01 * (i % 3) as f64;
+                assert_eq!(self.send(w, force_n), None, "calm sample {i}");
+            }
+        }
+
+        /// A restart of the sensor: it counts from 1 again.
+        fn restart(&mut self) {
+            self.sequence = 0;
+        }
+    }
+
+    /// A new watchdog with a live sensor, not yet cleared.
+    fn started() -> (Watchdog, Line) {
+        let mut w = Watchdog::new(LIMITS, 0);
+        assert_eq!(w.on_sensor_check(true, 0), None);
+        (w, Line::new())
+    }
+
+    /// A watchdog cleared after calm samples for longer than the dwell.
+    fn armed() -> (Watchdog, Line) {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
         assert_eq!(w.state(), State::Armed);
-        w
+        (w, line)
+    }
+
+    fn cause(w: &Watchdog) -> Option<StopCause> {
+        match w.state() {
+            State::Latched(trip) => Some(trip.cause),
+            State::Armed => None,
+        }
     }
 
     #[test]
-    fn unarmed_until_the_first_valid_sample_and_never_stale_before_it() {
-        let mut w = Watchdog::new(LIMITS);
-        assert_eq!(w.on_tick(u64::MAX / 2), None);
-        assert_eq!(w.state(), State::Unarmed);
+    fn limits_come_from_the_configuration() {
+        let limits = Limits::from_config(&Config::default());
+        assert_eq!(limits.pain_threshold_n, 10.0);
+        assert_eq!(limits.release_n, 5.0);
+        assert_eq!(limits.stale_after_ns, 20 * MS);
+        assert_eq!(limits.stuck_after_ns, 100 * MS);
+        assert_eq!(limits.release_dwell_ns, 200 * MS);
+        assert_eq!(limits.max_sequence_gap, 16);
+    }
+
+    #[test]
+    fn it_starts_latched_and_stays_latched_until_a_clear() {
+        let mut w = Watchdog::new(LIMITS, 7);
+        let startup = Trip {
+            cause: StopCause::Startup,
+            force_n: 0.0,
+            at_ns: 7,
+        };
+        assert_eq!(w.state(), State::Latched(startup));
+        assert_eq!(w.on_sensor_check(true, 1), None);
+        let mut line = Line::new();
+        line.calm(&mut w, 1000);
+        assert_eq!(w.on_tick(line.t + 1), None);
+        assert_eq!(w.state(), State::Latched(startup));
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.state(), State::Armed);
     }
 
     #[test]
     fn a_sample_at_the_threshold_latches() {
-        let mut w = armed();
-        assert_eq!(w.on_sample(&sample(2, 2_000, 9.99)), None);
-        let trip = w.on_sample(&sample(3, 3_000, 10.0)).unwrap();
+        let (mut w, mut line) = armed();
+        assert_eq!(line.send(&mut w, 9.99), None);
+        let trip = line.send(&mut w, 10.0).unwrap();
         assert_eq!(
             trip,
             Trip {
                 cause: StopCause::ForceThreshold,
                 force_n: 10.0,
-                at_ns: 3_000
+                at_ns: line.t
             }
         );
         assert_eq!(w.state(), State::Latched(trip));
     }
 
     #[test]
-    fn a_latch_never_clears_itself_and_keeps_its_first_cause() {
-        let mut w = armed();
-        let trip = w.on_sample(&sample(2, 2_000, 12.0)).unwrap();
-        assert_eq!(w.on_sample(&sample(3, 3_000, 0.1)), None);
-        assert_eq!(w.on_tick(1_000_000_000), None);
-        assert_eq!(w.state(), State::Latched(trip));
-    }
-
-    #[test]
     fn silence_past_the_bound_latches_at_the_deadline() {
-        let mut w = armed();
-        assert_eq!(w.on_tick(1_000 + 3_000_000), None);
-        let trip = w.on_tick(1_000 + 3_000_001).unwrap();
-        assert_eq!(trip.cause, StopCause::StaleSamples);
-        assert_eq!(trip.at_ns, 1_000 + 3_000_000);
+        let (mut w, line) = armed();
+        let deadline = line.t + LIMITS.stale_after_ns;
+        assert_eq!(w.on_tick(deadline), None);
+        let trip = w.on_tick(deadline + 5 * MS).unwrap();
+        assert_eq!(
+            trip,
+            Trip {
+                cause: StopCause::StaleSamples,
+                force_n: 0.0,
+                at_ns: deadline
+            }
+        );
     }
 
     #[test]
-    fn the_longest_gap_between_valid_samples_is_kept() {
-        let mut w = armed();
-        assert_eq!(w.on_sample(&sample(2, 1_500_000, 1.0)), None);
-        assert_eq!(w.on_sample(&sample(3, 2_000_000, 1.0)), None);
-        assert_eq!(w.longest_gap_ns(), 1_499_000);
-    }
-
-    #[test]
-    fn invalid_samples_latch() {
-        for bad in [f64::NAN, f64::INFINITY, 50.5, -60.0] {
-            let mut w = armed();
-            let trip = w.on_sample(&sample(2, 2_000, bad)).unwrap();
+    fn invalid_readings_latch() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 50.5, -60.0] {
+            let (mut w, mut line) = armed();
+            let trip = line.send(&mut w, bad).unwrap();
             assert_eq!(trip.cause, StopCause::InvalidSample, "{bad}");
+            assert_eq!(trip.at_ns, line.t);
+        }
+        let (mut w, mut line) = armed();
+        assert_eq!(line.send(&mut w, -50.0), None, "the range's edge is valid");
+    }
+
+    #[test]
+    fn a_sequence_not_counting_up_latches() {
+        for step in [0i64, -1, -5] {
+            let (mut w, line) = armed();
+            let sequence = (line.sequence as i64 + step) as u64;
+            let trip = w.on_sample(&sample(sequence, line.t + MS, 1.0)).unwrap();
+            assert_eq!(trip.cause, StopCause::InvalidSample, "step {step}");
         }
     }
 
     #[test]
-    fn a_sequence_going_backwards_latches() {
-        let mut w = armed();
-        assert_eq!(w.on_sample(&sample(5, 2_000, 1.0)), None);
-        let trip = w.on_sample(&sample(5, 3_000, 1.0)).unwrap();
+    fn a_sequence_jump_beyond_the_allowed_gap_latches() {
+        let (mut w, mut line) = armed();
+        line.sequence += LIMITS.max_sequence_gap - 1;
+        assert_eq!(line.send(&mut w, 1.0), None, "a jump of exactly the gap");
+        line.sequence += LIMITS.max_sequence_gap;
+        let trip = line.send(&mut w, 1.0).unwrap();
         assert_eq!(trip.cause, StopCause::InvalidSample);
+    }
+
+    #[test]
+    fn identical_readings_for_the_window_latch_as_stuck() {
+        let (mut w, mut line) = armed();
+        let start = line.t + MS;
+        loop {
+            if let Some(trip) = line.send(&mut w, 2.5) {
+                assert_eq!(trip.cause, StopCause::StuckSensor);
+                assert_eq!(trip.force_n, 2.5);
+                assert_eq!(trip.at_ns - start, LIMITS.stuck_after_ns);
+                break;
+            }
+            assert!(line.t - start < LIMITS.stuck_after_ns, "never tripped");
+        }
+    }
+
+    #[test]
+    fn changing_readings_are_never_stuck() {
+        let (mut w, mut line) = armed();
+        for i in 0..5000u64 {
+            // Mostly equal, changing by the smallest step now and then.
+            let force_n = if i % 90 == 0 {
+                2.0 + f64::EPSILON * 2.0
+            } else {
+                2.0
+            };
+            assert_eq!(line.send(&mut w, force_n), None, "sample {i}");
+        }
+        assert_eq!(w.state(), State::Armed);
+    }
+
+    #[test]
+    fn a_gone_sensor_latches_when_seen() {
+        let (mut w, _) = armed();
+        assert_eq!(w.on_sensor_check(true, 300 * MS), None);
+        let trip = w.on_sensor_check(false, 301 * MS).unwrap();
+        assert_eq!(
+            trip,
+            Trip {
+                cause: StopCause::SensorGone,
+                force_n: 0.0,
+                at_ns: 301 * MS
+            }
+        );
+    }
+
+    #[test]
+    fn a_sensor_never_seen_is_gone_and_the_startup_cause_stays() {
+        let mut w = Watchdog::new(LIMITS, 0);
+        assert_eq!(w.on_sensor_check(false, MS), None);
+        assert_eq!(cause(&w), Some(StopCause::Startup));
+        let mut line = Line::new();
+        line.calm(&mut w, 300);
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorGone));
+    }
+
+    #[test]
+    fn a_latch_keeps_its_first_cause() {
+        let (mut w, mut line) = armed();
+        let first = line.send(&mut w, 12.0).unwrap();
+        assert_eq!(line.send(&mut w, f64::NAN), None);
+        line.sequence += 100;
+        assert_eq!(line.send(&mut w, 1.0), None);
+        assert_eq!(w.on_tick(line.t + 10 * LIMITS.stale_after_ns), None);
+        assert_eq!(w.on_sensor_check(false, line.t + 1), None);
+        assert_eq!(w.state(), State::Latched(first));
+    }
+
+    #[test]
+    fn a_clear_is_refused_when_not_latched() {
+        let (mut w, line) = armed();
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::NotLatched));
+        assert_eq!(w.state(), State::Armed);
+    }
+
+    #[test]
+    fn a_clear_is_refused_while_the_sensor_is_gone() {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_sensor_check(false, line.t), None);
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorGone));
+        assert_eq!(cause(&w), Some(StopCause::Startup));
+    }
+
+    #[test]
+    fn a_clear_is_refused_without_fresh_samples() {
+        let (mut w, mut line) = started();
+        assert_eq!(w.on_clear_request(0), Err(ClearRefusal::NoSamples));
+        line.calm(&mut w, 250);
+        let late = line.t + LIMITS.stale_after_ns + 1;
+        assert_eq!(w.on_clear_request(late), Err(ClearRefusal::NoSamples));
+        assert_eq!(cause(&w), Some(StopCause::Startup));
+    }
+
+    #[test]
+    fn a_clear_is_refused_while_the_force_is_high() {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 250);
+        assert_eq!(line.send(&mut w, 5.0), None);
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 250);
+        assert_eq!(line.send(&mut w, 60.0), None, "already latched");
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        assert_eq!(cause(&w), Some(StopCause::Startup));
+    }
+
+    #[test]
+    fn a_clear_is_refused_before_the_dwell() {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 150);
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+        assert!(w.is_latched());
+    }
+
+    #[test]
+    fn a_clear_is_granted_once_calm_for_the_dwell() {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 1);
+        let since = line.t;
+        assert_eq!(w.calm_since_ns(), Some(since));
+        line.calm(&mut w, 200);
+        let due = since + LIMITS.release_dwell_ns;
+        assert_eq!(w.on_clear_request(due - 1), Err(ClearRefusal::DwellNotMet));
+        assert_eq!(w.on_clear_request(due), Ok(()));
+        assert_eq!(w.state(), State::Armed);
+    }
+
+    #[test]
+    fn the_calm_is_reset_by_a_spike_a_gap_or_an_invalid_sample() {
+        type Upset = fn(&mut Watchdog, &mut Line);
+        let upsets: [(&str, Upset); 6] = [
+            ("spike below F_T", |w, line| {
+                assert_eq!(line.send(w, 7.0), None);
+            }),
+            ("spike above F_T", |w, line| {
+                assert_eq!(line.send(w, 30.0), None);
+            }),
+            ("gap", |w, line| {
+                line.t += LIMITS.stale_after_ns + MS;
+                assert_eq!(line.send(w, 1.0), None);
+            }),
+            ("not a number", |w, line| {
+                assert_eq!(line.send(w, f64::NAN), None);
+            }),
+            ("sequence jump", |w, line| {
+                line.sequence += LIMITS.max_sequence_gap + 1;
+                assert_eq!(line.send(w, 1.0), None);
+            }),
+            ("sensor gone", |w, line| {
+                assert_eq!(w.on_sensor_check(false, line.t), None);
+                assert_eq!(w.on_sensor_check(true, line.t), None);
+            }),
+        ];
+        for (name, upset) in upsets {
+            let (mut w, mut line) = started();
+            line.calm(&mut w, 150);
+            upset(&mut w, &mut line);
+            line.calm(&mut w, 150);
+            assert_eq!(
+                w.on_clear_request(line.t),
+                Err(ClearRefusal::DwellNotMet),
+                "{name}"
+            );
+            line.calm(&mut w, 60);
+            assert_eq!(w.on_clear_request(line.t), Ok(()), "{name}");
+        }
+    }
+
+    #[test]
+    fn a_stale_line_while_latched_refuses_and_resets_the_calm() {
+        let (mut w, mut line) = started();
+        line.calm(&mut w, 150);
+        line.t += 500 * MS;
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::NoSamples));
+        line.calm(&mut w, 150);
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+    }
+
+    #[test]
+    fn stuck_readings_while_latched_block_the_clear() {
+        let (mut w, mut line) = started();
+        for _ in 0..400 {
+            assert_eq!(line.send(&mut w, 1.0), None);
+        }
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+        line.calm(&mut w, 210);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+    }
+
+    #[test]
+    fn a_restarted_sensor_while_latched_becomes_the_new_baseline() {
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 11.0).unwrap();
+        line.calm(&mut w, 100);
+        line.restart();
+        line.calm(&mut w, 150);
+        assert_eq!(
+            w.on_clear_request(line.t),
+            Err(ClearRefusal::DwellNotMet),
+            "the calm starts again with the restarted sensor"
+        );
+        line.calm(&mut w, 60);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(line.sequence, 210);
+    }
+
+    #[test]
+    fn after_a_clear_the_sequence_is_checked_from_the_new_baseline() {
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 11.0).unwrap();
+        let old = line.sequence;
+        line.restart();
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        line.calm(&mut w, 10);
+        // The old sensor's numbering is now a jump far beyond the gap.
+        let trip = w.on_sample(&sample(old + 1, line.t + MS, 1.0)).unwrap();
+        assert_eq!(trip.cause, StopCause::InvalidSample);
+
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 11.0).unwrap();
+        line.restart();
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        // Once armed, a second restart is invalid again.
+        line.restart();
+        let trip = line.send(&mut w, 1.0).unwrap();
+        assert_eq!(trip.cause, StopCause::InvalidSample);
+    }
+
+    #[test]
+    fn a_restart_while_armed_trips_then_serves_as_baseline() {
+        let (mut w, mut line) = armed();
+        line.restart();
+        let trip = line.send(&mut w, 1.0).unwrap();
+        assert_eq!(trip.cause, StopCause::InvalidSample);
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+    }
+
+    #[test]
+    fn the_longest_gap_between_valid_samples_is_kept() {
+        let (mut w, mut line) = armed();
+        line.t += 7 * MS;
+        line.calm(&mut w, 1);
+        line.t += 3 * MS;
+        line.calm(&mut w, 1);
+        assert_eq!(w.longest_gap_ns(), 8 * MS);
     }
 }

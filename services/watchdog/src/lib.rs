@@ -1,91 +1,378 @@
 //! The watchdog: subscribes to the force samples directly (never through the
 //! controller) and latches a STOP the moment a sample reaches F_T, a sample
-//! is invalid, or samples stop arriving.
+//! is invalid, the readings freeze, samples stop arriving or the sensor
+//! process is gone. It starts latched, and clears only when asked and only
+//! once the force has been calm for the dwell time.
 //!
-//! This crate holds the decision and its loop and nothing else: its binary
-//! links no image, camera or controller code.
+//! This crate holds the decision ([`decision`]) and its loop (here) and
+//! nothing else: its binary links no image, camera or controller code.
+//!
+//! The loop publishes the [`SafetyState`] on every change, on every answer
+//! to a clear request and at `watchdog.publish_hz` regardless (that steady
+//! publication is the heartbeat the arm bridge watches), and rings
+//! [`ipc::STOP_EVENT`] right after publishing a newly latched STOP.
 #![deny(missing_docs)]
 
 pub mod decision;
 
 use std::error::Error;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use detangle_shared::clock;
-use detangle_shared::ipc;
-use detangle_shared::messages::{ClearRefusal, SafetyState, Stamper, StopCause};
+use detangle_shared::config::WaitMode;
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::{
+    ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper, StopCause,
+};
 use detangle_shared::process::Context;
+use iceoryx2::node::NodeView;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
 
-use decision::{Limits, State, Watchdog};
+use decision::{Limits, State, Trip, Watchdog};
 
-/// How long the loop sleeps between looks at the force topic.
-const POLL: Duration = Duration::from_micros(200);
+/// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
+const MAX_WAIT: Duration = Duration::from_millis(50);
 
 /// Runs the watchdog until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
-    let config = &ctx.config;
-    let limits = Limits {
-        pain_threshold_n: config.session.pain_threshold_n,
-        range_n: config.sensor.range_n,
-        stale_after_ns: config.stale_after_ns(),
-    };
-    let publish_every = Duration::from_secs_f64(1.0 / config.watchdog.publish_hz);
-    let forces = ipc::subscriber(&ctx.node, &ipc::FORCE)?;
-    let safety = ipc::publisher(&ctx.node, &ipc::SAFETY)?;
-    let mut stamper = Stamper::default();
-    let mut watchdog = Watchdog::new(limits);
-    let mut last_published = Instant::now();
+    let mut watch = Watch::open(ctx)?;
+    let limits = *watch.watchdog.limits();
     tracing::info!(
         pain_threshold_n = limits.pain_threshold_n,
+        release_n = limits.release_n,
         stale_after_ms = limits.stale_after_ns as f64 / 1e6,
-        "watching"
+        wait_mode = ?ctx.config.ipc.wait_mode,
+        "watching, latched until cleared"
     );
-    ipc::send(&safety, safety_state(watchdog.state(), &mut stamper));
-
-    while !ctx.shutdown.requested() {
-        let before = watchdog.state();
-        let mut trip = None;
-        ipc::drain(&forces, |sample| trip = trip.or(watchdog.on_sample(sample)));
-        let trip = trip.or_else(|| watchdog.on_tick(clock::now_ns()));
-        if trip.is_some() || watchdog.state() != before || last_published.elapsed() >= publish_every
-        {
-            ipc::send(&safety, safety_state(watchdog.state(), &mut stamper));
-            last_published = Instant::now();
-        }
-        if let Some(trip) = trip {
-            tracing::warn!(
-                cause = trip.cause.describe(),
-                force_n = trip.force_n,
-                latency_us = clock::since_ns(trip.at_ns) / 1000,
-                "STOP latched"
-            );
-        } else if before == State::Unarmed && watchdog.state() == State::Armed {
-            tracing::info!("armed: force samples are flowing");
-        }
-        ctx.heartbeat.tick();
-        std::thread::sleep(POLL);
+    watch.step(
+        &ctx.node,
+        Due {
+            publish: true,
+            sensor_check: true,
+        },
+    );
+    match ctx.config.ipc.wait_mode {
+        WaitMode::Event => wait_for_events(ctx, &mut watch)?,
+        WaitMode::Spin => spin(ctx, &mut watch),
     }
     tracing::info!(
-        longest_gap_ms = watchdog.longest_gap_ns() as f64 / 1e6,
+        longest_gap_ms = watch.watchdog.longest_gap_ns() as f64 / 1e6,
         stale_after_ms = limits.stale_after_ns as f64 / 1e6,
+        latched = watch.watchdog.is_latched(),
         "watchdog done"
     );
     Ok(())
 }
 
-fn safety_state(state: State, stamper: &mut Stamper) -> SafetyState {
-    let (latched, cause, force_n, sample_timestamp_ns) = match state {
-        State::Unarmed => (true, StopCause::StaleSamples, 0.0, 0),
-        State::Armed => (false, StopCause::None, 0.0, 0),
-        State::Latched(trip) => (true, trip.cause, trip.force_n, trip.at_ns),
+/// Event mode: sleep in a WaitSet until the sensor rings [`ipc::FORCE_EVENT`],
+/// the ring stays away for the staleness bound, or a timer is due.
+fn wait_for_events(ctx: &mut Context, watch: &mut Watch) -> Result<(), Box<dyn Error>> {
+    let listener = ipc::listener(&ctx.node, &ipc::FORCE_EVENT)?;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()?;
+    let stale_after = Duration::from_nanos(watch.watchdog.limits().stale_after_ns);
+    let samples = waitset.attach_deadline(&listener, stale_after)?;
+    let publish_timer = waitset.attach_interval(watch.publish_every)?;
+    let check_timer = waitset.attach_interval(watch.check_every)?;
+    while !ctx.shutdown.requested() {
+        let mut due = Due::default();
+        waitset.wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_event_from(&samples) {
+                    // Consume the rings, or the WaitSet wakes again at once.
+                    if let Err(e) = listener.try_wait(|_| {}) {
+                        tracing::warn!(error = ?e, "draining the force event failed");
+                    }
+                }
+                due.publish |= id.has_event_from(&publish_timer);
+                due.sensor_check |= id.has_event_from(&check_timer);
+                CallbackProgression::Continue
+            },
+            MAX_WAIT,
+        )?;
+        watch.step(&ctx.node, due);
+        ctx.heartbeat.tick();
+    }
+    Ok(())
+}
+
+/// Spin mode: poll without sleeping, for a reserved core. It yields each
+/// turn so that on a machine without one the other processes still run.
+fn spin(ctx: &mut Context, watch: &mut Watch) {
+    let publish_every = watch.publish_every.as_nanos() as u64;
+    let check_every = watch.check_every.as_nanos() as u64;
+    let start = clock::now_ns();
+    let (mut next_publish, mut next_check) = (start + publish_every, start + check_every);
+    while !ctx.shutdown.requested() {
+        let now = clock::now_ns();
+        let due = Due {
+            publish: now >= next_publish,
+            sensor_check: now >= next_check,
+        };
+        if due.publish {
+            next_publish = now + publish_every;
+        }
+        if due.sensor_check {
+            next_check = now + check_every;
+        }
+        watch.step(&ctx.node, due);
+        ctx.heartbeat.tick();
+        std::hint::spin_loop();
+        std::thread::yield_now();
+    }
+}
+
+/// Which timers ran out since the last step.
+#[derive(Debug, Default, Clone, Copy)]
+struct Due {
+    publish: bool,
+    sensor_check: bool,
+}
+
+/// The last clear request answered.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+struct Answer {
+    request: u64,
+    refusal: Option<ClearRefusal>,
+}
+
+/// The decision and its ports.
+struct Watch {
+    watchdog: Watchdog,
+    forces: Subscriber<Service, ForceSample, ()>,
+    clears: Subscriber<Service, ClearRequest, ()>,
+    safety: Publisher<Service, SafetyState, ()>,
+    stop: Notifier<Service>,
+    stamper: Stamper,
+    answer: Answer,
+    sensor_name: String,
+    sensor_alive: Option<bool>,
+    publish_every: Duration,
+    check_every: Duration,
+}
+
+impl Watch {
+    fn open(ctx: &Context) -> Result<Watch, ipc::IpcError> {
+        let config = &ctx.config;
+        Ok(Watch {
+            watchdog: Watchdog::new(Limits::from_config(config), clock::now_ns()),
+            forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
+            clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
+            safety: ipc::publisher(&ctx.node, &ipc::SAFETY)?,
+            stop: ipc::notifier(&ctx.node, &ipc::STOP_EVENT)?,
+            stamper: Stamper::default(),
+            answer: Answer::default(),
+            sensor_name: format!("detangle-{}", Role::Sensor.name()),
+            sensor_alive: None,
+            publish_every: Duration::from_secs_f64(1.0 / config.watchdog.publish_hz),
+            check_every: Duration::from_secs_f64(config.watchdog.sensor_check_ms / 1e3),
+        })
+    }
+
+    /// One look at everything: the samples that arrived, the staleness
+    /// bound, the sensor (when due), the clear requests, the periodic
+    /// publication (when due).
+    fn step(&mut self, node: &Node<Service>, due: Due) {
+        loop {
+            let sample = match self.forces.receive() {
+                Ok(Some(sample)) => *sample.payload(),
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(error = ?e, "receiving force samples failed");
+                    break;
+                }
+            };
+            if let Some(trip) = self.watchdog.on_sample(&sample) {
+                self.latched(trip);
+            }
+        }
+        if let Some(trip) = self.watchdog.on_tick(clock::now_ns()) {
+            self.latched(trip);
+        }
+        if due.sensor_check {
+            let alive = self.sensor_is_alive(node);
+            if let Some(trip) = self.watchdog.on_sensor_check(alive, clock::now_ns()) {
+                self.latched(trip);
+            }
+        }
+        loop {
+            let request = match self.clears.receive() {
+                Ok(Some(request)) => *request.payload(),
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(error = ?e, "receiving clear requests failed");
+                    break;
+                }
+            };
+            self.answer(&request);
+        }
+        if due.publish {
+            self.publish();
+        }
+    }
+
+    /// Publishes a newly latched STOP and rings the stop event, nothing in
+    /// between; logs afterwards.
+    fn latched(&mut self, trip: Trip) {
+        self.publish();
+        ipc::notify(&self.stop);
+        tracing::warn!(
+            cause = trip.cause.describe(),
+            force_n = trip.force_n,
+            latency_us = clock::since_ns(trip.at_ns) / 1000,
+            "STOP latched"
+        );
+    }
+
+    fn answer(&mut self, request: &ClearRequest) {
+        let result = self.watchdog.on_clear_request(clock::now_ns());
+        self.answer = Answer {
+            request: request.stamp.sequence,
+            refusal: result.err(),
+        };
+        self.publish();
+        match result {
+            Ok(()) => tracing::info!(
+                request = request.stamp.sequence,
+                requester = request.requester.name(),
+                "STOP cleared"
+            ),
+            Err(refusal) => tracing::info!(
+                request = request.stamp.sequence,
+                requester = request.requester.name(),
+                reason = refusal.describe(),
+                "clear refused"
+            ),
+        }
+    }
+
+    fn publish(&mut self) {
+        let state = safety_state(self.watchdog.state(), self.answer, self.stamper.stamp());
+        ipc::send(&self.safety, state);
+    }
+
+    /// Whether a node named like the sensor's is alive in this instance. A
+    /// dead one is cleaned up, so that a restarted sensor starts clean.
+    fn sensor_is_alive(&mut self, node: &Node<Service>) -> bool {
+        let (mut alive, mut dead) = (false, false);
+        let named = |details: &Option<iceoryx2::node::NodeDetails>| {
+            details
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == self.sensor_name)
+        };
+        let listed = Node::<Service>::list(node.config(), |state| {
+            match &state {
+                NodeState::Alive(view) if named(view.details()) => alive = true,
+                NodeState::Dead(view) if named(view.details()) => dead = true,
+                _ => {}
+            }
+            CallbackProgression::Continue
+        });
+        if let Err(e) = listed {
+            tracing::warn!(error = ?e, "listing the nodes failed; counting the sensor as gone");
+        }
+        if dead {
+            let cleanup = node.try_cleanup_dead_nodes();
+            tracing::info!(
+                cleaned = cleanup.cleanups,
+                "removed a dead sensor's resources"
+            );
+        }
+        if self.sensor_alive != Some(alive) {
+            if alive {
+                tracing::info!("sensor process alive");
+            } else {
+                tracing::warn!(dead, "sensor process gone");
+            }
+            self.sensor_alive = Some(alive);
+        }
+        alive
+    }
+}
+
+/// What the watchdog publishes for `state`, with the last clear answer.
+fn safety_state(state: State, answer: Answer, stamp: Stamp) -> SafetyState {
+    let (latched, trip) = match state {
+        State::Armed => (false, None),
+        State::Latched(trip) => (true, Some(trip)),
     };
     SafetyState {
-        stamp: stamper.stamp(),
+        stamp,
         latched,
-        cause,
-        force_n,
-        sample_timestamp_ns,
-        clear_request: 0,
-        clear_refusal: ClearRefusal::None,
+        cause: trip.map_or(StopCause::None, |t| t.cause),
+        force_n: trip.map_or(0.0, |t| t.force_n),
+        sample_timestamp_ns: trip.map_or(0, |t| t.at_ns),
+        clear_request: answer.request,
+        clear_refusal: answer.refusal.unwrap_or(ClearRefusal::None),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STAMP: Stamp = Stamp {
+        timestamp_ns: 5,
+        sequence: 3,
+    };
+
+    #[test]
+    fn armed_maps_to_no_stop() {
+        let state = safety_state(State::Armed, Answer::default(), STAMP);
+        assert_eq!(
+            state,
+            SafetyState {
+                stamp: STAMP,
+                latched: false,
+                cause: StopCause::None,
+                force_n: 0.0,
+                sample_timestamp_ns: 0,
+                clear_request: 0,
+                clear_refusal: ClearRefusal::None,
+            }
+        );
+    }
+
+    #[test]
+    fn a_latch_carries_its_trip_and_the_last_answer() {
+        let trip = Trip {
+            cause: StopCause::ForceThreshold,
+            force_n: 10.5,
+            at_ns: 1234,
+        };
+        let answer = Answer {
+            request: 9,
+            refusal: Some(ClearRefusal::DwellNotMet),
+        };
+        let state = safety_state(State::Latched(trip), answer, STAMP);
+        assert_eq!(
+            state,
+            SafetyState {
+                stamp: STAMP,
+                latched: true,
+                cause: StopCause::ForceThreshold,
+                force_n: 10.5,
+                sample_timestamp_ns: 1234,
+                clear_request: 9,
+                clear_refusal: ClearRefusal::DwellNotMet,
+            }
+        );
+    }
+
+    #[test]
+    fn a_granted_clear_names_its_request_without_refusal() {
+        let answer = Answer {
+            request: 4,
+            refusal: None,
+        };
+        let state = safety_state(State::Armed, answer, STAMP);
+        assert_eq!(
+            (state.latched, state.clear_request, state.clear_refusal),
+            (false, 4, ClearRefusal::None)
+        );
     }
 }

@@ -1,0 +1,193 @@
+//! The rig as it runs: `detangle_rig::run` with its own node, faults
+//! commanded over iceoryx2 on `ipc::RIG_COMMAND`, and clients on the load
+//! cell's and the arm's terminals, as the sensor and the arm bridge would be.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::os::fd::AsFd;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use detangle_shared::Config;
+use detangle_shared::ipc;
+use detangle_shared::messages::{LineFault, RigCommand, Role, Stamper};
+use detangle_shared::process::{Context, HeartbeatSender, Shutdown};
+use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+
+const TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Whole lines from a terminal, each with when it was read.
+struct Lines {
+    file: File,
+    partial: String,
+}
+
+impl Lines {
+    fn next(&mut self) -> (String, Instant) {
+        let deadline = Instant::now() + TIMEOUT;
+        loop {
+            if let Some(end) = self.partial.find('\n') {
+                let line = self.partial[..end].to_string();
+                self.partial.drain(..=end);
+                return (line, Instant::now());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            assert!(!left.is_zero(), "no line; partial {:?}", self.partial);
+            let mut fds = [PollFd::new(self.file.as_fd(), PollFlags::POLLIN)];
+            let ms = u16::try_from(left.as_millis()).unwrap_or(u16::MAX);
+            if poll(&mut fds, PollTimeout::from(ms)).unwrap() == 0 {
+                continue;
+            }
+            let mut buf = [0u8; 512];
+            let n = self.file.read(&mut buf).unwrap();
+            self.partial.push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+    }
+}
+
+fn wait_for(path: &Path) {
+    let deadline = Instant::now() + TIMEOUT;
+    while !path.exists() {
+        assert!(
+            Instant::now() < deadline,
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The `t_ns` of every record row of `event` whose detail is `detail`.
+fn rows(record: &str, event: &str, detail: &str) -> Vec<u64> {
+    record
+        .lines()
+        .filter_map(|row| {
+            let fields: Vec<&str> = row.split(',').collect();
+            (fields[1] == event && fields[4] == detail).then(|| fields[0].parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn commanded_faults_reach_the_load_cell_line_and_the_record() {
+    let dir = std::env::temp_dir().join(format!("detangle-rig-faults-{}", std::process::id()));
+    let mut config = Config::default();
+    config.ipc.prefix = format!("dtrf{}_", std::process::id());
+    config.ipc.root_path = format!("{}/iceoryx2/", dir.display());
+    config.sensor.port = dir.join("loadcell").display().to_string();
+    config.arm.port = dir.join("arm").display().to_string();
+    config.rig.record = dir.join("record.csv").display().to_string();
+    config.validate().unwrap();
+
+    // The rig, on its own thread as its own process would run it.
+    let shutdown = Shutdown::install().unwrap();
+    let rig = {
+        let (config, shutdown) = (config.clone(), shutdown.clone());
+        std::thread::spawn(move || -> Result<(), String> {
+            let node = ipc::node(&config.ipc, "detangle-rig").map_err(|e| e.to_string())?;
+            let heartbeat = HeartbeatSender::new(&node, Role::Rig).map_err(|e| e.to_string())?;
+            let mut ctx = Context {
+                config,
+                node,
+                shutdown,
+                heartbeat,
+            };
+            detangle_rig::run(&mut ctx).map_err(|e| e.to_string())
+        })
+    };
+    wait_for(Path::new(&config.sensor.port));
+    wait_for(Path::new(&config.arm.port));
+    let mut cell = Lines {
+        file: File::open(&config.sensor.port).unwrap(),
+        partial: String::new(),
+    };
+    let mut arm = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&config.arm.port)
+        .unwrap();
+    for _ in 0..50 {
+        cell.next();
+    }
+
+    let node = ipc::node(&config.ipc, "rig-test").unwrap();
+    let commands = ipc::publisher(&node, &ipc::RIG_COMMAND).unwrap();
+    let mut stamper = Stamper::default();
+    let mut command = |fault, force_n, duration_ms| {
+        let command = RigCommand {
+            stamp: stamper.stamp(),
+            fault,
+            force_n,
+            duration_ms,
+        };
+        // Delivered to one subscriber: the rig, listening since it started.
+        assert_eq!(commands.send_copy(command).unwrap(), 1);
+    };
+
+    // A spike: one line of 25 N among the readings; the "arm bridge"
+    // answers it with a jog cancel, as it would after a STOP.
+    command(LineFault::Spike, 25.0, 0);
+    let mut after = vec![];
+    loop {
+        let (line, _) = cell.next();
+        if line == "25.0000" {
+            arm.write_all(&[0x85]).unwrap();
+            break;
+        }
+        after.push(line);
+    }
+    for _ in 0..50 {
+        after.push(cell.next().0);
+    }
+    for line in &after {
+        let force: f64 = line.parse().unwrap_or_else(|_| panic!("{line:?}"));
+        assert!(force.abs() < 0.5, "{line:?} besides the one spike");
+    }
+
+    // Stuck for 100 ms: about 100 samples, the line before and its repeats
+    // identical; no live cell repeats itself that long.
+    command(LineFault::Stuck, 0.0, 100);
+    let lines: Vec<String> = (0..400).map(|_| cell.next().0).collect();
+    let longest_run = lines
+        .chunk_by(|a, b| a == b)
+        .map(|run| run.len())
+        .max()
+        .unwrap();
+    assert!((95..=102).contains(&longest_run), "{longest_run}");
+
+    // Silent for 100 ms: the line pauses, and no sample comes late.
+    command(LineFault::Silence, 0.0, 100);
+    let mut previous = cell.next().1;
+    let mut longest_pause = Duration::ZERO;
+    for _ in 0..300 {
+        let (_, at) = cell.next();
+        longest_pause = longest_pause.max(at - previous);
+        previous = at;
+    }
+    assert!(
+        longest_pause >= Duration::from_millis(50),
+        "{longest_pause:?}"
+    );
+
+    shutdown.request();
+    rig.join().unwrap().unwrap();
+    assert!(!Path::new(&config.sensor.port).exists());
+    let record = std::fs::read_to_string(&config.rig.record).unwrap();
+    let faults = rows(&record, "fault", "spike 25");
+    let spikes = rows(&record, "spike", "25.0000");
+    let cancels = rows(&record, "rt", "0x85");
+    assert_eq!(
+        (faults.len(), spikes.len(), cancels.len()),
+        (1, 1, 1),
+        "{record}"
+    );
+    // Commanded, then written, then answered: what the latency benchmark pairs.
+    assert!(faults[0] < spikes[0] && spikes[0] < cancels[0], "{record}");
+    assert_eq!(rows(&record, "fault", "stuck 100").len(), 1);
+    assert_eq!(rows(&record, "fault", "silence 100").len(), 1);
+
+    drop((commands, node));
+    // SAFETY: the rig's node is gone with its thread, and this test's with the drop.
+    unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,278 @@
+//! The watchdog's loop against real iceoryx2: the watchdog runs in a thread
+//! of this test process (as it would in its own), while this thread plays
+//! the sensor (a node named `detangle-sensor`) and the controller.
+//!
+//! Every wait here is bounded by seconds; nothing asserts a latency.
+
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use detangle_shared::clock;
+use detangle_shared::config::{Config, IpcConfig, WaitMode};
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::{
+    ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamper, StopCause,
+};
+use detangle_shared::process::{Context, HeartbeatSender, Shutdown};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+const PATIENCE: Duration = Duration::from_secs(5);
+
+/// Runs the whole scenario against a watchdog in `mode`. Call it once per
+/// test binary: it installs the process's signal handler.
+pub fn watchdog_latches_clears_and_sees_the_sensor_go(mode: WaitMode, tag: &str) {
+    let pid = std::process::id();
+    let ipc = IpcConfig {
+        prefix: format!("dtwd{pid}{tag}_"),
+        root_path: format!("/tmp/detangle-watchdog-test-{pid}{tag}/"),
+        wait_mode: mode,
+    };
+    let mut config = Config {
+        ipc: ipc.clone(),
+        ..Config::default()
+    };
+    // Long enough that, on a loaded machine, neither a slow test thread nor
+    // the sensor leaving is mistaken for staleness.
+    config.watchdog.stale_after_ms = 1000.0;
+    config.watchdog.release_dwell_ms = 100.0;
+    config.validate().unwrap();
+
+    let shutdown = Shutdown::install().unwrap();
+    let watchdog = {
+        let (config, shutdown) = (config.clone(), shutdown.clone());
+        thread::spawn(move || {
+            let node = ipc::node(&config.ipc, "detangle-watchdog").unwrap();
+            let heartbeat = HeartbeatSender::new(&node, Role::Watchdog).unwrap();
+            let mut ctx = Context {
+                config,
+                node,
+                shutdown,
+                heartbeat,
+            };
+            detangle_watchdog::run(&mut ctx).map_err(|e| e.to_string())
+        })
+    };
+
+    let outcome = catch_unwind(AssertUnwindSafe(|| scenario(&ipc)));
+    shutdown.request();
+    let stopped = watchdog.join();
+    // SAFETY: the watchdog thread has ended and the scenario's nodes are dropped.
+    unsafe { ipc::remove_instance(&ipc) }.unwrap();
+    let _ = std::fs::remove_dir_all(&ipc.root_path);
+    if let Err(panic) = outcome {
+        resume_unwind(panic);
+    }
+    assert_eq!(stopped.unwrap(), Ok(()));
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with(&ipc.prefix))
+        .collect();
+    assert_eq!(left, Vec::<String>::new());
+}
+
+/// The sensor's side: its node and ports.
+struct Sensor {
+    _node: Node<Service>,
+    forces: Publisher<Service, ForceSample, ()>,
+    ring: Notifier<Service>,
+    stamper: Stamper,
+}
+
+impl Sensor {
+    fn start(ipc: &IpcConfig) -> Sensor {
+        let node = ipc::node(ipc, "detangle-sensor").unwrap();
+        Sensor {
+            forces: ipc::publisher(&node, &ipc::FORCE).unwrap(),
+            ring: ipc::notifier(&node, &ipc::FORCE_EVENT).unwrap(),
+            _node: node,
+            stamper: Stamper::default(),
+        }
+    }
+
+    fn send(&mut self, force_n: f64) -> ForceSample {
+        let sample = ForceSample {
+            stamp: self.stamper.stamp(),
+            force_n,
+        };
+        ipc::send(&self.forces, sample);
+        ipc::notify(&self.ring);
+        sample
+    }
+
+    /// A calm sample, with a little noise so that it never looks stuck.
+    fn calm(&mut self) {
+        let noise = 0.01 * (self.stamper.sent() % 3) as f64;
+        self.send(1.0 + noise);
+    }
+}
+
+/// The controller's side.
+struct Controller {
+    _node: Node<Service>,
+    safety: Subscriber<Service, SafetyState, ()>,
+    clears: Publisher<Service, ClearRequest, ()>,
+    stops: Listener<Service>,
+    stamper: Stamper,
+    last: Option<SafetyState>,
+}
+
+impl Controller {
+    fn start(ipc: &IpcConfig) -> Controller {
+        let node = ipc::node(ipc, "test-controller").unwrap();
+        Controller {
+            safety: ipc::subscriber(&node, &ipc::SAFETY).unwrap(),
+            clears: ipc::publisher(&node, &ipc::CLEAR_REQUEST).unwrap(),
+            stops: ipc::listener(&node, &ipc::STOP_EVENT).unwrap(),
+            _node: node,
+            stamper: Stamper::default(),
+            last: None,
+        }
+    }
+
+    fn ask_to_clear(&mut self) -> u64 {
+        let stamp = self.stamper.stamp();
+        let request = ClearRequest {
+            stamp,
+            requester: Role::Controller,
+        };
+        ipc::send(&self.clears, request);
+        stamp.sequence
+    }
+
+    /// Every safety state that arrived since the last call.
+    fn states(&mut self) -> Vec<SafetyState> {
+        let mut states = vec![];
+        ipc::drain(&self.safety, |s| states.push(*s));
+        self.last = states.last().copied().or(self.last);
+        states
+    }
+
+    /// Waits for a safety state that satisfies `want`, feeding `meanwhile`
+    /// between looks.
+    fn wait_for(
+        &mut self,
+        what: &str,
+        mut meanwhile: impl FnMut(),
+        want: impl Fn(&SafetyState) -> bool,
+    ) -> SafetyState {
+        let start = Instant::now();
+        loop {
+            if let Some(state) = self.states().into_iter().find(|s| want(s)) {
+                return state;
+            }
+            assert!(
+                start.elapsed() < PATIENCE,
+                "no safety state {what}; last {:?}",
+                self.last
+            );
+            meanwhile();
+            thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Asks every 20 ms while `sensor` sends calm samples every millisecond,
+    /// until a request is granted; returns the refusals before it.
+    fn clear(&mut self, sensor: &mut Sensor) -> Vec<ClearRefusal> {
+        let mut refusals = vec![];
+        let start = Instant::now();
+        let mut asked = None;
+        loop {
+            for state in self.states() {
+                if Some(state.clear_request) != asked {
+                    continue;
+                }
+                if state.clear_refusal == ClearRefusal::None {
+                    assert!(!state.latched, "{state:?}");
+                    return refusals;
+                }
+                refusals.push(state.clear_refusal);
+                asked = None;
+            }
+            assert!(start.elapsed() < PATIENCE, "never cleared: {refusals:?}");
+            sensor.calm();
+            if asked.is_none() && start.elapsed().as_millis() % 20 < 2 {
+                asked = Some(self.ask_to_clear());
+            }
+            thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Waits for the stop event; true if it rang.
+    fn stop_rang(&self) -> bool {
+        let mut rang = 0;
+        self.stops
+            .timed_wait(|_| rang += 1, PATIENCE)
+            .expect("waiting for the stop event");
+        rang > 0
+    }
+
+    /// Asks once and waits for the answer.
+    fn refusal(&mut self) -> ClearRefusal {
+        let request = self.ask_to_clear();
+        let answer = self.wait_for("answering the clear", || {}, |s| s.clear_request == request);
+        answer.clear_refusal
+    }
+}
+
+fn scenario(ipc: &IpcConfig) {
+    let mut controller = Controller::start(ipc);
+
+    // It starts latched, and a request before any sample is refused.
+    controller.wait_for(
+        "at startup",
+        || {},
+        |s| s.latched && s.cause == StopCause::Startup,
+    );
+    let refusal = controller.refusal();
+    assert!(
+        matches!(refusal, ClearRefusal::SensorGone | ClearRefusal::NoSamples),
+        "{refusal:?}"
+    );
+
+    // Calm samples from a live sensor: cleared once the dwell has passed.
+    let mut sensor = Sensor::start(ipc);
+    let refusals = controller.clear(&mut sensor);
+    assert!(
+        !refusals.contains(&ClearRefusal::NotLatched),
+        "{refusals:?}"
+    );
+
+    // A sample at F_T: STOP published and the stop event rung.
+    let spike = sensor.send(12.0);
+    assert!(controller.stop_rang());
+    let stop = controller.wait_for("after the spike", || {}, |s| s.latched);
+    assert_eq!(stop.cause, StopCause::ForceThreshold);
+    assert_eq!(stop.force_n, 12.0);
+    assert_eq!(stop.sample_timestamp_ns, spike.stamp.timestamp_ns);
+    assert!(clock::now_ns() >= stop.sample_timestamp_ns);
+    assert_eq!(controller.refusal(), ClearRefusal::ForceTooHigh);
+
+    // Calm again: cleared again.
+    controller.clear(&mut sensor);
+
+    // Nothing changes while calm samples flow, yet the state keeps coming:
+    // the periodic publication is the watchdog's heartbeat.
+    controller.states();
+    let beat = controller.wait_for("while calm", || sensor.calm(), |_| true);
+    assert!(!beat.latched, "{beat:?}");
+
+    // The sensor leaves: STOP, and no clear while it is gone.
+    drop(sensor);
+    assert!(controller.stop_rang());
+    controller.wait_for(
+        "after the sensor left",
+        || {},
+        |s| s.latched && s.cause == StopCause::SensorGone,
+    );
+    assert_eq!(controller.refusal(), ClearRefusal::SensorGone);
+    controller.states();
+    let beat = controller.wait_for("while the sensor is gone", || {}, |_| true);
+    assert_eq!(beat.cause, StopCause::SensorGone);
+}

@@ -1,0 +1,416 @@
+//! `detangle bench stop`: the latency of the force-to-stop path, measured on
+//! the real processes over the simulated rig, beside a raw iceoryx2 one-hop
+//! baseline taken in the same run with the same payload and wait mode.
+//!
+//! A trip is: the rig writes a load-cell line above F_T; the sensor reads it
+//! (the trip's start, stamped on the host); the watchdog latches and rings
+//! the arm bridge; the bridge's stop thread writes the stop byte (the end);
+//! the rig reads it. The bench then asks the watchdog to clear (the release
+//! dwell is set to zero for the bench, so trips follow each other quickly)
+//! and starts the next trip.
+
+use std::io::IsTerminal;
+use std::path::Path;
+use std::thread;
+use std::time::{Duration, Instant};
+
+use detangle_shared::Config;
+use detangle_shared::clock;
+use detangle_shared::config::{IpcConfig, WaitMode};
+use detangle_shared::ipc;
+use detangle_shared::messages::{
+    ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState, Stamper, StopReport,
+};
+use detangle_shared::process::Shutdown;
+use hdrhistogram::Histogram;
+use iceoryx2::service::port_factory::PortFactory as _;
+use serde::Serialize;
+
+use crate::launch::{self, LaunchError, System};
+
+/// Processes the stop path needs; the controller and camera are left out.
+const STOP_PATH: [Role; 4] = [Role::Rig, Role::Watchdog, Role::Sensor, Role::Arm];
+/// Pause between baseline samples, so the receiver is asleep (or spinning)
+/// when each arrives, as on the stop path where samples come every millisecond.
+const HOP_PACING: Duration = Duration::from_micros(500);
+/// Longest wait for one trip's stop report before the bench gives up.
+const TRIP_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Latency percentiles of one path, microseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Percentiles {
+    /// How many measurements.
+    pub count: u64,
+    /// Median.
+    pub p50_us: f64,
+    /// 90th percentile.
+    pub p90_us: f64,
+    /// 99th percentile.
+    pub p99_us: f64,
+    /// 99.9th percentile.
+    pub p999_us: f64,
+    /// Largest.
+    pub max_us: f64,
+}
+
+impl Percentiles {
+    fn of(nanoseconds: &[u64]) -> Percentiles {
+        let mut histogram = Histogram::<u64>::new(3).expect("3 significant digits is valid");
+        for &ns in nanoseconds {
+            histogram.saturating_record(ns.max(1));
+        }
+        let us = |q: f64| histogram.value_at_quantile(q) as f64 / 1000.0;
+        Percentiles {
+            count: histogram.len(),
+            p50_us: us(0.5),
+            p90_us: us(0.9),
+            p99_us: us(0.99),
+            p999_us: us(0.999),
+            max_us: histogram.max() as f64 / 1000.0,
+        }
+    }
+}
+
+/// The figures of one wait mode.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeFigures {
+    /// `event` or `spin`.
+    pub wait_mode: String,
+    /// Raw iceoryx2: one publish (and, in event mode, one notify) to one
+    /// subscriber in another thread, `ForceSample` payload.
+    pub raw_one_hop: Percentiles,
+    /// Sensor read of the sample at or above F_T → arm bridge writing the stop byte.
+    pub force_to_stop: Percentiles,
+    /// Rig writing that line → rig reading the stop byte.
+    pub rig_to_rig: Percentiles,
+    /// `force_to_stop.p50 / raw_one_hop.p50`; the target is at most 3.
+    pub p50_ratio: f64,
+}
+
+/// Why the bench could not run.
+#[derive(Debug)]
+pub enum BenchError {
+    /// Starting or running the processes failed.
+    Launch(LaunchError),
+    /// An iceoryx2 port could not be opened.
+    Ipc(ipc::IpcError),
+    /// A trip got no stop report in time.
+    NoStop {
+        /// Which trip.
+        trip: usize,
+        /// The run directory with the processes' logs.
+        logs: String,
+    },
+    /// The watchdog would not clear between trips.
+    NoClear {
+        /// Which trip.
+        trip: usize,
+    },
+    /// The rig's record could not be read.
+    Record(std::io::Error),
+}
+
+impl std::fmt::Display for BenchError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BenchError::Launch(e) => write!(f, "{e}"),
+            BenchError::Ipc(e) => write!(f, "{e}"),
+            BenchError::NoStop { trip, logs } => {
+                write!(f, "trip {trip}: no STOP within {TRIP_TIMEOUT:?}; logs in {logs}")
+            }
+            BenchError::NoClear { trip } => write!(f, "trip {trip}: the watchdog would not clear"),
+            BenchError::Record(e) => write!(f, "reading the rig's record: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for BenchError {}
+
+impl From<LaunchError> for BenchError {
+    fn from(e: LaunchError) -> Self {
+        BenchError::Launch(e)
+    }
+}
+
+impl From<ipc::IpcError> for BenchError {
+    fn from(e: ipc::IpcError) -> Self {
+        BenchError::Ipc(e)
+    }
+}
+
+/// Runs the whole bench for each of `modes`: the baseline, then the trips.
+pub fn run(
+    base: &Config,
+    bin_dir: &Path,
+    modes: &[WaitMode],
+    trips: usize,
+    shutdown: &Shutdown,
+) -> Result<Vec<ModeFigures>, BenchError> {
+    let mut figures = vec![];
+    for &mode in modes {
+        let name = mode_name(mode);
+        let pid = std::process::id();
+        let run_dir = std::env::temp_dir().join(format!("detangle-bench-{name}-{pid}"));
+        let mut config = base.clone();
+        launch::isolate(&mut config, &run_dir, &format!("dtb{name}{pid}_"));
+        config.ipc.wait_mode = mode;
+        config.watchdog.release_dwell_ms = 0.0;
+        config.rig.record = run_dir.join("rig-record.csv").display().to_string();
+
+        progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
+        let raw = raw_one_hop(&config.ipc, mode, trips)?;
+        let (force_to_stop, rig_to_rig) = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+        let raw = Percentiles::of(&raw);
+        let force_to_stop = Percentiles::of(&force_to_stop);
+        let p50_ratio = force_to_stop.p50_us / raw.p50_us;
+        figures.push(ModeFigures {
+            wait_mode: name.to_string(),
+            raw_one_hop: raw,
+            force_to_stop,
+            rig_to_rig: Percentiles::of(&rig_to_rig),
+            p50_ratio,
+        });
+        let _ = std::fs::remove_dir_all(&run_dir);
+        progress("");
+    }
+    Ok(figures)
+}
+
+fn mode_name(mode: WaitMode) -> &'static str {
+    match mode {
+        WaitMode::Event => "event",
+        WaitMode::Spin => "spin",
+    }
+}
+
+/// The baseline: `samples` force samples from this thread to a receiver
+/// thread on its own node, waiting as the watchdog waits in `mode`.
+fn raw_one_hop(ipc_config: &IpcConfig, mode: WaitMode, samples: usize) -> Result<Vec<u64>, BenchError> {
+    let mut ipc_config = ipc_config.clone();
+    ipc_config.prefix = format!("{}hop_", ipc_config.prefix);
+    let node = ipc::node(&ipc_config, "detangle-bench-hop")?;
+    let service = ipc::open(&node, &ipc::FORCE)?;
+    let publisher = ipc::publisher(&node, &ipc::FORCE)?;
+    let notifier = ipc::notifier(&node, &ipc::FORCE_EVENT)?;
+    let receiver_config = ipc_config.clone();
+    let receiver = thread::spawn(move || -> Result<Vec<u64>, ipc::IpcError> {
+        let node = ipc::node(&receiver_config, "detangle-bench-hop-receiver")?;
+        let subscriber = ipc::subscriber(&node, &ipc::FORCE)?;
+        let listener = ipc::listener(&node, &ipc::FORCE_EVENT)?;
+        let mut latencies = Vec::with_capacity(samples);
+        let deadline = Instant::now() + Duration::from_secs(60) + HOP_PACING * samples as u32 * 2;
+        while latencies.len() < samples && Instant::now() < deadline {
+            if mode == WaitMode::Event {
+                let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+            }
+            while let Ok(Some(sample)) = subscriber.receive() {
+                latencies.push(clock::since_ns(sample.payload().stamp.timestamp_ns));
+            }
+            if mode == WaitMode::Spin {
+                std::hint::spin_loop();
+                thread::yield_now();
+            }
+        }
+        Ok(latencies)
+    });
+    while service.dynamic_config().number_of_subscribers() == 0 {
+        thread::sleep(Duration::from_millis(1));
+    }
+    thread::sleep(Duration::from_millis(20));
+    let mut stamper = Stamper::default();
+    for _ in 0..samples {
+        let sample = ForceSample {
+            stamp: stamper.stamp(),
+            force_n: 12.0,
+        };
+        ipc::send(&publisher, sample);
+        if mode == WaitMode::Event {
+            ipc::notify(&notifier);
+        }
+        thread::sleep(HOP_PACING);
+    }
+    let latencies = receiver.join().expect("the receiver thread does not panic")?;
+    drop((publisher, notifier, service, node));
+    // SAFETY: both nodes of this private instance are gone.
+    let _ = unsafe { ipc::remove_instance(&ipc_config) };
+    Ok(latencies)
+}
+
+/// The real stop path, `trips` times: returns the force-to-stop latencies
+/// the arm bridge reported and the rig-to-rig latencies from the rig's record.
+fn stop_trips(
+    config: &Config,
+    bin_dir: &Path,
+    run_dir: &Path,
+    trips: usize,
+    shutdown: &Shutdown,
+) -> Result<(Vec<u64>, Vec<u64>), BenchError> {
+    let mut system = System::start_some(config.clone(), bin_dir, run_dir, &STOP_PATH)?;
+    let result = drive_trips(&mut system, config, run_dir, trips, shutdown);
+    let leftovers = system.shutdown();
+    if !leftovers.is_clean() {
+        eprintln!("bench: processes left something behind: {leftovers:?}");
+    }
+    let force_to_stop = result?;
+    let record = std::fs::read_to_string(&config.rig.record).map_err(BenchError::Record)?;
+    Ok((force_to_stop, rig_to_rig(&record)))
+}
+
+fn drive_trips(
+    system: &mut System,
+    config: &Config,
+    run_dir: &Path,
+    trips: usize,
+    shutdown: &Shutdown,
+) -> Result<Vec<u64>, BenchError> {
+    system.wait_ready(Duration::from_secs(30), shutdown)?;
+    let node = system.node();
+    let rig = ipc::publisher(node, &ipc::RIG_COMMAND)?;
+    let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
+    let safety = ipc::subscriber(node, &ipc::SAFETY)?;
+    let stops = ipc::subscriber(node, &ipc::STOP_REPORT)?;
+    let mut rig_stamper = Stamper::default();
+    let mut clear_stamper = Stamper::default();
+    let mut latest: Option<SafetyState> = None;
+    let mut latencies = Vec::with_capacity(trips);
+    let spike_n = 2.0 * config.session.pain_threshold_n;
+    let mode = mode_name(config.ipc.wait_mode);
+    for trip in 1..=trips {
+        if shutdown.requested() {
+            return Err(LaunchError::Interrupted.into());
+        }
+        // Clear the STOP left by the previous trip (or the watchdog's start).
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut asked = Instant::now() - Duration::from_secs(1);
+        loop {
+            ipc::drain(&safety, |s| latest = Some(*s));
+            ipc::drain(&stops, |_| {});
+            if latest.is_some_and(|s| !s.latched) {
+                break;
+            }
+            if Instant::now() > deadline {
+                return Err(BenchError::NoClear { trip });
+            }
+            if asked.elapsed() > Duration::from_millis(20) {
+                let request = ClearRequest {
+                    stamp: clear_stamper.stamp(),
+                    requester: Role::Controller,
+                };
+                ipc::send(&clears, request);
+                asked = Instant::now();
+            }
+            thread::sleep(Duration::from_micros(200));
+        }
+        let command = RigCommand {
+            stamp: rig_stamper.stamp(),
+            fault: LineFault::Spike,
+            force_n: spike_n,
+            duration_ms: 0,
+        };
+        ipc::send(&rig, command);
+        let deadline = Instant::now() + TRIP_TIMEOUT;
+        let report: StopReport = loop {
+            if let Ok(Some(report)) = stops.receive() {
+                break *report.payload();
+            }
+            if Instant::now() > deadline {
+                return Err(BenchError::NoStop {
+                    trip,
+                    logs: run_dir.display().to_string(),
+                });
+            }
+            thread::sleep(Duration::from_micros(100));
+        };
+        latencies.push(report.written_ns.saturating_sub(report.trigger_ns));
+        if trip % 500 == 0 {
+            progress(&format!("{mode}: stop path, trip {trip}/{trips}"));
+        }
+    }
+    Ok(latencies)
+}
+
+/// Pairs each `spike` row of the rig's record with the next stop byte the
+/// rig received (`rt` row), nanoseconds apart.
+fn rig_to_rig(record: &str) -> Vec<u64> {
+    let mut latencies = vec![];
+    let mut spike_at: Option<u64> = None;
+    for line in record.lines().skip(1) {
+        let mut fields = line.splitn(5, ',');
+        let (Some(t), Some(event)) = (fields.next(), fields.next()) else {
+            continue;
+        };
+        let Ok(t) = t.parse::<u64>() else { continue };
+        let detail = fields.nth(2).unwrap_or_default();
+        match event {
+            "spike" => spike_at = Some(t),
+            "rt" if detail == "0x85" || detail == "!" => {
+                if let Some(spike) = spike_at.take() {
+                    latencies.push(t.saturating_sub(spike));
+                }
+            }
+            _ => {}
+        }
+    }
+    latencies
+}
+
+/// A progress line on a terminal, rewritten in place; nothing in a log.
+/// An empty line clears it.
+fn progress(line: &str) {
+    if std::io::stderr().is_terminal() {
+        eprint!("\r\x1b[K{line}");
+    }
+}
+
+/// The figures as the table the bench prints.
+pub fn table(figures: &[ModeFigures], trips: usize) -> String {
+    let mut out = format!(
+        "force-to-stop latency, {trips} trips per wait mode, microseconds\n\
+         {:<6} {:<42} {:>8} {:>8} {:>8} {:>8} {:>9}\n",
+        "mode", "path", "p50", "p90", "p99", "p99.9", "max"
+    );
+    for f in figures {
+        for (path, p) in [
+            ("raw iceoryx2 one hop (baseline)", &f.raw_one_hop),
+            ("force-to-stop: sensor read -> stop byte", &f.force_to_stop),
+            ("rig-to-rig: line written -> byte read", &f.rig_to_rig),
+        ] {
+            out += &format!(
+                "{:<6} {:<42} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>9.1}\n",
+                f.wait_mode, path, p.p50_us, p.p90_us, p.p99_us, p.p999_us, p.max_us
+            );
+        }
+        let verdict = if f.p50_ratio <= 3.0 { "met" } else { "NOT met" };
+        out += &format!(
+            "{:<6} force-to-stop p50 / one-hop p50 = {:.2} (target <= 3: {verdict})\n",
+            f.wait_mode, f.p50_ratio
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spikes_pair_with_the_next_stop_byte() {
+        let record = "t_ns,event,x_mm,z_mm,detail\n\
+                      100,spike,0,0,\n\
+                      150,pos,0,0,Idle\n\
+                      180,rt,0,0,0x85\n\
+                      190,rt,0,0,0x85\n\
+                      300,spike,0,0,\n\
+                      420,rt,0,0,!\n";
+        assert_eq!(rig_to_rig(record), vec![80, 120]);
+    }
+
+    #[test]
+    fn percentiles_are_in_microseconds() {
+        let ns: Vec<u64> = (1..=1000).map(|i| i * 1000).collect();
+        let p = Percentiles::of(&ns);
+        assert_eq!(p.count, 1000);
+        assert!((p.p50_us - 500.0).abs() < 1.0, "{p:?}");
+        assert!((p.max_us - 1000.0).abs() < 1.0, "{p:?}");
+    }
+}

@@ -1,0 +1,245 @@
+//! Fault injection: while a session runs on the simulated rig, one process
+//! at a time is killed (SIGKILL) or frozen (SIGSTOP) at seeded random
+//! moments during strokes, then restarted or thawed. From the rig's own
+//! record of the arm, each test asserts that the arm stopped within the bound
+//! the configuration implies for that fault, that it never moved while a
+//! STOP was latched, that every sample at or above F_T was answered by a
+//! STOP, that the restarted process rejoined, and that the session finished.
+
+mod util;
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use detangle_shared::Config;
+use detangle_shared::messages::{LineFault, RigCommand, Role, SessionOutcome, Stamper, StopCause};
+use detangle_shared::ipc;
+use nix::sys::signal::Signal;
+use util::{Harness, Observer, Row, Rng, bin_dir, last_motion, now_ns, read_record, run_dir, travel};
+
+/// Sessions run one at a time: two at once on a two-core machine would
+/// measure the machine, not detangle.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Fault moments per process.
+const MOMENTS: usize = 10;
+/// The stated margin on every stop bound, milliseconds: what a shared
+/// two-core machine without real-time scheduling may add to a process's
+/// wake-up (the stop path itself takes well under a millisecond).
+const MARGIN_MS: f64 = 150.0;
+/// How long a killed process stays dead, or a frozen one frozen.
+const OUTAGE: Duration = Duration::from_millis(700);
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fault {
+    Kill,
+    Freeze,
+}
+
+#[derive(Debug)]
+struct Moment {
+    fault: Fault,
+    at_ns: u64,
+    recovered_ns: u64,
+}
+
+/// Milliseconds the arm takes to brake from brushing speed to rest.
+fn braking_ms(config: &Config) -> f64 {
+    let speed = config.controller.feed_mm_per_min / 60.0;
+    1000.0 * speed / config.rig.accel_mm_per_s2
+}
+
+/// The bound the configuration implies for a fault of `role`, milliseconds:
+/// how long until the fault is noticed (or the arm runs out of motion), plus
+/// braking.
+fn stop_bound_ms(role: Role, config: &Config) -> Option<f64> {
+    let speed = config.controller.feed_mm_per_min / 60.0;
+    let noticed = match role {
+        Role::Sensor => config.stale_after_ns() as f64 / 1e6,
+        Role::Watchdog => config.arm.watchdog_timeout_ms,
+        Role::Controller => config.controller.lease_ms,
+        // The running segment and the one queued behind it.
+        Role::Arm => 1000.0 * 2.0 * config.arm.segment_mm / speed,
+        Role::Camera | Role::Rig => return None,
+    };
+    Some(noticed + braking_ms(config))
+}
+
+fn inject(role: Role, seed: u64) {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = run_dir(&format!("fault-{}", role.name()));
+    let config = util::config(role.name(), &dir);
+    let mut h = Harness::start(config.clone(), &dir);
+    let mut rng = Rng::new(seed);
+    let mut moments = vec![];
+    let mut sessions = 1;
+    while moments.len() < MOMENTS {
+        if h.seen.session_over() {
+            // The hair is done before every moment came: a new session,
+            // from a freshly started controller.
+            assert_eq!(h.seen.reports.last().unwrap().outcome, SessionOutcome::Finished);
+            h.system.crash(Role::Controller);
+            h.system.spawn(Role::Controller, &bin_dir()).unwrap();
+            h.pump_until(Duration::from_secs(10), |s| !s.session_over() || s.stroking());
+            sessions += 1;
+        }
+        let stroking = h.pump_until(Duration::from_secs(60), |s| s.stroking());
+        assert!(stroking, "no stroke to interrupt; logs in {}", dir.display());
+        h.pump_for(Duration::from_millis(rng.range(20, 300)));
+        if !h.seen.stroking() {
+            continue;
+        }
+        let fault = if rng.range(0, 2) == 0 { Fault::Kill } else { Fault::Freeze };
+        let old_pid = h.system.pid(role).unwrap();
+        let at_ns = now_ns();
+        match fault {
+            Fault::Kill => h.system.crash(role),
+            Fault::Freeze => h.system.signal(role, Signal::SIGSTOP),
+        }
+        h.pump_for(OUTAGE);
+        match fault {
+            Fault::Kill => h.system.spawn(role, &bin_dir()).unwrap(),
+            Fault::Freeze => h.system.signal(role, Signal::SIGCONT),
+        }
+        let recovered_ns = now_ns();
+        if fault == Fault::Kill {
+            let rejoined = h.pump_until(Duration::from_secs(15), |s| s.rejoined(role, old_pid));
+            assert!(rejoined, "restarted {} did not rejoin; logs in {}", role.name(), dir.display());
+        }
+        moments.push(Moment {
+            fault,
+            at_ns,
+            recovered_ns,
+        });
+    }
+    let last = h.wait_for_end(Duration::from_secs(240));
+    let (seen, leftovers) = h.shutdown();
+    let last = last.unwrap();
+    assert_eq!(last.outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+
+    let rows = read_record(&dir.join("rig-record.csv"));
+    if let Some(bound) = stop_bound_ms(role, &config) {
+        for m in &moments {
+            let stopped = last_motion(&rows, m.at_ns, m.recovered_ns);
+            let took_ms = (stopped - m.at_ns) as f64 / 1e6;
+            assert!(
+                took_ms <= bound + MARGIN_MS,
+                "{:?} of {} at {}: the arm moved for {took_ms:.1} ms; bound {bound:.1} + {MARGIN_MS} ms",
+                m.fault,
+                role.name(),
+                m.at_ns
+            );
+            if role == Role::Arm {
+                let ran = travel(&rows, m.at_ns, m.recovered_ns);
+                let braking_mm = braking_ms(&config) * config.controller.feed_mm_per_min / 60_000.0;
+                let limit = 2.0 * config.arm.segment_mm + braking_mm;
+                assert!(ran <= limit, "the arm ran {ran:.2} mm without its bridge (limit {limit:.2})");
+            }
+        }
+    }
+    assert_still_while_latched(&rows, &seen, &config);
+    assert_every_overload_answered(&seen);
+    eprintln!(
+        "{}: {} moments ({} kills), {sessions} session(s), {} strokes in the last",
+        role.name(),
+        moments.len(),
+        moments.iter().filter(|m| m.fault == Fault::Kill).count(),
+        last.stroke
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The arm never moved while a STOP was latched: once it had time to
+/// brake, its position stays put until the STOP is cleared.
+fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config) {
+    let settle_ns = ((braking_ms(config) + MARGIN_MS) * 1e6) as u64;
+    for (latched, cleared) in seen.latches() {
+        let from = latched + settle_ns;
+        if from < cleared {
+            let moved = last_motion(rows, from, cleared);
+            assert_eq!(moved, from, "the arm moved at {moved} while STOP was latched ({latched}..{cleared})");
+        }
+    }
+}
+
+/// Every sample at or above F_T was followed by a STOP within the margin
+/// (or came while one was already latched).
+fn assert_every_overload_answered(seen: &Observer) {
+    let margin_ns = (MARGIN_MS * 1e6) as u64;
+    let latches = seen.latches();
+    for sample in &seen.over_threshold {
+        let t = sample.stamp.timestamp_ns;
+        let answered = latches.iter().any(|&(from, to)| from <= t + margin_ns && to >= t)
+            || seen.stops.iter().any(|s| s.written_ns >= t && s.written_ns <= t + margin_ns);
+        assert!(answered, "a sample of {} N at {t} was not followed by a STOP", sample.force_n);
+    }
+}
+
+#[test]
+fn killing_or_freezing_the_sensor_stops_the_arm_within_the_staleness_bound() {
+    inject(Role::Sensor, 11);
+}
+
+#[test]
+fn killing_or_freezing_the_watchdog_stops_the_arm_within_the_heartbeat_timeout() {
+    inject(Role::Watchdog, 12);
+}
+
+#[test]
+fn killing_or_freezing_the_controller_stops_the_arm_within_one_lease() {
+    inject(Role::Controller, 13);
+}
+
+#[test]
+fn killing_or_freezing_the_arm_bridge_leaves_at_most_its_queued_segments() {
+    inject(Role::Arm, 14);
+}
+
+#[test]
+fn killing_or_freezing_the_camera_does_not_disturb_the_session() {
+    inject(Role::Camera, 15);
+}
+
+#[test]
+fn line_faults_trip_the_right_stop_cause() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = run_dir("line-faults");
+    let config = util::config("line", &dir);
+    let threshold = config.session.pain_threshold_n;
+    let mut h = Harness::start(config, &dir);
+    let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+    let mut stamper = Stamper::default();
+    let faults = [
+        (LineFault::Spike, StopCause::ForceThreshold),
+        (LineFault::Stuck, StopCause::StuckSensor),
+        (LineFault::Silence, StopCause::StaleSamples),
+    ];
+    for (fault, expected) in faults {
+        assert!(h.pump_until(Duration::from_secs(60), |s| s.stroking()), "no stroke");
+        let before = h.seen.safety.len();
+        ipc::send(
+            &rig,
+            RigCommand {
+                stamp: stamper.stamp(),
+                fault,
+                force_n: threshold * 1.5,
+                duration_ms: 300,
+            },
+        );
+        let tripped = h.pump_until(Duration::from_secs(5), |s| s.safety[before..].iter().any(|s| s.latched));
+        assert!(tripped, "{fault:?} tripped no STOP");
+        let cause = h.seen.safety[before..].iter().find(|s| s.latched).unwrap().cause;
+        assert_eq!(cause, expected, "{fault:?}");
+        assert!(
+            h.pump_until(Duration::from_secs(10), |s| s.safety.last().is_some_and(|s| !s.latched)),
+            "the STOP after {fault:?} was not cleared"
+        );
+    }
+    let last = h.wait_for_end(Duration::from_secs(240));
+    let (seen, leftovers) = h.shutdown();
+    assert_eq!(last.unwrap().outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    assert_every_overload_answered(&seen);
+    let _ = std::fs::remove_dir_all(&dir);
+}

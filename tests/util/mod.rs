@@ -1,0 +1,299 @@
+//! The system tests' harness: a session's processes on their own iceoryx2
+//! instance and pseudo-terminals, an observer that records every message
+//! the tests judge, and a reader for the rig's record of the arm.
+
+#![allow(dead_code)] // Each test binary uses a different part of the harness.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use detangle::launch::{self, Leftovers, System};
+use detangle_shared::Config;
+use detangle_shared::clock;
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::{
+    ArmPhase, ArmState, ForceSample, Heartbeat, Role, SafetyState, SessionOutcome, StopReport,
+    StrokeReport,
+};
+use detangle_shared::process::Shutdown;
+use iceoryx2::port::subscriber::Subscriber;
+
+/// The directory of the process binaries cargo built for these tests.
+pub fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_detangle-rig"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// A fresh run directory for one test.
+pub fn run_dir(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// The default configuration, isolated in `dir` with its own prefix and
+/// with the rig recording the arm.
+pub fn config(name: &str, dir: &Path) -> Config {
+    let mut config = Config::default();
+    let prefix = format!("dt{}{}_", &name[..name.len().min(6)], std::process::id());
+    launch::isolate(&mut config, dir, &prefix);
+    config.rig.record = dir.join("rig-record.csv").display().to_string();
+    config
+}
+
+/// A running system and what the test has seen of it.
+pub struct Harness {
+    /// The processes.
+    pub system: System,
+    /// Every message seen so far.
+    pub seen: Observer,
+    /// The run directory.
+    pub dir: PathBuf,
+    shutdown: Shutdown,
+}
+
+impl Harness {
+    /// Starts every process with `config` in `dir` and waits until all are ready.
+    pub fn start(config: Config, dir: &Path) -> Harness {
+        // One signal handler per process: the tests of a binary share it.
+        let shutdown = SHUTDOWN
+            .get_or_init(|| Shutdown::install().expect("the Ctrl-C handler"))
+            .clone();
+        let mut system = System::start(config, &bin_dir(), dir).unwrap();
+        let seen = Observer::new(&system);
+        system
+            .wait_ready(Duration::from_secs(60), &shutdown)
+            .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+        Harness {
+            system,
+            seen,
+            dir: dir.to_path_buf(),
+            shutdown,
+        }
+    }
+
+    /// Collects messages for `duration`.
+    pub fn pump_for(&mut self, duration: Duration) {
+        let until = Instant::now() + duration;
+        while Instant::now() < until {
+            self.seen.pump();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Collects messages until `done` holds; false if `timeout` passed first.
+    pub fn pump_until(&mut self, timeout: Duration, done: impl Fn(&Observer) -> bool) -> bool {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            self.seen.pump();
+            if done(&self.seen) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        false
+    }
+
+    /// Waits until the session's last report ends it.
+    pub fn wait_for_end(&mut self, timeout: Duration) -> Result<StrokeReport, String> {
+        if self.pump_until(timeout, |seen| seen.session_over()) {
+            Ok(*self.seen.reports.last().unwrap())
+        } else {
+            Err(format!(
+                "the session did not end within {timeout:?}; {} reports; logs in {}",
+                self.seen.reports.len(),
+                self.dir.display()
+            ))
+        }
+    }
+
+    /// Stops everything and returns what was left behind.
+    pub fn shutdown(self) -> (Observer, Leftovers) {
+        let Harness { system, seen, .. } = self;
+        let leftovers = system.shutdown();
+        (seen, leftovers)
+    }
+}
+
+static SHUTDOWN: OnceLock<Shutdown> = OnceLock::new();
+
+/// Everything the tests judge, each with the time the test received it.
+pub struct Observer {
+    safety_port: Subscriber<Service, SafetyState, ()>,
+    stop_port: Subscriber<Service, StopReport, ()>,
+    force_port: Subscriber<Service, ForceSample, ()>,
+    arm_port: Subscriber<Service, ArmState, ()>,
+    report_port: Subscriber<Service, StrokeReport, ()>,
+    heartbeat_port: Subscriber<Service, Heartbeat, ()>,
+    /// Every safety state.
+    pub safety: Vec<SafetyState>,
+    /// Every STOP the arm bridge carried out.
+    pub stops: Vec<StopReport>,
+    /// Every force sample at or above the threshold.
+    pub over_threshold: Vec<ForceSample>,
+    /// The latest arm state.
+    pub arm: Option<ArmState>,
+    /// Every stroke report.
+    pub reports: Vec<StrokeReport>,
+    /// Every heartbeat.
+    pub heartbeats: Vec<Heartbeat>,
+    pain_threshold_n: f64,
+}
+
+impl Observer {
+    fn new(system: &System) -> Observer {
+        let node = system.node();
+        Observer {
+            safety_port: ipc::subscriber(node, &ipc::SAFETY).unwrap(),
+            stop_port: ipc::subscriber(node, &ipc::STOP_REPORT).unwrap(),
+            force_port: ipc::subscriber(node, &ipc::FORCE).unwrap(),
+            arm_port: ipc::subscriber(node, &ipc::ARM_STATE).unwrap(),
+            report_port: ipc::subscriber(node, &ipc::STROKE_REPORT).unwrap(),
+            heartbeat_port: ipc::subscriber(node, &ipc::HEARTBEAT).unwrap(),
+            safety: vec![],
+            stops: vec![],
+            over_threshold: vec![],
+            arm: None,
+            reports: vec![],
+            heartbeats: vec![],
+            pain_threshold_n: system.config().session.pain_threshold_n,
+        }
+    }
+
+    /// Takes in everything waiting.
+    pub fn pump(&mut self) {
+        ipc::drain(&self.safety_port, |s| self.safety.push(*s));
+        ipc::drain(&self.stop_port, |s| self.stops.push(*s));
+        let threshold = self.pain_threshold_n;
+        ipc::drain(&self.force_port, |f| {
+            if f.force_n >= threshold {
+                self.over_threshold.push(*f);
+            }
+        });
+        ipc::drain(&self.arm_port, |a| self.arm = Some(*a));
+        ipc::drain(&self.report_port, |r| self.reports.push(*r));
+        ipc::drain(&self.heartbeat_port, |h| self.heartbeats.push(*h));
+    }
+
+    /// True while the arm reports that it is brushing down through the hair.
+    pub fn stroking(&self) -> bool {
+        self.arm.is_some_and(|a| a.phase == ArmPhase::Stroking)
+    }
+
+    /// True once the latest report ended a session.
+    pub fn session_over(&self) -> bool {
+        self.reports.last().is_some_and(|r| r.outcome != SessionOutcome::Brushing)
+    }
+
+    /// True once `role` has sent a heartbeat from a process other than `old_pid`.
+    pub fn rejoined(&self, role: Role, old_pid: u32) -> bool {
+        self.heartbeats.iter().any(|h| h.role == role && h.pid != old_pid)
+    }
+
+    /// The latch intervals the watchdog published: (latched at, cleared at),
+    /// monotonic nanoseconds; `u64::MAX` while still latched.
+    pub fn latches(&self) -> Vec<(u64, u64)> {
+        let mut intervals = vec![];
+        let mut open: Option<u64> = None;
+        for state in &self.safety {
+            match (state.latched, open) {
+                (true, None) => open = Some(state.stamp.timestamp_ns),
+                (false, Some(start)) => {
+                    intervals.push((start, state.stamp.timestamp_ns));
+                    open = None;
+                }
+                _ => {}
+            }
+        }
+        if let Some(start) = open {
+            intervals.push((start, u64::MAX));
+        }
+        intervals
+    }
+}
+
+/// One row of the rig's record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Monotonic nanoseconds.
+    pub t_ns: u64,
+    /// `pos`, `rt`, `line`, `force`, `fault`, `spike`.
+    pub event: String,
+    /// Machine X, millimetres.
+    pub x_mm: f64,
+    /// Machine Z, millimetres.
+    pub z_mm: f64,
+    /// The rest of the row.
+    pub detail: String,
+}
+
+/// Reads the rig's record of the arm.
+pub fn read_record(path: &Path) -> Vec<Row> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .skip(1)
+        .filter_map(|line| {
+            let mut fields = line.splitn(5, ',');
+            Some(Row {
+                t_ns: fields.next()?.parse().ok()?,
+                event: fields.next()?.to_string(),
+                x_mm: fields.next()?.parse().ok()?,
+                z_mm: fields.next()?.parse().ok()?,
+                detail: fields.next().unwrap_or_default().to_string(),
+            })
+        })
+        .collect()
+}
+
+/// The last time in `[from, to)` at which the recorded arm position changed,
+/// or `from` if it never did: when the arm stopped moving.
+pub fn last_motion(rows: &[Row], from: u64, to: u64) -> u64 {
+    let positions: Vec<&Row> = rows.iter().filter(|r| r.event == "pos").collect();
+    let mut last = from;
+    for pair in positions.windows(2) {
+        let (a, b) = (pair[0], pair[1]);
+        let moved = (a.x_mm - b.x_mm).abs() > 1e-3 || (a.z_mm - b.z_mm).abs() > 1e-3;
+        if moved && b.t_ns >= from && b.t_ns < to {
+            last = b.t_ns;
+        }
+    }
+    last
+}
+
+/// How far the arm travelled in `[from, to)`, millimetres.
+pub fn travel(rows: &[Row], from: u64, to: u64) -> f64 {
+    let positions: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.event == "pos" && r.t_ns >= from && r.t_ns < to)
+        .collect();
+    positions
+        .windows(2)
+        .map(|p| ((p[0].x_mm - p[1].x_mm).powi(2) + (p[0].z_mm - p[1].z_mm).powi(2)).sqrt())
+        .sum()
+}
+
+/// A small seeded generator, so that fault moments are reproducible.
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from `seed`.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+
+    /// A number in `[low, high)`.
+    pub fn range(&mut self, low: u64, high: u64) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        low + self.0 % (high - low)
+    }
+}
+
+/// Nanoseconds now on the machine-wide monotonic clock.
+pub fn now_ns() -> u64 {
+    clock::now_ns()
+}
