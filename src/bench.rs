@@ -55,7 +55,9 @@ pub struct Percentiles {
 
 impl Percentiles {
     fn of(nanoseconds: &[u64]) -> Percentiles {
-        let mut histogram = Histogram::<u64>::new(3).expect("3 significant digits is valid");
+        // 1 ns to 100 s at three significant digits.
+        let mut histogram = Histogram::<u64>::new_with_bounds(1, 100_000_000_000, 3)
+            .expect("these bounds are valid");
         for &ns in nanoseconds {
             histogram.saturating_record(ns.max(1));
         }
@@ -116,7 +118,10 @@ impl std::fmt::Display for BenchError {
             BenchError::Launch(e) => write!(f, "{e}"),
             BenchError::Ipc(e) => write!(f, "{e}"),
             BenchError::NoStop { trip, logs } => {
-                write!(f, "trip {trip}: no STOP within {TRIP_TIMEOUT:?}; logs in {logs}")
+                write!(
+                    f,
+                    "trip {trip}: no STOP within {TRIP_TIMEOUT:?}; logs in {logs}"
+                )
             }
             BenchError::NoClear { trip } => write!(f, "trip {trip}: the watchdog would not clear"),
             BenchError::Record(e) => write!(f, "reading the rig's record: {e}"),
@@ -185,7 +190,11 @@ fn mode_name(mode: WaitMode) -> &'static str {
 
 /// The baseline: `samples` force samples from this thread to a receiver
 /// thread on its own node, waiting as the watchdog waits in `mode`.
-fn raw_one_hop(ipc_config: &IpcConfig, mode: WaitMode, samples: usize) -> Result<Vec<u64>, BenchError> {
+fn raw_one_hop(
+    ipc_config: &IpcConfig,
+    mode: WaitMode,
+    samples: usize,
+) -> Result<Vec<u64>, BenchError> {
     let mut ipc_config = ipc_config.clone();
     ipc_config.prefix = format!("{}hop_", ipc_config.prefix);
     let node = ipc::node(&ipc_config, "detangle-bench-hop")?;
@@ -229,7 +238,9 @@ fn raw_one_hop(ipc_config: &IpcConfig, mode: WaitMode, samples: usize) -> Result
         }
         thread::sleep(HOP_PACING);
     }
-    let latencies = receiver.join().expect("the receiver thread does not panic")?;
+    let latencies = receiver
+        .join()
+        .expect("the receiver thread does not panic")?;
     drop((publisher, notifier, service, node));
     // SAFETY: both nodes of this private instance are gone.
     let _ = unsafe { ipc::remove_instance(&ipc_config) };

@@ -122,6 +122,11 @@ pub struct System {
     config: Config,
     run_dir: PathBuf,
     children: Vec<(Role, Child)>,
+    ports: Option<Ports>,
+}
+
+/// The launcher's own node and ports, dropped before it checks for leftovers.
+struct Ports {
     node: Node<Service>,
     heartbeats: Subscriber<Service, Heartbeat, ()>,
     reports: Subscriber<Service, StrokeReport, ()>,
@@ -174,9 +179,11 @@ impl System {
             config,
             run_dir: run_dir.to_path_buf(),
             children: vec![],
-            node,
-            heartbeats,
-            reports,
+            ports: Some(Ports {
+                node,
+                heartbeats,
+                reports,
+            }),
         };
         for &role in roles {
             system.spawn(role, bin_dir)?;
@@ -231,7 +238,11 @@ impl System {
 
     /// The node this launcher uses, for tests that open ports of their own.
     pub fn node(&self) -> &Node<Service> {
-        &self.node
+        &self.ports().node
+    }
+
+    fn ports(&self) -> &Ports {
+        self.ports.as_ref().expect("ports live until shutdown")
     }
 
     /// The configuration the children run with.
@@ -253,17 +264,24 @@ impl System {
     }
 
     /// Waits until every started process has sent a heartbeat.
-    pub fn wait_ready(&mut self, timeout: Duration, shutdown: &Shutdown) -> Result<(), LaunchError> {
+    pub fn wait_ready(
+        &mut self,
+        timeout: Duration,
+        shutdown: &Shutdown,
+    ) -> Result<(), LaunchError> {
         let deadline = Instant::now() + timeout;
         let expected: Vec<Role> = self.children.iter().map(|(role, _)| *role).collect();
         let mut ready = HashSet::new();
         while !expected.iter().all(|r| ready.contains(r)) {
             self.check_children(shutdown)?;
-            ipc::drain(&self.heartbeats, |beat| {
+            ipc::drain(&self.ports().heartbeats, |beat| {
                 ready.insert(beat.role);
             });
             if Instant::now() > deadline {
-                let missing = expected.into_iter().filter(|r| !ready.contains(r)).collect();
+                let missing = expected
+                    .into_iter()
+                    .filter(|r| !ready.contains(r))
+                    .collect();
                 return Err(LaunchError::NotReady { missing });
             }
             std::thread::sleep(Duration::from_millis(10));
@@ -281,10 +299,10 @@ impl System {
         let deadline = Instant::now() + silence;
         loop {
             self.check_children(shutdown)?;
-            if let Ok(Some(report)) = self.reports.receive() {
+            if let Ok(Some(report)) = self.ports().reports.receive() {
                 return Ok(*report.payload());
             }
-            ipc::drain(&self.heartbeats, |_| {});
+            ipc::drain(&self.ports().heartbeats, |_| {});
             if Instant::now() > deadline {
                 return Err(LaunchError::Silent {
                     seconds: silence.as_secs(),
@@ -312,19 +330,13 @@ impl System {
     }
 
     /// Stops every child (SIGTERM, in reverse start order; SIGKILL after a
-    /// grace period), then reports what, if anything, was left behind.
-    pub fn shutdown(self) -> Leftovers {
-        let System {
-            config,
-            mut children,
-            node,
-            heartbeats,
-            reports,
-            ..
-        } = self;
-        drop((heartbeats, reports, node));
+    /// grace period), cleans up after children that were killed during the
+    /// run, then reports what, if anything, was left behind. Ports the
+    /// caller opened on [`System::node`] must be dropped first.
+    pub fn shutdown(mut self) -> Leftovers {
+        self.ports = None;
         let mut leftovers = Leftovers::default();
-        for (role, child) in children.iter_mut().rev() {
+        for (role, mut child) in std::mem::take(&mut self.children).into_iter().rev() {
             let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
             let deadline = Instant::now() + TERM_GRACE;
             let status = loop {
@@ -338,20 +350,37 @@ impl System {
             };
             match status {
                 Some(status) if status.success() => {}
-                Some(status) => leftovers.failed.push((*role, status.to_string())),
+                Some(status) => leftovers.failed.push((role, status.to_string())),
                 None => {
                     let _ = child.kill();
                     let _ = child.wait();
-                    leftovers.killed.push(*role);
+                    leftovers.killed.push(role);
                 }
             }
         }
+        let ipc = &self.config.ipc;
+        // A process killed during the run (a fault test, a crash) left its
+        // ports' files; iceoryx2's dead-node cleanup removes them.
+        if let Ok(node) = ipc::node(ipc, "detangle-launcher-cleanup") {
+            node.try_cleanup_dead_nodes();
+        }
         // SAFETY: every child has exited and been reaped, and this process's
-        // own node is dropped: nothing uses the private instance any more.
+        // own nodes are dropped: nothing uses the private instance any more.
         // Should the removal fail, the file shows up in `shm_files` below.
-        let _ = unsafe { ipc::remove_instance(&config.ipc) };
-        leftovers.shm_files = shm_files(&config.ipc.prefix);
+        let _ = unsafe { ipc::remove_instance(ipc) };
+        leftovers.shm_files = shm_files(&ipc.prefix);
         leftovers
+    }
+}
+
+impl Drop for System {
+    /// A system dropped without [`System::shutdown`] (a failed test, a
+    /// panic) still leaves no process running.
+    fn drop(&mut self) {
+        for (_, child) in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
     }
 }
 

@@ -162,7 +162,8 @@ fn bench_stop(
     print!("{}", detangle::bench::table(&figures, trips));
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(&figures)?;
-        std::fs::write(&path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, text + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -12,10 +12,12 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use detangle_shared::Config;
-use detangle_shared::messages::{LineFault, RigCommand, Role, SessionOutcome, Stamper, StopCause};
 use detangle_shared::ipc;
+use detangle_shared::messages::{LineFault, RigCommand, Role, SessionOutcome, Stamper, StopCause};
 use nix::sys::signal::Signal;
-use util::{Harness, Observer, Row, Rng, bin_dir, last_motion, now_ns, read_record, run_dir, travel};
+use util::{
+    Harness, Observer, Rng, Row, bin_dir, last_motion, now_ns, read_record, run_dir, travel,
+};
 
 /// Sessions run one at a time: two at once on a two-core machine would
 /// measure the machine, not detangle.
@@ -77,19 +79,32 @@ fn inject(role: Role, seed: u64) {
         if h.seen.session_over() {
             // The hair is done before every moment came: a new session,
             // from a freshly started controller.
-            assert_eq!(h.seen.reports.last().unwrap().outcome, SessionOutcome::Finished);
+            assert_eq!(
+                h.seen.reports.last().unwrap().outcome,
+                SessionOutcome::Finished
+            );
             h.system.crash(Role::Controller);
             h.system.spawn(Role::Controller, &bin_dir()).unwrap();
-            h.pump_until(Duration::from_secs(10), |s| !s.session_over() || s.stroking());
+            h.pump_until(Duration::from_secs(10), |s| {
+                !s.session_over() || s.stroking()
+            });
             sessions += 1;
         }
         let stroking = h.pump_until(Duration::from_secs(60), |s| s.stroking());
-        assert!(stroking, "no stroke to interrupt; logs in {}", dir.display());
+        assert!(
+            stroking,
+            "no stroke to interrupt; logs in {}",
+            dir.display()
+        );
         h.pump_for(Duration::from_millis(rng.range(20, 300)));
         if !h.seen.stroking() {
             continue;
         }
-        let fault = if rng.range(0, 2) == 0 { Fault::Kill } else { Fault::Freeze };
+        let fault = if rng.range(0, 2) == 0 {
+            Fault::Kill
+        } else {
+            Fault::Freeze
+        };
         let old_pid = h.system.pid(role).unwrap();
         let at_ns = now_ns();
         match fault {
@@ -104,7 +119,12 @@ fn inject(role: Role, seed: u64) {
         let recovered_ns = now_ns();
         if fault == Fault::Kill {
             let rejoined = h.pump_until(Duration::from_secs(15), |s| s.rejoined(role, old_pid));
-            assert!(rejoined, "restarted {} did not rejoin; logs in {}", role.name(), dir.display());
+            assert!(
+                rejoined,
+                "restarted {} did not rejoin; logs in {}",
+                role.name(),
+                dir.display()
+            );
         }
         moments.push(Moment {
             fault,
@@ -115,7 +135,12 @@ fn inject(role: Role, seed: u64) {
     let last = h.wait_for_end(Duration::from_secs(240));
     let (seen, leftovers) = h.shutdown();
     let last = last.unwrap();
-    assert_eq!(last.outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    assert_eq!(
+        last.outcome,
+        SessionOutcome::Finished,
+        "{:#?}",
+        seen.reports
+    );
     assert!(leftovers.is_clean(), "{leftovers:?}");
 
     let rows = read_record(&dir.join("rig-record.csv"));
@@ -134,7 +159,10 @@ fn inject(role: Role, seed: u64) {
                 let ran = travel(&rows, m.at_ns, m.recovered_ns);
                 let braking_mm = braking_ms(&config) * config.controller.feed_mm_per_min / 60_000.0;
                 let limit = 2.0 * config.arm.segment_mm + braking_mm;
-                assert!(ran <= limit, "the arm ran {ran:.2} mm without its bridge (limit {limit:.2})");
+                assert!(
+                    ran <= limit,
+                    "the arm ran {ran:.2} mm without its bridge (limit {limit:.2})"
+                );
             }
         }
     }
@@ -158,7 +186,10 @@ fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config) {
         let from = latched + settle_ns;
         if from < cleared {
             let moved = last_motion(rows, from, cleared);
-            assert_eq!(moved, from, "the arm moved at {moved} while STOP was latched ({latched}..{cleared})");
+            assert_eq!(
+                moved, from,
+                "the arm moved at {moved} while STOP was latched ({latched}..{cleared})"
+            );
         }
     }
 }
@@ -170,9 +201,18 @@ fn assert_every_overload_answered(seen: &Observer) {
     let latches = seen.latches();
     for sample in &seen.over_threshold {
         let t = sample.stamp.timestamp_ns;
-        let answered = latches.iter().any(|&(from, to)| from <= t + margin_ns && to >= t)
-            || seen.stops.iter().any(|s| s.written_ns >= t && s.written_ns <= t + margin_ns);
-        assert!(answered, "a sample of {} N at {t} was not followed by a STOP", sample.force_n);
+        let answered = latches
+            .iter()
+            .any(|&(from, to)| from <= t + margin_ns && to >= t)
+            || seen
+                .stops
+                .iter()
+                .any(|s| s.written_ns >= t && s.written_ns <= t + margin_ns);
+        assert!(
+            answered,
+            "a sample of {} N at {t} was not followed by a STOP",
+            sample.force_n
+        );
     }
 }
 
@@ -216,7 +256,10 @@ fn line_faults_trip_the_right_stop_cause() {
         (LineFault::Silence, StopCause::StaleSamples),
     ];
     for (fault, expected) in faults {
-        assert!(h.pump_until(Duration::from_secs(60), |s| s.stroking()), "no stroke");
+        assert!(
+            h.pump_until(Duration::from_secs(60), |s| s.stroking()),
+            "no stroke"
+        );
         let before = h.seen.safety.len();
         ipc::send(
             &rig,
@@ -227,18 +270,32 @@ fn line_faults_trip_the_right_stop_cause() {
                 duration_ms: 300,
             },
         );
-        let tripped = h.pump_until(Duration::from_secs(5), |s| s.safety[before..].iter().any(|s| s.latched));
+        let tripped = h.pump_until(Duration::from_secs(5), |s| {
+            s.safety[before..].iter().any(|s| s.latched)
+        });
         assert!(tripped, "{fault:?} tripped no STOP");
-        let cause = h.seen.safety[before..].iter().find(|s| s.latched).unwrap().cause;
+        let cause = h.seen.safety[before..]
+            .iter()
+            .find(|s| s.latched)
+            .unwrap()
+            .cause;
         assert_eq!(cause, expected, "{fault:?}");
         assert!(
-            h.pump_until(Duration::from_secs(10), |s| s.safety.last().is_some_and(|s| !s.latched)),
+            h.pump_until(Duration::from_secs(10), |s| s
+                .safety
+                .last()
+                .is_some_and(|s| !s.latched)),
             "the STOP after {fault:?} was not cleared"
         );
     }
     let last = h.wait_for_end(Duration::from_secs(240));
     let (seen, leftovers) = h.shutdown();
-    assert_eq!(last.unwrap().outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    assert_eq!(
+        last.unwrap().outcome,
+        SessionOutcome::Finished,
+        "{:#?}",
+        seen.reports
+    );
     assert!(leftovers.is_clean(), "{leftovers:?}");
     assert_every_overload_answered(&seen);
     let _ = std::fs::remove_dir_all(&dir);

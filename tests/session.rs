@@ -18,14 +18,26 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let prefix = config.ipc.prefix.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
     let mut h = Harness::start(config, &dir);
-    let pids: Vec<u32> = Role::ALL.iter().map(|r| h.system.pid(*r).unwrap()).collect();
+    let pids: Vec<u32> = Role::ALL
+        .iter()
+        .map(|r| h.system.pid(*r).unwrap())
+        .collect();
     let last = h.wait_for_end(Duration::from_secs(180));
     let (seen, leftovers) = h.shutdown();
     let last = last.unwrap();
 
-    assert_eq!(last.outcome, SessionOutcome::Finished, "{:#?}", seen.reports);
+    assert_eq!(
+        last.outcome,
+        SessionOutcome::Finished,
+        "{:#?}",
+        seen.reports
+    );
     for report in &seen.reports {
-        assert!(!report.stopped, "stroke {} was stopped: {report:?}", report.stroke);
+        assert!(
+            !report.stopped,
+            "stroke {} was stopped: {report:?}",
+            report.stroke
+        );
         assert!(
             report.peak_force_n < pain_threshold_n,
             "stroke {} peaked at {} N",
@@ -36,11 +48,21 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let strokes: Vec<u32> = seen.reports.iter().map(|r| r.stroke).collect();
     assert_eq!(strokes, (1..=seen.reports.len() as u32).collect::<Vec<_>>());
     let before_last = &seen.reports[seen.reports.len() - 2];
-    assert_eq!(before_last.start_fraction, 1.0, "finished on a repeated full stroke");
+    assert_eq!(
+        before_last.start_fraction, 1.0,
+        "finished on a repeated full stroke"
+    );
 
-    assert!(leftovers.is_clean(), "{leftovers:?}; logs in {}", dir.display());
+    assert!(
+        leftovers.is_clean(),
+        "{leftovers:?}; logs in {}",
+        dir.display()
+    );
     for pid in pids {
-        assert!(kill(Pid::from_raw(pid as i32), None).is_err(), "process {pid} still runs");
+        assert!(
+            kill(Pid::from_raw(pid as i32), None).is_err(),
+            "process {pid} still runs"
+        );
     }
     assert!(detangle::launch::shm_files(&prefix).is_empty());
     let _ = std::fs::remove_dir_all(&dir);

@@ -505,18 +505,33 @@ impl Config {
         range("arm.engage_x_mm", arm.engage_x_mm, 1.0, 200.0)?;
         range("arm.segment_mm", arm.segment_mm, 0.5, 50.0)?;
         range("arm.status_hz", arm.status_hz, 5.0, 200.0)?;
-        range("arm.watchdog_timeout_ms", arm.watchdog_timeout_ms, 5.0, 5000.0)?;
+        range(
+            "arm.watchdog_timeout_ms",
+            arm.watchdog_timeout_ms,
+            5.0,
+            5000.0,
+        )?;
 
         let w = &self.watchdog;
         if w.stale_after_ms != 0.0 {
             range("watchdog.stale_after_ms", w.stale_after_ms, 2.0, 1000.0)?;
         }
         range("watchdog.publish_hz", w.publish_hz, 10.0, 1000.0)?;
-        range("watchdog.max_sequence_gap", w.max_sequence_gap as f64, 1.0, 1e6)?;
+        range(
+            "watchdog.max_sequence_gap",
+            w.max_sequence_gap as f64,
+            1.0,
+            1e6,
+        )?;
         range("watchdog.sensor_check_ms", w.sensor_check_ms, 1.0, 1000.0)?;
         range("watchdog.stuck_after_ms", w.stuck_after_ms, 10.0, 10_000.0)?;
         range("watchdog.release_fraction", w.release_fraction, 0.05, 0.95)?;
-        range("watchdog.release_dwell_ms", w.release_dwell_ms, 0.0, 10_000.0)?;
+        range(
+            "watchdog.release_dwell_ms",
+            w.release_dwell_ms,
+            0.0,
+            10_000.0,
+        )?;
         let period_ms = 1000.0 / w.publish_hz;
         if arm.watchdog_timeout_ms < 2.0 * period_ms {
             return Err(ConfigError::Invalid {
@@ -704,7 +719,11 @@ mod tests {
     #[test]
     fn the_watchdog_timeout_must_span_two_safety_periods() {
         let err = Config::parse("[arm]\nwatchdog_timeout_ms = 15\n", "test").unwrap_err();
-        assert!(err.to_string().starts_with("arm.watchdog_timeout_ms = 15: must be at least two periods"), "{err}");
+        assert!(
+            err.to_string()
+                .starts_with("arm.watchdog_timeout_ms = 15: must be at least two periods"),
+            "{err}"
+        );
     }
 
     #[test]

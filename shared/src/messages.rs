@@ -107,6 +107,8 @@ pub enum MotionKind {
     Stroke,
     /// Disengage and travel to `start_z_mm`, touching no hair.
     Park,
+    /// Disengage where the brush stands (after a STOP): heights are ignored.
+    Retract,
 }
 
 /// One motion for the arm bridge; heights are machine Z in millimetres.
@@ -265,7 +267,9 @@ impl ClearRefusal {
             ClearRefusal::None => "cleared",
             ClearRefusal::NotLatched => "no STOP is latched",
             ClearRefusal::ForceTooHigh => "the force is still above the release level",
-            ClearRefusal::DwellNotMet => "the force has not stayed below the release level for the dwell time",
+            ClearRefusal::DwellNotMet => {
+                "the force has not stayed below the release level for the dwell time"
+            }
             ClearRefusal::NoSamples => "valid force samples are not arriving",
             ClearRefusal::SensorGone => "the sensor process is gone",
         }

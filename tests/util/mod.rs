@@ -110,9 +110,12 @@ impl Harness {
         }
     }
 
-    /// Stops everything and returns what was left behind.
+    /// Stops everything and returns what was seen and what was left behind.
     pub fn shutdown(self) -> (Observer, Leftovers) {
-        let Harness { system, seen, .. } = self;
+        let Harness {
+            system, mut seen, ..
+        } = self;
+        seen.ports = None;
         let leftovers = system.shutdown();
         (seen, leftovers)
     }
@@ -122,12 +125,7 @@ static SHUTDOWN: OnceLock<Shutdown> = OnceLock::new();
 
 /// Everything the tests judge, each with the time the test received it.
 pub struct Observer {
-    safety_port: Subscriber<Service, SafetyState, ()>,
-    stop_port: Subscriber<Service, StopReport, ()>,
-    force_port: Subscriber<Service, ForceSample, ()>,
-    arm_port: Subscriber<Service, ArmState, ()>,
-    report_port: Subscriber<Service, StrokeReport, ()>,
-    heartbeat_port: Subscriber<Service, Heartbeat, ()>,
+    ports: Option<Ports>,
     /// Every safety state.
     pub safety: Vec<SafetyState>,
     /// Every STOP the arm bridge carried out.
@@ -143,16 +141,28 @@ pub struct Observer {
     pain_threshold_n: f64,
 }
 
+/// The observer's subscribers, dropped before the system shuts down.
+struct Ports {
+    safety: Subscriber<Service, SafetyState, ()>,
+    stops: Subscriber<Service, StopReport, ()>,
+    forces: Subscriber<Service, ForceSample, ()>,
+    arm: Subscriber<Service, ArmState, ()>,
+    reports: Subscriber<Service, StrokeReport, ()>,
+    heartbeats: Subscriber<Service, Heartbeat, ()>,
+}
+
 impl Observer {
     fn new(system: &System) -> Observer {
         let node = system.node();
         Observer {
-            safety_port: ipc::subscriber(node, &ipc::SAFETY).unwrap(),
-            stop_port: ipc::subscriber(node, &ipc::STOP_REPORT).unwrap(),
-            force_port: ipc::subscriber(node, &ipc::FORCE).unwrap(),
-            arm_port: ipc::subscriber(node, &ipc::ARM_STATE).unwrap(),
-            report_port: ipc::subscriber(node, &ipc::STROKE_REPORT).unwrap(),
-            heartbeat_port: ipc::subscriber(node, &ipc::HEARTBEAT).unwrap(),
+            ports: Some(Ports {
+                safety: ipc::subscriber(node, &ipc::SAFETY).unwrap(),
+                stops: ipc::subscriber(node, &ipc::STOP_REPORT).unwrap(),
+                forces: ipc::subscriber(node, &ipc::FORCE).unwrap(),
+                arm: ipc::subscriber(node, &ipc::ARM_STATE).unwrap(),
+                reports: ipc::subscriber(node, &ipc::STROKE_REPORT).unwrap(),
+                heartbeats: ipc::subscriber(node, &ipc::HEARTBEAT).unwrap(),
+            }),
             safety: vec![],
             stops: vec![],
             over_threshold: vec![],
@@ -165,17 +175,20 @@ impl Observer {
 
     /// Takes in everything waiting.
     pub fn pump(&mut self) {
-        ipc::drain(&self.safety_port, |s| self.safety.push(*s));
-        ipc::drain(&self.stop_port, |s| self.stops.push(*s));
+        let Some(ports) = &self.ports else {
+            return;
+        };
+        ipc::drain(&ports.safety, |s| self.safety.push(*s));
+        ipc::drain(&ports.stops, |s| self.stops.push(*s));
         let threshold = self.pain_threshold_n;
-        ipc::drain(&self.force_port, |f| {
+        ipc::drain(&ports.forces, |f| {
             if f.force_n >= threshold {
                 self.over_threshold.push(*f);
             }
         });
-        ipc::drain(&self.arm_port, |a| self.arm = Some(*a));
-        ipc::drain(&self.report_port, |r| self.reports.push(*r));
-        ipc::drain(&self.heartbeat_port, |h| self.heartbeats.push(*h));
+        ipc::drain(&ports.arm, |a| self.arm = Some(*a));
+        ipc::drain(&ports.reports, |r| self.reports.push(*r));
+        ipc::drain(&ports.heartbeats, |h| self.heartbeats.push(*h));
     }
 
     /// True while the arm reports that it is brushing down through the hair.
@@ -185,12 +198,16 @@ impl Observer {
 
     /// True once the latest report ended a session.
     pub fn session_over(&self) -> bool {
-        self.reports.last().is_some_and(|r| r.outcome != SessionOutcome::Brushing)
+        self.reports
+            .last()
+            .is_some_and(|r| r.outcome != SessionOutcome::Brushing)
     }
 
     /// True once `role` has sent a heartbeat from a process other than `old_pid`.
     pub fn rejoined(&self, role: Role, old_pid: u32) -> bool {
-        self.heartbeats.iter().any(|h| h.role == role && h.pid != old_pid)
+        self.heartbeats
+            .iter()
+            .any(|h| h.role == role && h.pid != old_pid)
     }
 
     /// The latch intervals the watchdog published: (latched at, cleared at),

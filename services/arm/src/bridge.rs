@@ -1,24 +1,25 @@
 //! The arm bridge's logic without any I/O: what to write to GRBL and which
-//! [`ArmState`] to publish, given the STOP state, the commands and the lines
-//! GRBL sends.
+//! [`ArmState`] to publish, given the stop thread's decision, the
+//! controller's leases and commands, and the lines GRBL sends.
 //!
-//! The caller feeds events in ([`Bridge::on_safety`], [`Bridge::on_line`],
-//! [`Bridge::on_command`], [`Bridge::poll`]) and, after each call, writes
-//! [`Bridge::take_output`] to the serial line and publishes
-//! [`Bridge::take_states`]. Because the caller writes after every call and
-//! handles the STOP state first, the STOP byte always reaches the arm before
-//! any line written after the STOP was seen.
+//! The caller feeds events in ([`Bridge::on_stop`], [`Bridge::on_line`],
+//! [`Bridge::on_lease`], [`Bridge::on_command`], [`Bridge::poll`]), writes
+//! [`Bridge::take_output`] to the serial line after each call, streams jog
+//! lines with [`Bridge::stream`] through the stop thread's gate, and
+//! publishes [`Bridge::take_states`]. Writing the stop byte is the stop
+//! thread's job; the bridge does what follows a STOP: it discards the
+//! queue, reports Stopped with the cause and refuses motion until release.
 
-use detangle_shared::config::{ArmConfig, StopAction};
-use detangle_shared::messages::{
-    ArmPhase, ArmState, SafetyState, Stamper, StopCause, StrokeCommand,
-};
+use detangle_shared::config::{Config, StopAction};
+use detangle_shared::messages::{ArmPhase, ArmState, Lease, Stamper, StopCause, StrokeCommand};
 use tracing::{debug, error, info, warn};
 
 use crate::grbl::{
-    FEED_HOLD, JOG_CANCEL, MachineState, Position, Response, STATUS_QUERY, Status, parse_line,
+    CYCLE_START, JOG_CANCEL, MachineState, Position, Response, STATUS_QUERY, Status, parse_line,
 };
+use crate::lease::Permit;
 use crate::plan::{MotionPlan, MotionSettings};
+use crate::stop::{StopState, stop_byte};
 use crate::streamer::Streamer;
 
 /// How long the arm may leave `?` unanswered before the line counts as failed, nanoseconds.
@@ -31,21 +32,30 @@ pub struct Bridge {
     settings: MotionSettings,
     stop_action: StopAction,
     status_period_ns: u64,
+    /// How long a motion may wait for its first lease, nanoseconds.
+    lease_ns: u64,
     /// A serial line is open: bytes may be written.
     online: bool,
     /// The arm answered a status query on this line.
     connected: bool,
     last_heard_ns: u64,
     next_poll_ns: u64,
+    /// Why motion is stopped, as the stop thread decided; `None` while it may move.
     latched: Option<StopCause>,
-    hold_cancel_pending: bool,
+    /// The number of the last STOP taken in from the stop thread.
+    stops_seen: u64,
     /// A stop byte or jog cancel was written and the arm has not yet been seen not jogging.
     cancelling: bool,
     plan: Option<MotionPlan>,
+    /// The lease standing for the motion in `plan`.
+    permit: Option<Permit>,
+    /// The newest lease received, for a command that arrives after its lease.
+    last_lease: Option<Lease>,
     /// A motion was accepted but waits for a status report showing the arm at rest.
     waiting_for_rest: bool,
-    /// The last motion was abandoned; the phase is Fault until the next one.
-    faulted: bool,
+    /// The last motion was abandoned: the phase is Fault, with this cause
+    /// ([`StopCause::None`] unless the lease ran out), until the next motion.
+    fault: Option<StopCause>,
     /// The motion a Connecting, Stopped or Fault phase refers to.
     subject: u32,
     last_completed: u32,
@@ -58,22 +68,26 @@ pub struct Bridge {
 }
 
 impl Bridge {
-    /// A bridge not yet connected to the arm.
-    pub fn new(arm: &ArmConfig) -> Bridge {
+    /// A bridge not yet connected to the arm, and stopped until the stop thread says otherwise.
+    pub fn new(config: &Config) -> Bridge {
+        let arm = &config.arm;
         Bridge {
             settings: MotionSettings::from(arm),
             stop_action: arm.stop_action,
             status_period_ns: (1e9 / arm.status_hz) as u64,
+            lease_ns: (config.controller.lease_ms * 1e6) as u64,
             online: false,
             connected: false,
             last_heard_ns: 0,
             next_poll_ns: 0,
-            latched: None,
-            hold_cancel_pending: false,
+            latched: StopState::INITIAL.cause,
+            stops_seen: StopState::INITIAL.count,
             cancelling: false,
             plan: None,
+            permit: None,
+            last_lease: None,
             waiting_for_rest: false,
-            faulted: false,
+            fault: None,
             subject: 0,
             last_completed: 0,
             position: Position::default(),
@@ -105,7 +119,6 @@ impl Bridge {
         self.online = true;
         self.connected = false;
         self.streamer.reset();
-        self.hold_cancel_pending = false;
         self.cancelling = false;
         self.last_heard_ns = now_ns;
         self.next_poll_ns = now_ns + self.status_period_ns;
@@ -122,15 +135,14 @@ impl Bridge {
                 stroke = plan.stroke(),
                 "serial line lost during a motion: motion abandoned"
             );
-            self.faulted = true;
+            self.fault = Some(StopCause::None);
             self.subject = plan.stroke();
             self.publish(now_ns, false);
         }
-        self.faulted = false;
+        self.fault = None;
         self.online = false;
         self.connected = false;
         self.waiting_for_rest = false;
-        self.hold_cancel_pending = false;
         self.output.clear();
         self.streamer.reset();
         self.publish(now_ns, false);
@@ -141,52 +153,44 @@ impl Bridge {
         self.online && now_ns.saturating_sub(self.last_heard_ns) > ANSWER_TIMEOUT_NS
     }
 
-    /// The watchdog's verdict. A new latched STOP writes the realtime stop
-    /// byte at once, discards every jog not yet written and reports Stopped;
-    /// a released STOP returns to Idle.
-    pub fn on_safety(&mut self, safety: &SafetyState, now_ns: u64) {
-        if safety.latched {
-            if self.latched.is_some() {
-                return;
+    /// The stop thread's decision, taken in before anything else each pass.
+    /// A new STOP (the stop thread has written the stop byte) abandons the
+    /// motion, discards every jog not yet written and reports Stopped; a new
+    /// cause is reported; a release returns to Idle.
+    pub fn on_stop(&mut self, stop: StopState, now_ns: u64) {
+        match stop.cause {
+            Some(cause) if stop.count != self.stops_seen => {
+                self.stops_seen = stop.count;
+                self.halt(cause, stop.written, now_ns);
             }
-            let stop_byte = match self.stop_action {
-                StopAction::JogCancel => JOG_CANCEL,
-                StopAction::FeedHold => FEED_HOLD,
-            };
-            if self.online {
-                // First of anything not yet written, though the caller writes after every call.
-                self.output.insert(0, stop_byte);
-                self.cancelling = true;
+            Some(cause) => {
+                if self.latched != Some(cause) {
+                    debug!(cause = cause.describe(), "still stopped");
+                    self.latched = Some(cause);
+                    self.publish(now_ns, false);
+                }
             }
-            self.hold_cancel_pending = self.online && self.stop_action == StopAction::FeedHold;
-            self.latched = Some(safety.cause);
-            let cancelled = self.plan.take();
-            if let Some(plan) = &cancelled {
-                self.subject = plan.stroke();
-            } else if self.connected && !self.faulted {
-                self.subject = self.last_completed;
+            None => {
+                if self.latched.take().is_some() {
+                    debug!("STOP released: motion allowed");
+                    self.publish(now_ns, false);
+                }
             }
-            self.streamer.abandon();
-            self.waiting_for_rest = false;
-            self.faulted = false;
-            warn!(
-                cause = safety.cause.describe(),
-                force_n = safety.force_n,
-                stroke = self.subject,
-                cancelled_motion = cancelled.is_some(),
-                stop_byte = format_args!("{stop_byte:#04x}"),
-                "STOP latched"
-            );
-            self.publish(now_ns, false);
-        } else if self.latched.take().is_some() {
-            info!("STOP released");
-            self.publish(now_ns, false);
         }
     }
 
-    /// A motion from the controller: refused while a STOP is latched or the
-    /// arm is not connected, ignored while another motion runs, otherwise
-    /// planned and started once the arm reports itself at rest.
+    /// A lease from the controller, for the running motion or the next one.
+    pub fn on_lease(&mut self, lease: &Lease, now_ns: u64) {
+        self.last_lease = Some(*lease);
+        if let Some(permit) = self.permit.as_mut() {
+            permit.renew(lease, now_ns);
+        }
+    }
+
+    /// A motion from the controller: refused while the arm is not connected
+    /// or stopped (a latched STOP, or a silent watchdog), ignored while
+    /// another motion runs, otherwise planned and started once the arm
+    /// reports itself at rest and a lease for it is held.
     pub fn on_command(&mut self, command: &StrokeCommand, now_ns: u64) {
         let stroke = command.stroke;
         if !self.connected {
@@ -199,7 +203,7 @@ impl Bridge {
             warn!(
                 stroke,
                 cause = cause.describe(),
-                "STOP latched: refusing the motion"
+                "the arm is stopped: refusing the motion"
             );
             self.subject = stroke;
             self.publish(now_ns, true);
@@ -215,6 +219,10 @@ impl Bridge {
         }
         match MotionPlan::new(command, &self.settings) {
             Ok(plan) => {
+                let mut permit = Permit::awaiting(stroke, now_ns, self.lease_ns);
+                if let Some(lease) = &self.last_lease {
+                    permit.renew(lease, now_ns);
+                }
                 info!(
                     stroke,
                     kind = ?command.kind,
@@ -222,10 +230,12 @@ impl Bridge {
                     end_z_mm = command.end_z_mm,
                     feed_mm_per_min = command.feed_mm_per_min,
                     jogs = plan.jogs().len(),
+                    leased = permit.granted(),
                     "motion accepted"
                 );
                 self.plan = Some(plan);
-                self.faulted = false;
+                self.permit = Some(permit);
+                self.fault = None;
                 self.subject = stroke;
                 self.waiting_for_rest = true;
                 // Ask at once whether the arm is at rest rather than wait a poll period.
@@ -234,7 +244,7 @@ impl Bridge {
             }
             Err(e) => {
                 error!(error = %e, "refusing the motion");
-                self.faulted = true;
+                self.fault = Some(StopCause::None);
                 self.subject = stroke;
                 self.publish(now_ns, true);
             }
@@ -265,7 +275,7 @@ impl Bridge {
                         line = answered.line,
                         code, "GRBL refused a line: motion abandoned"
                     );
-                    self.abandon(now_ns);
+                    self.abandon(StopCause::None, now_ns);
                 }
                 Some(answered) => {
                     debug!(line = answered.line, code, "GRBL refused an abandoned jog")
@@ -283,22 +293,21 @@ impl Bridge {
                     running = running.as_deref().unwrap_or("none"),
                     "GRBL alarm"
                 );
-                self.abandon(now_ns);
+                self.abandon(StopCause::None, now_ns);
             }
             Ok(Response::Status(status)) => self.on_status(&status, now_ns),
             Ok(Response::Welcome(version)) => {
                 warn!(version, "GRBL (re)started: its buffers are empty");
                 self.streamer.reset();
-                self.hold_cancel_pending = false;
-                self.abandon(now_ns);
+                self.abandon(StopCause::None, now_ns);
             }
             Ok(Response::Feedback(message)) => info!(message, "GRBL message"),
             Err(e) => warn!(error = %e, "ignoring a line from the arm"),
         }
     }
 
-    /// Time passes: ask for a status report when one is due, and write every
-    /// jog that flow control allows.
+    /// Time passes: ask for a status report when one is due, and cancel the
+    /// motion if its lease ran out (or never came).
     pub fn poll(&mut self, now_ns: u64) {
         if !self.online {
             return;
@@ -307,33 +316,101 @@ impl Bridge {
             self.output.push(STATUS_QUERY);
             self.next_poll_ns = now_ns + self.status_period_ns;
         }
-        if !self.connected || self.latched.is_some() || self.waiting_for_rest {
-            return;
-        }
-        let Some(plan) = self.plan.as_mut() else {
+        let (Some(plan), Some(permit)) = (&self.plan, &self.permit) else {
             return;
         };
-        while let Some(jog) = plan.next_unsent() {
-            let line = jog.line();
-            if !self.streamer.may_send(line.len() + 1, plan.in_flight()) {
+        if !permit.expired(now_ns) {
+            return;
+        }
+        let stroke = plan.stroke();
+        if permit.granted() {
+            error!(stroke, "the controller's lease ran out: motion cancelled");
+        } else {
+            error!(
+                stroke,
+                lease_ms = self.lease_ns as f64 / 1e6,
+                "no lease arrived for the motion: motion abandoned"
+            );
+        }
+        self.abandon(StopCause::LeaseExpired, now_ns);
+    }
+
+    /// Writes every jog line that flow control and the lease allow now,
+    /// each with its line ending, through `write`, which returns false when
+    /// the line may not go out (a STOP came first). A line counts as sent
+    /// only once `write` has written it.
+    pub fn stream<E>(
+        &mut self,
+        now_ns: u64,
+        mut write: impl FnMut(&[u8]) -> Result<bool, E>,
+    ) -> Result<(), E> {
+        while let Some(line) = self.next_line(now_ns) {
+            let mut bytes = line.clone().into_bytes();
+            bytes.push(b'\n');
+            if !write(&bytes)? {
                 break;
             }
-            self.output.extend_from_slice(line.as_bytes());
-            self.output.push(b'\n');
+            if let Some(plan) = self.plan.as_mut() {
+                plan.mark_sent();
+            }
             self.streamer.sent(line.clone());
-            plan.mark_sent();
             debug!(
                 line,
                 unanswered_bytes = self.streamer.unanswered_bytes(),
                 "jog sent"
             );
         }
+        Ok(())
     }
 
     /// The process is ending: cancel any jog so that the arm never keeps moving without its bridge.
     pub fn shutdown(&mut self) {
         self.plan = None;
         self.cancel_jogs();
+    }
+
+    /// The next jog line that may be written now, without its line ending.
+    fn next_line(&self, now_ns: u64) -> Option<String> {
+        if !self.connected || self.latched.is_some() || self.waiting_for_rest {
+            return None;
+        }
+        let plan = self.plan.as_ref()?;
+        if !self.permit.is_some_and(|p| p.allows(now_ns)) {
+            return None;
+        }
+        let line = plan.next_unsent()?.line();
+        self.streamer
+            .may_send(line.len() + 1, plan.in_flight())
+            .then_some(line)
+    }
+
+    /// A new STOP from the stop thread: the motion ends here.
+    fn halt(&mut self, cause: StopCause, written: bool, now_ns: u64) {
+        if self.online {
+            if !written {
+                // The stop thread had no line to write to: the stop byte goes first of anything.
+                self.output.insert(0, stop_byte(self.stop_action));
+            }
+            self.cancelling = true;
+        }
+        self.latched = Some(cause);
+        let cancelled = self.plan.take();
+        if let Some(plan) = &cancelled {
+            self.subject = plan.stroke();
+        } else if self.connected && self.fault.is_none() {
+            self.subject = self.last_completed;
+        }
+        self.streamer.abandon();
+        self.waiting_for_rest = false;
+        self.fault = None;
+        warn!(
+            cause = cause.describe(),
+            stroke = self.subject,
+            cancelled_motion = cancelled.is_some(),
+            stop_byte_by_bridge = self.online && !written,
+            "STOP: motion halted and its queue discarded"
+        );
+        self.publish(now_ns, false);
     }
 
     fn on_status(&mut self, status: &Status, now_ns: u64) {
@@ -352,14 +429,18 @@ impl Bridge {
         if status.state != MachineState::Jog {
             self.cancelling = false;
         } else if self.latched.is_some() && !self.cancelling {
-            // Jogging while STOP is latched, with no cancel under way (such
-            // as motion left by an earlier bridge): cancel it.
+            // Jogging while stopped, with no cancel under way (such as
+            // motion left by an earlier bridge): cancel it.
             self.cancel_jogs();
         }
-        if self.hold_cancel_pending && status.state == (MachineState::Hold { complete: true }) {
-            // The hold has stopped the axes: flush the queue so the arm returns to Idle.
-            self.cancel_jogs();
-            self.hold_cancel_pending = false;
+        if self.waiting_for_rest
+            && self.latched.is_none()
+            && status.state == (MachineState::Hold { complete: true })
+            && status.buffers.is_some_and(|b| b.blocks_queued() == 0)
+        {
+            // A feed-hold STOP that found the arm at rest left GRBL holding
+            // with nothing queued: resuming moves nothing and lets the motion start.
+            self.output.push(CYCLE_START);
         }
         self.track_motion(status, now_ns);
         self.publish(now_ns, true);
@@ -374,7 +455,7 @@ impl Bridge {
                 stroke = plan.stroke(),
                 "the arm is in alarm: motion abandoned"
             );
-            self.abandon(now_ns);
+            self.abandon(StopCause::None, now_ns);
             return;
         }
         let at_rest = status.at_rest() && self.streamer.all_answered();
@@ -402,19 +483,20 @@ impl Bridge {
                 z_mm = status.position.z,
                 "the arm came to rest short of a jog's target: motion abandoned"
             );
-            self.abandon(now_ns);
+            self.abandon(StopCause::None, now_ns);
         }
     }
 
-    /// Gives up the running motion: cancel what GRBL has, forget what was not sent, report Fault.
-    fn abandon(&mut self, now_ns: u64) {
+    /// Gives up the running motion: cancel what GRBL has, forget what was
+    /// not sent, report Fault with `cause`.
+    fn abandon(&mut self, cause: StopCause, now_ns: u64) {
         let Some(plan) = self.plan.take() else {
             return;
         };
         self.cancel_jogs();
         self.streamer.abandon();
         self.waiting_for_rest = false;
-        self.faulted = true;
+        self.fault = Some(cause);
         self.subject = plan.stroke();
         self.publish(now_ns, false);
     }
@@ -434,8 +516,8 @@ impl Bridge {
             (ArmPhase::Stopped, self.subject, cause)
         } else if let Some(plan) = &self.plan {
             (plan.phase(), plan.stroke(), StopCause::None)
-        } else if self.faulted {
-            (ArmPhase::Fault, self.subject, StopCause::None)
+        } else if let Some(cause) = self.fault {
+            (ArmPhase::Fault, self.subject, cause)
         } else {
             (ArmPhase::Idle, self.last_completed, StopCause::None)
         }
@@ -463,23 +545,53 @@ impl Bridge {
 #[cfg(test)]
 mod tests {
     use std::collections::VecDeque;
+    use std::convert::Infallible;
 
+    use detangle_shared::config::ArmConfig;
     use detangle_shared::messages::MotionKind;
 
     use super::*;
-    use crate::grbl::Axis;
+    use crate::grbl::{Axis, FEED_HOLD};
 
     const IDLE: &str = "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>";
+    /// `controller.lease_ms` by default, in nanoseconds.
+    const LEASE_NS: u64 = 100_000_000;
+    /// A lease a live controller keeps renewing.
+    const FOREVER: u64 = u64::MAX;
 
+    fn config(stop_action: StopAction) -> Config {
+        Config {
+            arm: ArmConfig {
+                stop_action,
+                ..ArmConfig::default()
+            },
+            ..Config::default()
+        }
+    }
+
+    fn stopped(cause: StopCause, count: u64, written: bool) -> StopState {
+        StopState {
+            cause: Some(cause),
+            count,
+            written,
+        }
+    }
+
+    fn released(count: u64) -> StopState {
+        StopState {
+            cause: None,
+            count,
+            written: true,
+        }
+    }
+
+    /// Connected to an idle arm, with the watchdog heard and not latched.
     fn connected(stop_action: StopAction) -> Bridge {
-        let config = ArmConfig {
-            stop_action,
-            ..ArmConfig::default()
-        };
-        let mut bridge = Bridge::new(&config);
+        let mut bridge = Bridge::new(&config(stop_action));
         bridge.link_opened(0);
         assert_eq!(bridge.take_output(), b"\r\n?");
         bridge.on_line(IDLE, 1);
+        bridge.on_stop(released(0), 1);
         bridge.take_states();
         bridge
     }
@@ -495,28 +607,37 @@ mod tests {
         }
     }
 
-    fn stop(latched: bool) -> SafetyState {
-        SafetyState {
+    fn lease(stroke: u32, valid_until_ns: u64) -> Lease {
+        Lease {
             stamp: Stamper::default().stamp_at(1),
-            latched,
-            cause: if latched {
-                StopCause::ForceThreshold
-            } else {
-                StopCause::None
-            },
-            force_n: 10.2,
-            sample_timestamp_ns: 1,
+            stroke,
+            valid_until_ns,
         }
     }
 
-    /// The jog lines in a chunk of output, realtime bytes left out.
-    fn lines(output: &[u8]) -> Vec<String> {
-        let text: String = output
-            .iter()
-            .filter(|b| b.is_ascii() && **b != b'?' && **b != b'!')
-            .map(|b| *b as char)
-            .collect();
-        text.lines().map(str::to_string).collect()
+    /// A command, after its lease as the controller sends them.
+    fn start(bridge: &mut Bridge, stroke: u32, kind: MotionKind, now: u64) {
+        bridge.on_lease(&lease(stroke, FOREVER), now);
+        bridge.on_command(&command(stroke, kind), now);
+    }
+
+    /// Every jog line the bridge streams now, through a gate that lets them all through.
+    fn stream(bridge: &mut Bridge, now: u64) -> Vec<String> {
+        let mut lines = Vec::new();
+        bridge
+            .stream(now, |bytes| {
+                let line = bytes.strip_suffix(b"\n").expect("a line ending");
+                lines.push(String::from_utf8(line.to_vec()).unwrap());
+                Ok::<_, Infallible>(true)
+            })
+            .unwrap();
+        lines
+    }
+
+    /// One main-loop pass without input: poll, then stream.
+    fn pump(bridge: &mut Bridge, now: u64) -> Vec<String> {
+        bridge.poll(now);
+        stream(bridge, now)
     }
 
     /// A GRBL that accepts every jog at once and finishes one block per status report.
@@ -529,15 +650,17 @@ mod tests {
     }
 
     impl FakeArm {
-        /// Takes the bridge's output, answers each jog with `ok`, then sends a status report.
+        /// Takes the bridge's jog lines, answers each with `ok`, then sends a status report.
         fn exchange(&mut self, bridge: &mut Bridge, now: u64) {
             self.deliver(bridge, now);
             self.report(bridge, now);
         }
 
-        /// Takes the bridge's output and answers each jog with `ok`.
+        /// Takes the jog lines the bridge streams now and answers each with
+        /// `ok`; realtime bytes are dropped.
         fn deliver(&mut self, bridge: &mut Bridge, now: u64) {
-            for line in lines(&bridge.take_output()) {
+            bridge.take_output();
+            for line in stream(bridge, now) {
                 let rest = line.strip_prefix("$J=G90 ").unwrap();
                 let axis = if rest.starts_with('X') {
                     Axis::X
@@ -552,7 +675,7 @@ mod tests {
             }
         }
 
-        /// Finishes the oldest block, sends a status report and lets the bridge stream.
+        /// Finishes the oldest block, sends a status report and lets the bridge poll.
         fn report(&mut self, bridge: &mut Bridge, now: u64) {
             if let Some((axis, target)) = self.planner.pop_front() {
                 match axis {
@@ -586,9 +709,14 @@ mod tests {
         phases
     }
 
+    fn last_state(bridge: &mut Bridge) -> (ArmPhase, u32, StopCause) {
+        let state = *bridge.take_states().last().expect("a state was published");
+        (state.phase, state.stroke, state.stop_cause)
+    }
+
     #[test]
-    fn connecting_until_the_arm_answers_then_idle() {
-        let mut bridge = Bridge::new(&ArmConfig::default());
+    fn connecting_then_stopped_until_the_watchdog_releases_then_idle() {
+        let mut bridge = Bridge::new(&config(StopAction::JogCancel));
         assert_eq!(bridge.phase(), ArmPhase::Connecting);
         bridge.link_opened(0);
         assert_eq!(bridge.take_output(), b"\r\n?");
@@ -600,17 +728,29 @@ mod tests {
         let states = bridge.take_states();
         assert_eq!(states.len(), 1);
         assert_eq!(
-            (states[0].phase, states[0].stroke, states[0].z_mm),
-            (ArmPhase::Idle, 0, 42.0)
+            (states[0].phase, states[0].stroke, states[0].stop_cause),
+            (ArmPhase::Stopped, 0, StopCause::WatchdogSilent),
+            "nothing heard from the watchdog yet"
         );
-        assert_eq!(states[0].stamp.timestamp_ns, 7);
+        assert_eq!((states[0].z_mm, states[0].stamp.timestamp_ns), (42.0, 7));
+        // The watchdog starts latched: still stopped, for its reason.
+        bridge.on_stop(stopped(StopCause::Startup, 0, false), 8);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 0, StopCause::Startup)
+        );
+        bridge.on_stop(released(0), 9);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Idle, 0, StopCause::None)
+        );
         assert!(bridge.take_output().is_empty());
     }
 
     #[test]
     fn a_stroke_goes_through_its_phases_as_the_arm_reports_progress() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(7, MotionKind::Stroke), 10);
+        start(&mut bridge, 7, MotionKind::Stroke, 10);
         let mut arm = FakeArm::default();
         bridge.poll(10);
         let mut now = 10;
@@ -650,16 +790,14 @@ mod tests {
     #[test]
     fn stroking_begins_only_once_the_engage_has_finished() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(1, MotionKind::Stroke), 10);
+        start(&mut bridge, 1, MotionKind::Stroke, 10);
         bridge.poll(10);
         bridge.on_line(IDLE, 11);
-        bridge.poll(11);
-        assert_eq!(lines(&bridge.take_output()).len(), 2);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
         bridge.on_line("ok", 12);
         bridge.on_line("ok", 12);
         bridge.on_line("<Jog|MPos:0.000,0.000,20.000|Bf:14,128|FS:15000,0>", 13);
-        bridge.poll(13);
-        assert_eq!(lines(&bridge.take_output()), ["$J=G90 X30.000 F15000.000"]);
+        assert_eq!(pump(&mut bridge, 13), ["$J=G90 X30.000 F15000.000"]);
         bridge.on_line("ok", 14);
         bridge.on_line("<Jog|MPos:29.900,0.000,20.000|Bf:13,128|FS:15000,0>", 15);
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
@@ -670,25 +808,24 @@ mod tests {
     #[test]
     fn a_motion_waits_until_the_arm_is_at_rest() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(1, MotionKind::Park), 10);
+        start(&mut bridge, 1, MotionKind::Park, 10);
         bridge.poll(10);
         assert_eq!(
             bridge.take_output(),
             b"?",
             "the status query is brought forward"
         );
+        assert!(stream(&mut bridge, 10).is_empty());
         bridge.on_line("<Jog|MPos:0.000,0.000,3.000|Bf:14,128|FS:100,0>", 11);
-        bridge.poll(11);
-        assert!(lines(&bridge.take_output()).is_empty());
+        assert!(pump(&mut bridge, 11).is_empty());
         bridge.on_line(IDLE, 12);
-        bridge.poll(12);
-        assert_eq!(lines(&bridge.take_output()).len(), 2);
+        assert_eq!(pump(&mut bridge, 12).len(), 2);
     }
 
     #[test]
     fn park_ends_idle_with_its_stroke_number() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(3, MotionKind::Park), 10);
+        start(&mut bridge, 3, MotionKind::Park, 10);
         let mut arm = FakeArm::default();
         bridge.poll(10);
         for now in 11..20 {
@@ -704,7 +841,7 @@ mod tests {
 
     fn mid_stroke(stop_action: StopAction) -> (Bridge, FakeArm) {
         let mut bridge = connected(stop_action);
-        bridge.on_command(&command(7, MotionKind::Stroke), 10);
+        start(&mut bridge, 7, MotionKind::Stroke, 10);
         bridge.poll(10);
         let mut arm = FakeArm::default();
         let mut now = 10;
@@ -720,14 +857,15 @@ mod tests {
     }
 
     #[test]
-    fn stop_writes_the_jog_cancel_first_and_discards_the_queue() {
+    fn a_stop_halts_the_motion_and_nothing_more_is_sent() {
         let (mut bridge, mut arm) = mid_stroke(StopAction::JogCancel);
-        bridge.on_safety(&stop(true), 100);
-        let output = bridge.take_output();
-        assert_eq!(output, [JOG_CANCEL]);
-        let state = *bridge.take_states().last().unwrap();
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 100);
+        assert!(
+            bridge.take_output().is_empty(),
+            "the stop thread has written the stop byte"
+        );
         assert_eq!(
-            (state.phase, state.stroke, state.stop_cause),
+            last_state(&mut bridge),
             (ArmPhase::Stopped, 7, StopCause::ForceThreshold)
         );
         let sent_before = arm.received.len();
@@ -744,27 +882,64 @@ mod tests {
     }
 
     #[test]
-    fn feed_hold_stops_then_cancels_once_the_hold_is_complete() {
+    fn the_bridge_writes_the_stop_byte_first_when_the_stop_thread_could_not() {
+        for (action, byte) in [
+            (StopAction::JogCancel, JOG_CANCEL),
+            (StopAction::FeedHold, FEED_HOLD),
+        ] {
+            let (mut bridge, _arm) = mid_stroke(action);
+            bridge.poll(u64::MAX / 2);
+            bridge.on_stop(stopped(StopCause::ForceThreshold, 1, false), 100);
+            assert_eq!(bridge.take_output(), [byte, STATUS_QUERY], "{action:?}");
+        }
+    }
+
+    #[test]
+    fn feed_hold_is_not_followed_by_a_jog_cancel() {
         let (mut bridge, _arm) = mid_stroke(StopAction::FeedHold);
-        bridge.on_safety(&stop(true), 100);
-        assert_eq!(bridge.take_output(), [FEED_HOLD]);
-        bridge.on_line("<Hold:1|MPos:30.000,0.000,12.000|Bf:13,128|FS:0,0>", 101);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 100);
+        // GRBL 1.1 turns the hold into a jog cancel: the arm decelerates and comes to rest.
+        bridge.on_line("<Jog|MPos:30.000,0.000,12.000|Bf:14,128|FS:3000,0>", 101);
+        bridge.on_line("<Idle|MPos:30.000,0.000,11.800|Bf:15,128|FS:0,0>", 102);
         assert!(bridge.take_output().is_empty());
-        bridge.on_line("<Hold:0|MPos:30.000,0.000,11.800|Bf:13,128|FS:0,0>", 102);
-        assert_eq!(bridge.take_output(), [JOG_CANCEL]);
-        bridge.on_line("<Hold:0|MPos:30.000,0.000,11.800|Bf:13,128|FS:0,0>", 103);
-        assert!(bridge.take_output().is_empty(), "cancelled once");
+    }
+
+    #[test]
+    fn a_hold_left_at_rest_by_a_feed_hold_is_ended_when_a_motion_waits() {
+        let mut bridge = connected(StopAction::FeedHold);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        let held = "<Hold:0|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>";
+        bridge.on_line(held, 6);
+        assert!(
+            bridge.take_output().is_empty(),
+            "nothing ended while stopped"
+        );
+        bridge.on_stop(released(1), 7);
+        bridge.on_line(held, 8);
+        assert!(bridge.take_output().is_empty(), "no motion waits");
+        start(&mut bridge, 2, MotionKind::Park, 9);
+        bridge.take_output();
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|Bf:14,128|FS:0,0>", 10);
+        assert!(
+            bridge.take_output().is_empty(),
+            "a hold with motion queued is not resumed"
+        );
+        bridge.on_line(held, 11);
+        assert_eq!(bridge.take_output(), [CYCLE_START]);
+        assert!(stream(&mut bridge, 11).is_empty());
+        bridge.on_line(IDLE, 12);
+        assert_eq!(stream(&mut bridge, 12).len(), 2);
     }
 
     #[test]
     fn a_jog_accepted_after_the_stop_is_cancelled_again() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(7, MotionKind::Park), 10);
+        start(&mut bridge, 7, MotionKind::Park, 10);
         bridge.on_line(IDLE, 11);
-        bridge.poll(11);
-        assert_eq!(lines(&bridge.take_output()).len(), 2);
-        bridge.on_safety(&stop(true), 12);
-        assert_eq!(bridge.take_output(), [JOG_CANCEL]);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.take_output();
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 12);
+        assert!(bridge.take_output().is_empty());
         // Both lines were still in GRBL's receive buffer; each `ok` means a jog was planned.
         bridge.on_line("ok", 13);
         assert_eq!(bridge.take_output(), [JOG_CANCEL]);
@@ -785,10 +960,10 @@ mod tests {
     #[test]
     fn motion_is_refused_while_latched_and_allowed_after_release() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_safety(&stop(true), 5);
-        assert_eq!(bridge.take_output(), [JOG_CANCEL]);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        assert!(bridge.take_output().is_empty());
         bridge.take_states();
-        bridge.on_command(&command(4, MotionKind::Stroke), 6);
+        start(&mut bridge, 4, MotionKind::Stroke, 6);
         let states = bridge.take_states();
         assert_eq!(states.len(), 1, "the refusal is published");
         assert_eq!(
@@ -796,41 +971,157 @@ mod tests {
             (ArmPhase::Stopped, 4, StopCause::ForceThreshold)
         );
         bridge.on_line(IDLE, 7);
-        bridge.poll(u64::MAX / 2);
-        assert!(lines(&bridge.take_output()).is_empty());
-        // A repeated latched state changes nothing.
-        bridge.on_safety(&stop(true), 8);
-        assert!(bridge.take_output().is_empty());
+        assert!(pump(&mut bridge, u64::MAX / 2).is_empty());
+        bridge.take_output();
         bridge.take_states();
-        bridge.on_safety(&stop(false), 9);
-        let states = bridge.take_states();
+        // The same decision read again changes nothing.
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 8);
+        assert!(bridge.take_output().is_empty());
+        assert!(bridge.take_states().is_empty());
+        bridge.on_stop(released(1), 9);
         assert_eq!(
-            (states[0].phase, states[0].stroke, states[0].stop_cause),
+            last_state(&mut bridge),
             (ArmPhase::Idle, 0, StopCause::None)
         );
-        bridge.on_command(&command(5, MotionKind::Park), 10);
+        start(&mut bridge, 5, MotionKind::Park, 10);
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
+    }
+
+    #[test]
+    fn motion_is_refused_while_the_watchdog_is_silent() {
+        let mut bridge = connected(StopAction::JogCancel);
+        bridge.on_stop(stopped(StopCause::WatchdogSilent, 1, true), 5);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 0, StopCause::WatchdogSilent)
+        );
+        start(&mut bridge, 6, MotionKind::Stroke, 6);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 6, StopCause::WatchdogSilent)
+        );
+        bridge.on_line(IDLE, 7);
+        assert!(pump(&mut bridge, 8).is_empty());
+        // The watchdog is back, latched: still stopped, now for its reason.
+        bridge.on_stop(stopped(StopCause::Startup, 1, true), 9);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 6, StopCause::Startup)
+        );
+        bridge.on_stop(released(1), 10);
+        assert_eq!(bridge.phase(), ArmPhase::Idle);
+        assert!(!bridge.take_output().contains(&JOG_CANCEL));
+    }
+
+    #[test]
+    fn no_line_is_streamed_without_a_lease_for_the_motion() {
+        let mut bridge = connected(StopAction::JogCancel);
+        bridge.on_command(&command(3, MotionKind::Park), 10);
+        bridge.on_line(IDLE, 11);
+        assert!(pump(&mut bridge, 11).is_empty());
+        bridge.on_lease(&lease(2, FOREVER), 12);
+        assert!(
+            pump(&mut bridge, 12).is_empty(),
+            "a lease for another motion"
+        );
+        bridge.on_lease(&lease(3, 1_000_000), 13);
+        assert_eq!(pump(&mut bridge, 13).len(), 2);
+        assert_eq!(bridge.phase(), ArmPhase::Approaching);
+    }
+
+    #[test]
+    fn a_stroke_completes_while_its_lease_is_renewed() {
+        let mut bridge = connected(StopAction::JogCancel);
+        bridge.on_lease(&lease(7, 20), 10);
+        bridge.on_command(&command(7, MotionKind::Stroke), 10);
+        bridge.poll(10);
+        let mut arm = FakeArm::default();
+        let mut now = 10;
+        while bridge.phase() != ArmPhase::Idle {
+            now += 1;
+            bridge.on_lease(&lease(7, now + 10), now);
+            arm.exchange(&mut bridge, now);
+            assert!(now < 1000, "stuck in {:?}", bridge.phase());
+        }
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Idle, 7, StopCause::None)
+        );
+    }
+
+    #[test]
+    fn a_lease_running_out_cancels_the_motion_at_once() {
+        let mut bridge = connected(StopAction::JogCancel);
+        bridge.on_lease(&lease(7, 1000), 5);
+        bridge.on_command(&command(7, MotionKind::Stroke), 10);
+        bridge.poll(10);
+        let mut arm = FakeArm::default();
+        for now in 11..15 {
+            arm.exchange(&mut bridge, now);
+        }
+        let sent = arm.received.len();
+        assert!(sent > 2, "the motion ran: {:?}", arm.received);
+        assert_eq!(bridge.phase(), ArmPhase::Stroking);
+        bridge.take_output();
+        bridge.on_lease(&lease(7, 2000), 500);
+        bridge.poll(1999);
+        assert_ne!(bridge.phase(), ArmPhase::Fault, "renewed");
+        bridge.poll(2000);
+        assert_eq!(bridge.take_output().last(), Some(&JOG_CANCEL));
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Fault, 7, StopCause::LeaseExpired)
+        );
+        for now in 2001..2100 {
+            arm.exchange(&mut bridge, now);
+        }
+        assert_eq!(
+            arm.received.len(),
+            sent,
+            "nothing sent after the lease ran out"
+        );
+        start(&mut bridge, 8, MotionKind::Park, 2100);
+        assert_eq!(bridge.phase(), ArmPhase::Approaching);
+    }
+
+    #[test]
+    fn a_motion_whose_lease_never_comes_is_abandoned_after_one_lease_period() {
+        let mut bridge = connected(StopAction::JogCancel);
+        bridge.on_command(&command(3, MotionKind::Park), 10);
+        bridge.on_line(IDLE, 11);
+        bridge.poll(10 + LEASE_NS - 1);
+        assert_eq!(bridge.phase(), ArmPhase::Approaching, "not an error yet");
+        bridge.take_output();
+        bridge.poll(10 + LEASE_NS);
+        assert_eq!(bridge.take_output().last(), Some(&JOG_CANCEL));
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Fault, 3, StopCause::LeaseExpired)
+        );
+        bridge.on_lease(&lease(3, FOREVER), 10 + LEASE_NS + 1);
+        assert!(pump(&mut bridge, 10 + LEASE_NS + 1).is_empty(), "too late");
     }
 
     #[test]
     fn a_grbl_error_abandons_the_motion_as_a_fault() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(9, MotionKind::Stroke), 10);
+        start(&mut bridge, 9, MotionKind::Stroke, 10);
         bridge.on_line(IDLE, 11);
-        bridge.poll(11);
+        pump(&mut bridge, 11);
         bridge.take_output();
         bridge.on_line("ok", 12);
         bridge.on_line("error:15", 12);
         assert_eq!(bridge.take_output(), [JOG_CANCEL]);
-        let state = *bridge.take_states().last().unwrap();
-        assert_eq!((state.phase, state.stroke), (ArmPhase::Fault, 9));
-        bridge.poll(u64::MAX / 2);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Fault, 9, StopCause::None)
+        );
         assert!(
-            lines(&bridge.take_output()).is_empty(),
+            pump(&mut bridge, u64::MAX / 2).is_empty(),
             "nothing more of the motion is sent"
         );
         // The next command is carried out.
-        bridge.on_command(&command(10, MotionKind::Park), 13);
+        start(&mut bridge, 10, MotionKind::Park, 13);
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
     }
 
@@ -846,10 +1137,9 @@ mod tests {
     #[test]
     fn coming_to_rest_short_of_the_target_is_a_fault() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(2, MotionKind::Park), 10);
+        start(&mut bridge, 2, MotionKind::Park, 10);
         bridge.on_line(IDLE, 11);
-        bridge.poll(11);
-        bridge.take_output();
+        pump(&mut bridge, 11);
         bridge.on_line("ok", 12);
         bridge.on_line("ok", 12);
         bridge.on_line("<Idle|MPos:0.000,0.000,12.000|Bf:15,128|FS:0,0>", 13);
@@ -859,9 +1149,9 @@ mod tests {
     #[test]
     fn a_second_command_during_a_motion_is_ignored() {
         let mut bridge = connected(StopAction::JogCancel);
-        bridge.on_command(&command(1, MotionKind::Stroke), 10);
+        start(&mut bridge, 1, MotionKind::Stroke, 10);
         bridge.take_states();
-        bridge.on_command(&command(2, MotionKind::Stroke), 11);
+        start(&mut bridge, 2, MotionKind::Stroke, 11);
         assert!(bridge.take_states().is_empty());
         assert_eq!(bridge.current().1, 1);
     }
@@ -872,8 +1162,10 @@ mod tests {
         let mut upside_down = command(6, MotionKind::Stroke);
         upside_down.end_z_mm = 50.0;
         bridge.on_command(&upside_down, 10);
-        assert_eq!(bridge.phase(), ArmPhase::Fault);
-        assert_eq!(bridge.take_states().last().unwrap().stroke, 6);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Fault, 6, StopCause::None)
+        );
     }
 
     #[test]
@@ -888,9 +1180,9 @@ mod tests {
             .map(|s| (s.phase, s.stroke))
             .collect();
         assert_eq!(phases, [(ArmPhase::Fault, 7), (ArmPhase::Connecting, 7)]);
-        bridge.on_safety(&stop(true), 101);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, false), 101);
         assert!(bridge.take_output().is_empty(), "no line to write to");
-        bridge.on_command(&command(8, MotionKind::Park), 102);
+        start(&mut bridge, 8, MotionKind::Park, 102);
         let refused = bridge.take_states();
         assert_eq!(
             (refused[0].phase, refused[0].stroke),

@@ -9,8 +9,12 @@ use std::fmt;
 
 /// Realtime byte: ask for a status report. GRBL answers at once, whatever it is doing.
 pub const STATUS_QUERY: u8 = b'?';
-/// Realtime byte: decelerate to a stop and hold; the planner keeps its blocks.
+/// Realtime byte: feed hold. While jogging GRBL 1.1 treats it as a jog
+/// cancel (decelerate, discard every queued jog); at rest it enters `Hold:0`
+/// until [`CYCLE_START`].
 pub const FEED_HOLD: u8 = b'!';
+/// Realtime byte: cycle start, which ends a hold.
+pub const CYCLE_START: u8 = b'~';
 /// Realtime byte: decelerate to a stop and discard every queued jog.
 pub const JOG_CANCEL: u8 = 0x85;
 /// `Bf:` blocks available when GRBL's 16-block planner is empty (one block is reserved).

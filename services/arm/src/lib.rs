@@ -2,34 +2,48 @@
 //! controller on a serial line.
 //!
 //! It turns each [`StrokeCommand`] from the controller into short absolute
-//! jogs, streams them with flow control, reports the arm's progress as
-//! [`ArmState`](detangle_shared::messages::ArmState), and acts on the
-//! watchdog's latched STOP before anything else.
+//! jogs, streams them with flow control while the controller's [`Lease`]
+//! holds, reports the arm's progress as
+//! [`ArmState`](detangle_shared::messages::ArmState), and stops the arm the
+//! moment the watchdog latches a STOP or falls silent.
+//!
+//! Two threads. The STOP thread ([`stop_thread`]) has its own iceoryx2 node
+//! and nothing else to do: it waits on the watchdog and writes the stop byte
+//! through a duplicate of the serial line ([`stop_link`]). The main loop
+//! ([`run`]) owns the serial line and everything else, and follows the stop
+//! thread's decision for the bookkeeping.
 //!
 //! The logic lives in plain structs with no IPC, each unit-tested on its own:
 //! [`grbl`] (the protocol), [`plan`] (commands into jogs, and phases),
-//! [`streamer`] (flow control) and [`bridge`] (all of it, plus the STOP).
-//! [`link`] is the serial line, and [`run`] is the thin loop that connects
-//! them to iceoryx2.
+//! [`streamer`] (flow control), [`lease`] (motion permits), [`stop`] (when
+//! to stop) and [`bridge`] (all of the main loop's decisions). [`link`] is
+//! the serial line.
 #![deny(missing_docs)]
 
 pub mod bridge;
 pub mod grbl;
+pub mod lease;
 pub mod link;
 pub mod plan;
+pub mod stop;
+pub mod stop_link;
+pub mod stop_thread;
 pub mod streamer;
 
 use std::error::Error;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
 use detangle_shared::ipc;
-use detangle_shared::messages::{ArmPhase, SafetyState, StrokeCommand};
+use detangle_shared::messages::{ArmPhase, Lease, StrokeCommand};
 use detangle_shared::process::Context;
 use tracing::{error, info, warn};
 
 use crate::bridge::{ANSWER_TIMEOUT_NS, Bridge};
 use crate::link::{Link, LinkError};
+use crate::stop_link::StopLink;
+use crate::stop_thread::StopSettings;
 
 /// First wait before reopening the serial line, doubled after each failure.
 const FIRST_RETRY: Duration = Duration::from_millis(50);
@@ -38,32 +52,38 @@ const LONGEST_RETRY: Duration = Duration::from_secs(1);
 /// Failures to open the line are logged at most this often.
 const LOG_EVERY: Duration = Duration::from_secs(1);
 
-/// One pass of the main loop over an open serial line, without IPC: act on
-/// `safety` first (writing the STOP byte at once), then read and handle what
-/// the arm sent, then take `commands`, then poll and stream. Everything the
-/// bridge emits is written before the next stage.
+/// One pass of the main loop over an open serial line, without IPC: take
+/// in the stop thread's decision first, then read and handle what the arm
+/// sent, then take `leases` and `commands`, then poll, and last stream jog
+/// lines through the stop thread's gate. Everything the bridge emits is
+/// written before the next stage.
 pub fn cycle(
     bridge: &mut Bridge,
     link: &mut Link,
-    safety: &[SafetyState],
+    stop: &StopLink,
+    leases: &[Lease],
     commands: &[StrokeCommand],
 ) -> Result<(), LinkError> {
-    for state in safety {
-        bridge.on_safety(state, clock::now_ns());
-        link.write(&bridge.take_output())?;
-    }
+    bridge.on_stop(stop.state(), clock::now_ns());
+    link.write(&bridge.take_output())?;
     let lines = link.read_lines()?;
     let read_at = clock::now_ns();
     for line in &lines {
         bridge.on_line(line, read_at);
         link.write(&bridge.take_output())?;
     }
-    for command in commands {
-        bridge.on_command(command, clock::now_ns());
-    }
     let now = clock::now_ns();
+    for lease in leases {
+        bridge.on_lease(lease, now);
+    }
+    for command in commands {
+        bridge.on_command(command, now);
+    }
     bridge.poll(now);
     link.write(&bridge.take_output())?;
+    bridge
+        .stream(now, |line| stop.write_line(line))
+        .map_err(|source| link.error(source))?;
     if bridge.is_silent(now) {
         return Err(LinkError::Silent {
             port: link.name().to_string(),
@@ -73,38 +93,48 @@ pub fn cycle(
     Ok(())
 }
 
-/// Runs the arm bridge until shutdown: subscribes to the STOP and the
-/// commands, publishes the arm's state, keeps the serial line open
-/// (reopening it with backoff whenever it fails) and sends the heartbeat once
-/// the arm has answered.
+/// Runs the arm bridge until shutdown: starts the STOP thread, subscribes
+/// to the leases and commands, publishes the arm's state, keeps the serial
+/// line open (reopening it with backoff whenever it fails, and handing each
+/// new line to the stop thread) and sends the heartbeat once the arm has
+/// answered. On shutdown it cancels any jog before it returns.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let arm = ctx.config.arm.clone();
-    let safety = ipc::subscriber(&ctx.node, &ipc::SAFETY)?;
+    let stop_link = Arc::new(StopLink::default());
+    let stop_thread = stop_thread::spawn(StopSettings::from(&ctx.config), stop_link.clone())?;
+    let leases = ipc::subscriber(&ctx.node, &ipc::LEASE)?;
     let commands = ipc::subscriber(&ctx.node, &ipc::STROKE_COMMAND)?;
     let states = ipc::publisher(&ctx.node, &ipc::ARM_STATE)?;
-    let mut bridge = Bridge::new(&arm);
+    let mut bridge = Bridge::new(&ctx.config);
     let mut link: Option<Link> = None;
     let mut retry = Retry::default();
     let mut answered = false;
     info!(port = arm.port, baud = arm.baud, stop_action = ?arm.stop_action, "arm bridge starting");
     loop {
-        let mut stops = Vec::new();
-        ipc::drain(&safety, |s| stops.push(*s));
+        let mut granted = Vec::new();
+        ipc::drain(&leases, |l| granted.push(*l));
         let mut motions = Vec::new();
         ipc::drain(&commands, |c| motions.push(*c));
-        if ctx.shutdown.requested() {
+        let stop_thread_failed = stop_thread.is_finished();
+        if ctx.shutdown.requested() || stop_thread_failed {
             bridge.shutdown();
             if let Some(open) = link.as_mut()
                 && let Err(e) = open.write(&bridge.take_output())
             {
                 warn!(error = %e, "could not cancel jogs on shutdown");
             }
-            return Ok(());
+            stop_thread.stop();
+            return if stop_thread_failed {
+                Err("the stop thread ended: the arm cannot be stopped in time".into())
+            } else {
+                Ok(())
+            };
         }
         match link.as_mut() {
             Some(open) => {
-                if let Err(e) = cycle(&mut bridge, open, &stops, &motions) {
+                if let Err(e) = cycle(&mut bridge, open, &stop_link, &granted, &motions) {
                     error!(error = %e, "serial line to the arm failed; reopening");
+                    stop_link.detach();
                     bridge.link_lost(clock::now_ns());
                     link = None;
                     retry.failed_at(Instant::now());
@@ -112,13 +142,14 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             }
             None => {
                 let now = clock::now_ns();
-                for state in &stops {
-                    bridge.on_safety(state, now);
+                bridge.on_stop(stop_link.state(), now);
+                for lease in &granted {
+                    bridge.on_lease(lease, now);
                 }
                 for command in &motions {
                     bridge.on_command(command, now);
                 }
-                link = retry.attempt(&arm.port, arm.baud, &mut bridge);
+                link = retry.attempt(&arm.port, arm.baud, &mut bridge, &stop_link);
             }
         }
         for state in bridge.take_states() {
@@ -158,8 +189,15 @@ impl Default for Retry {
 }
 
 impl Retry {
-    /// Opens the line if an attempt is due (and tells the bridge), otherwise waits a little.
-    fn attempt(&mut self, port: &str, baud: u32, bridge: &mut Bridge) -> Option<Link> {
+    /// Opens the line if an attempt is due, hands a duplicate to the stop
+    /// thread and tells the bridge; otherwise waits a little.
+    fn attempt(
+        &mut self,
+        port: &str,
+        baud: u32,
+        bridge: &mut Bridge,
+        stop: &StopLink,
+    ) -> Option<Link> {
         let now = Instant::now();
         if self.next_attempt.is_some_and(|t| now < t) {
             std::thread::sleep(link::READ_TIMEOUT);
@@ -168,11 +206,16 @@ impl Retry {
         match Link::open(port, baud) {
             Ok(mut open) => {
                 info!(port, "serial line open; waiting for the arm to answer");
-                bridge.link_opened(clock::now_ns());
-                match open.write(&bridge.take_output()) {
+                let started = open.duplicate().and_then(|duplicate| {
+                    stop.attach(duplicate);
+                    bridge.link_opened(clock::now_ns());
+                    open.write(&bridge.take_output())
+                });
+                match started {
                     Ok(()) => Some(open),
                     Err(e) => {
                         error!(error = %e, "serial line to the arm failed; reopening");
+                        stop.detach();
                         bridge.link_lost(clock::now_ns());
                         self.failed_at(now);
                         None

@@ -1,7 +1,9 @@
 //! The serial line to the arm: opening it, reading whole lines, writing bytes,
 //! and telling a quiet line from a broken one.
 
+use std::fs::File;
 use std::io::{self, Read, Write};
+use std::os::fd::{AsRawFd, BorrowedFd};
 use std::time::Duration;
 
 use serialport::TTYPort;
@@ -80,6 +82,16 @@ impl Link {
         &self.name
     }
 
+    /// A second descriptor on the same line, for the stop thread: it writes
+    /// the stop byte there without waiting for this link's reads.
+    pub fn duplicate(&self) -> Result<File, LinkError> {
+        // SAFETY: the descriptor belongs to `self.port`, which stays open for this borrow.
+        let fd = unsafe { BorrowedFd::borrow_raw(self.port.as_raw_fd()) };
+        fd.try_clone_to_owned()
+            .map(File::from)
+            .map_err(|source| self.error(source))
+    }
+
     /// Waits up to [`READ_TIMEOUT`] for input and returns every complete,
     /// non-empty line received, without line endings.
     pub fn read_lines(&mut self) -> Result<Vec<String>, LinkError> {
@@ -98,7 +110,7 @@ impl Link {
                 return Ok(Vec::new());
             }
             Err(e) if e.kind() == io::ErrorKind::BrokenPipe => return Err(self.hung_up()),
-            Err(source) => return Err(self.io(source)),
+            Err(source) => return Err(self.error(source)),
         }
         let mut lines = Vec::new();
         while let Some(end) = self.partial.iter().position(|b| *b == b'\n') {
@@ -125,7 +137,9 @@ impl Link {
         if bytes.is_empty() {
             return Ok(());
         }
-        self.port.write_all(bytes).map_err(|source| self.io(source))
+        self.port
+            .write_all(bytes)
+            .map_err(|source| self.error(source))
     }
 
     fn hung_up(&self) -> LinkError {
@@ -134,7 +148,8 @@ impl Link {
         }
     }
 
-    fn io(&self, source: io::Error) -> LinkError {
+    /// A failed read or write on this line, named after its device.
+    pub fn error(&self, source: io::Error) -> LinkError {
         LinkError::Io {
             port: self.name.clone(),
             source,
@@ -183,9 +198,10 @@ mod tests {
         }
         assert_eq!(rest, ["error:9"]);
         link.write(b"?").unwrap();
-        let mut byte = [0u8; 1];
-        master.read_exact(&mut byte).unwrap();
-        assert_eq!(&byte, b"?");
+        (&link.duplicate().unwrap()).write_all(b"!").unwrap();
+        let mut bytes = [0u8; 2];
+        master.read_exact(&mut bytes).unwrap();
+        assert_eq!(&bytes, b"?!", "the duplicate writes to the same line");
         drop(master);
         let err = (0..1000).find_map(|_| link.read_lines().err()).unwrap();
         assert!(

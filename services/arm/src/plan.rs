@@ -130,6 +130,15 @@ impl MotionPlan {
             feed_mm_per_min,
             phase,
         };
+        if command.kind == MotionKind::Retract {
+            return Ok(MotionPlan {
+                stroke,
+                jogs: vec![jog(Axis::X, 0.0, travel, ArmPhase::Retracting)],
+                sent: 0,
+                accepted: 0,
+                reached: 0,
+            });
+        }
         let mut jogs = vec![
             jog(Axis::X, 0.0, travel, ArmPhase::Approaching),
             jog(Axis::Z, command.start_z_mm, travel, ArmPhase::Approaching),
@@ -384,6 +393,14 @@ mod tests {
         plan.observe(&at(0.0, 10.0), None);
         assert!(plan.all_reached());
         assert_eq!(plan.in_flight(), 0);
+    }
+
+    #[test]
+    fn a_retract_only_disengages() {
+        let plan = MotionPlan::new(&command(MotionKind::Retract, 80.0, 80.0), &settings()).unwrap();
+        let lines: Vec<String> = plan.jogs().iter().map(Jog::line).collect();
+        assert_eq!(lines, ["$J=G90 X0.000 F15000.000"]);
+        assert_eq!(plan.phase(), ArmPhase::Retracting);
     }
 
     #[test]

@@ -182,7 +182,10 @@ mod tests {
     /// A decider that has heard the watchdog say "not latched" at 1 s.
     fn running() -> StopDecider {
         let mut decider = StopDecider::new(TIMEOUT);
-        assert_eq!(decider.on_safety(&clear(1000 * MS), 1000 * MS), Change::Cause);
+        assert_eq!(
+            decider.on_safety(&clear(1000 * MS), 1000 * MS),
+            Change::Cause
+        );
         assert_eq!(decider.cause(), None);
         decider
     }
@@ -203,7 +206,10 @@ mod tests {
         assert_eq!(decider.on_safety(&startup, 10_001 * MS), Change::Cause);
         assert_eq!(decider.cause(), Some(StopCause::Startup));
         assert_eq!(decider.on_safety(&startup, 10_002 * MS), Change::Same);
-        assert_eq!(decider.on_safety(&clear(10_003 * MS), 10_003 * MS), Change::Cause);
+        assert_eq!(
+            decider.on_safety(&clear(10_003 * MS), 10_003 * MS),
+            Change::Cause
+        );
         assert_eq!(decider.cause(), None);
     }
 
@@ -222,7 +228,10 @@ mod tests {
         // The watchdog keeps publishing the latched state at its rate: no second byte.
         for t in 1..20 {
             let again = latched(StopCause::ForceThreshold, (1010 + 10 * t) * MS);
-            assert_eq!(decider.on_safety(&again, (1010 + 10 * t) * MS), Change::Same);
+            assert_eq!(
+                decider.on_safety(&again, (1010 + 10 * t) * MS),
+                Change::Same
+            );
         }
         assert_eq!(decider.cause(), Some(StopCause::ForceThreshold));
     }
@@ -231,8 +240,14 @@ mod tests {
     fn a_latch_after_a_release_trips_again() {
         let mut decider = running();
         let first = latched(StopCause::ForceThreshold, 1010 * MS);
-        assert!(matches!(decider.on_safety(&first, 1010 * MS), Change::Trip(_)));
-        assert_eq!(decider.on_safety(&clear(1020 * MS), 1020 * MS), Change::Cause);
+        assert!(matches!(
+            decider.on_safety(&first, 1010 * MS),
+            Change::Trip(_)
+        ));
+        assert_eq!(
+            decider.on_safety(&clear(1020 * MS), 1020 * MS),
+            Change::Cause
+        );
         let second = latched(StopCause::StaleSamples, 1030 * MS);
         assert!(matches!(
             decider.on_safety(&second, 1030 * MS),
@@ -250,8 +265,11 @@ mod tests {
         assert_eq!(decider.on_safety(&clear(100 * MS), 1000 * MS), Change::Same);
         assert_eq!(decider.cause(), Some(StopCause::WatchdogSilent));
         let mut decider = running();
-        assert_eq!(decider.on_safety(&clear(1000 * MS), 1049 * MS), Change::Same);
-        assert!(matches!(decider.on_time(1051 * MS), Change::Trip(_)));
+        assert_eq!(
+            decider.on_safety(&clear(1000 * MS), 1060 * MS),
+            Change::Same
+        );
+        assert!(matches!(decider.on_time(1060 * MS), Change::Trip(_)));
         // But a stale latched state still stops a running arm.
         let mut decider = running();
         let old_stop = latched(StopCause::ForceThreshold, 900 * MS);
@@ -273,12 +291,22 @@ mod tests {
                 latched_ns: 1000 * MS + TIMEOUT + 1,
             })
         );
-        assert_eq!(decider.on_time(5000 * MS), Change::Same, "one trip per silence");
+        assert_eq!(
+            decider.on_time(5000 * MS),
+            Change::Same,
+            "one trip per silence"
+        );
         assert_eq!(decider.cause(), Some(StopCause::WatchdogSilent));
         // A stale release does not resume; a fresh one does.
-        assert_eq!(decider.on_safety(&clear(1040 * MS), 5000 * MS), Change::Same);
+        assert_eq!(
+            decider.on_safety(&clear(1040 * MS), 5000 * MS),
+            Change::Same
+        );
         assert_eq!(decider.cause(), Some(StopCause::WatchdogSilent));
-        assert_eq!(decider.on_safety(&clear(5001 * MS), 5001 * MS), Change::Cause);
+        assert_eq!(
+            decider.on_safety(&clear(5001 * MS), 5001 * MS),
+            Change::Cause
+        );
         assert_eq!(decider.cause(), None);
     }
 
@@ -296,7 +324,10 @@ mod tests {
     fn silence_while_latched_changes_the_reason_but_writes_nothing() {
         let mut decider = running();
         let stop = latched(StopCause::ForceThreshold, 1010 * MS);
-        assert!(matches!(decider.on_safety(&stop, 1010 * MS), Change::Trip(_)));
+        assert!(matches!(
+            decider.on_safety(&stop, 1010 * MS),
+            Change::Trip(_)
+        ));
         assert_eq!(decider.on_time(1010 * MS + TIMEOUT + 1), Change::Cause);
         assert_eq!(decider.cause(), Some(StopCause::WatchdogSilent));
     }

@@ -5,9 +5,9 @@
 //! Jog lines are written through the same gate as the stop byte. The stop
 //! thread closes the gate before it takes the port, and the main loop
 //! checks the gate while holding the port, so a jog line is either written
-//! wholly before the stop byte or not at all. The stop thread can wait only
-//! for a jog line's write already in the kernel, which the kernel's own tty
-//! write lock would make it wait for anyway; it never waits for a read, a
+//! wholly before the stop byte or not at all. The most the stop thread can
+//! wait for is one jog line being written, a wait the kernel's own tty
+//! write lock imposes on two writers anyway; it never waits for a read, a
 //! status query or anything else the main loop does.
 
 use std::fs::File;
@@ -167,7 +167,10 @@ mod tests {
             panic!("the stop byte was not written");
         };
         assert!(at_ns >= before);
-        assert!(!link.write_line(b"late\n").unwrap(), "the gate closed first");
+        assert!(
+            !link.write_line(b"late\n").unwrap(),
+            "the gate closed first"
+        );
         link.publish(StopState {
             cause: Some(StopCause::ForceThreshold),
             count: 1,

@@ -1,11 +1,14 @@
-//! The bridge's main-loop pass over a real pseudo-terminal, with a minimal
-//! GRBL played by a thread on the other end: connection, streaming with
-//! flow control, a STOP mid-stroke (the stop byte before any further line),
-//! refusal while latched, release, and the line hanging up.
+//! The bridge over a real pseudo-terminal, with a minimal GRBL played by a
+//! thread on the other end and a stand-in watchdog publishing on a private
+//! iceoryx2 instance: connection, streaming under a lease with flow control,
+//! a STOP mid-stroke that the STOP thread writes on its own (and no line
+//! after it), refusal while latched, release, the watchdog falling silent
+//! and coming back, and the line hanging up.
 
 use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -15,10 +18,14 @@ use detangle_arm::cycle;
 use detangle_arm::grbl::JOG_CANCEL;
 use detangle_arm::link::{Link, LinkError};
 use detangle_arm::plan::{MotionPlan, MotionSettings};
+use detangle_arm::stop_link::StopLink;
+use detangle_arm::stop_thread::{self, StopSettings};
 use detangle_shared::clock;
-use detangle_shared::config::ArmConfig;
+use detangle_shared::config::{ArmConfig, Config, IpcConfig, WaitMode};
+use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ArmState, MotionKind, SafetyState, Stamper, StopCause, StrokeCommand,
+    ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, SafetyState, Stamper, StopCause,
+    StopReport, StrokeCommand,
 };
 use serialport::{SerialPort, TTYPort};
 
@@ -130,19 +137,99 @@ impl FakeGrbl {
     }
 }
 
+/// What the stand-in watchdog publishes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Verdict {
+    Clear,
+    Latched,
+    Silent,
+}
+
+/// The watchdog reduced to its outputs: the safety state every 10 ms
+/// (unless silent), and the STOP event rung with a newly latched state.
+struct FakeWatchdog {
+    verdict: mpsc::Sender<Verdict>,
+    thread: JoinHandle<()>,
+}
+
+impl FakeWatchdog {
+    fn spawn(ipc_config: IpcConfig) -> FakeWatchdog {
+        let (verdict, verdicts) = mpsc::channel();
+        let (ready, started) = mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let node = ipc::node(&ipc_config, "pty-test-watchdog").unwrap();
+            let publisher = ipc::publisher(&node, &ipc::SAFETY).unwrap();
+            let notifier = ipc::notifier(&node, &ipc::STOP_EVENT).unwrap();
+            ready.send(()).unwrap();
+            let mut stamper = Stamper::default();
+            let mut current = Verdict::Silent;
+            loop {
+                match verdicts.recv_timeout(Duration::from_millis(10)) {
+                    Ok(next) => {
+                        let newly_latched = next == Verdict::Latched && current != next;
+                        current = next;
+                        if newly_latched {
+                            ipc::send(&publisher, safety(&mut stamper, true));
+                            ipc::notify(&notifier);
+                            continue;
+                        }
+                    }
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => return,
+                }
+                if current != Verdict::Silent {
+                    let latched = current == Verdict::Latched;
+                    ipc::send(&publisher, safety(&mut stamper, latched));
+                }
+            }
+        });
+        started.recv().unwrap();
+        FakeWatchdog { verdict, thread }
+    }
+
+    fn set(&self, verdict: Verdict) {
+        self.verdict.send(verdict).unwrap();
+    }
+
+    fn stop(self) {
+        drop(self.verdict);
+        self.thread.join().unwrap();
+    }
+}
+
+fn safety(stamper: &mut Stamper, latched: bool) -> SafetyState {
+    let now = clock::now_ns();
+    SafetyState {
+        stamp: stamper.stamp_at(now),
+        latched,
+        cause: if latched {
+            StopCause::ForceThreshold
+        } else {
+            StopCause::None
+        },
+        force_n: if latched { 10.4 } else { 0.0 },
+        sample_timestamp_ns: if latched { now - 200_000 } else { 0 },
+        clear_request: 0,
+        clear_refusal: ClearRefusal::None,
+    }
+}
+
 struct Harness {
     bridge: Bridge,
     link: Link,
+    stop: Arc<StopLink>,
     states: Vec<ArmState>,
 }
 
 impl Harness {
-    fn pass(
-        &mut self,
-        safety: &[SafetyState],
-        commands: &[StrokeCommand],
-    ) -> Result<(), LinkError> {
-        let result = cycle(&mut self.bridge, &mut self.link, safety, commands);
+    fn pass(&mut self, leases: &[Lease], commands: &[StrokeCommand]) -> Result<(), LinkError> {
+        let result = cycle(
+            &mut self.bridge,
+            &mut self.link,
+            &self.stop,
+            leases,
+            commands,
+        );
         self.states.extend(self.bridge.take_states());
         result
     }
@@ -159,8 +246,9 @@ impl Harness {
         }
     }
 
-    fn last(&self) -> ArmState {
-        *self.states.last().unwrap()
+    fn last(&self) -> (ArmPhase, u32, StopCause) {
+        let state = self.states.last().unwrap();
+        (state.phase, state.stroke, state.stop_cause)
     }
 }
 
@@ -175,72 +263,144 @@ fn command(stroke: u32) -> StrokeCommand {
     }
 }
 
-fn safety(latched: bool) -> SafetyState {
-    SafetyState {
+/// A lease long enough for the whole test, as a live controller keeps renewing it.
+fn lease(stroke: u32) -> Lease {
+    Lease {
         stamp: Stamper::default().stamp(),
-        latched,
-        cause: if latched {
-            StopCause::ForceThreshold
-        } else {
-            StopCause::None
-        },
-        force_n: if latched { 10.4 } else { 0.0 },
-        sample_timestamp_ns: clock::now_ns(),
+        stroke,
+        valid_until_ns: clock::now_ns() + 60_000_000_000,
     }
 }
 
+/// Waits for something to become true, checking every millisecond.
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// The files of an iceoryx2 instance in `/dev/shm`.
+fn shared_memory_of(ipc_config: &IpcConfig) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with(&ipc_config.prefix))
+        .collect()
+}
+
+/// Removes a failed test's instance, which its threads may still hold, so
+/// that nothing stays in `/dev/shm`; a passing test removes it properly.
+struct RemoveOnFailure(IpcConfig);
+
+impl Drop for RemoveOnFailure {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            for name in shared_memory_of(&self.0) {
+                let _ = std::fs::remove_file(format!("/dev/shm/{name}"));
+            }
+            let _ = std::fs::remove_dir_all(&self.0.root_path);
+        }
+    }
+}
+
+fn jog_cancels(grbl: &FakeGrbl) -> usize {
+    grbl.received()
+        .iter()
+        .filter(|r| **r == Received::Realtime(JOG_CANCEL))
+        .count()
+}
+
 #[test]
-fn streams_a_stroke_then_stops_before_any_further_line() {
+fn the_stop_thread_stops_a_stroke_before_any_further_line() {
+    let pid = std::process::id();
+    let ipc_config = IpcConfig {
+        prefix: format!("dtarm{pid}_"),
+        root_path: format!("/tmp/detangle-arm-test-{pid}/"),
+        wait_mode: WaitMode::Event,
+    };
+    let _cleanup = RemoveOnFailure(ipc_config.clone());
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
     let mut grbl = FakeGrbl::spawn(master);
-    let config = ArmConfig {
-        port: path.clone(),
-        status_hz: 200.0,
-        ..ArmConfig::default()
+    let config = Config {
+        ipc: ipc_config.clone(),
+        arm: ArmConfig {
+            port: path.clone(),
+            status_hz: 200.0,
+            watchdog_timeout_ms: 1000.0,
+            ..ArmConfig::default()
+        },
+        ..Config::default()
     };
+    let node = ipc::node(&ipc_config, "pty-test").unwrap();
+    let reports = ipc::subscriber(&node, &ipc::STOP_REPORT).unwrap();
+    let next_report = || {
+        let mut got: Vec<StopReport> = Vec::new();
+        wait_for("a stop report", || {
+            ipc::drain(&reports, |r| got.push(*r));
+            !got.is_empty()
+        });
+        got[0]
+    };
+    let stop_link = Arc::new(StopLink::default());
+    let stop_thread = stop_thread::spawn(StopSettings::from(&config), stop_link.clone()).unwrap();
+    let watchdog = FakeWatchdog::spawn(ipc_config.clone());
+    let link = Link::open(&path, config.arm.baud).unwrap();
+    stop_link.attach(link.duplicate().unwrap());
     let mut harness = Harness {
         bridge: Bridge::new(&config),
-        link: Link::open(&path, config.baud).unwrap(),
+        link,
+        stop: stop_link,
         states: Vec::new(),
     };
     drop(slave);
     harness.bridge.link_opened(clock::now_ns());
     harness.link.write(&harness.bridge.take_output()).unwrap();
-    harness.until("the arm to answer", |h| h.bridge.phase() == ArmPhase::Idle);
+    harness.until("the arm to answer", |h| {
+        h.bridge.phase() != ArmPhase::Connecting
+    });
     assert_eq!(
-        (harness.last().phase, harness.last().stroke),
-        (ArmPhase::Idle, 0)
+        harness.last(),
+        (ArmPhase::Stopped, 0, StopCause::WatchdogSilent),
+        "stopped until the watchdog is heard"
     );
+    watchdog.set(Verdict::Clear);
+    harness.until("the watchdog's release", |h| {
+        h.bridge.phase() == ArmPhase::Idle
+    });
+    assert_eq!(harness.last(), (ArmPhase::Idle, 0, StopCause::None));
 
     // A whole stroke: exactly the planned lines, never more than two blocks queued.
-    let expected: Vec<String> = MotionPlan::new(&command(1), &MotionSettings::from(&config))
+    let expected: Vec<String> = MotionPlan::new(&command(1), &MotionSettings::from(&config.arm))
         .unwrap()
         .jogs()
         .iter()
         .map(|j| j.line())
         .collect();
-    harness.pass(&[], &[command(1)]).unwrap();
+    let from = harness.states.len();
+    harness.pass(&[lease(1)], &[command(1)]).unwrap();
     harness.until("stroke 1 to finish", |h| {
-        h.last().phase == ArmPhase::Idle && h.last().stroke == 1
+        h.last() == (ArmPhase::Idle, 1, StopCause::None)
     });
     assert_eq!(grbl.lines(), expected);
     assert_eq!(grbl.record.lock().unwrap().deepest_planner, 2);
-    let phases: Vec<ArmPhase> =
-        harness
-            .states
-            .iter()
-            .map(|s| s.phase)
-            .fold(Vec::new(), |mut seen, p| {
-                if seen.last() != Some(&p) {
-                    seen.push(p);
-                }
-                seen
-            });
+    // The phases of stroke 1, after the status reports that came before it.
+    let phases: Vec<ArmPhase> = harness.states[from..]
+        .iter()
+        .map(|s| s.phase)
+        .skip_while(|p| *p == ArmPhase::Idle)
+        .fold(Vec::new(), |mut seen, p| {
+            if seen.last() != Some(&p) {
+                seen.push(p);
+            }
+            seen
+        });
     assert_eq!(
         phases,
         [
-            ArmPhase::Idle,
             ArmPhase::Approaching,
             ArmPhase::Stroking,
             ArmPhase::Retracting,
@@ -248,23 +408,36 @@ fn streams_a_stroke_then_stops_before_any_further_line() {
         ]
     );
 
-    // Stroke 2, stopped in the middle of the brushing.
+    // Stroke 2, stopped in the middle of the brushing while the main loop
+    // is not running: the stop byte is the stop thread's alone.
     let before = grbl.lines().len();
-    harness.pass(&[], &[command(2)]).unwrap();
+    harness.pass(&[lease(2)], &[command(2)]).unwrap();
     harness.until("stroke 2 to be brushing", |h| {
-        h.last().phase == ArmPhase::Stroking && grbl.lines().len() >= before + 6
+        h.bridge.phase() == ArmPhase::Stroking && grbl.lines().len() >= before + 6
     });
-    harness.pass(&[safety(true)], &[]).unwrap();
-    assert_eq!(harness.last().phase, ArmPhase::Stopped);
-    let stop_sent = Instant::now();
-    while stop_sent.elapsed() < Duration::from_millis(200) {
+    watchdog.set(Verdict::Latched);
+    wait_for("the jog cancel to reach the arm", || {
+        jog_cancels(&grbl) == 1
+    });
+    let report = next_report();
+    assert_eq!(
+        (report.cause, report.stop_byte),
+        (StopCause::ForceThreshold, JOG_CANCEL)
+    );
+    assert!(
+        report.trigger_ns < report.latched_ns && report.latched_ns <= report.written_ns,
+        "{report:?}"
+    );
+    // The main loop catches up: it halts the motion and writes no further line.
+    let stop_seen = Instant::now();
+    while stop_seen.elapsed() < Duration::from_millis(200) {
         harness.pass(&[], &[]).unwrap();
     }
     let received = grbl.received();
     let stop_at = received
         .iter()
         .position(|r| *r == Received::Realtime(JOG_CANCEL))
-        .expect("the jog cancel reached the arm");
+        .unwrap();
     assert!(
         received[stop_at..]
             .iter()
@@ -277,29 +450,55 @@ fn streams_a_stroke_then_stops_before_any_further_line() {
         "the STOP came before the stroke ended"
     );
     assert_eq!(stroke_two, &expected[..stroke_two.len()]);
-    let state = harness.last();
     assert_eq!(
-        (state.phase, state.stroke, state.stop_cause),
+        harness.last(),
         (ArmPhase::Stopped, 2, StopCause::ForceThreshold)
     );
+    assert_eq!(jog_cancels(&grbl), 1, "one stop byte for one STOP");
 
     // Refused while latched: published as Stopped for that stroke, nothing sent.
     let sent = grbl.lines().len();
-    harness.pass(&[safety(true)], &[command(3)]).unwrap();
-    let state = harness.last();
-    assert_eq!((state.phase, state.stroke), (ArmPhase::Stopped, 3));
+    harness.pass(&[lease(3)], &[command(3)]).unwrap();
+    assert_eq!(
+        harness.last(),
+        (ArmPhase::Stopped, 3, StopCause::ForceThreshold)
+    );
     for _ in 0..50 {
         harness.pass(&[], &[]).unwrap();
     }
     assert_eq!(grbl.lines().len(), sent);
 
     // Released: Idle again, still reporting stroke 1 as the last one completed.
-    harness.pass(&[safety(false)], &[]).unwrap();
-    let state = harness.last();
+    watchdog.set(Verdict::Clear);
+    harness.until("the release", |h| h.bridge.phase() == ArmPhase::Idle);
+    assert_eq!(harness.last(), (ArmPhase::Idle, 1, StopCause::None));
+
+    // The watchdog falls silent: after its timeout the stop thread stops the arm.
+    watchdog.set(Verdict::Silent);
+    harness.until("the silence to be noticed", |h| {
+        h.bridge.phase() == ArmPhase::Stopped
+    });
     assert_eq!(
-        (state.phase, state.stroke, state.stop_cause),
-        (ArmPhase::Idle, 1, StopCause::None)
+        harness.last(),
+        (ArmPhase::Stopped, 1, StopCause::WatchdogSilent)
     );
+    wait_for("the second jog cancel", || jog_cancels(&grbl) == 2);
+    let report = next_report();
+    assert_eq!(report.cause, StopCause::WatchdogSilent);
+    assert!(
+        report.trigger_ns <= report.latched_ns && report.latched_ns <= report.written_ns,
+        "{report:?}"
+    );
+    harness.pass(&[lease(4)], &[command(4)]).unwrap();
+    assert_eq!(
+        harness.last(),
+        (ArmPhase::Stopped, 4, StopCause::WatchdogSilent),
+        "refused while the watchdog is silent"
+    );
+    watchdog.set(Verdict::Clear);
+    harness.until("the watchdog to be heard again", |h| {
+        h.bridge.phase() == ArmPhase::Idle
+    });
 
     // The other end goes away: the pass fails, and the bridge reports Connecting.
     grbl.hang_up();
@@ -314,7 +513,21 @@ fn streams_a_stroke_then_stops_before_any_further_line() {
         err.to_string().starts_with(&format!("arm.port {path}: ")),
         "{err}"
     );
+    harness.stop.detach();
     harness.bridge.link_lost(clock::now_ns());
     harness.states.extend(harness.bridge.take_states());
-    assert_eq!(harness.last().phase, ArmPhase::Connecting);
+    assert_eq!(harness.last().0, ArmPhase::Connecting);
+
+    watchdog.stop();
+    stop_thread.stop();
+    drop(reports);
+    drop(node);
+    // SAFETY: every node of this test's instance is gone.
+    unsafe { ipc::remove_instance(&ipc_config) }.unwrap();
+    let _ = std::fs::remove_dir_all(&ipc_config.root_path);
+    assert_eq!(
+        shared_memory_of(&ipc_config),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
 }

@@ -120,7 +120,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         reports: Stamper::default(),
     };
 
-    // Ready: the curl ratio is known, the arm bridge listens, force samples flow.
+    // Ready: the curl ratio is known, the arm bridge is connected and
+    // listens, force samples flow. The watchdog starts latched, so the arm
+    // reports itself stopped until the session's first clear.
     let mut waiting_since = Instant::now();
     loop {
         if session.idle_step() {
@@ -128,13 +130,14 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         }
         let view = &session.view;
         let listening = command_service.dynamic_config().number_of_subscribers() > 0;
-        if view.curl.is_some() && view.arm_idle() && listening && view.samples > 0 {
+        let arm_connected = view.arm.is_some_and(|a| a.phase != ArmPhase::Connecting);
+        if view.curl.is_some() && arm_connected && listening && view.samples > 0 {
             break;
         }
         if waiting_since.elapsed() > Duration::from_secs(5) {
             tracing::info!(
                 curl = view.curl.is_some(),
-                arm_idle = view.arm_idle(),
+                arm_connected,
                 force_samples = view.samples,
                 "waiting to start"
             );
@@ -183,11 +186,19 @@ impl Session<'_> {
     /// Algorithm 1 from the first stroke to the finish test.
     fn brush(&mut self) -> Result<(), Halt> {
         let curl_ratio = self.view.curl.map(|c| c.curl_ratio).unwrap_or_default();
-        let mut brushing = Brushing::new(curl_ratio, &self.config().controller, &self.config().session);
+        let mut brushing = Brushing::new(
+            curl_ratio,
+            &self.config().controller,
+            &self.config().session,
+        );
         let session_start = clock::now_ns();
         let mut attempts = 0u32;
         let mut faults_in_a_row = 0;
-        tracing::info!(curl_ratio, first_fraction = brushing.next_stroke().fraction, "session starts");
+        tracing::info!(
+            curl_ratio,
+            first_fraction = brushing.next_stroke().fraction,
+            "session starts"
+        );
         self.settle()?;
 
         loop {
@@ -205,7 +216,11 @@ impl Session<'_> {
                 // A stroke cut short at F_T counts: Algorithm 1 shortens the next one.
                 MotionEnd::Stopped(StopCause::ForceThreshold) => {
                     let decision = brushing.complete(peak_n);
-                    (decision.next_fraction, decision.outcome, StopCause::ForceThreshold)
+                    (
+                        decision.next_fraction,
+                        decision.outcome,
+                        StopCause::ForceThreshold,
+                    )
                 }
                 // Any other STOP (a sensor or watchdog fault) says nothing about
                 // the hair: the same stroke is tried again.
@@ -243,7 +258,10 @@ impl Session<'_> {
                 tracing::warn!(why, "cannot go on");
                 outcome = *halted;
             }
-            if matches!(outcome, SessionOutcome::Finished | SessionOutcome::StrokeLimit) {
+            if matches!(
+                outcome,
+                SessionOutcome::Finished | SessionOutcome::StrokeLimit
+            ) {
                 let park_z = brushing.park_z_mm();
                 if self.carry_out(MotionKind::Park, park_z, park_z) == MotionEnd::Interrupted {
                     return Err(Halt::Interrupted);
@@ -293,13 +311,17 @@ impl Session<'_> {
             if let Some(safety) = self.view.safety
                 && asked.is_some_and(|(sequence, _)| safety.clear_request == sequence)
                 && safety.clear_refusal != refusal
+                && safety.clear_refusal != ClearRefusal::None
             {
                 refusal = safety.clear_refusal;
                 tracing::info!(reason = refusal.describe(), "clear refused; asking again");
             }
             if Instant::now() > deadline {
                 let why = if latched {
-                    format!("the watchdog would not clear the STOP: {}", refusal.describe())
+                    format!(
+                        "the watchdog would not clear the STOP: {}",
+                        refusal.describe()
+                    )
                 } else if let Some(arm) = self.view.arm.filter(|a| a.phase == ArmPhase::Stopped) {
                     format!("the arm stays stopped: {}", arm.stop_cause.describe())
                 } else {
@@ -321,7 +343,11 @@ impl Session<'_> {
 
     /// Pulls the brush out of the hair where it stands, before the next stroke.
     fn retract(&mut self) -> Result<(), Halt> {
-        let z = self.view.arm.map(|a| a.z_mm).unwrap_or(self.config().session.free_end_z_mm);
+        let z = self
+            .view
+            .arm
+            .map(|a| a.z_mm)
+            .unwrap_or(self.config().session.free_end_z_mm);
         match self.carry_out(MotionKind::Park, z, z) {
             MotionEnd::Interrupted => Err(Halt::Interrupted),
             _ => Ok(()),
@@ -373,12 +399,20 @@ impl Session<'_> {
                 } else if acknowledged || arm.phase == ArmPhase::Connecting {
                     // The bridge took the motion and now speaks of another:
                     // it restarted and the motion is lost.
-                    tracing::warn!(stroke, arm_stroke = arm.stroke, "the arm bridge lost the motion");
+                    tracing::warn!(
+                        stroke,
+                        arm_stroke = arm.stroke,
+                        "the arm bridge lost the motion"
+                    );
                     return MotionEnd::Fault;
                 }
             }
             if sent.elapsed() > timeout {
-                tracing::warn!(stroke, timeout_s = timeout.as_secs_f64(), "arm did not finish the motion");
+                tracing::warn!(
+                    stroke,
+                    timeout_s = timeout.as_secs_f64(),
+                    "arm did not finish the motion"
+                );
                 return MotionEnd::Fault;
             }
         }

@@ -88,6 +88,8 @@ pub struct Watchdog {
     calm_since_ns: Option<u64>,
     /// The current run of exactly equal readings: its value and when it began.
     run: Option<(f64, u64)>,
+    /// When [`Watchdog::on_tick`] last ran.
+    last_tick_ns: Option<u64>,
     longest_gap_ns: u64,
 }
 
@@ -108,6 +110,7 @@ impl Watchdog {
             latest_force_n: None,
             calm_since_ns: None,
             run: None,
+            last_tick_ns: None,
             longest_gap_ns: 0,
         }
     }
@@ -198,11 +201,19 @@ impl Watchdog {
 
     /// Checks the staleness bound at `now_ns`; returns the trip if it ran
     /// out, timed at the deadline itself.
+    ///
+    /// The watchdog's own ticks count too: if it was not looking for longer
+    /// than the bound (frozen, or starved of CPU), the samples that piled up
+    /// meanwhile were not judged in time, however fresh the last one is.
     pub fn on_tick(&mut self, now_ns: u64) -> Option<Trip> {
+        let stale_after_ns = self.limits.stale_after_ns;
+        let last_tick = self.last_tick_ns.replace(now_ns);
         if self.is_latched() {
             return None;
         }
-        let deadline = self.last_valid_ns.unwrap_or(0) + self.limits.stale_after_ns;
+        let sample_deadline = self.last_valid_ns.unwrap_or(0) + stale_after_ns;
+        let tick_deadline = last_tick.map_or(u64::MAX, |t| t + stale_after_ns);
+        let deadline = sample_deadline.min(tick_deadline);
         if now_ns <= deadline {
             return None;
         }
@@ -422,6 +433,27 @@ mod tests {
                 at_ns: deadline
             }
         );
+    }
+
+    #[test]
+    fn a_watchdog_that_was_not_looking_latches_though_samples_look_fresh() {
+        let (mut w, mut line) = armed();
+        assert_eq!(w.on_tick(line.t), None);
+        // Frozen for 50 ms: the samples piled up and arrive all at once.
+        let frozen_at = line.t;
+        line.calm(&mut w, 50);
+        let trip = w.on_tick(line.t).unwrap();
+        assert_eq!(trip.cause, StopCause::StaleSamples);
+        assert_eq!(trip.at_ns, frozen_at + LIMITS.stale_after_ns);
+    }
+
+    #[test]
+    fn regular_ticks_never_trip_while_samples_flow() {
+        let (mut w, mut line) = armed();
+        for _ in 0..100 {
+            line.calm(&mut w, 5);
+            assert_eq!(w.on_tick(line.t), None);
+        }
     }
 
     #[test]
