@@ -131,6 +131,13 @@ fn inject(role: Role, seed: u64) {
             at_ns,
             recovered_ns,
         });
+        // Let the interrupted stroke be reported and one more run whole, so
+        // that the session makes progress between faults (a controller that
+        // sees every motion fail in a row rightly gives up).
+        let reported = h.seen.reports.len();
+        h.pump_until(Duration::from_secs(60), |s| {
+            s.reports.len() >= reported + 2 || s.session_over()
+        });
     }
     let last = h.wait_for_end(Duration::from_secs(240));
     let (seen, leftovers) = h.shutdown();
@@ -289,6 +296,7 @@ fn line_faults_trip_the_right_stop_cause() {
         );
     }
     let last = h.wait_for_end(Duration::from_secs(240));
+    drop(rig);
     let (seen, leftovers) = h.shutdown();
     assert_eq!(
         last.unwrap().outcome,

@@ -72,8 +72,12 @@ impl View {
         self.safety.filter(|s| s.latched).map(|s| s.cause)
     }
 
-    fn arm_idle(&self) -> bool {
-        self.arm.is_some_and(|a| a.phase == ArmPhase::Idle)
+    /// True when the arm bridge takes a new motion: at rest after one that
+    /// completed or that it abandoned (a fault names the old motion until
+    /// the next begins).
+    fn arm_ready(&self) -> bool {
+        self.arm
+            .is_some_and(|a| matches!(a.phase, ArmPhase::Idle | ArmPhase::Fault))
     }
 }
 
@@ -305,7 +309,7 @@ impl Session<'_> {
                 return Err(Halt::Interrupted);
             }
             let latched = self.view.safety.is_some_and(|s| s.latched);
-            if !latched && self.view.arm_idle() {
+            if !latched && self.view.arm_ready() {
                 return Ok(());
             }
             if let Some(safety) = self.view.safety
