@@ -30,9 +30,6 @@ use crate::launch::{self, LaunchError, System};
 
 /// Processes the stop path needs; the controller and camera are left out.
 const STOP_PATH: [Role; 4] = [Role::Rig, Role::Watchdog, Role::Sensor, Role::Arm];
-/// Pause between baseline samples, so the receiver is asleep (or spinning)
-/// when each arrives, as on the stop path where samples come every millisecond.
-const HOP_PACING: Duration = Duration::from_micros(500);
 /// Longest wait for one trip's stop report before the bench gives up.
 const TRIP_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -79,10 +76,15 @@ pub struct ModeFigures {
     /// `event` or `spin`.
     pub wait_mode: String,
     /// Raw iceoryx2: one publish (and, in event mode, one notify) to one
-    /// subscriber in another thread, `ForceSample` payload.
+    /// subscriber in another process, `ForceSample` payload, paced at the
+    /// load cell's sample period.
     pub raw_one_hop: Percentiles,
     /// Sensor read of the sample at or above F_T → arm bridge writing the stop byte.
     pub force_to_stop: Percentiles,
+    /// The first hop of that path: sensor read → watchdog publishing the STOP.
+    pub sensor_to_latch: Percentiles,
+    /// The second: watchdog publishing the STOP → arm bridge writing the byte.
+    pub latch_to_write: Percentiles,
     /// Rig writing that line → rig reading the stop byte.
     pub rig_to_rig: Percentiles,
     /// `force_to_stop.p50 / raw_one_hop.p50`; the target is at most 3.
@@ -163,15 +165,26 @@ pub fn run(
         config.rig.record = run_dir.join("rig-record.csv").display().to_string();
 
         progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
-        let raw = raw_one_hop(&config.ipc, mode, trips)?;
-        let (force_to_stop, rig_to_rig) = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+        let raw = raw_one_hop(&config, bin_dir, &run_dir, trips)?;
+        let (reports, rig_to_rig) = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+        let span = |from: fn(&StopReport) -> u64, to: fn(&StopReport) -> u64| {
+            let ns: Vec<u64> = reports
+                .iter()
+                .map(|r| to(r).saturating_sub(from(r)))
+                .collect();
+            Percentiles::of(&ns)
+        };
         let raw = Percentiles::of(&raw);
-        let force_to_stop = Percentiles::of(&force_to_stop);
+        let force_to_stop = span(|r| r.trigger_ns, |r| r.written_ns);
+        let sensor_to_latch = span(|r| r.trigger_ns, |r| r.latched_ns);
+        let latch_to_write = span(|r| r.latched_ns, |r| r.written_ns);
         let p50_ratio = force_to_stop.p50_us / raw.p50_us;
         figures.push(ModeFigures {
             wait_mode: name.to_string(),
             raw_one_hop: raw,
             force_to_stop,
+            sensor_to_latch,
+            latch_to_write,
             rig_to_rig: Percentiles::of(&rig_to_rig),
             p50_ratio,
         });
@@ -188,44 +201,50 @@ fn mode_name(mode: WaitMode) -> &'static str {
     }
 }
 
-/// The baseline: `samples` force samples from this thread to a receiver
-/// thread on its own node, waiting as the watchdog waits in `mode`.
+/// The baseline: `samples` force samples from this process to a receiver
+/// process (this binary again, as `bench hop-receiver`), which waits as the
+/// watchdog waits in `mode`. Samples are paced at the load cell's period, so
+/// the receiver wakes from the same idle the watchdog wakes from.
 fn raw_one_hop(
-    ipc_config: &IpcConfig,
-    mode: WaitMode,
+    config: &Config,
+    bin_dir: &Path,
+    run_dir: &Path,
     samples: usize,
 ) -> Result<Vec<u64>, BenchError> {
-    let mut ipc_config = ipc_config.clone();
+    let mut ipc_config = config.ipc.clone();
     ipc_config.prefix = format!("{}hop_", ipc_config.prefix);
     let node = ipc::node(&ipc_config, "detangle-bench-hop")?;
     let service = ipc::open(&node, &ipc::FORCE)?;
     let publisher = ipc::publisher(&node, &ipc::FORCE)?;
     let notifier = ipc::notifier(&node, &ipc::FORCE_EVENT)?;
-    let receiver_config = ipc_config.clone();
-    let receiver = thread::spawn(move || -> Result<Vec<u64>, ipc::IpcError> {
-        let node = ipc::node(&receiver_config, "detangle-bench-hop-receiver")?;
-        let subscriber = ipc::subscriber(&node, &ipc::FORCE)?;
-        let listener = ipc::listener(&node, &ipc::FORCE_EVENT)?;
-        let mut latencies = Vec::with_capacity(samples);
-        let deadline = Instant::now() + Duration::from_secs(60) + HOP_PACING * samples as u32 * 2;
-        while latencies.len() < samples && Instant::now() < deadline {
-            if mode == WaitMode::Event {
-                let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
-            }
-            while let Ok(Some(sample)) = subscriber.receive() {
-                latencies.push(clock::since_ns(sample.payload().stamp.timestamp_ns));
-            }
-            if mode == WaitMode::Spin {
-                std::hint::spin_loop();
-                thread::yield_now();
-            }
-        }
-        Ok(latencies)
-    });
-    while service.dynamic_config().number_of_subscribers() == 0 {
+    std::fs::create_dir_all(run_dir).map_err(BenchError::Record)?;
+    let out = run_dir.join("one-hop.txt");
+    let mut receiver = std::process::Command::new(bin_dir.join("detangle"))
+        .args([
+            "bench",
+            "hop-receiver",
+            "--prefix",
+            &ipc_config.prefix,
+            "--root-path",
+        ])
+        .arg(&ipc_config.root_path)
+        .args([
+            "--mode",
+            mode_name(ipc_config.wait_mode),
+            "--samples",
+            &samples.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .spawn()
+        .map_err(BenchError::Record)?;
+    let pacing = Duration::from_secs_f64(1.0 / config.sensor.rate_hz);
+    let connect_deadline = Instant::now() + Duration::from_secs(10);
+    while service.dynamic_config().number_of_subscribers() == 0 && Instant::now() < connect_deadline
+    {
         thread::sleep(Duration::from_millis(1));
     }
-    thread::sleep(Duration::from_millis(20));
+    thread::sleep(Duration::from_millis(50));
     let mut stamper = Stamper::default();
     for _ in 0..samples {
         let sample = ForceSample {
@@ -233,38 +252,63 @@ fn raw_one_hop(
             force_n: 12.0,
         };
         ipc::send(&publisher, sample);
-        if mode == WaitMode::Event {
+        if ipc_config.wait_mode == WaitMode::Event {
             ipc::notify(&notifier);
         }
-        thread::sleep(HOP_PACING);
+        thread::sleep(pacing);
     }
-    let latencies = receiver
-        .join()
-        .expect("the receiver thread does not panic")?;
+    let _ = receiver.wait();
     drop((publisher, notifier, service, node));
-    // SAFETY: both nodes of this private instance are gone.
+    // SAFETY: both processes of this private instance are gone.
     let _ = unsafe { ipc::remove_instance(&ipc_config) };
-    Ok(latencies)
+    let text = std::fs::read_to_string(&out).map_err(BenchError::Record)?;
+    Ok(text.lines().filter_map(|l| l.parse().ok()).collect())
 }
 
-/// The real stop path, `trips` times: returns the force-to-stop latencies
-/// the arm bridge reported and the rig-to-rig latencies from the rig's record.
+/// The receiving end of the baseline, run as its own process: takes
+/// `samples` force samples, waiting as the watchdog waits in `mode`, and
+/// writes each one's latency (nanoseconds, one per line) to `out`.
+pub fn hop_receiver(ipc_config: &IpcConfig, samples: usize, out: &Path) -> Result<(), BenchError> {
+    let node = ipc::node(ipc_config, "detangle-bench-hop-receiver")?;
+    let subscriber = ipc::subscriber(&node, &ipc::FORCE)?;
+    let listener = ipc::listener(&node, &ipc::FORCE_EVENT)?;
+    let mut latencies = Vec::with_capacity(samples);
+    let mut last_heard = Instant::now();
+    while latencies.len() < samples && last_heard.elapsed() < Duration::from_secs(5) {
+        if ipc_config.wait_mode == WaitMode::Event {
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+        }
+        while let Ok(Some(sample)) = subscriber.receive() {
+            latencies.push(clock::since_ns(sample.payload().stamp.timestamp_ns));
+            last_heard = Instant::now();
+        }
+        if ipc_config.wait_mode == WaitMode::Spin {
+            std::hint::spin_loop();
+            thread::yield_now();
+        }
+    }
+    let text: String = latencies.iter().map(|ns| format!("{ns}\n")).collect();
+    std::fs::write(out, text).map_err(BenchError::Record)
+}
+
+/// The real stop path, `trips` times: returns the stop reports of the arm
+/// bridge and the rig-to-rig latencies from the rig's record.
 fn stop_trips(
     config: &Config,
     bin_dir: &Path,
     run_dir: &Path,
     trips: usize,
     shutdown: &Shutdown,
-) -> Result<(Vec<u64>, Vec<u64>), BenchError> {
+) -> Result<(Vec<StopReport>, Vec<u64>), BenchError> {
     let mut system = System::start_some(config.clone(), bin_dir, run_dir, &STOP_PATH)?;
     let result = drive_trips(&mut system, config, run_dir, trips, shutdown);
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
         eprintln!("bench: processes left something behind: {leftovers:?}");
     }
-    let force_to_stop = result?;
+    let reports = result?;
     let record = std::fs::read_to_string(&config.rig.record).map_err(BenchError::Record)?;
-    Ok((force_to_stop, rig_to_rig(&record)))
+    Ok((reports, rig_to_rig(&record)))
 }
 
 fn drive_trips(
@@ -273,7 +317,7 @@ fn drive_trips(
     run_dir: &Path,
     trips: usize,
     shutdown: &Shutdown,
-) -> Result<Vec<u64>, BenchError> {
+) -> Result<Vec<StopReport>, BenchError> {
     system.wait_ready(Duration::from_secs(30), shutdown)?;
     let node = system.node();
     let rig = ipc::publisher(node, &ipc::RIG_COMMAND)?;
@@ -283,7 +327,7 @@ fn drive_trips(
     let mut rig_stamper = Stamper::default();
     let mut clear_stamper = Stamper::default();
     let mut latest: Option<SafetyState> = None;
-    let mut latencies = Vec::with_capacity(trips);
+    let mut reports = Vec::with_capacity(trips);
     let spike_n = 2.0 * config.session.pain_threshold_n;
     let mode = mode_name(config.ipc.wait_mode);
     for trip in 1..=trips {
@@ -332,12 +376,12 @@ fn drive_trips(
             }
             thread::sleep(Duration::from_micros(100));
         };
-        latencies.push(report.written_ns.saturating_sub(report.trigger_ns));
+        reports.push(report);
         if trip % 500 == 0 {
             progress(&format!("{mode}: stop path, trip {trip}/{trips}"));
         }
     }
-    Ok(latencies)
+    Ok(reports)
 }
 
 /// Pairs each `spike` row of the rig's record with the next stop byte the
@@ -384,6 +428,8 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
         for (path, p) in [
             ("raw iceoryx2 one hop (baseline)", &f.raw_one_hop),
             ("force-to-stop: sensor read -> stop byte", &f.force_to_stop),
+            ("  hop 1: sensor read -> watchdog STOP", &f.sensor_to_latch),
+            ("  hop 2: watchdog STOP -> stop byte", &f.latch_to_write),
             ("rig-to-rig: line written -> byte read", &f.rig_to_rig),
         ] {
             out += &format!(

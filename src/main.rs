@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use detangle::launch::{self, System};
 use detangle::table::{self, Summary};
 use detangle_shared::Config;
-use detangle_shared::config::WaitMode;
+use detangle_shared::config::{IpcConfig, WaitMode};
 use detangle_shared::messages::SessionOutcome;
 use detangle_shared::process::Shutdown;
 
@@ -57,6 +57,20 @@ enum Bench {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The receiving process of the one-hop baseline (started by `bench stop`).
+    #[command(hide = true)]
+    HopReceiver {
+        #[arg(long)]
+        prefix: String,
+        #[arg(long)]
+        root_path: String,
+        #[arg(long, value_enum)]
+        mode: Mode,
+        #[arg(long)]
+        samples: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// A wait mode on the command line.
@@ -97,6 +111,24 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     json,
                 },
         } => bench_stop(config, trips, &mode, json),
+        Command::Bench {
+            bench:
+                Bench::HopReceiver {
+                    prefix,
+                    root_path,
+                    mode,
+                    samples,
+                    out,
+                },
+        } => {
+            let ipc = IpcConfig {
+                prefix,
+                root_path,
+                wait_mode: mode.into(),
+            };
+            detangle::bench::hop_receiver(&ipc, samples, &out)?;
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 
