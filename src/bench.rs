@@ -19,7 +19,8 @@ use detangle_shared::clock;
 use detangle_shared::config::{IpcConfig, WaitMode};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState, Stamper, StopReport,
+    ArmPhase, ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState, Stamper,
+    StopReport,
 };
 use detangle_shared::process::Shutdown;
 use hdrhistogram::Histogram;
@@ -324,6 +325,8 @@ fn drive_trips(
     let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let stops = ipc::subscriber(node, &ipc::STOP_REPORT)?;
+    let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
+    let mut arm_phase = None;
     let mut rig_stamper = Stamper::default();
     let mut clear_stamper = Stamper::default();
     let mut latest: Option<SafetyState> = None;
@@ -334,19 +337,24 @@ fn drive_trips(
         if shutdown.requested() {
             return Err(LaunchError::Interrupted.into());
         }
-        // Clear the STOP left by the previous trip (or the watchdog's start).
+        // Clear the STOP left by the previous trip (or the watchdog's start),
+        // and wait until the arm bridge has released too: a bridge still
+        // stopped (say, for a watchdog it did not hear in time) has nothing
+        // to stop, and the trip would measure nothing.
         let deadline = Instant::now() + Duration::from_secs(10);
         let mut asked = Instant::now() - Duration::from_secs(1);
         loop {
             ipc::drain(&safety, |s| latest = Some(*s));
             ipc::drain(&stops, |_| {});
-            if latest.is_some_and(|s| !s.latched) {
+            ipc::drain(&arm, |a| arm_phase = Some(a.phase));
+            let released = latest.is_some_and(|s| !s.latched);
+            if released && arm_phase == Some(ArmPhase::Idle) {
                 break;
             }
             if Instant::now() > deadline {
                 return Err(BenchError::NoClear { trip });
             }
-            if asked.elapsed() > Duration::from_millis(20) {
+            if !released && asked.elapsed() > Duration::from_millis(20) {
                 let request = ClearRequest {
                     stamp: clear_stamper.stamp(),
                     requester: Role::Controller,
