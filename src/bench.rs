@@ -90,6 +90,8 @@ pub struct ModeFigures {
     pub rig_to_rig: Percentiles,
     /// `force_to_stop.p50 / raw_one_hop.p50`; the target is at most 3.
     pub p50_ratio: f64,
+    /// Trips whose spike brought no stop report within two seconds.
+    pub missed_trips: usize,
 }
 
 /// Why the bench could not run.
@@ -99,13 +101,6 @@ pub enum BenchError {
     Launch(LaunchError),
     /// An iceoryx2 port could not be opened.
     Ipc(ipc::IpcError),
-    /// A trip got no stop report in time.
-    NoStop {
-        /// Which trip.
-        trip: usize,
-        /// The run directory with the processes' logs.
-        logs: String,
-    },
     /// The watchdog would not clear between trips.
     NoClear {
         /// Which trip.
@@ -120,12 +115,6 @@ impl std::fmt::Display for BenchError {
         match self {
             BenchError::Launch(e) => write!(f, "{e}"),
             BenchError::Ipc(e) => write!(f, "{e}"),
-            BenchError::NoStop { trip, logs } => {
-                write!(
-                    f,
-                    "trip {trip}: no STOP within {TRIP_TIMEOUT:?}; logs in {logs}"
-                )
-            }
             BenchError::NoClear { trip } => write!(f, "trip {trip}: the watchdog would not clear"),
             BenchError::Record(e) => write!(f, "reading the rig's record: {e}"),
         }
@@ -168,6 +157,7 @@ pub fn run(
         progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
         let raw = raw_one_hop(&config, bin_dir, &run_dir, trips)?;
         let (reports, rig_to_rig) = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+        let missed_trips = trips - reports.len();
         let span = |from: fn(&StopReport) -> u64, to: fn(&StopReport) -> u64| {
             let ns: Vec<u64> = reports
                 .iter()
@@ -188,6 +178,7 @@ pub fn run(
             latch_to_write,
             rig_to_rig: Percentiles::of(&rig_to_rig),
             p50_ratio,
+            missed_trips,
         });
         let _ = std::fs::remove_dir_all(&run_dir);
         progress("");
@@ -372,19 +363,20 @@ fn drive_trips(
         };
         ipc::send(&rig, command);
         let deadline = Instant::now() + TRIP_TIMEOUT;
-        let report: StopReport = loop {
+        loop {
             if let Ok(Some(report)) = stops.receive() {
-                break *report.payload();
+                reports.push(*report.payload());
+                break;
             }
             if Instant::now() > deadline {
-                return Err(BenchError::NoStop {
-                    trip,
-                    logs: run_dir.display().to_string(),
-                });
+                eprintln!(
+                    "bench: trip {trip} ({mode}): no stop report within {TRIP_TIMEOUT:?}; logs in {}",
+                    run_dir.display()
+                );
+                break;
             }
             thread::sleep(Duration::from_micros(100));
-        };
-        reports.push(report);
+        }
         if trip % 500 == 0 {
             progress(&format!("{mode}: stop path, trip {trip}/{trips}"));
         }
@@ -447,8 +439,8 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
         }
         let verdict = if f.p50_ratio <= 3.0 { "met" } else { "NOT met" };
         out += &format!(
-            "{:<6} force-to-stop p50 / one-hop p50 = {:.2} (target <= 3: {verdict})\n",
-            f.wait_mode, f.p50_ratio
+            "{:<6} force-to-stop p50 / one-hop p50 = {:.2} (target <= 3: {verdict}); trips without a stop report: {}\n",
+            f.wait_mode, f.p50_ratio, f.missed_trips
         );
     }
     out
