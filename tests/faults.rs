@@ -252,7 +252,11 @@ fn killing_or_freezing_the_camera_does_not_disturb_the_session() {
 fn line_faults_trip_the_right_stop_cause() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = run_dir("line-faults");
-    let config = util::config("line", &dir);
+    let mut config = util::config("line", &dir);
+    // The causes are judged here, so a staleness STOP for host noise before
+    // the injected fault must not be mistaken for its answer: the bound is
+    // raised, still well under the 300 ms of injected silence.
+    config.watchdog.stale_after_ms = 100.0;
     let threshold = config.session.pain_threshold_n;
     let mut h = Harness::start(config, &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();

@@ -14,7 +14,14 @@ use util::Harness;
 #[test]
 fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let dir = util::run_dir("session");
-    let config = util::config("session", &dir);
+    let mut config = util::config("session", &dir);
+    // This test judges the brushing, so a STOP for host noise would make it
+    // fail for the wrong reason: on a shared CI machine running debug builds
+    // a process can be held off the CPU for longer than the default bounds
+    // (20 ms staleness, 50 ms watchdog heartbeat). tests/faults.rs checks
+    // the stops themselves, with the defaults.
+    config.watchdog.stale_after_ms = 250.0;
+    config.arm.watchdog_timeout_ms = 250.0;
     let prefix = config.ipc.prefix.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
     let mut h = Harness::start(config, &dir);
