@@ -203,11 +203,11 @@ impl Observer {
             .is_some_and(|r| r.outcome != SessionOutcome::Brushing)
     }
 
-    /// True once `role` has sent a heartbeat from a process other than `old_pid`.
-    pub fn rejoined(&self, role: Role, old_pid: u32) -> bool {
+    /// True once `role` has sent a heartbeat from the process `pid`.
+    pub fn heard_from(&self, role: Role, pid: u32) -> bool {
         self.heartbeats
             .iter()
-            .any(|h| h.role == role && h.pid != old_pid)
+            .any(|h| h.role == role && h.pid == pid)
     }
 
     /// The latch intervals the watchdog published: (latched at, cleared at),
