@@ -86,6 +86,10 @@ pub struct ModeFigures {
     pub sensor_to_latch: Percentiles,
     /// The second: watchdog publishing the STOP → arm bridge writing the byte.
     pub latch_to_write: Percentiles,
+    /// Its delivery: watchdog publishing → the arm bridge's stop thread receiving.
+    pub latch_to_receive: Percentiles,
+    /// Its rest: the stop thread receiving → writing the byte.
+    pub receive_to_write: Percentiles,
     /// Rig writing that line → rig reading the stop byte.
     pub rig_to_rig: Percentiles,
     /// `force_to_stop.p50 / raw_one_hop.p50`; the target is at most 3.
@@ -169,6 +173,8 @@ pub fn run(
         let force_to_stop = span(|r| r.trigger_ns, |r| r.written_ns);
         let sensor_to_latch = span(|r| r.trigger_ns, |r| r.latched_ns);
         let latch_to_write = span(|r| r.latched_ns, |r| r.written_ns);
+        let latch_to_receive = span(|r| r.latched_ns, |r| r.received_ns);
+        let receive_to_write = span(|r| r.received_ns, |r| r.written_ns);
         let p50_ratio = force_to_stop.p50_us / raw.p50_us;
         figures.push(ModeFigures {
             wait_mode: name.to_string(),
@@ -176,6 +182,8 @@ pub fn run(
             force_to_stop,
             sensor_to_latch,
             latch_to_write,
+            latch_to_receive,
+            receive_to_write,
             rig_to_rig: Percentiles::of(&rig_to_rig),
             p50_ratio,
             missed_trips,
@@ -430,6 +438,8 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
             ("force-to-stop: sensor read -> stop byte", &f.force_to_stop),
             ("  hop 1: sensor read -> watchdog STOP", &f.sensor_to_latch),
             ("  hop 2: watchdog STOP -> stop byte", &f.latch_to_write),
+            ("    delivery: STOP -> stop thread", &f.latch_to_receive),
+            ("    stop thread -> byte written", &f.receive_to_write),
             ("rig-to-rig: line written -> byte read", &f.rig_to_rig),
         ] {
             out += &format!(

@@ -234,31 +234,26 @@ fn assert_every_overload_answered(seen: &Observer) {
 }
 
 #[test]
-#[ignore = "the arm bridge can misjudge motion completion after a STOP and retract; run with --ignored (issue 3 note)"]
 fn killing_or_freezing_the_sensor_stops_the_arm_within_the_staleness_bound() {
     inject(Role::Sensor, 11);
 }
 
 #[test]
-#[ignore = "the arm bridge can misjudge motion completion after a STOP and retract; run with --ignored (issue 3 note)"]
 fn killing_or_freezing_the_watchdog_stops_the_arm_within_the_heartbeat_timeout() {
     inject(Role::Watchdog, 12);
 }
 
 #[test]
-#[ignore = "the arm bridge can misjudge motion completion after a STOP and retract; run with --ignored (issue 3 note)"]
 fn killing_or_freezing_the_controller_stops_the_arm_within_one_lease() {
     inject(Role::Controller, 13);
 }
 
 #[test]
-#[ignore = "the arm bridge can misjudge motion completion after a STOP and retract; run with --ignored (issue 3 note)"]
 fn killing_or_freezing_the_arm_bridge_leaves_at_most_its_queued_segments() {
     inject(Role::Arm, 14);
 }
 
 #[test]
-#[ignore = "the arm bridge can misjudge motion completion after a STOP and retract; run with --ignored (issue 3 note)"]
 fn killing_or_freezing_the_camera_does_not_disturb_the_session() {
     inject(Role::Camera, 15);
 }

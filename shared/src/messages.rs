@@ -318,6 +318,10 @@ pub struct StopReport {
     pub trigger_ns: u64,
     /// When the watchdog published the STOP.
     pub latched_ns: u64,
+    /// When the arm bridge's stop thread received it (for a silent
+    /// watchdog, when it noticed the silence): splits the second hop into
+    /// delivery and what the bridge does before the byte goes out.
+    pub received_ns: u64,
     /// When the arm bridge wrote the stop byte to the arm.
     pub written_ns: u64,
     /// The byte written: `0x85` (jog cancel) or `!` (feed hold).

@@ -18,7 +18,7 @@ use crate::grbl::{
     CYCLE_START, JOG_CANCEL, MachineState, Position, Response, STATUS_QUERY, Status, parse_line,
 };
 use crate::lease::Permit;
-use crate::plan::{MotionPlan, MotionSettings};
+use crate::plan::{Jog, MotionPlan, MotionSettings};
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::Streamer;
 
@@ -471,20 +471,23 @@ impl Bridge {
             info!(stroke = plan.stroke(), "motion done");
             self.last_completed = plan.stroke();
             self.plan = None;
-        } else {
-            let line = plan
-                .first_unreached()
-                .map(|jog| jog.line())
-                .unwrap_or_default();
-            error!(
-                stroke = plan.stroke(),
-                line,
-                x_mm = status.position.x,
-                z_mm = status.position.z,
-                "the arm came to rest short of a jog's target: motion abandoned"
-            );
-            self.abandon(StopCause::None, now_ns);
+            return;
         }
+        let short_of = match plan.first_unreached() {
+            Some(jog) => jog.line(),
+            // Every jog sent so far is done (they may have been moves to
+            // where the arm already stood): the rest is still to be streamed.
+            None if plan.next_unsent().is_some() => return,
+            None => plan.jogs().last().map(Jog::line).unwrap_or_default(),
+        };
+        error!(
+            stroke = plan.stroke(),
+            line = short_of,
+            x_mm = status.position.x,
+            z_mm = status.position.z,
+            "the arm came to rest short of a jog's target: motion abandoned"
+        );
+        self.abandon(StopCause::None, now_ns);
     }
 
     /// Gives up the running motion: cancel what GRBL has, forget what was
@@ -1132,6 +1135,28 @@ mod tests {
         assert_eq!(bridge.take_output(), [JOG_CANCEL]);
         assert_eq!(bridge.phase(), ArmPhase::Fault);
         assert_eq!(bridge.take_states().last().unwrap().stroke, 7);
+    }
+
+    #[test]
+    fn a_stroke_from_where_the_arm_already_stands_goes_on() {
+        // After a park to the stroke's start height, the stroke's first two
+        // jogs move nothing: GRBL finishes them at once and reports Idle
+        // before flow control lets the engage out.
+        let mut bridge = connected(StopAction::JogCancel);
+        let at_start = "<Idle|MPos:0.000,0.000,20.000|Bf:15,128|FS:0,0>";
+        bridge.on_line(at_start, 2);
+        start(&mut bridge, 4, MotionKind::Stroke, 10);
+        bridge.poll(10);
+        bridge.on_line(at_start, 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.on_line("ok", 12);
+        bridge.on_line("ok", 12);
+        bridge.on_line(at_start, 13);
+        assert_eq!(bridge.phase(), ArmPhase::Approaching);
+        assert_eq!(
+            pump(&mut bridge, 13),
+            ["$J=G90 X30.000 F15000.000", "$J=G90 Z15.000 F6000.000"]
+        );
     }
 
     #[test]

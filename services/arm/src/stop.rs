@@ -52,6 +52,8 @@ pub struct Trip {
     /// When the STOP latched: the watchdog's publication, or for a silent
     /// watchdog the moment the bridge noticed.
     pub latched_ns: u64,
+    /// When the bridge received the latched state (or noticed the silence).
+    pub received_ns: u64,
 }
 
 /// What an input changed.
@@ -105,6 +107,7 @@ impl StopDecider {
                     cause: safety.cause,
                     trigger_ns: safety.sample_timestamp_ns,
                     latched_ns: safety.stamp.timestamp_ns,
+                    received_ns: now_ns,
                 })
             }
             (true, Some(cause)) if fresh && cause != safety.cause => {
@@ -136,6 +139,7 @@ impl StopDecider {
                     cause: StopCause::WatchdogSilent,
                     trigger_ns: heard_ns + self.timeout_ns,
                     latched_ns: now_ns,
+                    received_ns: now_ns,
                 })
             }
             Some(StopCause::WatchdogSilent) => Change::Same,
@@ -223,6 +227,7 @@ mod tests {
                 cause: StopCause::ForceThreshold,
                 trigger_ns: 1009 * MS,
                 latched_ns: 1010 * MS,
+                received_ns: 1010 * MS + 40_000,
             })
         );
         // The watchdog keeps publishing the latched state at its rate: no second byte.
@@ -289,6 +294,7 @@ mod tests {
                 cause: StopCause::WatchdogSilent,
                 trigger_ns: 1000 * MS + TIMEOUT,
                 latched_ns: 1000 * MS + TIMEOUT + 1,
+                received_ns: 1000 * MS + TIMEOUT + 1,
             })
         );
         assert_eq!(

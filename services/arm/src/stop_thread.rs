@@ -125,6 +125,7 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
                     cause: trip.cause,
                     trigger_ns: trip.trigger_ns,
                     latched_ns: trip.latched_ns,
+                    received_ns: trip.received_ns,
                     written_ns: at_ns,
                     stop_byte: self.stop_byte,
                 });

@@ -425,7 +425,9 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         (StopCause::ForceThreshold, JOG_CANCEL)
     );
     assert!(
-        report.trigger_ns < report.latched_ns && report.latched_ns <= report.written_ns,
+        report.trigger_ns < report.latched_ns
+            && report.latched_ns <= report.received_ns
+            && report.received_ns <= report.written_ns,
         "{report:?}"
     );
     // The main loop catches up: it halts the motion and writes no further line.
@@ -486,7 +488,9 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     let report = next_report();
     assert_eq!(report.cause, StopCause::WatchdogSilent);
     assert!(
-        report.trigger_ns <= report.latched_ns && report.latched_ns <= report.written_ns,
+        report.trigger_ns <= report.latched_ns
+            && report.latched_ns == report.received_ns
+            && report.received_ns <= report.written_ns,
         "{report:?}"
     );
     harness.pass(&[lease(4)], &[command(4)]).unwrap();

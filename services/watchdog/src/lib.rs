@@ -216,10 +216,12 @@ impl Watch {
     }
 
     /// Publishes a newly latched STOP and rings the stop event, nothing in
-    /// between; logs afterwards.
+    /// between; then gives up the CPU once, so that an arm stop thread
+    /// woken onto this core runs before the log line is written.
     fn latched(&mut self, trip: Trip) {
         self.publish();
         ipc::notify(&self.stop);
+        std::thread::yield_now();
         tracing::warn!(
             cause = trip.cause.describe(),
             force_n = trip.force_n,
