@@ -78,8 +78,12 @@ pub struct ModeFigures {
     pub wait_mode: String,
     /// Raw iceoryx2: one publish (and, in event mode, one notify) to one
     /// subscriber in another process, `ForceSample` payload, paced at the
-    /// load cell's sample period.
+    /// load cell's sample period, on an otherwise quiet machine.
     pub raw_one_hop: Percentiles,
+    /// The same, measured while the stop path's processes run (the rig
+    /// streaming 1 kHz samples through sensor and watchdog), so that it
+    /// wakes on a machine as busy as the trips do.
+    pub raw_one_hop_loaded: Percentiles,
     /// Sensor read of the sample at or above F_T → arm bridge writing the stop byte.
     pub force_to_stop: Percentiles,
     /// The first hop of that path: sensor read → watchdog publishing the STOP.
@@ -94,6 +98,8 @@ pub struct ModeFigures {
     pub rig_to_rig: Percentiles,
     /// `force_to_stop.p50 / raw_one_hop.p50`; the target is at most 3.
     pub p50_ratio: f64,
+    /// `force_to_stop.p50 / raw_one_hop_loaded.p50`.
+    pub p50_ratio_loaded: f64,
     /// Trips whose spike brought no stop report within two seconds.
     pub missed_trips: usize,
 }
@@ -160,7 +166,11 @@ pub fn run(
 
         progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
         let raw = raw_one_hop(&config, bin_dir, &run_dir, trips)?;
-        let (reports, rig_to_rig) = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+        let Trips {
+            reports,
+            rig_to_rig,
+            raw_loaded,
+        } = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
         let missed_trips = trips - reports.len();
         let span = |from: fn(&StopReport) -> u64, to: fn(&StopReport) -> u64| {
             let ns: Vec<u64> = reports
@@ -170,15 +180,18 @@ pub fn run(
             Percentiles::of(&ns)
         };
         let raw = Percentiles::of(&raw);
+        let loaded = Percentiles::of(&raw_loaded);
         let force_to_stop = span(|r| r.trigger_ns, |r| r.written_ns);
         let sensor_to_latch = span(|r| r.trigger_ns, |r| r.latched_ns);
         let latch_to_write = span(|r| r.latched_ns, |r| r.written_ns);
         let latch_to_receive = span(|r| r.latched_ns, |r| r.received_ns);
         let receive_to_write = span(|r| r.received_ns, |r| r.written_ns);
         let p50_ratio = force_to_stop.p50_us / raw.p50_us;
+        let p50_ratio_loaded = force_to_stop.p50_us / loaded.p50_us;
         figures.push(ModeFigures {
             wait_mode: name.to_string(),
             raw_one_hop: raw,
+            raw_one_hop_loaded: loaded,
             force_to_stop,
             sensor_to_latch,
             latch_to_write,
@@ -186,6 +199,7 @@ pub fn run(
             receive_to_write,
             rig_to_rig: Percentiles::of(&rig_to_rig),
             p50_ratio,
+            p50_ratio_loaded,
             missed_trips,
         });
         let _ = std::fs::remove_dir_all(&run_dir);
@@ -291,24 +305,49 @@ pub fn hop_receiver(ipc_config: &IpcConfig, samples: usize, out: &Path) -> Resul
     std::fs::write(out, text).map_err(BenchError::Record)
 }
 
-/// The real stop path, `trips` times: returns the stop reports of the arm
-/// bridge and the rig-to-rig latencies from the rig's record.
+/// What one run of the real stop path measured.
+struct Trips {
+    /// The arm bridge's stop report of each trip.
+    reports: Vec<StopReport>,
+    /// Rig line written → stop byte read, from the rig's record, nanoseconds.
+    rig_to_rig: Vec<u64>,
+    /// The one-hop baseline measured while the processes ran, nanoseconds.
+    raw_loaded: Vec<u64>,
+}
+
+/// The real stop path, `trips` times, and the one-hop baseline measured
+/// beside its running processes before the first trip.
 fn stop_trips(
     config: &Config,
     bin_dir: &Path,
     run_dir: &Path,
     trips: usize,
     shutdown: &Shutdown,
-) -> Result<(Vec<StopReport>, Vec<u64>), BenchError> {
+) -> Result<Trips, BenchError> {
     let mut system = System::start_some(config.clone(), bin_dir, run_dir, &STOP_PATH)?;
-    let result = drive_trips(&mut system, config, run_dir, trips, shutdown);
+    let loaded = system
+        .wait_ready(Duration::from_secs(30), shutdown)
+        .map_err(BenchError::from)
+        .and_then(|()| {
+            progress(&format!(
+                "raw iceoryx2 one hop beside the running processes, {trips} samples"
+            ));
+            raw_one_hop(config, bin_dir, run_dir, trips)
+        });
+    let result = loaded.and_then(|loaded| {
+        drive_trips(&mut system, config, run_dir, trips, shutdown).map(|r| (r, loaded))
+    });
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
         eprintln!("bench: processes left something behind: {leftovers:?}");
     }
-    let reports = result?;
+    let (reports, raw_loaded) = result?;
     let record = std::fs::read_to_string(&config.rig.record).map_err(BenchError::Record)?;
-    Ok((reports, rig_to_rig(&record)))
+    Ok(Trips {
+        reports,
+        rig_to_rig: rig_to_rig(&record),
+        raw_loaded,
+    })
 }
 
 fn drive_trips(
@@ -318,7 +357,6 @@ fn drive_trips(
     trips: usize,
     shutdown: &Shutdown,
 ) -> Result<Vec<StopReport>, BenchError> {
-    system.wait_ready(Duration::from_secs(30), shutdown)?;
     let node = system.node();
     let rig = ipc::publisher(node, &ipc::RIG_COMMAND)?;
     let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
@@ -434,7 +472,11 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
     );
     for f in figures {
         for (path, p) in [
-            ("raw iceoryx2 one hop (baseline)", &f.raw_one_hop),
+            ("raw iceoryx2 one hop, quiet (baseline)", &f.raw_one_hop),
+            (
+                "raw iceoryx2 one hop, processes running",
+                &f.raw_one_hop_loaded,
+            ),
             ("force-to-stop: sensor read -> stop byte", &f.force_to_stop),
             ("  hop 1: sensor read -> watchdog STOP", &f.sensor_to_latch),
             ("  hop 2: watchdog STOP -> stop byte", &f.latch_to_write),
@@ -447,10 +489,15 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
                 f.wait_mode, path, p.p50_us, p.p90_us, p.p99_us, p.p999_us, p.max_us
             );
         }
-        let verdict = if f.p50_ratio <= 3.0 { "met" } else { "NOT met" };
+        let verdict = |ratio: f64| if ratio <= 3.0 { "met" } else { "NOT met" };
         out += &format!(
-            "{:<6} force-to-stop p50 / one-hop p50 = {:.2} (target <= 3: {verdict}); trips without a stop report: {}\n",
-            f.wait_mode, f.p50_ratio, f.missed_trips
+            "{:<6} force-to-stop p50 / one-hop p50: {:.2} quiet ({}), {:.2} processes running ({}); target <= 3; trips without a stop report: {}\n",
+            f.wait_mode,
+            f.p50_ratio,
+            verdict(f.p50_ratio),
+            f.p50_ratio_loaded,
+            verdict(f.p50_ratio_loaded),
+            f.missed_trips
         );
     }
     out

@@ -32,6 +32,19 @@ enum Command {
         #[arg(long)]
         keep: bool,
     },
+    /// Run one of the paper's experiments on the simulated wig library in
+    /// simulated time; writes NAME.csv and NAME.png.
+    Experiment {
+        /// Which: repeat (Fig. 6), length (Fig. 7), speed (Fig. 8), fit
+        /// (Fig. 9), compare (Fig. 11), or all.
+        name: String,
+        /// Folder for the CSV and the plot.
+        #[arg(long, default_value = "experiments-out")]
+        out: PathBuf,
+        /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
     /// Measure latencies on the real processes.
     Bench {
         #[command(subcommand)]
@@ -102,6 +115,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo { config, keep } => demo(config, keep),
+        Command::Experiment { name, out, config } => experiment(&name, &out, config),
         Command::Bench {
             bench:
                 Bench::Stop {
@@ -130,6 +144,28 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn experiment(name: &str, out: &std::path::Path, config_path: Option<PathBuf>) -> Result<ExitCode> {
+    use detangle_experiments::Experiment;
+    let config = Config::load(config_path.as_deref())?;
+    let experiments = if name == "all" {
+        Experiment::ALL.to_vec()
+    } else {
+        vec![Experiment::from_name(name).map_err(|e| anyhow::anyhow!("{e}, or all"))?]
+    };
+    for experiment in experiments {
+        let started = std::time::Instant::now();
+        let outcome = detangle_experiments::run(experiment, &config, out)?;
+        println!(
+            "{} ({:.1} s)\n  {}\n  {}",
+            outcome.summary.trim_end(),
+            started.elapsed().as_secs_f64(),
+            outcome.csv.display(),
+            outcome.png.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn demo(config_path: Option<PathBuf>, keep: bool) -> Result<ExitCode> {

@@ -275,6 +275,8 @@ fn line_faults_trip_the_right_stop_cause() {
         (LineFault::Spike, StopCause::ForceThreshold),
         (LineFault::Stuck, StopCause::StuckSensor),
         (LineFault::Silence, StopCause::StaleSamples),
+        // Junk is rejected line by line: no valid sample arrives.
+        (LineFault::Garbage, StopCause::StaleSamples),
     ];
     for (fault, expected) in faults {
         assert!(

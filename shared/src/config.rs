@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-/// Everything a detangle process can be told, one section per service.
+/// Everything a detangle process can be told, one section per service,
+/// and the simulated rig's library of wigs.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
@@ -30,6 +31,8 @@ pub struct Config {
     pub watchdog: WatchdogConfig,
     /// The simulated rig.
     pub rig: RigConfig,
+    /// The wigs the simulated rig and the experiments can brush.
+    pub wigs: WigLibrary,
 }
 
 /// Where iceoryx2 keeps its files, so that instances never collide.
@@ -156,7 +159,9 @@ impl Default for CameraConfig {
     fn default() -> Self {
         Self {
             image: String::new(),
-            synthetic_curl: RigConfig::default().curl,
+            synthetic_curl: WigLibrary::default()
+                .get(DEFAULT_WIG)
+                .map_or(0.0, Wig::curl_ratio),
         }
     }
 }
@@ -303,11 +308,9 @@ impl Default for WatchdogConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
-    /// True curl `R/P` of the simulated wig.
-    pub curl: f64,
-    /// How tangled the wig starts, relative to the default wig.
-    pub tangle: f64,
-    /// Share of the tangle a stroke removes from the hair it passes.
+    /// Name of the wig in the library that hangs in the live rig.
+    pub wig: String,
+    /// Share of the removable link a stroke removes from the hair it passes.
     pub removal: f64,
     /// Standard deviation of the load cell's noise, newtons.
     pub noise_n: f64,
@@ -324,8 +327,7 @@ pub struct RigConfig {
 impl Default for RigConfig {
     fn default() -> Self {
         Self {
-            curl: 0.12,
-            tangle: 1.0,
+            wig: DEFAULT_WIG.to_string(),
             removal: 0.5,
             noise_n: 0.03,
             seed: 1,
@@ -333,6 +335,99 @@ impl Default for RigConfig {
             max_feed_mm_per_min: 20_000.0,
             record: String::new(),
         }
+    }
+}
+
+/// The wig the live rig brushes unless told otherwise: 200 mm of loose waves.
+pub const DEFAULT_WIG: &str = "wavy-200";
+
+/// One wig: a section of hair whose fibres are entwined double helices
+/// (section II-A of the paper), with its true geometry, so that experiments
+/// can compare what the method does with what the hair is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wig {
+    /// What experiments and `rig.wig` call it.
+    pub name: String,
+    /// Pitch `P` of the helices, millimetres.
+    pub pitch_mm: f64,
+    /// Curl radius `R` of the helices, millimetres.
+    pub radius_mm: f64,
+    /// Length `l_0` of the section, millimetres.
+    pub length_mm: f64,
+    /// Knots: local link that takes several short strokes to work out.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub knots: Vec<Knot>,
+}
+
+impl Wig {
+    /// The true curl ratio `R_C = R/P`, eq. (1).
+    pub fn curl_ratio(&self) -> f64 {
+        self.radius_mm / self.pitch_mm
+    }
+
+    /// The number of entanglements `q_0 = l_0/P`, eq. (2).
+    pub fn entanglements(&self) -> f64 {
+        self.length_mm / self.pitch_mm
+    }
+}
+
+/// A knot in a wig.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Knot {
+    /// Height above the free end, as a fraction of the length.
+    pub at: f64,
+    /// Its extra link, as the length of ordinary hair (a fraction of the
+    /// wig) that carries as much.
+    pub link: f64,
+}
+
+/// The library of wigs, straight to very curly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct WigLibrary(pub Vec<Wig>);
+
+impl WigLibrary {
+    /// The wig called `name`.
+    pub fn get(&self, name: &str) -> Option<&Wig> {
+        self.0.iter().find(|w| w.name == name)
+    }
+
+    /// Every wig, in the order the configuration lists them.
+    pub fn iter(&self) -> std::slice::Iter<'_, Wig> {
+        self.0.iter()
+    }
+
+    /// The names, for error messages and listings.
+    pub fn names(&self) -> Vec<&str> {
+        self.0.iter().map(|w| w.name.as_str()).collect()
+    }
+}
+
+impl Default for WigLibrary {
+    /// Eleven wigs from `R_C` 0.05 to 0.95 and 150 to 600 mm, four with knots.
+    fn default() -> Self {
+        let wig = |name: &str, pitch_mm, radius_mm, length_mm, knots: &[(f64, f64)]| Wig {
+            name: name.to_string(),
+            pitch_mm,
+            radius_mm,
+            length_mm,
+            knots: knots.iter().map(|&(at, link)| Knot { at, link }).collect(),
+        };
+        WigLibrary(vec![
+            wig("straight-500", 40.0, 2.0, 500.0, &[]),
+            wig("straight-300", 30.0, 3.0, 300.0, &[]),
+            wig(DEFAULT_WIG, 25.0, 3.0, 200.0, &[]),
+            wig("wavy-knotted-350", 20.0, 4.0, 350.0, &[(0.55, 0.05)]),
+            wig("loose-curl-450", 20.0, 6.0, 450.0, &[]),
+            wig("curl-bob-150", 12.0, 4.8, 150.0, &[]),
+            wig("curly-knotted-300", 14.0, 7.0, 300.0, &[(0.65, 0.03)]),
+            wig("curly-600", 12.0, 7.2, 600.0, &[]),
+            wig("tight-curl-250", 8.0, 5.6, 250.0, &[(0.2, 0.02)]),
+            wig("coily-200", 6.0, 4.8, 200.0, &[]),
+            wig("kinky-knotted-150", 5.0, 4.75, 150.0, &[(0.05, 0.01)]),
+        ])
     }
 }
 
@@ -356,7 +451,7 @@ pub enum ConfigError {
     /// A value lies outside what is allowed.
     Invalid {
         /// `section.key`.
-        key: &'static str,
+        key: String,
         /// The value as written.
         value: String,
         /// What would have been accepted.
@@ -448,7 +543,7 @@ impl Config {
         range("sensor.range_n", sensor.range_n, 1.0, 10_000.0)?;
         if sensor.range_n <= s.pain_threshold_n {
             return Err(ConfigError::Invalid {
-                key: "sensor.range_n",
+                key: "sensor.range_n".into(),
                 value: sensor.range_n.to_string(),
                 allowed: format!(
                     "must exceed session.pain_threshold_n ({}), or a painful pull could not be measured",
@@ -484,7 +579,7 @@ impl Config {
         )?;
         if c.overshoot_mm > s.free_end_z_mm {
             return Err(ConfigError::Invalid {
-                key: "controller.overshoot_mm",
+                key: "controller.overshoot_mm".into(),
                 value: c.overshoot_mm.to_string(),
                 allowed: format!(
                     "must not exceed session.free_end_z_mm ({}), or strokes would end below machine zero",
@@ -535,7 +630,7 @@ impl Config {
         let period_ms = 1000.0 / w.publish_hz;
         if arm.watchdog_timeout_ms < 2.0 * period_ms {
             return Err(ConfigError::Invalid {
-                key: "arm.watchdog_timeout_ms",
+                key: "arm.watchdog_timeout_ms".into(),
                 value: arm.watchdog_timeout_ms.to_string(),
                 allowed: format!(
                     "must be at least two periods of watchdog.publish_hz ({} ms), or a live watchdog would look dead",
@@ -545,8 +640,7 @@ impl Config {
         }
 
         let r = &self.rig;
-        range("rig.curl", r.curl, 0.0, 1.0)?;
-        range("rig.tangle", r.tangle, 0.0, 5.0)?;
+        self.validate_wigs()?;
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
         range("rig.accel_mm_per_s2", r.accel_mm_per_s2, 10.0, 50_000.0)?;
@@ -562,7 +656,7 @@ impl Config {
         ] {
             if feed > r.max_feed_mm_per_min {
                 return Err(ConfigError::Invalid {
-                    key,
+                    key: key.into(),
                     value: feed.to_string(),
                     allowed: format!(
                         "must not exceed rig.max_feed_mm_per_min ({})",
@@ -575,19 +669,84 @@ impl Config {
     }
 }
 
-fn range(key: &'static str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
+impl Config {
+    /// The wig hanging in the live rig (`rig.wig`), which validation
+    /// guarantees is in the library.
+    pub fn wig(&self) -> &Wig {
+        self.wigs
+            .get(&self.rig.wig)
+            .expect("validation checks that rig.wig names a wig of the library")
+    }
+
+    fn validate_wigs(&self) -> Result<(), ConfigError> {
+        let invalid = |key: String, value: String, allowed: String| {
+            Err(ConfigError::Invalid {
+                key,
+                value,
+                allowed,
+            })
+        };
+        if self.wigs.0.is_empty() {
+            return invalid(
+                "wigs".into(),
+                "[]".into(),
+                "must list at least one wig".into(),
+            );
+        }
+        for (i, wig) in self.wigs.iter().enumerate() {
+            let key = |field: &str| format!("wigs[{i}] ({}).{field}", wig.name);
+            if wig.name.is_empty() || self.wigs.iter().filter(|w| w.name == wig.name).count() > 1 {
+                return invalid(
+                    format!("wigs[{i}].name"),
+                    format!("{:?}", wig.name),
+                    "must be a name no other wig has".into(),
+                );
+            }
+            range(&key("pitch_mm"), wig.pitch_mm, 1.0, 200.0)?;
+            range(&key("radius_mm"), wig.radius_mm, 0.0, wig.pitch_mm)?;
+            range(&key("length_mm"), wig.length_mm, 50.0, 1000.0)?;
+            for (j, knot) in wig.knots.iter().enumerate() {
+                range(&key(&format!("knots[{j}].at")), knot.at, 0.0, 1.0)?;
+                range(&key(&format!("knots[{j}].link")), knot.link, 0.0, 1.0)?;
+            }
+        }
+        let Some(wig) = self.wigs.get(&self.rig.wig) else {
+            return invalid(
+                "rig.wig".into(),
+                format!("{:?}", self.rig.wig),
+                format!(
+                    "must name a wig of the library: {}",
+                    self.wigs.names().join(", ")
+                ),
+            );
+        };
+        if (wig.length_mm - self.session.hair_length_mm).abs() > 1e-9 {
+            return invalid(
+                "session.hair_length_mm".into(),
+                self.session.hair_length_mm.to_string(),
+                format!(
+                    "must be the length of the wig in the rig (rig.wig = {:?} is {} mm long)",
+                    wig.name, wig.length_mm
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
+fn range(key: &str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
     if value.is_finite() && (min..=max).contains(&value) {
         Ok(())
     } else {
         Err(ConfigError::Invalid {
-            key,
+            key: key.into(),
             value: value.to_string(),
             allowed: format!("must be between {min} and {max}"),
         })
     }
 }
 
-fn check_baud(key: &'static str, baud: u32) -> Result<(), ConfigError> {
+fn check_baud(key: &str, baud: u32) -> Result<(), ConfigError> {
     const ALLOWED: [u32; 10] = [
         9600, 19_200, 38_400, 57_600, 115_200, 230_400, 250_000, 460_800, 921_600, 1_000_000,
     ];
@@ -595,17 +754,17 @@ fn check_baud(key: &'static str, baud: u32) -> Result<(), ConfigError> {
         Ok(())
     } else {
         Err(ConfigError::Invalid {
-            key,
+            key: key.into(),
             value: baud.to_string(),
             allowed: format!("must be one of {ALLOWED:?}"),
         })
     }
 }
 
-fn check_path(key: &'static str, path: &str) -> Result<(), ConfigError> {
+fn check_path(key: &str, path: &str) -> Result<(), ConfigError> {
     if path.is_empty() {
         Err(ConfigError::Invalid {
-            key,
+            key: key.into(),
             value: "\"\"".into(),
             allowed: "must name a serial device, such as /dev/ttyUSB0".into(),
         })
@@ -614,25 +773,25 @@ fn check_path(key: &'static str, path: &str) -> Result<(), ConfigError> {
     }
 }
 
-fn check_absolute(key: &'static str, path: &str) -> Result<(), ConfigError> {
+fn check_absolute(key: &str, path: &str) -> Result<(), ConfigError> {
     if path.starts_with('/') && path.ends_with('/') {
         Ok(())
     } else {
         Err(ConfigError::Invalid {
-            key,
+            key: key.into(),
             value: format!("{path:?}"),
             allowed: "must be an absolute directory path ending in '/'".into(),
         })
     }
 }
 
-fn check_name(key: &'static str, name: &str) -> Result<(), ConfigError> {
+fn check_name(key: &str, name: &str) -> Result<(), ConfigError> {
     let allowed = |c: char| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.';
     if (1..=32).contains(&name.len()) && name.chars().all(allowed) {
         Ok(())
     } else {
         Err(ConfigError::Invalid {
-            key,
+            key: key.into(),
             value: format!("{name:?}"),
             allowed: "must be 1 to 32 characters of A-Z, a-z, 0-9, '_', '-' or '.'".into(),
         })

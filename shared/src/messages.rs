@@ -340,6 +340,8 @@ pub enum LineFault {
     Stuck,
     /// Nothing is sent for the duration.
     Silence,
+    /// Lines of junk no parser accepts are sent instead of readings for the duration.
+    Garbage,
 }
 
 /// A fault for the rig to inject now.

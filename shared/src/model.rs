@@ -80,6 +80,64 @@ pub fn is_finished(previous: StrokeResult, last: StrokeResult, delta_n: f64) -> 
         && (last.peak_n - previous.peak_n).abs() < delta_n
 }
 
+/// One wig's point for fitting `k` (Fig. 9): its curl ratio and the longest
+/// normalised stroke whose peak force stayed below F_T.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeLength {
+    /// The wig's curl ratio `R_C`.
+    pub curl_ratio: f64,
+    /// The longest safe first stroke, as a fraction of the hair length.
+    pub fraction: f64,
+}
+
+/// Fits the sigmoid's steepness `k` (with centre `c`) the way the paper
+/// chose 8.5: the sigmoid must lie at or below every point, and among the
+/// `k` that allow it, the one whose squared distance to the points is
+/// least. Returns `None` when no `k` in `(0, K_MAX]` keeps it below them all.
+///
+/// Each point bounds `k` on one side: for `R_C > c` the sigmoid falls as
+/// `k` grows, so `k ≥ ln(1/f − 1)/(R_C − c)`; for `R_C < c` it rises, so
+/// `k ≤ ln(f/(1 − f))/(c − R_C)`. Within those bounds the distance is
+/// minimised on a fine grid (it is smooth and one-dimensional).
+pub fn fit_k(points: &[SafeLength], c: f64) -> Option<f64> {
+    const K_MAX: f64 = 50.0;
+    const STEPS: usize = 20_000;
+    let (mut low, mut high) = (0.0_f64, K_MAX);
+    for p in points {
+        let f = p.fraction;
+        if f <= 0.0 {
+            return None;
+        }
+        let gap = p.curl_ratio - c;
+        if f >= 1.0 || gap == 0.0 {
+            // At or above 1 nothing binds; at the centre the sigmoid is ½.
+            if gap == 0.0 && f < 0.5 {
+                return None;
+            }
+            continue;
+        }
+        let bound = (1.0 / f - 1.0).ln() / gap;
+        if gap > 0.0 {
+            low = low.max(bound);
+        } else {
+            high = high.min(bound);
+        }
+    }
+    if low > high || high <= 0.0 {
+        return None;
+    }
+    let distance = |k: f64| -> f64 {
+        points
+            .iter()
+            .map(|p| (p.fraction.min(1.0) - start_fraction(p.curl_ratio, k, c)).powi(2))
+            .sum()
+    };
+    let low = low.max(1e-6);
+    (0..=STEPS)
+        .map(|i| low + (high - low) * i as f64 / STEPS as f64)
+        .min_by(|a, b| distance(*a).total_cmp(&distance(*b)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -157,5 +215,65 @@ mod tests {
         };
         assert!(!is_finished(short, full(3.1), 0.4));
         assert!(!is_finished(full(3.1), short, 0.4));
+    }
+
+    #[test]
+    fn fitted_k_keeps_the_sigmoid_below_every_point_and_as_close_as_it_can() {
+        // Points a little above the k = 8.5 sigmoid: the fit finds a k that
+        // keeps below all of them and lies against at least one.
+        let points: Vec<SafeLength> = [0.05, 0.2, 0.4, 0.55, 0.7, 0.85, 0.95]
+            .iter()
+            .map(|&r| SafeLength {
+                curl_ratio: r,
+                fraction: (start_fraction(r, 8.5, 0.5) * 1.05).min(1.0),
+            })
+            .collect();
+        let k = fit_k(&points, 0.5).unwrap();
+        let gaps: Vec<f64> = points
+            .iter()
+            .map(|p| p.fraction - start_fraction(p.curl_ratio, k, 0.5))
+            .collect();
+        assert!(gaps.iter().all(|g| *g >= -1e-12), "k = {k}: {gaps:?}");
+        assert!((7.5..9.5).contains(&k), "{k}");
+        // No nearby k that still stays below every point lies closer to them.
+        let distance = |k: f64| -> f64 {
+            points
+                .iter()
+                .map(|p| (p.fraction - start_fraction(p.curl_ratio, k, 0.5)).powi(2))
+                .sum()
+        };
+        let below_all = |k: f64| {
+            points
+                .iter()
+                .all(|p| start_fraction(p.curl_ratio, k, 0.5) <= p.fraction)
+        };
+        for nudged in [k - 0.05, k + 0.05] {
+            assert!(
+                !below_all(nudged) || distance(nudged) >= distance(k),
+                "{k} vs {nudged}"
+            );
+        }
+    }
+
+    #[test]
+    fn points_no_sigmoid_can_stay_below_give_no_fit() {
+        // Straight hair that cannot take a third of its length, curly hair
+        // that takes all of it: no monotone falling sigmoid fits under both.
+        let points = [
+            SafeLength {
+                curl_ratio: 0.1,
+                fraction: 0.3,
+            },
+            SafeLength {
+                curl_ratio: 0.9,
+                fraction: 0.9,
+            },
+        ];
+        assert_eq!(fit_k(&points, 0.5), None);
+        let at_centre = [SafeLength {
+            curl_ratio: 0.5,
+            fraction: 0.4,
+        }];
+        assert_eq!(fit_k(&at_centre, 0.5), None);
     }
 }

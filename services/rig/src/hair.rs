@@ -1,108 +1,208 @@
 //! The simulated wig: the force a brush tine feels as it combs down through
 //! tangled hair, after the entwined-helix model of Hughes et al. (2021),
-//! section II-A. Plain data, no IO: the rig feeds it the brush position and
-//! reads the load cell from it.
+//! section II-A. Plain data, no IO: the live rig and the experiments feed it
+//! the brush position and read the load cell from it.
 //!
-//! Heights are fractions `u` of the hair length above the free end
-//! (0 = free end, 1 = root). The hair carries a tangle (link) density
-//! `τ(u)` in [`BINS`] bins, initially `tangle · a(curl) · (1 + b·u)`: curlier
-//! hair is more entwined, and many-body entanglement grows with the distance
-//! from the free end. A tine moving down gathers the link it passes into a
-//! load `L` ahead of it (over-winding), while link escapes through the free
-//! end at a rate `λ(u)` that grows as the tine nears it (link current):
-//! `dL/d|u| = τ(u) − λ(u)·L`. The pull is friction plus `g(curl)·L·(1 + L/L_j)`:
-//! tighter helices pull harder, and a large load jams. Each pass removes the
-//! share `removal` of the removable tangle in every bin it crosses; a share
-//! of the initial tangle is curl that no brushing removes, which sets the
-//! force of a detangled wig.
+//! A [`Wig`] is a section of hair of length `l_0` whose fibres are entwined
+//! double helices of pitch `P` and curl radius `R`: curl ratio `R_C = R/P`,
+//! `q_0 = l_0/P` entanglements. Heights are fractions `u` of the length
+//! above the free end (0 = free end, 1 = root).
+//!
+//! - Link density: `τ(u) = LINK · (q_0/Q_REF)^¼ · (1 + MANY_BODY·R_C·u)`,
+//!   in [`BINS`] bins, plus each knot's local link. More entanglements mean
+//!   more link; many-body entanglement grows with curl and with the distance
+//!   from the free end.
+//! - Over-winding and link current: a tine moving down gathers the link it
+//!   passes into a load `L` ahead of it while link escapes through the free
+//!   end at a rate `λ(u)` that grows as the tine nears it:
+//!   `dL/d|u| = τ(u) − λ(u)·L`.
+//! - Force: `friction + G0·e^{CAPSTAN·R_C}·L·(1 + (L/JAM)³)·c`. The
+//!   exponential is capstan friction: a fibre wound around another holds by
+//!   `e^{μθ}`, and the wrap angle grows with `R/P`, so tighter helices pull
+//!   much harder; a large load jams, so that long strokes build force ever
+//!   faster, as the paper saw when brushing the whole length. `c` is stick-slip: a slowly varying factor of mean
+//!   about 1 whose spread grows with curl and shrinks with speed, so that the
+//!   peak force hardly depends on speed but varies more when brushing curly
+//!   hair slowly (Fig. 8).
+//! - Removal: each pass removes the share `removal` of the removable hair
+//!   link in every bin it crosses, and a smaller share of a knot's; a share
+//!   of the initial link is curl that no brushing removes.
 
 use detangle_shared::Config;
+use detangle_shared::config::Wig;
 
 use crate::noise::Noise;
 
 /// Bins along the hair's length.
 pub const BINS: usize = 200;
-/// Growth of the tangle density from the free end to the root (`b`).
-const MANY_BODY_GROWTH: f64 = 0.5;
-/// Growth of the tangle density with curl: `a(curl) = 1 + 4·curl`.
-const CURL_DENSITY: f64 = 4.0;
+/// Link per unit fraction of a wig with [`Q_REF`] entanglements.
+const LINK: f64 = 1.0;
+/// Entanglements of the reference wig.
+const Q_REF: f64 = 20.0;
+/// Growth of the link density with curl and distance from the free end.
+const MANY_BODY: f64 = 2.25;
 /// Link current far from the free end, per hair length.
-const LINK_CURRENT_BASE: f64 = 4.0;
+const LINK_CURRENT_BASE: f64 = 0.5;
 /// Extra link current near the free end: `λ(u) = base + near / (u + NEAR_END_SCALE)`.
 const LINK_CURRENT_NEAR_END: f64 = 0.8;
 /// How close to the free end the extra link current acts, as a fraction.
 const NEAR_END_SCALE: f64 = 0.08;
-/// Newtons per unit load at zero curl.
-const FORCE_GAIN_N: f64 = 19.0;
-/// Steepening of the gain with curl: `g(curl) = gain · (1 + 6·curl²)`.
-const CURL_STIFFENING: f64 = 6.0;
+/// Newtons per unit load of straight hair.
+const GAIN_N: f64 = 0.35;
+/// Capstan exponent: the gain is `GAIN_N · e^{CAPSTAN · R_C}`.
+const CAPSTAN: f64 = 7.0;
 /// Load at which jamming doubles the pull.
-const JAM_LOAD: f64 = 0.3;
-/// Share of the initial tangle that brushing never removes.
+const JAM_LOAD: f64 = 0.17;
+/// How steeply a jam builds: the pull grows as `L·(1 + (L/JAM_LOAD)^JAM_POWER)`.
+const JAM_POWER: i32 = 3;
+/// Share of the initial hair link that brushing never removes, for
+/// hair up to [`PERMANENT_CURL`]; curlier hair keeps less, in proportion to
+/// its capstan gain, so that a detangled wig of any curl pulls about as
+/// little as a detangled straight one.
 const PERMANENT_SHARE: f64 = 0.1;
+/// Curl up to which the full [`PERMANENT_SHARE`] stays.
+const PERMANENT_CURL: f64 = 0.1;
+/// Removal rate of a knot's link, relative to the hair's: a pass that
+/// takes half the hair's removable link takes an eighth of a knot's.
+const KNOT_REMOVAL: f64 = 0.2;
+/// Width (standard deviation) of a knot along the hair, as a fraction.
+const KNOT_WIDTH: f64 = 0.02;
 /// Friction of the tine sliding through the hair while stroking, newtons.
 const FRICTION_N: f64 = 0.3;
 /// How far short of the engaged X the brush already touches the hair, millimetres.
 const ENGAGE_TOLERANCE_MM: f64 = 1.0;
+/// Stick-slip spread per unit curl at [`SLIP_SPEED_MM_S`].
+const SLIP: f64 = 0.2;
+/// Speed at which the stick-slip spread is `SLIP · R_C`, millimetres per second.
+const SLIP_SPEED_MM_S: f64 = 100.0;
+/// Slowest speed the stick-slip spread grows to, millimetres per second.
+const SLIP_SLOWEST_MM_S: f64 = 5.0;
+/// Correlation length of the stick-slip factor along the hair, as a fraction.
+const SLIP_LENGTH: f64 = 0.5;
 
-/// The wig's state: tangle along its length, the load ahead of the tine and
-/// the load cell's noise.
+/// The wig's state: link along its length, the load ahead of the tine, the
+/// stick-slip factor and the load cell's noise.
 #[derive(Debug, Clone)]
 pub struct Hair {
     free_end_z_mm: f64,
     length_mm: f64,
     in_hair_x_mm: f64,
+    curl_ratio: f64,
     gain_n: f64,
-    /// Decay rate of the removable tangle per unit of `u` passed.
+    /// Decay rate of the removable hair link per unit of `u` passed.
     removal_rate: f64,
-    tangle: Vec<f64>,
+    /// The same for a knot's link.
+    knot_removal_rate: f64,
+    link: Vec<f64>,
     permanent: Vec<f64>,
+    knots: Vec<f64>,
     /// Link current `λ` at each bin's centre.
     link_current: Vec<f64>,
     load: f64,
     stroking: bool,
     brush: Option<(f64, f64)>,
+    speed_mm_s: f64,
+    slip: Slip,
     noise: Noise,
     noise_n: f64,
 }
 
+/// The stick-slip factor: an Ornstein–Uhlenbeck process along the hair,
+/// redrawn at the start of each stroke and stepped once per bin crossed, so
+/// that it does not depend on how finely the motion is sampled.
+#[derive(Debug, Clone)]
+struct Slip {
+    noise: Noise,
+    bin: Option<usize>,
+    z: f64,
+    factor: f64,
+}
+
+impl Slip {
+    fn restart(&mut self) {
+        self.bin = None;
+        self.z = self.noise.gaussian();
+    }
+
+    /// The tine is in `bin` at `spread`: step the process once per bin entered.
+    fn enter(&mut self, bin: usize, spread: f64) {
+        if self.bin != Some(bin) {
+            if self.bin.is_some() {
+                let rho = (-1.0 / (BINS as f64 * SLIP_LENGTH)).exp();
+                self.z = rho * self.z + (1.0 - rho * rho).sqrt() * self.noise.gaussian();
+            }
+            self.bin = Some(bin);
+        }
+        self.factor = (spread * self.z - 0.5 * spread * spread).exp();
+    }
+}
+
 impl Hair {
-    /// A freshly tangled wig as `config` describes it: geometry from
-    /// `session` and `arm.engage_x_mm`, hair and noise from `rig`.
-    pub fn new(config: &Config) -> Hair {
+    /// A freshly tangled `wig` hanging in the rig `config` describes: the
+    /// free end and engaged X from `session` and `arm`, removal and noise
+    /// from `rig`.
+    pub fn new(wig: &Wig, config: &Config) -> Hair {
         let rig = &config.rig;
-        let density = rig.tangle * (1.0 + CURL_DENSITY * rig.curl);
+        let curl = wig.curl_ratio();
+        let density = LINK * (wig.entanglements() / Q_REF).powf(0.25);
         let centre = |i: usize| (i as f64 + 0.5) / BINS as f64;
         let initial: Vec<f64> = (0..BINS)
-            .map(|i| density * (1.0 + MANY_BODY_GROWTH * centre(i)))
+            .map(|i| density * (1.0 + MANY_BODY * curl * centre(i)))
+            .collect();
+        let knots = (0..BINS)
+            .map(|i| {
+                wig.knots
+                    .iter()
+                    .map(|knot| {
+                        let offset = (centre(i) - knot.at) / KNOT_WIDTH;
+                        let per_unit = knot.link / (KNOT_WIDTH * std::f64::consts::TAU.sqrt());
+                        density * per_unit * (-0.5 * offset * offset).exp()
+                    })
+                    .sum()
+            })
             .collect();
         let kept = (1.0 - rig.removal).max(1e-12);
+        let removal_rate = -kept.ln() * BINS as f64;
         Hair {
             free_end_z_mm: config.session.free_end_z_mm,
-            length_mm: config.session.hair_length_mm,
+            length_mm: wig.length_mm,
             in_hair_x_mm: config.arm.engage_x_mm - ENGAGE_TOLERANCE_MM,
-            gain_n: FORCE_GAIN_N * (1.0 + CURL_STIFFENING * rig.curl * rig.curl),
-            removal_rate: -kept.ln() * BINS as f64,
-            permanent: initial.iter().map(|t| t * PERMANENT_SHARE).collect(),
-            tangle: initial,
+            curl_ratio: curl,
+            gain_n: GAIN_N * (CAPSTAN * curl).exp(),
+            removal_rate,
+            knot_removal_rate: removal_rate * KNOT_REMOVAL,
+            permanent: initial.iter().map(|t| t * permanent_share(curl)).collect(),
+            link: initial,
+            knots,
             link_current: (0..BINS)
                 .map(|i| LINK_CURRENT_BASE + LINK_CURRENT_NEAR_END / (centre(i) + NEAR_END_SCALE))
                 .collect(),
             load: 0.0,
             stroking: false,
             brush: None,
+            speed_mm_s: 0.0,
+            slip: Slip {
+                noise: Noise::new(rig.seed ^ 0x5eed_511f),
+                bin: None,
+                z: 0.0,
+                factor: 1.0,
+            },
             noise: Noise::new(rig.seed),
             noise_n: rig.noise_n,
         }
     }
 
-    /// Moves the brush to machine (`x_mm`, `z_mm`) from wherever it was:
-    /// combing down through the hair gathers and removes tangle; moving up
-    /// or clear of the hair releases the load and removes nothing.
-    pub fn advance(&mut self, x_mm: f64, z_mm: f64) {
+    /// Moves the brush to machine (`x_mm`, `z_mm`), `dt_s` seconds after it
+    /// was where it was last: combing down through the hair gathers and
+    /// removes link; moving up or clear of the hair releases the load and
+    /// removes nothing.
+    pub fn advance(&mut self, x_mm: f64, z_mm: f64, dt_s: f64) {
         let Some((_, last_z)) = self.brush.replace((x_mm, z_mm)) else {
             return;
         };
+        if dt_s > 0.0 {
+            self.speed_mm_s = (z_mm - last_z).abs() / dt_s;
+        }
         let from = self.fraction(last_z);
         let to = self.fraction(z_mm);
         if x_mm < self.in_hair_x_mm || z_mm > last_z || to <= 0.0 {
@@ -114,6 +214,9 @@ impl Hair {
             // At rest (or above the root): the tine pulls nothing.
             self.stroking = false;
         } else {
+            if self.load == 0.0 && !self.stroking {
+                self.slip.restart();
+            }
             self.comb(from.min(1.0), to);
             self.stroking = true;
         }
@@ -122,7 +225,9 @@ impl Hair {
     /// The pull on the brush now, newtons, without noise.
     pub fn force_n(&self) -> f64 {
         if self.stroking {
-            FRICTION_N + self.gain_n * self.load * (1.0 + self.load / JAM_LOAD)
+            let jam = (self.load / JAM_LOAD).powi(JAM_POWER);
+            let link = self.gain_n * self.load * (1.0 + jam);
+            FRICTION_N + link * self.slip.factor
         } else {
             0.0
         }
@@ -138,31 +243,46 @@ impl Hair {
         (z_mm - self.free_end_z_mm) / self.length_mm
     }
 
+    /// The stick-slip spread at the speed the brush moves now.
+    fn slip_spread(&self) -> f64 {
+        let speed = self.speed_mm_s.max(SLIP_SLOWEST_MM_S);
+        SLIP * self.curl_ratio * (SLIP_SPEED_MM_S / speed).sqrt()
+    }
+
     /// Moves the tine down from `top` to `bottom` (fractions, top > bottom > 0),
-    /// bin by bin. Within a bin `λ` is constant, the removable tangle decays
+    /// bin by bin. Within a bin `λ` is constant, the removable link decays
     /// as `e^{−k s}` and the load follows `dL/ds = τ(s) − λ L`, solved
     /// exactly, so the result does not depend on the step size.
     fn comb(&mut self, top: f64, bottom: f64) {
         let bins = BINS as f64;
         let top_bin = ((top * bins).ceil() as usize).clamp(1, BINS) - 1;
         let bottom_bin = ((bottom * bins).floor() as usize).min(top_bin);
+        let spread = self.slip_spread();
         for bin in (bottom_bin..=top_bin).rev() {
             let d = top.min((bin + 1) as f64 / bins) - bottom.max(bin as f64 / bins);
             if d <= 0.0 {
                 continue;
             }
+            self.slip.enter(bin, spread);
             let lambda = self.link_current[bin];
-            let k = self.removal_rate;
+            let (k, k_knot) = (self.removal_rate, self.knot_removal_rate);
             let fixed = self.permanent[bin];
-            let removable = self.tangle[bin] - fixed;
+            let removable = self.link[bin] - fixed;
+            let knot = self.knots[bin];
             let decay = (-lambda * d).exp();
-            let removed = (-k * d).exp();
             self.load = self.load * decay
                 + fixed * (1.0 - decay) / lambda
-                + removable * overlap(k, lambda, d);
-            self.tangle[bin] = fixed + removable * removed;
+                + removable * overlap(k, lambda, d)
+                + knot * overlap(k_knot, lambda, d);
+            self.link[bin] = fixed + removable * (-k * d).exp();
+            self.knots[bin] = knot * (-k_knot * d).exp();
         }
     }
+}
+
+/// The share of the initial link that no brushing removes from hair of `curl`.
+fn permanent_share(curl: f64) -> f64 {
+    PERMANENT_SHARE * (-CAPSTAN * (curl - PERMANENT_CURL).max(0.0)).exp()
 }
 
 /// `(e^{−k d} − e^{−λ d}) / (λ − k)`, written so that it stays exact as
@@ -178,85 +298,64 @@ fn overlap(k: f64, lambda: f64, d: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use detangle_shared::config::Knot;
+
     use super::*;
+    use crate::brush::Brush;
 
-    /// Brushing speed of the calibration strokes, millimetres per second.
+    /// Brushing speed of the test strokes, millimetres per second.
     const SPEED_MM_S: f64 = 100.0;
-    /// Simulation step, seconds.
-    const DT_S: f64 = 0.001;
 
-    fn hair_with_curl(curl: f64) -> (Hair, Config) {
-        let mut config = Config::default();
-        config.rig.curl = curl;
-        (Hair::new(&config), config)
-    }
-
-    /// One stroke the way the controller makes it: up clear of the hair,
-    /// in, down at 100 mm/s from `fraction` to 15 mm below the free end,
-    /// out. Returns the peak load-cell reading.
-    fn stroke(hair: &mut Hair, config: &Config, fraction: f64) -> f64 {
-        let free_end = config.session.free_end_z_mm;
-        let top = free_end + fraction * config.session.hair_length_mm;
-        let bottom = free_end - 15.0;
-        let engaged = config.arm.engage_x_mm;
-        hair.advance(0.0, bottom);
-        hair.advance(0.0, top);
-        hair.advance(engaged, top);
-        let mut peak = f64::NEG_INFINITY;
-        let mut z = top;
-        while z > bottom {
-            z = (z - SPEED_MM_S * DT_S).max(bottom);
-            hair.advance(engaged, z);
-            peak = peak.max(hair.sample_n());
+    fn wig(radius_mm: f64, knots: Vec<Knot>) -> Wig {
+        Wig {
+            name: "test".into(),
+            pitch_mm: 10.0,
+            radius_mm,
+            length_mm: 200.0,
+            knots,
         }
-        hair.advance(0.0, bottom);
-        peak
     }
 
-    fn first_peak(curl: f64, fraction: f64) -> f64 {
-        let (mut hair, config) = hair_with_curl(curl);
-        stroke(&mut hair, &config, fraction)
+    fn quiet() -> Config {
+        let mut config = Config::default();
+        config.rig.noise_n = 0.0;
+        config
     }
 
-    fn peaks(fractions: &[f64]) -> Vec<f64> {
-        let (mut hair, config) = hair_with_curl(Config::default().rig.curl);
+    /// Peaks of strokes from `fractions` in turn on one fresh `wig`.
+    fn peaks(wig: &Wig, fractions: &[f64]) -> Vec<f64> {
+        let config = quiet();
+        let mut hair = Hair::new(wig, &config);
+        let brush = Brush::new(wig, &config);
         fractions
             .iter()
-            .map(|&f| stroke(&mut hair, &config, f))
+            .map(|&f| {
+                brush
+                    .stroke(&mut hair, f, SPEED_MM_S, None, |_, _, _| {})
+                    .peak_n
+            })
             .collect()
     }
 
-    #[test]
-    fn first_strokes_hit_the_calibration_targets() {
-        let curl = Config::default().rig.curl;
-        let (p3, p6, p10) = (
-            first_peak(curl, 0.3),
-            first_peak(curl, 0.6),
-            first_peak(curl, 1.0),
-        );
-        println!("first-stroke peaks: 0.3 -> {p3:.2} N, 0.6 -> {p6:.2} N, 1.0 -> {p10:.2} N");
-        assert!((3.0..=6.0).contains(&p3), "0.3: {p3}");
-        assert!((6.0..=9.0).contains(&p6), "0.6: {p6}");
-        // Starting at full length, as a naive brush would, hurts.
-        assert!(p10 > 10.0, "1.0: {p10}");
+    fn first_peak(wig: &Wig, fraction: f64) -> f64 {
+        peaks(wig, &[fraction])[0]
     }
 
     #[test]
     fn longer_strokes_and_curlier_hair_pull_harder() {
-        for curl in [0.05, 0.12, 0.3] {
+        for radius in [0.5, 3.0, 6.0] {
             let peaks: Vec<f64> = (1..=10)
-                .map(|i| first_peak(curl, i as f64 / 10.0))
+                .map(|i| first_peak(&wig(radius, vec![]), i as f64 / 10.0))
                 .collect();
-            println!("curl {curl}: {peaks:.2?}");
             assert!(
                 peaks.windows(2).all(|w| w[1] > w[0]),
-                "curl {curl}: {peaks:?}"
+                "R = {radius}: {peaks:?}"
             );
         }
-        for fraction in [0.3, 0.6, 1.0] {
-            let by_curl: Vec<f64> = [0.05, 0.12, 0.3]
+        for fraction in [0.1, 0.5, 1.0] {
+            let by_curl: Vec<f64> = [0.5, 3.0, 6.0, 9.0]
                 .iter()
-                .map(|&c| first_peak(c, fraction))
+                .map(|&r| first_peak(&wig(r, vec![]), fraction))
                 .collect();
             assert!(
                 by_curl.windows(2).all(|w| w[1] > w[0]),
@@ -267,64 +366,106 @@ mod tests {
 
     #[test]
     fn repeated_strokes_fall_and_level_off() {
-        for fraction in [0.3, 0.6] {
-            let p = peaks(&[fraction; 5]);
-            println!("repeated at {fraction}: {p:.2?}");
-            assert!(p.windows(2).all(|w| w[1] < w[0]), "{fraction}: {p:?}");
-            assert!((p[3] - p[4]).abs() < 0.4, "{fraction}: {p:?}");
-        }
+        let p = peaks(&wig(4.0, vec![]), &[0.4; 6]);
+        assert!(p.windows(2).all(|w| w[1] < w[0]), "{p:?}");
+        assert!(p[0] - p[1] > 4.0 * (p[3] - p[4]), "{p:?}");
     }
 
     #[test]
-    fn a_brushed_wig_finishes_at_one_to_two_newtons() {
-        let p = peaks(&[0.3, 0.6, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
-        println!("session: {p:.2?}");
-        let (last, before) = (p[p.len() - 1], p[p.len() - 2]);
-        assert!((1.0..=2.0).contains(&last), "{p:?}");
-        assert!((last - before).abs() < 0.4, "{p:?}");
-    }
-
-    /// Algorithm 1 from the sigmoid start the camera gives the default wig
-    /// (R_C ≈ 0.485), in simulated time. Returns (fraction, peak) per stroke
-    /// and whether the finish test held.
-    fn algorithm_1(curl: f64, curl_ratio: f64) -> (Vec<(f64, f64)>, bool) {
-        use detangle_shared::model::{self, StrokeResult, StrokeRule};
-        let (mut hair, config) = hair_with_curl(curl);
-        let initial = model::start_fraction(curl_ratio, 8.5, 0.5);
-        let rule = StrokeRule {
-            initial_fraction: initial,
-            pain_threshold_n: 10.0,
-            min_fraction: 0.05,
+    fn a_knot_pulls_harder_and_takes_several_strokes() {
+        let knot = Knot {
+            at: 0.3,
+            link: 0.05,
         };
-        let mut fraction = initial;
-        let mut strokes: Vec<(f64, f64)> = vec![];
-        for _ in 0..60 {
-            let peak = stroke(&mut hair, &config, fraction);
-            strokes.push((fraction, peak));
-            if let [.., (f0, p0), (f1, p1)] = strokes[..] {
-                let previous = StrokeResult {
-                    fraction: f0,
-                    peak_n: p0,
-                };
-                let last = StrokeResult {
-                    fraction: f1,
-                    peak_n: p1,
-                };
-                if model::is_finished(previous, last, 0.4) {
-                    return (strokes, true);
-                }
-            }
-            fraction = rule.next_fraction(fraction, peak);
+        let plain = peaks(&wig(4.0, vec![]), &[0.4; 4]);
+        let knotted = peaks(&wig(4.0, vec![knot]), &[0.4; 4]);
+        assert!(
+            knotted.iter().zip(&plain).all(|(k, p)| k > p),
+            "{knotted:?} vs {plain:?}"
+        );
+        assert!(knotted[0] > 1.2 * plain[0], "{knotted:?} vs {plain:?}");
+        // Three passes take most of the hair's removable link, not the knot's.
+        let config = quiet();
+        let knotted_wig = wig(4.0, vec![knot]);
+        let mut hair = Hair::new(&knotted_wig, &config);
+        let brush = Brush::new(&knotted_wig, &config);
+        let knot_before: f64 = hair.knots.iter().sum();
+        let removable =
+            |h: &Hair| -> f64 { h.link.iter().zip(&h.permanent).map(|(l, p)| l - p).sum() };
+        let hair_before = removable(&hair);
+        for _ in 0..3 {
+            brush.stroke(&mut hair, 1.0, SPEED_MM_S, None, |_, _, _| {});
         }
-        (strokes, false)
+        let knot_kept = hair.knots.iter().sum::<f64>() / knot_before;
+        let hair_kept = removable(&hair) / hair_before;
+        assert!(
+            knot_kept > 0.5 && hair_kept < 0.15,
+            "knot {knot_kept}, hair {hair_kept}"
+        );
+        // A stroke that starts well below the knot hardly feels it.
+        let below = peaks(&wig(4.0, vec![knot]), &[0.2])[0];
+        let plain_below = first_peak(&wig(4.0, vec![]), 0.2);
+        assert!(
+            (below / plain_below - 1.0).abs() < 1e-3,
+            "{below} vs {plain_below}"
+        );
     }
 
     #[test]
-    fn algorithm_1_brushes_the_default_wig_below_the_threshold() {
-        let (strokes, finished) = algorithm_1(Config::default().rig.curl, 0.485);
-        println!("algorithm 1: {strokes:.2?}");
-        assert!(finished, "{strokes:?}");
-        assert!(strokes.iter().all(|&(_, peak)| peak < 10.0), "{strokes:?}");
+    fn brushing_removes_link_but_never_all() {
+        let wig = wig(4.0, vec![]);
+        let config = quiet();
+        let mut hair = Hair::new(&wig, &config);
+        let brush = Brush::new(&wig, &config);
+        let link_left = |h: &Hair| h.link.iter().sum::<f64>();
+        let fresh = link_left(&hair);
+        for _ in 0..30 {
+            brush.stroke(&mut hair, 1.0, SPEED_MM_S, None, |_, _, _| {});
+        }
+        let kept = permanent_share(0.4);
+        let left = link_left(&hair) / fresh;
+        assert!(kept > 0.0 && (kept..kept + 0.01).contains(&left), "{left}");
+    }
+
+    #[test]
+    fn a_stroke_that_stops_at_the_limit_ends_there() {
+        let wig = wig(6.0, vec![]);
+        let config = quiet();
+        let mut hair = Hair::new(&wig, &config);
+        let brush = Brush::new(&wig, &config);
+        let mut last = 0.0;
+        let stroke = brush.stroke(&mut hair, 1.0, SPEED_MM_S, Some(10.0), |_, _, f| last = f);
+        assert!(stroke.stopped);
+        assert!(last >= 10.0 && stroke.peak_n == last, "{stroke:?}");
+    }
+
+    #[test]
+    fn slow_strokes_on_curly_hair_vary_more() {
+        let spread = |radius: f64, speed: f64| {
+            let peaks: Vec<f64> = (0..40)
+                .map(|seed| {
+                    let wig = wig(radius, vec![]);
+                    let mut config = quiet();
+                    config.rig.seed = seed;
+                    let mut hair = Hair::new(&wig, &config);
+                    Brush::new(&wig, &config)
+                        .stroke(&mut hair, 0.3, speed, None, |_, _, _| {})
+                        .peak_n
+                })
+                .collect();
+            let mean = peaks.iter().sum::<f64>() / peaks.len() as f64;
+            let var = peaks.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / peaks.len() as f64;
+            (mean, var.sqrt() / mean)
+        };
+        let (slow_mean, slow_cv) = spread(6.0, 10.0);
+        let (fast_mean, fast_cv) = spread(6.0, 200.0);
+        assert!(slow_cv > 2.0 * fast_cv, "{slow_cv} vs {fast_cv}");
+        assert!(
+            (slow_mean / fast_mean - 1.0).abs() < 0.15,
+            "{slow_mean} vs {fast_mean}"
+        );
+        let (_, straight_cv) = spread(0.5, 10.0);
+        assert!(straight_cv < 0.5 * slow_cv, "{straight_cv} vs {slow_cv}");
     }
 
     #[test]
@@ -342,15 +483,12 @@ mod tests {
         let readings = |seed| {
             let mut config = Config::default();
             config.rig.seed = seed;
-            let mut hair = Hair::new(&config);
-            let engaged = config.arm.engage_x_mm;
-            hair.advance(engaged, 120.0);
-            (0..500)
-                .map(|i| {
-                    hair.advance(engaged, 120.0 - 0.1 * i as f64);
-                    hair.sample_n()
-                })
-                .collect::<Vec<_>>()
+            let wig = config.wig().clone();
+            let mut hair = Hair::new(&wig, &config);
+            let mut out = vec![];
+            Brush::new(&wig, &config)
+                .stroke(&mut hair, 0.5, SPEED_MM_S, None, |_, _, f| out.push(f));
+            out
         };
         assert_eq!(readings(3), readings(3));
         assert_ne!(readings(3), readings(4));
@@ -358,43 +496,43 @@ mod tests {
 
     #[test]
     fn no_pull_unless_combing_down_through_the_hair() {
-        let mut config = Config::default();
-        config.rig.noise_n = 0.0;
-        let mut hair = Hair::new(&config);
+        let config = quiet();
+        let mut hair = Hair::new(config.wig(), &config);
         let engaged = config.arm.engage_x_mm;
+        let dt = 0.01;
         // Down, but clear of the hair.
-        hair.advance(0.0, 150.0);
-        hair.advance(0.0, 100.0);
+        hair.advance(0.0, 150.0, dt);
+        hair.advance(0.0, 100.0, dt);
         assert_eq!(hair.force_n(), 0.0);
         // Up through the hair.
-        hair.advance(engaged, 100.0);
-        hair.advance(engaged, 140.0);
+        hair.advance(engaged, 100.0, dt);
+        hair.advance(engaged, 140.0, dt);
         assert_eq!(hair.force_n(), 0.0);
         // Down through it pulls; stopping pulls nothing; going on pulls again.
-        hair.advance(engaged, 130.0);
+        hair.advance(engaged, 130.0, dt);
         let pulling = hair.force_n();
         assert!(pulling > FRICTION_N, "{pulling}");
-        hair.advance(engaged, 130.0);
+        hair.advance(engaged, 130.0, dt);
         assert_eq!(hair.force_n(), 0.0);
-        hair.advance(engaged, 129.9);
-        assert!(hair.force_n() > pulling);
+        hair.advance(engaged, 129.0, dt);
+        assert!(hair.force_n() > FRICTION_N);
         // Past the free end the link has escaped.
-        hair.advance(engaged, config.session.free_end_z_mm - 1.0);
+        hair.advance(engaged, config.session.free_end_z_mm - 1.0, dt);
         assert_eq!(hair.force_n(), 0.0);
     }
 
     #[test]
     fn the_step_size_does_not_change_the_force() {
-        let mut config = Config::default();
-        config.rig.noise_n = 0.0;
+        let config = quiet();
         let engaged = config.arm.engage_x_mm;
         let force_after = |step: f64| {
-            let mut hair = Hair::new(&config);
-            hair.advance(engaged, 220.0);
+            let mut hair = Hair::new(config.wig(), &config);
+            hair.advance(engaged, 220.0, 0.0);
             let mut z = 220.0;
             while z > 120.0 + 1e-9 {
                 z -= step;
-                hair.advance(engaged, z);
+                // The same speed whatever the step: 100 mm/s.
+                hair.advance(engaged, z, step / 100.0);
             }
             hair.force_n()
         };

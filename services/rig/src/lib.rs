@@ -7,6 +7,7 @@
 //! `RigCommand` on `ipc::RIG_COMMAND`.
 #![deny(missing_docs)]
 
+pub mod brush;
 pub mod error;
 pub mod gcode;
 pub mod grbl;

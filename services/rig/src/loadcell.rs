@@ -66,6 +66,12 @@ pub enum Fault {
         /// How long, milliseconds.
         duration_ms: u32,
     },
+    /// Each sample is a line of junk, as from a board with a bad ground or
+    /// a wrong baud rate.
+    Garbage {
+        /// How long, milliseconds.
+        duration_ms: u32,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -80,17 +86,21 @@ impl From<&RigCommand> for Fault {
             LineFault::Silence => Fault::Silence {
                 duration_ms: command.duration_ms,
             },
+            LineFault::Garbage => Fault::Garbage {
+                duration_ms: command.duration_ms,
+            },
         }
     }
 }
 
-/// As the record writes it: `spike 25`, `stuck 200`, `silence 200`.
+/// As the record writes it: `spike 25`, `stuck 200`, `silence 200`, `garbage 200`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Fault::Spike { force_n } => write!(f, "spike {force_n}"),
             Fault::Stuck { duration_ms } => write!(f, "stuck {duration_ms}"),
             Fault::Silence { duration_ms } => write!(f, "silence {duration_ms}"),
+            Fault::Garbage { duration_ms } => write!(f, "garbage {duration_ms}"),
         }
     }
 }
@@ -101,7 +111,12 @@ enum Active {
     Spike { force_n: f64 },
     Stuck { until_ns: u64 },
     Silence { until_ns: u64 },
+    Garbage { until_ns: u64, sent: usize },
 }
+
+/// What a garbled line looks like: bytes of the wrong baud rate, a broken
+/// frame, a board's error text. None parses as a force.
+const GARBAGE: [&str; 4] = ["\u{7f}#@~x\n", "3.1.4\n", "ERR OVLD\n", "-\n"];
 
 /// One line for the load-cell client.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -145,6 +160,10 @@ impl LineFaults {
             Fault::Silence { duration_ms } => Active::Silence {
                 until_ns: until(duration_ms),
             },
+            Fault::Garbage { duration_ms } => Active::Garbage {
+                until_ns: until(duration_ms),
+                sent: 0,
+            },
         });
     }
 
@@ -165,6 +184,14 @@ impl LineFaults {
                 }
             }
             Some(Active::Silence { until_ns }) if t_ns < until_ns => return None,
+            Some(Active::Garbage { until_ns, sent }) if t_ns < until_ns => {
+                self.text.clear();
+                self.text.push_str(GARBAGE[sent % GARBAGE.len()]);
+                self.active = Some(Active::Garbage {
+                    until_ns,
+                    sent: sent + 1,
+                });
+            }
             _ => {
                 self.active = None;
                 self.print(force_n);
@@ -349,6 +376,23 @@ mod tests {
         for (due, text, _) in &sent {
             assert_eq!(text, &reading(due / MS));
         }
+    }
+
+    #[test]
+    fn garbage_replaces_each_reading_with_junk_then_readings_resume() {
+        let garbage = Fault::Garbage { duration_ms: 5 };
+        let sent = run(&[(10 * MS, garbage)], 20 * MS, MS);
+        for (due, text, spike) in &sent {
+            let sample = due / MS;
+            assert!(!spike);
+            if (11..15).contains(&sample) {
+                assert!(GARBAGE.contains(&text.as_str()), "{text:?}");
+                assert!(text.trim().parse::<f64>().is_err(), "{text:?}");
+            } else {
+                assert_eq!(text, &reading(sample));
+            }
+        }
+        assert_eq!(garbage.to_string(), "garbage 5");
     }
 
     #[test]

@@ -75,7 +75,7 @@ pub fn spawn(
     let start_ns = now_ns();
     let sim = Sim {
         grbl: Grbl::new(Settings::new(&config.rig)),
-        hair: Hair::new(config),
+        hair: Hair::new(config.wig(), config),
         cell: LoadCell::new(&config.sensor, start_ns),
         lines: LineFaults::new(&config.sensor),
         faults,
@@ -98,7 +98,7 @@ pub fn spawn(
 impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
         let [x, _, z] = self.grbl.position();
-        self.hair.advance(x, z);
+        self.hair.advance(x, z, 0.0);
         let start = self.start_ns;
         self.record(start, Row::Position(self.grbl.state().name()));
         self.send_to_arm()?;
@@ -133,7 +133,7 @@ impl Sim {
             let t = self.step_time(self.steps);
             self.grbl.step(STEP_NS as f64 * 1e-9);
             let [x, _, z] = self.grbl.position();
-            self.hair.advance(x, z);
+            self.hair.advance(x, z, STEP_NS as f64 * 1e-9);
             self.record_events(t);
             self.record_step(t);
             self.send_samples(t)?;
