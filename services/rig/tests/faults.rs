@@ -169,6 +169,17 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
         "{longest_pause:?}"
     );
 
+    // Garbage for 50 ms: about 50 lines no parser takes, then readings again.
+    command(LineFault::Garbage, 0.0, 50);
+    let lines: Vec<String> = (0..300).map(|_| cell.next().0).collect();
+    let junk = lines.iter().filter(|l| l.parse::<f64>().is_err()).count();
+    assert!((45..=52).contains(&junk), "{junk} junk lines");
+    assert!(
+        lines[lines.len() - 100..]
+            .iter()
+            .all(|l| l.parse::<f64>().is_ok())
+    );
+
     shutdown.request();
     rig.join().unwrap().unwrap();
     assert!(!Path::new(&config.sensor.port).exists());
@@ -185,6 +196,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     assert!(faults[0] < spikes[0] && spikes[0] < cancels[0], "{record}");
     assert_eq!(rows(&record, "fault", "stuck 100").len(), 1);
     assert_eq!(rows(&record, "fault", "silence 100").len(), 1);
+    assert_eq!(rows(&record, "fault", "garbage 50").len(), 1);
 
     drop((commands, node));
     // SAFETY: the rig's node is gone with its thread, and this test's with the drop.
