@@ -277,6 +277,8 @@ fn line_faults_trip_the_right_stop_cause() {
         (LineFault::Silence, StopCause::StaleSamples),
         // Junk is rejected line by line: no valid sample arrives.
         (LineFault::Garbage, StopCause::StaleSamples),
+        // A pulled cable: the sensor reopens the path once it is back.
+        (LineFault::Unplug, StopCause::StaleSamples),
     ];
     for (fault, expected) in faults {
         assert!(

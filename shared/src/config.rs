@@ -316,6 +316,9 @@ pub struct RigConfig {
     pub noise_n: f64,
     /// Seed of the noise, so a run is reproducible.
     pub seed: u64,
+    /// Creep of the load cell's zero, newtons per second, as a bridge
+    /// amplifier warming up shows; 0 for none.
+    pub drift_n_per_s: f64,
     /// Acceleration of each arm axis, millimetres per second squared (GRBL `$120`…).
     pub accel_mm_per_s2: f64,
     /// Fastest feed the arm accepts, millimetres per minute (GRBL `$110`…).
@@ -331,6 +334,7 @@ impl Default for RigConfig {
             removal: 0.5,
             noise_n: 0.03,
             seed: 1,
+            drift_n_per_s: 0.0,
             accel_mm_per_s2: 2000.0,
             max_feed_mm_per_min: 20_000.0,
             record: String::new(),
@@ -643,6 +647,7 @@ impl Config {
         self.validate_wigs()?;
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
+        range("rig.drift_n_per_s", r.drift_n_per_s, -1.0, 1.0)?;
         range("rig.accel_mm_per_s2", r.accel_mm_per_s2, 10.0, 50_000.0)?;
         range(
             "rig.max_feed_mm_per_min",

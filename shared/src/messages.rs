@@ -342,6 +342,10 @@ pub enum LineFault {
     Silence,
     /// Lines of junk no parser accepts are sent instead of readings for the duration.
     Garbage,
+    /// The device goes away for the duration, as a USB cable pulled out:
+    /// its terminal closes (readers see a hang-up) and its path vanishes,
+    /// then a new terminal appears at the same path.
+    Unplug,
 }
 
 /// A fault for the rig to inject now.

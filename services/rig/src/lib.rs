@@ -87,21 +87,24 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         path => Some(Recorder::create(path, now_ns())?),
     };
 
-    let watches = [loadcell.exclusive_watch()?, arm.exclusive_watch()?];
+    let mut watches = [loadcell.exclusive_watch()?, arm.exclusive_watch()?];
     let stop = Arc::new(AtomicBool::new(false));
     let (faults, fault_receiver) = std::sync::mpsc::channel();
-    let sim = sim::spawn(
-        &config,
-        loadcell,
-        arm,
-        recorder,
-        fault_receiver,
-        stop.clone(),
-    )?;
+    let (watch_sender, replugged) = std::sync::mpsc::channel();
+    let channels = sim::Channels {
+        faults: fault_receiver,
+        watches: watch_sender,
+        stop: stop.clone(),
+    };
+    let sim = sim::spawn(&config, loadcell, arm, recorder, channels)?;
     let mut last_reclaim = Instant::now();
     while !ctx.shutdown.requested() && !sim.is_finished() {
         ctx.heartbeat.tick();
         ipc::drain(&commands, |command| forward(command, &faults));
+        // After an unplug the load cell is a new terminal.
+        while let Ok(watch) = replugged.try_recv() {
+            watches[0] = watch;
+        }
         if last_reclaim.elapsed() >= RECLAIM_PERIOD {
             last_reclaim = Instant::now();
             reclaim(&watches);

@@ -72,6 +72,13 @@ pub enum Fault {
         /// How long, milliseconds.
         duration_ms: u32,
     },
+    /// The device is unplugged: the rig's loop closes its terminal and
+    /// removes its path, and plugs a new one in afterwards. The line itself
+    /// is untouched: it has no terminal to be printed on meanwhile.
+    Unplug {
+        /// How long, milliseconds.
+        duration_ms: u32,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -89,11 +96,15 @@ impl From<&RigCommand> for Fault {
             LineFault::Garbage => Fault::Garbage {
                 duration_ms: command.duration_ms,
             },
+            LineFault::Unplug => Fault::Unplug {
+                duration_ms: command.duration_ms,
+            },
         }
     }
 }
 
-/// As the record writes it: `spike 25`, `stuck 200`, `silence 200`, `garbage 200`.
+/// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
+/// `garbage 200`, `unplug 200`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -101,6 +112,7 @@ impl fmt::Display for Fault {
             Fault::Stuck { duration_ms } => write!(f, "stuck {duration_ms}"),
             Fault::Silence { duration_ms } => write!(f, "silence {duration_ms}"),
             Fault::Garbage { duration_ms } => write!(f, "garbage {duration_ms}"),
+            Fault::Unplug { duration_ms } => write!(f, "unplug {duration_ms}"),
         }
     }
 }
@@ -150,9 +162,11 @@ impl LineFaults {
     }
 
     /// Puts `fault` in force from `now_ns`, replacing any fault in force.
+    /// An unplug is the terminal's, not the line's: it changes nothing here.
     pub fn start(&mut self, fault: Fault, now_ns: u64) {
         let until = |ms: u32| now_ns + u64::from(ms) * 1_000_000;
         self.active = Some(match fault {
+            Fault::Unplug { .. } => return,
             Fault::Spike { force_n } => Active::Spike { force_n },
             Fault::Stuck { duration_ms } => Active::Stuck {
                 until_ns: until(duration_ms),

@@ -13,7 +13,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::Receiver;
+use std::sync::mpsc::{Receiver, Sender};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -27,7 +27,7 @@ use crate::error::RigError;
 use crate::grbl::{Event, Grbl, STATUS_QUERY};
 use crate::hair::Hair;
 use crate::loadcell::{Fault, LineFaults, LoadCell};
-use crate::pty::{Delivery, Pty};
+use crate::pty::{Delivery, ExclusiveWatch, Link, Pty};
 use crate::record::{Recorder, Row};
 use crate::settings::Settings;
 
@@ -44,8 +44,17 @@ struct Sim {
     hair: Hair,
     cell: LoadCell,
     lines: LineFaults,
+    /// Creep of the load cell's zero, newtons per second.
+    drift_n_per_s: f64,
     faults: Receiver<Fault>,
     loadcell: Pty,
+    /// Where the load cell is linked, and the link made after an unplug.
+    cell_port: String,
+    cell_link: Option<Link>,
+    /// When an unplugged load cell comes back.
+    unplugged_until: Option<u64>,
+    /// Hands the main thread the terminal to watch after each replug.
+    watches: Sender<ExclusiveWatch>,
     arm: Pty,
     /// What the arm's client wrote, read in this pass.
     arm_input: Vec<u8>,
@@ -60,26 +69,46 @@ struct Sim {
     cell_idle: bool,
 }
 
+/// The channels between the loop and the rig's main thread.
+pub struct Channels {
+    /// Faults to start on the load-cell line.
+    pub faults: Receiver<Fault>,
+    /// The load cell's new terminal to watch, after each unplug.
+    pub watches: Sender<ExclusiveWatch>,
+    /// Set to end the loop.
+    pub stop: Arc<AtomicBool>,
+}
+
 /// Starts the real-time loop on its own thread; it runs until `stop` is
 /// set, then flushes the record. Each fault sent on `faults` starts on the
-/// load-cell line as soon as the loop takes it. It returns an error only if
-/// a device or the record fails.
+/// load-cell line as soon as the loop takes it; an unplug closes the load
+/// cell's terminal, removes `sensor.port` and links a new terminal there
+/// when it ends. It returns an error only if a device or the record fails.
 pub fn spawn(
     config: &Config,
     loadcell: Pty,
     arm: Pty,
     recorder: Option<Recorder>,
-    faults: Receiver<Fault>,
-    stop: Arc<AtomicBool>,
+    channels: Channels,
 ) -> std::io::Result<JoinHandle<Result<(), RigError>>> {
+    let Channels {
+        faults,
+        watches,
+        stop,
+    } = channels;
     let start_ns = now_ns();
     let sim = Sim {
         grbl: Grbl::new(Settings::new(&config.rig)),
         hair: Hair::new(config.wig(), config),
         cell: LoadCell::new(&config.sensor, start_ns),
         lines: LineFaults::new(&config.sensor),
+        drift_n_per_s: config.rig.drift_n_per_s,
         faults,
         loadcell,
+        cell_port: config.sensor.port.clone(),
+        cell_link: None,
+        unplugged_until: None,
+        watches,
         arm,
         arm_input: Vec::with_capacity(1024),
         recorder,
@@ -110,7 +139,7 @@ impl Sim {
                 self.grbl.receive(&self.arm_input);
                 self.record_events(t);
             }
-            self.take_faults();
+            self.take_faults()?;
             self.send_to_arm()?;
             self.housekeeping(now)?;
             self.wait()?;
@@ -163,7 +192,11 @@ impl Sim {
         while self.cell.take_due(t) {
             // The noise is drawn for every sample, faulty or not, so that a
             // fault leaves the readings after it as they would have been.
-            let reading = self.hair.sample_n();
+            let drift = self.drift_n_per_s * t.saturating_sub(self.start_ns) as f64 * 1e-9;
+            let reading = self.hair.sample_n() + drift;
+            if self.unplugged_until.is_some() {
+                continue;
+            }
             let Some(line) = self.lines.line(t, reading) else {
                 continue;
             };
@@ -237,12 +270,54 @@ impl Sim {
     }
 
     /// Starts every fault sent since the last pass, each recorded as it starts.
-    fn take_faults(&mut self) {
+    fn take_faults(&mut self) -> Result<(), RigError> {
         while let Ok(fault) = self.faults.try_recv() {
             let t = now_ns();
             self.lines.start(fault, t);
             self.record(t, Row::Fault(fault));
+            if let Fault::Unplug { duration_ms } = fault {
+                self.unplug(t + u64::from(duration_ms) * 1_000_000)?;
+            }
         }
+        Ok(())
+    }
+
+    /// Pulls the load cell out until `until_ns`: its terminal closes (the
+    /// client's reads hang up) and its path goes; a fresh terminal waits,
+    /// unlinked and silent, to be plugged in.
+    fn unplug(&mut self, until_ns: u64) -> Result<(), RigError> {
+        let fresh = Pty::open(self.loadcell.key())?;
+        drop(std::mem::replace(&mut self.loadcell, fresh));
+        self.cell_link = None;
+        if std::fs::symlink_metadata(&self.cell_port).is_ok_and(|m| m.file_type().is_symlink()) {
+            let _ = std::fs::remove_file(&self.cell_port);
+        }
+        self.unplugged_until = Some(until_ns);
+        tracing::info!(key = self.loadcell.key(), "load cell unplugged");
+        Ok(())
+    }
+
+    /// Plugs the load cell back in once its unplug is over.
+    fn replug_if_due(&mut self, now: u64) -> Result<(), RigError> {
+        if self.unplugged_until.is_none_or(|until| now < until) {
+            return Ok(());
+        }
+        self.unplugged_until = None;
+        let key = self.loadcell.key();
+        self.cell_link = Some(Link::create(key, &self.cell_port, self.loadcell.path())?);
+        let watch = self
+            .loadcell
+            .exclusive_watch()
+            .map_err(|source| RigError::Io {
+                key,
+                path: self.cell_port.clone(),
+                what: "watch",
+                source,
+            })?;
+        // Fails only when the main thread is gone, and then the rig is stopping.
+        let _ = self.watches.send(watch);
+        tracing::info!(key, terminal = %self.loadcell.path().display(), "load cell plugged in again");
+        Ok(())
     }
 
     fn send_to_arm(&mut self) -> Result<(), RigError> {
@@ -266,6 +341,7 @@ impl Sim {
     }
 
     fn housekeeping(&mut self, now: u64) -> Result<(), RigError> {
+        self.replug_if_due(now)?;
         if let Some(recorder) = &mut self.recorder {
             recorder.flush_if_due(now)?;
         }
@@ -337,7 +413,13 @@ mod tests {
         let recorder = Recorder::create(&config.rig.record, now_ns()).unwrap();
         let stop = Arc::new(AtomicBool::new(false));
         let (_faults, faults) = std::sync::mpsc::channel();
-        let handle = spawn(&config, loadcell, arm, Some(recorder), faults, stop.clone()).unwrap();
+        let (watches, _watched) = std::sync::mpsc::channel();
+        let channels = Channels {
+            faults,
+            watches,
+            stop: stop.clone(),
+        };
+        let handle = spawn(&config, loadcell, arm, Some(recorder), channels).unwrap();
 
         // The arm, through its symlink: banner, status report, a jog.
         let mut arm = OpenOptions::new()

@@ -77,6 +77,8 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     config.sensor.port = dir.join("loadcell").display().to_string();
     config.arm.port = dir.join("arm").display().to_string();
     config.rig.record = dir.join("record.csv").display().to_string();
+    // A creeping zero, measured from the first readings to the last.
+    config.rig.drift_n_per_s = 0.1;
     config.validate().unwrap();
 
     // The rig, on its own thread as its own process would run it.
@@ -106,9 +108,12 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
         .write(true)
         .open(&config.arm.port)
         .unwrap();
-    for _ in 0..50 {
-        cell.next();
-    }
+    let first: Vec<(f64, Instant)> = (0..50)
+        .map(|_| {
+            let (line, at) = cell.next();
+            (line.parse().unwrap(), at)
+        })
+        .collect();
 
     let node = ipc::node(&config.ipc, "rig-test").unwrap();
     let commands = ipc::publisher(&node, &ipc::RIG_COMMAND).unwrap();
@@ -180,6 +185,49 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
             .all(|l| l.parse::<f64>().is_ok())
     );
 
+    // Unplugged for 200 ms: the line hangs up, then a new terminal appears
+    // at the same path and readings flow from it.
+    let old_terminal = std::fs::read_link(&config.sensor.port).unwrap();
+    command(LineFault::Unplug, 0.0, 200);
+    let deadline = Instant::now() + TIMEOUT;
+    loop {
+        let mut buf = [0u8; 512];
+        match cell.file.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => assert!(Instant::now() < deadline, "the line never hung up"),
+        }
+    }
+    let new_terminal = loop {
+        match std::fs::read_link(&config.sensor.port) {
+            Ok(target) if target != old_terminal => break target,
+            _ => {
+                assert!(Instant::now() < deadline, "no new terminal at the path");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+    };
+    let mut cell = Lines {
+        file: File::open(&new_terminal).unwrap(),
+        partial: String::new(),
+    };
+    let last: Vec<(f64, Instant)> = (0..50)
+        .map(|_| {
+            let (line, at) = cell.next();
+            let force = line
+                .parse()
+                .unwrap_or_else(|_| panic!("{line:?} after the replug"));
+            (force, at)
+        })
+        .collect();
+    let mean = |readings: &[(f64, Instant)]| readings.iter().map(|r| r.0).sum::<f64>() / 50.0;
+    let elapsed = last[25].1 - first[25].1;
+    let crept = mean(&last) - mean(&first);
+    let expected = config.rig.drift_n_per_s * elapsed.as_secs_f64();
+    assert!(
+        (crept - expected).abs() < 0.03,
+        "crept {crept} N, expected {expected} N"
+    );
+
     shutdown.request();
     rig.join().unwrap().unwrap();
     assert!(!Path::new(&config.sensor.port).exists());
@@ -197,6 +245,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     assert_eq!(rows(&record, "fault", "stuck 100").len(), 1);
     assert_eq!(rows(&record, "fault", "silence 100").len(), 1);
     assert_eq!(rows(&record, "fault", "garbage 50").len(), 1);
+    assert_eq!(rows(&record, "fault", "unplug 200").len(), 1);
 
     drop((commands, node));
     // SAFETY: the rig's node is gone with its thread, and this test's with the drop.
