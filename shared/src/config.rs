@@ -700,7 +700,9 @@ impl Config {
         }
         for (i, wig) in self.wigs.iter().enumerate() {
             let key = |field: &str| format!("wigs[{i}] ({}).{field}", wig.name);
-            if wig.name.is_empty() || self.wigs.iter().filter(|w| w.name == wig.name).count() > 1 {
+            // Names go into CSV files and plots unquoted.
+            check_name(&format!("wigs[{i}].name"), &wig.name)?;
+            if self.wigs.iter().filter(|w| w.name == wig.name).count() > 1 {
                 return invalid(
                     format!("wigs[{i}].name"),
                     format!("{:?}", wig.name),
@@ -806,6 +808,42 @@ fn check_name(key: &str, name: &str) -> Result<(), ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wig_errors_name_the_wig_and_what_is_allowed() {
+        let with = |change: fn(&mut Config)| {
+            let mut config = Config::default();
+            change(&mut config);
+            config.validate().unwrap_err().to_string()
+        };
+        assert_eq!(
+            with(|c| c.wigs.0[2].radius_mm = 30.0),
+            "wigs[2] (wavy-200).radius_mm = 30: must be between 0 and 25"
+        );
+        assert!(
+            with(|c| c.wigs.0[1].name = "a,b".into())
+                .starts_with("wigs[1].name = \"a,b\": must be")
+        );
+        assert!(
+            with(|c| c.wigs.0[1].name = "wavy-200".into())
+                .starts_with("wigs[1].name = \"wavy-200\": must be a name no other wig has")
+        );
+        assert!(
+            with(|c| c.rig.wig = "bald".into())
+                .starts_with("rig.wig = \"bald\": must name a wig of the library: straight-500, ")
+        );
+        assert_eq!(
+            with(|c| c.rig.wig = "straight-300".into())
+                .split(" (")
+                .next()
+                .unwrap(),
+            "session.hair_length_mm = 200: must be the length of the wig in the rig"
+        );
+        assert!(
+            with(|c| c.wigs.0[3].knots[0].at = 1.5)
+                .starts_with("wigs[3] (wavy-knotted-350).knots[0].at = 1.5")
+        );
+    }
 
     #[test]
     fn empty_file_gives_the_defaults() {
