@@ -57,6 +57,59 @@ pub struct Session {
     pub finished: bool,
 }
 
+/// The state of one strategy through a session: which stroke comes next
+/// and whether the hair is done.
+enum Schedule {
+    /// Algorithm 1, as the controller runs it.
+    Paper(Brushing),
+    /// Thirds, then full length; done by the same finish test (eq. 4).
+    Naive {
+        strokes: usize,
+        previous: Option<StrokeResult>,
+    },
+}
+
+impl Schedule {
+    fn new(strategy: Strategy, wig: &Wig, lab: &Lab) -> Schedule {
+        let config = lab.config();
+        match strategy {
+            Strategy::Paper => Schedule::Paper(Brushing::new(
+                wig.curl_ratio(),
+                &config.controller,
+                &config.session,
+            )),
+            Strategy::Naive => Schedule::Naive {
+                strokes: 0,
+                previous: None,
+            },
+        }
+    }
+
+    /// The next stroke's fraction, and the force that stops it (Algorithm 1
+    /// stops at F_T; the naive brush never stops early).
+    fn next(&self, f_t: f64) -> (f64, Option<f64>) {
+        match self {
+            Schedule::Paper(brushing) => (brushing.next_stroke().fraction, Some(f_t)),
+            Schedule::Naive { strokes, .. } => (((strokes + 1) as f64 / 3.0).min(1.0), None),
+        }
+    }
+
+    /// Takes in the stroke just made; true when the hair is done.
+    fn complete(&mut self, last: StrokeResult, finish_delta_n: f64) -> bool {
+        match self {
+            Schedule::Paper(brushing) => {
+                brushing.complete(last.peak_n).outcome == SessionOutcome::Finished
+            }
+            Schedule::Naive { strokes, previous } => {
+                *strokes += 1;
+                let done = previous.is_some_and(|p| model::is_finished(p, last, finish_delta_n));
+                *previous = Some(last);
+                done
+            }
+        }
+    }
+}
+
 /// Brushes a fresh `wig` with `strategy` until it is done or the session's stroke limit.
 pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
     let config = lab.config();
@@ -69,14 +122,10 @@ pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
         over_threshold: 0,
         finished: false,
     };
-    let mut paper = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
-    let mut previous: Option<StrokeResult> = None;
+    let mut schedule = Schedule::new(strategy, wig, lab);
     let limit = config.session.max_strokes as usize;
     while result.strokes < limit && !result.finished {
-        let (fraction, stop_at) = match strategy {
-            Strategy::Paper => (paper.next_stroke().fraction, Some(f_t)),
-            Strategy::Naive => (((result.strokes + 1) as f64 / 3.0).min(1.0), None),
-        };
+        let (fraction, stop_at) = schedule.next(f_t);
         let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stop_at, |_, _, _| {});
         result.strokes += 1;
         result.time_s += stroke.duration_s;
@@ -84,19 +133,11 @@ pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
         if stroke.peak_n >= f_t {
             result.over_threshold += 1;
         }
-        result.finished = match strategy {
-            Strategy::Paper => paper.complete(stroke.peak_n).outcome == SessionOutcome::Finished,
-            Strategy::Naive => {
-                let last = StrokeResult {
-                    fraction,
-                    peak_n: stroke.peak_n,
-                };
-                let done = previous
-                    .is_some_and(|p| model::is_finished(p, last, config.controller.finish_delta_n));
-                previous = Some(last);
-                done
-            }
+        let last = StrokeResult {
+            fraction,
+            peak_n: stroke.peak_n,
         };
+        result.finished = schedule.complete(last, config.controller.finish_delta_n);
     }
     result
 }

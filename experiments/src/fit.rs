@@ -3,6 +3,7 @@
 //! sigmoid must lie below every one and as close to them as it can. The
 //! model is calibrated so that `k` comes out near the paper's 8.5.
 
+use detangle_shared::config::Wig;
 use detangle_shared::model::{self, SafeLength};
 
 use crate::plot::{Panel, Series, Style};
@@ -16,7 +17,7 @@ pub const PAPER_K: f64 = 8.5;
 
 /// The longest first stroke on a fresh `wig` (on the [`STEP`] grid) with
 /// every shorter stroke also below F_T; 0 when even the shortest hurts.
-pub fn longest_safe_fraction(lab: &Lab, wig: &detangle_shared::config::Wig) -> f64 {
+pub fn longest_safe_fraction(lab: &Lab, wig: &Wig) -> f64 {
     let steps = (1.0 / STEP).round() as usize;
     let mut safe = 0.0;
     for i in 1..=steps {
