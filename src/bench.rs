@@ -19,8 +19,8 @@ use detangle_shared::clock;
 use detangle_shared::config::{IpcConfig, WaitMode};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState, Stamper,
-    StopReport,
+    ArmPhase, BadInput, ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState,
+    Stamper, StopReport,
 };
 use detangle_shared::process::Shutdown;
 use hdrhistogram::Histogram;
@@ -225,8 +225,10 @@ fn raw_one_hop(
     run_dir: &Path,
     samples: usize,
 ) -> Result<Vec<u64>, BenchError> {
-    let mut ipc_config = config.ipc.clone();
-    ipc_config.prefix = format!("{}hop_", ipc_config.prefix);
+    let ipc_config = IpcConfig {
+        wait_mode: config.ipc.wait_mode,
+        ..IpcConfig::private(&format!("{}hop_", config.ipc.prefix))
+    };
     let node = ipc::node(&ipc_config, "detangle-bench-hop")?;
     let service = ipc::open(&node, &ipc::FORCE)?;
     let publisher = ipc::publisher(&node, &ipc::FORCE)?;
@@ -261,10 +263,7 @@ fn raw_one_hop(
     thread::sleep(Duration::from_millis(50));
     let mut stamper = Stamper::default();
     for _ in 0..samples {
-        let sample = ForceSample {
-            stamp: stamper.stamp(),
-            force_n: 12.0,
-        };
+        let sample = ForceSample::new(stamper.stamp(), 12.0);
         ipc::send(&publisher, sample);
         if ipc_config.wait_mode == WaitMode::Event {
             ipc::notify(&notifier);
@@ -406,6 +405,7 @@ fn drive_trips(
             fault: LineFault::Spike,
             force_n: spike_n,
             duration_ms: 0,
+            bad_input: BadInput::Empty,
         };
         ipc::send(&rig, command);
         let deadline = Instant::now() + TRIP_TIMEOUT;

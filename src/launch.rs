@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
+use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{Heartbeat, Role, StrokeReport};
 use detangle_shared::process::Shutdown;
@@ -108,11 +109,13 @@ impl From<ipc::IpcError> for LaunchError {
 }
 
 /// Points a configuration at a run directory: its own iceoryx2 instance
-/// (prefix and root path) and its own pseudo-terminal links, so that runs
-/// never collide.
+/// (a private prefix and root path, see [`IpcConfig::private`]) and its own
+/// pseudo-terminal links, so that runs never collide.
 pub fn isolate(config: &mut Config, run_dir: &Path, prefix: &str) {
-    config.ipc.prefix = prefix.to_string();
-    config.ipc.root_path = format!("{}/iceoryx2/", run_dir.display());
+    config.ipc = IpcConfig {
+        wait_mode: config.ipc.wait_mode,
+        ..IpcConfig::private(prefix)
+    };
     config.sensor.port = run_dir.join("loadcell").display().to_string();
     config.arm.port = run_dir.join("arm").display().to_string();
 }

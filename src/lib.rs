@@ -1,10 +1,12 @@
 //! The operator's side of detangle: starting the processes of a session on
-//! the simulated rig, following it, and shutting everything down cleanly.
+//! the simulated rig, following it, and shutting everything down cleanly;
+//! calibrating the load cell; the benchmarks.
 //!
 //! The `detangle` binary and the system tests in `tests/` both use this, so
 //! the tests run a session exactly as the demo does.
 #![deny(missing_docs)]
 
 pub mod bench;
+pub mod calibrate;
 pub mod launch;
 pub mod table;

@@ -1,5 +1,5 @@
 //! `detangle`: the operator's command line.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -44,6 +44,21 @@ enum Command {
         /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
         #[arg(long, short)]
         config: Option<PathBuf>,
+    },
+    /// Calibrate the load cell: its zero with nothing on the brush, its
+    /// scale from a known mass; writes sensor.zero and sensor.scale into the
+    /// configuration file, leaving the rest of it as it was. Stop the sensor
+    /// service first: this reads the port itself.
+    Calibrate {
+        /// The configuration file to read the port from and write the calibration to.
+        #[arg(long, short)]
+        config: PathBuf,
+        /// The known mass to hang from the brush, grams.
+        #[arg(long)]
+        mass_g: f64,
+        /// Readings averaged with and without the mass.
+        #[arg(long, default_value_t = 500)]
+        samples: usize,
     },
     /// Measure latencies on the real processes.
     Bench {
@@ -116,6 +131,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo { config, keep } => demo(config, keep),
         Command::Experiment { name, out, config } => experiment(&name, &out, config),
+        Command::Calibrate {
+            config,
+            mass_g,
+            samples,
+        } => calibrate(&config, mass_g, samples),
         Command::Bench {
             bench:
                 Bench::Stop {
@@ -237,6 +257,50 @@ fn bench_stop(
 }
 
 /// The directory of the detangle binaries: the one this binary lives in.
+fn calibrate(path: &Path, mass_g: f64, samples: usize) -> Result<ExitCode> {
+    use detangle::calibrate::{Port, calibration, write_calibration};
+    if !(1.0..=100_000.0).contains(&mass_g) {
+        bail!("--mass-g {mass_g}: must be between 1 and 100000 grams");
+    }
+    if !(10..=100_000).contains(&samples) {
+        bail!("--samples {samples}: must be between 10 and 100000");
+    }
+    let config = Config::load(Some(path))?;
+    let mut port = Port::open(&config.sensor)?;
+    println!(
+        "calibrating the load cell at {} ({:?} format)",
+        config.sensor.port, config.sensor.format
+    );
+    prompt("Take everything off the brush, then press Enter.")?;
+    let empty = port.measure(samples)?;
+    println!("  no load: {empty}");
+    prompt(&format!(
+        "Hang {mass_g} g from the brush, then press Enter."
+    ))?;
+    let loaded = port.measure(samples)?;
+    println!("  {mass_g} g: {loaded}");
+    let (zero, scale) = calibration(empty.mean, loaded.mean, mass_g)?;
+    write_calibration(path, zero, scale)?;
+    println!(
+        "wrote sensor.zero = {zero} and sensor.scale = {scale} to {}",
+        path.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Shows `text` and waits for Enter; an input that closes first ends the
+/// calibration before anything is written.
+fn prompt(text: &str) -> Result<()> {
+    use std::io::Write as _;
+    println!("{text}");
+    std::io::stdout().flush()?;
+    let mut line = String::new();
+    if std::io::stdin().read_line(&mut line)? == 0 {
+        bail!("the input closed before Enter was pressed; nothing was written");
+    }
+    Ok(())
+}
+
 fn bin_dir() -> Result<PathBuf> {
     Ok(std::env::current_exe()?
         .parent()

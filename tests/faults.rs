@@ -13,7 +13,9 @@ use std::time::Duration;
 
 use detangle_shared::Config;
 use detangle_shared::ipc;
-use detangle_shared::messages::{LineFault, RigCommand, Role, SessionOutcome, Stamper, StopCause};
+use detangle_shared::messages::{
+    BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
+};
 use nix::sys::signal::Signal;
 use util::{
     Harness, Observer, Rng, Row, bin_dir, last_motion, now_ns, read_record, run_dir, travel,
@@ -268,7 +270,7 @@ fn line_faults_trip_the_right_stop_cause() {
     // raised, still well under the 300 ms of injected silence.
     config.watchdog.stale_after_ms = 100.0;
     let threshold = config.session.pain_threshold_n;
-    let mut h = Harness::start(config, &dir);
+    let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
     let faults = [
@@ -286,6 +288,7 @@ fn line_faults_trip_the_right_stop_cause() {
             "no stroke"
         );
         let before = h.seen.safety.len();
+        let sent_ns = now_ns();
         ipc::send(
             &rig,
             RigCommand {
@@ -293,6 +296,7 @@ fn line_faults_trip_the_right_stop_cause() {
                 fault,
                 force_n: threshold * 1.5,
                 duration_ms: 300,
+                bad_input: BadInput::Empty,
             },
         );
         let tripped = h.pump_until(Duration::from_secs(5), |s| {
@@ -305,6 +309,17 @@ fn line_faults_trip_the_right_stop_cause() {
             .unwrap()
             .cause;
         assert_eq!(cause, expected, "{fault:?}");
+        if fault == LineFault::Unplug {
+            // The rig takes a command within its 10 ms main period; then the
+            // last sample is at most the staleness bound old.
+            let latched = h.seen.safety[before..].iter().find(|s| s.latched).unwrap();
+            let after_ms = (latched.stamp.timestamp_ns - sent_ns) as f64 / 1e6;
+            let bound_ms = config.stale_after_ns() as f64 / 1e6 + 10.0 + MARGIN_MS;
+            assert!(
+                after_ms <= bound_ms,
+                "STOP {after_ms:.1} ms after the unplug, bound {bound_ms} ms"
+            );
+        }
         assert!(
             h.pump_until(Duration::from_secs(10), |s| s
                 .safety
@@ -313,6 +328,14 @@ fn line_faults_trip_the_right_stop_cause() {
             "the STOP after {fault:?} was not cleared"
         );
     }
+    // The sensor found the replugged board on its own, and said so.
+    let health = h.seen.sensor.last().copied().unwrap();
+    assert_eq!(
+        (health.opened, health.link),
+        (2, SensorLink::Open),
+        "{health:?}"
+    );
+    assert!(h.seen.sensor.iter().any(|s| s.link == SensorLink::Vanished));
     let last = h.wait_for_end(Duration::from_secs(240));
     drop(rig);
     let (seen, leftovers) = h.shutdown();

@@ -57,6 +57,27 @@ impl Default for IpcConfig {
     }
 }
 
+/// The longest `root_path` and `prefix` together, in bytes. iceoryx2 binds
+/// each event listener to a unix socket named `<root_path><prefix><id>.event`
+/// with an id of up to 39 digits, and a socket name holds at most 107 bytes:
+/// a longer root path fails only when a listener opens, and only for large ids.
+pub const MAX_IPC_PATH_BYTES: usize = 107 - 39 - ".event".len();
+
+impl IpcConfig {
+    /// A private instance named `prefix`, its files in `/tmp/detangle/<prefix>/`:
+    /// for a demo, a benchmark or a test that must not see any other
+    /// instance. The root path is short on purpose, so it does not live in
+    /// the run's own (possibly deep) directory: with a prefix of up to 23
+    /// bytes it stays within [`MAX_IPC_PATH_BYTES`].
+    pub fn private(prefix: &str) -> IpcConfig {
+        IpcConfig {
+            prefix: prefix.into(),
+            root_path: format!("/tmp/detangle/{prefix}/"),
+            ..IpcConfig::default()
+        }
+    }
+}
+
 /// How a process on the stop path waits for its next message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -107,6 +128,30 @@ pub struct SensorConfig {
     pub rate_hz: f64,
     /// Largest force the load cell measures, newtons; beyond it a reading is invalid.
     pub range_n: f64,
+    /// What the board sends for each sample.
+    pub format: SensorFormat,
+    /// For `csv`: the field holding the reading (in `unit`), counted from 1.
+    pub csv_field: u32,
+    /// For `csv`: the field holding the board's sample counter, counted
+    /// from 1; 0 when the board sends none.
+    pub csv_counter_field: u32,
+    /// Calibration: the reading at no load, in the format's reading unit
+    /// (counts for `counts` and `binary`, newtons for the others). Force is
+    /// `scale * (reading - zero)`. Written by `detangle calibrate`.
+    pub zero: f64,
+    /// Calibration: newtons per count for `counts` and `binary`, a
+    /// correction factor for the others (1 trusts the board).
+    pub scale: f64,
+    /// Tare at the start of each session: the controller asks for it with
+    /// the brush clear of the hair, and the sensor takes the mean reading as
+    /// zero.
+    pub tare_at_session_start: bool,
+    /// Samples averaged by a tare.
+    pub tare_samples: u32,
+    /// A tare whose mean lies farther than this from the calibrated zero, or
+    /// whose samples spread wider, is refused, newtons: something touches
+    /// the brush, and taring it away would hide that much pull.
+    pub tare_limit_n: f64,
 }
 
 impl Default for SensorConfig {
@@ -117,6 +162,73 @@ impl Default for SensorConfig {
             unit: ForceUnit::Newtons,
             rate_hz: 1000.0,
             range_n: 50.0,
+            format: SensorFormat::Number,
+            csv_field: 1,
+            csv_counter_field: 0,
+            zero: 0.0,
+            scale: 1.0,
+            tare_at_session_start: true,
+            tare_samples: 100,
+            tare_limit_n: 0.5,
+        }
+    }
+}
+
+impl SensorConfig {
+    /// Newtons from one reading in the format's reading unit, by the calibration.
+    pub fn calibrated_n(&self, reading: f64, zero: f64) -> f64 {
+        self.scale * (reading - zero)
+    }
+}
+
+/// What a load-cell board sends for each sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SensorFormat {
+    /// One number per line, in `sensor.unit`: `1.2345`.
+    Number,
+    /// One raw ADC reading per line, a signed 24-bit count as HX711-class
+    /// boards print it: `-83412`. Needs the calibration.
+    Counts,
+    /// A value with its unit after a label: `w=1.52kg`, `Reading: 12.3 g`.
+    /// A value without a unit is in `sensor.unit`.
+    Labelled,
+    /// One field of a comma-separated line (`sensor.csv_field`), in
+    /// `sensor.unit`, with the board's counter in another field if it sends one.
+    Csv,
+    /// Frames of [`crate::wire::FRAME_LEN`] bytes with a sync word, a 16-bit
+    /// counter, a 24-bit count and a CRC-8, for rates where text is too slow.
+    /// Needs the calibration.
+    Binary,
+}
+
+impl SensorFormat {
+    /// True for formats that carry raw ADC counts, which only the
+    /// calibration turns into newtons.
+    pub fn is_counts(self) -> bool {
+        matches!(self, SensorFormat::Counts | SensorFormat::Binary)
+    }
+}
+
+/// How the simulated board ends each text line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LineEnding {
+    /// `\n`.
+    Lf,
+    /// `\r\n`, as Arduino's `println` sends.
+    Crlf,
+    /// A lone `\r`.
+    Cr,
+}
+
+impl LineEnding {
+    /// The bytes that end a line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LineEnding::Lf => "\n",
+            LineEnding::Crlf => "\r\n",
+            LineEnding::Cr => "\r",
         }
     }
 }
@@ -325,6 +437,16 @@ pub struct RigConfig {
     pub max_feed_mm_per_min: f64,
     /// Where the rig writes its record of arm positions and realtime bytes. Empty: none.
     pub record: String,
+    /// How the simulated board ends its text lines.
+    pub line_ending: LineEnding,
+    /// The simulated board resets when its port is opened (DTR), as most
+    /// Arduino-style boards do: the line in progress is cut, and its banner
+    /// comes before the readings.
+    pub reset_on_open: bool,
+    /// The simulated ADC's count at no load.
+    pub adc_zero_counts: f64,
+    /// The simulated ADC's counts per newton.
+    pub adc_counts_per_newton: f64,
 }
 
 impl Default for RigConfig {
@@ -338,6 +460,10 @@ impl Default for RigConfig {
             accel_mm_per_s2: 2000.0,
             max_feed_mm_per_min: 20_000.0,
             record: String::new(),
+            line_ending: LineEnding::Crlf,
+            reset_on_open: true,
+            adc_zero_counts: 8_000.0,
+            adc_counts_per_newton: 42_000.0,
         }
     }
 }
@@ -533,6 +659,19 @@ impl Config {
         let ipc = &self.ipc;
         check_name("ipc.prefix", &ipc.prefix)?;
         check_absolute("ipc.root_path", &ipc.root_path)?;
+        let ipc_path_bytes = ipc.root_path.len() + ipc.prefix.len();
+        if ipc_path_bytes > MAX_IPC_PATH_BYTES {
+            return Err(ConfigError::Invalid {
+                key: "ipc.root_path".into(),
+                value: format!(
+                    "{:?} (with ipc.prefix {:?}: {ipc_path_bytes} bytes)",
+                    ipc.root_path, ipc.prefix
+                ),
+                allowed: format!(
+                    "at most {MAX_IPC_PATH_BYTES} bytes with ipc.prefix: iceoryx2 names unix sockets after them, and a socket name has at most 107 bytes"
+                ),
+            });
+        }
 
         let s = &self.session;
         range("session.pain_threshold_n", s.pain_threshold_n, 0.5, 100.0)?;
@@ -545,6 +684,53 @@ impl Config {
         check_baud("sensor.baud", sensor.baud)?;
         range("sensor.rate_hz", sensor.rate_hz, 10.0, 2000.0)?;
         range("sensor.range_n", sensor.range_n, 1.0, 10_000.0)?;
+        if sensor.format == SensorFormat::Binary {
+            let bits_per_second = sensor.rate_hz * (crate::wire::FRAME_LEN * 10) as f64;
+            if bits_per_second > f64::from(sensor.baud) {
+                return Err(ConfigError::Invalid {
+                    key: "sensor.baud".into(),
+                    value: sensor.baud.to_string(),
+                    allowed: format!(
+                        "must carry {} binary frames a second (sensor.rate_hz), at least {bits_per_second} baud",
+                        sensor.rate_hz
+                    ),
+                });
+            }
+        }
+        range("sensor.csv_field", f64::from(sensor.csv_field), 1.0, 64.0)?;
+        range(
+            "sensor.csv_counter_field",
+            f64::from(sensor.csv_counter_field),
+            0.0,
+            64.0,
+        )?;
+        if sensor.csv_counter_field == sensor.csv_field {
+            return Err(ConfigError::Invalid {
+                key: "sensor.csv_counter_field".into(),
+                value: sensor.csv_counter_field.to_string(),
+                allowed: "must differ from sensor.csv_field (or be 0 for none)".into(),
+            });
+        }
+        range("sensor.zero", sensor.zero, -16_777_216.0, 16_777_216.0)?;
+        range("sensor.scale", sensor.scale.abs(), 1e-9, 1000.0).map_err(|_| {
+            ConfigError::Invalid {
+                key: "sensor.scale".into(),
+                value: sensor.scale.to_string(),
+                allowed: "must be a number between 1e-9 and 1000 in size, either sign".into(),
+            }
+        })?;
+        range(
+            "sensor.tare_samples",
+            f64::from(sensor.tare_samples),
+            1.0,
+            100_000.0,
+        )?;
+        range(
+            "sensor.tare_limit_n",
+            sensor.tare_limit_n,
+            0.0,
+            s.pain_threshold_n / 2.0,
+        )?;
         if sensor.range_n <= s.pain_threshold_n {
             return Err(ConfigError::Invalid {
                 key: "sensor.range_n".into(),
@@ -648,6 +834,23 @@ impl Config {
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
         range("rig.drift_n_per_s", r.drift_n_per_s, -1.0, 1.0)?;
+        range(
+            "rig.adc_counts_per_newton",
+            r.adc_counts_per_newton,
+            1.0,
+            1e6,
+        )?;
+        let full_scale = crate::wire::ADC_FULL_SCALE as f64;
+        let widest = r.adc_zero_counts.abs() + r.adc_counts_per_newton * self.sensor.range_n;
+        if !r.adc_zero_counts.is_finite() || widest >= full_scale {
+            return Err(ConfigError::Invalid {
+                key: "rig.adc_zero_counts".into(),
+                value: r.adc_zero_counts.to_string(),
+                allowed: format!(
+                    "with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's {full_scale} counts"
+                ),
+            });
+        }
         range("rig.accel_mm_per_s2", r.accel_mm_per_s2, 10.0, 50_000.0)?;
         range(
             "rig.max_feed_mm_per_min",
@@ -873,6 +1076,25 @@ mod tests {
             err.to_string(),
             "arm.segment_mm = 0: must be between 0.5 and 50"
         );
+    }
+
+    #[test]
+    fn a_root_path_too_long_for_a_socket_name_is_refused() {
+        let mut config = Config::default();
+        config.ipc.root_path = format!("/{}/", "d".repeat(MAX_IPC_PATH_BYTES));
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.starts_with("ipc.root_path = "), "{err}");
+        assert!(
+            err.contains(&format!("at most {MAX_IPC_PATH_BYTES} bytes")),
+            "{err}"
+        );
+
+        // A private instance with a prefix of up to 23 bytes fits.
+        let config = Config {
+            ipc: IpcConfig::private(&format!("{}_", "p".repeat(22))),
+            ..Config::default()
+        };
+        config.validate().unwrap();
     }
 
     #[test]

@@ -18,7 +18,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use crate::config::IpcConfig;
 use crate::messages::{
     ArmState, ClearRequest, CurlEstimate, ForceSample, Heartbeat, Lease, RigCommand, SafetyState,
-    StopReport, StrokeCommand, StrokeReport,
+    SensorHealth, StopReport, StrokeCommand, StrokeReport, TareRequest,
 };
 
 /// The iceoryx2 service flavour detangle uses: shared memory between processes.
@@ -54,7 +54,12 @@ impl<T> Topic<T> {
 
 /// Every load-cell sample, sensor → watchdog and controller. One second of
 /// samples at 1 kHz is buffered so a busy controller loses none.
-pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v1/force", 1024, 0, 2);
+pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v2/force", 1024, 0, 2);
+/// The sensor's line: link state, rejected inputs by kind, lost samples, tare;
+/// a late subscriber gets the latest.
+pub const SENSOR_HEALTH: Topic<SensorHealth> = Topic::new("detangle/v1/sensor-health", 16, 1, 2);
+/// Tare requests, controller (or operator) → sensor.
+pub const TARE_REQUEST: Topic<TareRequest> = Topic::new("detangle/v1/tare-request", 4, 0, 4);
 /// The curl ratio, camera → controller; a late controller still gets the last one.
 pub const CURL: Topic<CurlEstimate> = Topic::new("detangle/v1/curl", 4, 1, 2);
 /// Motions, controller → arm bridge.
@@ -75,7 +80,7 @@ pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
 /// Every STOP the arm bridge carried out, with its timing.
 pub const STOP_REPORT: Topic<StopReport> = Topic::new("detangle/v1/stop-report", 256, 0, 2);
 /// Faults for the simulated rig to inject (tests and benchmarks only).
-pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v1/rig-command", 16, 0, 4);
+pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v2/rig-command", 16, 0, 4);
 
 /// An event service: a wake-up without data, for a process that sleeps
 /// until something happens.
@@ -152,10 +157,11 @@ pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<Service>, IpcError> {
     Ok(node)
 }
 
-/// Removes the one file iceoryx2 keeps for an instance after its last node
-/// is gone: the persistent node counter (`…node.<version>.global_mgmt` in
-/// `/dev/shm`). It blocks nothing, but a private instance such as a demo's
-/// or a test's should leave no file behind.
+/// Removes what iceoryx2 keeps for an instance after its last node is gone:
+/// the persistent node counter (`…node.<version>.global_mgmt` in `/dev/shm`)
+/// and the root path's directories, where empty. Neither blocks anything,
+/// but a private instance such as a demo's or a test's should leave nothing
+/// behind.
 ///
 /// # Safety
 ///
@@ -165,8 +171,20 @@ pub unsafe fn remove_instance(ipc: &IpcConfig) -> Result<(), IpcError> {
     let config = iceoryx_config(ipc)?;
     // SAFETY: the caller guarantees that no process uses the instance.
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Service>(&config) }
-        .map(|_| ())
-        .map_err(|e| failed("instance's node counter")(&e))
+        .map_err(|e| failed("instance's node counter")(&e))?;
+    remove_empty_dirs(std::path::Path::new(&ipc.root_path));
+    Ok(())
+}
+
+/// Removes `root`'s empty subdirectories, then `root` if it is empty too;
+/// anything holding a file stays, so a shared or mistaken root loses nothing.
+fn remove_empty_dirs(root: &std::path::Path) {
+    if let Ok(entries) = std::fs::read_dir(root) {
+        for entry in entries.flatten() {
+            let _ = std::fs::remove_dir(entry.path());
+        }
+    }
+    let _ = std::fs::remove_dir(root);
 }
 
 /// Opens (or creates) a topic with its fixed settings.
@@ -295,11 +313,7 @@ mod tests {
     use iceoryx2::port::update_connections::UpdateConnections;
 
     fn test_ipc(tag: &str) -> IpcConfig {
-        IpcConfig {
-            prefix: format!("dtu{}{tag}_", std::process::id()),
-            root_path: format!("/tmp/detangle-unit-{}/", std::process::id()),
-            ..IpcConfig::default()
-        }
+        IpcConfig::private(&format!("dtu{}{tag}_", std::process::id()))
     }
 
     fn files_of(ipc: &IpcConfig) -> Vec<String> {
@@ -317,6 +331,8 @@ mod tests {
         // SAFETY: this test's instance has no other process.
         unsafe { remove_instance(ipc) }.unwrap();
         assert_eq!(files_of(ipc), Vec::<String>::new());
+        let root = std::path::Path::new(&ipc.root_path);
+        assert!(!root.exists(), "{} is left behind", root.display());
     }
 
     #[test]
@@ -325,10 +341,7 @@ mod tests {
         let node = node(&ipc, "unit-test").unwrap();
         let subscriber = subscriber(&node, &FORCE).unwrap();
         let publisher = publisher(&node, &FORCE).unwrap();
-        let sample = ForceSample {
-            stamp: Stamper::default().stamp(),
-            force_n: 4.5,
-        };
+        let sample = ForceSample::new(Stamper::default().stamp(), 4.5);
         send(&publisher, sample);
         let mut got = vec![];
         drain(&subscriber, |s| got.push(*s));

@@ -12,5 +12,6 @@ pub mod ipc;
 pub mod messages;
 pub mod model;
 pub mod process;
+pub mod wire;
 
 pub use config::Config;

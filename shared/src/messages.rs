@@ -53,12 +53,177 @@ impl Stamper {
 /// One reading of the load cell in the brush, in newtons, pulling positive.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("detangle.v1.ForceSample")]
+#[type_name("detangle.v2.ForceSample")]
 pub struct ForceSample {
     /// Stamped on the host when the line was read.
     pub stamp: Stamp,
     /// Force along the brushing direction, newtons.
     pub force_n: f64,
+    /// The board's own sample counter, where its format carries one (a CSV
+    /// field, the binary frame's counter), else [`ForceSample::NO_COUNTER`]:
+    /// a jump in it is a sample lost on the line, before the host saw it.
+    pub device_counter: u64,
+}
+
+impl ForceSample {
+    /// `device_counter` of a format without a counter.
+    pub const NO_COUNTER: u64 = u64::MAX;
+
+    /// A sample from a format without a device counter.
+    pub fn new(stamp: Stamp, force_n: f64) -> ForceSample {
+        ForceSample {
+            stamp,
+            force_n,
+            device_counter: ForceSample::NO_COUNTER,
+        }
+    }
+}
+
+/// Every kind of input from the load-cell line that gives no sample. The
+/// sensor counts each kind and publishes the counts in [`SensorHealth`], so a
+/// flaky cable, a wrong baud rate or a misconfigured format shows up as a
+/// number that grows, not as silence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.BadInput")]
+pub enum BadInput {
+    /// An empty line.
+    Empty,
+    /// Text before the first reading after the port opened: the tail of a
+    /// line cut by the open, or the banner of a board that resets then.
+    Banner,
+    /// Bytes that are not UTF-8: noise, or a wrong baud rate.
+    NotUtf8,
+    /// Text that is no reading in the configured format.
+    NotANumber,
+    /// `nan`, `inf`, `ovf`, or an ADC count at full scale (saturated).
+    NotFinite,
+    /// A line longer than the bound, discarded to its end.
+    Overlong,
+    /// A CSV line without the configured field, or a labelled line without a value.
+    MissingField,
+    /// A labelled value whose unit is none the sensor knows.
+    UnknownUnit,
+    /// A binary frame whose CRC does not match.
+    BadChecksum,
+    /// Bytes between binary frames that belong to none.
+    Unframed,
+}
+
+impl BadInput {
+    /// Every kind, in the order of [`SensorHealth::rejected`].
+    pub const ALL: [BadInput; 10] = [
+        BadInput::Empty,
+        BadInput::Banner,
+        BadInput::NotUtf8,
+        BadInput::NotANumber,
+        BadInput::NotFinite,
+        BadInput::Overlong,
+        BadInput::MissingField,
+        BadInput::UnknownUnit,
+        BadInput::BadChecksum,
+        BadInput::Unframed,
+    ];
+
+    /// Its index in [`SensorHealth::rejected`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Its name in logs and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            BadInput::Empty => "empty",
+            BadInput::Banner => "banner",
+            BadInput::NotUtf8 => "not-utf8",
+            BadInput::NotANumber => "not-a-number",
+            BadInput::NotFinite => "not-finite",
+            BadInput::Overlong => "overlong",
+            BadInput::MissingField => "missing-field",
+            BadInput::UnknownUnit => "unknown-unit",
+            BadInput::BadChecksum => "bad-checksum",
+            BadInput::Unframed => "unframed",
+        }
+    }
+}
+
+/// Where the sensor stands with its device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.SensorLink")]
+pub enum SensorLink {
+    /// Not opened yet since the sensor started.
+    Opening,
+    /// Open and read.
+    Open,
+    /// It was open and went away (read error, hang-up); reopening with backoff.
+    Vanished,
+}
+
+/// How the last tare went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.TareOutcome")]
+pub enum TareOutcome {
+    /// No tare was asked for yet.
+    None,
+    /// Collecting samples.
+    Running,
+    /// The zero was set from the samples.
+    Done,
+    /// Refused: the mean was farther from the calibrated zero than
+    /// `sensor.tare_limit_n` (something presses on the brush); the zero stays.
+    TooFar,
+    /// Refused: the samples spread more than `sensor.tare_limit_n` (the brush
+    /// moved or was touched); the zero stays.
+    Unsteady,
+    /// Refused: the device vanished before enough samples came.
+    NoSamples,
+}
+
+/// The sensor's account of its line, published a few times a second and
+/// whenever the link changes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.SensorHealth")]
+pub struct SensorHealth {
+    /// Stamped when published.
+    pub stamp: Stamp,
+    /// Where the sensor stands with its device.
+    pub link: SensorLink,
+    /// How many times the device was opened.
+    pub opened: u32,
+    /// Samples published since the sensor started.
+    pub samples: u64,
+    /// Inputs that gave no sample, by kind, indexed by [`BadInput::index`].
+    pub rejected: [u64; 10],
+    /// Samples the board counted that never arrived (jumps in the device counter).
+    pub lost: u64,
+    /// The zero in use, in the format's reading unit (see `sensor.zero`).
+    pub zero: f64,
+    /// The stamp time of the last tare request handled: unique across
+    /// restarts of the requester, unlike its sequence.
+    pub tare_request_ns: u64,
+    /// How that tare went.
+    pub tare: TareOutcome,
+}
+
+impl SensorHealth {
+    /// Inputs of `kind` rejected so far.
+    pub fn rejected(&self, kind: BadInput) -> u64 {
+        self.rejected[kind.index()]
+    }
+}
+
+/// Asks the sensor to take the current reading as zero, averaged over
+/// `sensor.tare_samples` samples; the controller sends it at the start of a
+/// session with the brush clear of the hair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("detangle.v1.TareRequest")]
+pub struct TareRequest {
+    /// Stamped when sent; the sensor echoes the time in its health.
+    pub stamp: Stamp,
 }
 
 /// A rectangle of pixels, used for the crop the curl ratio was taken from.
@@ -346,21 +511,30 @@ pub enum LineFault {
     /// its terminal closes (readers see a hang-up) and its path vanishes,
     /// then a new terminal appears at the same path.
     Unplug,
+    /// Each sample is replaced by one input of the kind `bad_input`, in the
+    /// configured format, for the duration.
+    Malformed,
+    /// A mass rests on the brush from now on, pulling `force_n`; 0 lifts it
+    /// (for `detangle calibrate`, which asks for a known mass).
+    Load,
 }
 
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("detangle.v1.RigCommand")]
+#[type_name("detangle.v2.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,
     /// Which fault.
     pub fault: LineFault,
-    /// The spike's force, newtons.
+    /// The spike's or the load's force, newtons.
     pub force_n: f64,
-    /// How long a stuck value or silence lasts, milliseconds.
+    /// How long a stuck value, silence, garbage, unplug or malformed input
+    /// lasts, milliseconds.
     pub duration_ms: u32,
+    /// The kind of input a `Malformed` fault sends.
+    pub bad_input: BadInput,
 }
 
 /// Which process a heartbeat comes from.
@@ -493,6 +667,6 @@ mod tests {
     fn type_names_are_explicit() {
         // SAFETY: type_name only returns the literal from the attribute.
         let name = unsafe { <ForceSample as ZeroCopySend>::type_name() };
-        assert_eq!(name, "detangle.v1.ForceSample");
+        assert_eq!(name, "detangle.v2.ForceSample");
     }
 }

@@ -13,8 +13,8 @@ use detangle_shared::Config;
 use detangle_shared::clock;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    ArmPhase, ArmState, ForceSample, Heartbeat, Role, SafetyState, SessionOutcome, StopReport,
-    StrokeReport,
+    ArmPhase, ArmState, ForceSample, Heartbeat, Role, SafetyState, SensorHealth, SessionOutcome,
+    StopReport, StrokeReport,
 };
 use detangle_shared::process::Shutdown;
 use iceoryx2::port::subscriber::Subscriber;
@@ -58,10 +58,7 @@ pub struct Harness {
 impl Harness {
     /// Starts every process with `config` in `dir` and waits until all are ready.
     pub fn start(config: Config, dir: &Path) -> Harness {
-        // One signal handler per process: the tests of a binary share it.
-        let shutdown = SHUTDOWN
-            .get_or_init(|| Shutdown::install().expect("the Ctrl-C handler"))
-            .clone();
+        let shutdown = shutdown();
         let mut system = System::start(config, &bin_dir(), dir).unwrap();
         let seen = Observer::new(&system);
         system
@@ -121,7 +118,13 @@ impl Harness {
     }
 }
 
-static SHUTDOWN: OnceLock<Shutdown> = OnceLock::new();
+/// The test binary's Ctrl-C handler: one per process, which its tests share.
+pub fn shutdown() -> Shutdown {
+    static SHUTDOWN: OnceLock<Shutdown> = OnceLock::new();
+    SHUTDOWN
+        .get_or_init(|| Shutdown::install().expect("the Ctrl-C handler"))
+        .clone()
+}
 
 /// Everything the tests judge, each with the time the test received it.
 pub struct Observer {
@@ -138,6 +141,8 @@ pub struct Observer {
     pub reports: Vec<StrokeReport>,
     /// Every heartbeat.
     pub heartbeats: Vec<Heartbeat>,
+    /// Every health report of the sensor.
+    pub sensor: Vec<SensorHealth>,
     pain_threshold_n: f64,
 }
 
@@ -149,6 +154,7 @@ struct Ports {
     arm: Subscriber<Service, ArmState, ()>,
     reports: Subscriber<Service, StrokeReport, ()>,
     heartbeats: Subscriber<Service, Heartbeat, ()>,
+    sensor: Subscriber<Service, SensorHealth, ()>,
 }
 
 impl Observer {
@@ -162,6 +168,7 @@ impl Observer {
                 arm: ipc::subscriber(node, &ipc::ARM_STATE).unwrap(),
                 reports: ipc::subscriber(node, &ipc::STROKE_REPORT).unwrap(),
                 heartbeats: ipc::subscriber(node, &ipc::HEARTBEAT).unwrap(),
+                sensor: ipc::subscriber(node, &ipc::SENSOR_HEALTH).unwrap(),
             }),
             safety: vec![],
             stops: vec![],
@@ -169,6 +176,7 @@ impl Observer {
             arm: None,
             reports: vec![],
             heartbeats: vec![],
+            sensor: vec![],
             pain_threshold_n: system.config().session.pain_threshold_n,
         }
     }
@@ -189,6 +197,7 @@ impl Observer {
         ipc::drain(&ports.arm, |a| self.arm = Some(*a));
         ipc::drain(&ports.reports, |r| self.reports.push(*r));
         ipc::drain(&ports.heartbeats, |h| self.heartbeats.push(*h));
+        ipc::drain(&ports.sensor, |h| self.sensor.push(*h));
     }
 
     /// True while the arm reports that it is brushing down through the hair.
@@ -237,7 +246,7 @@ impl Observer {
 pub struct Row {
     /// Monotonic nanoseconds.
     pub t_ns: u64,
-    /// `pos`, `rt`, `line`, `force`, `fault`, `spike`.
+    /// `pos`, `rt`, `line`, `force`, `fault`, `spike`, `bad`.
     pub event: String,
     /// Machine X, millimetres.
     pub x_mm: f64,

@@ -21,7 +21,7 @@ use detangle_arm::plan::{MotionPlan, MotionSettings};
 use detangle_arm::stop_link::StopLink;
 use detangle_arm::stop_thread::{self, StopSettings};
 use detangle_shared::clock;
-use detangle_shared::config::{ArmConfig, Config, IpcConfig, WaitMode};
+use detangle_shared::config::{ArmConfig, Config, IpcConfig};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, SafetyState, Stamper, StopCause,
@@ -316,11 +316,7 @@ fn jog_cancels(grbl: &FakeGrbl) -> usize {
 #[test]
 fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     let pid = std::process::id();
-    let ipc_config = IpcConfig {
-        prefix: format!("dtarm{pid}_"),
-        root_path: format!("/tmp/detangle-arm-test-{pid}/"),
-        wait_mode: WaitMode::Event,
-    };
+    let ipc_config = IpcConfig::private(&format!("dtarm{pid}_"));
     let _cleanup = RemoveOnFailure(ipc_config.clone());
     let (master, slave) = TTYPort::pair().unwrap();
     let path = slave.name().unwrap();
@@ -528,7 +524,6 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     drop(node);
     // SAFETY: every node of this test's instance is gone.
     unsafe { ipc::remove_instance(&ipc_config) }.unwrap();
-    let _ = std::fs::remove_dir_all(&ipc_config.root_path);
     assert_eq!(
         shared_memory_of(&ipc_config),
         Vec::<String>::new(),

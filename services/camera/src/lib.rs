@@ -167,11 +167,7 @@ mod tests {
 
     #[test]
     fn run_publishes_then_heartbeats_until_shutdown() {
-        let ipc = IpcConfig {
-            prefix: format!("dtcam{}_", std::process::id()),
-            root_path: format!("/tmp/detangle-camera-unit-{}/", std::process::id()),
-            ..IpcConfig::default()
-        };
+        let ipc = IpcConfig::private(&format!("dtcam{}_", std::process::id()));
         let instance = ipc.clone();
         let node = ipc::node(&ipc, "camera-under-test").unwrap();
         let heartbeat = HeartbeatSender::new(&node, Role::Camera).unwrap();
@@ -227,7 +223,5 @@ mod tests {
         drop(ctx);
         // SAFETY: both nodes of this test's private instance are gone.
         unsafe { ipc::remove_instance(&instance) }.unwrap();
-        let _ =
-            std::fs::remove_dir_all(format!("/tmp/detangle-camera-unit-{}", std::process::id()));
     }
 }

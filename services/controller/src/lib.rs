@@ -19,7 +19,8 @@ use detangle_shared::config::Config;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRefusal, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind,
-    Role, SafetyState, SessionOutcome, Stamper, StopCause, StrokeCommand, StrokeReport,
+    Role, SafetyState, SensorHealth, SessionOutcome, Stamper, StopCause, StrokeCommand,
+    StrokeReport, TareOutcome, TareRequest,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::publisher::Publisher;
@@ -41,7 +42,9 @@ struct Ports {
     forces: Subscriber<Service, ForceSample, ()>,
     arm: Subscriber<Service, ArmState, ()>,
     safety: Subscriber<Service, SafetyState, ()>,
+    sensor: Subscriber<Service, SensorHealth, ()>,
     commands: Publisher<Service, StrokeCommand, ()>,
+    tares: Publisher<Service, TareRequest, ()>,
     leases: Publisher<Service, Lease, ()>,
     clears: Publisher<Service, ClearRequest, ()>,
     reports: Publisher<Service, StrokeReport, ()>,
@@ -53,6 +56,7 @@ struct View {
     curl: Option<CurlEstimate>,
     arm: Option<ArmState>,
     safety: Option<SafetyState>,
+    sensor: Option<SensorHealth>,
     peak_n: f64,
     samples: u64,
 }
@@ -62,6 +66,7 @@ impl View {
         ipc::drain(&ports.curl, |c| self.curl = Some(*c));
         ipc::drain(&ports.safety, |s| self.safety = Some(*s));
         ipc::drain(&ports.arm, |a| self.arm = Some(*a));
+        ipc::drain(&ports.sensor, |h| self.sensor = Some(*h));
         ipc::drain(&ports.forces, |f| {
             self.samples += 1;
             self.peak_n = self.peak_n.max(f.force_n);
@@ -108,7 +113,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
         arm: ipc::subscriber(&ctx.node, &ipc::ARM_STATE)?,
         safety: ipc::subscriber(&ctx.node, &ipc::SAFETY)?,
+        sensor: ipc::subscriber(&ctx.node, &ipc::SENSOR_HEALTH)?,
         commands: ipc::publisher(&ctx.node, &ipc::STROKE_COMMAND)?,
+        tares: ipc::publisher(&ctx.node, &ipc::TARE_REQUEST)?,
         leases: ipc::publisher(&ctx.node, &ipc::LEASE)?,
         clears: ipc::publisher(&ctx.node, &ipc::CLEAR_REQUEST)?,
         reports: ipc::publisher(&ctx.node, &ipc::STROKE_REPORT)?,
@@ -204,6 +211,10 @@ impl Session<'_> {
             "session starts"
         );
         self.settle()?;
+        if self.config().sensor.tare_at_session_start {
+            self.retract()?;
+            self.tare()?;
+        }
 
         loop {
             let planned = brushing.next_stroke();
@@ -341,6 +352,41 @@ impl Session<'_> {
                 };
                 ipc::send(&self.ports.clears, request);
                 asked = Some((stamp.sequence, Instant::now()));
+            }
+        }
+    }
+
+    /// Asks the sensor to tare, with the brush clear of the hair, and waits
+    /// for the outcome. A refused or unanswered tare leaves the calibrated
+    /// zero in use: the session goes on, and the log says why.
+    fn tare(&mut self) -> Result<(), Halt> {
+        let stamp = Stamper::default().stamp();
+        ipc::send(&self.ports.tares, TareRequest { stamp });
+        let sensor = &self.config().sensor;
+        let timeout =
+            Duration::from_secs_f64(f64::from(sensor.tare_samples) / sensor.rate_hz + 1.0);
+        let asked = Instant::now();
+        loop {
+            if self.idle_step() {
+                return Err(Halt::Interrupted);
+            }
+            let answer = self.view.sensor.filter(|h| {
+                h.tare_request_ns == stamp.timestamp_ns && h.tare != TareOutcome::Running
+            });
+            match answer.map(|h| (h.tare, h.zero)) {
+                Some((TareOutcome::Done, zero)) => {
+                    tracing::info!(zero, "load cell tared");
+                    return Ok(());
+                }
+                Some((outcome, zero)) => {
+                    tracing::warn!(?outcome, zero, "tare refused; the calibrated zero stays");
+                    return Ok(());
+                }
+                None if asked.elapsed() > timeout => {
+                    tracing::warn!("the sensor did not answer the tare; the calibrated zero stays");
+                    return Ok(());
+                }
+                None => {}
             }
         }
     }

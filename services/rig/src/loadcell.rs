@@ -1,10 +1,15 @@
-//! The load-cell amplifier's firmware: one ASCII line per sample, at a fixed
-//! rate, in the configured unit, with the faults a test can inject on it.
+//! The load-cell amplifier's firmware: one sample at a fixed rate, in the
+//! configured format (a number, raw ADC counts, a labelled value, a CSV
+//! line or a binary frame) with the configured line ending, a banner when
+//! it boots, and the faults a test can inject on it.
 
-use std::fmt::{self, Write};
+use std::fmt;
+use std::io::Write;
 
-use detangle_shared::config::SensorConfig;
-use detangle_shared::messages::{LineFault, RigCommand};
+use detangle_shared::Config;
+use detangle_shared::config::{ForceUnit, SensorConfig, SensorFormat};
+use detangle_shared::messages::{BadInput, LineFault, RigCommand};
+use detangle_shared::wire::{self, ADC_FULL_SCALE};
 
 /// When samples are due.
 #[derive(Debug, Clone)]
@@ -79,6 +84,19 @@ pub enum Fault {
         /// How long, milliseconds.
         duration_ms: u32,
     },
+    /// Each sample is one input of `kind`, in the configured format.
+    Malformed {
+        /// What kind of bad input.
+        kind: BadInput,
+        /// How long, milliseconds.
+        duration_ms: u32,
+    },
+    /// A mass rests on the brush, pulling `force_n` on every reading from
+    /// now on (0 lifts it). Not a fault of the line, but it arrives the same way.
+    Load {
+        /// The mass's pull, newtons.
+        force_n: f64,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -99,12 +117,19 @@ impl From<&RigCommand> for Fault {
             LineFault::Unplug => Fault::Unplug {
                 duration_ms: command.duration_ms,
             },
+            LineFault::Malformed => Fault::Malformed {
+                kind: command.bad_input,
+                duration_ms: command.duration_ms,
+            },
+            LineFault::Load => Fault::Load {
+                force_n: command.force_n,
+            },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
-/// `garbage 200`, `unplug 200`.
+/// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -113,6 +138,10 @@ impl fmt::Display for Fault {
             Fault::Silence { duration_ms } => write!(f, "silence {duration_ms}"),
             Fault::Garbage { duration_ms } => write!(f, "garbage {duration_ms}"),
             Fault::Unplug { duration_ms } => write!(f, "unplug {duration_ms}"),
+            Fault::Malformed { kind, duration_ms } => {
+                write!(f, "malformed {} {duration_ms}", kind.name())
+            }
+            Fault::Load { force_n } => write!(f, "load {force_n}"),
         }
     }
 }
@@ -124,40 +153,187 @@ enum Active {
     Stuck { until_ns: u64 },
     Silence { until_ns: u64 },
     Garbage { until_ns: u64, sent: usize },
+    Malformed { until_ns: u64, kind: BadInput },
 }
 
 /// What a garbled line looks like: bytes of the wrong baud rate, a broken
 /// frame, a board's error text. None parses as a force.
-const GARBAGE: [&str; 4] = ["\u{7f}#@~x\n", "3.1.4\n", "ERR OVLD\n", "-\n"];
+const GARBAGE: [&str; 4] = ["\u{7f}#@~x", "3.1.4", "ERR OVLD", "-"];
+/// Bytes of a binary board that lost its framing: no sync byte among them.
+const BINARY_JUNK: &[u8] = &[0x00, 0x13, 0x37, 0xFF, 0x42];
+/// What the board prints when it boots.
+pub const BANNER: [&str; 2] = ["HX711 load cell v2.1 (detangle rig)", "taring... done"];
+/// Bytes of a line that a cut leaves: the last few of the one an open cuts
+/// into, the first few of the one a reset cuts off.
+const CUT_TAIL: usize = 3;
 
-/// One line for the load-cell client.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What one sample was sent as.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sent {
+    /// The hair's reading.
+    Reading,
+    /// An injected spike of this many newtons.
+    Spike(f64),
+    /// An injected bad input of this kind.
+    Bad(BadInput),
+}
+
+/// One sample's bytes for the load-cell client.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Line<'a> {
-    /// The text, ending in `\n`.
-    pub text: &'a str,
-    /// True for the line of an injected spike.
-    pub spike: bool,
+    /// The bytes, with their line end (or a whole frame).
+    pub bytes: &'a [u8],
+    /// What they carry.
+    pub sent: Sent,
 }
 
-/// What the board prints for each due sample: the hair's reading in the
-/// configured unit, or what the injected fault makes of it. A fault applies
-/// to the samples asked for after it started; a new fault replaces the one
-/// in force.
+/// How the board prints one sample, in the configured format.
 #[derive(Debug, Clone)]
-pub struct LineFaults {
-    newtons_per_unit: f64,
-    active: Option<Active>,
-    /// The last line printed, which a stuck line repeats.
-    text: String,
+struct Printer {
+    format: SensorFormat,
+    unit: ForceUnit,
+    ending: &'static str,
+    /// 0-based fields of a CSV line: the reading's, the counter's, how many.
+    csv_field: usize,
+    csv_counter: Option<usize>,
+    csv_fields: usize,
+    adc_zero: f64,
+    adc_per_n: f64,
 }
 
-impl LineFaults {
-    /// Lines in the unit of `config`, with no fault in force.
-    pub fn new(config: &SensorConfig) -> LineFaults {
-        LineFaults {
-            newtons_per_unit: config.unit.newtons_per_unit(),
+impl Printer {
+    fn new(config: &Config) -> Printer {
+        let sensor = &config.sensor;
+        let csv_field = (sensor.csv_field as usize).saturating_sub(1);
+        let csv_counter = (sensor.csv_counter_field as usize).checked_sub(1);
+        Printer {
+            format: sensor.format,
+            unit: sensor.unit,
+            ending: config.rig.line_ending.as_str(),
+            csv_field,
+            csv_counter,
+            csv_fields: (csv_field + 1).max(csv_counter.map_or(0, |c| c + 1)).max(2),
+            adc_zero: config.rig.adc_zero_counts,
+            adc_per_n: config.rig.adc_counts_per_newton,
+        }
+    }
+
+    /// The ADC's count for `force_n`, pinned at full scale as the chip does.
+    fn count(&self, force_n: f64) -> i32 {
+        let count = (self.adc_zero + force_n * self.adc_per_n).round();
+        count.clamp(f64::from(-ADC_FULL_SCALE - 1), f64::from(ADC_FULL_SCALE)) as i32
+    }
+
+    /// Appends the sample `counter` reading `force_n` at `t_ms` since boot.
+    fn reading(&self, out: &mut Vec<u8>, counter: u64, t_ms: u64, force_n: f64) {
+        let in_unit = force_n / self.unit.newtons_per_unit();
+        // Writing to a Vec cannot fail.
+        let _ = match self.format {
+            SensorFormat::Number => write!(out, "{in_unit:.4}"),
+            SensorFormat::Counts => write!(out, "{}", self.count(force_n)),
+            SensorFormat::Labelled => match self.unit {
+                ForceUnit::Newtons => write!(out, "F: {in_unit:.4} N"),
+                ForceUnit::Grams => write!(out, "Reading: {in_unit:.2} g"),
+                ForceUnit::Kilograms => write!(out, "w={in_unit:.5}kg"),
+            },
+            SensorFormat::Csv => {
+                self.csv(out, counter, t_ms, &format!("{in_unit:.4}"));
+                Ok(())
+            }
+            SensorFormat::Binary => {
+                out.extend_from_slice(&wire::encode_frame(counter as u16, self.count(force_n)));
+                return;
+            }
+        };
+        out.extend_from_slice(self.ending.as_bytes());
+    }
+
+    /// A CSV line with `value` in its field, the counter in its own, and
+    /// the board's clock in milliseconds in the others.
+    fn csv(&self, out: &mut Vec<u8>, counter: u64, t_ms: u64, value: &str) {
+        for field in 0..self.csv_fields {
+            if field > 0 {
+                out.push(b',');
+            }
+            let _ = if field == self.csv_field {
+                write!(out, "{value}")
+            } else if Some(field) == self.csv_counter {
+                write!(out, "{counter}")
+            } else {
+                write!(out, "{t_ms}")
+            };
+        }
+    }
+
+    /// Appends one input of `kind` in this format. A kind the format cannot
+    /// carry is sent as what the format shows for junk: a line that is no
+    /// number, or bytes outside any frame.
+    fn bad(&self, out: &mut Vec<u8>, kind: BadInput, counter: u64, t_ms: u64) {
+        if self.format == SensorFormat::Binary {
+            match kind {
+                BadInput::BadChecksum => {
+                    let mut frame = wire::encode_frame(counter as u16, self.count(0.0));
+                    frame[5] ^= 0x04;
+                    out.extend_from_slice(&frame);
+                }
+                BadInput::NotFinite => {
+                    out.extend_from_slice(&wire::encode_frame(counter as u16, ADC_FULL_SCALE))
+                }
+                _ => out.extend_from_slice(BINARY_JUNK),
+            }
+            return;
+        }
+        let csv = self.format == SensorFormat::Csv;
+        let labelled = self.format == SensorFormat::Labelled;
+        match kind {
+            BadInput::Empty => {}
+            BadInput::NotUtf8 => out.extend_from_slice(&[0xC3, 0x28, 0xA0, 0xFF]),
+            BadInput::Overlong => out.extend_from_slice(&[b'9'; 200]),
+            BadInput::NotFinite if csv => self.csv(out, counter, t_ms, "nan"),
+            BadInput::NotFinite if labelled => out.extend_from_slice(b"Reading: ovf"),
+            BadInput::NotFinite if self.format == SensorFormat::Counts => {
+                let _ = write!(out, "{ADC_FULL_SCALE}");
+            }
+            BadInput::NotFinite => out.extend_from_slice(b"ovf"),
+            BadInput::MissingField if csv => {
+                let _ = write!(out, "{counter}");
+            }
+            BadInput::MissingField if labelled => out.extend_from_slice(b"Reading: "),
+            BadInput::UnknownUnit if labelled => out.extend_from_slice(b"w=1.52furlong"),
+            _ if csv => self.csv(out, counter, t_ms, "ERR"),
+            _ => out.extend_from_slice(b"ERR 3"),
+        }
+        out.extend_from_slice(self.ending.as_bytes());
+    }
+}
+
+/// What the board prints for each due sample: the hair's reading (plus any
+/// mass resting on the brush) in the configured format, or what the
+/// injected fault makes of it. A fault applies to the samples asked for
+/// after it started; a new fault replaces the one in force.
+#[derive(Debug, Clone)]
+pub struct Firmware {
+    printer: Printer,
+    active: Option<Active>,
+    /// A mass resting on the brush, newtons.
+    load_n: f64,
+    /// The board's sample counter, from 0 at each boot.
+    counter: u64,
+    boot_ns: u64,
+    /// The last sample's bytes, which a stuck line repeats.
+    bytes: Vec<u8>,
+}
+
+impl Firmware {
+    /// The board for `config`, booted at `now_ns`, with no fault in force.
+    pub fn new(config: &Config, now_ns: u64) -> Firmware {
+        Firmware {
+            printer: Printer::new(config),
             active: None,
-            text: String::with_capacity(32),
+            load_n: 0.0,
+            counter: 0,
+            boot_ns: now_ns,
+            bytes: Vec::with_capacity(256),
         }
     }
 
@@ -167,6 +343,10 @@ impl LineFaults {
         let until = |ms: u32| now_ns + u64::from(ms) * 1_000_000;
         self.active = Some(match fault {
             Fault::Unplug { .. } => return,
+            Fault::Load { force_n } => {
+                self.load_n = force_n;
+                return;
+            }
             Fault::Spike { force_n } => Active::Spike { force_n },
             Fault::Stuck { duration_ms } => Active::Stuck {
                 until_ns: until(duration_ms),
@@ -178,57 +358,103 @@ impl LineFaults {
                 until_ns: until(duration_ms),
                 sent: 0,
             },
+            Fault::Malformed { kind, duration_ms } => Active::Malformed {
+                until_ns: until(duration_ms),
+                kind,
+            },
         });
     }
 
-    /// The line for the sample due at `t_ns`, when the hair reads
+    /// What the board sends when a reset at `now_ns` (the port opening,
+    /// through DTR) cuts it off: the first few bytes of the line it had
+    /// begun, with no line end, then its banner. The counter starts over.
+    pub fn boot(&mut self, now_ns: u64) -> Vec<u8> {
+        let ending = self.printer.ending.as_bytes();
+        let mut out = self.bytes[..self.bytes.len().min(CUT_TAIL)].to_vec();
+        for line in BANNER {
+            out.extend_from_slice(line.as_bytes());
+            out.extend_from_slice(ending);
+        }
+        self.counter = 0;
+        self.boot_ns = now_ns;
+        out
+    }
+
+    /// The last few bytes of the latest line with its line end, as a host
+    /// that opens the port mid-line reads them first (nothing before the
+    /// first sample).
+    pub fn cut_tail(&self) -> Vec<u8> {
+        let ending = self.printer.ending.len();
+        if self.printer.format == SensorFormat::Binary || self.bytes.len() <= ending {
+            return self.bytes[self.bytes.len().saturating_sub(CUT_TAIL)..].to_vec();
+        }
+        let text = &self.bytes[..self.bytes.len() - ending];
+        let mut out = text[text.len().saturating_sub(CUT_TAIL)..].to_vec();
+        out.extend_from_slice(&self.bytes[text.len()..]);
+        out
+    }
+
+    /// The bytes for the sample due at `t_ns`, when the hair reads
     /// `force_n` newtons; `None` when the line is silent.
-    pub fn line(&mut self, t_ns: u64, force_n: f64) -> Option<Line<'_>> {
-        let mut spike = false;
+    pub fn sample(&mut self, t_ns: u64, force_n: f64) -> Option<Line<'_>> {
+        let force_n = force_n + self.load_n;
+        let counter = self.counter;
+        let t_ms = t_ns.saturating_sub(self.boot_ns) / 1_000_000;
+        let mut sent = Sent::Reading;
         match self.active {
             Some(Active::Spike { force_n }) => {
                 self.active = None;
-                self.print(force_n);
-                spike = true;
+                self.print(counter, t_ms, force_n);
+                sent = Sent::Spike(force_n);
             }
             Some(Active::Stuck { until_ns }) if t_ns < until_ns => {
-                // Frozen at the last line; at the very start, at this one.
-                if self.text.is_empty() {
-                    self.print(force_n);
+                // Frozen at the last sample; at the very start, at this one.
+                if self.bytes.is_empty() {
+                    self.print(counter, t_ms, force_n);
                 }
             }
             Some(Active::Silence { until_ns }) if t_ns < until_ns => return None,
-            Some(Active::Garbage { until_ns, sent }) if t_ns < until_ns => {
-                self.text.clear();
-                self.text.push_str(GARBAGE[sent % GARBAGE.len()]);
+            Some(Active::Garbage {
+                until_ns,
+                sent: count,
+            }) if t_ns < until_ns => {
+                self.bytes.clear();
+                self.bytes
+                    .extend_from_slice(GARBAGE[count % GARBAGE.len()].as_bytes());
+                self.bytes.extend_from_slice(self.printer.ending.as_bytes());
                 self.active = Some(Active::Garbage {
                     until_ns,
-                    sent: sent + 1,
+                    sent: count + 1,
                 });
+            }
+            Some(Active::Malformed { until_ns, kind }) if t_ns < until_ns => {
+                self.bytes.clear();
+                self.printer.bad(&mut self.bytes, kind, counter, t_ms);
+                sent = Sent::Bad(kind);
             }
             _ => {
                 self.active = None;
-                self.print(force_n);
+                self.print(counter, t_ms, force_n);
             }
         }
+        self.counter += 1;
         Some(Line {
-            text: &self.text,
-            spike,
+            bytes: &self.bytes,
+            sent,
         })
     }
 
-    /// Prints `force_n` newtons as the board does, such as `3.1416\n`.
-    fn print(&mut self, force_n: f64) {
-        self.text.clear();
-        // Writing to a String cannot fail.
-        let _ = writeln!(self.text, "{:.4}", force_n / self.newtons_per_unit);
+    fn print(&mut self, counter: u64, t_ms: u64, force_n: f64) {
+        self.bytes.clear();
+        self.printer
+            .reading(&mut self.bytes, counter, t_ms, force_n);
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use detangle_shared::config::ForceUnit;
+    use detangle_shared::config::LineEnding;
     use detangle_shared::messages::Stamp;
 
     const MS: u64 = 1_000_000;
@@ -265,23 +491,122 @@ mod tests {
         assert_eq!(LoadCell::new(&config, 0).backlog_limit_bytes(), 64);
     }
 
-    fn text(faults: &mut LineFaults, t_ns: u64, force_n: f64) -> Option<String> {
-        faults.line(t_ns, force_n).map(|line| line.text.to_string())
+    /// The default configuration with LF line ends, in `format` and `unit`.
+    fn config(format: SensorFormat, unit: ForceUnit) -> Config {
+        let mut config = Config::default();
+        config.rig.line_ending = LineEnding::Lf;
+        config.sensor.format = format;
+        config.sensor.unit = unit;
+        config
+    }
+
+    fn lf() -> Firmware {
+        Firmware::new(&config(SensorFormat::Number, ForceUnit::Newtons), 0)
+    }
+
+    fn text(board: &mut Firmware, t_ns: u64, force_n: f64) -> Option<String> {
+        board
+            .sample(t_ns, force_n)
+            .map(|line| String::from_utf8_lossy(line.bytes).into_owned())
     }
 
     #[test]
-    fn lines_are_printed_in_the_configured_unit() {
-        let mut config = SensorConfig::default();
-        let mut faults = LineFaults::new(&config);
+    fn numbers_are_printed_in_the_configured_unit() {
+        let mut board = lf();
         let pi = std::f64::consts::PI;
-        assert_eq!(text(&mut faults, 0, pi).as_deref(), Some("3.1416\n"));
-        assert_eq!(text(&mut faults, 0, -0.02).as_deref(), Some("-0.0200\n"));
-        config.unit = ForceUnit::Grams;
-        let mut faults = LineFaults::new(&config);
-        assert_eq!(text(&mut faults, 0, 1.0).as_deref(), Some("101.9716\n"));
-        config.unit = ForceUnit::Kilograms;
-        let mut faults = LineFaults::new(&config);
-        assert_eq!(text(&mut faults, 0, 9.80665).as_deref(), Some("1.0000\n"));
+        assert_eq!(text(&mut board, 0, pi).as_deref(), Some("3.1416\n"));
+        assert_eq!(text(&mut board, 0, -0.02).as_deref(), Some("-0.0200\n"));
+        let mut grams = Firmware::new(&config(SensorFormat::Number, ForceUnit::Grams), 0);
+        assert_eq!(text(&mut grams, 0, 1.0).as_deref(), Some("101.9716\n"));
+        let mut kilograms = Firmware::new(&config(SensorFormat::Number, ForceUnit::Kilograms), 0);
+        assert_eq!(
+            text(&mut kilograms, 0, 9.80665).as_deref(),
+            Some("1.0000\n")
+        );
+    }
+
+    #[test]
+    fn every_format_prints_as_its_boards_do() {
+        let g = ForceUnit::Grams.newtons_per_unit();
+        let cases = [
+            (SensorFormat::Counts, ForceUnit::Newtons, 1.5, "71000\n"),
+            (
+                SensorFormat::Labelled,
+                ForceUnit::Grams,
+                123.45 * g,
+                "Reading: 123.45 g\n",
+            ),
+            (
+                SensorFormat::Labelled,
+                ForceUnit::Kilograms,
+                15.2 * g * 100.0,
+                "w=1.52000kg\n",
+            ),
+            (
+                SensorFormat::Labelled,
+                ForceUnit::Newtons,
+                2.0,
+                "F: 2.0000 N\n",
+            ),
+        ];
+        for (format, unit, force_n, expected) in cases {
+            let mut board = Firmware::new(&config(format, unit), 0);
+            assert_eq!(
+                text(&mut board, 0, force_n).as_deref(),
+                Some(expected),
+                "{format:?}"
+            );
+        }
+        let mut csv = config(SensorFormat::Csv, ForceUnit::Newtons);
+        csv.sensor.csv_field = 3;
+        csv.sensor.csv_counter_field = 1;
+        csv.rig.line_ending = LineEnding::Crlf;
+        let mut board = Firmware::new(&csv, 0);
+        assert_eq!(text(&mut board, 0, 1.0).as_deref(), Some("0,0,1.0000\r\n"));
+        assert_eq!(
+            text(&mut board, 7_000_000, 2.0).as_deref(),
+            Some("1,7,2.0000\r\n")
+        );
+
+        let mut board = Firmware::new(&config(SensorFormat::Binary, ForceUnit::Newtons), 0);
+        for counter in 0..3 {
+            let line = board.sample(0, -0.5).unwrap();
+            let frame: [u8; wire::FRAME_LEN] = line.bytes.try_into().unwrap();
+            assert_eq!(wire::decode_frame(&frame), Ok((counter, 8000 - 21_000)));
+        }
+    }
+
+    #[test]
+    fn an_open_and_a_reset_cut_lines_then_the_banner_comes_and_the_count_starts_over() {
+        // The tail of `1.2500` reads as 500 N: the sensor must drop it.
+        let mut board = lf();
+        board.sample(0, 1.25);
+        assert_eq!(board.cut_tail(), b"500\n");
+        // A reset cuts the next line after `1.2`, which runs into the banner.
+        let boot = board.boot(10_000_000);
+        let expected = format!("1.2{}\n{}\n", BANNER[0], BANNER[1]);
+        assert_eq!(String::from_utf8(boot).unwrap(), expected);
+
+        let mut csv = config(SensorFormat::Csv, ForceUnit::Newtons);
+        csv.sensor.csv_counter_field = 2;
+        let mut board = Firmware::new(&csv, 0);
+        for _ in 0..5 {
+            board.sample(0, 1.25);
+        }
+        board.boot(10_000_000);
+        assert_eq!(
+            text(&mut board, 10_000_000, 1.0).as_deref(),
+            Some("1.0000,0\n")
+        );
+    }
+
+    #[test]
+    fn a_resting_mass_adds_its_pull_until_lifted() {
+        let mut board = lf();
+        board.start(Fault::Load { force_n: 4.9 }, 0);
+        assert_eq!(text(&mut board, 1, 0.1).as_deref(), Some("5.0000\n"));
+        board.start(Fault::Load { force_n: 0.0 }, 2);
+        assert_eq!(text(&mut board, 3, 0.1).as_deref(), Some("0.1000\n"));
     }
 
     /// Runs the firmware at 1 kHz from 0 to `end_ns`, polled every
@@ -289,9 +614,9 @@ mod tests {
     /// of `schedule` when its time comes. Returns each line sent, with the
     /// time it was due and whether it was the spike.
     fn run(schedule: &[(u64, Fault)], end_ns: u64, poll_ns: u64) -> Vec<(u64, String, bool)> {
-        let config = SensorConfig::default();
-        let mut cell = LoadCell::new(&config, 0);
-        let mut faults = LineFaults::new(&config);
+        let config = config(SensorFormat::Number, ForceUnit::Newtons);
+        let mut cell = LoadCell::new(&config.sensor, 0);
+        let mut board = Firmware::new(&config, 0);
         let mut schedule = schedule.iter().peekable();
         let mut sent = vec![];
         let mut sample = 0;
@@ -299,13 +624,14 @@ mod tests {
         while now <= end_ns {
             while cell.take_due(now) {
                 let due = cell.next_due_ns() - MS;
-                if let Some(line) = faults.line(due, f64::from(sample)) {
-                    sent.push((due, line.text.to_string(), line.spike));
+                if let Some(line) = board.sample(due, f64::from(sample)) {
+                    let text = String::from_utf8_lossy(line.bytes).into_owned();
+                    sent.push((due, text, matches!(line.sent, Sent::Spike(_))));
                 }
                 sample += 1;
             }
             while let Some((_, fault)) = schedule.next_if(|(at, _)| *at <= now) {
-                faults.start(*fault, now);
+                board.start(*fault, now);
             }
             now += poll_ns;
         }
@@ -333,21 +659,17 @@ mod tests {
 
     #[test]
     fn a_spike_is_printed_in_the_configured_unit() {
-        let config = SensorConfig {
-            unit: ForceUnit::Grams,
-            ..SensorConfig::default()
-        };
-        let mut faults = LineFaults::new(&config);
-        faults.start(Fault::Spike { force_n: 9.80665 }, 0);
-        let line = faults.line(1, 0.0).unwrap();
+        let mut board = Firmware::new(&config(SensorFormat::Number, ForceUnit::Grams), 0);
+        board.start(Fault::Spike { force_n: 9.80665 }, 0);
+        let line = board.sample(1, 0.0).unwrap();
         assert_eq!(
             line,
             Line {
-                text: "1000.0000\n",
-                spike: true
+                bytes: b"1000.0000\n",
+                sent: Sent::Spike(9.80665)
             }
         );
-        assert_eq!(text(&mut faults, 2, 0.0).as_deref(), Some("0.0000\n"));
+        assert_eq!(text(&mut board, 2, 0.0).as_deref(), Some("0.0000\n"));
     }
 
     /// The texts of `sent`.
@@ -372,11 +694,11 @@ mod tests {
 
     #[test]
     fn a_stuck_line_before_any_sample_freezes_the_first() {
-        let mut faults = LineFaults::new(&SensorConfig::default());
-        faults.start(Fault::Stuck { duration_ms: 3 }, 0);
-        assert_eq!(text(&mut faults, MS, 7.0).as_deref(), Some("7.0000\n"));
-        assert_eq!(text(&mut faults, 2 * MS, 8.0).as_deref(), Some("7.0000\n"));
-        assert_eq!(text(&mut faults, 3 * MS, 9.0).as_deref(), Some("9.0000\n"));
+        let mut board = lf();
+        board.start(Fault::Stuck { duration_ms: 3 }, 0);
+        assert_eq!(text(&mut board, MS, 7.0).as_deref(), Some("7.0000\n"));
+        assert_eq!(text(&mut board, 2 * MS, 8.0).as_deref(), Some("7.0000\n"));
+        assert_eq!(text(&mut board, 3 * MS, 9.0).as_deref(), Some("9.0000\n"));
     }
 
     #[test]
@@ -400,7 +722,7 @@ mod tests {
             let sample = due / MS;
             assert!(!spike);
             if (11..15).contains(&sample) {
-                assert!(GARBAGE.contains(&text.as_str()), "{text:?}");
+                assert!(GARBAGE.contains(&text.trim_end()), "{text:?}");
                 assert!(text.trim().parse::<f64>().is_err(), "{text:?}");
             } else {
                 assert_eq!(text, &reading(sample));
@@ -438,21 +760,21 @@ mod tests {
         assert_eq!(texts(&sent), expected);
 
         // A stuck line asked for before a pending spike was sent: no spike.
-        let mut faults = LineFaults::new(&SensorConfig::default());
-        assert!(faults.line(0, 1.0).is_some());
-        faults.start(spike, MS);
-        faults.start(Fault::Stuck { duration_ms: 2 }, MS);
+        let mut board = lf();
+        assert!(board.sample(0, 1.0).is_some());
+        board.start(spike, MS);
+        board.start(Fault::Stuck { duration_ms: 2 }, MS);
         for t in [2 * MS, 3 * MS - 1] {
-            let line = faults.line(t, 5.0).unwrap();
+            let line = board.sample(t, 5.0).unwrap();
             assert_eq!(
                 line,
                 Line {
-                    text: "1.0000\n",
-                    spike: false
+                    bytes: b"1.0000\n",
+                    sent: Sent::Reading
                 }
             );
         }
-        assert_eq!(text(&mut faults, 3 * MS, 5.0).as_deref(), Some("5.0000\n"));
+        assert_eq!(text(&mut board, 3 * MS, 5.0).as_deref(), Some("5.0000\n"));
     }
 
     #[test]
@@ -462,6 +784,7 @@ mod tests {
             fault,
             force_n,
             duration_ms,
+            bad_input: BadInput::NotUtf8,
         };
         let spike = Fault::from(&command(LineFault::Spike, 25.0, 7));
         assert_eq!(spike, Fault::Spike { force_n: 25.0 });
@@ -472,5 +795,9 @@ mod tests {
         let silence = Fault::from(&command(LineFault::Silence, 0.0, 150));
         assert_eq!(silence.to_string(), "silence 150");
         assert_eq!(Fault::Spike { force_n: 12.5 }.to_string(), "spike 12.5");
+        let malformed = Fault::from(&command(LineFault::Malformed, 0.0, 50));
+        assert_eq!(malformed.to_string(), "malformed not-utf8 50");
+        let load = Fault::from(&command(LineFault::Load, 4.9, 0));
+        assert_eq!(load, Fault::Load { force_n: 4.9 });
     }
 }

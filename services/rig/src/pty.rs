@@ -147,6 +147,16 @@ impl Pty {
         tcflush(&self.slave, FlushArg::TCIFLUSH)
     }
 
+    /// Whether a client holds the terminal in exclusive mode, as
+    /// `serialport` does from the moment it opens a port: a cheap ioctl,
+    /// so the real-time loop can notice an open within one pass.
+    pub fn exclusive(&self) -> nix::Result<bool> {
+        let mut exclusive: nix::libc::c_int = 0;
+        // SAFETY: TIOCGEXCL writes one c_int through the pointer, which points at `exclusive`.
+        unsafe { ioctl::tiocgexcl(self.slave.as_raw_fd(), &mut exclusive) }?;
+        Ok(exclusive != 0)
+    }
+
     /// A watcher for this terminal's exclusive-open flag, on its own copy of
     /// the slave descriptor, so that the check (which reads `/proc/locks`,
     /// slow on some kernels) runs off the real-time loop.

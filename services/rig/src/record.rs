@@ -12,10 +12,12 @@
 //!   (at once, or when planner space let a waiting jog in).
 //! - `force`: the hair's pull crossing 1 N, detail `up` or `down`.
 //! - `fault`: an injected load-cell fault starting, detail `spike <force_n>`
-//!   (newtons), `stuck <ms>` or `silence <ms>`.
-//! - `spike`: the spike's line written to the load cell's terminal, stamped
-//!   just before the write; detail is the line as sent, without its line end.
+//!   (newtons), `stuck <ms>`, `silence <ms>`, `garbage <ms>`, `unplug <ms>`,
+//!   `malformed <kind> <ms>` or `load <force_n>`.
+//! - `spike`: the spike's sample written to the load cell's terminal,
+//!   stamped just before the write; detail is its force in newtons.
 //!   With the next `rt` row it gives the rig-to-rig stop latency.
+//! - `bad`: one malformed input written, detail its kind (`not-utf8`, …).
 //!
 //! Rows collect in memory and reach the file only when [`Recorder::flush`]
 //! runs, so recording a row never waits on the disk.
@@ -23,6 +25,8 @@
 use std::borrow::Cow;
 use std::fs::File;
 use std::io::Write;
+
+use detangle_shared::messages::BadInput;
 
 use crate::error::RigError;
 use crate::loadcell::Fault;
@@ -49,8 +53,10 @@ pub enum Row<'a> {
     Force(bool),
     /// A load-cell fault started.
     Fault(Fault),
-    /// The spike's line (without its line end) was written.
-    Spike(&'a str),
+    /// The spike's sample, of this many newtons, was written.
+    Spike(f64),
+    /// One malformed input of this kind was written.
+    Bad(BadInput),
 }
 
 /// Writes the record file.
@@ -101,7 +107,8 @@ impl Recorder {
             Row::Line(line) => ("line", csv_field(line)),
             Row::Force(up) => ("force", if up { "up" } else { "down" }.into()),
             Row::Fault(fault) => ("fault", fault.to_string().into()),
-            Row::Spike(line) => ("spike", csv_field(line)),
+            Row::Spike(force_n) => ("spike", Cow::Owned(format!("{force_n:.4}"))),
+            Row::Bad(kind) => ("bad", Cow::Borrowed(kind.name())),
         };
         // Writing to a Vec cannot fail.
         let _ = writeln!(
@@ -170,7 +177,7 @@ mod tests {
         recorder.row(15, at, Row::Line("a,\"b\""));
         recorder.row(16, at, Row::Force(true));
         recorder.row(17, at, Row::Fault(Fault::Spike { force_n: 25.0 }));
-        recorder.row(18, at, Row::Spike("25.0000"));
+        recorder.row(18, at, Row::Spike(25.0));
         recorder.row(19, at, Row::Fault(Fault::Stuck { duration_ms: 200 }));
         recorder.row(20, at, Row::Fault(Fault::Silence { duration_ms: 50 }));
         // Not yet due: rows wait in memory.

@@ -26,7 +26,7 @@ use nix::sys::time::TimeSpec;
 use crate::error::RigError;
 use crate::grbl::{Event, Grbl, STATUS_QUERY};
 use crate::hair::Hair;
-use crate::loadcell::{Fault, LineFaults, LoadCell};
+use crate::loadcell::{Fault, Firmware, LoadCell, Sent};
 use crate::pty::{Delivery, ExclusiveWatch, Link, Pty};
 use crate::record::{Recorder, Row};
 use crate::settings::Settings;
@@ -43,7 +43,13 @@ struct Sim {
     grbl: Grbl,
     hair: Hair,
     cell: LoadCell,
-    lines: LineFaults,
+    board: Firmware,
+    /// The board resets when its port is opened (DTR).
+    reset_on_open: bool,
+    /// A client holds the load cell's port open (it set the exclusive flag).
+    cell_client: bool,
+    /// Bytes to send to the load-cell client before the next sample (a boot).
+    cell_pending: Vec<u8>,
     /// Creep of the load cell's zero, newtons per second.
     drift_n_per_s: f64,
     faults: Receiver<Fault>,
@@ -101,7 +107,10 @@ pub fn spawn(
         grbl: Grbl::new(Settings::new(&config.rig)),
         hair: Hair::new(config.wig(), config),
         cell: LoadCell::new(&config.sensor, start_ns),
-        lines: LineFaults::new(&config.sensor),
+        board: Firmware::new(config, start_ns),
+        reset_on_open: config.rig.reset_on_open,
+        cell_client: false,
+        cell_pending: Vec::new(),
         drift_n_per_s: config.rig.drift_n_per_s,
         faults,
         loadcell,
@@ -185,9 +194,9 @@ impl Sim {
         }
     }
 
-    /// Sends every sample due by `t`, as the line faults make it: a silent
-    /// line skips its samples. A spike's line is recorded with the time it
-    /// was written.
+    /// Sends every sample due by `t`, as the board prints it: a silent line
+    /// skips its samples. A spike's sample and each bad input are recorded
+    /// with the time they were written.
     fn send_samples(&mut self, t: u64) -> Result<(), RigError> {
         while self.cell.take_due(t) {
             // The noise is drawn for every sample, faulty or not, so that a
@@ -197,42 +206,92 @@ impl Sim {
             if self.unplugged_until.is_some() {
                 continue;
             }
-            let Some(line) = self.lines.line(t, reading) else {
+            let Some(line) = self.board.sample(t, reading) else {
                 continue;
             };
-            let key = self.loadcell.key();
-            let fail = |what| move |source| RigError::Pty { key, what, source };
-            let unread = self
-                .loadcell
-                .unread()
-                .map_err(fail("count the unread bytes of"))?;
-            let mut discarded = unread > self.cell.backlog_limit_bytes();
-            if discarded {
-                self.loadcell.discard_unread().map_err(fail("flush"))?;
-            } else if unread == 0 {
-                self.cell_idle = false;
+            // As on a UART, what the board sends while no one has the port
+            // open is lost.
+            if !self.cell_client {
+                continue;
             }
+            let sent = line.sent;
+            let mut bytes = std::mem::take(&mut self.cell_pending);
+            bytes.extend_from_slice(line.bytes);
             let written_ns = now_ns();
-            let delivery = self
-                .loadcell
-                .send(line.text.as_bytes())
-                .map_err(fail("write to"))?;
-            if line.spike
-                && delivery != Delivery::Dropped
-                && let Some(recorder) = &mut self.recorder
-            {
-                let text = line.text.trim_end();
-                recorder.row(written_ns, self.grbl.position(), Row::Spike(text));
-            }
-            discarded |= delivery != Delivery::Sent;
-            if discarded && !self.cell_idle {
-                self.cell_idle = true;
-                tracing::info!(
-                    key,
-                    "load-cell client not reading: unread samples discarded"
-                );
+            let delivered = self.send_to_cell(&bytes)?;
+            if delivered {
+                let row = match sent {
+                    Sent::Reading => None,
+                    Sent::Spike(force_n) => Some(Row::Spike(force_n)),
+                    Sent::Bad(kind) => Some(Row::Bad(kind)),
+                };
+                if let (Some(row), Some(recorder)) = (row, &mut self.recorder) {
+                    recorder.row(written_ns, self.grbl.position(), row);
+                }
             }
         }
+        Ok(())
+    }
+
+    /// Writes `bytes` to the load-cell client, discarding what it left
+    /// unread beyond the backlog limit; false if they were dropped.
+    fn send_to_cell(&mut self, bytes: &[u8]) -> Result<bool, RigError> {
+        let key = self.loadcell.key();
+        let fail = |what| move |source| RigError::Pty { key, what, source };
+        let unread = self
+            .loadcell
+            .unread()
+            .map_err(fail("count the unread bytes of"))?;
+        let mut discarded = unread > self.cell.backlog_limit_bytes();
+        if discarded {
+            self.loadcell.discard_unread().map_err(fail("flush"))?;
+        } else if unread == 0 {
+            self.cell_idle = false;
+        }
+        let delivery = self.loadcell.send(bytes).map_err(fail("write to"))?;
+        discarded |= delivery != Delivery::Sent;
+        if discarded && !self.cell_idle {
+            self.cell_idle = true;
+            tracing::info!(
+                key,
+                "load-cell client not reading: unread samples discarded"
+            );
+        }
+        Ok(delivery != Delivery::Dropped)
+    }
+
+    /// Notices a client opening the load cell's port (it sets the
+    /// exclusive flag, as `serialport` does); only then does the line carry
+    /// the board's output. The client's first bytes are the tail of the line
+    /// in progress and, if the board resets on open, the start of the next
+    /// line cut off by the reset, and its banner.
+    fn watch_cell_client(&mut self, now: u64) -> Result<(), RigError> {
+        let key = self.loadcell.key();
+        let open = self.loadcell.exclusive().map_err(|source| RigError::Pty {
+            key,
+            what: "read the exclusive flag of",
+            source,
+        })?;
+        if open && !self.cell_client {
+            self.loadcell
+                .discard_unread()
+                .map_err(|source| RigError::Pty {
+                    key,
+                    what: "flush",
+                    source,
+                })?;
+            self.cell_pending = self.board.cut_tail();
+            if self.reset_on_open {
+                let banner = self.board.boot(now);
+                self.cell_pending.extend_from_slice(&banner);
+            }
+            tracing::info!(
+                key,
+                reset = self.reset_on_open,
+                "load-cell client opened the port"
+            );
+        }
+        self.cell_client = open;
         Ok(())
     }
 
@@ -273,7 +332,7 @@ impl Sim {
     fn take_faults(&mut self) -> Result<(), RigError> {
         while let Ok(fault) = self.faults.try_recv() {
             let t = now_ns();
-            self.lines.start(fault, t);
+            self.board.start(fault, t);
             self.record(t, Row::Fault(fault));
             if let Fault::Unplug { duration_ms } = fault {
                 self.unplug(t + u64::from(duration_ms) * 1_000_000)?;
@@ -305,6 +364,8 @@ impl Sim {
         self.unplugged_until = None;
         let key = self.loadcell.key();
         self.cell_link = Some(Link::create(key, &self.cell_port, self.loadcell.path())?);
+        // A new terminal, with no client yet.
+        self.cell_client = false;
         let watch = self
             .loadcell
             .exclusive_watch()
@@ -342,6 +403,9 @@ impl Sim {
 
     fn housekeeping(&mut self, now: u64) -> Result<(), RigError> {
         self.replug_if_due(now)?;
+        if self.unplugged_until.is_none() {
+            self.watch_cell_client(now)?;
+        }
         if let Some(recorder) = &mut self.recorder {
             recorder.flush_if_due(now)?;
         }
@@ -447,26 +511,51 @@ mod tests {
             "{report}"
         );
 
-        // The load cell, by its device path: whole lines, 4 decimals, 1 kHz.
-        let mut cell = OpenOptions::new().read(true).open(&cell_path).unwrap();
-        let backlog = read_until(&mut cell, Duration::from_secs(5), |t| {
-            t.matches('\n').count() > 300
-        });
+        // The load cell, by its device path, opened as the sensor opens it:
+        // the lines the open and the board's reset cut, its banner, then
+        // whole lines with 4 decimals at 1 kHz.
+        let mut cell = serialport::new(cell_path.to_str().unwrap(), 115_200)
+            .timeout(Duration::from_millis(20))
+            .open_native()
+            .unwrap();
+        let mut read_lines = |count: usize| {
+            let deadline = Instant::now() + Duration::from_secs(5);
+            let mut text = String::new();
+            while text.matches('\n').count() < count {
+                assert!(
+                    Instant::now() < deadline,
+                    "timed out; read so far: {text:?}"
+                );
+                let mut buf = [0u8; 512];
+                match cell.read(&mut buf) {
+                    Ok(n) => text.push_str(&String::from_utf8_lossy(&buf[..n])),
+                    Err(e) => assert_eq!(e.kind(), std::io::ErrorKind::TimedOut),
+                }
+            }
+            text
+        };
+        let boot = read_lines(3);
+        assert!(boot.contains(crate::loadcell::BANNER[1]), "{boot:?}");
         let started = Instant::now();
-        let text = read_until(&mut cell, Duration::from_secs(5), |t| {
-            t.matches('\n').count() >= 1000
-        });
+        let text = read_lines(1000);
         let elapsed = started.elapsed().as_secs_f64();
         assert!(
             (0.8..1.3).contains(&elapsed),
             "1000 samples took {elapsed} s"
         );
-        let text = backlog + &text;
-        let lines: Vec<&str> = text.lines().collect();
+        let text = boot + &text;
+        let lines: Vec<&str> = text.lines().skip(3).collect();
         for line in &lines[..lines.len() - 1] {
-            let force: f64 = line.parse().unwrap_or_else(|_| panic!("{line:?}"));
+            let force: f64 = line
+                .trim_end()
+                .parse()
+                .unwrap_or_else(|_| panic!("{line:?}"));
             assert!(force.abs() < 0.5, "{force}");
-            assert_eq!(line.split_once('.').unwrap().1.len(), 4, "{line:?}");
+            assert_eq!(
+                line.trim_end().split_once('.').unwrap().1.len(),
+                4,
+                "{line:?}"
+            );
         }
 
         stop.store(true, Ordering::Relaxed);

@@ -2,45 +2,68 @@
 //! commanded over iceoryx2 on `ipc::RIG_COMMAND`, and clients on the load
 //! cell's and the arm's terminals, as the sensor and the arm bridge would be.
 
-use std::fs::{File, OpenOptions};
+use std::fs::OpenOptions;
 use std::io::{Read, Write};
-use std::os::fd::AsFd;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use detangle_rig::loadcell::BANNER;
 use detangle_shared::Config;
+use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc;
-use detangle_shared::messages::{LineFault, RigCommand, Role, Stamper};
+use detangle_shared::messages::{BadInput, LineFault, RigCommand, Role, Stamper};
 use detangle_shared::process::{Context, HeartbeatSender, Shutdown};
-use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Whole lines from a terminal, each with when it was read.
+/// Whole lines from the load cell (LF or CRLF), each with when it was read,
+/// through a port opened as the sensor opens it.
 struct Lines {
-    file: File,
+    port: serialport::TTYPort,
     partial: String,
 }
 
 impl Lines {
+    /// Opens the load cell at `path` and reads what a board that resets on
+    /// open sends first: the tail of the line the open cut into, the start
+    /// of the line the reset cut off running into the banner's first line,
+    /// and the banner's second.
+    fn open(path: &Path) -> Lines {
+        let port = serialport::new(path.to_str().unwrap(), 115_200)
+            .timeout(Duration::from_millis(20))
+            .open_native()
+            .unwrap();
+        let mut cell = Lines {
+            port,
+            partial: String::new(),
+        };
+        let boot: Vec<String> = (0..3).map(|_| cell.next().0).collect();
+        assert!(
+            boot[1].ends_with(BANNER[0]) && boot[2] == BANNER[1],
+            "{boot:?}"
+        );
+        cell
+    }
+
     fn next(&mut self) -> (String, Instant) {
         let deadline = Instant::now() + TIMEOUT;
         loop {
             if let Some(end) = self.partial.find('\n') {
-                let line = self.partial[..end].to_string();
+                let line = self.partial[..end].trim_end_matches('\r').to_string();
                 self.partial.drain(..=end);
                 return (line, Instant::now());
             }
-            let left = deadline.saturating_duration_since(Instant::now());
-            assert!(!left.is_zero(), "no line; partial {:?}", self.partial);
-            let mut fds = [PollFd::new(self.file.as_fd(), PollFlags::POLLIN)];
-            let ms = u16::try_from(left.as_millis()).unwrap_or(u16::MAX);
-            if poll(&mut fds, PollTimeout::from(ms)).unwrap() == 0 {
-                continue;
-            }
+            assert!(
+                Instant::now() < deadline,
+                "no line; partial {:?}",
+                self.partial
+            );
             let mut buf = [0u8; 512];
-            let n = self.file.read(&mut buf).unwrap();
-            self.partial.push_str(&String::from_utf8_lossy(&buf[..n]));
+            match self.port.read(&mut buf) {
+                Ok(n) => self.partial.push_str(&String::from_utf8_lossy(&buf[..n])),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => panic!("reading the load cell: {e}"),
+            }
         }
     }
 }
@@ -71,9 +94,10 @@ fn rows(record: &str, event: &str, detail: &str) -> Vec<u64> {
 #[test]
 fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     let dir = std::env::temp_dir().join(format!("detangle-rig-faults-{}", std::process::id()));
-    let mut config = Config::default();
-    config.ipc.prefix = format!("dtrf{}_", std::process::id());
-    config.ipc.root_path = format!("{}/iceoryx2/", dir.display());
+    let mut config = Config {
+        ipc: IpcConfig::private(&format!("dtrf{}_", std::process::id())),
+        ..Config::default()
+    };
     config.sensor.port = dir.join("loadcell").display().to_string();
     config.arm.port = dir.join("arm").display().to_string();
     config.rig.record = dir.join("record.csv").display().to_string();
@@ -99,10 +123,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     };
     wait_for(Path::new(&config.sensor.port));
     wait_for(Path::new(&config.arm.port));
-    let mut cell = Lines {
-        file: File::open(&config.sensor.port).unwrap(),
-        partial: String::new(),
-    };
+    let mut cell = Lines::open(Path::new(&config.sensor.port));
     let mut arm = OpenOptions::new()
         .read(true)
         .write(true)
@@ -124,6 +145,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
             fault,
             force_n,
             duration_ms,
+            bad_input: BadInput::Empty,
         };
         // Delivered to one subscriber: the rig, listening since it started.
         assert_eq!(commands.send_copy(command).unwrap(), 1);
@@ -192,9 +214,10 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     let deadline = Instant::now() + TIMEOUT;
     loop {
         let mut buf = [0u8; 512];
-        match cell.file.read(&mut buf) {
-            Ok(0) | Err(_) => break,
-            Ok(_) => assert!(Instant::now() < deadline, "the line never hung up"),
+        match cell.port.read(&mut buf) {
+            Ok(0) => break,
+            Err(e) if e.kind() != std::io::ErrorKind::TimedOut => break,
+            Ok(_) | Err(_) => assert!(Instant::now() < deadline, "the line never hung up"),
         }
     }
     let new_terminal = loop {
@@ -206,10 +229,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
             }
         }
     };
-    let mut cell = Lines {
-        file: File::open(&new_terminal).unwrap(),
-        partial: String::new(),
-    };
+    let mut cell = Lines::open(&new_terminal);
     let last: Vec<(f64, Instant)> = (0..50)
         .map(|_| {
             let (line, at) = cell.next();

@@ -1,81 +1,96 @@
-//! The sensor service: reads the load-cell board on its serial line and
-//! publishes every sample, stamped on the host the moment it was read.
+//! The sensor service: reads the load-cell board on its serial line in the
+//! configured format and publishes every sample, stamped on the host the
+//! moment it was read, calibrated to newtons.
 //!
 //! After the samples of each read are published it rings
-//! [`ipc::FORCE_EVENT`] once, which wakes the watchdog.
+//! [`ipc::FORCE_EVENT`] once, which wakes the watchdog. Everything on the
+//! line that gives no sample is counted by kind and published, with the
+//! link's state and the samples lost on the line, in [`SensorHealth`].
 //!
-//! When the device vanishes the sensor stops publishing (so the watchdog's
-//! staleness STOP fires), says so in its log, and reopens with backoff.
+//! When the device vanishes the sensor says so in its health, stops
+//! publishing (so the watchdog's staleness STOP fires), and reopens with
+//! backoff; when it is back, samples flow again.
 #![deny(missing_docs)]
 
+pub mod calibration;
+pub mod decode;
+pub mod frames;
 pub mod lines;
 pub mod parse;
 
 use std::error::Error;
 use std::io::{ErrorKind, Read};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
 use detangle_shared::config::SensorConfig;
-use detangle_shared::ipc;
-use detangle_shared::messages::{ForceSample, Stamper};
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::TareRequest;
+use detangle_shared::messages::{
+    BadInput, ForceSample, SensorHealth, SensorLink, Stamp, Stamper, TareOutcome,
+};
 use detangle_shared::process::Context;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 
-use lines::{Line, LineSplitter};
+use calibration::{Calibration, CounterGaps};
+use decode::{Decoded, Decoder};
 
 /// How long one read waits for bytes before the loop looks around again.
 const READ_TIMEOUT: Duration = Duration::from_millis(5);
 /// Longest wait between attempts to reopen a vanished device.
 const MAX_BACKOFF: Duration = Duration::from_secs(1);
+/// How often the health is published when nothing changes.
+const HEALTH_PERIOD: Duration = Duration::from_millis(100);
 
 /// Runs the sensor until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
-    let publisher = ipc::publisher(&ctx.node, &ipc::FORCE)?;
-    let force_event = ipc::notifier(&ctx.node, &ipc::FORCE_EVENT)?;
-    let mut stamper = Stamper::default();
-    let mut splitter = LineSplitter::default();
-    let mut rejected = 0u64;
-    let mut buffer = [0u8; 512];
     let config = ctx.config.sensor.clone();
+    let mut line = Line {
+        samples: ipc::publisher(&ctx.node, &ipc::FORCE)?,
+        force_event: ipc::notifier(&ctx.node, &ipc::FORCE_EVENT)?,
+        health_port: ipc::publisher(&ctx.node, &ipc::SENSOR_HEALTH)?,
+        tares: ipc::subscriber(&ctx.node, &ipc::TARE_REQUEST)?,
+        decoder: Decoder::new(&config),
+        calibration: Calibration::new(&config),
+        gaps: CounterGaps::default(),
+        stamper: Stamper::default(),
+        health: SensorHealth {
+            stamp: Stamp::default(),
+            link: SensorLink::Opening,
+            opened: 0,
+            samples: 0,
+            rejected: [0; BadInput::ALL.len()],
+            lost: 0,
+            zero: config.zero,
+            tare_request_ns: 0,
+            tare: TareOutcome::None,
+        },
+        health_stamper: Stamper::default(),
+        last_health: Instant::now(),
+    };
+    line.publish_health();
+    let mut buffer = [0u8; 512];
 
     while !ctx.shutdown.requested() {
-        let Some(mut port) = open_with_backoff(&config, ctx) else {
+        let Some(mut port) = open_with_backoff(&config, ctx, &mut line) else {
             break;
         };
-        splitter.reset();
-        tracing::info!(port = %config.port, "load cell open");
+        line.decoder.reset();
+        line.gaps.reset();
+        line.health.opened += 1;
+        line.set_link(SensorLink::Open);
+        tracing::info!(port = %config.port, format = ?config.format, "load cell open");
         while !ctx.shutdown.requested() {
             ctx.heartbeat.tick();
+            line.housekeeping();
             match port.read(&mut buffer) {
                 Ok(0) => {
                     tracing::warn!(port = %config.port, "load cell closed the line");
                     break;
                 }
-                Ok(n) => {
-                    let read_at = clock::now_ns();
-                    let sent_before = stamper.sent();
-                    splitter.feed(&buffer[..n], |line| match line {
-                        Line::Text(text) => match parse::parse_force(text, config.unit) {
-                            Ok(force_n) => ipc::send(
-                                &publisher,
-                                ForceSample {
-                                    stamp: stamper.stamp_at(read_at),
-                                    force_n,
-                                },
-                            ),
-                            Err(reason) => {
-                                rejected += 1;
-                                tracing::debug!(?reason, rejected, "line rejected");
-                            }
-                        },
-                        Line::Overlong => rejected += 1,
-                    });
-                    // One ring per read, once its samples are all published:
-                    // the watchdog sleeps on it.
-                    if stamper.sent() > sent_before {
-                        ipc::notify(&force_event);
-                    }
-                }
+                Ok(n) => line.take(&buffer[..n], clock::now_ns()),
                 Err(e) if e.kind() == ErrorKind::TimedOut || e.kind() == ErrorKind::Interrupted => {
                 }
                 Err(e) => {
@@ -84,12 +99,128 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                 }
             }
         }
+        if let Some(outcome) = line.calibration.abandon_tare() {
+            line.health.tare = outcome;
+        }
+        line.set_link(SensorLink::Vanished);
     }
-    tracing::info!(samples = stamper.sent(), rejected, "sensor done");
+    let rejected: u64 = line.health.rejected.iter().sum();
+    tracing::info!(
+        samples = line.health.samples,
+        rejected,
+        lost = line.health.lost,
+        "sensor done"
+    );
     Ok(())
 }
 
-fn open_with_backoff(config: &SensorConfig, ctx: &Context) -> Option<serialport::TTYPort> {
+/// Everything the sensor keeps about its line between reads.
+struct Line {
+    samples: Publisher<Service, ForceSample, ()>,
+    force_event: Notifier<Service>,
+    health_port: Publisher<Service, SensorHealth, ()>,
+    tares: Subscriber<Service, TareRequest, ()>,
+    decoder: Decoder,
+    calibration: Calibration,
+    gaps: CounterGaps,
+    stamper: Stamper,
+    health: SensorHealth,
+    health_stamper: Stamper,
+    last_health: Instant,
+}
+
+impl Line {
+    /// Publishes the samples of one read, all stamped `read_at`, then rings
+    /// the watchdog once.
+    fn take(&mut self, bytes: &[u8], read_at: u64) {
+        let before = self.health.samples;
+        let modulus = self.decoder.counter_modulus();
+        let Line {
+            decoder,
+            calibration,
+            gaps,
+            stamper,
+            health,
+            samples,
+            ..
+        } = self;
+        decoder.feed(bytes, |decoded| match decoded {
+            Decoded::Reading(reading) => {
+                let device_counter = match reading.counter {
+                    Some(counter) => {
+                        gaps.observe(counter, modulus);
+                        counter
+                    }
+                    None => ForceSample::NO_COUNTER,
+                };
+                let force_n = calibration.newtons(reading.value);
+                if let Some(outcome) = calibration.observe(reading.value) {
+                    tracing::info!(?outcome, zero = calibration.zero(), "tare");
+                    health.tare = outcome;
+                    health.zero = calibration.zero();
+                }
+                ipc::send(
+                    samples,
+                    ForceSample {
+                        stamp: stamper.stamp_at(read_at),
+                        force_n,
+                        device_counter,
+                    },
+                );
+                health.samples += 1;
+            }
+            Decoded::Rejected(kind) => {
+                health.rejected[kind.index()] += 1;
+                tracing::debug!(kind = kind.name(), "input rejected");
+            }
+        });
+        self.health.lost = self.gaps.lost();
+        // One ring per read, once its samples are all published: the
+        // watchdog sleeps on it.
+        if self.health.samples > before {
+            ipc::notify(&self.force_event);
+        }
+    }
+
+    /// Takes tare requests and publishes the health when it is due.
+    fn housekeeping(&mut self) {
+        let mut requested = None;
+        ipc::drain(&self.tares, |request| {
+            requested = Some(request.stamp.timestamp_ns)
+        });
+        if let Some(requested_ns) = requested {
+            tracing::info!("tare requested");
+            self.calibration.start_tare();
+            self.health.tare_request_ns = requested_ns;
+            self.health.tare = TareOutcome::Running;
+            self.publish_health();
+        }
+        if self.last_health.elapsed() >= HEALTH_PERIOD {
+            self.publish_health();
+        }
+    }
+
+    fn set_link(&mut self, link: SensorLink) {
+        if self.health.link != link {
+            self.health.link = link;
+            self.publish_health();
+        }
+    }
+
+    fn publish_health(&mut self) {
+        self.health.stamp = self.health_stamper.stamp();
+        ipc::send(&self.health_port, self.health);
+        self.last_health = Instant::now();
+    }
+}
+
+/// Opens the port, retrying with a doubling backoff; keeps the heartbeat
+/// and the health flowing meanwhile. `None` once shutdown was asked for.
+fn open_with_backoff(
+    config: &SensorConfig,
+    ctx: &mut Context,
+    line: &mut Line,
+) -> Option<serialport::TTYPort> {
     let mut backoff = Duration::from_millis(10);
     let mut logged = false;
     while !ctx.shutdown.requested() {
@@ -103,10 +234,20 @@ fn open_with_backoff(config: &SensorConfig, ctx: &Context) -> Option<serialport:
                     tracing::warn!(port = %config.port, error = %e, "cannot open load cell; retrying");
                     logged = true;
                 }
-                std::thread::sleep(backoff);
+                sleep_looking_around(backoff, ctx, line);
                 backoff = (backoff * 2).min(MAX_BACKOFF);
             }
         }
     }
     None
+}
+
+/// Sleeps `total`, in short steps that keep the heartbeat and the health going.
+fn sleep_looking_around(total: Duration, ctx: &mut Context, line: &mut Line) {
+    let until = Instant::now() + total;
+    while Instant::now() < until && !ctx.shutdown.requested() {
+        ctx.heartbeat.tick();
+        line.housekeeping();
+        std::thread::sleep(Duration::from_millis(10).min(total));
+    }
 }

@@ -13,30 +13,44 @@ pub const MAX_LINE: usize = 128;
 pub struct LineSplitter {
     buffer: Vec<u8>,
     overlong: bool,
+    /// Dropping bytes up to the first line end since a reset.
+    cutting: bool,
+    /// The last byte was a CR, so an LF right after it ends no new line.
+    after_cr: bool,
 }
 
 /// What the splitter made of a completed line.
 #[derive(Debug, PartialEq, Eq)]
 pub enum Line<'a> {
-    /// A complete line without its line end.
+    /// A complete line without its line end (possibly empty).
     Text(&'a [u8]),
     /// A line longer than [`MAX_LINE`] was thrown away.
     Overlong,
+    /// The bytes before the first line end after a reset: the tail of a
+    /// line the open cut into, never a whole reading.
+    Cut,
 }
 
 impl LineSplitter {
     /// Feeds `bytes`, calling `each` for every line they complete.
     pub fn feed(&mut self, bytes: &[u8], mut each: impl FnMut(Line<'_>)) {
         for &byte in bytes {
+            let after_cr = std::mem::replace(&mut self.after_cr, byte == b'\r');
+            if byte == b'\n' && after_cr {
+                continue;
+            }
             if byte == b'\n' || byte == b'\r' {
-                if self.overlong {
+                if self.cutting {
+                    each(Line::Cut);
+                } else if self.overlong {
                     each(Line::Overlong);
-                } else if !self.buffer.is_empty() {
+                } else {
                     each(Line::Text(&self.buffer));
                 }
                 self.buffer.clear();
                 self.overlong = false;
-            } else if self.overlong {
+                self.cutting = false;
+            } else if self.overlong || self.cutting {
                 continue;
             } else if self.buffer.len() == MAX_LINE {
                 self.buffer.clear();
@@ -47,10 +61,19 @@ impl LineSplitter {
         }
     }
 
-    /// Forgets a partial line, as after reopening the port.
+    /// Forgets a partial line and drops everything up to the next line
+    /// end, as after opening the port: the first bytes may be the tail of a
+    /// line, and a tail such as `56` of `1.2356` parses as a wrong reading.
     pub fn reset(&mut self) {
         self.buffer.clear();
         self.overlong = false;
+        self.after_cr = false;
+        self.cutting = true;
+    }
+
+    /// Bytes held for the line in progress; never more than [`MAX_LINE`].
+    pub fn buffered(&self) -> usize {
+        self.buffer.len()
     }
 }
 
@@ -66,6 +89,7 @@ mod tests {
                 out.push(match line {
                     Line::Text(t) => String::from_utf8_lossy(t).into_owned(),
                     Line::Overlong => "<overlong>".into(),
+                    Line::Cut => "<cut>".into(),
                 })
             });
         }
@@ -94,5 +118,20 @@ mod tests {
     #[test]
     fn an_unfinished_line_waits() {
         assert!(lines(&[b"1.5"]).is_empty());
+    }
+
+    #[test]
+    fn empty_lines_are_lines_but_crlf_is_one_line_end() {
+        assert_eq!(lines(&[b"1\r", b"\n\n2\r\r3\n"]), ["1", "", "2", "", "3"]);
+    }
+
+    #[test]
+    fn after_a_reset_the_first_line_is_cut() {
+        let mut splitter = LineSplitter::default();
+        splitter.feed(b"1.2", |_| {});
+        splitter.reset();
+        let mut out = vec![];
+        splitter.feed(b"56\r\n7.5\r\n", |line| out.push(format!("{line:?}")));
+        assert_eq!(out, ["Cut", "Text([55, 46, 53])"]);
     }
 }

@@ -310,13 +310,13 @@ mod tests {
     };
 
     fn sample(sequence: u64, timestamp_ns: u64, force_n: f64) -> ForceSample {
-        ForceSample {
-            stamp: Stamp {
+        ForceSample::new(
+            Stamp {
                 timestamp_ns,
                 sequence,
             },
             force_n,
-        }
+        )
     }
 
     /// A simulated load cell: one sample per millisecond, counting up.

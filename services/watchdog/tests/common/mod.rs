@@ -28,9 +28,8 @@ const PATIENCE: Duration = Duration::from_secs(5);
 pub fn watchdog_latches_clears_and_sees_the_sensor_go(mode: WaitMode, tag: &str) {
     let pid = std::process::id();
     let ipc = IpcConfig {
-        prefix: format!("dtwd{pid}{tag}_"),
-        root_path: format!("/tmp/detangle-watchdog-test-{pid}{tag}/"),
         wait_mode: mode,
+        ..IpcConfig::private(&format!("dtwd{pid}{tag}_"))
     };
     let mut config = Config {
         ipc: ipc.clone(),
@@ -63,7 +62,6 @@ pub fn watchdog_latches_clears_and_sees_the_sensor_go(mode: WaitMode, tag: &str)
     let stopped = watchdog.join();
     // SAFETY: the watchdog thread has ended and the scenario's nodes are dropped.
     unsafe { ipc::remove_instance(&ipc) }.unwrap();
-    let _ = std::fs::remove_dir_all(&ipc.root_path);
     if let Err(panic) = outcome {
         resume_unwind(panic);
     }
@@ -97,10 +95,7 @@ impl Sensor {
     }
 
     fn send(&mut self, force_n: f64) -> ForceSample {
-        let sample = ForceSample {
-            stamp: self.stamper.stamp(),
-            force_n,
-        };
+        let sample = ForceSample::new(self.stamper.stamp(), force_n);
         ipc::send(&self.forces, sample);
         ipc::notify(&self.ring);
         sample
