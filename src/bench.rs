@@ -52,7 +52,8 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
-    fn of(nanoseconds: &[u64]) -> Percentiles {
+    /// The percentiles of `nanoseconds` (all zero when there are none).
+    pub fn of(nanoseconds: &[u64]) -> Percentiles {
         // 1 ns to 100 s at three significant digits.
         let mut histogram = Histogram::<u64>::new_with_bounds(1, 100_000_000_000, 3)
             .expect("these bounds are valid");

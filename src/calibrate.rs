@@ -252,7 +252,7 @@ mod tests {
             changed,
             [
                 ("zero = 0.0", "zero = 8123.5"),
-                ("scale = 1.0", "scale = 2.5e-5")
+                ("scale = 1.0", "scale = 0.000025")
             ]
         );
         assert_eq!(SHIPPED.lines().count(), edited.lines().count());

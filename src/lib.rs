@@ -9,4 +9,5 @@
 pub mod bench;
 pub mod calibrate;
 pub mod launch;
+pub mod sensor_bench;
 pub mod table;

@@ -85,6 +85,21 @@ enum Bench {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The sensor: its parser's throughput on every format, and the delay
+    /// from the board writing a sample to the sensor publishing it (number
+    /// lines at 1 kHz, binary frames at 2 kHz), beside baselines measured in
+    /// the same run.
+    Sensor {
+        /// Configuration file (TOML); the built-in defaults otherwise.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Seconds of samples per delay run.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// The receiving process of the one-hop baseline (started by `bench stop`).
     #[command(hide = true)]
     HopReceiver {
@@ -145,6 +160,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     json,
                 },
         } => bench_stop(config, trips, &mode, json),
+        Command::Bench {
+            bench:
+                Bench::Sensor {
+                    config,
+                    seconds,
+                    json,
+                },
+        } => bench_sensor(config, seconds, json),
         Command::Bench {
             bench:
                 Bench::HopReceiver {
@@ -257,6 +280,30 @@ fn bench_stop(
 }
 
 /// The directory of the detangle binaries: the one this binary lives in.
+fn bench_sensor(
+    config_path: Option<PathBuf>,
+    seconds: f64,
+    json: Option<PathBuf>,
+) -> Result<ExitCode> {
+    use detangle_shared::config::SensorFormat;
+    if !(1.0..=600.0).contains(&seconds) {
+        bail!("--seconds {seconds}: must be between 1 and 600");
+    }
+    let config = Config::load(config_path.as_deref())?;
+    let shutdown = Shutdown::install().context("installing the Ctrl-C handler")?;
+    let runs = [
+        (SensorFormat::Number, 1000.0),
+        (SensorFormat::Binary, 2000.0),
+    ];
+    let figures = detangle::sensor_bench::run(&config, &bin_dir()?, &runs, seconds, &shutdown)?;
+    print!("{}", detangle::sensor_bench::table(&figures));
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&figures)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn calibrate(path: &Path, mass_g: f64, samples: usize) -> Result<ExitCode> {
     use detangle::calibrate::{Port, calibration, write_calibration};
     if !(1.0..=100_000.0).contains(&mass_g) {
