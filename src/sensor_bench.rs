@@ -359,15 +359,24 @@ pub fn table(figures: &Figures) -> String {
         );
     }
     out += &format!(
-        "\nsample delay, board write -> sensor publish (a subscriber woken by its event), microseconds\n{:<24}{:>8}{:>9}{:>6}{:>9}{:>9}{:>10}\n",
-        "format", "rate", "samples", "lost", "p50", "p99", "max"
+        "\nsample delay, board write -> sensor publish (a subscriber woken by its event), microseconds\n{:<24}{:>8}{:>9}{:>6}{:>9}{:>9}{:>10}{:>14}\n",
+        "format", "rate", "samples", "lost", "p50", "p99", "max", "p50 / pty p50"
     );
+    let mut baseline_p50 = f64::NAN;
     for row in &figures.delay {
         let p = &row.write_to_received;
-        out += &format!(
-            "{:<24}{:>6.0}Hz{:>9}{:>6}{:>9.1}{:>9.1}{:>10.1}\n",
-            row.format, row.rate_hz, row.written, row.lost, p.p50_us, p.p99_us, p.max_us
+        let ratio = if row.read_to_received.count == 0 {
+            baseline_p50 = p.p50_us;
+            String::new()
+        } else {
+            format!("{:.2}x", p.p50_us / baseline_p50)
+        };
+        let line = format!(
+            "{:<24}{:>6.0}Hz{:>9}{:>6}{:>9.1}{:>9.1}{:>10.1}{:>14}",
+            row.format, row.rate_hz, row.written, row.lost, p.p50_us, p.p99_us, p.max_us, ratio
         );
+        out += line.trim_end();
+        out.push('\n');
         if row.read_to_received.count > 0 {
             for (part, p) in [
                 ("  write -> sensor read", &row.write_to_read),

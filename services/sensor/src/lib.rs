@@ -47,7 +47,7 @@ const HEALTH_PERIOD: Duration = Duration::from_millis(100);
 /// Runs the sensor until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let config = ctx.config.sensor.clone();
-    let mut line = Line {
+    let mut ingest = Ingest {
         samples: ipc::publisher(&ctx.node, &ipc::FORCE)?,
         force_event: ipc::notifier(&ctx.node, &ipc::FORCE_EVENT)?,
         health_port: ipc::publisher(&ctx.node, &ipc::SENSOR_HEALTH)?,
@@ -70,27 +70,27 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         health_stamper: Stamper::default(),
         last_health: Instant::now(),
     };
-    line.publish_health();
+    ingest.publish_health();
     let mut buffer = [0u8; 512];
 
     while !ctx.shutdown.requested() {
-        let Some(mut port) = open_with_backoff(&config, ctx, &mut line) else {
+        let Some(mut port) = open_with_backoff(&config, ctx, &mut ingest) else {
             break;
         };
-        line.decoder.reset();
-        line.gaps.reset();
-        line.health.opened += 1;
-        line.set_link(SensorLink::Open);
+        ingest.decoder.reset();
+        ingest.gaps.reset();
+        ingest.health.opened += 1;
+        ingest.set_link(SensorLink::Open);
         tracing::info!(port = %config.port, format = ?config.format, "load cell open");
         while !ctx.shutdown.requested() {
             ctx.heartbeat.tick();
-            line.housekeeping();
+            ingest.housekeeping();
             match port.read(&mut buffer) {
                 Ok(0) => {
                     tracing::warn!(port = %config.port, "load cell closed the line");
                     break;
                 }
-                Ok(n) => line.take(&buffer[..n], clock::now_ns()),
+                Ok(n) => ingest.take(&buffer[..n], clock::now_ns()),
                 Err(e) if e.kind() == ErrorKind::TimedOut || e.kind() == ErrorKind::Interrupted => {
                 }
                 Err(e) => {
@@ -99,23 +99,23 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                 }
             }
         }
-        if let Some(outcome) = line.calibration.abandon_tare() {
-            line.health.tare = outcome;
+        if let Some(outcome) = ingest.calibration.abandon_tare() {
+            ingest.health.tare = outcome;
         }
-        line.set_link(SensorLink::Vanished);
+        ingest.set_link(SensorLink::Vanished);
     }
-    let rejected: u64 = line.health.rejected.iter().sum();
+    let rejected: u64 = ingest.health.rejected.iter().sum();
     tracing::info!(
-        samples = line.health.samples,
+        samples = ingest.health.samples,
         rejected,
-        lost = line.health.lost,
+        lost = ingest.health.lost,
         "sensor done"
     );
     Ok(())
 }
 
 /// Everything the sensor keeps about its line between reads.
-struct Line {
+struct Ingest {
     samples: Publisher<Service, ForceSample, ()>,
     force_event: Notifier<Service>,
     health_port: Publisher<Service, SensorHealth, ()>,
@@ -129,13 +129,13 @@ struct Line {
     last_health: Instant,
 }
 
-impl Line {
+impl Ingest {
     /// Publishes the samples of one read, all stamped `read_at`, then rings
     /// the watchdog once.
     fn take(&mut self, bytes: &[u8], read_at: u64) {
         let before = self.health.samples;
         let modulus = self.decoder.counter_modulus();
-        let Line {
+        let Ingest {
             decoder,
             calibration,
             gaps,
@@ -219,7 +219,7 @@ impl Line {
 fn open_with_backoff(
     config: &SensorConfig,
     ctx: &mut Context,
-    line: &mut Line,
+    ingest: &mut Ingest,
 ) -> Option<serialport::TTYPort> {
     let mut backoff = Duration::from_millis(10);
     let mut logged = false;
@@ -234,7 +234,7 @@ fn open_with_backoff(
                     tracing::warn!(port = %config.port, error = %e, "cannot open load cell; retrying");
                     logged = true;
                 }
-                sleep_looking_around(backoff, ctx, line);
+                sleep_looking_around(backoff, ctx, ingest);
                 backoff = (backoff * 2).min(MAX_BACKOFF);
             }
         }
@@ -243,11 +243,11 @@ fn open_with_backoff(
 }
 
 /// Sleeps `total`, in short steps that keep the heartbeat and the health going.
-fn sleep_looking_around(total: Duration, ctx: &mut Context, line: &mut Line) {
+fn sleep_looking_around(total: Duration, ctx: &mut Context, ingest: &mut Ingest) {
     let until = Instant::now() + total;
     while Instant::now() < until && !ctx.shutdown.requested() {
         ctx.heartbeat.tick();
-        line.housekeeping();
+        ingest.housekeeping();
         std::thread::sleep(Duration::from_millis(10).min(total));
     }
 }
