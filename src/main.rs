@@ -9,7 +9,7 @@ use detangle::launch::{self, System};
 use detangle::table::{self, Summary};
 use detangle_shared::Config;
 use detangle_shared::config::{IpcConfig, WaitMode};
-use detangle_shared::messages::SessionOutcome;
+use detangle_shared::messages::{SessionOutcome, StrokeReport};
 use detangle_shared::process::Shutdown;
 
 /// Robotic hair brushing that never pulls harder than the pain threshold.
@@ -44,6 +44,19 @@ enum Command {
         /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
         #[arg(long, short)]
         config: Option<PathBuf>,
+        /// The wigs to brush, by name, comma-separated, or all.
+        #[arg(long, value_delimiter = ',', default_value = "all")]
+        wigs: Vec<String>,
+        /// Seeds (fresh wigs with their own noise) per wig; each experiment has its default.
+        #[arg(long)]
+        seeds: Option<u64>,
+        /// compare: also write its summary per strategy to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// compare: also brush this wig with each strategy through the real
+        /// processes, in real time, for comparison.
+        #[arg(long)]
+        live: Option<String>,
     },
     /// Calibrate the load cell: its zero with nothing on the brush, its
     /// scale from a known mass; writes sensor.zero and sensor.scale into the
@@ -145,7 +158,19 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo { config, keep } => demo(config, keep),
-        Command::Experiment { name, out, config } => experiment(&name, &out, config),
+        Command::Experiment {
+            name,
+            out,
+            config,
+            wigs,
+            seeds,
+            json,
+            live,
+        } => {
+            let wigs = if wigs == ["all"] { vec![] } else { wigs };
+            let options = detangle_experiments::Options { wigs, seeds };
+            experiment(&name, &out, config, &options, json, live)
+        }
         Command::Calibrate {
             config,
             mass_g,
@@ -189,7 +214,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
-fn experiment(name: &str, out: &std::path::Path, config_path: Option<PathBuf>) -> Result<ExitCode> {
+fn experiment(
+    name: &str,
+    out: &Path,
+    config_path: Option<PathBuf>,
+    options: &detangle_experiments::Options,
+    json: Option<PathBuf>,
+    live: Option<String>,
+) -> Result<ExitCode> {
     use detangle_experiments::Experiment;
     let config = Config::load(config_path.as_deref())?;
     let experiments = if name == "all" {
@@ -197,9 +229,18 @@ fn experiment(name: &str, out: &std::path::Path, config_path: Option<PathBuf>) -
     } else {
         vec![Experiment::from_name(name).map_err(|e| anyhow::anyhow!("{e}, or all"))?]
     };
+    if (json.is_some() || live.is_some()) && !experiments.contains(&Experiment::Compare) {
+        bail!("--json and --live are for the compare experiment only");
+    }
     for experiment in experiments {
         let started = std::time::Instant::now();
-        let outcome = detangle_experiments::run(experiment, &config, out)?;
+        let outcome = detangle_experiments::run(experiment, &config, options, out)?;
+        if let (Experiment::Compare, Some(path)) = (experiment, &json) {
+            let table = detangle_experiments::table::Table::read(&outcome.csv)?;
+            let summary = detangle_experiments::compare::Summary::of(&table);
+            std::fs::write(path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
         println!(
             "{} ({:.1} s)\n  {}\n  {}",
             outcome.summary.trim_end(),
@@ -207,6 +248,9 @@ fn experiment(name: &str, out: &std::path::Path, config_path: Option<PathBuf>) -
             outcome.csv.display(),
             outcome.png.display()
         );
+    }
+    if let Some(wig) = live {
+        live_compare(&config, &wig)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -359,14 +403,91 @@ fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, launch::L
     system.wait_ready(Duration::from_secs(30), shutdown)?;
     println!("all six processes ready; brushing");
     println!("{}", table::HEADER);
+    let reports = reports_until_the_end(system, shutdown, |report| {
+        println!("{}", table::row(report))
+    })?;
+    Ok(Summary::from_reports(&reports).expect("at least one report"))
+}
+
+/// Every stroke report of the session, each shown to `each` as it comes.
+fn reports_until_the_end(
+    system: &mut System,
+    shutdown: &Shutdown,
+    mut each: impl FnMut(&StrokeReport),
+) -> Result<Vec<StrokeReport>, launch::LaunchError> {
     let silence = Duration::from_secs_f64(system.config().controller.motion_timeout_s * 2.0 + 10.0);
     let mut reports = vec![];
     loop {
         let report = system.next_report(silence, shutdown)?;
-        println!("{}", table::row(&report));
+        each(&report);
         reports.push(report);
         if report.outcome != SessionOutcome::Brushing {
-            return Ok(Summary::from_reports(&reports).expect("at least one report"));
+            return Ok(reports);
         }
     }
+}
+
+/// `experiment compare --live WIG`: one session per strategy on `wig`
+/// through the real processes, in real time, as a table beside the
+/// simulated one.
+fn live_compare(config: &Config, wig: &str) -> Result<()> {
+    use detangle_shared::config::Strategy;
+    use detangle_shared::messages::StopCause;
+    let Some(wig) = config.wigs.get(wig) else {
+        bail!(
+            "--live {wig}: no such wig; the library has {}",
+            config.wigs.names().join(", ")
+        );
+    };
+    let shutdown = Shutdown::install().context("installing the Ctrl-C handler")?;
+    let bin_dir = bin_dir()?;
+    let pid = std::process::id();
+    println!(
+        "live: {} (R_C {:.2}, {} mm) through the real processes, one session per strategy",
+        wig.name,
+        wig.curl_ratio(),
+        wig.length_mm
+    );
+    println!(
+        "live:    {:<10}{:>9}{:>10}{:>11}{:>10}  outcome",
+        "strategy", "strokes", "time (s)", "peak (N)", ">= F_T"
+    );
+    for strategy in Strategy::ALL {
+        let mut live = config.clone();
+        live.rig.wig = wig.name.clone();
+        live.session.hair_length_mm = wig.length_mm;
+        live.camera.synthetic_curl = wig.curl_ratio();
+        live.controller.strategy = strategy;
+        let run_dir = std::env::temp_dir().join(format!("detangle-live-{}-{pid}", strategy.name()));
+        launch::isolate(
+            &mut live,
+            &run_dir,
+            &format!("dtlive{}{pid}_", &strategy.name()[..3]),
+        );
+        live.validate()?;
+        let mut system = System::start(live, &bin_dir, &run_dir)?;
+        let reports = system
+            .wait_ready(Duration::from_secs(30), &shutdown)
+            .and_then(|()| reports_until_the_end(&mut system, &shutdown, |_| {}));
+        let leftovers = system.shutdown();
+        let reports = reports?;
+        if leftovers.is_clean() {
+            let _ = std::fs::remove_dir_all(&run_dir);
+        }
+        let summary = Summary::from_reports(&reports).expect("at least one report");
+        let at_threshold = reports
+            .iter()
+            .filter(|r| r.stopped && r.stop_cause == StopCause::ForceThreshold)
+            .count();
+        println!(
+            "live:    {:<10}{:>9}{:>10.1}{:>11.1}{:>10}  {}",
+            strategy.name(),
+            summary.strokes,
+            summary.session_s,
+            summary.peak_force_n,
+            at_threshold,
+            summary.outcome.describe()
+        );
+    }
+    Ok(())
 }

@@ -1,43 +1,64 @@
-//! Fig. 11: Algorithm 1 against the paper's naive baseline on every wig of
-//! the library. The naive brush strokes a third, two thirds, then the whole
-//! length until the finish test holds, with no regard to force: it is
-//! quicker, and it hurts on curly hair. Algorithm 1 starts where the sigmoid
-//! says and grows or shrinks each stroke from the last peak, and stops a
-//! stroke at the first reading at F_T.
+//! Fig. 11, and beyond it: every strategy (`paper`, `naive`, `adaptive`) on
+//! every wig of the library with several seeds, as the controller's own
+//! [`Brushing`] runs them, each stroke stopped at the first reading at F_T
+//! as the watchdog stops it. The paper's naive baseline had no such stop;
+//! it is run once more without it (`naive-unguarded`) to show what it
+//! would pull: the naive brush is quicker, and it hurts on curly hair.
 //!
 //! On the curly wigs the model finds what the paper's 10 Hz readings hid:
-//! a stroke stopped at F_T has `f_max ≈ F_T`, so the shrink `b_l · F_T /
-//! f_max` hardly shortens the next one, and Algorithm 1 meets F_T again. It
-//! never pulls harder than F_T plus one sample's rise; the naive brush pulls
-//! many times F_T.
+//! a stroke stopped at F_T has `f_max ≈ F_T`, so Algorithm 1's shrink `b_l ·
+//! F_T / f_max` hardly shortens the next one, and it meets F_T again. The
+//! adaptive strategy learns how the hair's force grows with the link a
+//! stroke gathers and aims well below F_T: it never meets it, at the cost
+//! of some time.
 
 use detangle_controller::algorithm::Brushing;
-use detangle_shared::config::Wig;
+use detangle_shared::config::{Strategy, Wig};
 use detangle_shared::messages::SessionOutcome;
-use detangle_shared::model::{self, StrokeResult};
 
 use crate::plot::{Panel, Series};
 use crate::table::Table;
 use crate::{ExperimentError, Lab, Results, mean_sd};
 
-/// Sessions per wig and strategy, each on a fresh wig with its own noise.
+/// Sessions per wig and strategy unless the lab says otherwise, each on a
+/// fresh wig with its own noise.
 pub const SEEDS: u64 = 3;
 
-/// How the stroke lengths are chosen.
+/// A strategy as the experiment runs it: guarded by the watchdog's stop at
+/// F_T, or (the paper's naive baseline) not.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Strategy {
-    /// Algorithm 1, as the controller runs it.
-    Paper,
-    /// Thirds, then full length until finished; strokes are never cut short.
-    Naive,
+pub struct Run {
+    /// How the stroke lengths are chosen.
+    pub strategy: Strategy,
+    /// Strokes stop at the first reading at F_T, as the watchdog stops them.
+    pub guarded: bool,
 }
 
-impl Strategy {
-    /// Its name in the CSV and the plot.
+impl Run {
+    /// Every run of the experiment: each strategy guarded, then the paper's
+    /// unguarded naive baseline.
+    pub const ALL: [Run; 4] = [
+        Run::guarded(Strategy::Paper),
+        Run::guarded(Strategy::Naive),
+        Run::guarded(Strategy::Adaptive),
+        Run {
+            strategy: Strategy::Naive,
+            guarded: false,
+        },
+    ];
+
+    const fn guarded(strategy: Strategy) -> Run {
+        Run {
+            strategy,
+            guarded: true,
+        }
+    }
+
+    /// Its name in the CSV, the tables and the plot.
     pub fn name(self) -> &'static str {
-        match self {
-            Strategy::Paper => "paper",
-            Strategy::Naive => "naive",
+        match (self.strategy, self.guarded) {
+            (Strategy::Naive, false) => "naive-unguarded",
+            (strategy, _) => strategy.name(),
         }
     }
 }
@@ -57,62 +78,10 @@ pub struct Session {
     pub finished: bool,
 }
 
-/// The state of one strategy through a session: which stroke comes next
-/// and whether the hair is done.
-enum Schedule {
-    /// Algorithm 1, as the controller runs it.
-    Paper(Brushing),
-    /// Thirds, then full length; done by the same finish test (eq. 4).
-    Naive {
-        strokes: usize,
-        previous: Option<StrokeResult>,
-    },
-}
-
-impl Schedule {
-    fn new(strategy: Strategy, wig: &Wig, lab: &Lab) -> Schedule {
-        let config = lab.config();
-        match strategy {
-            Strategy::Paper => Schedule::Paper(Brushing::new(
-                wig.curl_ratio(),
-                &config.controller,
-                &config.session,
-            )),
-            Strategy::Naive => Schedule::Naive {
-                strokes: 0,
-                previous: None,
-            },
-        }
-    }
-
-    /// The next stroke's fraction, and the force that stops it (Algorithm 1
-    /// stops at F_T; the naive brush never stops early).
-    fn next(&self, f_t: f64) -> (f64, Option<f64>) {
-        match self {
-            Schedule::Paper(brushing) => (brushing.next_stroke().fraction, Some(f_t)),
-            Schedule::Naive { strokes, .. } => (((strokes + 1) as f64 / 3.0).min(1.0), None),
-        }
-    }
-
-    /// Takes in the stroke just made; true when the hair is done.
-    fn complete(&mut self, last: StrokeResult, finish_delta_n: f64) -> bool {
-        match self {
-            Schedule::Paper(brushing) => {
-                brushing.complete(last.peak_n).outcome == SessionOutcome::Finished
-            }
-            Schedule::Naive { strokes, previous } => {
-                *strokes += 1;
-                let done = previous.is_some_and(|p| model::is_finished(p, last, finish_delta_n));
-                *previous = Some(last);
-                done
-            }
-        }
-    }
-}
-
-/// Brushes a fresh `wig` with `strategy` until it is done or the session's stroke limit.
-pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
-    let config = lab.config();
+/// Brushes a fresh `wig` as `run` says until it is done or the session's stroke limit.
+pub fn session(lab: &Lab, wig: &Wig, run: Run, seed: u64) -> Session {
+    let mut config = lab.config().clone();
+    config.controller.strategy = run.strategy;
     let f_t = lab.pain_threshold_n();
     let (mut hair, brush) = lab.fresh(wig, seed);
     let mut result = Session {
@@ -122,10 +91,10 @@ pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
         over_threshold: 0,
         finished: false,
     };
-    let mut schedule = Schedule::new(strategy, wig, lab);
-    let limit = config.session.max_strokes as usize;
-    while result.strokes < limit && !result.finished {
-        let (fraction, stop_at) = schedule.next(f_t);
+    let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
+    let stop_at = run.guarded.then_some(f_t);
+    loop {
+        let fraction = brushing.next_stroke().fraction;
         let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stop_at, |_, _, _| {});
         result.strokes += 1;
         result.time_s += stroke.duration_s;
@@ -133,16 +102,17 @@ pub fn session(lab: &Lab, wig: &Wig, strategy: Strategy, seed: u64) -> Session {
         if stroke.peak_n >= f_t {
             result.over_threshold += 1;
         }
-        let last = StrokeResult {
-            fraction,
-            peak_n: stroke.peak_n,
-        };
-        result.finished = schedule.complete(last, config.controller.finish_delta_n);
+        match brushing.complete(stroke.peak_n).outcome {
+            SessionOutcome::Brushing => {}
+            outcome => {
+                result.finished = outcome == SessionOutcome::Finished;
+                return result;
+            }
+        }
     }
-    result
 }
 
-/// Every strategy on every wig, [`SEEDS`] sessions each.
+/// Every run on every wig of the lab, its seeds each.
 pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     let mut table = Table::new(&[
         "strategy",
@@ -157,15 +127,17 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     ]);
     let mut force_series = vec![];
     let mut time_series = vec![];
-    for strategy in [Strategy::Paper, Strategy::Naive] {
+    let seeds = lab.seeds(SEEDS);
+    let mut progress = lab.progress("compare", Run::ALL.len() * lab.wigs().len());
+    for run in Run::ALL {
         let (mut forces, mut times) = (vec![], vec![]);
-        for wig in lab.config().wigs.iter() {
-            let sessions: Vec<Session> = (0..SEEDS)
-                .map(|seed| session(lab, wig, strategy, seed))
+        for wig in lab.wigs() {
+            let sessions: Vec<Session> = (0..seeds)
+                .map(|seed| session(lab, wig, run, seed))
                 .collect();
             for (seed, s) in sessions.iter().enumerate() {
                 table.push(&[
-                    strategy.name().into(),
+                    run.name().into(),
                     wig.name.as_str().into(),
                     wig.curl_ratio().into(),
                     seed.into(),
@@ -176,18 +148,20 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
                     usize::from(s.finished).into(),
                 ]);
             }
+            progress.step(sessions.iter().map(|s| s.strokes).sum());
             let peak = mean_sd(&sessions.iter().map(|s| s.max_peak_n).collect::<Vec<_>>()).0;
             let time = mean_sd(&sessions.iter().map(|s| s.time_s).collect::<Vec<_>>()).0;
-            // Drawn on a log scale: the naive brush pulls thousands of newtons.
+            // Drawn on a log scale: the unguarded naive brush pulls thousands of newtons.
             forces.push((wig.curl_ratio(), peak.log10()));
             times.push((wig.curl_ratio(), time));
         }
         forces.sort_by(|a, b| a.0.total_cmp(&b.0));
         times.sort_by(|a, b| a.0.total_cmp(&b.0));
-        force_series.push(Series::measured(strategy.name(), forces));
-        time_series.push(Series::measured(strategy.name(), times));
+        force_series.push(Series::measured(run.name(), forces));
+        time_series.push(Series::measured(run.name(), times));
     }
-    let summary = summarise(&table);
+    progress.finish();
+    let summary = Summary::of(&table).table();
     Ok(Results {
         table,
         panels: vec![
@@ -210,29 +184,84 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     })
 }
 
-/// A line per strategy: sessions, unfinished, strokes at or over F_T, mean time.
-fn summarise(table: &Table) -> String {
-    let mut out = String::from(
-        "compare: strategy, sessions, unfinished, strokes >= F_T, mean strokes, mean time (s)\n",
-    );
-    for strategy in [Strategy::Paper, Strategy::Naive] {
-        let rows: Vec<_> = table
-            .rows()
-            .filter(|r| r.text("strategy") == strategy.name())
+/// What one run did over all its sessions.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunSummary {
+    /// The run's name.
+    pub strategy: String,
+    /// Sessions brushed.
+    pub sessions: usize,
+    /// Mean strokes per session.
+    pub mean_strokes: f64,
+    /// Mean session time, seconds.
+    pub mean_time_s: f64,
+    /// Total time over every session, seconds.
+    pub total_time_s: f64,
+    /// The largest force of any session, newtons.
+    pub max_peak_n: f64,
+    /// Strokes that reached F_T, over every session.
+    pub strokes_at_or_over_ft: usize,
+    /// Sessions that ended at the stroke limit.
+    pub unfinished: usize,
+}
+
+/// The experiment's result per run, for the table it prints and `--json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    /// One entry per run, in [`Run::ALL`] order.
+    pub runs: Vec<RunSummary>,
+}
+
+impl Summary {
+    /// The summary of the rows of `table` (as [`run`] writes it).
+    pub fn of(table: &Table) -> Summary {
+        let runs = Run::ALL
+            .iter()
+            .map(|run| {
+                let rows: Vec<_> = table
+                    .rows()
+                    .filter(|r| r.text("strategy") == run.name())
+                    .collect();
+                let sum = |column: &str| rows.iter().map(|r| r.number(column)).sum::<f64>();
+                let n = rows.len().max(1) as f64;
+                RunSummary {
+                    strategy: run.name().into(),
+                    sessions: rows.len(),
+                    mean_strokes: sum("strokes") / n,
+                    mean_time_s: sum("time_s") / n,
+                    total_time_s: sum("time_s"),
+                    max_peak_n: rows
+                        .iter()
+                        .map(|r| r.number("max_peak_n"))
+                        .fold(0.0, f64::max),
+                    strokes_at_or_over_ft: sum("strokes_at_or_over_ft") as usize,
+                    unfinished: rows.len() - sum("finished") as usize,
+                }
+            })
             .collect();
-        let sum = |column: &str| rows.iter().map(|r| r.number(column)).sum::<f64>();
-        let n = rows.len() as f64;
-        out += &format!(
-            "  {:<6} {:>4} {:>4} {:>5} {:>7.1} {:>8.1}\n",
-            strategy.name(),
-            rows.len(),
-            n - sum("finished"),
-            sum("strokes_at_or_over_ft"),
-            sum("strokes") / n,
-            sum("time_s") / n
-        );
+        Summary { runs }
     }
-    out
+
+    /// A table a person reads: a row per run.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "compare: {:<16}{:>9}{:>9}{:>10}{:>11}{:>10}{:>12}\n",
+            "strategy", "sessions", "strokes", "time (s)", "peak (N)", ">= F_T", "unfinished"
+        );
+        for run in &self.runs {
+            out += &format!(
+                "         {:<16}{:>9}{:>9.1}{:>10.1}{:>11.1}{:>10}{:>12}\n",
+                run.strategy,
+                run.sessions,
+                run.mean_strokes,
+                run.mean_time_s,
+                run.max_peak_n,
+                run.strokes_at_or_over_ft,
+                run.unfinished
+            );
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -245,13 +274,13 @@ mod tests {
     fn naive_hurts_curly_hair_where_algorithm_1_stops_at_the_threshold_and_is_faster() {
         let table = written(Experiment::Compare);
         let f_t = detangle_shared::Config::default().session.pain_threshold_n;
-        let rows = |strategy: Strategy| -> Vec<_> {
+        let rows = |name: &str| -> Vec<_> {
             table
                 .rows()
-                .filter(|r| r.text("strategy") == strategy.name())
+                .filter(|r| r.text("strategy") == name)
                 .collect()
         };
-        let (paper, naive) = (rows(Strategy::Paper), rows(Strategy::Naive));
+        let (paper, naive) = (rows("paper"), rows("naive-unguarded"));
         assert_eq!(paper.len(), naive.len());
         for row in &paper {
             let wig = row.text("wig");
@@ -280,6 +309,35 @@ mod tests {
             "naive {} s, paper {} s",
             mean_time(&naive),
             mean_time(&paper)
+        );
+    }
+
+    #[test]
+    fn adaptive_never_reaches_the_threshold_and_finishes_as_often_as_algorithm_1() {
+        let summary = Summary::of(&written(Experiment::Compare));
+        let run = |name: &str| {
+            summary
+                .runs
+                .iter()
+                .find(|r| r.strategy == name)
+                .unwrap()
+                .clone()
+        };
+        let (paper, adaptive) = (run("paper"), run("adaptive"));
+        assert_eq!(adaptive.sessions, paper.sessions);
+        assert!(paper.strokes_at_or_over_ft > 0, "{}", summary.table());
+        assert_eq!(adaptive.strokes_at_or_over_ft, 0, "{}", summary.table());
+        assert!(
+            adaptive.unfinished <= paper.unfinished,
+            "{}",
+            summary.table()
+        );
+        // Its time is within a fifth of Algorithm 1's (it is slower: see the
+        // README); a change that makes it much slower should be seen.
+        assert!(
+            adaptive.total_time_s < 1.2 * paper.total_time_s,
+            "{}",
+            summary.table()
         );
     }
 }

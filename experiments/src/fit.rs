@@ -34,7 +34,7 @@ pub fn longest_safe_fraction(lab: &Lab, wig: &Wig) -> f64 {
 /// Finds each wig's longest safe stroke and fits `k` under them.
 pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     let c = lab.config().controller.c;
-    let wigs: Vec<_> = lab.config().wigs.iter().collect();
+    let wigs: Vec<_> = lab.wigs().iter().collect();
     let points: Vec<SafeLength> = wigs
         .iter()
         .map(|wig| SafeLength {

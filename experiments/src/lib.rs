@@ -18,7 +18,9 @@ pub mod repeat;
 pub mod speed;
 pub mod table;
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use detangle_rig::brush::{Brush, Stroke};
 use detangle_rig::hair::Hair;
@@ -122,17 +124,27 @@ pub struct Results {
     pub summary: String,
 }
 
+/// Which wigs and how many seeds an experiment uses.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Options {
+    /// Names of the wigs to brush; empty for the whole library.
+    pub wigs: Vec<String>,
+    /// Seeds per wig; `None` for the experiment's own default.
+    pub seeds: Option<u64>,
+}
+
 /// Runs `experiment` on the wigs of `config` and writes its CSV and PNG into `out`.
 pub fn run(
     experiment: Experiment,
     config: &Config,
+    options: &Options,
     out: &Path,
 ) -> Result<Outcome, ExperimentError> {
     std::fs::create_dir_all(out).map_err(|source| ExperimentError::Folder {
         path: out.display().to_string(),
         source,
     })?;
-    let lab = Lab::new(config);
+    let lab = Lab::with_options(config, options)?;
     let results = match experiment {
         Experiment::Repeat => repeat::run(&lab)?,
         Experiment::Length => length::run(&lab)?,
@@ -152,18 +164,57 @@ pub fn run(
 }
 
 /// The simulated lab: the configuration whose wigs, arm and load cell the
-/// experiments use.
+/// experiments use, and which of the wigs they brush.
 #[derive(Debug, Clone)]
 pub struct Lab {
     config: Config,
+    wigs: Vec<Wig>,
+    seeds: Option<u64>,
 }
 
 impl Lab {
-    /// A lab set up as `config` says.
+    /// A lab set up as `config` says, with its whole wig library.
     pub fn new(config: &Config) -> Lab {
         Lab {
             config: config.clone(),
+            wigs: config.wigs.iter().cloned().collect(),
+            seeds: None,
         }
+    }
+
+    /// A lab with the wigs and seeds of `options`; an unknown wig is an
+    /// error that names the library's wigs.
+    pub fn with_options(config: &Config, options: &Options) -> Result<Lab, ExperimentError> {
+        let mut lab = Lab::new(config);
+        if !options.wigs.is_empty() {
+            lab.wigs = options
+                .wigs
+                .iter()
+                .map(|name| lab.wig(name).cloned())
+                .collect::<Result<_, _>>()?;
+        }
+        if options.seeds == Some(0) {
+            return Err(ExperimentError::Setup(
+                "--seeds 0: at least one seed is needed".into(),
+            ));
+        }
+        lab.seeds = options.seeds;
+        Ok(lab)
+    }
+
+    /// The wigs to brush.
+    pub fn wigs(&self) -> &[Wig] {
+        &self.wigs
+    }
+
+    /// Seeds per wig: as asked, or the experiment's `default`.
+    pub fn seeds(&self, default: u64) -> u64 {
+        self.seeds.unwrap_or(default)
+    }
+
+    /// A progress line for `total` steps of the experiment `name`.
+    pub fn progress(&self, name: &'static str, total: usize) -> Progress {
+        Progress::new(name, total)
     }
 
     /// The configuration.
@@ -239,6 +290,67 @@ pub fn sweep(
     Ok(series)
 }
 
+/// A progress line on a terminal: steps done of the total, strokes,
+/// elapsed time and an estimate of the rest, rewritten in place at most
+/// ten times a second. Where standard error is no terminal (a CI log) it
+/// stays quiet.
+#[derive(Debug)]
+pub struct Progress {
+    name: &'static str,
+    total: usize,
+    done: usize,
+    strokes: usize,
+    started: Instant,
+    shown: Option<Instant>,
+    terminal: bool,
+}
+
+impl Progress {
+    fn new(name: &'static str, total: usize) -> Progress {
+        Progress {
+            name,
+            total,
+            done: 0,
+            strokes: 0,
+            started: Instant::now(),
+            shown: None,
+            terminal: std::io::stderr().is_terminal(),
+        }
+    }
+
+    /// One more step done, which took `strokes` strokes.
+    pub fn step(&mut self, strokes: usize) {
+        self.done += 1;
+        self.strokes += strokes;
+        if self.terminal
+            && self
+                .shown
+                .is_none_or(|t| t.elapsed() >= Duration::from_millis(100))
+        {
+            self.shown = Some(Instant::now());
+            eprint!("\r{}", self.line());
+        }
+    }
+
+    /// The line as shown: `compare: 12/44 wigs, 1234 strokes, 3.2 s, about 8 s left`.
+    pub fn line(&self) -> String {
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let left =
+            elapsed / self.done.max(1) as f64 * (self.total - self.done.min(self.total)) as f64;
+        format!(
+            "{}: {}/{} wigs, {} strokes, {elapsed:.1} s, about {left:.0} s left ",
+            self.name, self.done, self.total, self.strokes
+        )
+    }
+
+    /// Clears the line, leaving the terminal as it was.
+    pub fn finish(&self) {
+        if self.terminal && self.shown.is_some() {
+            eprint!("\r{}\r", " ".repeat(self.line().len()));
+        }
+    }
+}
+
 /// Mean and standard deviation (population) of `values`.
 pub fn mean_sd(values: &[f64]) -> (f64, f64) {
     let n = values.len() as f64;
@@ -256,12 +368,15 @@ pub(crate) mod testing {
 
     /// The CSV `experiment` wrote with the default configuration.
     pub fn written(experiment: Experiment) -> Table {
+        // A folder per call: the tests of one binary run at once.
+        static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let out = std::env::temp_dir().join(format!(
-            "detangle-experiment-{}-{}",
+            "detangle-experiment-{}-{}-{call}",
             experiment.name(),
             std::process::id()
         ));
-        let outcome = run(experiment, &Config::default(), &out).unwrap();
+        let outcome = run(experiment, &Config::default(), &Options::default(), &out).unwrap();
         assert!(
             std::fs::metadata(&outcome.png).unwrap().len() > 10_000,
             "a plot was drawn"

@@ -302,6 +302,44 @@ pub struct ControllerConfig {
     /// Longest the controller waits, after a STOP or a fault, for the
     /// watchdog to clear and the arm to be idle again, seconds.
     pub clear_timeout_s: f64,
+    /// How each stroke's length is chosen.
+    pub strategy: Strategy,
+    /// `adaptive`: the largest share of F_T a stroke's predicted peak may reach.
+    pub adaptive_margin: f64,
+    /// `adaptive`: the farthest a stroke may reach beyond the longest one
+    /// already made, as a fraction of the hair length: the fit is not
+    /// trusted far outside what it has seen.
+    pub adaptive_reach: f64,
+}
+
+/// How the controller chooses each stroke's length; all three share the
+/// finish test (eq. 4) and the STOP handling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Strategy {
+    /// Algorithm 1 as the paper states it: the sigmoid's start, then the
+    /// stroke update from each peak.
+    Paper,
+    /// The paper's baseline: a third, two thirds, then full length.
+    Naive,
+    /// detangle's own: learns online how this hair's peak force grows with
+    /// stroke length and makes the longest stroke predicted to stay under
+    /// `adaptive_margin · F_T`, falling back to `paper` while the fit is poor.
+    Adaptive,
+}
+
+impl Strategy {
+    /// Every strategy, in the order tables list them.
+    pub const ALL: [Strategy; 3] = [Strategy::Paper, Strategy::Naive, Strategy::Adaptive];
+
+    /// Its name in the configuration and in tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::Paper => "paper",
+            Strategy::Naive => "naive",
+            Strategy::Adaptive => "adaptive",
+        }
+    }
 }
 
 impl Default for ControllerConfig {
@@ -309,13 +347,16 @@ impl Default for ControllerConfig {
         Self {
             k: 8.5,
             c: 0.5,
-            min_fraction: 0.05,
+            min_fraction: 0.02,
             finish_delta_n: 0.4,
             feed_mm_per_min: 6000.0,
             overshoot_mm: 15.0,
             motion_timeout_s: 30.0,
             lease_ms: 100.0,
             clear_timeout_s: 10.0,
+            strategy: Strategy::Paper,
+            adaptive_margin: 0.4,
+            adaptive_reach: 0.2,
         }
     }
 }
@@ -754,6 +795,8 @@ impl Config {
         range("controller.c", c.c, 0.0, 1.0)?;
         range("controller.min_fraction", c.min_fraction, 0.01, 0.5)?;
         range("controller.finish_delta_n", c.finish_delta_n, 0.01, 5.0)?;
+        range("controller.adaptive_margin", c.adaptive_margin, 0.1, 0.95)?;
+        range("controller.adaptive_reach", c.adaptive_reach, 0.05, 1.0)?;
         range(
             "controller.feed_mm_per_min",
             c.feed_mm_per_min,

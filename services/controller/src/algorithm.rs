@@ -1,9 +1,15 @@
-//! Algorithm 1 as a plain struct: which stroke comes next, and when the hair
-//! is done. No IPC here, so a whole session can be run in a unit test.
+//! The strategies as plain structs: which stroke comes next, and when the
+//! hair is done. No IPC here, so a whole session can be run in a unit test
+//! or an experiment, and the live controller runs the very same code.
+//!
+//! Every strategy shares the finish test (eq. 4) and the stroke limit; they
+//! differ only in how the next length follows from the strokes so far.
 
-use detangle_shared::config::{ControllerConfig, SessionConfig};
+use detangle_shared::config::{ControllerConfig, SessionConfig, Strategy};
 use detangle_shared::messages::SessionOutcome;
 use detangle_shared::model::{self, StrokeResult, StrokeRule};
+
+use crate::adaptive::Adaptive;
 
 /// One stroke to carry out, in machine coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,7 +24,7 @@ pub struct PlannedStroke {
     pub end_z_mm: f64,
 }
 
-/// What Algorithm 1 decided after a stroke.
+/// What the strategy decided after a stroke.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Decision {
     /// The next stroke's start fraction.
@@ -27,9 +33,18 @@ pub struct Decision {
     pub outcome: SessionOutcome,
 }
 
+/// How the next length is chosen, with what each strategy remembers.
+#[derive(Debug)]
+enum Planner {
+    Paper,
+    Naive,
+    Adaptive(Adaptive),
+}
+
 /// The state of one brushing session.
 #[derive(Debug)]
 pub struct Brushing {
+    planner: Planner,
     rule: StrokeRule,
     finish_delta_n: f64,
     hair_length_mm: f64,
@@ -42,27 +57,35 @@ pub struct Brushing {
 }
 
 impl Brushing {
-    /// Starts a session for hair with curl ratio `curl_ratio`: the first
-    /// stroke's length comes from the sigmoid of eq. (3).
+    /// Starts a session for hair with curl ratio `curl_ratio`, with the
+    /// strategy `controller.strategy` names: `paper` and `adaptive` start
+    /// where the sigmoid of eq. (3) says, `naive` at a third.
     pub fn new(
         curl_ratio: f64,
         controller: &ControllerConfig,
         session: &SessionConfig,
     ) -> Brushing {
-        let initial = model::start_fraction(curl_ratio, controller.k, controller.c)
+        let sigmoid = model::start_fraction(curl_ratio, controller.k, controller.c)
             .clamp(controller.min_fraction, 1.0);
+        let rule = StrokeRule {
+            initial_fraction: sigmoid,
+            pain_threshold_n: session.pain_threshold_n,
+            min_fraction: controller.min_fraction,
+        };
+        let (planner, first) = match controller.strategy {
+            Strategy::Paper => (Planner::Paper, sigmoid),
+            Strategy::Naive => (Planner::Naive, naive_fraction(0)),
+            Strategy::Adaptive => (Planner::Adaptive(Adaptive::new(controller, rule)), sigmoid),
+        };
         Brushing {
-            rule: StrokeRule {
-                initial_fraction: initial,
-                pain_threshold_n: session.pain_threshold_n,
-                min_fraction: controller.min_fraction,
-            },
+            planner,
+            rule,
             finish_delta_n: controller.finish_delta_n,
             hair_length_mm: session.hair_length_mm,
             free_end_z_mm: session.free_end_z_mm,
             overshoot_mm: controller.overshoot_mm,
             max_strokes: session.max_strokes,
-            fraction: initial,
+            fraction: first,
             strokes_done: 0,
             previous: None,
         }
@@ -83,15 +106,20 @@ impl Brushing {
         self.free_end_z_mm + self.hair_length_mm
     }
 
-    /// Records the stroke just done, whose largest force was `peak_n`, and
-    /// decides the next length (Algorithm 1) and whether the hair is done (eq. 4).
+    /// Records the stroke just done, whose largest force was `peak_n` (cut
+    /// short at F_T by a STOP, or not), and decides the next length and
+    /// whether the hair is done (eq. 4).
     pub fn complete(&mut self, peak_n: f64) -> Decision {
         let last = StrokeResult {
             fraction: self.fraction,
             peak_n,
         };
         self.strokes_done += 1;
-        self.fraction = self.rule.next_fraction(self.fraction, peak_n);
+        self.fraction = match &mut self.planner {
+            Planner::Paper => self.rule.next_fraction(self.fraction, peak_n),
+            Planner::Naive => naive_fraction(self.strokes_done),
+            Planner::Adaptive(adaptive) => adaptive.next_fraction(last),
+        };
         let finished = self
             .previous
             .is_some_and(|previous| model::is_finished(previous, last, self.finish_delta_n));
@@ -108,6 +136,11 @@ impl Brushing {
             outcome,
         }
     }
+}
+
+/// The naive baseline's stroke after `done` strokes: thirds, then full length.
+fn naive_fraction(done: u32) -> f64 {
+    (f64::from(done + 1) / 3.0).min(1.0)
 }
 
 #[cfg(test)]
@@ -182,6 +215,37 @@ mod tests {
         assert_eq!(b.complete(7.0).outcome, SessionOutcome::Brushing);
         assert_eq!(b.complete(7.0).outcome, SessionOutcome::Brushing);
         assert_eq!(b.complete(7.0).outcome, SessionOutcome::StrokeLimit);
+    }
+
+    fn with_strategy(strategy: Strategy) -> Brushing {
+        let controller = ControllerConfig {
+            strategy,
+            ..ControllerConfig::default()
+        };
+        Brushing::new(0.8, &controller, &SessionConfig::default())
+    }
+
+    #[test]
+    fn naive_brushes_thirds_then_full_length_whatever_the_force() {
+        let mut b = with_strategy(Strategy::Naive);
+        let mut fractions = vec![b.next_stroke().fraction];
+        for peak in [50.0, 80.0, 90.0, 90.1] {
+            fractions.push(b.complete(peak).next_fraction);
+        }
+        assert_eq!(fractions, [1.0 / 3.0, 2.0 / 3.0, 1.0, 1.0, 1.0]);
+        // The same finish test as the others: two full strokes alike.
+        assert_eq!(b.complete(90.2).outcome, SessionOutcome::Finished);
+    }
+
+    #[test]
+    fn every_strategy_starts_where_it_should() {
+        let sigmoid = model::start_fraction(0.8, 8.5, 0.5);
+        assert!((with_strategy(Strategy::Paper).next_stroke().fraction - sigmoid).abs() < 1e-12);
+        assert!((with_strategy(Strategy::Adaptive).next_stroke().fraction - sigmoid).abs() < 1e-12);
+        assert_eq!(
+            with_strategy(Strategy::Naive).next_stroke().fraction,
+            1.0 / 3.0
+        );
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! it renews, so that if the controller dies the arm stops within one lease.
 #![deny(missing_docs)]
 
+pub mod adaptive;
 pub mod algorithm;
 
 use std::error::Error;
