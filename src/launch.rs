@@ -118,6 +118,7 @@ pub fn isolate(config: &mut Config, run_dir: &Path, prefix: &str) {
     };
     config.sensor.port = run_dir.join("loadcell").display().to_string();
     config.arm.port = run_dir.join("arm").display().to_string();
+    config.recorder.dir = run_dir.join("sessions").display().to_string();
 }
 
 /// The running processes of one session.

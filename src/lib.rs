@@ -8,6 +8,8 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod fit_k;
 pub mod launch;
+pub mod report;
 pub mod sensor_bench;
 pub mod table;

@@ -73,6 +73,29 @@ enum Command {
         #[arg(long, default_value_t = 500)]
         samples: usize,
     },
+    /// Fit the sigmoid's steepness k below measured (curl ratio, longest
+    /// safe stroke) points, from CSV files (such as the fit experiment's
+    /// fit.csv) or recorded sessions (.mcap); prints k and draws Fig. 9.
+    FitK {
+        /// CSV files with columns curl_ratio and longest_safe_fraction, or MCAP recordings.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// The plot to write.
+        #[arg(long, default_value = "fit-k.png")]
+        png: PathBuf,
+        /// Configuration file (TOML) for the sigmoid's centre c; the built-in defaults otherwise.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+    },
+    /// Plot a recorded session: the force trace of each stroke, the start
+    /// height and peak force of each, and a one-page summary.
+    Report {
+        /// The recorder's MCAP file.
+        file: PathBuf,
+        /// Folder for the PNG files.
+        #[arg(long, default_value = "report")]
+        out: PathBuf,
+    },
     /// Measure latencies on the real processes.
     Bench {
         #[command(subcommand)]
@@ -176,6 +199,38 @@ fn run(cli: Cli) -> Result<ExitCode> {
             mass_g,
             samples,
         } => calibrate(&config, mass_g, samples),
+        Command::FitK {
+            inputs,
+            png,
+            config,
+        } => {
+            let config = Config::load(config.as_deref())?;
+            let mut points = vec![];
+            for input in &inputs {
+                points.extend(detangle::fit_k::points(input)?);
+            }
+            let k = detangle::fit_k::fit_and_plot(&points, config.controller.c, &png)?;
+            println!(
+                "k = {k:.3} from {} points (c = {}); the paper's k = 8.5\n{}",
+                points.len(),
+                config.controller.c,
+                png.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Report { file, out } => {
+            let session = detangle::report::read(&file)?;
+            for path in detangle::report::write(&session, &out)? {
+                println!("{}", path.display());
+            }
+            if let Some(why) = &session.cut_short {
+                eprintln!(
+                    "{}: read up to its last completed chunk ({why})",
+                    file.display()
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Bench {
             bench:
                 Bench::Stop {
@@ -261,6 +316,12 @@ fn demo(config_path: Option<PathBuf>, keep: bool) -> Result<ExitCode> {
     let pid = std::process::id();
     let run_dir = std::env::temp_dir().join(format!("detangle-demo-{pid}"));
     launch::isolate(&mut config, &run_dir, &format!("dtdemo{pid}_"));
+    // The recording outlives the run directory.
+    config.recorder.dir = std::env::temp_dir()
+        .join("detangle-sessions")
+        .display()
+        .to_string();
+    let recordings = config.recorder.dir.clone();
     let bin_dir = bin_dir()?;
     let pain_threshold_n = config.session.pain_threshold_n;
 
@@ -293,12 +354,28 @@ fn demo(config_path: Option<PathBuf>, keep: bool) -> Result<ExitCode> {
         Err(e) => bail!("{e}"),
     };
     println!("{}", summary.line(pain_threshold_n));
+    if let Some(recording) = newest_recording(Path::new(&recordings)) {
+        println!(
+            "recorded to {0}; `detangle report {0} --out report` plots it",
+            recording.display()
+        );
+    }
     clean &= summary.outcome == SessionOutcome::Finished;
     Ok(if clean {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// The most recent `.mcap` file in `dir`.
+fn newest_recording(dir: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok())
 }
 
 fn bench_stop(
@@ -401,7 +478,7 @@ fn bin_dir() -> Result<PathBuf> {
 
 fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, launch::LaunchError> {
     system.wait_ready(Duration::from_secs(30), shutdown)?;
-    println!("all six processes ready; brushing");
+    println!("all seven processes ready; brushing");
     println!("{}", table::HEADER);
     let reports = reports_until_the_end(system, shutdown, |report| {
         println!("{}", table::row(report))

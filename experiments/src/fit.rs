@@ -31,6 +31,46 @@ pub fn longest_safe_fraction(lab: &Lab, wig: &Wig) -> f64 {
     safe
 }
 
+/// The plot of Fig. 9: the points (labelled `what`), the sigmoid of
+/// steepness `k` fitted below them, and the paper's.
+pub fn panel(points: &[SafeLength], k: f64, c: f64, what: &str) -> Panel {
+    let curve = |k: f64| -> Vec<(f64, f64)> {
+        (0..=100)
+            .map(|i| {
+                let r = i as f64 / 100.0;
+                (r, model::start_fraction(r, k, c))
+            })
+            .collect()
+    };
+    let series = vec![
+        Series {
+            label: what.into(),
+            points: points.iter().map(|p| (p.curl_ratio, p.fraction)).collect(),
+            spread: None,
+            style: Style::Markers,
+        },
+        Series {
+            label: format!("sigmoid fitted below them, k = {k:.2}"),
+            points: curve(k),
+            spread: None,
+            style: Style::Line,
+        },
+        Series {
+            label: format!("the paper's k = {PAPER_K}"),
+            points: curve(PAPER_K),
+            spread: None,
+            style: Style::Line,
+        },
+    ];
+    Panel {
+        title: "Longest safe stroke against curl, and the fitted sigmoid (Fig. 9)".into(),
+        x_label: "curl ratio R_C = R/P".into(),
+        y_label: "stroke length l_b / l_0".into(),
+        series,
+        threshold: None,
+    }
+}
+
 /// Finds each wig's longest safe stroke and fits `k` under them.
 pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     let c = lab.config().controller.c;
@@ -68,43 +108,9 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
             k.into(),
         ]);
     }
-    let curve = |k: f64| -> Vec<(f64, f64)> {
-        (0..=100)
-            .map(|i| {
-                let r = i as f64 / 100.0;
-                (r, model::start_fraction(r, k, c))
-            })
-            .collect()
-    };
-    let series = vec![
-        Series {
-            label: "longest safe first stroke of a wig".into(),
-            points: points.iter().map(|p| (p.curl_ratio, p.fraction)).collect(),
-            spread: None,
-            style: Style::Markers,
-        },
-        Series {
-            label: format!("sigmoid fitted below them, k = {k:.2}"),
-            points: curve(k),
-            spread: None,
-            style: Style::Line,
-        },
-        Series {
-            label: format!("the paper's k = {PAPER_K}"),
-            points: curve(PAPER_K),
-            spread: None,
-            style: Style::Line,
-        },
-    ];
     Ok(Results {
         table,
-        panels: vec![Panel {
-            title: "Longest safe stroke against curl, and the fitted sigmoid (Fig. 9)".into(),
-            x_label: "curl ratio R_C = R/P".into(),
-            y_label: "stroke length l_b / l_0".into(),
-            series,
-            threshold: None,
-        }],
+        panels: vec![panel(&points, k, c, "longest safe first stroke of a wig")],
         summary: format!(
             "fit: {} wigs, k = {k:.2} (the paper: {PAPER_K}); longest safe first strokes: {}",
             wigs.len(),

@@ -110,6 +110,32 @@ pub fn save_png(path: &Path, panels: &[Panel]) -> Result<(), PlotError> {
         .map_err(|e| fail(e.to_string()))
 }
 
+/// Draws a page of text (a title, then `lines`) into the PNG file `path`:
+/// a one-page summary a person can look at beside the plots.
+pub fn save_text_page(path: &Path, title: &str, lines: &[String]) -> Result<(), PlotError> {
+    let fail = |reason: String| PlotError {
+        path: path.display().to_string(),
+        reason,
+    };
+    register_embedded_font();
+    let height = 120 + 30 * lines.len() as u32;
+    let mut buffer = vec![0u8; (WIDTH * height * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (WIDTH, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| fail(e.to_string()))?;
+        root.draw_text(title, &("sans-serif", 28).into_text_style(&root), (40, 30))
+            .map_err(|e| fail(e.to_string()))?;
+        for (i, line) in lines.iter().enumerate() {
+            let at = (40, 90 + 30 * i as i32);
+            root.draw_text(line, &("sans-serif", 18).into_text_style(&root), at)
+                .map_err(|e| fail(e.to_string()))?;
+        }
+        root.present().map_err(|e| fail(e.to_string()))?;
+    }
+    image::save_buffer(path, &buffer, WIDTH, height, image::ColorType::Rgb8)
+        .map_err(|e| fail(e.to_string()))
+}
+
 /// Makes the embedded DejaVu Sans the font plotters calls `sans-serif`.
 fn register_embedded_font() {
     static REGISTER: Once = Once::new();

@@ -33,6 +33,28 @@ pub struct Config {
     pub rig: RigConfig,
     /// The wigs the simulated rig and the experiments can brush.
     pub wigs: WigLibrary,
+    /// The session recorder.
+    pub recorder: RecorderConfig,
+}
+
+/// Where and how the session recorder writes its MCAP files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecorderConfig {
+    /// Folder of the recordings, one `session-<unix ms>.mcap` per session.
+    pub dir: String,
+    /// Longest a message waits in memory before its chunk is written out,
+    /// milliseconds: what a recorder killed with SIGKILL can lose.
+    pub flush_ms: f64,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            dir: "/tmp/detangle/sessions".into(),
+            flush_ms: 500.0,
+        }
+    }
 }
 
 /// Where iceoryx2 keeps its files, so that instances never collide.
@@ -719,6 +741,15 @@ impl Config {
         range("session.hair_length_mm", s.hair_length_mm, 20.0, 1500.0)?;
         range("session.free_end_z_mm", s.free_end_z_mm, 0.0, 1000.0)?;
         range("session.max_strokes", s.max_strokes as f64, 1.0, 1000.0)?;
+
+        if self.recorder.dir.is_empty() {
+            return Err(ConfigError::Invalid {
+                key: "recorder.dir".into(),
+                value: "\"\"".into(),
+                allowed: "must name a folder for the session recordings".into(),
+            });
+        }
+        range("recorder.flush_ms", self.recorder.flush_ms, 10.0, 60_000.0)?;
 
         let sensor = &self.sensor;
         check_path("sensor.port", &sensor.port)?;

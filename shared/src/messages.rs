@@ -5,14 +5,18 @@
 //! each carries an explicit type name so that the same struct compiled into
 //! two binaries is recognised as one type when a service is opened.
 //! Every message starts with a [`Stamp`]: when it was made (machine-wide
-//! monotonic clock) and its place in its publisher's sequence.
+//! monotonic clock) and its place in its publisher's sequence. Each also
+//! serialises to JSON with a JSON Schema, which is how the session recorder
+//! writes it into MCAP files any reader can open.
 
 use iceoryx2::prelude::*;
+use schemars::JsonSchema;
+use serde::Serialize;
 
 use crate::clock;
 
 /// When a message was made and where it stands in its publisher's sequence.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.Stamp")]
 pub struct Stamp {
@@ -51,7 +55,7 @@ impl Stamper {
 }
 
 /// One reading of the load cell in the brush, in newtons, pulling positive.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v2.ForceSample")]
 pub struct ForceSample {
@@ -83,7 +87,7 @@ impl ForceSample {
 /// sensor counts each kind and publishes the counts in [`SensorHealth`], so a
 /// flaky cable, a wrong baud rate or a misconfigured format shows up as a
 /// number that grows, not as silence.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.BadInput")]
 pub enum BadInput {
@@ -148,7 +152,7 @@ impl BadInput {
 }
 
 /// Where the sensor stands with its device.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.SensorLink")]
 pub enum SensorLink {
@@ -161,7 +165,7 @@ pub enum SensorLink {
 }
 
 /// How the last tare went.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.TareOutcome")]
 pub enum TareOutcome {
@@ -183,7 +187,7 @@ pub enum TareOutcome {
 
 /// The sensor's account of its line, published a few times a second and
 /// whenever the link changes.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.SensorHealth")]
 pub struct SensorHealth {
@@ -218,7 +222,7 @@ impl SensorHealth {
 /// Asks the sensor to take the current reading as zero, averaged over
 /// `sensor.tare_samples` samples; the controller sends it at the start of a
 /// session with the brush clear of the hair.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.TareRequest")]
 pub struct TareRequest {
@@ -227,7 +231,7 @@ pub struct TareRequest {
 }
 
 /// A rectangle of pixels, used for the crop the curl ratio was taken from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.PixelRect")]
 pub struct PixelRect {
@@ -243,7 +247,7 @@ pub struct PixelRect {
 
 /// The camera's estimate of how curly the hair is (eq. 5), with what it was
 /// computed from so that a recording can be checked afterwards.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.CurlEstimate")]
 pub struct CurlEstimate {
@@ -264,7 +268,7 @@ pub struct CurlEstimate {
 }
 
 /// What the controller asks the arm bridge to do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.MotionKind")]
 pub enum MotionKind {
@@ -277,7 +281,7 @@ pub enum MotionKind {
 }
 
 /// One motion for the arm bridge; heights are machine Z in millimetres.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.StrokeCommand")]
 pub struct StrokeCommand {
@@ -296,7 +300,7 @@ pub struct StrokeCommand {
 }
 
 /// Where the arm bridge is in carrying out the current motion.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.ArmPhase")]
 pub enum ArmPhase {
@@ -318,7 +322,7 @@ pub enum ArmPhase {
 }
 
 /// What the arm bridge reports about the arm.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.ArmState")]
 pub struct ArmState {
@@ -337,7 +341,7 @@ pub struct ArmState {
 }
 
 /// Why a STOP was latched.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.StopCause")]
 pub enum StopCause {
@@ -386,7 +390,7 @@ impl StopCause {
 
 /// The watchdog's verdict, published on every change and at a fixed rate so
 /// that its absence is noticed.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.SafetyState")]
 pub struct SafetyState {
@@ -407,7 +411,7 @@ pub struct SafetyState {
 }
 
 /// Why the watchdog refused to clear a STOP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.ClearRefusal")]
 pub enum ClearRefusal {
@@ -443,7 +447,7 @@ impl ClearRefusal {
 
 /// A request to the watchdog to clear its latched STOP. The answer comes in
 /// the next [`SafetyState`], which names this request's sequence number.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.ClearRequest")]
 pub struct ClearRequest {
@@ -456,7 +460,7 @@ pub struct ClearRequest {
 /// The controller's permission for the arm to go on with `stroke` until
 /// `valid_until_ns`: if the controller stops renewing it (it died or hung),
 /// the arm bridge cancels the motion when it runs out.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.Lease")]
 pub struct Lease {
@@ -470,7 +474,7 @@ pub struct Lease {
 
 /// The arm bridge's account of one STOP it carried out, with the times
 /// along the stop path so that its latency can be measured and recorded.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.StopReport")]
 pub struct StopReport {
@@ -495,7 +499,7 @@ pub struct StopReport {
 
 /// What the simulated rig should do wrong on its load-cell line, for fault
 /// injection and the latency benchmark. Real hardware never listens to this.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.LineFault")]
 pub enum LineFault {
@@ -520,7 +524,7 @@ pub enum LineFault {
 }
 
 /// A fault for the rig to inject now.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v2.RigCommand")]
 pub struct RigCommand {
@@ -538,7 +542,7 @@ pub struct RigCommand {
 }
 
 /// Which process a heartbeat comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.Role")]
 pub enum Role {
@@ -554,11 +558,15 @@ pub enum Role {
     Watchdog,
     /// The simulated hardware.
     Rig,
+    /// The session recorder.
+    Recorder,
 }
 
 impl Role {
-    /// Every role, in the order the demo starts them.
-    pub const ALL: [Role; 6] = [
+    /// Every role, in the order the demo starts them: the recorder first,
+    /// so that it sees everything the others publish.
+    pub const ALL: [Role; 7] = [
+        Role::Recorder,
         Role::Rig,
         Role::Watchdog,
         Role::Sensor,
@@ -576,12 +584,13 @@ impl Role {
             Role::Arm => "arm",
             Role::Watchdog => "watchdog",
             Role::Rig => "rig",
+            Role::Recorder => "recorder",
         }
     }
 }
 
 /// "I am alive and my channels are open", sent by every process at a fixed rate.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.Heartbeat")]
 pub struct Heartbeat {
@@ -594,7 +603,7 @@ pub struct Heartbeat {
 }
 
 /// How a brushing session stands after a stroke.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.SessionOutcome")]
 pub enum SessionOutcome {
@@ -626,7 +635,7 @@ impl SessionOutcome {
 }
 
 /// The controller's account of one completed stroke.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.StrokeReport")]
 pub struct StrokeReport {

@@ -21,6 +21,7 @@ use detangle_shared::ipc;
 use detangle_shared::messages::{CurlEstimate, Stamper};
 use detangle_shared::process::Context;
 use iceoryx2::port::update_connections::UpdateConnections;
+use image::GrayImage;
 
 pub use curl::measure;
 pub use error::{CameraError, Crop};
@@ -34,14 +35,12 @@ pub const REPUBLISH_PERIOD: Duration = Duration::from_secs(1);
 /// How long the main loop sleeps between heartbeats and connection updates.
 const POLL: Duration = Duration::from_millis(10);
 
-/// Measures the hair the configuration points at: the image file in
-/// `camera.image`, or the synthetic wig of curl `camera.synthetic_curl`.
-///
-/// Returns the measurement and a name for its input, for the log. A failure
-/// to measure is wrapped in [`CameraError::Measuring`] so the message says
-/// which image it was.
-pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, String), CameraError> {
-    let (image, input) = if camera.image.is_empty() {
+/// The frame the configuration points at, with a name for it: the image
+/// file in `camera.image`, or the synthetic wig of curl
+/// `camera.synthetic_curl` (rendered the same each time, so the session
+/// recorder keeps the very frame the estimate came from).
+pub fn frame(camera: &CameraConfig) -> Result<(GrayImage, String), CameraError> {
+    Ok(if camera.image.is_empty() {
         let wig = WigImage {
             curl: camera.synthetic_curl,
             ..WigImage::default()
@@ -55,7 +54,17 @@ pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, String), CameraE
             load(Path::new(&camera.image))?,
             format!("camera image {}", camera.image),
         )
-    };
+    })
+}
+
+/// Measures the hair the configuration points at: the image file in
+/// `camera.image`, or the synthetic wig of curl `camera.synthetic_curl`.
+///
+/// Returns the measurement and a name for its input, for the log. A failure
+/// to measure is wrapped in [`CameraError::Measuring`] so the message says
+/// which image it was.
+pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, String), CameraError> {
+    let (image, input) = frame(camera)?;
     match measure(&image, None) {
         Ok(measurement) => Ok((measurement, input)),
         Err(source) => Err(CameraError::Measuring {

@@ -1,0 +1,175 @@
+//! The session recorder: subscribes to every service and writes each
+//! session to an MCAP file, every message as JSON on a channel named after
+//! its service, with its JSON Schema embedded, so that any MCAP reader
+//! (Foxglove among them) opens it. The configuration used is the file's
+//! metadata and an attachment; the frame each curl estimate came from is an
+//! attachment (PNG) beside it.
+//!
+//! Messages wait in memory for at most `recorder.flush_ms`; then the chunk
+//! is closed and written out. A recorder killed with SIGKILL leaves a file
+//! without its summary, readable up to its last completed chunk; on SIGTERM
+//! it writes the summary and the footer.
+#![deny(missing_docs)]
+
+pub mod recording;
+
+use std::error::Error;
+use std::fmt::Debug;
+use std::time::Duration;
+
+use detangle_shared::Config;
+use detangle_shared::ipc::{self, Service, Topic};
+use detangle_shared::messages::{CurlEstimate, SessionOutcome, StrokeCommand, StrokeReport};
+use detangle_shared::process::Context;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ZeroCopySend;
+use schemars::JsonSchema;
+use serde::Serialize;
+
+pub use recording::{Recording, RecordingError};
+
+/// How long the loop sleeps between looks at the services.
+const POLL: Duration = Duration::from_millis(2);
+
+/// One service as the recorder taps it: its subscriber and its channel in
+/// the current file.
+struct Tap<T: Debug + ZeroCopySend + 'static> {
+    topic: &'static Topic<T>,
+    subscriber: Subscriber<Service, T, ()>,
+    channel: u16,
+}
+
+impl<T> Tap<T>
+where
+    T: Debug + ZeroCopySend + Serialize + JsonSchema + Copy + 'static,
+{
+    fn open(ctx: &Context, topic: &'static Topic<T>) -> Result<Tap<T>, ipc::IpcError> {
+        Ok(Tap {
+            topic,
+            subscriber: ipc::subscriber(&ctx.node, topic)?,
+            channel: 0,
+        })
+    }
+
+    fn add_to(&mut self, recording: &mut Recording) -> Result<(), RecordingError> {
+        self.channel = recording.channel::<T>(self.topic.name)?;
+        Ok(())
+    }
+
+    /// Writes every waiting message, oldest first, handing each to `seen`.
+    fn drain(
+        &self,
+        recording: &mut Recording,
+        mut seen: impl FnMut(&T),
+    ) -> Result<(), RecordingError> {
+        let mut result = Ok(());
+        ipc::drain(&self.subscriber, |message| {
+            seen(message);
+            if result.is_ok() {
+                result = recording.write(self.channel, message);
+            }
+        });
+        result
+    }
+}
+
+/// Every service the recorder writes.
+struct Taps {
+    force: Tap<detangle_shared::messages::ForceSample>,
+    sensor: Tap<detangle_shared::messages::SensorHealth>,
+    curl: Tap<CurlEstimate>,
+    commands: Tap<StrokeCommand>,
+    leases: Tap<detangle_shared::messages::Lease>,
+    arm: Tap<detangle_shared::messages::ArmState>,
+    safety: Tap<detangle_shared::messages::SafetyState>,
+    clears: Tap<detangle_shared::messages::ClearRequest>,
+    tares: Tap<detangle_shared::messages::TareRequest>,
+    stops: Tap<detangle_shared::messages::StopReport>,
+    reports: Tap<StrokeReport>,
+}
+
+impl Taps {
+    fn open(ctx: &Context) -> Result<Taps, ipc::IpcError> {
+        Ok(Taps {
+            force: Tap::open(ctx, &ipc::FORCE)?,
+            sensor: Tap::open(ctx, &ipc::SENSOR_HEALTH)?,
+            curl: Tap::open(ctx, &ipc::CURL)?,
+            commands: Tap::open(ctx, &ipc::STROKE_COMMAND)?,
+            leases: Tap::open(ctx, &ipc::LEASE)?,
+            arm: Tap::open(ctx, &ipc::ARM_STATE)?,
+            safety: Tap::open(ctx, &ipc::SAFETY)?,
+            clears: Tap::open(ctx, &ipc::CLEAR_REQUEST)?,
+            tares: Tap::open(ctx, &ipc::TARE_REQUEST)?,
+            stops: Tap::open(ctx, &ipc::STOP_REPORT)?,
+            reports: Tap::open(ctx, &ipc::STROKE_REPORT)?,
+        })
+    }
+
+    /// A new file for a session, with a channel for every service.
+    fn start(&mut self, config: &Config) -> Result<Recording, RecordingError> {
+        let mut recording = Recording::create(config)?;
+        self.force.add_to(&mut recording)?;
+        self.sensor.add_to(&mut recording)?;
+        self.curl.add_to(&mut recording)?;
+        self.commands.add_to(&mut recording)?;
+        self.leases.add_to(&mut recording)?;
+        self.arm.add_to(&mut recording)?;
+        self.safety.add_to(&mut recording)?;
+        self.clears.add_to(&mut recording)?;
+        self.tares.add_to(&mut recording)?;
+        self.stops.add_to(&mut recording)?;
+        self.reports.add_to(&mut recording)?;
+        tracing::info!(path = %recording.path().display(), "recording");
+        Ok(recording)
+    }
+}
+
+/// Runs the recorder until shutdown: a file per session, a new one when
+/// the controller starts a session after the last one ended.
+pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
+    let mut taps = Taps::open(ctx)?;
+    let mut recording = taps.start(&ctx.config)?;
+    let mut session_over = false;
+    while !ctx.shutdown.requested() {
+        ctx.heartbeat.tick();
+        // A command after a finished session begins the next one.
+        let mut next_session = false;
+        let mut commands = vec![];
+        ipc::drain(&taps.commands.subscriber, |c| commands.push(*c));
+        if session_over && !commands.is_empty() {
+            recording.finish()?;
+            recording = taps.start(&ctx.config)?;
+            session_over = false;
+            next_session = true;
+        }
+        for command in &commands {
+            recording.write(taps.commands.channel, command)?;
+        }
+        let mut frames = vec![];
+        taps.curl
+            .drain(&mut recording, |estimate| frames.push(*estimate))?;
+        for estimate in frames {
+            recording.attach_frame(&ctx.config.camera, &estimate)?;
+        }
+        taps.force.drain(&mut recording, |_| {})?;
+        taps.sensor.drain(&mut recording, |_| {})?;
+        taps.leases.drain(&mut recording, |_| {})?;
+        taps.arm.drain(&mut recording, |_| {})?;
+        taps.safety.drain(&mut recording, |_| {})?;
+        taps.clears.drain(&mut recording, |_| {})?;
+        taps.tares.drain(&mut recording, |_| {})?;
+        taps.stops.drain(&mut recording, |_| {})?;
+        taps.reports.drain(&mut recording, |report| {
+            session_over |= report.outcome != SessionOutcome::Brushing;
+        })?;
+        if next_session {
+            tracing::info!("a new session began");
+        }
+        recording.flush_if_due()?;
+        std::thread::sleep(POLL);
+    }
+    let path = recording.path().to_path_buf();
+    let messages = recording.finish()?;
+    tracing::info!(path = %path.display(), messages, "recording closed");
+    Ok(())
+}

@@ -1,0 +1,208 @@
+//! One session's MCAP file.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use detangle_shared::Config;
+use detangle_shared::clock;
+use detangle_shared::config::CameraConfig;
+use detangle_shared::messages::CurlEstimate;
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, Writer};
+use schemars::JsonSchema;
+use serde::Serialize;
+
+/// Why the recording failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The folder or the file could not be made.
+    #[error("{path}: {source}")]
+    File {
+        /// The file or folder.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("writing {path}: {source}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// What the writer said.
+        source: mcap::McapError,
+    },
+    /// A message or a schema would not serialise.
+    #[error("encoding a message: {0}")]
+    Encode(#[from] serde_json::Error),
+}
+
+/// The name of the attachment holding the configuration, and of the
+/// metadata record with it.
+pub const CONFIG_NAME: &str = "detangle.toml";
+/// Messages' encoding and their schemas' encoding, as MCAP names them.
+pub const MESSAGE_ENCODING: &str = "json";
+/// See [`MESSAGE_ENCODING`].
+pub const SCHEMA_ENCODING: &str = "jsonschema";
+
+/// A session's MCAP file being written.
+pub struct Recording {
+    writer: Writer<BufWriter<File>>,
+    path: PathBuf,
+    sequence: u32,
+    flush_every: Duration,
+    flushed: Instant,
+    /// The estimate whose frame was attached last, so that a republished
+    /// estimate does not attach the same frame again.
+    framed: Option<(f64, f64, f64)>,
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+impl Recording {
+    /// A new file `session-<unix ms>.mcap` in `recorder.dir`, with the
+    /// configuration as metadata and as an attachment.
+    pub fn create(config: &Config) -> Result<Recording, RecordingError> {
+        let dir = Path::new(&config.recorder.dir);
+        std::fs::create_dir_all(dir).map_err(|source| RecordingError::File {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let now = wall_ns();
+        let path = dir.join(format!("session-{}.mcap", now / 1_000_000));
+        let file = File::create(&path).map_err(|source| RecordingError::File {
+            path: path.clone(),
+            source,
+        })?;
+        let writer = mcap::WriteOptions::new()
+            .chunk_size(Some(1 << 20))
+            .create(BufWriter::new(file))
+            .map_err(|source| RecordingError::Mcap {
+                path: path.clone(),
+                source,
+            })?;
+        let mut recording = Recording {
+            writer,
+            path,
+            sequence: 0,
+            flush_every: Duration::from_secs_f64(config.recorder.flush_ms / 1000.0),
+            flushed: Instant::now(),
+            framed: None,
+        };
+        let text = config.to_toml();
+        let metadata = Metadata {
+            name: CONFIG_NAME.into(),
+            metadata: BTreeMap::from([("toml".to_string(), text.clone())]),
+        };
+        recording.mcap(|w| w.write_metadata(&metadata))?;
+        let attachment = Attachment {
+            log_time: now,
+            create_time: now,
+            name: CONFIG_NAME.into(),
+            media_type: "application/toml".into(),
+            data: Cow::Owned(text.into_bytes()),
+        };
+        recording.mcap(|w| w.attach(&attachment))?;
+        Ok(recording)
+    }
+
+    fn mcap<T>(
+        &mut self,
+        op: impl FnOnce(&mut Writer<BufWriter<File>>) -> mcap::McapResult<T>,
+    ) -> Result<T, RecordingError> {
+        op(&mut self.writer).map_err(|source| RecordingError::Mcap {
+            path: self.path.clone(),
+            source,
+        })
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A channel for the service `topic` carrying `T`, with `T`'s JSON
+    /// Schema embedded; returns its id.
+    pub fn channel<T: JsonSchema>(&mut self, topic: &str) -> Result<u16, RecordingError> {
+        let schema = schemars::schema_for!(T);
+        let name = T::schema_name();
+        let data = serde_json::to_vec(&schema)?;
+        let schema_id = self.mcap(|w| w.add_schema(&name, SCHEMA_ENCODING, &data))?;
+        self.mcap(|w| w.add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new()))
+    }
+
+    /// Writes `message` on `channel`, logged now (wall clock) and published
+    /// at the monotonic time now.
+    pub fn write<T: Serialize>(&mut self, channel: u16, message: &T) -> Result<(), RecordingError> {
+        let data = serde_json::to_vec(message)?;
+        self.sequence += 1;
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: wall_ns(),
+            publish_time: clock::now_ns(),
+        };
+        self.mcap(|w| w.write_to_known_channel(&header, &data))
+    }
+
+    /// Attaches, as a PNG, the frame `estimate` came from (unless it is the
+    /// one attached last): the camera's image file, or its synthetic wig.
+    pub fn attach_frame(
+        &mut self,
+        camera: &CameraConfig,
+        estimate: &CurlEstimate,
+    ) -> Result<(), RecordingError> {
+        let key = (
+            estimate.curl_ratio,
+            estimate.sum_abs_gx,
+            estimate.sum_abs_gy,
+        );
+        if self.framed == Some(key) {
+            return Ok(());
+        }
+        self.framed = Some(key);
+        let (frame, input) = match detangle_camera::frame(camera) {
+            Ok(frame) => frame,
+            Err(e) => {
+                tracing::warn!(error = %e, "the curl estimate's frame cannot be kept");
+                return Ok(());
+            }
+        };
+        let mut png = std::io::Cursor::new(Vec::new());
+        if let Err(e) = frame.write_to(&mut png, image::ImageFormat::Png) {
+            tracing::warn!(error = %e, "the curl estimate's frame cannot be encoded");
+            return Ok(());
+        }
+        let now = wall_ns();
+        let attachment = Attachment {
+            log_time: now,
+            create_time: now,
+            name: format!("curl-frame R_C={:.3} ({input}).png", estimate.curl_ratio),
+            media_type: "image/png".into(),
+            data: Cow::Owned(png.into_inner()),
+        };
+        self.mcap(|w| w.attach(&attachment))
+    }
+
+    /// Closes the chunk and writes it out if `recorder.flush_ms` has passed.
+    pub fn flush_if_due(&mut self) -> Result<(), RecordingError> {
+        if self.flushed.elapsed() >= self.flush_every {
+            self.flushed = Instant::now();
+            self.mcap(|w| w.flush())?;
+        }
+        Ok(())
+    }
+
+    /// Writes the summary and the footer; returns the messages written.
+    pub fn finish(mut self) -> Result<u32, RecordingError> {
+        self.mcap(|w| w.finish().map(|_| ()))?;
+        Ok(self.sequence)
+    }
+}

@@ -1,0 +1,260 @@
+//! `detangle report FILE.mcap --out DIR`: the plots a person looks at after
+//! a session, drawn from the recorder's file: the force trace of each
+//! stroke (as Fig. 6 of the paper), the start height and peak force of each
+//! stroke (as Fig. 10), and a one-page summary.
+//!
+//! A file whose recorder was killed has no summary section; it is read up
+//! to its last completed chunk, and the summary page says so.
+
+use std::path::{Path, PathBuf};
+
+use detangle_experiments::plot::{self, Panel, Series, Style};
+use detangle_shared::Config;
+use detangle_shared::ipc;
+use serde_json::Value;
+
+/// What the report needs of a recorded session.
+#[derive(Debug, Default)]
+pub struct Session {
+    /// Every force sample: host read time (monotonic ns) and newtons.
+    pub forces: Vec<(u64, f64)>,
+    /// When each stroke (not park or retract) was commanded, monotonic ns.
+    pub strokes_commanded: Vec<u64>,
+    /// Every stroke report, as JSON.
+    pub reports: Vec<Value>,
+    /// Every STOP the arm bridge carried out, as JSON.
+    pub stops: Vec<Value>,
+    /// Messages read.
+    pub messages: usize,
+    /// Why reading stopped early, for a file cut short by a killed recorder.
+    pub cut_short: Option<String>,
+    /// The configuration the session ran with, from the file's metadata.
+    pub config: Option<Config>,
+    /// The first curl ratio the camera published.
+    pub curl_ratio: Option<f64>,
+}
+
+/// Why a report could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// The file could not be read or is no MCAP file.
+    #[error("{path}: {reason}")]
+    Read {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] plot::PlotError),
+    /// The output folder could not be made.
+    #[error("{path}: {source}")]
+    Folder {
+        /// The folder.
+        path: String,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+}
+
+fn stamp_ns(message: &Value) -> u64 {
+    message["stamp"]["timestamp_ns"].as_u64().unwrap_or(0)
+}
+
+/// Reads the session recorded in `path`, up to its last completed chunk.
+pub fn read(path: &Path) -> Result<Session, ReportError> {
+    let fail = |reason: String| ReportError::Read {
+        path: path.display().to_string(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+    let mut session = Session::default();
+    for record in mcap::read::LinearReader::new(&bytes).map_err(|e| fail(e.to_string()))? {
+        match record {
+            Ok(mcap::records::Record::Metadata(m))
+                if m.name == detangle_recorder::recording::CONFIG_NAME =>
+            {
+                session.config = m
+                    .metadata
+                    .get("toml")
+                    .and_then(|text| Config::parse(text, "the recording").ok());
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    for message in mcap::MessageStream::new(&bytes).map_err(|e| fail(e.to_string()))? {
+        let message = match message {
+            Ok(message) => message,
+            Err(e) => {
+                session.cut_short = Some(e.to_string());
+                break;
+            }
+        };
+        session.messages += 1;
+        let Ok(value) = serde_json::from_slice::<Value>(&message.data) else {
+            continue;
+        };
+        let topic = message.channel.topic.as_str();
+        if topic == ipc::FORCE.name {
+            let force = value["force_n"].as_f64().unwrap_or(f64::NAN);
+            session.forces.push((stamp_ns(&value), force));
+        } else if topic == ipc::STROKE_COMMAND.name && value["kind"] == "Stroke" {
+            session.strokes_commanded.push(stamp_ns(&value));
+        } else if topic == ipc::STROKE_REPORT.name {
+            session.reports.push(value);
+        } else if topic == ipc::STOP_REPORT.name {
+            session.stops.push(value);
+        } else if topic == ipc::CURL.name && session.curl_ratio.is_none() {
+            session.curl_ratio = value["curl_ratio"].as_f64();
+        }
+    }
+    Ok(session)
+}
+
+/// Writes `strokes.png` (force traces), `lengths.png` (start height and
+/// peak per stroke) and `summary.png` into `out`; returns their paths.
+pub fn write(session: &Session, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    std::fs::create_dir_all(out).map_err(|source| ReportError::Folder {
+        path: out.display().to_string(),
+        source,
+    })?;
+    let f_t = session
+        .config
+        .as_ref()
+        .map_or(Config::default().session.pain_threshold_n, |c| {
+            c.session.pain_threshold_n
+        });
+    let threshold = Some((f_t, format!("pain threshold F_T = {f_t} N")));
+
+    let traces: Vec<Series> = session
+        .strokes_commanded
+        .iter()
+        .zip(&session.reports)
+        .enumerate()
+        .map(|(i, (&start, report))| {
+            let end = stamp_ns(report);
+            let points = session
+                .forces
+                .iter()
+                .filter(|(t, _)| *t >= start && *t <= end)
+                .map(|&(t, f)| ((t - start) as f64 * 1e-9, f))
+                .collect();
+            Series {
+                style: Style::Line,
+                ..Series::measured(format!("stroke {}", i + 1), points)
+            }
+        })
+        .collect();
+    let strokes_png = out.join("strokes.png");
+    plot::save_png(
+        &strokes_png,
+        &[Panel {
+            title: "Force during each stroke (as Fig. 6)".into(),
+            x_label: "time since the stroke was commanded (s)".into(),
+            y_label: "force on the brush (N)".into(),
+            series: traces,
+            threshold: threshold.clone(),
+        }],
+    )?;
+
+    let per_stroke = |field: &str| -> Vec<(f64, f64)> {
+        session
+            .reports
+            .iter()
+            .map(|r| {
+                (
+                    r["stroke"].as_f64().unwrap_or(0.0),
+                    r[field].as_f64().unwrap_or(f64::NAN),
+                )
+            })
+            .collect()
+    };
+    let lengths_png = out.join("lengths.png");
+    plot::save_png(
+        &lengths_png,
+        &[
+            Panel {
+                title: "Start height of each stroke (as Fig. 10, top)".into(),
+                x_label: "stroke".into(),
+                y_label: "start height / hair length, from the free end".into(),
+                series: vec![Series::measured("start", per_stroke("start_fraction"))],
+                threshold: None,
+            },
+            Panel {
+                title: "Peak force of each stroke (as Fig. 10, bottom)".into(),
+                x_label: "stroke".into(),
+                y_label: "peak force (N)".into(),
+                series: vec![Series::measured("peak", per_stroke("peak_force_n"))],
+                threshold,
+            },
+        ],
+    )?;
+
+    let summary_png = out.join("summary.png");
+    plot::save_text_page(
+        &summary_png,
+        "detangle session",
+        &summary_lines(session, f_t),
+    )?;
+    Ok(vec![strokes_png, lengths_png, summary_png])
+}
+
+/// The summary page's lines.
+pub fn summary_lines(session: &Session, f_t: f64) -> Vec<String> {
+    let peak = session
+        .reports
+        .iter()
+        .filter_map(|r| r["peak_force_n"].as_f64())
+        .fold(0.0, f64::max);
+    let last = session.reports.last();
+    let elapsed = last
+        .and_then(|r| r["session_elapsed_ns"].as_f64())
+        .unwrap_or(0.0)
+        / 1e9;
+    let stopped = session
+        .reports
+        .iter()
+        .filter(|r| r["stopped"] == true)
+        .count();
+    let latencies: Vec<f64> = session
+        .stops
+        .iter()
+        .filter_map(|s| Some((s["written_ns"].as_f64()? - s["trigger_ns"].as_f64()?) / 1e3))
+        .collect();
+    let mut lines = vec![
+        format!("strokes: {}", session.reports.len()),
+        format!("session time: {elapsed:.1} s"),
+        format!("largest peak force: {peak:.2} N (pain threshold {f_t} N)"),
+        format!("strokes cut short by a STOP: {stopped}"),
+        format!(
+            "outcome: {}",
+            last.and_then(|r| r["outcome"].as_str())
+                .unwrap_or("no stroke was reported")
+        ),
+        format!("force samples: {}", session.forces.len()),
+        format!("messages recorded: {}", session.messages),
+    ];
+    if !latencies.is_empty() {
+        let worst = latencies.iter().copied().fold(0.0, f64::max);
+        lines.push(format!(
+            "STOPs carried out: {} (trigger to stop byte: worst {worst:.0} us)",
+            latencies.len()
+        ));
+    }
+    if let Some(config) = &session.config {
+        lines.push(format!(
+            "strategy: {}; wig in the rig: {}; hair length {} mm",
+            config.controller.strategy.name(),
+            config.rig.wig,
+            config.session.hair_length_mm
+        ));
+    }
+    if let Some(why) = &session.cut_short {
+        lines.push(format!(
+            "the file ends early (its recorder was stopped hard): {why}"
+        ));
+    }
+    lines
+}

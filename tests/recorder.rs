@@ -1,0 +1,95 @@
+//! System tests of the session recorder: the real recorder process writes
+//! what the real rig and sensor publish; its file opens with any MCAP
+//! reader, closed cleanly or killed with SIGKILL.
+
+mod util;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use detangle::launch::System;
+use detangle::report;
+use detangle_shared::messages::Role;
+use util::{bin_dir, run_dir};
+
+/// Starts the recorder, the rig and the sensor, lets them run for
+/// `seconds`, then ends the recorder with `stop`; returns the recording.
+fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf, PathBuf) {
+    let dir = run_dir(name);
+    let config = util::config(name, &dir);
+    let roles = [Role::Recorder, Role::Rig, Role::Sensor];
+    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &roles).unwrap();
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    stop(&mut system);
+    let leftovers = system.shutdown();
+    assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
+    let files: Vec<PathBuf> = std::fs::read_dir(&config.recorder.dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    (files[0].clone(), dir)
+}
+
+/// Every message has a JSON Schema embedded and is JSON.
+fn assert_self_describing(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    let mut seen = 0;
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let Ok(message) = message else { break };
+        let schema = message.channel.schema.as_ref().expect("a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        assert_eq!(message.channel.message_encoding, "json");
+        serde_json::from_slice::<serde_json::Value>(&message.data).unwrap();
+        seen += 1;
+    }
+    assert!(seen > 0);
+}
+
+#[test]
+fn a_cleanly_stopped_recording_is_complete_and_describes_itself() {
+    let (path, dir) = record("rec-clean", 1.0, |_| {});
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "no summary");
+    assert_self_describing(&path);
+    let session = report::read(&path).unwrap();
+    assert!(session.cut_short.is_none(), "{:?}", session.cut_short);
+    assert!(
+        session.forces.len() > 500,
+        "{} samples",
+        session.forces.len()
+    );
+    let config = session.config.expect("the configuration is in the file");
+    assert_eq!(config.sensor.rate_hz, 1000.0);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
+    let (path, dir) = record("rec-kill", 2.0, |system| system.crash(Role::Recorder));
+    let bytes = std::fs::read(&path).unwrap();
+    // No summary, no footer: the recorder never finished the file.
+    assert!(mcap::Summary::read(&bytes).map_or(true, |s| s.is_none()));
+    assert_self_describing(&path);
+    let session = report::read(&path).unwrap();
+    // Chunks are written out every 500 ms: of 2 s of 1 kHz samples, at
+    // least the first second's are in completed chunks.
+    assert!(
+        session.forces.len() > 1000,
+        "{} samples",
+        session.forces.len()
+    );
+    let times: Vec<u64> = session.forces.iter().map(|f| f.0).collect();
+    assert!(
+        times.windows(2).all(|w| w[0] <= w[1]),
+        "samples out of order"
+    );
+    // And the report is still drawn, saying the file ended early.
+    let out = dir.join("report");
+    let pngs = report::write(&session, &out).unwrap();
+    assert_eq!(pngs.len(), 3);
+    let _ = std::fs::remove_dir_all(dir);
+}
