@@ -68,6 +68,8 @@ mod tests {
         StrokeReport {
             stamp: Stamp::default(),
             stroke,
+            section: 0,
+            section_done: outcome != SessionOutcome::Brushing,
             start_fraction: 0.25,
             peak_force_n: peak,
             stopped: false,

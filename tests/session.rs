@@ -1,4 +1,4 @@
-//! System test: a whole brushing session on the simulated rig, with the six
+//! System test: a whole brushing session on the simulated rig, with the seven
 //! real processes, real shared memory and real pseudo-terminals, exactly as
 //! `detangle demo` runs it.
 
@@ -72,5 +72,70 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
         );
     }
     assert!(detangle::launch::shm_files(&prefix).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_sections_of_a_head_are_brushed_in_turn() {
+    use detangle_shared::config::Section;
+    let dir = util::run_dir("sections");
+    let mut config = util::config("sections", &dir);
+    config.watchdog.stale_after_ms = 250.0;
+    config.arm.watchdog_timeout_ms = 250.0;
+    // A straight lock whose curl is known, then a wavy one the camera judges.
+    config.sections = vec![
+        Section {
+            name: "left".into(),
+            y_mm: 0.0,
+            length_mm: 300.0,
+            curl_ratio: Some(0.1),
+            wig: "straight-300".into(),
+        },
+        Section {
+            name: "right".into(),
+            y_mm: 80.0,
+            length_mm: 200.0,
+            curl_ratio: None,
+            wig: "wavy-200".into(),
+        },
+    ];
+    config.validate().unwrap();
+    let mut h = Harness::start(config, &dir);
+    let last = h.wait_for_end(Duration::from_secs(240));
+    let (seen, leftovers) = h.shutdown();
+    let last = last.unwrap();
+    assert_eq!(
+        last.outcome,
+        SessionOutcome::Finished,
+        "{:#?}",
+        seen.reports
+    );
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    // Every stroke of the first section, then every stroke of the second,
+    // each section ending on its own finished stroke.
+    let sections: Vec<u32> = seen.reports.iter().map(|r| r.section).collect();
+    let first_of_second = sections
+        .iter()
+        .position(|&s| s == 1)
+        .expect("section 1 brushed");
+    assert!(
+        sections[..first_of_second].iter().all(|&s| s == 0),
+        "{sections:?}"
+    );
+    assert!(
+        sections[first_of_second..].iter().all(|&s| s == 1),
+        "{sections:?}"
+    );
+    let done: Vec<bool> = seen.reports.iter().map(|r| r.section_done).collect();
+    assert!(
+        done[first_of_second - 1] && *done.last().unwrap(),
+        "{done:?}"
+    );
+    assert_eq!(done.iter().filter(|&&d| d).count(), 2, "{done:?}");
+    // The first section ended, but not the session.
+    assert_eq!(
+        seen.reports[first_of_second - 1].outcome,
+        SessionOutcome::Brushing
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -35,7 +35,33 @@ pub struct Config {
     pub wigs: WigLibrary,
     /// The session recorder.
     pub recorder: RecorderConfig,
+    /// The sections of the head, brushed in turn; empty for one section
+    /// of `session.hair_length_mm` at Y 0 with the wig `rig.wig`.
+    pub sections: Vec<Section>,
 }
+
+/// One section of a head: a lock of hair the controller brushes on its own,
+/// at its own place along the arm's Y axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Section {
+    /// What logs and reports call it.
+    pub name: String,
+    /// Where along the arm's Y axis it hangs, millimetres.
+    pub y_mm: f64,
+    /// Its length `l_0`, millimetres.
+    pub length_mm: f64,
+    /// Its curl ratio where known; otherwise the camera's estimate is used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curl_ratio: Option<f64>,
+    /// For the simulated rig: the wig of the library that hangs there (its
+    /// length must be `length_mm`).
+    pub wig: String,
+}
+
+/// The Y positions of neighbouring sections are at least this far apart,
+/// millimetres, so the brush in one touches no other.
+pub const SECTION_SPACING_MM: f64 = 40.0;
 
 /// Where and how the session recorder writes its MCAP files.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -905,6 +931,7 @@ impl Config {
 
         let r = &self.rig;
         self.validate_wigs()?;
+        self.validate_sections()?;
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
         range("rig.drift_n_per_s", r.drift_n_per_s, -1.0, 1.0)?;
@@ -958,6 +985,81 @@ impl Config {
         self.wigs
             .get(&self.rig.wig)
             .expect("validation checks that rig.wig names a wig of the library")
+    }
+
+    /// The sections the controller brushes, in order: those configured, or
+    /// the one that `session.hair_length_mm` and `rig.wig` describe.
+    pub fn sections(&self) -> Vec<Section> {
+        if !self.sections.is_empty() {
+            return self.sections.clone();
+        }
+        vec![Section {
+            name: "hair".into(),
+            y_mm: 0.0,
+            length_mm: self.session.hair_length_mm,
+            curl_ratio: None,
+            wig: self.rig.wig.clone(),
+        }]
+    }
+
+    fn validate_sections(&self) -> Result<(), ConfigError> {
+        let invalid = |key: String, value: String, allowed: String| {
+            Err(ConfigError::Invalid {
+                key,
+                value,
+                allowed,
+            })
+        };
+        for (i, section) in self.sections.iter().enumerate() {
+            let key = |field: &str| format!("sections[{i}].{field}");
+            check_name(&key("name"), &section.name)?;
+            range(&key("y_mm"), section.y_mm, 0.0, 1000.0)?;
+            range(&key("length_mm"), section.length_mm, 20.0, 1500.0)?;
+            if let Some(curl) = section.curl_ratio {
+                range(&key("curl_ratio"), curl, 0.0, 1.0)?;
+            }
+            if self.sections[..i].iter().any(|s| s.name == section.name) {
+                return invalid(
+                    key("name"),
+                    format!("{:?}", section.name),
+                    "must differ from every other section's".into(),
+                );
+            }
+            if let Some(near) = self.sections[..i]
+                .iter()
+                .find(|s| (s.y_mm - section.y_mm).abs() < SECTION_SPACING_MM)
+            {
+                return invalid(
+                    key("y_mm"),
+                    section.y_mm.to_string(),
+                    format!(
+                        "must be at least {SECTION_SPACING_MM} mm from section {:?} at {}",
+                        near.name, near.y_mm
+                    ),
+                );
+            }
+            let Some(wig) = self.wigs.get(&section.wig) else {
+                return invalid(
+                    key("wig"),
+                    format!("{:?}", section.wig),
+                    format!(
+                        "must name a wig of the library: {}",
+                        self.wigs.names().join(", ")
+                    ),
+                );
+            };
+            if (wig.length_mm - section.length_mm).abs() > 1e-9 {
+                return invalid(
+                    key("length_mm"),
+                    section.length_mm.to_string(),
+                    format!(
+                        "must be the length of its wig ({:?} is {} mm long)",
+                        wig.name, wig.length_mm
+                    ),
+                );
+            }
+        }
+        Ok(())
     }
 
     fn validate_wigs(&self) -> Result<(), ConfigError> {
@@ -1169,6 +1271,33 @@ mod tests {
             ..Config::default()
         };
         config.validate().unwrap();
+    }
+
+    #[test]
+    fn sections_are_checked_and_default_to_the_one_hair() {
+        let config = Config::default();
+        let one = config.sections();
+        assert_eq!(one.len(), 1);
+        assert_eq!(
+            (one[0].length_mm, one[0].wig.as_str()),
+            (200.0, DEFAULT_WIG)
+        );
+        let text = "[[sections]]\nname = \"left\"\ny_mm = 0.0\nlength_mm = 300.0\nwig = \"straight-300\"\n\
+                    [[sections]]\nname = \"right\"\ny_mm = 20.0\nlength_mm = 200.0\ncurl_ratio = 0.4\nwig = \"wavy-200\"\n";
+        let err = Config::parse(text, "test").unwrap_err().to_string();
+        assert!(
+            err.starts_with("sections[1].y_mm = 20: must be at least 40 mm"),
+            "{err}"
+        );
+        let err = Config::parse(
+            &text.replace("20.0", "90.0").replace("300.0", "310.0"),
+            "test",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.starts_with("sections[0].length_mm = 310"), "{err}");
+        let config = Config::parse(&text.replace("20.0", "90.0"), "test").unwrap();
+        assert_eq!(config.sections()[1].curl_ratio, Some(0.4));
     }
 
     #[test]

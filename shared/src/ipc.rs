@@ -63,7 +63,7 @@ pub const TARE_REQUEST: Topic<TareRequest> = Topic::new("detangle/v1/tare-reques
 /// The curl ratio, camera → controller; a late controller still gets the last one.
 pub const CURL: Topic<CurlEstimate> = Topic::new("detangle/v1/curl", 4, 1, 2);
 /// Motions, controller → arm bridge.
-pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v1/stroke-command", 8, 0, 2);
+pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v2/stroke-command", 8, 0, 2);
 /// The arm's state, arm bridge → controller.
 pub const ARM_STATE: Topic<ArmState> = Topic::new("detangle/v1/arm-state", 64, 1, 2);
 /// The latched STOP, watchdog → arm bridge and controller.
@@ -71,7 +71,7 @@ pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v1/safety", 64, 1, 2
 /// Liveness of every process, for the demo, the tests and (later) the recorder.
 pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256, 0, 16);
 /// One line per stroke, controller → whoever shows the session.
-pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v1/stroke-report", 256, 0, 2);
+pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v2/stroke-report", 256, 0, 2);
 
 /// Requests to clear a latched STOP, controller (or operator) → watchdog.
 pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v1/clear-request", 16, 0, 4);

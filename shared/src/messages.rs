@@ -283,7 +283,7 @@ pub enum MotionKind {
 /// One motion for the arm bridge; heights are machine Z in millimetres.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.StrokeCommand")]
+#[type_name("detangle.v2.StrokeCommand")]
 pub struct StrokeCommand {
     /// Stamped when the controller sent it.
     pub stamp: Stamp,
@@ -291,6 +291,8 @@ pub struct StrokeCommand {
     pub stroke: u32,
     /// Stroke or park.
     pub kind: MotionKind,
+    /// Machine Y of the section, millimetres (ignored by a retract).
+    pub y_mm: f64,
     /// Machine Z where the brush enters the hair, millimetres.
     pub start_z_mm: f64,
     /// Machine Z where the stroke ends, below the free end, millimetres.
@@ -637,12 +639,17 @@ impl SessionOutcome {
 /// The controller's account of one completed stroke.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.StrokeReport")]
+#[type_name("detangle.v2.StrokeReport")]
 pub struct StrokeReport {
     /// Stamped when the stroke ended.
     pub stamp: Stamp,
-    /// Stroke number, from 1.
+    /// Stroke number, from 1, counted over the whole session.
     pub stroke: u32,
+    /// Which section of the head, from 0 (see `Config::sections`).
+    pub section: u32,
+    /// True on the stroke that finished its section (the finish test held,
+    /// or the stroke limit ended it); the session goes on with the next.
+    pub section_done: bool,
     /// Start height as a fraction of the hair length, measured up from the free end.
     pub start_fraction: f64,
     /// The largest force seen during the stroke, newtons.

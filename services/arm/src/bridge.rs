@@ -604,6 +604,7 @@ mod tests {
             stamp: Stamper::default().stamp_at(1),
             stroke,
             kind,
+            y_mm: 0.0,
             start_z_mm: 20.0,
             end_z_mm: 5.0,
             feed_mm_per_min: 6000.0,
@@ -665,6 +666,8 @@ mod tests {
             bridge.take_output();
             for line in stream(bridge, now) {
                 let rest = line.strip_prefix("$J=G90 ").unwrap();
+                // A travel to a section moves Y too: all at Y 0 here.
+                let rest = rest.strip_prefix("Y0.000 ").unwrap_or(rest);
                 let axis = if rest.starts_with('X') {
                     Axis::X
                 } else {
@@ -836,7 +839,10 @@ mod tests {
         }
         assert_eq!(
             arm.received,
-            ["$J=G90 X0.000 F15000.000", "$J=G90 Z20.000 F15000.000"]
+            [
+                "$J=G90 X0.000 F15000.000",
+                "$J=G90 Y0.000 Z20.000 F15000.000"
+            ]
         );
         assert_eq!(bridge.phase(), ArmPhase::Idle);
         assert_eq!(bridge.take_states().last().unwrap().stroke, 3);

@@ -290,6 +290,17 @@ pub fn jog_line(axis: Axis, target_mm: f64, feed_mm_per_min: f64) -> String {
     )
 }
 
+/// An absolute jog of one axis together with Y, which places the brush at
+/// a section of the head, e.g. `$J=G90 Y80.000 Z115.000 F15000.000`.
+pub fn section_jog_line(y_mm: f64, axis: Axis, target_mm: f64, feed_mm_per_min: f64) -> String {
+    format!(
+        "$J=G90 Y{} {axis}{} F{}",
+        millimetres(y_mm),
+        millimetres(target_mm),
+        millimetres(feed_mm_per_min)
+    )
+}
+
 /// A number with three decimals, never `-0.000`.
 fn millimetres(value: f64) -> String {
     let text = format!("{value:.3}");

@@ -8,7 +8,7 @@
 use detangle_shared::config::ArmConfig;
 use detangle_shared::messages::{ArmPhase, MotionKind, StrokeCommand};
 
-use crate::grbl::{Axis, Position, jog_line};
+use crate::grbl::{Axis, Position, jog_line, section_jog_line};
 
 /// How close the reported position must come to a jog's target for the jog to count as done, millimetres.
 pub const REACHED_MM: f64 = 0.05;
@@ -41,6 +41,9 @@ pub struct Jog {
     pub axis: Axis,
     /// Where it moves to, machine millimetres.
     pub target_mm: f64,
+    /// The section's Y, travelled to in the same jog: set on the travel to
+    /// a stroke's start height, so that moving between sections adds no jog.
+    pub section_y_mm: Option<f64>,
     /// How fast, millimetres per minute.
     pub feed_mm_per_min: f64,
     /// The phase reported until this jog has finished.
@@ -50,12 +53,18 @@ pub struct Jog {
 impl Jog {
     /// The GRBL line for this jog, without line ending.
     pub fn line(&self) -> String {
-        jog_line(self.axis, self.target_mm, self.feed_mm_per_min)
+        match self.section_y_mm {
+            Some(y) => section_jog_line(y, self.axis, self.target_mm, self.feed_mm_per_min),
+            None => jog_line(self.axis, self.target_mm, self.feed_mm_per_min),
+        }
     }
 
     /// True when `position` is at this jog's target.
     pub fn reached(&self, position: &Position) -> bool {
-        (self.axis.of(position) - self.target_mm).abs() <= REACHED_MM
+        let y_reached = self
+            .section_y_mm
+            .is_none_or(|y| (position.y - y).abs() <= REACHED_MM);
+        y_reached && (self.axis.of(position) - self.target_mm).abs() <= REACHED_MM
     }
 }
 
@@ -102,9 +111,9 @@ pub struct MotionPlan {
 
 impl MotionPlan {
     /// Expands a command into its jogs, all absolute:
-    /// a stroke disengages (X0), travels to its start height, engages, brushes
-    /// down in segments and disengages; a park disengages and travels to its
-    /// start height.
+    /// a stroke disengages (X0), travels to its section (Y) and start height,
+    /// engages, brushes down in segments and disengages; a park disengages
+    /// and travels to its section and start height.
     pub fn new(
         command: &StrokeCommand,
         settings: &MotionSettings,
@@ -124,9 +133,13 @@ impl MotionPlan {
             ));
         }
         let travel = settings.travel_feed_mm_per_min;
+        if !command.y_mm.is_finite() {
+            return Err(invalid("y_mm", command.y_mm, "must be a finite position"));
+        }
         let jog = |axis, target_mm, feed_mm_per_min, phase| Jog {
             axis,
             target_mm,
+            section_y_mm: None,
             feed_mm_per_min,
             phase,
         };
@@ -141,7 +154,10 @@ impl MotionPlan {
         }
         let mut jogs = vec![
             jog(Axis::X, 0.0, travel, ArmPhase::Approaching),
-            jog(Axis::Z, command.start_z_mm, travel, ArmPhase::Approaching),
+            Jog {
+                section_y_mm: Some(command.y_mm),
+                ..jog(Axis::Z, command.start_z_mm, travel, ArmPhase::Approaching)
+            },
         ];
         if command.kind == MotionKind::Stroke {
             let feed = command.feed_mm_per_min;
@@ -277,6 +293,7 @@ mod tests {
             stamp: Stamper::default().stamp_at(1),
             stroke: 7,
             kind,
+            y_mm: 0.0,
             start_z_mm: start,
             end_z_mm: end,
             feed_mm_per_min: 6000.0,
@@ -292,7 +309,7 @@ mod tests {
         let plan = MotionPlan::new(&command(MotionKind::Stroke, 120.0, 5.0), &settings()).unwrap();
         let mut expected = vec![
             "$J=G90 X0.000 F15000.000".to_string(),
-            "$J=G90 Z120.000 F15000.000".into(),
+            "$J=G90 Y0.000 Z120.000 F15000.000".into(),
             "$J=G90 X30.000 F15000.000".into(),
         ];
         for i in 1..=23 {
@@ -308,11 +325,33 @@ mod tests {
     }
 
     #[test]
+    fn a_travel_reaches_its_section_only_at_its_y() {
+        let mut park = command(MotionKind::Park, 150.0, 0.0);
+        park.y_mm = 80.0;
+        let plan = MotionPlan::new(&park, &settings()).unwrap();
+        let travel = &plan.jogs()[1];
+        assert_eq!(travel.line(), "$J=G90 Y80.000 Z150.000 F15000.000");
+        assert!(!travel.reached(&Position {
+            x: 0.0,
+            y: 0.0,
+            z: 150.0
+        }));
+        assert!(travel.reached(&Position {
+            x: 0.0,
+            y: 80.0,
+            z: 150.0
+        }));
+    }
+
+    #[test]
     fn a_park_disengages_and_travels() {
         let plan = MotionPlan::new(&command(MotionKind::Park, 150.0, 0.0), &settings()).unwrap();
         assert_eq!(
             lines(&plan),
-            ["$J=G90 X0.000 F15000.000", "$J=G90 Z150.000 F15000.000"]
+            [
+                "$J=G90 X0.000 F15000.000",
+                "$J=G90 Y0.000 Z150.000 F15000.000"
+            ]
         );
     }
 

@@ -257,6 +257,7 @@ fn command(stroke: u32) -> StrokeCommand {
         stamp: Stamper::default().stamp(),
         stroke,
         kind: MotionKind::Stroke,
+        y_mm: 0.0,
         start_z_mm: 120.0,
         end_z_mm: 5.0,
         feed_mm_per_min: 6000.0,

@@ -16,7 +16,7 @@ use std::error::Error;
 use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
-use detangle_shared::config::Config;
+use detangle_shared::config::{Config, Section, SessionConfig};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRefusal, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind,
@@ -130,6 +130,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         leases: Stamper::default(),
         clears: Stamper::default(),
         reports: Stamper::default(),
+        y_mm: 0.0,
     };
 
     // Ready: the curl ratio is known, the arm bridge is connected and
@@ -169,6 +170,14 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     Ok(())
 }
 
+/// What a session counts across its sections.
+struct SessionRun {
+    start_ns: u64,
+    attempts: u32,
+    /// No section so far ended at the stroke limit.
+    all_finished: bool,
+}
+
 /// One brushing session and everything it talks to.
 struct Session<'a> {
     ctx: &'a mut Context,
@@ -179,6 +188,8 @@ struct Session<'a> {
     leases: Stamper,
     clears: Stamper,
     reports: Stamper,
+    /// Machine Y of the section being brushed.
+    y_mm: f64,
 }
 
 impl Session<'_> {
@@ -195,33 +206,67 @@ impl Session<'_> {
         self.ctx.shutdown.requested()
     }
 
-    /// Algorithm 1 from the first stroke to the finish test.
+    /// Every section of the head in turn, each from its first stroke to its
+    /// finish test (or the stroke limit).
     fn brush(&mut self) -> Result<(), Halt> {
-        let curl_ratio = self.view.curl.map(|c| c.curl_ratio).unwrap_or_default();
-        let mut brushing = Brushing::new(
-            curl_ratio,
-            &self.config().controller,
-            &self.config().session,
-        );
-        let session_start = clock::now_ns();
-        let mut attempts = 0u32;
-        let mut faults_in_a_row = 0;
-        tracing::info!(
-            curl_ratio,
-            first_fraction = brushing.next_stroke().fraction,
-            "session starts"
-        );
+        let camera_curl = self.view.curl.map(|c| c.curl_ratio).unwrap_or_default();
+        let sections = self.config().sections();
+        let mut run = SessionRun {
+            start_ns: clock::now_ns(),
+            attempts: 0,
+            all_finished: true,
+        };
         self.settle()?;
         if self.config().sensor.tare_at_session_start {
             self.retract()?;
             self.tare()?;
         }
+        for (index, section) in sections.iter().enumerate() {
+            let last = index + 1 == sections.len();
+            self.y_mm = section.y_mm;
+            let curl_ratio = section.curl_ratio.unwrap_or(camera_curl);
+            let outcome = self.brush_section(index as u32, section, curl_ratio, last, &mut run)?;
+            if !matches!(
+                outcome,
+                SessionOutcome::Finished | SessionOutcome::StrokeLimit
+            ) || last
+            {
+                tracing::info!(outcome = outcome.describe(), "session over");
+                return Ok(());
+            }
+        }
+        Ok(())
+    }
 
+    /// One section, from its first stroke to the end of its brushing;
+    /// returns how it ended. The report of its last stroke says so; only the
+    /// last section's ends the session (finished if every section was).
+    fn brush_section(
+        &mut self,
+        index: u32,
+        section: &Section,
+        curl_ratio: f64,
+        last: bool,
+        run: &mut SessionRun,
+    ) -> Result<SessionOutcome, Halt> {
+        let geometry = SessionConfig {
+            hair_length_mm: section.length_mm,
+            ..self.config().session.clone()
+        };
+        let mut brushing = Brushing::new(curl_ratio, &self.config().controller, &geometry);
+        let mut faults_in_a_row = 0;
+        tracing::info!(
+            section = section.name,
+            curl_ratio,
+            strategy = self.config().controller.strategy.name(),
+            first_fraction = brushing.next_stroke().fraction,
+            "section starts"
+        );
         loop {
             let planned = brushing.next_stroke();
             let end = self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm);
             let peak_n = self.view.peak_n;
-            attempts += 1;
+            run.attempts += 1;
             let (next_fraction, mut outcome, stop_cause) = match end {
                 MotionEnd::Interrupted => return Err(Halt::Interrupted),
                 MotionEnd::Done => {
@@ -229,7 +274,7 @@ impl Session<'_> {
                     let decision = brushing.complete(peak_n);
                     (decision.next_fraction, decision.outcome, StopCause::None)
                 }
-                // A stroke cut short at F_T counts: Algorithm 1 shortens the next one.
+                // A stroke cut short at F_T counts: the strategy shortens the next one.
                 MotionEnd::Stopped(StopCause::ForceThreshold) => {
                     let decision = brushing.complete(peak_n);
                     (
@@ -252,9 +297,10 @@ impl Session<'_> {
                 }
             };
             let stopped = matches!(end, MotionEnd::Stopped(_));
-            let elapsed = clock::since_ns(session_start);
+            let elapsed = clock::since_ns(run.start_ns);
             tracing::info!(
-                stroke = attempts,
+                section = section.name,
+                stroke = run.attempts,
                 fraction = planned.fraction,
                 peak_n,
                 stopped,
@@ -274,10 +320,20 @@ impl Session<'_> {
                 tracing::warn!(why, "cannot go on");
                 outcome = *halted;
             }
-            if matches!(
+            let section_done = matches!(
                 outcome,
                 SessionOutcome::Finished | SessionOutcome::StrokeLimit
-            ) {
+            );
+            run.all_finished &= outcome != SessionOutcome::StrokeLimit;
+            let reported = match outcome {
+                // Not the last section: the session goes on with the next.
+                _ if section_done && !last => SessionOutcome::Brushing,
+                SessionOutcome::Finished | SessionOutcome::StrokeLimit if !run.all_finished => {
+                    SessionOutcome::StrokeLimit
+                }
+                outcome => outcome,
+            };
+            if section_done && last {
                 let park_z = brushing.park_z_mm();
                 if self.carry_out(MotionKind::Park, park_z, park_z) == MotionEnd::Interrupted {
                     return Err(Halt::Interrupted);
@@ -285,13 +341,15 @@ impl Session<'_> {
             }
             let report = StrokeReport {
                 stamp: self.reports.stamp(),
-                stroke: attempts,
+                stroke: run.attempts,
+                section: index,
+                section_done,
                 start_fraction: planned.fraction,
                 peak_force_n: peak_n,
                 stopped,
                 next_fraction,
                 session_elapsed_ns: elapsed,
-                outcome,
+                outcome: reported,
                 stop_cause,
             };
             ipc::send(&self.ports.reports, report);
@@ -299,8 +357,12 @@ impl Session<'_> {
                 return Err(Halt::Interrupted);
             }
             if outcome != SessionOutcome::Brushing {
-                tracing::info!(outcome = outcome.describe(), "session over");
-                return Ok(());
+                tracing::info!(
+                    section = section.name,
+                    outcome = outcome.describe(),
+                    "section over"
+                );
+                return Ok(outcome);
             }
         }
     }
@@ -419,6 +481,7 @@ impl Session<'_> {
             stamp: self.commands.stamp(),
             stroke,
             kind,
+            y_mm: self.y_mm,
             start_z_mm,
             end_z_mm,
             feed_mm_per_min: self.config().controller.feed_mm_per_min,

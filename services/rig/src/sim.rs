@@ -38,10 +38,61 @@ const POSITION_EVERY_NS: u64 = 5_000_000;
 /// The pull whose crossings the record marks, newtons.
 const FORCE_MARK_N: f64 = 1.0;
 
+/// Every section of the head, each its own hair at its own Y; the brush
+/// touches the one nearest to it, and the others hang free.
+struct Head {
+    sections: Vec<(f64, Hair)>,
+    brushed: usize,
+}
+
+impl Head {
+    fn new(config: &Config) -> Head {
+        let sections = config
+            .sections()
+            .iter()
+            .map(|section| {
+                let wig = config
+                    .wigs
+                    .get(&section.wig)
+                    .expect("a checked configuration names wigs of its library");
+                (section.y_mm, Hair::new(wig, config))
+            })
+            .collect();
+        Head {
+            sections,
+            brushed: 0,
+        }
+    }
+
+    /// Moves the brush to `[x, y, z]` over `dt_s` seconds.
+    fn advance(&mut self, [x, y, z]: [f64; 3], dt_s: f64) {
+        self.brushed = (0..self.sections.len())
+            .min_by(|&a, &b| {
+                let distance = |i: usize| (self.sections[i].0 - y).abs();
+                distance(a).total_cmp(&distance(b))
+            })
+            .unwrap_or(0);
+        for (i, (_, hair)) in self.sections.iter_mut().enumerate() {
+            let engaged_x = if i == self.brushed { x } else { 0.0 };
+            hair.advance(engaged_x, z, dt_s);
+        }
+    }
+
+    /// The section the brush is at.
+    fn brushed(&self) -> &Hair {
+        &self.sections[self.brushed].1
+    }
+
+    fn brushed_mut(&mut self) -> &mut Hair {
+        &mut self.sections[self.brushed].1
+    }
+}
+
 /// The simulation and its two devices.
 struct Sim {
     grbl: Grbl,
-    hair: Hair,
+    /// The head: each section's hair at its Y.
+    head: Head,
     cell: LoadCell,
     board: Firmware,
     /// The board resets when its port is opened (DTR).
@@ -105,7 +156,7 @@ pub fn spawn(
     let start_ns = now_ns();
     let sim = Sim {
         grbl: Grbl::new(Settings::new(&config.rig)),
-        hair: Hair::new(config.wig(), config),
+        head: Head::new(config),
         cell: LoadCell::new(&config.sensor, start_ns),
         board: Firmware::new(config, start_ns),
         reset_on_open: config.rig.reset_on_open,
@@ -135,8 +186,7 @@ pub fn spawn(
 
 impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
-        let [x, _, z] = self.grbl.position();
-        self.hair.advance(x, z, 0.0);
+        self.head.advance(self.grbl.position(), 0.0);
         let start = self.start_ns;
         self.record(start, Row::Position(self.grbl.state().name()));
         self.send_to_arm()?;
@@ -170,8 +220,8 @@ impl Sim {
             self.steps += 1;
             let t = self.step_time(self.steps);
             self.grbl.step(STEP_NS as f64 * 1e-9);
-            let [x, _, z] = self.grbl.position();
-            self.hair.advance(x, z, STEP_NS as f64 * 1e-9);
+            self.head
+                .advance(self.grbl.position(), STEP_NS as f64 * 1e-9);
             self.record_events(t);
             self.record_step(t);
             self.send_samples(t)?;
@@ -187,7 +237,7 @@ impl Sim {
             self.record(t, Row::Position(self.grbl.state().name()));
         }
         self.was_moving = moving;
-        let above = self.hair.force_n() >= FORCE_MARK_N;
+        let above = self.head.brushed().force_n() >= FORCE_MARK_N;
         if above != self.above_mark {
             self.above_mark = above;
             self.record(t, Row::Force(above));
@@ -202,7 +252,7 @@ impl Sim {
             // The noise is drawn for every sample, faulty or not, so that a
             // fault leaves the readings after it as they would have been.
             let drift = self.drift_n_per_s * t.saturating_sub(self.start_ns) as f64 * 1e-9;
-            let reading = self.hair.sample_n() + drift;
+            let reading = self.head.brushed_mut().sample_n() + drift;
             if self.unplugged_until.is_some() {
                 continue;
             }
