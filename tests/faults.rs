@@ -141,15 +141,7 @@ fn inject(role: Role, seed: u64) {
             s.reports.len() >= reported + 2 || s.session_over()
         });
     }
-    let last = h.wait_for_end(Duration::from_secs(240));
-    let (seen, leftovers) = h.shutdown();
-    let last = last.unwrap();
-    assert_eq!(
-        last.outcome,
-        SessionOutcome::Finished,
-        "{:#?}",
-        seen.reports
-    );
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(240));
     // Every process ends, nothing is left in /dev/shm. (An exit status of
     // "killed by SIGTERM" from a process restarted during the run was seen
     // once and is still to be explained; the session test asserts clean
@@ -192,7 +184,7 @@ fn inject(role: Role, seed: u64) {
         role.name(),
         moments.len(),
         moments.iter().filter(|m| m.fault == Fault::Kill).count(),
-        last.stroke
+        seen.reports.last().map_or(0, |r| r.stroke)
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -336,15 +328,8 @@ fn line_faults_trip_the_right_stop_cause() {
         "{health:?}"
     );
     assert!(h.seen.sensor.iter().any(|s| s.link == SensorLink::Vanished));
-    let last = h.wait_for_end(Duration::from_secs(240));
     drop(rig);
-    let (seen, leftovers) = h.shutdown();
-    assert_eq!(
-        last.unwrap().outcome,
-        SessionOutcome::Finished,
-        "{:#?}",
-        seen.reports
-    );
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(240));
     assert!(leftovers.is_clean(), "{leftovers:?}");
     assert_every_overload_answered(&seen);
     let _ = std::fs::remove_dir_all(&dir);

@@ -11,17 +11,21 @@ use nix::sys::signal::kill;
 use nix::unistd::Pid;
 use util::Harness;
 
+/// `config` with the stop bounds raised: these tests judge the brushing,
+/// so a STOP for host noise would fail them for the wrong reason. On a
+/// shared CI machine running debug builds a process can be held off the CPU
+/// for longer than the default bounds (20 ms staleness, 50 ms watchdog
+/// heartbeat); tests/faults.rs checks the stops themselves, with the defaults.
+fn judging_the_brushing(mut config: detangle_shared::Config) -> detangle_shared::Config {
+    config.watchdog.stale_after_ms = 250.0;
+    config.arm.watchdog_timeout_ms = 250.0;
+    config
+}
+
 #[test]
 fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let dir = util::run_dir("session");
-    let mut config = util::config("session", &dir);
-    // This test judges the brushing, so a STOP for host noise would make it
-    // fail for the wrong reason: on a shared CI machine running debug builds
-    // a process can be held off the CPU for longer than the default bounds
-    // (20 ms staleness, 50 ms watchdog heartbeat). tests/faults.rs checks
-    // the stops themselves, with the defaults.
-    config.watchdog.stale_after_ms = 250.0;
-    config.arm.watchdog_timeout_ms = 250.0;
+    let config = judging_the_brushing(util::config("session", &dir));
     let prefix = config.ipc.prefix.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
     let mut h = Harness::start(config, &dir);
@@ -79,9 +83,7 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
 fn the_sections_of_a_head_are_brushed_in_turn() {
     use detangle_shared::config::Section;
     let dir = util::run_dir("sections");
-    let mut config = util::config("sections", &dir);
-    config.watchdog.stale_after_ms = 250.0;
-    config.arm.watchdog_timeout_ms = 250.0;
+    let mut config = judging_the_brushing(util::config("sections", &dir));
     // A straight lock whose curl is known, then a wavy one the camera judges.
     config.sections = vec![
         Section {
@@ -100,16 +102,8 @@ fn the_sections_of_a_head_are_brushed_in_turn() {
         },
     ];
     config.validate().unwrap();
-    let mut h = Harness::start(config, &dir);
-    let last = h.wait_for_end(Duration::from_secs(240));
-    let (seen, leftovers) = h.shutdown();
-    let last = last.unwrap();
-    assert_eq!(
-        last.outcome,
-        SessionOutcome::Finished,
-        "{:#?}",
-        seen.reports
-    );
+    let h = Harness::start(config, &dir);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(240));
     assert!(leftovers.is_clean(), "{leftovers:?}");
     // Every stroke of the first section, then every stroke of the second,
     // each section ending on its own finished stroke.

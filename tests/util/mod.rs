@@ -107,6 +107,21 @@ impl Harness {
         }
     }
 
+    /// Waits for the session to end, stops everything, and checks that it
+    /// finished; returns what was seen and what was left behind.
+    pub fn finish_session(mut self, timeout: Duration) -> (Observer, Leftovers) {
+        let last = self.wait_for_end(timeout);
+        let (seen, leftovers) = self.shutdown();
+        let last = last.unwrap();
+        assert_eq!(
+            last.outcome,
+            SessionOutcome::Finished,
+            "{:#?}",
+            seen.reports
+        );
+        (seen, leftovers)
+    }
+
     /// Stops everything and returns what was seen and what was left behind.
     pub fn shutdown(self) -> (Observer, Leftovers) {
         let Harness {
