@@ -120,9 +120,14 @@ impl Brushing {
             Planner::Naive => naive_fraction(self.strokes_done),
             Planner::Adaptive(adaptive) => adaptive.next_fraction(last),
         };
-        let finished = self
-            .previous
-            .is_some_and(|previous| model::is_finished(previous, last, self.finish_delta_n));
+        // Two strokes stopped at F_T have alike peaks, but the hair is not
+        // done: only strokes below F_T count for the finish test.
+        let f_t = self.rule.pain_threshold_n;
+        let finished = self.previous.is_some_and(|previous| {
+            previous.peak_n < f_t
+                && last.peak_n < f_t
+                && model::is_finished(previous, last, self.finish_delta_n)
+        });
         self.previous = Some(last);
         let outcome = if finished {
             SessionOutcome::Finished
@@ -229,12 +234,24 @@ mod tests {
     fn naive_brushes_thirds_then_full_length_whatever_the_force() {
         let mut b = with_strategy(Strategy::Naive);
         let mut fractions = vec![b.next_stroke().fraction];
-        for peak in [50.0, 80.0, 90.0, 90.1] {
+        for peak in [9.0, 9.5, 7.0] {
             fractions.push(b.complete(peak).next_fraction);
         }
-        assert_eq!(fractions, [1.0 / 3.0, 2.0 / 3.0, 1.0, 1.0, 1.0]);
+        assert_eq!(fractions, [1.0 / 3.0, 2.0 / 3.0, 1.0, 1.0]);
         // The same finish test as the others: two full strokes alike.
-        assert_eq!(b.complete(90.2).outcome, SessionOutcome::Finished);
+        assert_eq!(b.complete(7.2).outcome, SessionOutcome::Finished);
+    }
+
+    #[test]
+    fn strokes_stopped_at_the_threshold_never_finish_a_session() {
+        let mut b = with_strategy(Strategy::Naive);
+        for _ in 0..3 {
+            b.complete(10.2);
+        }
+        // Full length, peaks alike, but each cut short at F_T.
+        assert_eq!(b.complete(10.1).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(3.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(3.1).outcome, SessionOutcome::Finished);
     }
 
     #[test]
