@@ -469,11 +469,32 @@ fn prompt(text: &str) -> Result<()> {
     Ok(())
 }
 
+/// The folder of the process binaries: beside this one. Under `cargo run`,
+/// which builds only `detangle`, the process binaries are built first (a
+/// no-op when they are up to date), so `cargo run --release -- demo` works
+/// on a fresh checkout.
 fn bin_dir() -> Result<PathBuf> {
-    Ok(std::env::current_exe()?
+    let dir = std::env::current_exe()?
         .parent()
         .context("locating the detangle binaries")?
-        .to_path_buf())
+        .to_path_buf();
+    if let (Some(cargo), Some(manifest)) = (
+        std::env::var_os("CARGO"),
+        std::env::var_os("CARGO_MANIFEST_DIR"),
+    ) {
+        let mut build = std::process::Command::new(cargo);
+        build
+            .current_dir(manifest)
+            .args(["build", "--quiet", "--bins"]);
+        if dir.ends_with("release") {
+            build.arg("--release");
+        }
+        let status = build.status().context("building the process binaries")?;
+        if !status.success() {
+            bail!("building the process binaries failed ({status})");
+        }
+    }
+    Ok(dir)
 }
 
 fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, launch::LaunchError> {
