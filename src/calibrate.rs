@@ -139,6 +139,7 @@ impl Port {
             };
             self.decoder.feed(&buffer[..n], |decoded| match decoded {
                 Decoded::Reading(reading) => readings.push(reading.value),
+                Decoded::NotFinite => rejected[BadInput::NotFinite.index()] += 1,
                 Decoded::Rejected(kind) => rejected[kind.index()] += 1,
             });
         }

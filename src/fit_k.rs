@@ -5,9 +5,9 @@
 //!
 //! Points come from CSV files (the `fit` experiment's `fit.csv`, or any
 //! file with columns `curl_ratio` and `longest_safe_fraction`) and from
-//! recorded sessions: a session gives its camera's curl ratio and the
-//! longest stroke it made below F_T before its first stroke that reached
-//! F_T (all of its strokes if none did).
+//! recorded sessions: a session gives its first stroke, where it was safe
+//! (see [`session_point`]): a point the sigmoid already meets, which keeps
+//! a fit from growing longer than what was safe.
 
 use std::path::Path;
 
@@ -46,7 +46,7 @@ pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
     if path.extension().is_some_and(|e| e == "mcap") {
         let session = report::read(path).map_err(|e| fail(e.to_string()))?;
         return session_point(&session).map(|p| vec![p]).ok_or_else(|| {
-            fail("no curl estimate, or no stroke below the pain threshold, in the recording".into())
+            fail("no configuration, no curl estimate, or a first stroke that was stopped or reached the pain threshold, in the recording".into())
         });
     }
     let table = Table::read(path).map_err(|e| fail(e.to_string()))?;
@@ -57,6 +57,15 @@ pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
             fraction: row.number("longest_safe_fraction"),
         })
         .collect();
+    if let Some(row) = points
+        .iter()
+        .position(|p| p.curl_ratio.is_nan() || p.fraction.is_nan())
+    {
+        return Err(fail(format!(
+            "row {}: needs numbers in the columns curl_ratio and longest_safe_fraction",
+            row + 1
+        )));
+    }
     let valid = |p: &SafeLength| {
         (0.0..=1.0).contains(&p.curl_ratio) && p.fraction > 0.0 && p.fraction <= 1.0
     };
@@ -74,23 +83,23 @@ pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
     Ok(points)
 }
 
-/// A recorded session's point, as the module explains.
+/// A recorded session's point, as the module explains: the first stroke
+/// of its first section, if that stroke was not stopped and stayed below
+/// F_T (the sigmoid's own first stroke was safe there), with that section's
+/// curl ratio, or the camera's where the configuration gives none. `None`
+/// without the configuration (F_T unknown) or without such a stroke.
 pub fn session_point(session: &report::Session) -> Option<SafeLength> {
-    let f_t = session
-        .config
-        .as_ref()
-        .map_or(10.0, |c| c.session.pain_threshold_n);
-    let fraction = session
+    let config = session.config.as_ref()?;
+    let f_t = config.session.pain_threshold_n;
+    let first = session
         .reports
         .iter()
-        .take_while(|r| r["peak_force_n"].as_f64().is_some_and(|p| p < f_t))
-        .filter_map(|r| r["start_fraction"].as_f64())
-        .fold(None, |longest: Option<f64>, f| {
-            Some(longest.map_or(f, |l| l.max(f)))
-        })?;
-    Some(SafeLength {
-        curl_ratio: session.curl_ratio?,
-        fraction,
+        .find(|r| r["section"].as_u64().unwrap_or(0) == 0)?;
+    let safe = first["stopped"] != true && first["peak_force_n"].as_f64().is_some_and(|p| p < f_t);
+    let curl_ratio = config.sections()[0].curl_ratio.or(session.curl_ratio)?;
+    safe.then_some(SafeLength {
+        curl_ratio,
+        fraction: first["start_fraction"].as_f64()?,
     })
 }
 
@@ -140,26 +149,26 @@ mod tests {
     }
 
     #[test]
-    fn a_session_gives_the_longest_stroke_before_the_first_at_the_threshold() {
-        let report =
-            |fraction: f64, peak: f64| json!({"start_fraction": fraction, "peak_force_n": peak});
-        let session = report::Session {
-            reports: vec![
-                report(0.2, 3.0),
-                report(0.5, 6.0),
-                report(0.7, 10.2),
-                report(1.0, 2.0),
-            ],
+    fn a_session_gives_its_first_stroke_where_it_was_safe() {
+        let report = |fraction: f64, peak: f64, stopped: bool| json!({"section": 0, "start_fraction": fraction, "peak_force_n": peak, "stopped": stopped});
+        let session = |reports| report::Session {
+            reports,
             curl_ratio: Some(0.6),
+            config: Some(detangle_shared::Config::default()),
             ..report::Session::default()
         };
-        let point = session_point(&session).unwrap();
-        assert_eq!((point.curl_ratio, point.fraction), (0.6, 0.5));
-        let first_too_hard = report::Session {
-            reports: vec![report(0.2, 11.0)],
-            curl_ratio: Some(0.6),
-            ..report::Session::default()
+        let point = session_point(&session(vec![
+            report(0.2, 3.0, false),
+            report(0.5, 6.0, false),
+        ]))
+        .unwrap();
+        assert_eq!((point.curl_ratio, point.fraction), (0.6, 0.2));
+        assert!(session_point(&session(vec![report(0.2, 11.0, true)])).is_none());
+        assert!(session_point(&session(vec![report(0.2, 3.0, true)])).is_none());
+        let unknown = report::Session {
+            config: None,
+            ..session(vec![report(0.2, 3.0, false)])
         };
-        assert!(session_point(&first_too_hard).is_none());
+        assert!(session_point(&unknown).is_none());
     }
 }

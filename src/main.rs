@@ -400,7 +400,6 @@ fn bench_stop(
     Ok(ExitCode::SUCCESS)
 }
 
-/// The directory of the detangle binaries: the one this binary lives in.
 fn bench_sensor(
     config_path: Option<PathBuf>,
     seconds: f64,
@@ -448,6 +447,21 @@ fn calibrate(path: &Path, mass_g: f64, samples: usize) -> Result<ExitCode> {
     let loaded = port.measure(samples)?;
     println!("  {mass_g} g: {loaded}");
     let (zero, scale) = calibration(empty.mean, loaded.mean, mass_g)?;
+    // A swinging mass or a touched brush spreads the readings: refuse to
+    // write a calibration taken that way.
+    let limit_n = config.sensor.tare_limit_n;
+    for (what, measured) in [
+        ("with nothing on the brush", &empty),
+        ("with the mass", &loaded),
+    ] {
+        let spread_n = (scale * measured.spread).abs();
+        if spread_n > limit_n {
+            bail!(
+                "the readings {what} spread {spread_n:.2} N, more than sensor.tare_limit_n ({limit_n} N): \
+                 let the brush settle and calibrate again; nothing was written"
+            );
+        }
+    }
     write_calibration(path, zero, scale)?;
     println!(
         "wrote sensor.zero = {zero} and sensor.scale = {scale} to {}",
@@ -556,6 +570,8 @@ fn live_compare(config: &Config, wig: &str) -> Result<()> {
         live.session.hair_length_mm = wig.length_mm;
         live.camera.synthetic_curl = wig.curl_ratio();
         live.controller.strategy = strategy;
+        // One wig, as the table says: not the head's sections.
+        live.sections.clear();
         let run_dir = std::env::temp_dir().join(format!("detangle-live-{}-{pid}", strategy.name()));
         launch::isolate(
             &mut live,

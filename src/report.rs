@@ -30,6 +30,8 @@ pub struct Session {
     pub cut_short: Option<String>,
     /// The configuration the session ran with, from the file's metadata.
     pub config: Option<Config>,
+    /// Why the file's configuration could not be read, if it could not.
+    pub config_error: Option<String>,
     /// The first curl ratio the camera published.
     pub curl_ratio: Option<f64>,
 }
@@ -75,10 +77,17 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
             Ok(mcap::records::Record::Metadata(m))
                 if m.name == detangle_recorder::recording::CONFIG_NAME =>
             {
-                session.config = m
+                match m
                     .metadata
                     .get("toml")
-                    .and_then(|text| Config::parse(text, "the recording").ok());
+                    .map(|text| Config::parse(text, "the recording"))
+                {
+                    Some(Ok(config)) => session.config = Some(config),
+                    Some(Err(e)) => session.config_error = Some(e.to_string()),
+                    None => {
+                        session.config_error = Some("its metadata holds no configuration".into())
+                    }
+                }
             }
             Ok(_) => {}
             Err(_) => break,
@@ -249,6 +258,11 @@ pub fn summary_lines(session: &Session, f_t: f64) -> Vec<String> {
             config.controller.strategy.name(),
             config.rig.wig,
             config.session.hair_length_mm
+        ));
+    }
+    if let Some(why) = &session.config_error {
+        lines.push(format!(
+            "its configuration could not be read ({why}): F_T taken as {f_t} N"
         ));
     }
     if let Some(why) = &session.cut_short {

@@ -202,7 +202,10 @@ fn raw_pty(config: &Config, rate_hz: f64, count: usize) -> Result<Delay> {
         .open_native()
         .context("opening the terminal")?;
     let (sender, stamps) = mpsc::channel();
-    let mut board = Firmware::new(config, 0);
+    // Lines, whatever the configured format: the baseline splits at line ends.
+    let mut lines = config.clone();
+    lines.sensor.format = SensorFormat::Number;
+    let mut board = Firmware::new(&lines, 0);
     let mut delays = Vec::with_capacity(count);
     thread::scope(|scope| -> Result<()> {
         let writer = scope.spawn(|| write_paced(&pty, &mut board, rate_hz, count, &sender));
@@ -214,7 +217,7 @@ fn raw_pty(config: &Config, rate_hz: f64, count: usize) -> Result<Delay> {
                 Ok(n) => {
                     let read = now_ns();
                     splitter.feed(&buffer[..n], |_| {
-                        if let Ok(written) = stamps.recv() {
+                        if let Ok(written) = stamps.recv_timeout(Duration::from_secs(1)) {
                             delays.push(read.saturating_sub(written));
                         }
                     });

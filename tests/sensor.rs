@@ -266,8 +266,17 @@ fn bad_inputs_are_counted(name: &str, kinds: &[BadInput], tweak: impl FnOnce(&mu
         // that none of them became a sample.
         assert_eq!(health.lost - before.lost, total, "{name}: {health:?}");
     }
+    // What the board could not measure reaches the watchdog as NaN, one
+    // each; nothing else bad became a reading.
+    let (invalid, readings): (Vec<&ForceSample>, Vec<&ForceSample>) =
+        samples.iter().partition(|s| s.force_n.is_nan());
+    assert_eq!(
+        invalid.len() as u64,
+        written(&rows, BadInput::NotFinite),
+        "{name}"
+    );
     assert!(
-        samples.iter().all(|s| s.force_n.abs() < 1.0),
+        readings.iter().all(|s| s.force_n.abs() < 1.0),
         "{name}: a bad input became a reading"
     );
 }

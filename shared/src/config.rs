@@ -222,13 +222,6 @@ impl Default for SensorConfig {
     }
 }
 
-impl SensorConfig {
-    /// Newtons from one reading in the format's reading unit, by the calibration.
-    pub fn calibrated_n(&self, reading: f64, zero: f64) -> f64 {
-        self.scale * (reading - zero)
-    }
-}
-
 /// What a load-cell board sends for each sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

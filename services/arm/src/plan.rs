@@ -254,13 +254,20 @@ impl MotionPlan {
     /// every axis it moves. A motion whose blocks all left the planner but
     /// that rests elsewhere was cut short by something other than the bridge.
     pub fn ends_at(&self, position: &Position) -> bool {
-        [Axis::X, Axis::Z].into_iter().all(|axis| {
-            self.jogs
-                .iter()
-                .rev()
-                .find(|jog| jog.axis == axis)
-                .is_none_or(|jog| jog.reached(position))
-        })
+        let at_section = self
+            .jogs
+            .iter()
+            .rev()
+            .find_map(|jog| jog.section_y_mm)
+            .is_none_or(|y| (position.y - y).abs() <= REACHED_MM);
+        at_section
+            && [Axis::X, Axis::Z].into_iter().all(|axis| {
+                self.jogs
+                    .iter()
+                    .rev()
+                    .find(|jog| jog.axis == axis)
+                    .is_none_or(|jog| (axis.of(position) - jog.target_mm).abs() <= REACHED_MM)
+            })
     }
 
     /// The oldest sent jog whose target has not been reached.

@@ -13,7 +13,7 @@
 //! (a power law, weighted least squares with nalgebra, each stroke weighing
 //! [`MEMORY`] times the one after it), and picks the longest `l` whose
 //! predicted peak is `margin · F_T`, no more than `reach` beyond the longest
-//! stroke made. With a single usable stroke the growth `b` is taken as
+//! stroke made that was not stopped. With a single usable stroke the growth `b` is taken as
 //! [`PRIOR_GROWTH`]; with none (all at friction level) Algorithm 1 decides. A
 //! stroke stopped at F_T never counts as a pass (its peak is cut off, and
 //! where it stopped is unknown), and the stroke after it is never longer
@@ -171,11 +171,8 @@ impl Adaptive {
         let Some(fit) = self.fit() else {
             return paper;
         };
-        let longest = self
-            .strokes
-            .iter()
-            .map(|(s, _)| s.fraction)
-            .fold(0.0, f64::max);
+        // The reach counts from the longest stroke that was not stopped.
+        let longest = self.passes.iter().copied().fold(0.0, f64::max);
         let ceiling = (longest + self.reach).min(1.0);
         let target = self.margin * f_t / self.caution();
         let next = self.longest_under(fit, target, ceiling);

@@ -269,6 +269,12 @@ impl Session<'_> {
             run.attempts += 1;
             let (next_fraction, mut outcome, stop_cause) = match end {
                 MotionEnd::Interrupted => return Err(Halt::Interrupted),
+                // No force sample came during the stroke: nothing to learn
+                // from it, so it is tried again.
+                MotionEnd::Done if !peak_n.is_finite() => {
+                    tracing::warn!("no force sample during the stroke; trying it again");
+                    (planned.fraction, SessionOutcome::Brushing, StopCause::None)
+                }
                 MotionEnd::Done => {
                     faults_in_a_row = 0;
                     let decision = brushing.complete(peak_n);
@@ -276,7 +282,9 @@ impl Session<'_> {
                 }
                 // A stroke cut short at F_T counts: the strategy shortens the next one.
                 MotionEnd::Stopped(StopCause::ForceThreshold) => {
-                    let decision = brushing.complete(peak_n);
+                    // The sample that tripped the STOP was at least F_T.
+                    let pain_threshold_n = self.config().session.pain_threshold_n;
+                    let decision = brushing.complete(peak_n.max(pain_threshold_n));
                     (
                         decision.next_fraction,
                         decision.outcome,
@@ -309,8 +317,16 @@ impl Session<'_> {
                 outcome = outcome.describe(),
                 "stroke done"
             );
+            // After a STOP the brush is cleared from the hair before anything
+            // else, the section's last stroke too (the park or the next
+            // section's stroke would be refused while it is latched).
             let recovered = match end {
-                MotionEnd::Stopped(_) if outcome == SessionOutcome::Brushing => {
+                MotionEnd::Stopped(_)
+                    if matches!(
+                        outcome,
+                        SessionOutcome::Brushing | SessionOutcome::StrokeLimit
+                    ) =>
+                {
                     self.settle().and_then(|()| self.retract())
                 }
                 MotionEnd::Fault if outcome == SessionOutcome::Brushing => self.settle(),

@@ -176,6 +176,8 @@ pub enum Sent {
     Spike(f64),
     /// An injected bad input of this kind.
     Bad(BadInput),
+    /// A junk line of the garbage fault.
+    Garbage,
 }
 
 /// One sample's bytes for the load-cell client.
@@ -426,6 +428,7 @@ impl Firmware {
                     until_ns,
                     sent: count + 1,
                 });
+                sent = Sent::Garbage;
             }
             Some(Active::Malformed { until_ns, kind }) if t_ns < until_ns => {
                 self.bytes.clear();

@@ -271,7 +271,7 @@ impl Sim {
             let delivered = self.send_to_cell(&bytes)?;
             if delivered {
                 let row = match sent {
-                    Sent::Reading => None,
+                    Sent::Reading | Sent::Garbage => None,
                     Sent::Spike(force_n) => Some(Row::Spike(force_n)),
                     Sent::Bad(kind) => Some(Row::Bad(kind)),
                 };

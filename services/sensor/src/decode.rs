@@ -13,6 +13,10 @@ use crate::parse::{Reading, TextFormat};
 pub enum Decoded {
     /// A reading, before the calibration.
     Reading(Reading),
+    /// A sample the board could not measure (`nan`, `ovf`, an ADC pinned at
+    /// full scale): the strongest sign that something is wrong, so the
+    /// sensor publishes it as NaN and the watchdog stops at once.
+    NotFinite,
     /// Input that gave no reading, by kind.
     Rejected(BadInput),
 }
@@ -21,10 +25,14 @@ pub enum Decoded {
 #[derive(Debug)]
 pub struct Decoder {
     framing: Framing,
-    /// No reading yet since the last reset: what is rejected now is the
-    /// board's banner.
-    awaiting_first: bool,
+    /// Rejected inputs still counted as the board's banner: the first few
+    /// after a reset, until the first reading.
+    banner_left: u32,
 }
+
+/// Rejected inputs after a reset that count as the board's banner at most:
+/// a banner is a few lines, and a wrong format must show as its own kind.
+const BANNER_LINES: u32 = 8;
 
 #[derive(Debug)]
 enum Framing {
@@ -41,21 +49,25 @@ impl Decoder {
         };
         Decoder {
             framing,
-            awaiting_first: false,
+            banner_left: 0,
         }
     }
 
     /// Feeds `bytes`, calling `each` for every reading or rejection they complete.
     pub fn feed(&mut self, bytes: &[u8], mut each: impl FnMut(Decoded)) {
-        let awaiting_first = &mut self.awaiting_first;
+        let banner_left = &mut self.banner_left;
         let mut emit = |result: Result<Reading, BadInput>| {
             let decoded = match result {
                 Ok(reading) => {
-                    *awaiting_first = false;
+                    *banner_left = 0;
                     Decoded::Reading(reading)
                 }
+                Err(BadInput::NotFinite) => Decoded::NotFinite,
                 Err(BadInput::Empty) => Decoded::Rejected(BadInput::Empty),
-                Err(_) if *awaiting_first => Decoded::Rejected(BadInput::Banner),
+                Err(_) if *banner_left > 0 => {
+                    *banner_left -= 1;
+                    Decoded::Rejected(BadInput::Banner)
+                }
                 Err(kind) => Decoded::Rejected(kind),
             };
             each(decoded);
@@ -87,13 +99,14 @@ impl Decoder {
     }
 
     /// Starts over on a freshly opened port: the partial line or frame is
-    /// dropped, and what comes before the first reading counts as banner.
+    /// dropped, and the first few rejected inputs before the first reading
+    /// count as banner.
     pub fn reset(&mut self) {
         match &mut self.framing {
             Framing::Text(splitter, _) => splitter.reset(),
             Framing::Binary(frames) => frames.reset(),
         }
-        self.awaiting_first = true;
+        self.banner_left = BANNER_LINES;
     }
 
     /// Bytes held for the line or frame in progress.
@@ -193,12 +206,14 @@ mod tests {
             .iter()
             .map(|d| match d {
                 Decoded::Rejected(kind) => kind.name(),
+                Decoded::NotFinite => "not-finite",
                 Decoded::Reading(_) => "reading",
             })
             .collect();
+        // `nan` is never banner: it reaches the watchdog even before a reading.
         assert_eq!(
             kinds,
-            ["banner", "banner", "banner", "reading", "not-finite"]
+            ["banner", "banner", "not-finite", "reading", "not-finite"]
         );
     }
 

@@ -5,7 +5,9 @@
 //! After the samples of each read are published it rings
 //! [`ipc::FORCE_EVENT`] once, which wakes the watchdog. Everything on the
 //! line that gives no sample is counted by kind and published, with the
-//! link's state and the samples lost on the line, in [`SensorHealth`].
+//! link's state and the samples lost on the line, in [`SensorHealth`]. A
+//! sample the board could not measure (`nan`, `ovf`, a saturated ADC) is
+//! counted too, and published as NaN, so the watchdog stops at once.
 //!
 //! When the device vanishes the sensor says so in its health, stops
 //! publishing (so the watchdog's staleness STOP fires), and reopens with
@@ -43,6 +45,10 @@ const READ_TIMEOUT: Duration = Duration::from_millis(5);
 const MAX_BACKOFF: Duration = Duration::from_secs(1);
 /// How often the health is published when nothing changes.
 const HEALTH_PERIOD: Duration = Duration::from_millis(100);
+/// A tare gets this much longer than its samples take before it gives up,
+/// so it can never end after the controller stopped waiting for it (the
+/// controller waits a second more than the samples take).
+const TARE_GRACE: Duration = Duration::from_millis(500);
 
 /// Runs the sensor until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
@@ -69,6 +75,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         },
         health_stamper: Stamper::default(),
         last_health: Instant::now(),
+        tare_deadline: None,
+        tare_time: Duration::from_secs_f64(f64::from(config.tare_samples) / config.rate_hz)
+            + TARE_GRACE,
     };
     ingest.publish_health();
     let mut buffer = [0u8; 512];
@@ -127,6 +136,11 @@ struct Ingest {
     health: SensorHealth,
     health_stamper: Stamper,
     last_health: Instant,
+    /// When the tare in progress gives up.
+    tare_deadline: Option<Instant>,
+    /// How long a tare may take: its samples at the configured rate, and
+    /// [`TARE_GRACE`].
+    tare_time: Duration,
 }
 
 impl Ingest {
@@ -169,6 +183,14 @@ impl Ingest {
                 );
                 health.samples += 1;
             }
+            Decoded::NotFinite => {
+                health.rejected[BadInput::NotFinite.index()] += 1;
+                ipc::send(
+                    samples,
+                    ForceSample::new(stamper.stamp_at(read_at), f64::NAN),
+                );
+                health.samples += 1;
+            }
             Decoded::Rejected(kind) => {
                 health.rejected[kind.index()] += 1;
                 tracing::debug!(kind = kind.name(), "input rejected");
@@ -189,11 +211,25 @@ impl Ingest {
             requested = Some(request.stamp.timestamp_ns)
         });
         if let Some(requested_ns) = requested {
-            tracing::info!("tare requested");
-            self.calibration.start_tare();
             self.health.tare_request_ns = requested_ns;
-            self.health.tare = TareOutcome::Running;
+            if self.health.link == SensorLink::Open {
+                tracing::info!("tare requested");
+                self.calibration.start_tare();
+                self.tare_deadline = Some(Instant::now() + self.tare_time);
+                self.health.tare = TareOutcome::Running;
+            } else {
+                tracing::warn!("tare requested while the load cell is not open; refused");
+                self.health.tare = TareOutcome::NoSamples;
+            }
             self.publish_health();
+        }
+        if self.tare_deadline.is_some_and(|d| Instant::now() > d) {
+            if let Some(outcome) = self.calibration.abandon_tare() {
+                tracing::warn!("the tare's samples did not come in time; the zero stays");
+                self.health.tare = outcome;
+                self.publish_health();
+            }
+            self.tare_deadline = None;
         }
         if self.last_health.elapsed() >= HEALTH_PERIOD {
             self.publish_health();
