@@ -28,21 +28,12 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let config = judging_the_brushing(util::config("session", &dir));
     let prefix = config.ipc.prefix.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
-    let mut h = Harness::start(config, &dir);
+    let h = Harness::start(config, &dir);
     let pids: Vec<u32> = Role::ALL
         .iter()
         .map(|r| h.system.pid(*r).unwrap())
         .collect();
-    let last = h.wait_for_end(Duration::from_secs(180));
-    let (seen, leftovers) = h.shutdown();
-    let last = last.unwrap();
-
-    assert_eq!(
-        last.outcome,
-        SessionOutcome::Finished,
-        "{:#?}",
-        seen.reports
-    );
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(180));
     for report in &seen.reports {
         assert!(
             !report.stopped,

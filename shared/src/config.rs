@@ -996,13 +996,6 @@ impl Config {
     }
 
     fn validate_sections(&self) -> Result<(), ConfigError> {
-        let invalid = |key: String, value: String, allowed: String| {
-            Err(ConfigError::Invalid {
-                key,
-                value,
-                allowed,
-            })
-        };
         for (i, section) in self.sections.iter().enumerate() {
             let key = |field: &str| format!("sections[{i}].{field}");
             check_name(&key("name"), &section.name)?;
@@ -1056,13 +1049,6 @@ impl Config {
     }
 
     fn validate_wigs(&self) -> Result<(), ConfigError> {
-        let invalid = |key: String, value: String, allowed: String| {
-            Err(ConfigError::Invalid {
-                key,
-                value,
-                allowed,
-            })
-        };
         if self.wigs.0.is_empty() {
             return invalid(
                 "wigs".into(),
@@ -1111,6 +1097,15 @@ impl Config {
         }
         Ok(())
     }
+}
+
+/// The error for `key = value`, saying what is `allowed`.
+fn invalid<T>(key: String, value: String, allowed: String) -> Result<T, ConfigError> {
+    Err(ConfigError::Invalid {
+        key,
+        value,
+        allowed,
+    })
 }
 
 fn range(key: &str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
