@@ -13,3 +13,4 @@ pub mod launch;
 pub mod report;
 pub mod sensor_bench;
 pub mod table;
+pub mod vision;

@@ -96,6 +96,42 @@ enum Command {
         #[arg(long, default_value = "report")]
         out: PathBuf,
     },
+    /// Write synthetic wig images (helices of known curl R/P, in several
+    /// hair colours and lightings) and a truth.csv, for looking at or for
+    /// replaying through the camera (camera.source = "directory").
+    WigImage {
+        /// Folder for the PNG files and truth.csv.
+        #[arg(long, default_value = "wig-images")]
+        out: PathBuf,
+        /// How many values of R/P, evenly from 0 to 1.
+        #[arg(long, default_value_t = 11)]
+        curls: usize,
+        /// Frame width, pixels.
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Frame height, pixels.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+    },
+    /// Check the camera's curl estimate against ground truth: measures a
+    /// generated set spanning R/P from 0 to 1 in every hair colour and
+    /// lighting, prints the table and Spearman's rank correlation, fits a
+    /// monotone calibration from the raw ratio to R/P, and draws the scatter
+    /// (as the paper's Fig. 4).
+    VisionEval {
+        /// Configuration file (TOML) for the crop and the calibration in use; the built-in defaults otherwise.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Folder for vision-eval.png and calibration.toml.
+        #[arg(long, default_value = "vision-eval")]
+        out: PathBuf,
+        /// Also write every case and the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// How many values of R/P, evenly from 0 to 1.
+        #[arg(long, default_value_t = 11)]
+        curls: usize,
+    },
     /// Measure latencies on the real processes.
     Bench {
         #[command(subcommand)]
@@ -132,6 +168,17 @@ enum Bench {
         /// Seconds of samples per delay run.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
+    /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
+    /// images then sums (the baseline) in the same run.
+    Vision {
+        /// Runs per size and path.
+        #[arg(long, default_value_t = 200)]
+        runs: usize,
         /// Also write the figures to this JSON file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -248,6 +295,38 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     json,
                 },
         } => bench_sensor(config, seconds, json),
+        Command::WigImage {
+            out,
+            curls,
+            width,
+            height,
+        } => {
+            let cases = detangle::vision::eval_set(curls, width, height);
+            let truth = detangle::vision::write_set(&cases, &out)?;
+            println!("{} images\n{}", cases.len(), truth.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::VisionEval {
+            config,
+            out,
+            json,
+            curls,
+        } => vision_eval(config, &out, json, curls),
+        Command::Bench {
+            bench: Bench::Vision { runs, json },
+        } => {
+            let sizes = [(640, 480), (1280, 720), (1920, 1080)];
+            let timings = detangle::vision::bench(&sizes, runs);
+            print!("{}", detangle::vision::bench_table(&timings));
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&timings)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if timings.iter().any(|t| !t.same_result) {
+                bail!("the fast path's sums differ from imageproc's");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Bench {
             bench:
                 Bench::HopReceiver {
@@ -267,6 +346,38 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn vision_eval(
+    config: Option<PathBuf>,
+    out: &Path,
+    json: Option<PathBuf>,
+    curls: usize,
+) -> Result<ExitCode> {
+    let config = Config::load(config.as_deref())?;
+    let cases = detangle::vision::eval_set(curls, 640, 480);
+    let evaluation = detangle::vision::evaluate(&cases, &config.camera)?;
+    print!("{}", evaluation.table());
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let png = out.join("vision-eval.png");
+    evaluation.plot(&png)?;
+    let calibration = out.join("calibration.toml");
+    std::fs::write(
+        &calibration,
+        format!("[camera]\n{}", evaluation.calibration_toml()),
+    )
+    .with_context(|| format!("writing {}", calibration.display()))?;
+    println!(
+        "fitted: {}{}\n{}",
+        evaluation.calibration_toml(),
+        png.display(),
+        calibration.display()
+    );
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&evaluation)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn experiment(

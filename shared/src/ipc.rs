@@ -17,8 +17,8 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::IpcConfig;
 use crate::messages::{
-    ArmState, ClearRequest, CurlEstimate, ForceSample, Heartbeat, Lease, RigCommand, SafetyState,
-    SensorHealth, StopReport, StrokeCommand, StrokeReport, TareRequest,
+    ArmState, ClearRequest, CurlEstimate, ForceSample, FrameHeader, Heartbeat, Lease, RigCommand,
+    SafetyState, SensorHealth, StopReport, StrokeCommand, StrokeReport, TareRequest,
 };
 
 /// The iceoryx2 service flavour detangle uses: shared memory between processes.
@@ -81,6 +81,71 @@ pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
 pub const STOP_REPORT: Topic<StopReport> = Topic::new("detangle/v1/stop-report", 256, 0, 2);
 /// Faults for the simulated rig to inject (tests and benchmarks only).
 pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v2/rig-command", 16, 0, 4);
+
+/// The frame each curl estimate came from, camera → recorder: grey pixels
+/// row by row, a [`FrameHeader`] saying whose and how large; a late
+/// recorder gets the last one.
+pub const CURL_FRAME: &str = "detangle/v1/curl-frame";
+/// The largest frame the first allocation holds (1920×1080 grey); a larger
+/// one makes the publisher allocate more.
+const FRAME_BYTES: usize = 1920 * 1080;
+
+/// The camera's publisher of frames.
+pub type FramePublisher = Publisher<Service, [u8], FrameHeader>;
+/// The recorder's subscriber of frames.
+pub type FrameSubscriber = Subscriber<Service, [u8], FrameHeader>;
+
+fn open_frames(node: &Node<Service>) -> Result<PortFactory<Service, [u8], FrameHeader>, IpcError> {
+    let name = ServiceName::new(CURL_FRAME).map_err(|e| failed(CURL_FRAME)(&e))?;
+    node.service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(2)
+        .history_size(1)
+        .max_publishers(2)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| failed(format!("service {CURL_FRAME}"))(&e))
+}
+
+/// A publisher of frames on [`CURL_FRAME`].
+pub fn frame_publisher(node: &Node<Service>) -> Result<FramePublisher, IpcError> {
+    open_frames(node)?
+        .publisher_builder()
+        .initial_max_slice_len(FRAME_BYTES)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| failed(format!("publisher of {CURL_FRAME}"))(&e))
+}
+
+/// A subscriber of frames on [`CURL_FRAME`].
+pub fn frame_subscriber(node: &Node<Service>) -> Result<FrameSubscriber, IpcError> {
+    open_frames(node)?
+        .subscriber_builder()
+        .buffer_size(2)
+        .create()
+        .map_err(|e| failed(format!("subscriber of {CURL_FRAME}"))(&e))
+}
+
+/// Publishes `pixels` (`header.width · header.height` grey bytes), logging
+/// instead of failing, as [`send`] does: a frame the recorder misses is not
+/// worth stopping the camera for.
+pub fn send_frame(publisher: &FramePublisher, header: FrameHeader, pixels: &[u8]) {
+    let sent = publisher
+        .loan_slice_uninit(pixels.len())
+        .map_err(|e| format!("{e:?}"))
+        .and_then(|mut sample| {
+            *sample.user_header_mut() = header;
+            sample
+                .write_from_slice(pixels)
+                .send()
+                .map_err(|e| format!("{e:?}"))
+        });
+    if let Err(e) = sent {
+        tracing::warn!(error = e, "sending a frame failed");
+    }
+}
 
 /// An event service: a wake-up without data, for a process that sleeps
 /// until something happens.

@@ -245,6 +245,21 @@ pub struct PixelRect {
     pub height: u32,
 }
 
+/// What comes with the pixels of a frame the camera measured: which
+/// estimate it belongs to and its size. The payload is the grey image, row
+/// by row, `width · height` bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.FrameHeader")]
+pub struct FrameHeader {
+    /// The stamp of the [`CurlEstimate`] computed from this frame.
+    pub estimate: Stamp,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+}
+
 /// The camera's estimate of how curly the hair is (eq. 5), with what it was
 /// computed from so that a recording can be checked afterwards.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
@@ -253,7 +268,9 @@ pub struct PixelRect {
 pub struct CurlEstimate {
     /// Stamped when the estimate was computed.
     pub stamp: Stamp,
-    /// `R_C = min(1, Σ|Gy| / Σ|Gx|)`: 0 for straight hair, 1 for tight curls.
+    /// The curl: `camera.calibration` applied to `Σ|Gy| / Σ|Gx|` (an
+    /// estimate of `R/P`), or without a calibration the paper's `R_C =
+    /// min(1, Σ|Gy| / Σ|Gx|)`; 0 for straight hair, towards 1 for tight curls.
     pub curl_ratio: f64,
     /// Σ|Gx| over the crop.
     pub sum_abs_gx: f64,

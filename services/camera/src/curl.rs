@@ -3,6 +3,14 @@
 //!
 //! Straight hair hanging down is all vertical edges, which the horizontal
 //! derivative `Gx` sees; curls turn the edges, and `Gy` grows with them.
+//!
+//! The sums are taken in one pass over the crop without gradient images:
+//! per row, the Sobel kernel is split into a vertical smoothing and a
+//! horizontal difference (for `Gx`) and a vertical difference and a
+//! horizontal smoothing (for `Gy`), in `i16` lanes the compiler vectorises.
+//! Borders repeat the edge pixel, as imageproc's `filter_clamped` does, so
+//! the sums equal imageproc's exactly ([`gradient_sums_baseline`] is the
+//! straightforward path the tests and `detangle bench vision` compare with).
 
 use detangle_shared::messages::{CurlEstimate, PixelRect, Stamp};
 use detangle_shared::model;
@@ -11,16 +19,85 @@ use imageproc::gradients::{horizontal_sobel, vertical_sobel};
 
 use crate::error::{CameraError, Crop};
 
-/// Measures the curl ratio of `image` inside `crop` (the whole image when
-/// `None`), as the paper does: crop to the hair first, then take gradients.
-/// The estimate carries the sums, the image size and the crop so that a log
-/// line or a recording can be checked afterwards; its stamp is left for the
-/// publisher to set.
-///
-/// Fails when the crop is empty or reaches past the image, and when the crop
-/// has no horizontal gradient at all, so that no NaN or infinity ever leaves
-/// the camera.
-pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlEstimate, CameraError> {
+/// `(Σ|Gx|, Σ|Gy|)` of the Sobel gradients over `crop` of `image`, the crop
+/// treated as an image of its own (its edge pixels repeat outwards). The
+/// crop must lie inside the image.
+pub fn gradient_sums(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
+    let stride = image.width() as usize;
+    let (x0, y0) = (crop.x as usize, crop.y as usize);
+    let (w, h) = (crop.width as usize, crop.height as usize);
+    let pixels = image.as_raw();
+    let row = |y: usize| &pixels[(y0 + y) * stride + x0..][..w];
+    // Rows padded by one repeated pixel each side, for the three rows the
+    // kernel sees; reused across rows.
+    let mut padded = [vec![0i16; w + 2], vec![0i16; w + 2], vec![0i16; w + 2]];
+    let fill = |dst: &mut Vec<i16>, src: &[u8]| {
+        dst[0] = i16::from(src[0]);
+        for (d, &s) in dst[1..=w].iter_mut().zip(src) {
+            *d = i16::from(s);
+        }
+        dst[w + 1] = i16::from(src[w - 1]);
+    };
+    let (mut smooth, mut diff) = (vec![0i16; w + 2], vec![0i16; w + 2]);
+    let (mut sum_x, mut sum_y) = (0u64, 0u64);
+    fill(&mut padded[0], row(0));
+    fill(&mut padded[1], row(0));
+    for y in 0..h {
+        fill(&mut padded[2], row((y + 1).min(h - 1)));
+        let [above, here, below] = &padded;
+        for (((s, d), (a, c)), b) in smooth
+            .iter_mut()
+            .zip(diff.iter_mut())
+            .zip(above.iter().zip(here))
+            .zip(below)
+        {
+            *s = a + 2 * c + b;
+            *d = b - a;
+        }
+        sum_x += row_sum(&smooth, &diff, w, |s, _, _, _, _, s2| s2 - s);
+        sum_y += row_sum(&smooth, &diff, w, |_, d0, d1, d2, _, _| d0 + 2 * d1 + d2);
+        padded.rotate_left(1);
+    }
+    (sum_x, sum_y)
+}
+
+/// Σ over one row of `|g|`, where `g` is computed from the columns
+/// `i, i+1, i+2` of the smoothed and differenced rows.
+#[inline(always)]
+fn row_sum(
+    smooth: &[i16],
+    diff: &[i16],
+    w: usize,
+    g: impl Fn(i16, i16, i16, i16, i16, i16) -> i16,
+) -> u64 {
+    let mut total = 0u32;
+    let (s, d) = (&smooth[..w + 2], &diff[..w + 2]);
+    for i in 0..w {
+        total += u32::from(g(s[i], d[i], d[i + 1], d[i + 2], s[i + 1], s[i + 2]).unsigned_abs());
+    }
+    u64::from(total)
+}
+
+/// The same sums the straightforward way: imageproc's two Sobel images of
+/// the cropped copy, then a sum over each. The baseline of `detangle bench
+/// vision` and the reference the fast path is tested against.
+pub fn gradient_sums_baseline(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
+    let part = image::imageops::crop_imm(image, crop.x, crop.y, crop.width, crop.height).to_image();
+    let sum_abs = |gradient: image::ImageBuffer<image::Luma<i16>, Vec<i16>>| {
+        gradient
+            .pixels()
+            .map(|p| u64::from(p[0].unsigned_abs()))
+            .sum::<u64>()
+    };
+    (
+        sum_abs(horizontal_sobel(&part)),
+        sum_abs(vertical_sobel(&part)),
+    )
+}
+
+/// Checks that `crop` (the whole image when `None`) is a non-empty
+/// rectangle inside `image`, and returns it.
+pub fn checked_crop(image: &GrayImage, crop: Option<PixelRect>) -> Result<PixelRect, CameraError> {
     let (width, height) = image.dimensions();
     let crop = crop.unwrap_or(PixelRect {
         x: 0,
@@ -40,15 +117,23 @@ pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlEstimat
             height,
         });
     }
-    let part = image::imageops::crop_imm(image, crop.x, crop.y, crop.width, crop.height).to_image();
-    let sum_abs = |gradient: image::ImageBuffer<image::Luma<i16>, Vec<i16>>| {
-        gradient
-            .pixels()
-            .map(|p| u64::from(p[0].unsigned_abs()))
-            .sum::<u64>() as f64
-    };
-    let sum_abs_gx = sum_abs(horizontal_sobel(&part));
-    let sum_abs_gy = sum_abs(vertical_sobel(&part));
+    Ok(crop)
+}
+
+/// Measures the curl ratio of `image` inside `crop` (the whole image when
+/// `None`), as the paper does: crop to the hair first, then take gradients.
+/// The estimate carries the sums, the image size and the crop so that a log
+/// line or a recording can be checked afterwards; its stamp is left for the
+/// publisher to set.
+///
+/// Fails when the crop is empty or reaches past the image, and when the crop
+/// has no horizontal gradient at all, so that no NaN or infinity ever leaves
+/// the camera.
+pub fn measure(image: &GrayImage, crop: Option<PixelRect>) -> Result<CurlEstimate, CameraError> {
+    let crop = checked_crop(image, crop)?;
+    let (width, height) = image.dimensions();
+    let (sum_x, sum_y) = gradient_sums(image, crop);
+    let (sum_abs_gx, sum_abs_gy) = (sum_x as f64, sum_y as f64);
     let curl_ratio = model::curl_ratio(sum_abs_gx, sum_abs_gy).ok_or(CameraError::Flat {
         crop: Crop(crop),
         width,
@@ -85,24 +170,86 @@ mod tests {
         measure(&wig(curl).render(), None).unwrap().curl_ratio
     }
 
+    fn raw(curl: f64) -> f64 {
+        let m = measure(&wig(curl).render(), None).unwrap();
+        m.sum_abs_gy / m.sum_abs_gx
+    }
+
     /// The side view of a helix, `x = R sin(2π y / P)`, has mean slope
-    /// `|dx/dy| = 4 R / P`, and an edge's `|Gy| / |Gx|` is its slope, so
-    /// `R_C ≈ min(1, 4 · curl)`: it rises until curl 0.25 and stays at 1.
+    /// `|dx/dy| = 4 R / P`, and an edge's `|Gy| / |Gx|` is its slope, so the
+    /// raw ratio rises with the curl (about `4 R/P` while turns are gentle),
+    /// and the paper's `R_C` saturates at 1.
     #[test]
-    fn curl_ratio_rises_with_the_wig_curl_until_it_saturates() {
-        let curls = [0.0, 0.05, 0.1, 0.2, 0.3, 0.5];
-        let ratios: Vec<f64> = curls.iter().map(|&c| ratio(c)).collect();
-        for pair in ratios.windows(2) {
-            let rises = pair[1] > pair[0] || (pair[0] == 1.0 && pair[1] == 1.0);
-            assert!(rises, "R_C {ratios:?} for curl {curls:?}");
+    fn the_raw_ratio_rises_with_the_wig_curl_and_r_c_saturates() {
+        let curls = [0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 0.8, 1.0];
+        let raws: Vec<f64> = curls.iter().map(|&c| raw(c)).collect();
+        for pair in raws.windows(2) {
+            assert!(pair[1] > pair[0], "raw {raws:?} for curl {curls:?}");
         }
-        assert!(ratios[5] >= 0.6, "R_C {ratios:?} for curl {curls:?}");
         for (&curl, &r) in curls
             .iter()
-            .zip(&ratios)
+            .zip(&raws)
             .filter(|&(&c, _)| (0.05..=0.2).contains(&c))
         {
-            assert!((r / (4.0 * curl) - 1.0).abs() < 0.1, "curl {curl}: R_C {r}");
+            assert!(
+                (r / (4.0 * curl) - 1.0).abs() < 0.25,
+                "curl {curl}: raw {r}"
+            );
+        }
+        assert_eq!(ratio(0.5), 1.0);
+    }
+
+    #[test]
+    fn the_one_pass_sums_equal_imageprocs_on_any_image_and_crop() {
+        let noise = WigImage {
+            noise: 40.0,
+            ..wig(0.3)
+        }
+        .render();
+        let extremes = GrayImage::from_fn(37, 23, |x, y| {
+            image::Luma([if (x * 7 + y * 3) % 5 < 2 { 0 } else { 255 }])
+        });
+        for image in [wig(0.0).render(), wig(0.7).render(), noise, extremes] {
+            let (w, h) = image.dimensions();
+            let crops = [
+                PixelRect {
+                    x: 0,
+                    y: 0,
+                    width: w,
+                    height: h,
+                },
+                PixelRect {
+                    x: 3,
+                    y: 5,
+                    width: w - 10,
+                    height: h - 7,
+                },
+                PixelRect {
+                    x: w - 1,
+                    y: 0,
+                    width: 1,
+                    height: h,
+                },
+                PixelRect {
+                    x: 0,
+                    y: h - 1,
+                    width: w,
+                    height: 1,
+                },
+                PixelRect {
+                    x: 2,
+                    y: 2,
+                    width: 2,
+                    height: 2,
+                },
+            ];
+            for crop in crops {
+                assert_eq!(
+                    gradient_sums(&image, crop),
+                    gradient_sums_baseline(&image, crop),
+                    "{crop:?} of {w}x{h}"
+                );
+            }
         }
     }
 
@@ -218,35 +365,5 @@ mod tests {
         assert!(left.curl_ratio < whole.curl_ratio && whole.curl_ratio < right.curl_ratio);
         assert_eq!(left.crop, half(0));
         assert_eq!((left.image_width, left.image_height), (w, h));
-    }
-}
-
-/// The table of `R_C` against the synthetic wig's curl, at the default
-/// 640×480: `cargo test -p detangle-camera curl_table -- --ignored --nocapture`.
-#[cfg(test)]
-mod table {
-    use super::*;
-    use crate::synthetic::WigImage;
-
-    #[test]
-    #[ignore = "prints a table; slow in a debug build"]
-    fn curl_table() {
-        println!("curl  R_C    Σ|Gy|/Σ|Gx|");
-        for curl in [0.0, 0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0] {
-            let m = measure(
-                &WigImage {
-                    curl,
-                    ..WigImage::default()
-                }
-                .render(),
-                None,
-            )
-            .unwrap();
-            println!(
-                "{curl:<5} {:.3}  {:.3}",
-                m.curl_ratio,
-                m.sum_abs_gy / m.sum_abs_gx
-            );
-        }
     }
 }

@@ -26,8 +26,8 @@ pub enum CameraError {
         source: std::io::Error,
     },
     /// The file's contents are not an image format this build decodes
-    /// (only PNG is built in), whatever its name says.
-    #[error("camera image {} is not a PNG image ({found})", .path.display())]
+    /// (PNG and JPEG are built in), whatever its name says.
+    #[error("camera image {} is not a PNG or JPEG image ({found})", .path.display())]
     UnknownFormat {
         /// The file.
         path: PathBuf,
@@ -41,6 +41,31 @@ pub enum CameraError {
         /// The file.
         path: PathBuf,
         /// What the decoder said.
+        reason: String,
+    },
+    /// No device file at the webcam's path.
+    #[error(
+        "no webcam at {}: check camera.path and that the camera is plugged in (ls /dev/video*)",
+        .path.display()
+    )]
+    NoWebcam {
+        /// The device asked for.
+        path: PathBuf,
+    },
+    /// The webcam exists but cannot be used, or stopped giving frames.
+    #[error("webcam {}: {reason}", .path.display())]
+    Webcam {
+        /// The device.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The directory to replay has no image in it, or cannot be listed.
+    #[error("camera directory {}: {reason}", .path.display())]
+    Directory {
+        /// The directory.
+        path: PathBuf,
+        /// What is wrong with it.
         reason: String,
     },
     /// The crop has no pixels, so there is nothing to measure.

@@ -1,31 +1,39 @@
-//! The camera service: judges how curly the hair is from one image (eq. 5
-//! of Hughes et al. 2021) and publishes the curl ratio `R_C` for the
-//! controller, which picks the first stroke's length from it (eq. 3).
+//! The camera service: judges how curly the hair is (eq. 5 of Hughes et
+//! al. 2021) and publishes the curl for the controller, which picks the
+//! first stroke's length from it (eq. 3).
 //!
-//! The image is a file named in `camera.image` or, when none is given, a
-//! synthetic wig of curl `camera.synthetic_curl` (no build or CI machine has
-//! a webcam). Everything but [`run`] is plain code without IPC.
+//! Frames come from `camera.source` (a synthetic wig, an image file, a
+//! directory replayed in order, or a V4L2 webcam); each is cropped to the
+//! hair (`camera.roi`), its Sobel gradients summed, and the ratio mapped to
+//! the curl through `camera.calibration`. Every estimate is published with
+//! its frame, which the session recorder keeps. Everything but [`run`] is
+//! plain code without IPC.
 #![deny(missing_docs)]
 
+pub mod calibration;
 pub mod curl;
 pub mod error;
 pub mod file;
+pub mod roi;
+pub mod source;
 pub mod synthetic;
+pub mod webcam;
 
 use std::error::Error;
-use std::path::Path;
 use std::time::{Duration, Instant};
 
-use detangle_shared::config::CameraConfig;
+use detangle_shared::config::{CameraConfig, Roi};
 use detangle_shared::ipc;
-use detangle_shared::messages::{CurlEstimate, Stamper};
+use detangle_shared::messages::{CurlEstimate, FrameHeader, PixelRect, Stamper};
 use detangle_shared::process::Context;
 use iceoryx2::port::update_connections::UpdateConnections;
 use image::GrayImage;
 
+pub use calibration::Calibration;
 pub use curl::measure;
 pub use error::{CameraError, Crop};
 pub use file::load;
+pub use source::{Frame, FrameSource};
 pub use synthetic::WigImage;
 
 /// How often the same estimate is published again, so that a subscriber
@@ -35,89 +43,165 @@ pub const REPUBLISH_PERIOD: Duration = Duration::from_secs(1);
 /// How long the main loop sleeps between heartbeats and connection updates.
 const POLL: Duration = Duration::from_millis(10);
 
-/// The frame the configuration points at, with a name for it: the image
-/// file in `camera.image`, or the synthetic wig of curl
-/// `camera.synthetic_curl` (rendered the same each time, so the session
-/// recorder keeps the very frame the estimate came from).
-pub fn frame(camera: &CameraConfig) -> Result<(GrayImage, String), CameraError> {
-    Ok(if camera.image.is_empty() {
-        let wig = WigImage {
-            curl: camera.synthetic_curl,
-            ..WigImage::default()
-        };
-        (
-            wig.render(),
-            format!("synthetic wig of curl {}", camera.synthetic_curl),
-        )
-    } else {
-        (
-            load(Path::new(&camera.image))?,
-            format!("camera image {}", camera.image),
-        )
-    })
+/// The camera's pipeline after the frame: crop, gradients, calibration.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    roi: Roi,
+    calibration: Option<Calibration>,
 }
 
-/// Measures the hair the configuration points at: the image file in
-/// `camera.image`, or the synthetic wig of curl `camera.synthetic_curl`.
-///
-/// Returns the measurement and a name for its input, for the log. A failure
-/// to measure is wrapped in [`CameraError::Measuring`] so the message says
-/// which image it was.
-pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, String), CameraError> {
-    let (image, input) = frame(camera)?;
-    match measure(&image, None) {
-        Ok(measurement) => Ok((measurement, input)),
-        Err(source) => Err(CameraError::Measuring {
-            input,
-            source: Box::new(source),
-        }),
+impl Estimator {
+    /// The pipeline `camera` configures.
+    pub fn new(camera: &CameraConfig) -> Estimator {
+        Estimator {
+            roi: camera.roi,
+            calibration: Calibration::new(&camera.calibration),
+        }
+    }
+
+    /// The crop this pipeline measures in `image`: the configured one, the
+    /// whole frame, or the hair's box (the whole frame where none stands out).
+    pub fn crop(&self, image: &GrayImage) -> Option<PixelRect> {
+        match self.roi {
+            Roi::Full => None,
+            Roi::Auto => roi::find_hair(image),
+            Roi::Fixed {
+                x,
+                y,
+                width,
+                height,
+            } => Some(PixelRect {
+                x,
+                y,
+                width,
+                height,
+            }),
+        }
+    }
+
+    /// The curl estimate of `image`.
+    pub fn estimate(&self, image: &GrayImage) -> Result<CurlEstimate, CameraError> {
+        let mut estimate = measure(image, self.crop(image))?;
+        if let Some(calibration) = &self.calibration {
+            estimate.curl_ratio = calibration.apply(estimate.sum_abs_gy / estimate.sum_abs_gx);
+        }
+        Ok(estimate)
+    }
+
+    /// [`Estimator::estimate`] of `frame`, with its input named in the error.
+    pub fn estimate_frame(&self, frame: &Frame) -> Result<CurlEstimate, CameraError> {
+        self.estimate(&frame.image)
+            .map_err(|source| CameraError::Measuring {
+                input: frame.input.clone(),
+                source: Box::new(source),
+            })
     }
 }
 
-/// The camera process: measures once, publishes the estimate on
-/// [`ipc::CURL`] (history 1, so a controller that starts later still gets
-/// it), then heartbeats and republishes it every [`REPUBLISH_PERIOD`] until
-/// shutdown.
+/// The first estimate of the source `camera` configures, with its frame: what
+/// the camera process publishes first, and what `detangle` shows an operator.
+pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, Frame), CameraError> {
+    let frame = first_frame(&mut *source::open(camera)?)?;
+    Ok((Estimator::new(camera).estimate_frame(&frame)?, frame))
+}
+
+/// The first frame that loads: a directory's unreadable files are skipped
+/// (and logged), up to [`FIRST_FRAME_TRIES`]; a single image's or a
+/// webcam's error is the answer.
+fn first_frame(source: &mut dyn FrameSource) -> Result<Frame, CameraError> {
+    let mut last_error = None;
+    for _ in 0..FIRST_FRAME_TRIES {
+        match source.next_frame() {
+            Ok(Some(frame)) => return Ok(frame),
+            Ok(None) => break,
+            Err(e) => {
+                tracing::warn!(error = %e, "skipping a frame that does not load");
+                last_error = Some(e);
+            }
+        }
+    }
+    Err(last_error.expect("a source gives a first frame or an error"))
+}
+
+/// How many frames the camera tries before it gives up on its first.
+pub const FIRST_FRAME_TRIES: usize = 100;
+
+/// The camera process: measures the first frame and publishes the estimate
+/// on [`ipc::CURL`] (history 1, so a controller that starts later still gets
+/// it) and the frame on [`ipc::CURL_FRAME`]; then heartbeats, measures a new
+/// frame each `camera.period_s` while the source has one (a frame that fails
+/// is logged and the last estimate kept), and republishes the latest
+/// estimate every [`REPUBLISH_PERIOD`], until shutdown.
 ///
 /// The heartbeat starts only after the first estimate is out: it is how the
-/// demo knows the camera is ready. A bad image fails before anything is
-/// published.
+/// demo knows the camera is ready. A bad first frame fails before anything
+/// is published.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
-    let (measurement, input) = estimate(&ctx.config.camera)?;
+    let camera = ctx.config.camera.clone();
+    let mut source = source::open(&camera)?;
+    let estimator = Estimator::new(&camera);
+    let first = first_frame(&mut *source)?;
+    let mut latest = estimator.estimate_frame(&first)?;
     let publisher = ipc::publisher(&ctx.node, &ipc::CURL)?;
-    tracing::info!(
-        input = %input,
-        curl_ratio = measurement.curl_ratio,
-        sum_abs_gx = measurement.sum_abs_gx,
-        sum_abs_gy = measurement.sum_abs_gy,
-        width = measurement.image_width,
-        height = measurement.image_height,
-        crop = %Crop(measurement.crop),
-        "curl estimated"
-    );
+    let frames = ipc::frame_publisher(&ctx.node)?;
     let mut stamper = Stamper::default();
-    ipc::send(
-        &publisher,
-        CurlEstimate {
+    let mut publish = |estimate: CurlEstimate, frame: Option<&Frame>| {
+        let estimate = CurlEstimate {
             stamp: stamper.stamp(),
-            ..measurement
-        },
-    );
-    let mut last_sent = Instant::now();
+            ..estimate
+        };
+        ipc::send(&publisher, estimate);
+        if let Some(frame) = frame {
+            tracing::info!(
+                input = %frame.input,
+                curl_ratio = estimate.curl_ratio,
+                sum_abs_gx = estimate.sum_abs_gx,
+                sum_abs_gy = estimate.sum_abs_gy,
+                width = estimate.image_width,
+                height = estimate.image_height,
+                crop = %Crop(estimate.crop),
+                "curl estimated"
+            );
+            let (width, height) = frame.image.dimensions();
+            let header = FrameHeader {
+                estimate: estimate.stamp,
+                width,
+                height,
+            };
+            ipc::send_frame(&frames, header, frame.image.as_raw());
+        }
+    };
+    publish(latest, Some(&first));
+    let period = Duration::from_secs_f64(camera.period_s);
+    let (mut last_sent, mut last_frame) = (Instant::now(), Instant::now());
+    let mut live = true;
     while !ctx.shutdown.requested() {
         ctx.heartbeat.tick();
-        if let Err(e) = publisher.update_connections() {
-            tracing::warn!(error = ?e, "updating connections failed");
+        for port in [&publisher as &dyn UpdateConnections, &frames] {
+            if let Err(e) = port.update_connections() {
+                tracing::warn!(error = ?e, "updating connections failed");
+            }
         }
         std::thread::sleep(POLL);
-        if last_sent.elapsed() >= REPUBLISH_PERIOD {
-            ipc::send(
-                &publisher,
-                CurlEstimate {
-                    stamp: stamper.stamp(),
-                    ..measurement
+        if live && last_frame.elapsed() >= period {
+            last_frame = Instant::now();
+            match source.next_frame() {
+                Ok(Some(frame)) => match estimator.estimate_frame(&frame) {
+                    Ok(estimate) => {
+                        latest = estimate;
+                        publish(latest, Some(&frame));
+                        last_sent = Instant::now();
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "frame not measured; the last estimate stays")
+                    }
                 },
-            );
+                Ok(None) => live = false,
+                Err(e) => tracing::warn!(error = %e, "no frame; the last estimate stays"),
+            }
+        }
+        if last_sent.elapsed() >= REPUBLISH_PERIOD {
+            publish(latest, None);
             last_sent = Instant::now();
         }
     }
@@ -127,23 +211,24 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use detangle_shared::config::{Config, IpcConfig};
+    use detangle_shared::config::{Config, FrameSourceKind, IpcConfig};
     use detangle_shared::messages::Role;
     use detangle_shared::process::{HeartbeatSender, Shutdown};
 
     #[test]
     fn the_default_configuration_measures_the_synthetic_wig() {
         let camera = CameraConfig::default();
-        let (m, input) = estimate(&camera).unwrap();
+        let (m, frame) = estimate(&camera).unwrap();
         assert_eq!((m.image_width, m.image_height), (640, 480));
         assert!(m.curl_ratio > 0.0 && m.curl_ratio <= 1.0, "{m:?}");
-        assert!(input.contains("synthetic"), "{input}");
+        assert!(frame.input.contains("synthetic"), "{}", frame.input);
     }
 
     #[test]
     fn a_configured_image_that_is_missing_is_named() {
         let camera = CameraConfig {
-            image: "/nonexistent/wig.png".into(),
+            source: FrameSourceKind::File,
+            path: "/nonexistent/wig.png".into(),
             ..CameraConfig::default()
         };
         let err = estimate(&camera).unwrap_err();
@@ -161,7 +246,9 @@ mod tests {
             .save(&path)
             .unwrap();
         let camera = CameraConfig {
-            image: path.display().to_string(),
+            source: FrameSourceKind::File,
+            path: path.display().to_string(),
+            roi: Roi::Full,
             ..CameraConfig::default()
         };
         let err = estimate(&camera).unwrap_err();
@@ -184,7 +271,8 @@ mod tests {
             ipc: ipc.clone(),
             ..Config::default()
         };
-        config.camera.image = "/nonexistent/wig.png".into();
+        config.camera.source = FrameSourceKind::File;
+        config.camera.path = "/nonexistent/wig.png".into();
         let mut ctx = Context {
             config,
             node,
@@ -200,32 +288,49 @@ mod tests {
         assert_eq!(early, 0, "nothing may be published for a bad image");
         drop(probe);
 
-        ctx.config.camera.image.clear();
+        ctx.config.camera.source = FrameSourceKind::Synthetic;
         ctx.config.camera.synthetic_curl = 0.1;
         let shutdown = ctx.shutdown.clone();
         let listener = std::thread::spawn(move || {
             let node = ipc::node(&ipc, "controller-stand-in").unwrap();
             let curl = ipc::subscriber(&node, &ipc::CURL).unwrap();
             let beats = ipc::subscriber(&node, &ipc::HEARTBEAT).unwrap();
-            let (mut estimates, mut camera_beats) = (Vec::new(), 0);
+            let frames = ipc::frame_subscriber(&node).unwrap();
+            let (mut estimates, mut camera_beats, mut frame) = (Vec::new(), 0, None);
             let deadline = Instant::now() + Duration::from_secs(30);
-            while (estimates.len() < 2 || camera_beats == 0) && Instant::now() < deadline {
+            while (estimates.len() < 2 || camera_beats == 0 || frame.is_none())
+                && Instant::now() < deadline
+            {
                 ipc::drain(&curl, |e: &CurlEstimate| estimates.push(*e));
+                if let Ok(Some(sample)) = frames.receive() {
+                    frame = Some((*sample.user_header(), sample.payload().to_vec()));
+                }
                 ipc::drain(&beats, |b| {
                     camera_beats += usize::from(b.role == Role::Camera)
                 });
                 std::thread::sleep(Duration::from_millis(5));
             }
             shutdown.request();
-            (estimates, camera_beats)
+            (estimates, camera_beats, frame)
         });
         run(&mut ctx).unwrap();
-        let (estimates, camera_beats) = listener.join().unwrap();
+        let (estimates, camera_beats, frame) = listener.join().unwrap();
         assert!(camera_beats > 0, "no heartbeat");
         assert!(estimates.len() >= 2, "{estimates:?}");
         let (first, second) = (estimates[0], estimates[1]);
         assert_eq!((first.image_width, first.image_height), (640, 480));
-        assert!((first.curl_ratio - 0.4).abs() < 0.05, "{first:?}");
+        // Calibrated: the synthetic wig's R/P comes back.
+        assert!((first.curl_ratio - 0.1).abs() < 0.03, "{first:?}");
+        // The frame it came from, pixel for pixel.
+        let (header, pixels) = frame.expect("the frame was published");
+        assert_eq!(header.estimate, first.stamp);
+        assert_eq!((header.width, header.height), (640, 480));
+        let rendered = WigImage {
+            curl: 0.1,
+            ..WigImage::default()
+        }
+        .render();
+        assert_eq!(pixels, rendered.into_raw());
         assert_eq!(second.curl_ratio, first.curl_ratio);
         assert_eq!(second.stamp.sequence, first.stamp.sequence + 1);
         assert!(second.stamp.timestamp_ns > first.stamp.timestamp_ns);

@@ -19,7 +19,9 @@ use std::time::Duration;
 
 use detangle_shared::Config;
 use detangle_shared::ipc::{self, Service, Topic};
-use detangle_shared::messages::{CurlEstimate, SessionOutcome, StrokeCommand, StrokeReport};
+use detangle_shared::messages::{
+    CurlEstimate, FrameHeader, SessionOutcome, StrokeCommand, StrokeReport,
+};
 use detangle_shared::process::Context;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ZeroCopySend;
@@ -86,6 +88,11 @@ struct Taps {
     tares: Tap<detangle_shared::messages::TareRequest>,
     stops: Tap<detangle_shared::messages::StopReport>,
     reports: Tap<StrokeReport>,
+    frames: ipc::FrameSubscriber,
+    /// The latest frame, kept to attach to the next session's file too.
+    last_frame: Option<(FrameHeader, Vec<u8>)>,
+    /// The latest estimate, to name its frame with its curl.
+    last_estimate: Option<CurlEstimate>,
 }
 
 impl Taps {
@@ -102,6 +109,9 @@ impl Taps {
             tares: Tap::open(ctx, &ipc::TARE_REQUEST)?,
             stops: Tap::open(ctx, &ipc::STOP_REPORT)?,
             reports: Tap::open(ctx, &ipc::STROKE_REPORT)?,
+            frames: ipc::frame_subscriber(&ctx.node)?,
+            last_frame: None,
+            last_estimate: None,
         })
     }
 
@@ -119,8 +129,37 @@ impl Taps {
         self.tares.add_to(&mut recording)?;
         self.stops.add_to(&mut recording)?;
         self.reports.add_to(&mut recording)?;
+        if let Some((header, pixels)) = &self.last_frame {
+            recording.attach_frame(header, pixels, self.curl_of(header))?;
+        }
         tracing::info!(path = %recording.path().display(), "recording");
         Ok(recording)
+    }
+}
+
+impl Taps {
+    /// The curl of the estimate `header`'s frame belongs to, if it was seen.
+    fn curl_of(&self, header: &FrameHeader) -> Option<f64> {
+        self.last_estimate
+            .filter(|e| e.stamp.sequence == header.estimate.sequence)
+            .map(|e| e.curl_ratio)
+    }
+
+    /// Attaches every frame that arrived, and keeps the latest.
+    fn attach_frames(&mut self, recording: &mut Recording) -> Result<(), RecordingError> {
+        loop {
+            let sample = match self.frames.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return Ok(()),
+                Err(e) => {
+                    tracing::warn!(error = ?e, "receiving a frame failed");
+                    return Ok(());
+                }
+            };
+            let header = *sample.user_header();
+            recording.attach_frame(&header, sample.payload(), self.curl_of(&header))?;
+            self.last_frame = Some((header, sample.payload().to_vec()));
+        }
     }
 }
 
@@ -145,12 +184,11 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         for command in &commands {
             recording.write(taps.commands.channel, command)?;
         }
-        let mut frames = vec![];
+        let mut latest = taps.last_estimate;
         taps.curl
-            .drain(&mut recording, |estimate| frames.push(*estimate))?;
-        for estimate in frames {
-            recording.attach_frame(&ctx.config.camera, &estimate)?;
-        }
+            .drain(&mut recording, |estimate| latest = Some(*estimate))?;
+        taps.last_estimate = latest;
+        taps.attach_frames(&mut recording)?;
         taps.force.drain(&mut recording, |_| {})?;
         taps.sensor.drain(&mut recording, |_| {})?;
         taps.leases.drain(&mut recording, |_| {})?;

@@ -9,8 +9,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use detangle_shared::Config;
 use detangle_shared::clock;
-use detangle_shared::config::CameraConfig;
-use detangle_shared::messages::CurlEstimate;
+use detangle_shared::messages::FrameHeader;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Writer};
 use schemars::JsonSchema;
@@ -55,9 +54,6 @@ pub struct Recording {
     sequence: u32,
     flush_every: Duration,
     flushed: Instant,
-    /// The estimate whose frame was attached last, so that a republished
-    /// estimate does not attach the same frame again.
-    framed: Option<(f64, f64, f64)>,
 }
 
 fn wall_ns() -> u64 {
@@ -94,7 +90,6 @@ impl Recording {
             sequence: 0,
             flush_every: Duration::from_secs_f64(config.recorder.flush_ms / 1000.0),
             flushed: Instant::now(),
-            framed: None,
         };
         let text = config.to_toml();
         let metadata = Metadata {
@@ -152,28 +147,25 @@ impl Recording {
         self.mcap(|w| w.write_to_known_channel(&header, &data))
     }
 
-    /// Attaches, as a PNG, the frame `estimate` came from (unless it is the
-    /// one attached last): the camera's image file, or its synthetic wig.
+    /// Attaches, as a PNG, the frame an estimate came from: `pixels`, grey,
+    /// of the size `header` gives, named with the estimate's sequence and
+    /// its curl `curl_ratio` where known. A frame whose size does not match
+    /// its pixels is logged and left out, never written half.
     pub fn attach_frame(
         &mut self,
-        camera: &CameraConfig,
-        estimate: &CurlEstimate,
+        header: &FrameHeader,
+        pixels: &[u8],
+        curl_ratio: Option<f64>,
     ) -> Result<(), RecordingError> {
-        let key = (
-            estimate.curl_ratio,
-            estimate.sum_abs_gx,
-            estimate.sum_abs_gy,
-        );
-        if self.framed == Some(key) {
+        let Some(frame) = image::GrayImage::from_raw(header.width, header.height, pixels.to_vec())
+        else {
+            tracing::warn!(
+                width = header.width,
+                height = header.height,
+                bytes = pixels.len(),
+                "a frame's pixels do not fill its size; it is not kept"
+            );
             return Ok(());
-        }
-        self.framed = Some(key);
-        let (frame, input) = match detangle_camera::frame(camera) {
-            Ok(frame) => frame,
-            Err(e) => {
-                tracing::warn!(error = %e, "the curl estimate's frame cannot be kept");
-                return Ok(());
-            }
         };
         let mut png = std::io::Cursor::new(Vec::new());
         if let Err(e) = frame.write_to(&mut png, image::ImageFormat::Png) {
@@ -181,10 +173,11 @@ impl Recording {
             return Ok(());
         }
         let now = wall_ns();
+        let curl = curl_ratio.map_or(String::new(), |c| format!(" R_C={c:.3}"));
         let attachment = Attachment {
             log_time: now,
             create_time: now,
-            name: format!("curl-frame R_C={:.3} ({input}).png", estimate.curl_ratio),
+            name: format!("curl-frame {}{curl}.png", header.estimate.sequence),
             media_type: "image/png".into(),
             data: Cow::Owned(png.into_inner()),
         };

@@ -1,0 +1,226 @@
+//! Where frames come from, behind one trait: a synthetic wig, an image
+//! file, a directory replayed in name order, or a V4L2 webcam.
+
+use std::path::{Path, PathBuf};
+
+use detangle_shared::config::{CameraConfig, FrameSourceKind};
+use image::GrayImage;
+
+use crate::error::CameraError;
+use crate::file::load;
+use crate::synthetic::WigImage;
+use crate::webcam::Webcam;
+
+/// One greyscale frame and a name for where it came from, for the log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// The frame, greyscale (the pipeline's first step).
+    pub image: GrayImage,
+    /// `camera image PATH`, `webcam /dev/video0`, `synthetic wig of curl C`.
+    pub input: String,
+}
+
+/// A source of frames.
+pub trait FrameSource {
+    /// The next frame, `None` when the source has no new one (a single
+    /// image was given already, a directory has been played to its end):
+    /// the last estimate then stays in use.
+    fn next_frame(&mut self) -> Result<Option<Frame>, CameraError>;
+}
+
+/// The source `camera.source` names, opened: the webcam is started, the
+/// directory listed; a missing device or an empty directory fails here, by name.
+pub fn open(camera: &CameraConfig) -> Result<Box<dyn FrameSource>, CameraError> {
+    let path = PathBuf::from(&camera.path);
+    Ok(match camera.source {
+        FrameSourceKind::Synthetic => Box::new(Once(Some(Synthetic(WigImage {
+            curl: camera.synthetic_curl,
+            ..WigImage::default()
+        })))),
+        FrameSourceKind::File => Box::new(Once(Some(ImageFile(path)))),
+        FrameSourceKind::Directory => Box::new(Directory::open(&path)?),
+        FrameSourceKind::Webcam => Box::new(WebcamSource(Webcam::open(
+            &path,
+            camera.width,
+            camera.height,
+        )?)),
+    })
+}
+
+/// A source that gives one frame and then no new one.
+struct Once<S>(Option<S>);
+
+/// Something that makes one frame.
+trait Still {
+    fn frame(&self) -> Result<Frame, CameraError>;
+}
+
+impl<S: Still> FrameSource for Once<S> {
+    fn next_frame(&mut self) -> Result<Option<Frame>, CameraError> {
+        self.0.take().map(|s| s.frame()).transpose()
+    }
+}
+
+struct Synthetic(WigImage);
+
+impl Still for Synthetic {
+    fn frame(&self) -> Result<Frame, CameraError> {
+        Ok(Frame {
+            image: self.0.render(),
+            input: format!("synthetic wig of curl {}", self.0.curl),
+        })
+    }
+}
+
+struct ImageFile(PathBuf);
+
+impl Still for ImageFile {
+    fn frame(&self) -> Result<Frame, CameraError> {
+        Ok(Frame {
+            image: load(&self.0)?,
+            input: format!("camera image {}", self.0.display()),
+        })
+    }
+}
+
+/// The image files of a directory in name order, one per call.
+#[derive(Debug)]
+pub struct Directory {
+    files: std::vec::IntoIter<PathBuf>,
+}
+
+impl Directory {
+    /// Lists the PNG and JPEG files (by extension) of `path`; fails when it
+    /// cannot be listed or has none.
+    pub fn open(path: &Path) -> Result<Directory, CameraError> {
+        let failed = |reason: String| CameraError::Directory {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let entries =
+            std::fs::read_dir(path).map_err(|e| failed(format!("cannot list it: {e}")))?;
+        let mut files: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str())
+                })
+            })
+            .collect();
+        if files.is_empty() {
+            return Err(failed("it holds no .png, .jpg or .jpeg file".into()));
+        }
+        files.sort();
+        Ok(Directory {
+            files: files.into_iter(),
+        })
+    }
+}
+
+impl FrameSource for Directory {
+    /// The next file's frame; a file that does not load is an error for
+    /// that call only, and the next call goes on with the file after it.
+    fn next_frame(&mut self) -> Result<Option<Frame>, CameraError> {
+        self.files
+            .next()
+            .map(|path| ImageFile(path).frame())
+            .transpose()
+    }
+}
+
+struct WebcamSource(Webcam);
+
+impl FrameSource for WebcamSource {
+    fn next_frame(&mut self) -> Result<Option<Frame>, CameraError> {
+        let image = image::DynamicImage::ImageRgb8(self.0.capture()?).into_luma8();
+        Ok(Some(Frame {
+            image,
+            input: format!("webcam {}", self.0.path().display()),
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("detangle-source-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_directory_is_replayed_in_name_order_past_a_bad_file_then_runs_dry() {
+        let d = dir("order");
+        for (name, shade) in [("b.png", 20u8), ("a.png", 10), ("c.jpg", 0)] {
+            if name.ends_with("jpg") {
+                std::fs::write(d.join(name), b"not a jpeg").unwrap();
+            } else {
+                GrayImage::from_pixel(4, 4, image::Luma([shade]))
+                    .save(d.join(name))
+                    .unwrap();
+            }
+        }
+        std::fs::write(d.join("notes.txt"), "ignored").unwrap();
+        let camera = CameraConfig {
+            source: FrameSourceKind::Directory,
+            path: d.display().to_string(),
+            ..CameraConfig::default()
+        };
+        let mut source = open(&camera).unwrap();
+        let first = source.next_frame().unwrap().unwrap();
+        assert_eq!(first.image.get_pixel(0, 0)[0], 10);
+        assert!(first.input.ends_with("a.png"), "{}", first.input);
+        assert_eq!(
+            source.next_frame().unwrap().unwrap().image.get_pixel(0, 0)[0],
+            20
+        );
+        let bad = source.next_frame().unwrap_err();
+        assert!(bad.to_string().contains("c.jpg"), "{bad}");
+        assert_eq!(source.next_frame().unwrap(), None);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn an_empty_or_missing_directory_is_named() {
+        let d = dir("empty");
+        let camera = |path: &Path| CameraConfig {
+            source: FrameSourceKind::Directory,
+            path: path.display().to_string(),
+            ..CameraConfig::default()
+        };
+        let err = open(&camera(&d)).err().unwrap().to_string();
+        assert_eq!(
+            err,
+            format!(
+                "camera directory {}: it holds no .png, .jpg or .jpeg file",
+                d.display()
+            )
+        );
+        std::fs::remove_dir_all(&d).unwrap();
+        let err = open(&camera(&d)).err().unwrap().to_string();
+        assert!(err.contains("cannot list it"), "{err}");
+    }
+
+    #[test]
+    fn a_still_gives_one_frame() {
+        let mut source = open(&CameraConfig::default()).unwrap();
+        let frame = source.next_frame().unwrap().unwrap();
+        assert_eq!(frame.image.dimensions(), (640, 480));
+        assert!(frame.input.starts_with("synthetic wig of curl"));
+        assert_eq!(source.next_frame().unwrap(), None);
+    }
+
+    #[test]
+    fn a_missing_webcam_fails_at_open() {
+        let camera = CameraConfig {
+            source: FrameSourceKind::Webcam,
+            path: "/dev/video-detangle-none".into(),
+            ..CameraConfig::default()
+        };
+        assert!(matches!(open(&camera), Err(CameraError::NoWebcam { .. })));
+    }
+}

@@ -1,0 +1,458 @@
+//! The camera's estimator checked against ground truth and timed:
+//! `detangle wig-image`, `detangle vision-eval` and `detangle bench vision`.
+//!
+//! The ground truth is the synthetic wig of `detangle_camera::synthetic`:
+//! helices of known `R/P` under perspective, in five hair colours and three
+//! lightings, blurred and noisy, hanging in the upper part of the frame so
+//! that the automatic crop has to find them.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context as _, Result};
+use detangle_camera::curl::{gradient_sums, gradient_sums_baseline};
+use detangle_camera::synthetic::{HairColour, Lighting};
+use detangle_camera::{Calibration, Estimator, WigImage};
+use detangle_experiments::plot::{self, Panel, Series, Style};
+use detangle_shared::config::CameraConfig;
+use detangle_shared::messages::PixelRect;
+use serde::Serialize;
+
+/// One image of a set: how it was made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Case {
+    /// The wig drawn.
+    pub wig: WigImage,
+}
+
+impl Case {
+    /// The file name `wig-image` gives it.
+    pub fn file_name(&self) -> String {
+        format!(
+            "wig-rp{:.3}-{}-{}-{}.png",
+            self.wig.curl,
+            self.wig.colour.name(),
+            self.wig.lighting.name(),
+            self.wig.seed
+        )
+    }
+}
+
+/// The set `vision-eval` measures: `curls` values of `R/P` evenly from 0 to
+/// 1, each in every colour and lighting, each its own seed, in frames of
+/// `width`×`height` with the wig over 70 % of the width and 85 % of the height.
+pub fn eval_set(curls: usize, width: u32, height: u32) -> Vec<Case> {
+    let mut cases = vec![];
+    for i in 0..curls {
+        let curl = i as f64 / (curls - 1).max(1) as f64;
+        for colour in HairColour::ALL {
+            for lighting in Lighting::ALL {
+                let seed = cases.len() as u64 + 1;
+                cases.push(Case {
+                    wig: WigImage {
+                        width,
+                        height,
+                        curl,
+                        strands: width / 5,
+                        coverage: (0.7, 0.85),
+                        colour,
+                        lighting,
+                        seed,
+                        ..WigImage::default()
+                    },
+                });
+            }
+        }
+    }
+    cases
+}
+
+/// Writes every case's PNG (in colour, as a camera would give it) and a
+/// `truth.csv` of file, `R/P`, colour, lighting and seed into `out`;
+/// returns the CSV's path.
+pub fn write_set(cases: &[Case], out: &Path) -> Result<PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut csv = String::from("file,r_over_p,colour,lighting,seed\n");
+    for (i, case) in cases.iter().enumerate() {
+        let name = case.file_name();
+        let path = out.join(&name);
+        case.wig
+            .render_rgb()
+            .save(&path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        csv += &format!(
+            "{name},{},{},{},{}\n",
+            case.wig.curl,
+            case.wig.colour.name(),
+            case.wig.lighting.name(),
+            case.wig.seed
+        );
+        progress("wig-image", i + 1, cases.len());
+    }
+    let truth = out.join("truth.csv");
+    std::fs::write(&truth, csv).with_context(|| format!("cannot write {}", truth.display()))?;
+    Ok(truth)
+}
+
+/// One measured case.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Measured {
+    /// The true curl `R/P`.
+    pub r_over_p: f64,
+    /// Hair colour.
+    pub colour: &'static str,
+    /// Lighting.
+    pub lighting: &'static str,
+    /// `Σ|Gy| / Σ|Gx|` over the crop, unsaturated.
+    pub raw_ratio: f64,
+    /// The paper's `R_C = min(1, raw)`.
+    pub paper_rc: f64,
+    /// The calibrated curl the camera publishes.
+    pub calibrated: f64,
+    /// The crop the automatic ROI chose, `[x, y, width, height]`.
+    pub crop: [u32; 4],
+}
+
+/// What `vision-eval` found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Evaluation {
+    /// Every case.
+    pub cases: Vec<Measured>,
+    /// Spearman's rank correlation of the raw ratio with `R/P`.
+    pub spearman_raw: f64,
+    /// The same for the paper's saturating `R_C`.
+    pub spearman_paper: f64,
+    /// The same for the calibrated curl (with the calibration in use).
+    pub spearman_calibrated: f64,
+    /// The largest `|calibrated − R/P|`.
+    pub max_calibrated_error: f64,
+    /// The calibration fitted over this set, (raw ratio, `R/P`) points.
+    pub fitted_calibration: Vec<[f64; 2]>,
+}
+
+/// Measures every case with the estimator `camera` configures (automatic
+/// crop and its calibration) and fits a calibration over them.
+pub fn evaluate(cases: &[Case], camera: &CameraConfig) -> Result<Evaluation> {
+    let estimator = Estimator::new(camera);
+    let mut measured = vec![];
+    for (i, case) in cases.iter().enumerate() {
+        let image = case.wig.render();
+        let estimate = estimator
+            .estimate(&image)
+            .with_context(|| format!("measuring {}", case.file_name()))?;
+        let raw = estimate.sum_abs_gy / estimate.sum_abs_gx;
+        let c = estimate.crop;
+        measured.push(Measured {
+            r_over_p: case.wig.curl,
+            colour: case.wig.colour.name(),
+            lighting: case.wig.lighting.name(),
+            raw_ratio: raw,
+            paper_rc: raw.min(1.0),
+            calibrated: estimate.curl_ratio,
+            crop: [c.x, c.y, c.width, c.height],
+        });
+        progress("vision-eval", i + 1, cases.len());
+    }
+    let truth: Vec<f64> = measured.iter().map(|m| m.r_over_p).collect();
+    let column = |f: fn(&Measured) -> f64| measured.iter().map(f).collect::<Vec<f64>>();
+    let fitted = Calibration::fit(
+        &measured
+            .iter()
+            .map(|m| (m.raw_ratio, m.r_over_p))
+            .collect::<Vec<_>>(),
+    )
+    .context("the set has too few distinct ratios to fit a calibration")?;
+    Ok(Evaluation {
+        spearman_raw: spearman(&column(|m| m.raw_ratio), &truth),
+        spearman_paper: spearman(&column(|m| m.paper_rc), &truth),
+        spearman_calibrated: spearman(&column(|m| m.calibrated), &truth),
+        max_calibrated_error: measured
+            .iter()
+            .map(|m| (m.calibrated - m.r_over_p).abs())
+            .fold(0.0, f64::max),
+        fitted_calibration: fitted.points().to_vec(),
+        cases: measured,
+    })
+}
+
+impl Evaluation {
+    /// The table a person reads: one row per `R/P`, over its colours and lightings.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "{:>6} {:>6} {:>17} {:>10} {:>11}\n",
+            "R/P", "cases", "raw ratio min-max", "paper R_C", "calibrated"
+        );
+        let mut curls: Vec<f64> = self.cases.iter().map(|c| c.r_over_p).collect();
+        curls.dedup();
+        for curl in curls {
+            let rows: Vec<&Measured> = self.cases.iter().filter(|c| c.r_over_p == curl).collect();
+            let (lo, hi) = rows.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), r| {
+                (lo.min(r.raw_ratio), hi.max(r.raw_ratio))
+            });
+            let mean = |f: fn(&Measured) -> f64| {
+                rows.iter().map(|r| f(r)).sum::<f64>() / rows.len() as f64
+            };
+            out += &format!(
+                "{curl:>6.2} {:>6} {:>8.3}-{:<8.3} {:>10.3} {:>11.3}\n",
+                rows.len(),
+                lo,
+                hi,
+                mean(|r| r.paper_rc),
+                mean(|r| r.calibrated)
+            );
+        }
+        out += &format!(
+            "Spearman with R/P: raw ratio {:.4}, paper R_C {:.4}, calibrated {:.4}; largest calibrated error {:.3}\n",
+            self.spearman_raw,
+            self.spearman_paper,
+            self.spearman_calibrated,
+            self.max_calibrated_error
+        );
+        out
+    }
+
+    /// The fitted calibration as the `[camera]` key to paste into a configuration.
+    pub fn calibration_toml(&self) -> String {
+        let points: Vec<String> = self
+            .fitted_calibration
+            .iter()
+            .map(|[r, c]| format!("[{r:.4}, {c:.4}]"))
+            .collect();
+        format!("calibration = [{}]\n", points.join(", "))
+    }
+
+    /// The scatter of R_C against `R/P` (as the paper's Fig. 4, bottom): the
+    /// paper's saturating ratio and the calibrated curl, with the identity.
+    pub fn plot(&self, path: &Path) -> Result<()> {
+        let points = |f: fn(&Measured) -> f64| -> Vec<(f64, f64)> {
+            self.cases.iter().map(|m| (m.r_over_p, f(m))).collect()
+        };
+        let scatter = |label: &str, points| Series {
+            label: label.into(),
+            points,
+            spread: None,
+            style: Style::Markers,
+        };
+        let panel = Panel {
+            title: format!(
+                "Curl estimate against the true R/P, {} synthetic wigs",
+                self.cases.len()
+            ),
+            x_label: "true curl R/P".into(),
+            y_label: "estimate (R_C, or calibrated R/P)".into(),
+            series: vec![
+                scatter(
+                    &format!(
+                        "paper R_C = min(1, sum|Gy| / sum|Gx|), Spearman {:.3}",
+                        self.spearman_paper
+                    ),
+                    points(|m| m.paper_rc),
+                ),
+                scatter(
+                    &format!("calibrated, Spearman {:.3}", self.spearman_calibrated),
+                    points(|m| m.calibrated),
+                ),
+                Series {
+                    label: "identity".into(),
+                    points: vec![(0.0, 0.0), (1.0, 1.0)],
+                    spread: None,
+                    style: Style::Line,
+                },
+            ],
+            threshold: None,
+        };
+        plot::save_png(path, &[panel])?;
+        Ok(())
+    }
+}
+
+/// Spearman's rank correlation: Pearson's of the ranks, ties given their mean rank.
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = ra.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let (mut cov, mut va, mut vb) = (0.0, 0.0, 0.0);
+    for (x, y) in ra.iter().zip(&rb) {
+        cov += (x - ma) * (y - mb);
+        va += (x - ma) * (x - ma);
+        vb += (y - mb) * (y - mb);
+    }
+    cov / (va * vb).sqrt()
+}
+
+fn ranks(values: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&i, &j| values[i].total_cmp(&values[j]));
+    let mut ranks = vec![0.0; values.len()];
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start;
+        while end + 1 < order.len() && values[order[end + 1]] == values[order[start]] {
+            end += 1;
+        }
+        let rank = (start + end) as f64 / 2.0 + 1.0;
+        for &i in &order[start..=end] {
+            ranks[i] = rank;
+        }
+        start = end + 1;
+    }
+    ranks
+}
+
+/// A progress line on a terminal, overwritten in place; nothing in a log.
+fn progress(what: &str, done: usize, total: usize) {
+    use std::io::IsTerminal as _;
+    let mut err = std::io::stderr();
+    if err.is_terminal() {
+        let _ = write!(err, "\r{what}: {done}/{total}");
+        if done == total {
+            let _ = writeln!(err);
+        }
+    }
+}
+
+/// One frame size's timings.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SizeTiming {
+    /// Frame width, pixels.
+    pub width: u32,
+    /// Frame height, pixels.
+    pub height: u32,
+    /// Runs timed, each path.
+    pub runs: usize,
+    /// detangle's one-pass sums: median, milliseconds.
+    pub fast_median_ms: f64,
+    /// detangle's one-pass sums: 99th percentile, milliseconds.
+    pub fast_p99_ms: f64,
+    /// imageproc's two Sobel images then sums: median, milliseconds.
+    pub baseline_median_ms: f64,
+    /// The baseline's 99th percentile, milliseconds.
+    pub baseline_p99_ms: f64,
+    /// Baseline median over fast median.
+    pub speedup: f64,
+    /// Both paths gave the same sums.
+    pub same_result: bool,
+}
+
+/// Times both paths on a synthetic greyscale frame of each size.
+pub fn bench(sizes: &[(u32, u32)], runs: usize) -> Vec<SizeTiming> {
+    sizes
+        .iter()
+        .map(|&(width, height)| {
+            let image = WigImage {
+                width,
+                height,
+                curl: 0.3,
+                strands: width / 5,
+                ..WigImage::default()
+            }
+            .render();
+            let whole = PixelRect {
+                x: 0,
+                y: 0,
+                width,
+                height,
+            };
+            let time = |f: &dyn Fn() -> (u64, u64)| -> (Vec<f64>, (u64, u64)) {
+                let result = f();
+                let mut times: Vec<f64> = (0..runs)
+                    .map(|_| {
+                        let start = Instant::now();
+                        std::hint::black_box(f());
+                        start.elapsed().as_secs_f64() * 1e3
+                    })
+                    .collect();
+                times.sort_by(f64::total_cmp);
+                (times, result)
+            };
+            let (fast, fast_sums) = time(&|| gradient_sums(std::hint::black_box(&image), whole));
+            let (base, base_sums) =
+                time(&|| gradient_sums_baseline(std::hint::black_box(&image), whole));
+            let at = |t: &[f64], q: f64| t[((t.len() - 1) as f64 * q).round() as usize];
+            SizeTiming {
+                width,
+                height,
+                runs,
+                fast_median_ms: at(&fast, 0.5),
+                fast_p99_ms: at(&fast, 0.99),
+                baseline_median_ms: at(&base, 0.5),
+                baseline_p99_ms: at(&base, 0.99),
+                speedup: at(&base, 0.5) / at(&fast, 0.5),
+                same_result: fast_sums == base_sums,
+            }
+        })
+        .collect()
+}
+
+/// The bench's table.
+pub fn bench_table(timings: &[SizeTiming]) -> String {
+    let mut out = format!(
+        "R_C of a greyscale frame: detangle's one-pass Sobel sums vs imageproc's Sobel images then sums (baseline), milliseconds\n{:<11} {:>5} {:>9} {:>9} {:>13} {:>13} {:>8} {:>6}\n",
+        "size", "runs", "p50", "p99", "baseline p50", "baseline p99", "speedup", "same"
+    );
+    for t in timings {
+        out += &format!(
+            "{:<11} {:>5} {:>9.3} {:>9.3} {:>13.3} {:>13.3} {:>7.1}x {:>6}\n",
+            format!("{}x{}", t.width, t.height),
+            t.runs,
+            t.fast_median_ms,
+            t.fast_p99_ms,
+            t.baseline_median_ms,
+            t.baseline_p99_ms,
+            t.speedup,
+            if t.same_result { "yes" } else { "NO" }
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spearman_is_one_for_any_rising_map_and_ties_share_ranks() {
+        let a = [0.1, 0.5, 0.2, 0.9];
+        let b: Vec<f64> = a.iter().map(|x: &f64| x.powi(3) + 2.0).collect();
+        assert!((spearman(&a, &b) - 1.0).abs() < 1e-12);
+        let reversed: Vec<f64> = a.iter().map(|x| -x).collect();
+        assert!((spearman(&a, &reversed) + 1.0).abs() < 1e-12);
+        assert_eq!(ranks(&[3.0, 1.0, 3.0, 2.0]), [3.5, 1.0, 3.5, 2.0]);
+        // Saturation ties the top: below 1.
+        assert!(spearman(&[0.1, 0.2, 0.3, 0.4], &[0.2, 0.6, 1.0, 1.0]) < 1.0);
+    }
+
+    /// The stored calibration holds on wigs it was not fitted on (other
+    /// seeds, another frame size): ranks and values.
+    #[test]
+    fn the_estimate_ranks_wigs_by_curl_and_the_stored_calibration_recovers_r_over_p() {
+        let mut cases = eval_set(6, 320, 240);
+        cases.retain(|c| c.wig.seed % 3 == 0);
+        for case in &mut cases {
+            case.wig.seed += 1000;
+        }
+        let evaluation = evaluate(&cases, &CameraConfig::default()).unwrap();
+        let table = evaluation.table();
+        assert!(evaluation.spearman_raw >= 0.95, "{table}");
+        assert!(evaluation.spearman_calibrated >= 0.95, "{table}");
+        // The paper's saturating R_C cannot tell the curly wigs apart.
+        assert!(
+            evaluation.spearman_paper < evaluation.spearman_raw,
+            "{table}"
+        );
+        assert!(evaluation.max_calibrated_error < 0.15, "{table}");
+    }
+
+    #[test]
+    fn the_set_spans_every_curl_colour_and_lighting_with_distinct_seeds() {
+        let set = eval_set(3, 64, 48);
+        assert_eq!(set.len(), 3 * 5 * 3);
+        let curls: Vec<f64> = set.iter().map(|c| c.wig.curl).collect();
+        assert!(curls.contains(&0.0) && curls.contains(&0.5) && curls.contains(&1.0));
+        let mut seeds: Vec<u64> = set.iter().map(|c| c.wig.seed).collect();
+        seeds.dedup();
+        assert_eq!(seeds.len(), set.len());
+        assert_eq!(set[0].file_name(), "wig-rp0.000-black-studio-1.png");
+    }
+}
