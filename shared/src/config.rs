@@ -1394,6 +1394,57 @@ mod tests {
     }
 
     #[test]
+    fn camera_errors_name_the_key_and_what_is_allowed() {
+        let parse = |text: &str| Config::parse(text, "test").map_err(|e| e.to_string());
+        assert_eq!(
+            parse("[camera]\nsource = \"webcam\"\n").unwrap_err(),
+            "camera.path = \"\": must name the V4L2 device, such as /dev/video0, to read when camera.source is Webcam"
+        );
+        assert_eq!(
+            parse("[camera]\nroi = \"0x10+5+5\"\n").unwrap_err(),
+            "camera.roi = 0x10+5+5: must be at least 1x1 pixels, or \"full\" or \"auto\""
+        );
+        let bad_roi = parse("[camera]\nroi = \"middle\"\n").unwrap_err();
+        assert!(
+            bad_roi.contains("\"full\", \"auto\" or WIDTHxHEIGHT+X+Y"),
+            "{bad_roi}"
+        );
+        assert_eq!(
+            parse("[camera]\ncalibration = [[0.5, 0.1], [0.4, 0.2]]\n").unwrap_err(),
+            "camera.calibration[1] = [0.4, 0.2]: must lie above and right of the point before it, [0.5, 0.1]: the calibration is monotone"
+        );
+        assert!(
+            parse("[camera]\ncalibration = [[0.5, 1.5]]\n")
+                .unwrap_err()
+                .starts_with("camera.calibration[0][1] = 1.5: must be between 0 and 1")
+        );
+        assert!(
+            parse("[camera]\nperiod_s = 0\n")
+                .unwrap_err()
+                .starts_with("camera.period_s = 0")
+        );
+    }
+
+    #[test]
+    fn a_roi_reads_back_as_it_prints() {
+        for text in ["full", "auto", "320x200+10+20"] {
+            assert_eq!(Roi::parse(text).unwrap().to_string(), text);
+        }
+        assert_eq!(
+            Roi::parse("320x200+10+20"),
+            Some(Roi::Fixed {
+                x: 10,
+                y: 20,
+                width: 320,
+                height: 200
+            })
+        );
+        for bad in ["", "320x200", "320x200+10", "ax2+1+1", "3x2+1+-1"] {
+            assert_eq!(Roi::parse(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
     fn empty_file_gives_the_defaults() {
         let config = Config::parse("", "test").unwrap();
         assert_eq!(config, Config::default());

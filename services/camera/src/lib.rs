@@ -98,13 +98,6 @@ impl Estimator {
     }
 }
 
-/// The first estimate of the source `camera` configures, with its frame: what
-/// the camera process publishes first, and what `detangle` shows an operator.
-pub fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, Frame), CameraError> {
-    let frame = first_frame(&mut *source::open(camera)?)?;
-    Ok((Estimator::new(camera).estimate_frame(&frame)?, frame))
-}
-
 /// The first frame that loads: a directory's unreadable files are skipped
 /// (and logged), up to [`FIRST_FRAME_TRIES`]; a single image's or a
 /// webcam's error is the answer.
@@ -214,6 +207,13 @@ mod tests {
     use detangle_shared::config::{Config, FrameSourceKind, IpcConfig};
     use detangle_shared::messages::Role;
     use detangle_shared::process::{HeartbeatSender, Shutdown};
+
+    /// The first estimate of the source `camera` configures, with its
+    /// frame, as the camera process makes it.
+    fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, Frame), CameraError> {
+        let frame = first_frame(&mut *source::open(camera)?)?;
+        Ok((Estimator::new(camera).estimate_frame(&frame)?, frame))
+    }
 
     #[test]
     fn the_default_configuration_measures_the_synthetic_wig() {
