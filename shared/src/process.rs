@@ -1,6 +1,7 @@
 //! What every detangle process does the same way: read `--config`, start
-//! logging, turn SIGINT/SIGTERM into a clean shutdown, create its node and
-//! send its heartbeat.
+//! logging, turn SIGINT/SIGTERM into a clean shutdown, lock its memory when
+//! asked, create its node and send its heartbeat; under systemd, say when
+//! it is ready and ping systemd's watchdog from the same main-loop call.
 //!
 //! A service's `main` is one call to [`main`] with its role and its `run`.
 
@@ -47,12 +48,58 @@ impl Shutdown {
     }
 }
 
-/// Sends this process's heartbeat whenever [`HEARTBEAT_PERIOD`] has passed.
+/// Sends this process's heartbeat whenever [`HEARTBEAT_PERIOD`] has passed,
+/// and keeps systemd told.
 pub struct HeartbeatSender {
     publisher: Publisher<Service, Heartbeat, ()>,
     stamper: Stamper,
     role: Role,
     last: Option<Instant>,
+    systemd: Systemd,
+}
+
+/// What systemd is told when it started the process (`NOTIFY_SOCKET` set;
+/// nothing is sent otherwise): `READY=1` at the first heartbeat, which every
+/// service sends only once its channels are open, and `WATCHDOG=1` at half
+/// of `WATCHDOG_USEC` from then on, so that a main loop that hangs stops the
+/// pings and systemd restarts the process (`WatchdogSec=`).
+#[derive(Debug)]
+struct Systemd {
+    ready: bool,
+    ping_every: Option<Duration>,
+    last_ping: Instant,
+}
+
+impl Systemd {
+    fn from_env() -> Systemd {
+        Systemd {
+            ready: false,
+            ping_every: sd_notify::watchdog_enabled().map(|timeout| timeout / 2),
+            last_ping: Instant::now(),
+        }
+    }
+
+    fn tick(&mut self) {
+        if !self.ready {
+            self.ready = true;
+            self.last_ping = Instant::now();
+            notify(&[sd_notify::NotifyState::Ready]);
+        } else if self
+            .ping_every
+            .is_some_and(|every| self.last_ping.elapsed() >= every)
+        {
+            self.last_ping = Instant::now();
+            notify(&[sd_notify::NotifyState::Watchdog]);
+        }
+    }
+}
+
+/// Tells systemd `states`, logging instead of failing: a lost notification
+/// shows as a start timeout or a watchdog restart, which systemd logs.
+fn notify(states: &[sd_notify::NotifyState]) {
+    if let Err(e) = sd_notify::notify(states) {
+        tracing::warn!(error = %e, "telling systemd failed");
+    }
 }
 
 impl HeartbeatSender {
@@ -63,6 +110,7 @@ impl HeartbeatSender {
             stamper: Stamper::default(),
             role,
             last: None,
+            systemd: Systemd::from_env(),
         })
     }
 
@@ -72,6 +120,7 @@ impl HeartbeatSender {
             return;
         }
         self.last = Some(Instant::now());
+        self.systemd.tick();
         let beat = Heartbeat {
             stamp: self.stamper.stamp(),
             role: self.role,
@@ -99,7 +148,9 @@ pub struct Context {
 /// is logged and turned into exit code 1.
 pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> ExitCode {
     init_logging();
-    match start(role).and_then(|mut context| run(&mut context)) {
+    let outcome = start(role).and_then(|mut context| run(&mut context));
+    notify(&[sd_notify::NotifyState::Stopping]);
+    match outcome {
         Ok(()) => {
             tracing::info!(process = role.name(), "stopped");
             ExitCode::SUCCESS
@@ -111,8 +162,23 @@ pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> 
     }
 }
 
+/// Set (to anything but `0`) in the environment, the process locks all its
+/// memory, now and future, before it opens anything: the units of the
+/// watchdog, the arm bridge and the sensor set it, so that a page fault
+/// never delays a STOP.
+pub const LOCK_MEMORY_ENV: &str = "DETANGLE_LOCK_MEMORY";
+
 fn start(role: Role) -> Result<Context, Box<dyn Error>> {
     let config = Config::load(config_path_from_args(role)?.as_deref())?;
+    if std::env::var(LOCK_MEMORY_ENV).is_ok_and(|v| v != "0") {
+        use nix::sys::mman::{MlockAllFlags, mlockall};
+        mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).map_err(|e| {
+            format!(
+                "{LOCK_MEMORY_ENV} is set but the memory cannot be locked ({e}): raise LimitMEMLOCK"
+            )
+        })?;
+        tracing::info!("memory locked");
+    }
     let shutdown = Shutdown::install()?;
     let node = ipc::node(&config.ipc, &format!("detangle-{}", role.name()))?;
     let heartbeat = HeartbeatSender::new(&node, role)?;

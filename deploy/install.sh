@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Installs detangle on a robot PC: the release binaries, the default
+# configuration in /etc/detangle/ (kept if one is there), the systemd units,
+# the udev rules, and the system user and group `detangle`. Run it again
+# after an update: it leaves the machine as one run would.
+#
+#   sudo deploy/install.sh
+#
+# DESTDIR=/some/root installs into a staging tree instead (no user, no
+# systemctl, no udevadm); DETANGLE_BIN_DIR=dir takes binaries already built.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DESTDIR=${DESTDIR:-}
+bin_dir=${DETANGLE_BIN_DIR:-}
+services=(sensor camera controller arm watchdog recorder)
+
+if [ -z "$bin_dir" ]; then
+  cargo build --release --bins
+  bin_dir=target/release
+fi
+for name in detangle "${services[@]/#/detangle-}"; do
+  [ -x "$bin_dir/$name" ] || { echo "install.sh: $bin_dir/$name is missing; build it first" >&2; exit 1; }
+done
+
+if [ -z "$DESTDIR" ] && ! getent passwd detangle >/dev/null; then
+  useradd --system --user-group --no-create-home --home-dir /var/lib/detangle \
+    --shell /usr/sbin/nologin --comment "detangle services" detangle
+fi
+
+install -d "$DESTDIR/usr/local/bin" "$DESTDIR/etc/detangle" "$DESTDIR/etc/systemd/system" \
+  "$DESTDIR/etc/udev/rules.d" "$DESTDIR/usr/local/share/doc/detangle"
+install -m 0755 "$bin_dir/detangle" "$DESTDIR/usr/local/bin/detangle"
+for name in "${services[@]}"; do
+  install -m 0755 "$bin_dir/detangle-$name" "$DESTDIR/usr/local/bin/detangle-$name"
+done
+
+# The configuration: the defaults with the robot PC's paths, written once;
+# an operator's edits (devices, calibration) survive every later install.
+config="$DESTDIR/etc/detangle/detangle.toml"
+if [ ! -e "$config" ]; then
+  sed -e 's#^root_path = .*#root_path = "/run/detangle/iceoryx2/"#' \
+      -e 's#^port = "/tmp/detangle/loadcell"#port = "/dev/detangle-loadcell"#' \
+      -e 's#^port = "/tmp/detangle/arm"#port = "/dev/detangle-arm"#' \
+      -e 's#^dir = "/tmp/detangle/sessions"#dir = "/var/lib/detangle/sessions"#' \
+      deploy/detangle.toml > "$config.new"
+  mv "$config.new" "$config"
+fi
+chmod 0640 "$config"
+[ -n "$DESTDIR" ] || chgrp detangle "$config"
+devices="$DESTDIR/etc/detangle/devices.conf"
+[ -e "$devices" ] || install -m 0644 deploy/devices.conf "$devices"
+
+# The udev rules, with the ids from devices.conf.
+# shellcheck source=devices.conf
+. "$devices"
+sed -e "s/@LOADCELL_VENDOR@/$LOADCELL_VENDOR/" -e "s/@LOADCELL_PRODUCT@/$LOADCELL_PRODUCT/" \
+    -e "s/@ARM_VENDOR@/$ARM_VENDOR/" -e "s/@ARM_PRODUCT@/$ARM_PRODUCT/" \
+    -e "s/@CAMERA_VENDOR@/$CAMERA_VENDOR/" -e "s/@CAMERA_PRODUCT@/$CAMERA_PRODUCT/" \
+    deploy/udev/99-detangle.rules.in > "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
+chmod 0644 "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
+
+install -m 0644 deploy/systemd/detangle.target deploy/systemd/detangle-*.service \
+  "$DESTDIR/etc/systemd/system/"
+install -m 0644 README.md "$DESTDIR/usr/local/share/doc/detangle/README.md"
+
+if [ -z "$DESTDIR" ]; then
+  if [ -d /run/systemd/system ]; then
+    systemctl daemon-reload
+    systemctl enable detangle.target "${services[@]/#/detangle-}"
+  fi
+  if command -v udevadm >/dev/null; then
+    udevadm control --reload && udevadm trigger --subsystem-match=tty --subsystem-match=video4linux || true
+  fi
+fi
+echo "detangle installed${DESTDIR:+ into $DESTDIR}; start it with: systemctl start detangle.target"

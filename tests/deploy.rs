@@ -1,0 +1,418 @@
+//! System tests of what `deploy/` installs: each service binary tells
+//! systemd it is ready once its channels are open and keeps pinging its
+//! watchdog (a fake `NOTIFY_SOCKET`, as systemd would give it), and
+//! `install.sh` is idempotent and `uninstall.sh` undoes it.
+
+mod util;
+
+use std::collections::BTreeMap;
+use std::os::unix::net::UnixDatagram;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use detangle::launch::System;
+use detangle_shared::Config;
+use detangle_shared::ipc;
+use detangle_shared::messages::Role;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use util::{bin_dir, run_dir};
+
+/// The services systemd runs (the rig is the simulator, not a service).
+const SERVICES: [Role; 6] = [
+    Role::Recorder,
+    Role::Sensor,
+    Role::Watchdog,
+    Role::Arm,
+    Role::Camera,
+    Role::Controller,
+];
+
+/// systemd's watchdog timeout handed to each process: it must ping every 150 ms.
+const WATCHDOG_USEC: u64 = 300_000;
+
+/// One service started as systemd would start it, and its notify socket.
+struct Notified {
+    role: Role,
+    child: Child,
+    socket: UnixDatagram,
+}
+
+impl Notified {
+    fn start(role: Role, run_dir: &Path) -> Notified {
+        let path = run_dir.join(format!("notify-{}.sock", role.name()));
+        let socket = UnixDatagram::bind(&path).unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
+        let log = std::fs::File::create(run_dir.join(format!("{}.log", role.name()))).unwrap();
+        let child = Command::new(bin_dir().join(format!("detangle-{}", role.name())))
+            .arg("--config")
+            .arg(run_dir.join("detangle.toml"))
+            .env("NOTIFY_SOCKET", &path)
+            .env("WATCHDOG_USEC", WATCHDOG_USEC.to_string())
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        Notified {
+            role,
+            child,
+            socket,
+        }
+    }
+
+    /// The notifications received within `window`, each with when it came.
+    fn receive_for(&self, window: Duration) -> Vec<(Instant, String)> {
+        let mut got = vec![];
+        let until = Instant::now() + window;
+        let mut buffer = [0u8; 256];
+        while Instant::now() < until {
+            if let Ok(n) = self.socket.recv(&mut buffer) {
+                let text = String::from_utf8_lossy(&buffer[..n]);
+                for line in text.lines() {
+                    got.push((Instant::now(), line.to_string()));
+                }
+            }
+        }
+        got
+    }
+}
+
+#[test]
+fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_watchdog() {
+    let name = "deploy-notify";
+    let dir = run_dir(name);
+    let config = util::config(name, &dir);
+    // The simulated rig gives the sensor and the arm their lines.
+    let mut rig = System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Rig]).unwrap();
+    rig.wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    let node = ipc::node(&config.ipc, "deploy-test").unwrap();
+    let heartbeats = ipc::subscriber(&node, &ipc::HEARTBEAT).unwrap();
+
+    let mut services: Vec<Notified> = SERVICES
+        .iter()
+        .map(|&role| Notified::start(role, &dir))
+        .collect();
+    let mut ready_at: BTreeMap<&str, Instant> = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while ready_at.len() < services.len() && Instant::now() < deadline {
+        for service in &services {
+            for (at, line) in service.receive_for(Duration::from_millis(20)) {
+                let ready = ready_at.contains_key(service.role.name());
+                assert!(
+                    ready || line != "WATCHDOG=1",
+                    "{:?} pinged before READY",
+                    service.role
+                );
+                if line == "READY=1" {
+                    assert!(
+                        ready_at.insert(service.role.name(), at).is_none(),
+                        "{:?} said READY twice",
+                        service.role
+                    );
+                }
+            }
+        }
+    }
+    assert_eq!(
+        ready_at.len(),
+        services.len(),
+        "ready: {ready_at:?}; logs in {}",
+        dir.display()
+    );
+    // Ready means its channels are open: its heartbeat is on the bus.
+    let mut beating = std::collections::BTreeSet::new();
+    let until = Instant::now() + Duration::from_secs(5);
+    while beating.len() < services.len() && Instant::now() < until {
+        ipc::drain(&heartbeats, |beat| {
+            if let Some(service) = services.iter().find(|s| s.child.id() == beat.pid) {
+                beating.insert(service.role.name());
+            }
+        });
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(beating.len(), services.len(), "heartbeats from {beating:?}");
+
+    // Then WATCHDOG=1 at about half the timeout, from every one.
+    for service in &services {
+        let pings: Vec<Instant> = service
+            .receive_for(Duration::from_millis(1200))
+            .into_iter()
+            .filter(|(_, line)| line == "WATCHDOG=1")
+            .map(|(at, _)| at)
+            .collect();
+        assert!(
+            pings.len() >= 5,
+            "{:?}: {} pings in 1.2 s with a 300 ms watchdog",
+            service.role,
+            pings.len()
+        );
+        let longest = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+        assert!(
+            longest < Duration::from_micros(WATCHDOG_USEC),
+            "{:?}: {longest:?} between pings",
+            service.role
+        );
+    }
+
+    // A clean stop says STOPPING=1 and exits 0.
+    for service in &mut services {
+        kill(Pid::from_raw(service.child.id() as i32), Signal::SIGTERM).unwrap();
+        let said: Vec<String> = service
+            .receive_for(Duration::from_millis(1500))
+            .into_iter()
+            .map(|(_, line)| line)
+            .collect();
+        assert!(
+            said.contains(&"STOPPING=1".to_string()),
+            "{:?}: {said:?}",
+            service.role
+        );
+        let status = service.child.wait().unwrap();
+        assert!(status.success(), "{:?}: {status}", service.role);
+    }
+    drop(heartbeats);
+    drop(node);
+    let leftovers = rig.shutdown();
+    assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Every file under `root`, with its contents' length and modification time.
+fn listing(root: &Path) -> BTreeMap<PathBuf, (u64, std::time::SystemTime, u32)> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut files = BTreeMap::new();
+    let mut dirs = vec![root.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let meta = std::fs::metadata(&path).unwrap();
+            if meta.is_dir() {
+                dirs.push(path);
+            } else {
+                let key = path.strip_prefix(root).unwrap().to_path_buf();
+                files.insert(
+                    key,
+                    (
+                        meta.len(),
+                        meta.modified().unwrap(),
+                        meta.permissions().mode(),
+                    ),
+                );
+            }
+        }
+    }
+    files
+}
+
+#[test]
+fn install_twice_is_install_once_and_uninstall_removes_it() {
+    let dir = run_dir("deploy-install");
+    let root = dir.join("root");
+    std::fs::create_dir_all(&root).unwrap();
+    let script = |name: &str, args: &[&str]| {
+        let output = Command::new(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("deploy")
+                .join(name),
+        )
+        .args(args)
+        .env("DESTDIR", &root)
+        .env("DETANGLE_BIN_DIR", bin_dir())
+        .output()
+        .unwrap();
+        assert!(
+            output.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    };
+    script("install.sh", &[]);
+    let first = listing(&root);
+    for expected in [
+        "usr/local/bin/detangle",
+        "usr/local/bin/detangle-watchdog",
+        "usr/local/bin/detangle-arm",
+        "etc/detangle/detangle.toml",
+        "etc/detangle/devices.conf",
+        "etc/systemd/system/detangle.target",
+        "etc/systemd/system/detangle-arm.service",
+        "etc/udev/rules.d/99-detangle.rules",
+    ] {
+        assert!(
+            first.contains_key(Path::new(expected)),
+            "{expected} missing: {first:?}"
+        );
+    }
+    // The installed configuration is valid and names the robot PC's paths.
+    let config = Config::load(Some(&root.join("etc/detangle/detangle.toml"))).unwrap();
+    assert_eq!(config.ipc.root_path, "/run/detangle/iceoryx2/");
+    assert_eq!(config.sensor.port, "/dev/detangle-loadcell");
+    assert_eq!(config.arm.port, "/dev/detangle-arm");
+    assert_eq!(config.recorder.dir, "/var/lib/detangle/sessions");
+    let rules = std::fs::read_to_string(root.join("etc/udev/rules.d/99-detangle.rules")).unwrap();
+    assert!(
+        rules.contains(
+            r#"ATTRS{idVendor}=="1a86", ATTRS{idProduct}=="7523", SYMLINK+="detangle-loadcell""#
+        ),
+        "{rules}"
+    );
+    assert!(!rules.contains('@'), "{rules}");
+
+    // An operator's edit survives a second install, which changes nothing else.
+    let config_path = root.join("etc/detangle/detangle.toml");
+    let edited = std::fs::read_to_string(&config_path).unwrap() + "\n# edited\n";
+    std::fs::write(&config_path, &edited).unwrap();
+    let before = listing(&root);
+    std::thread::sleep(Duration::from_millis(20));
+    script("install.sh", &[]);
+    let after = listing(&root);
+    assert_eq!(
+        before.keys().collect::<Vec<_>>(),
+        after.keys().collect::<Vec<_>>()
+    );
+    assert_eq!(std::fs::read_to_string(&config_path).unwrap(), edited);
+    for (path, (len, _, mode)) in &after {
+        assert_eq!(
+            (before[path].0, before[path].2),
+            (*len, *mode),
+            "{}",
+            path.display()
+        );
+    }
+
+    // Uninstall keeps the configuration; --purge removes it too.
+    script("uninstall.sh", &[]);
+    let kept: Vec<PathBuf> = listing(&root).into_keys().collect();
+    assert_eq!(
+        kept,
+        [
+            PathBuf::from("etc/detangle/detangle.toml"),
+            PathBuf::from("etc/detangle/devices.conf")
+        ]
+    );
+    script("uninstall.sh", &["--purge"]);
+    assert!(listing(&root).is_empty());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Where [`probe_opening_the_clear_request_channel`] finds the configuration.
+const PROBE_ENV: &str = "DETANGLE_PROBE_CONFIG";
+
+/// Run by [`a_process_of_another_user_cannot_open_the_channels`] as another
+/// user, from this very test binary: opens the watchdog's clear-request
+/// channel and says whether it could.
+#[test]
+#[ignore = "a helper: the permission test runs it as another user"]
+fn probe_opening_the_clear_request_channel() {
+    let path = std::env::var(PROBE_ENV).expect("run by the permission test");
+    let config = Config::load(Some(Path::new(&path))).unwrap();
+    let opened = ipc::node(&config.ipc, "probe")
+        .and_then(|node| ipc::publisher(&node, &ipc::CLEAR_REQUEST).map(drop));
+    match opened {
+        Ok(()) => println!("PROBE opened"),
+        Err(e) => println!("PROBE refused: {e}"),
+    }
+}
+
+#[test]
+fn a_process_of_another_user_cannot_open_the_channels() {
+    if !nix::unistd::Uid::effective().is_root() {
+        eprintln!("skipped: only root can start processes as two other users here");
+        return;
+    }
+    // Two users with no account: the services' user, and anyone else.
+    const SERVICE_USER: u32 = 61_001;
+    const OTHER_USER: u32 = 61_002;
+    let name = "deploy-users";
+    let dir = run_dir(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut config = util::config(name, &dir);
+    // Not under /tmp/detangle/, which the tests' other instances made root's own.
+    config.ipc.root_path = format!("/tmp/dtusers{}/", std::process::id());
+    let config_path = dir.join("detangle.toml");
+    std::fs::write(&config_path, config.to_toml()).unwrap();
+    // As systemd's RuntimeDirectory= makes it: the services' own, group-only.
+    let root = Path::new(&config.ipc.root_path);
+    std::fs::create_dir_all(root).unwrap();
+    nix::unistd::chown(root, Some(SERVICE_USER.into()), Some(SERVICE_USER.into())).unwrap();
+    std::fs::set_permissions(root, std::os::unix::fs::PermissionsExt::from_mode(0o750)).unwrap();
+
+    let log = std::fs::File::create(dir.join("watchdog.log")).unwrap();
+    let mut watchdog = Command::new(bin_dir().join("detangle-watchdog"))
+        .arg("--config")
+        .arg(&config_path)
+        .uid(SERVICE_USER)
+        .gid(SERVICE_USER)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    // Its channels are up once its shared memory is.
+    let owned_segments = || {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with(&config.ipc.prefix)
+            })
+            .filter(|e| std::os::unix::fs::MetadataExt::uid(&e.metadata().unwrap()) == SERVICE_USER)
+            .count()
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while owned_segments() < 3 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        owned_segments() >= 3,
+        "the watchdog did not start; {}",
+        dir.display()
+    );
+    std::thread::sleep(Duration::from_millis(500));
+
+    let probe = |uid: u32| -> String {
+        let output = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "probe_opening_the_clear_request_channel",
+                "--exact",
+                "--ignored",
+                "--nocapture",
+            ])
+            .env(PROBE_ENV, &config_path)
+            .uid(uid)
+            .gid(uid)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        stdout
+            .lines()
+            .find(|l| l.starts_with("PROBE"))
+            .unwrap_or_else(|| {
+                panic!(
+                    "no probe line: {stdout} {}",
+                    String::from_utf8_lossy(&output.stderr)
+                )
+            })
+            .to_string()
+    };
+    // The services' own user opens it (the test would see a refusal for any
+    // other reason as well), another user is refused.
+    assert_eq!(probe(SERVICE_USER), "PROBE opened");
+    let other = probe(OTHER_USER);
+    assert!(other.starts_with("PROBE refused: "), "{other}");
+
+    kill(Pid::from_raw(watchdog.id() as i32), Signal::SIGTERM).unwrap();
+    assert!(watchdog.wait().unwrap().success());
+    // SAFETY: the watchdog and both probes have exited.
+    unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
+    assert_eq!(owned_segments(), 0);
+    let _ = std::fs::remove_dir_all(dir);
+}
