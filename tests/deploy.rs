@@ -34,9 +34,12 @@ const SERVICES: [Role; 6] = [
 const WATCHDOG_USEC: u64 = 300_000;
 
 /// One service started as systemd would start it, and its notify socket.
+/// The child is killed when dropped, so that a failing test leaves no
+/// process behind (a stray sensor would reopen its port's link, which may
+/// by then name another test's pseudo-terminal).
 struct Notified {
     role: Role,
-    child: Child,
+    child: Reaped,
     socket: UnixDatagram,
 }
 
@@ -60,7 +63,7 @@ impl Notified {
             .unwrap();
         Notified {
             role,
-            child,
+            child: Reaped(child),
             socket,
         }
     }
@@ -79,6 +82,18 @@ impl Notified {
             }
         }
         got
+    }
+}
+
+/// A child process killed when dropped.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
     }
 }
 
@@ -130,7 +145,7 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
     let until = Instant::now() + Duration::from_secs(5);
     while beating.len() < services.len() && Instant::now() < until {
         ipc::drain(&heartbeats, |beat| {
-            if let Some(service) = services.iter().find(|s| s.child.id() == beat.pid) {
+            if let Some(service) = services.iter().find(|s| s.child.0.id() == beat.pid) {
                 beating.insert(service.role.name());
             }
         });
@@ -162,7 +177,7 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
 
     // A clean stop says STOPPING=1 and exits 0.
     for service in &mut services {
-        kill(Pid::from_raw(service.child.id() as i32), Signal::SIGTERM).unwrap();
+        kill(Pid::from_raw(service.child.0.id() as i32), Signal::SIGTERM).unwrap();
         let said: Vec<String> = service
             .receive_for(Duration::from_millis(1500))
             .into_iter()
@@ -173,7 +188,7 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
             "{:?}: {said:?}",
             service.role
         );
-        let status = service.child.wait().unwrap();
+        let status = service.child.0.wait().unwrap();
         assert!(status.success(), "{:?}: {status}", service.role);
     }
     drop(heartbeats);
@@ -344,7 +359,7 @@ fn a_process_of_another_user_cannot_open_the_channels() {
     std::fs::set_permissions(root, std::os::unix::fs::PermissionsExt::from_mode(0o750)).unwrap();
 
     let log = std::fs::File::create(dir.join("watchdog.log")).unwrap();
-    let mut watchdog = Command::new(bin_dir().join("detangle-watchdog"))
+    let watchdog = Command::new(bin_dir().join("detangle-watchdog"))
         .arg("--config")
         .arg(&config_path)
         .uid(SERVICE_USER)
@@ -354,6 +369,7 @@ fn a_process_of_another_user_cannot_open_the_channels() {
         .stderr(log)
         .spawn()
         .unwrap();
+    let mut watchdog = Reaped(watchdog);
     // Its channels are up once its shared memory is.
     let owned_segments = || {
         std::fs::read_dir("/dev/shm")
@@ -409,8 +425,8 @@ fn a_process_of_another_user_cannot_open_the_channels() {
     let other = probe(OTHER_USER);
     assert!(other.starts_with("PROBE refused: "), "{other}");
 
-    kill(Pid::from_raw(watchdog.id() as i32), Signal::SIGTERM).unwrap();
-    assert!(watchdog.wait().unwrap().success());
+    kill(Pid::from_raw(watchdog.0.id() as i32), Signal::SIGTERM).unwrap();
+    assert!(watchdog.0.wait().unwrap().success());
     // SAFETY: the watchdog and both probes have exited.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
     assert_eq!(owned_segments(), 0);
