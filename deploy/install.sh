@@ -6,8 +6,11 @@
 #
 #   sudo deploy/install.sh
 #
+# Build first as yourself (`cargo build --release --bins`): as root, sudo
+# usually cannot find cargo, and a root build leaves root's files in
+# target/. DETANGLE_BIN_DIR=dir takes binaries from elsewhere;
 # DESTDIR=/some/root installs into a staging tree instead (no user, no
-# systemctl, no udevadm); DETANGLE_BIN_DIR=dir takes binaries already built.
+# systemctl, no udevadm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DESTDIR=${DESTDIR:-}
@@ -15,11 +18,14 @@ bin_dir=${DETANGLE_BIN_DIR:-}
 services=(sensor camera controller arm watchdog recorder)
 
 if [ -z "$bin_dir" ]; then
-  cargo build --release --bins
   bin_dir=target/release
+  if [ "$(id -u)" -ne 0 ]; then cargo build --release --bins; fi
 fi
 for name in detangle "${services[@]/#/detangle-}"; do
-  [ -x "$bin_dir/$name" ] || { echo "install.sh: $bin_dir/$name is missing; build it first" >&2; exit 1; }
+  [ -x "$bin_dir/$name" ] || {
+    echo "install.sh: $bin_dir/$name is missing: run \`cargo build --release --bins\` as yourself first" >&2
+    exit 1
+  }
 done
 
 if [ -z "$DESTDIR" ] && ! getent passwd detangle >/dev/null; then
@@ -42,6 +48,8 @@ if [ ! -e "$config" ]; then
       -e 's#^port = "/tmp/detangle/loadcell"#port = "/dev/detangle-loadcell"#' \
       -e 's#^port = "/tmp/detangle/arm"#port = "/dev/detangle-arm"#' \
       -e 's#^dir = "/tmp/detangle/sessions"#dir = "/var/lib/detangle/sessions"#' \
+      -e 's#^source = "synthetic"#source = "webcam"#' \
+      -e 's#^path = ""#path = "/dev/detangle-camera"#' \
       deploy/detangle.toml > "$config.new"
   mv "$config.new" "$config"
 fi
@@ -67,6 +75,9 @@ if [ -z "$DESTDIR" ]; then
   if [ -d /run/systemd/system ]; then
     systemctl daemon-reload
     systemctl enable detangle.target "${services[@]/#/detangle-}"
+    # An update takes effect now where detangle runs (PartOf= carries the
+    # restart to every service); nothing starts where it does not.
+    systemctl try-restart detangle.target
   fi
   if command -v udevadm >/dev/null; then
     udevadm control --reload && udevadm trigger --subsystem-match=tty --subsystem-match=video4linux || true

@@ -23,7 +23,10 @@ rm -f "$DESTDIR/etc/udev/rules.d/99-detangle.rules" "$DESTDIR/usr/local/bin/deta
 for name in "${services[@]}"; do rm -f "$DESTDIR/usr/local/bin/detangle-$name"; done
 rm -rf "$DESTDIR/usr/local/share/doc/detangle"
 if [ "$purge" = yes ]; then
-  rm -rf "$DESTDIR/etc/detangle" "$DESTDIR/var/lib/detangle"
+  rm -rf "$DESTDIR/etc/detangle" "$DESTDIR/var/lib/detangle" "$DESTDIR/run/detangle"
+  # The channels' shared memory (ipc.prefix "detangle_"), owned by the
+  # user about to go: a new user of the same name would be refused it.
+  [ -n "$DESTDIR" ] || rm -f /dev/shm/detangle_*
   if [ -z "$DESTDIR" ] && getent passwd detangle >/dev/null; then userdel detangle; fi
 fi
 if [ -z "$DESTDIR" ]; then

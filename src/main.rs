@@ -177,8 +177,8 @@ enum Bench {
     /// images then sums (the baseline) in the same run.
     Vision {
         /// Runs per size and path.
-        #[arg(long, default_value_t = 200)]
-        runs: usize,
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
+        runs: u32,
         /// Also write the figures to this JSON file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -316,7 +316,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             bench: Bench::Vision { runs, json },
         } => {
             let sizes = [(640, 480), (1280, 720), (1920, 1080)];
-            let timings = detangle::vision::bench(&sizes, runs);
+            let timings = detangle::vision::bench(&sizes, runs as usize);
             print!("{}", detangle::vision::bench_table(&timings));
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&timings)?)

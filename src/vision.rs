@@ -450,8 +450,7 @@ mod tests {
         assert_eq!(set.len(), 3 * 5 * 3);
         let curls: Vec<f64> = set.iter().map(|c| c.wig.curl).collect();
         assert!(curls.contains(&0.0) && curls.contains(&0.5) && curls.contains(&1.0));
-        let mut seeds: Vec<u64> = set.iter().map(|c| c.wig.seed).collect();
-        seeds.dedup();
+        let seeds: std::collections::BTreeSet<u64> = set.iter().map(|c| c.wig.seed).collect();
         assert_eq!(seeds.len(), set.len());
         assert_eq!(set[0].file_name(), "wig-rp0.000-black-studio-1.png");
     }

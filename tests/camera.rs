@@ -31,8 +31,13 @@ fn a_replayed_directory_gives_each_images_curl_in_order_and_the_recording_keeps_
     config.camera.source = FrameSourceKind::Directory;
     config.camera.path = images.display().to_string();
     config.camera.period_s = 0.3;
-    let roles = [Role::Recorder, Role::Camera];
-    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &roles).unwrap();
+    // The recorder first, so that it sees every frame from the first.
+    let mut system =
+        System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Recorder]).unwrap();
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    system.spawn(Role::Camera, &bin_dir()).unwrap();
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use detangle::launch::System;
 use detangle_shared::Config;
+use detangle_shared::config::FrameSourceKind;
 use detangle_shared::ipc;
 use detangle_shared::messages::Role;
 use nix::sys::signal::{Signal, kill};
@@ -270,6 +271,8 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
     assert_eq!(config.sensor.port, "/dev/detangle-loadcell");
     assert_eq!(config.arm.port, "/dev/detangle-arm");
     assert_eq!(config.recorder.dir, "/var/lib/detangle/sessions");
+    assert_eq!(config.camera.source, FrameSourceKind::Webcam);
+    assert_eq!(config.camera.path, "/dev/detangle-camera");
     let rules = std::fs::read_to_string(root.join("etc/udev/rules.d/99-detangle.rules")).unwrap();
     assert!(
         rules.contains(

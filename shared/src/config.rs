@@ -1259,6 +1259,13 @@ impl CameraConfig {
                 "must be at least 1x1 pixels, or \"full\" or \"auto\"".into(),
             );
         }
+        if self.calibration.len() == 1 {
+            return invalid(
+                "camera.calibration".into(),
+                format!("{:?}", self.calibration),
+                "must have at least two points (or none): one point maps every frame to the same curl".into(),
+            );
+        }
         for (i, pair) in self.calibration.windows(2).enumerate() {
             let rises = pair[1][0] > pair[0][0] && pair[1][1] >= pair[0][1];
             if !rises {
@@ -1414,9 +1421,14 @@ mod tests {
             "camera.calibration[1] = [0.4, 0.2]: must lie above and right of the point before it, [0.5, 0.1]: the calibration is monotone"
         );
         assert!(
-            parse("[camera]\ncalibration = [[0.5, 1.5]]\n")
+            parse("[camera]\ncalibration = [[0.5, 0.1], [0.6, 1.5]]\n")
                 .unwrap_err()
-                .starts_with("camera.calibration[0][1] = 1.5: must be between 0 and 1")
+                .starts_with("camera.calibration[1][1] = 1.5: must be between 0 and 1")
+        );
+        assert!(
+            parse("[camera]\ncalibration = [[0.5, 0.1]]\n")
+                .unwrap_err()
+                .starts_with("camera.calibration = [[0.5, 0.1]]: must have at least two points")
         );
         assert!(
             parse("[camera]\nperiod_s = 0\n")

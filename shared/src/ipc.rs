@@ -104,7 +104,9 @@ fn open_frames(node: &Node<Service>) -> Result<PortFactory<Service, [u8], FrameH
         .subscriber_max_buffer_size(2)
         .history_size(1)
         .max_publishers(2)
-        .max_subscribers(MAX_SUBSCRIBERS)
+        // The recorder, and room for a viewer and a restarted recorder:
+        // each subscriber reserves its buffer of frames of up to 2 MB.
+        .max_subscribers(4)
         .open_or_create()
         .map_err(|e| failed(format!("service {CURL_FRAME}"))(&e))
 }

@@ -248,12 +248,14 @@ pub struct PixelRect {
 /// What comes with the pixels of a frame the camera measured: which
 /// estimate it belongs to and its size. The payload is the grey image, row
 /// by row, `width · height` bytes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("detangle.v1.FrameHeader")]
 pub struct FrameHeader {
     /// The stamp of the [`CurlEstimate`] computed from this frame.
     pub estimate: Stamp,
+    /// That estimate's curl.
+    pub curl_ratio: f64,
     /// Width, pixels.
     pub width: u32,
     /// Height, pixels.

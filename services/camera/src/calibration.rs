@@ -50,7 +50,8 @@ impl Calibration {
     /// Fits the monotone calibration to `samples` of (raw ratio, true `R/P`):
     /// isotonic regression of `R/P` on the ratio, whose blocks become points
     /// at their mean ratio and mean `R/P`, thinned to [`MAX_POINTS`] evenly
-    /// in rank. `None` for fewer than two samples with distinct ratios.
+    /// in rank. `None` unless the samples give at least two points (two
+    /// distinct ratios with distinct curls).
     pub fn fit(samples: &[(f64, f64)]) -> Option<Calibration> {
         let mut sorted: Vec<(f64, f64)> = samples
             .iter()

@@ -20,9 +20,16 @@ use imageproc::gradients::{horizontal_sobel, vertical_sobel};
 use crate::error::{CameraError, Crop};
 
 /// `(Σ|Gx|, Σ|Gy|)` of the Sobel gradients over `crop` of `image`, the crop
-/// treated as an image of its own (its edge pixels repeat outwards). The
-/// crop must lie inside the image.
+/// treated as an image of its own (its edge pixels repeat outwards); `(0,
+/// 0)` for an empty crop.
+///
+/// # Panics
+///
+/// When the crop reaches past the image; [`checked_crop`] says so as an error.
 pub fn gradient_sums(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
+    if crop.width == 0 || crop.height == 0 {
+        return (0, 0);
+    }
     let stride = image.width() as usize;
     let (x0, y0) = (crop.x as usize, crop.y as usize);
     let (w, h) = (crop.width as usize, crop.height as usize);

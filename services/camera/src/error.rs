@@ -11,7 +11,7 @@ use detangle_shared::messages::PixelRect;
 /// Why an image could not be loaded or measured.
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
-    /// The image file does not exist: usually a typo in `camera.image`.
+    /// The image file does not exist: usually a typo in `camera.path`.
     #[error("camera image {} does not exist", .path.display())]
     Missing {
         /// The file that was asked for.
@@ -68,6 +68,20 @@ pub enum CameraError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The automatic crop found no hair: nothing in the frame stands out
+    /// from the backdrop.
+    #[error(
+        "no hair stands out from the backdrop in the {width}x{height} frame (camera.roi = \"auto\"): is the wig in view and lit, the lens uncovered?"
+    )]
+    NoHair {
+        /// Frame width, pixels.
+        width: u32,
+        /// Frame height, pixels.
+        height: u32,
+    },
+    /// The source had no frame at all.
+    #[error("the camera source gave no frame")]
+    NoFrame,
     /// The crop has no pixels, so there is nothing to measure.
     #[error("camera crop {crop} is empty: it must be at least 1x1 pixels")]
     EmptyCrop {

@@ -60,11 +60,16 @@ impl Estimator {
     }
 
     /// The crop this pipeline measures in `image`: the configured one, the
-    /// whole frame, or the hair's box (the whole frame where none stands out).
-    pub fn crop(&self, image: &GrayImage) -> Option<PixelRect> {
-        match self.roi {
+    /// whole frame, or the hair's box; with `auto`, a frame where no hair
+    /// stands out from the backdrop (an empty rig, a lens cap) is an error,
+    /// not a curl.
+    pub fn crop(&self, image: &GrayImage) -> Result<Option<PixelRect>, CameraError> {
+        Ok(match self.roi {
             Roi::Full => None,
-            Roi::Auto => roi::find_hair(image),
+            Roi::Auto => Some(roi::find_hair(image).ok_or(CameraError::NoHair {
+                width: image.width(),
+                height: image.height(),
+            })?),
             Roi::Fixed {
                 x,
                 y,
@@ -76,12 +81,12 @@ impl Estimator {
                 width,
                 height,
             }),
-        }
+        })
     }
 
     /// The curl estimate of `image`.
     pub fn estimate(&self, image: &GrayImage) -> Result<CurlEstimate, CameraError> {
-        let mut estimate = measure(image, self.crop(image))?;
+        let mut estimate = measure(image, self.crop(image)?)?;
         if let Some(calibration) = &self.calibration {
             estimate.curl_ratio = calibration.apply(estimate.sum_abs_gy / estimate.sum_abs_gx);
         }
@@ -98,22 +103,23 @@ impl Estimator {
     }
 }
 
-/// The first frame that loads: a directory's unreadable files are skipped
-/// (and logged), up to [`FIRST_FRAME_TRIES`]; a single image's or a
-/// webcam's error is the answer.
+/// The first frame that loads: a directory's unreadable files and a
+/// webcam's failed frames are skipped (and logged), up to
+/// [`FIRST_FRAME_TRIES`]; a single image's error is the answer, since its
+/// second call has no frame.
 fn first_frame(source: &mut dyn FrameSource) -> Result<Frame, CameraError> {
-    let mut last_error = None;
+    let mut last_error = CameraError::NoFrame;
     for _ in 0..FIRST_FRAME_TRIES {
         match source.next_frame() {
             Ok(Some(frame)) => return Ok(frame),
             Ok(None) => break,
             Err(e) => {
                 tracing::warn!(error = %e, "skipping a frame that does not load");
-                last_error = Some(e);
+                last_error = e;
             }
         }
     }
-    Err(last_error.expect("a source gives a first frame or an error"))
+    Err(last_error)
 }
 
 /// How many frames the camera tries before it gives up on its first.
@@ -158,6 +164,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             let (width, height) = frame.image.dimensions();
             let header = FrameHeader {
                 estimate: estimate.stamp,
+                curl_ratio: estimate.curl_ratio,
                 width,
                 height,
             };
@@ -222,6 +229,22 @@ mod tests {
         assert_eq!((m.image_width, m.image_height), (640, 480));
         assert!(m.curl_ratio > 0.0 && m.curl_ratio <= 1.0, "{m:?}");
         assert!(frame.input.contains("synthetic"), "{}", frame.input);
+    }
+
+    #[test]
+    fn with_the_automatic_crop_a_frame_without_hair_is_an_error() {
+        let empty = WigImage {
+            strands: 0,
+            ..WigImage::default()
+        }
+        .render();
+        let err = Estimator::new(&CameraConfig::default())
+            .estimate(&empty)
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "no hair stands out from the backdrop in the 640x480 frame (camera.roi = \"auto\"): is the wig in view and lit, the lens uncovered?"
+        );
     }
 
     #[test]

@@ -23,9 +23,11 @@ const MIN_SIDE: u32 = 8;
 /// hair filling the frame.
 const EVEN_HAIR: f64 = 12.0;
 
-/// The box around the hair in `image`, or `None` where nothing stands out
-/// from the backdrop (a flat or all-noise frame): then there is no hair to
-/// crop to.
+/// The box around the hair in `image` (columns first, then rows within
+/// them; where the columns are all alike, the rows over the whole width),
+/// or `None` where nothing stands out from the backdrop (a flat frame, or one of weak noise alone): then there
+/// is no hair to crop to. Noise strong enough to look like hair everywhere
+/// gives the whole frame.
 pub fn find_hair(image: &GrayImage) -> Option<PixelRect> {
     let (w, h) = (image.width() as usize, image.height() as usize);
     if w < 3 || h < 3 {
@@ -42,12 +44,25 @@ pub fn find_hair(image: &GrayImage) -> Option<PixelRect> {
         .iter()
         .map(|&x| ys.iter().map(|&y| energy(x, y)).sum())
         .collect();
-    let (left, right) = span(&columns, ys.len())?;
-    let rows: Vec<f64> = ys
-        .iter()
-        .map(|&y| xs[left..=right].iter().map(|&x| energy(x, y)).sum())
-        .collect();
-    let (top, bottom) = span(&rows, right - left + 1)?;
+    let rows_within = |left: usize, right: usize| -> Vec<f64> {
+        ys.iter()
+            .map(|&y| xs[left..=right].iter().map(|&x| energy(x, y)).sum())
+            .collect()
+    };
+    let ((left, right), (top, bottom)) = match span(&columns, ys.len(), false) {
+        // The columns showed hair is there: rows all alike are hair from
+        // top to bottom (a wig hanging past the frame), whatever their energy.
+        Some((left, right)) => {
+            let rows = rows_within(left, right);
+            ((left, right), span(&rows, right - left + 1, true)?)
+        }
+        // Columns all alike and weak: faint hair across the whole width
+        // (then the rows show where it ends), or none at all.
+        None => {
+            let rows = rows_within(0, xs.len() - 1);
+            ((0, xs.len() - 1), span(&rows, xs.len(), false)?)
+        }
+    };
     let (x0, x1) = ((xs[left] - 1) as u32, (xs[right] + 1).min(w - 1) as u32);
     let (y0, y1) = ((ys[top] - 1) as u32, (ys[bottom] + 1).min(h - 1) as u32);
     let rect = PixelRect {
@@ -61,8 +76,9 @@ pub fn find_hair(image: &GrayImage) -> Option<PixelRect> {
 
 /// The first and last index of `profile` (each entry a sum over
 /// `samples` pixels), smoothed, above the threshold. An even profile is
-/// all hair when its energy is high, and `None` (no hair) when it is low.
-fn span(profile: &[f64], samples: usize) -> Option<(usize, usize)> {
+/// all hair when `even_is_hair` or its energy is high, and `None` (no hair)
+/// otherwise.
+fn span(profile: &[f64], samples: usize, even_is_hair: bool) -> Option<(usize, usize)> {
     let n = profile.len();
     let radius = (n / 80).max(1);
     let smoothed: Vec<f64> = (0..n)
@@ -75,7 +91,7 @@ fn span(profile: &[f64], samples: usize) -> Option<(usize, usize)> {
     sorted.sort_by(f64::total_cmp);
     let (floor, top) = (sorted[n / 10], sorted[n - 1 - n / 10]);
     if top <= floor * 1.5 {
-        let even_hair = floor / samples as f64 > EVEN_HAIR;
+        let even_hair = even_is_hair || floor / samples as f64 > EVEN_HAIR;
         return even_hair.then_some((0, n - 1));
     }
     let threshold = floor + THRESHOLD * (top - floor);
@@ -128,6 +144,17 @@ mod tests {
                 "{case}"
             );
         }
+    }
+
+    #[test]
+    fn hair_hanging_past_the_bottom_keeps_its_columns_in_any_light() {
+        let wig = WigImage {
+            coverage: (0.5, 1.2),
+            ..framed(0.2, HairColour::Blonde, Lighting::Dim)
+        };
+        let found = find_hair(&wig.render()).unwrap();
+        assert!(found.width < 220 && found.x > 40, "{found:?}");
+        assert!(found.y <= 4 && found.y + found.height >= 236, "{found:?}");
     }
 
     #[test]

@@ -39,11 +39,11 @@ pub fn open(camera: &CameraConfig) -> Result<Box<dyn FrameSource>, CameraError> 
         })))),
         FrameSourceKind::File => Box::new(Once(Some(ImageFile(path)))),
         FrameSourceKind::Directory => Box::new(Directory::open(&path)?),
-        FrameSourceKind::Webcam => Box::new(WebcamSource(Webcam::open(
-            &path,
-            camera.width,
-            camera.height,
-        )?)),
+        FrameSourceKind::Webcam => Box::new(WebcamSource {
+            device: Some(Webcam::open(&path, camera.width, camera.height)?),
+            path,
+            size: (camera.width, camera.height),
+        }),
     })
 }
 
@@ -128,14 +128,28 @@ impl FrameSource for Directory {
     }
 }
 
-struct WebcamSource(Webcam);
+/// A webcam that is opened again after it failed (unplugged, reset by
+/// USB): each call after an error tries once, so the camera's frame period
+/// is the retry period.
+struct WebcamSource {
+    device: Option<Webcam>,
+    path: PathBuf,
+    size: (u32, u32),
+}
 
 impl FrameSource for WebcamSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, CameraError> {
-        let image = image::DynamicImage::ImageRgb8(self.0.capture()?).into_luma8();
+        let device = match &mut self.device {
+            Some(device) => device,
+            None => self
+                .device
+                .insert(Webcam::open(&self.path, self.size.0, self.size.1)?),
+        };
+        let captured = device.capture();
+        let rgb = captured.inspect_err(|_| self.device = None)?;
         Ok(Some(Frame {
-            image,
-            input: format!("webcam {}", self.0.path().display()),
+            image: image::DynamicImage::ImageRgb8(rgb).into_luma8(),
+            input: format!("webcam {}", self.path.display()),
         }))
     }
 }

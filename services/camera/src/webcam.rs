@@ -69,6 +69,12 @@ impl Webcam {
             .video_capture(PixFormat::new(width, height, pixel_format))
             .map_err(|e| failed(format!("cannot set the format: {e}")))?;
         let f = capture.format();
+        if !wanted.contains(&f.pixel_format()) {
+            return Err(failed(format!(
+                "asked for {pixel_format:?}, the driver gave {:?}, which detangle does not decode",
+                f.pixel_format()
+            )));
+        }
         let format = Negotiated {
             pixel_format: f.pixel_format(),
             width: f.width(),
@@ -90,17 +96,23 @@ impl Webcam {
         &self.path
     }
 
-    /// Waits for the next frame and decodes it.
+    /// Decodes the newest frame: the driver keeps filling its buffers
+    /// between calls, so those already full (older frames) are handed back
+    /// unread first, then the next is waited for.
     pub fn capture(&mut self) -> Result<RgbImage, CameraError> {
         let format = self.format;
         let path = self.path.clone();
+        let failed = |e: std::io::Error| CameraError::Webcam {
+            path: path.clone(),
+            reason: format!("reading a frame failed (unplugged?): {e}"),
+        };
+        while !self.stream.will_block().map_err(failed)? {
+            self.stream.dequeue(|_| Ok(())).map_err(failed)?;
+        }
         let decoded = self
             .stream
             .dequeue(|buffer| Ok(decode(&buffer, &format)))
-            .map_err(|e| CameraError::Webcam {
-                path: path.clone(),
-                reason: format!("reading a frame failed (unplugged?): {e}"),
-            })?;
+            .map_err(failed)?;
         decoded.map_err(|reason| CameraError::Webcam { path, reason })
     }
 }

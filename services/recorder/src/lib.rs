@@ -15,7 +15,7 @@ pub mod recording;
 
 use std::error::Error;
 use std::fmt::Debug;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
 use detangle_shared::ipc::{self, Service, Topic};
@@ -91,9 +91,16 @@ struct Taps {
     frames: ipc::FrameSubscriber,
     /// The latest frame, kept to attach to the next session's file too.
     last_frame: Option<(FrameHeader, Vec<u8>)>,
-    /// The latest estimate, to name its frame with its curl.
-    last_estimate: Option<CurlEstimate>,
+    /// The curl of the frame attached last, and when.
+    attached: Option<(f64, Instant)>,
 }
+
+/// A frame is attached when its curl differs by this much from the one
+/// attached last, or [`FRAME_EVERY`] after it: a webcam's frame a second
+/// would otherwise grow a file by a PNG a second.
+const FRAME_CHANGE: f64 = 0.02;
+/// The longest a recording goes without a new frame while frames come.
+const FRAME_EVERY: Duration = Duration::from_secs(30);
 
 impl Taps {
     fn open(ctx: &Context) -> Result<Taps, ipc::IpcError> {
@@ -111,7 +118,7 @@ impl Taps {
             reports: Tap::open(ctx, &ipc::STROKE_REPORT)?,
             frames: ipc::frame_subscriber(&ctx.node)?,
             last_frame: None,
-            last_estimate: None,
+            attached: None,
         })
     }
 
@@ -130,7 +137,8 @@ impl Taps {
         self.stops.add_to(&mut recording)?;
         self.reports.add_to(&mut recording)?;
         if let Some((header, pixels)) = &self.last_frame {
-            recording.attach_frame(header, pixels, self.curl_of(header))?;
+            recording.attach_frame(header, pixels)?;
+            self.attached = Some((header.curl_ratio, Instant::now()));
         }
         tracing::info!(path = %recording.path().display(), "recording");
         Ok(recording)
@@ -138,14 +146,8 @@ impl Taps {
 }
 
 impl Taps {
-    /// The curl of the estimate `header`'s frame belongs to, if it was seen.
-    fn curl_of(&self, header: &FrameHeader) -> Option<f64> {
-        self.last_estimate
-            .filter(|e| e.stamp.sequence == header.estimate.sequence)
-            .map(|e| e.curl_ratio)
-    }
-
-    /// Attaches every frame that arrived, and keeps the latest.
+    /// Attaches the frames that arrived whose curl changed or whose time
+    /// came ([`FRAME_CHANGE`], [`FRAME_EVERY`]), and keeps the latest.
     fn attach_frames(&mut self, recording: &mut Recording) -> Result<(), RecordingError> {
         loop {
             let sample = match self.frames.receive() {
@@ -157,7 +159,13 @@ impl Taps {
                 }
             };
             let header = *sample.user_header();
-            recording.attach_frame(&header, sample.payload(), self.curl_of(&header))?;
+            let due = self.attached.is_none_or(|(curl, at)| {
+                (header.curl_ratio - curl).abs() >= FRAME_CHANGE || at.elapsed() >= FRAME_EVERY
+            });
+            if due {
+                recording.attach_frame(&header, sample.payload())?;
+                self.attached = Some((header.curl_ratio, Instant::now()));
+            }
             self.last_frame = Some((header, sample.payload().to_vec()));
         }
     }
@@ -184,10 +192,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         for command in &commands {
             recording.write(taps.commands.channel, command)?;
         }
-        let mut latest = taps.last_estimate;
-        taps.curl
-            .drain(&mut recording, |estimate| latest = Some(*estimate))?;
-        taps.last_estimate = latest;
+        taps.curl.drain(&mut recording, |_| {})?;
         taps.attach_frames(&mut recording)?;
         taps.force.drain(&mut recording, |_| {})?;
         taps.sensor.drain(&mut recording, |_| {})?;

@@ -149,13 +149,12 @@ impl Recording {
 
     /// Attaches, as a PNG, the frame an estimate came from: `pixels`, grey,
     /// of the size `header` gives, named with the estimate's sequence and
-    /// its curl `curl_ratio` where known. A frame whose size does not match
-    /// its pixels is logged and left out, never written half.
+    /// curl. A frame whose size does not match its pixels is logged and
+    /// left out, never written half.
     pub fn attach_frame(
         &mut self,
         header: &FrameHeader,
         pixels: &[u8],
-        curl_ratio: Option<f64>,
     ) -> Result<(), RecordingError> {
         let Some(frame) = image::GrayImage::from_raw(header.width, header.height, pixels.to_vec())
         else {
@@ -173,11 +172,13 @@ impl Recording {
             return Ok(());
         }
         let now = wall_ns();
-        let curl = curl_ratio.map_or(String::new(), |c| format!(" R_C={c:.3}"));
         let attachment = Attachment {
             log_time: now,
             create_time: now,
-            name: format!("curl-frame {}{curl}.png", header.estimate.sequence),
+            name: format!(
+                "curl-frame {} curl={:.3}.png",
+                header.estimate.sequence, header.curl_ratio
+            ),
             media_type: "image/png".into(),
             data: Cow::Owned(png.into_inner()),
         };
