@@ -85,7 +85,7 @@ fn a_replayed_directory_gives_each_images_curl_in_order_and_the_recording_keeps_
     );
     for (attachment, curl) in frames.iter().zip(&curls) {
         assert!(
-            attachment.name.contains(&format!("R_C={curl:.3}")),
+            attachment.name.contains(&format!("curl={curl:.3}")),
             "{}",
             attachment.name
         );
