@@ -19,48 +19,37 @@ use detangle_shared::config::CameraConfig;
 use detangle_shared::messages::PixelRect;
 use serde::Serialize;
 
-/// One image of a set: how it was made.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Case {
-    /// The wig drawn.
-    pub wig: WigImage,
-}
-
-impl Case {
-    /// The file name `wig-image` gives it.
-    pub fn file_name(&self) -> String {
-        format!(
-            "wig-rp{:.3}-{}-{}-{}.png",
-            self.wig.curl,
-            self.wig.colour.name(),
-            self.wig.lighting.name(),
-            self.wig.seed
-        )
-    }
+/// The file name `wig-image` gives `wig`: its curl, colour, lighting and seed.
+pub fn file_name(wig: &WigImage) -> String {
+    format!(
+        "wig-rp{:.3}-{}-{}-{}.png",
+        wig.curl,
+        wig.colour.name(),
+        wig.lighting.name(),
+        wig.seed
+    )
 }
 
 /// The set `vision-eval` measures: `curls` values of `R/P` evenly from 0 to
 /// 1, each in every colour and lighting, each its own seed, in frames of
 /// `width`×`height` with the wig over 70 % of the width and 85 % of the height.
-pub fn eval_set(curls: usize, width: u32, height: u32) -> Vec<Case> {
+pub fn eval_set(curls: usize, width: u32, height: u32) -> Vec<WigImage> {
     let mut cases = vec![];
     for i in 0..curls {
         let curl = i as f64 / (curls - 1).max(1) as f64;
         for colour in HairColour::ALL {
             for lighting in Lighting::ALL {
                 let seed = cases.len() as u64 + 1;
-                cases.push(Case {
-                    wig: WigImage {
-                        width,
-                        height,
-                        curl,
-                        strands: width / 5,
-                        coverage: (0.7, 0.85),
-                        colour,
-                        lighting,
-                        seed,
-                        ..WigImage::default()
-                    },
+                cases.push(WigImage {
+                    width,
+                    height,
+                    curl,
+                    strands: width / 5,
+                    coverage: (0.7, 0.85),
+                    colour,
+                    lighting,
+                    seed,
+                    ..WigImage::default()
                 });
             }
         }
@@ -71,22 +60,21 @@ pub fn eval_set(curls: usize, width: u32, height: u32) -> Vec<Case> {
 /// Writes every case's PNG (in colour, as a camera would give it) and a
 /// `truth.csv` of file, `R/P`, colour, lighting and seed into `out`;
 /// returns the CSV's path.
-pub fn write_set(cases: &[Case], out: &Path) -> Result<PathBuf> {
+pub fn write_set(cases: &[WigImage], out: &Path) -> Result<PathBuf> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut csv = String::from("file,r_over_p,colour,lighting,seed\n");
-    for (i, case) in cases.iter().enumerate() {
-        let name = case.file_name();
+    for (i, wig) in cases.iter().enumerate() {
+        let name = file_name(wig);
         let path = out.join(&name);
-        case.wig
-            .render_rgb()
+        wig.render_rgb()
             .save(&path)
             .with_context(|| format!("cannot write {}", path.display()))?;
         csv += &format!(
             "{name},{},{},{},{}\n",
-            case.wig.curl,
-            case.wig.colour.name(),
-            case.wig.lighting.name(),
-            case.wig.seed
+            wig.curl,
+            wig.colour.name(),
+            wig.lighting.name(),
+            wig.seed
         );
         progress("wig-image", i + 1, cases.len());
     }
@@ -133,20 +121,20 @@ pub struct Evaluation {
 
 /// Measures every case with the estimator `camera` configures (automatic
 /// crop and its calibration) and fits a calibration over them.
-pub fn evaluate(cases: &[Case], camera: &CameraConfig) -> Result<Evaluation> {
+pub fn evaluate(cases: &[WigImage], camera: &CameraConfig) -> Result<Evaluation> {
     let estimator = Estimator::new(camera);
     let mut measured = vec![];
-    for (i, case) in cases.iter().enumerate() {
-        let image = case.wig.render();
+    for (i, wig) in cases.iter().enumerate() {
+        let image = wig.render();
         let estimate = estimator
             .estimate(&image)
-            .with_context(|| format!("measuring {}", case.file_name()))?;
+            .with_context(|| format!("measuring {}", file_name(wig)))?;
         let raw = estimate.sum_abs_gy / estimate.sum_abs_gx;
         let c = estimate.crop;
         measured.push(Measured {
-            r_over_p: case.wig.curl,
-            colour: case.wig.colour.name(),
-            lighting: case.wig.lighting.name(),
+            r_over_p: wig.curl,
+            colour: wig.colour.name(),
+            lighting: wig.lighting.name(),
             raw_ratio: raw,
             paper_rc: raw.min(1.0),
             calibrated: estimate.curl_ratio,
@@ -428,9 +416,9 @@ mod tests {
     #[test]
     fn the_estimate_ranks_wigs_by_curl_and_the_stored_calibration_recovers_r_over_p() {
         let mut cases = eval_set(6, 320, 240);
-        cases.retain(|c| c.wig.seed % 3 == 0);
-        for case in &mut cases {
-            case.wig.seed += 1000;
+        cases.retain(|c| c.seed % 3 == 0);
+        for wig in &mut cases {
+            wig.seed += 1000;
         }
         let evaluation = evaluate(&cases, &CameraConfig::default()).unwrap();
         let table = evaluation.table();
@@ -448,10 +436,10 @@ mod tests {
     fn the_set_spans_every_curl_colour_and_lighting_with_distinct_seeds() {
         let set = eval_set(3, 64, 48);
         assert_eq!(set.len(), 3 * 5 * 3);
-        let curls: Vec<f64> = set.iter().map(|c| c.wig.curl).collect();
+        let curls: Vec<f64> = set.iter().map(|c| c.curl).collect();
         assert!(curls.contains(&0.0) && curls.contains(&0.5) && curls.contains(&1.0));
-        let seeds: std::collections::BTreeSet<u64> = set.iter().map(|c| c.wig.seed).collect();
+        let seeds: std::collections::BTreeSet<u64> = set.iter().map(|c| c.seed).collect();
         assert_eq!(seeds.len(), set.len());
-        assert_eq!(set[0].file_name(), "wig-rp0.000-black-studio-1.png");
+        assert_eq!(file_name(&set[0]), "wig-rp0.000-black-studio-1.png");
     }
 }

@@ -18,13 +18,13 @@ fn a_replayed_directory_gives_each_images_curl_in_order_and_the_recording_keeps_
     let dir = run_dir(name);
     let images = dir.join("images");
     // Three wigs of R/P 0.2, 0.5 and 0.8 (other seeds than the calibration's).
-    let mut cases: Vec<vision::Case> = vision::eval_set(3, 320, 240)
+    let mut cases: Vec<_> = vision::eval_set(3, 320, 240)
         .into_iter()
-        .filter(|c| c.wig.lighting.name() == "studio" && c.wig.colour.name() == "brown")
+        .filter(|c| c.lighting.name() == "studio" && c.colour.name() == "brown")
         .collect();
-    for (case, curl) in cases.iter_mut().zip([0.2, 0.5, 0.8]) {
-        case.wig.curl = curl;
-        case.wig.seed += 500;
+    for (wig, curl) in cases.iter_mut().zip([0.2, 0.5, 0.8]) {
+        wig.curl = curl;
+        wig.seed += 500;
     }
     vision::write_set(&cases, &images).unwrap();
     let mut config = util::config(name, &dir);

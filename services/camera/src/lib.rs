@@ -19,6 +19,9 @@ pub mod source;
 pub mod synthetic;
 pub mod webcam;
 
+#[cfg(test)]
+mod testing;
+
 use std::error::Error;
 use std::time::{Duration, Instant};
 

@@ -157,18 +157,12 @@ impl FrameSource for WebcamSource {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn dir(name: &str) -> PathBuf {
-        let dir =
-            std::env::temp_dir().join(format!("detangle-source-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
-    }
+    use crate::testing::TempDir;
 
     #[test]
     fn a_directory_is_replayed_in_name_order_past_a_bad_file_then_runs_dry() {
-        let d = dir("order");
+        let temp = TempDir::new("order");
+        let d = &temp.0;
         for (name, shade) in [("b.png", 20u8), ("a.png", 10), ("c.jpg", 0)] {
             if name.ends_with("jpg") {
                 std::fs::write(d.join(name), b"not a jpeg").unwrap();
@@ -195,12 +189,12 @@ mod tests {
         let bad = source.next_frame().unwrap_err();
         assert!(bad.to_string().contains("c.jpg"), "{bad}");
         assert_eq!(source.next_frame().unwrap(), None);
-        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]
     fn an_empty_or_missing_directory_is_named() {
-        let d = dir("empty");
+        let temp = TempDir::new("empty");
+        let d = temp.0.clone();
         let camera = |path: &Path| CameraConfig {
             source: FrameSourceKind::Directory,
             path: path.display().to_string(),
@@ -214,7 +208,7 @@ mod tests {
                 d.display()
             )
         );
-        std::fs::remove_dir_all(&d).unwrap();
+        drop(temp);
         let err = open(&camera(&d)).err().unwrap().to_string();
         assert!(err.contains("cannot list it"), "{err}");
     }
