@@ -13,6 +13,7 @@
 //! of some time.
 
 use detangle_controller::algorithm::Brushing;
+use detangle_rig::brush::{Stops, Stroke};
 use detangle_shared::config::{Strategy, Wig};
 use detangle_shared::messages::SessionOutcome;
 
@@ -47,7 +48,8 @@ impl Run {
         },
     ];
 
-    const fn guarded(strategy: Strategy) -> Run {
+    /// `strategy`, its strokes stopped at F_T.
+    pub const fn guarded(strategy: Strategy) -> Run {
         Run {
             strategy,
             guarded: true,
@@ -64,7 +66,7 @@ impl Run {
 }
 
 /// One brushing session's result.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Session {
     /// Strokes made.
     pub strokes: usize,
@@ -78,30 +80,35 @@ pub struct Session {
     pub finished: bool,
 }
 
+impl Session {
+    /// Counts one more stroke, against the pain threshold `f_t`.
+    pub fn add(&mut self, stroke: &Stroke, f_t: f64) {
+        self.strokes += 1;
+        self.time_s += stroke.duration_s;
+        self.max_peak_n = self.max_peak_n.max(stroke.peak_n);
+        if stroke.peak_n >= f_t {
+            self.over_threshold += 1;
+        }
+    }
+}
+
 /// Brushes a fresh `wig` as `run` says until it is done or the session's stroke limit.
 pub fn session(lab: &Lab, wig: &Wig, run: Run, seed: u64) -> Session {
     let mut config = lab.config().clone();
     config.controller.strategy = run.strategy;
     let f_t = lab.pain_threshold_n();
     let (mut hair, brush) = lab.fresh(wig, seed);
-    let mut result = Session {
-        strokes: 0,
-        time_s: 0.0,
-        max_peak_n: 0.0,
-        over_threshold: 0,
-        finished: false,
-    };
+    let mut result = Session::default();
     let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
-    let stop_at = run.guarded.then_some(f_t);
+    let stops = if run.guarded {
+        Stops::hard(f_t)
+    } else {
+        Stops::NONE
+    };
     loop {
         let fraction = brushing.next_stroke().fraction;
-        let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stop_at, |_, _, _| {});
-        result.strokes += 1;
-        result.time_s += stroke.duration_s;
-        result.max_peak_n = result.max_peak_n.max(stroke.peak_n);
-        if stroke.peak_n >= f_t {
-            result.over_threshold += 1;
-        }
+        let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stops, |_, _, _| {});
+        result.add(&stroke, f_t);
         match brushing.complete(stroke.peak_n).outcome {
             SessionOutcome::Brushing => {}
             outcome => {
@@ -114,17 +121,7 @@ pub fn session(lab: &Lab, wig: &Wig, run: Run, seed: u64) -> Session {
 
 /// Every run on every wig of the lab, its seeds each.
 pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
-    let mut table = Table::new(&[
-        "strategy",
-        "wig",
-        "curl_ratio",
-        "seed",
-        "strokes",
-        "time_s",
-        "max_peak_n",
-        "strokes_at_or_over_ft",
-        "finished",
-    ]);
+    let mut table = session_table();
     let mut force_series = vec![];
     let mut time_series = vec![];
     let seeds = lab.seeds(SEEDS);
@@ -135,19 +132,7 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
             let sessions: Vec<Session> = (0..seeds)
                 .map(|seed| session(lab, wig, run, seed))
                 .collect();
-            for (seed, s) in sessions.iter().enumerate() {
-                table.push(&[
-                    run.name().into(),
-                    wig.name.as_str().into(),
-                    wig.curl_ratio().into(),
-                    seed.into(),
-                    s.strokes.into(),
-                    s.time_s.into(),
-                    s.max_peak_n.into(),
-                    s.over_threshold.into(),
-                    usize::from(s.finished).into(),
-                ]);
-            }
+            push_sessions(&mut table, run.name(), wig, &sessions);
             progress.step(sessions.iter().map(|s| s.strokes).sum());
             let peak = mean_sd(&sessions.iter().map(|s| s.max_peak_n).collect::<Vec<_>>()).0;
             let time = mean_sd(&sessions.iter().map(|s| s.time_s).collect::<Vec<_>>()).0;
@@ -184,6 +169,38 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     })
 }
 
+/// The table of sessions: a row per session, named by its `strategy`.
+pub fn session_table() -> Table {
+    Table::new(&[
+        "strategy",
+        "wig",
+        "curl_ratio",
+        "seed",
+        "strokes",
+        "time_s",
+        "max_peak_n",
+        "strokes_at_or_over_ft",
+        "finished",
+    ])
+}
+
+/// Appends the `sessions` of `strategy` on `wig` (one per seed, in order) to `table`.
+pub fn push_sessions(table: &mut Table, strategy: &str, wig: &Wig, sessions: &[Session]) {
+    for (seed, s) in sessions.iter().enumerate() {
+        table.push(&[
+            strategy.into(),
+            wig.name.as_str().into(),
+            wig.curl_ratio().into(),
+            seed.into(),
+            s.strokes.into(),
+            s.time_s.into(),
+            s.max_peak_n.into(),
+            s.over_threshold.into(),
+            usize::from(s.finished).into(),
+        ]);
+    }
+}
+
 /// What one run did over all its sessions.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct RunSummary {
@@ -215,17 +232,25 @@ pub struct Summary {
 impl Summary {
     /// The summary of the rows of `table` (as [`run`] writes it).
     pub fn of(table: &Table) -> Summary {
-        let runs = Run::ALL
+        let names: Vec<&str> = Run::ALL.iter().map(|run| run.name()).collect();
+        Summary::of_runs(table, &names)
+    }
+
+    /// The summary of the rows of a [`session_table`] whose strategy is one
+    /// of `names`, in that order.
+    pub fn of_runs(table: &Table, names: &[impl AsRef<str>]) -> Summary {
+        let runs = names
             .iter()
-            .map(|run| {
+            .map(|name| {
+                let name = name.as_ref();
                 let rows: Vec<_> = table
                     .rows()
-                    .filter(|r| r.text("strategy") == run.name())
+                    .filter(|r| r.text("strategy") == name)
                     .collect();
                 let sum = |column: &str| rows.iter().map(|r| r.number(column)).sum::<f64>();
                 let n = rows.len().max(1) as f64;
                 RunSummary {
-                    strategy: run.name().into(),
+                    strategy: name.into(),
                     sessions: rows.len(),
                     mean_strokes: sum("strokes") / n,
                     mean_time_s: sum("time_s") / n,
@@ -244,13 +269,19 @@ impl Summary {
 
     /// A table a person reads: a row per run.
     pub fn table(&self) -> String {
+        self.table_named("compare")
+    }
+
+    /// The same, headed by the experiment's `name`.
+    pub fn table_named(&self, name: &str) -> String {
+        let indent = " ".repeat(name.len() + 2);
         let mut out = format!(
-            "compare: {:<16}{:>9}{:>9}{:>10}{:>11}{:>10}{:>12}\n",
+            "{name}: {:<16}{:>9}{:>9}{:>10}{:>11}{:>10}{:>12}\n",
             "strategy", "sessions", "strokes", "time (s)", "peak (N)", ">= F_T", "unfinished"
         );
         for run in &self.runs {
             out += &format!(
-                "         {:<16}{:>9}{:>9.1}{:>10.1}{:>11.1}{:>10}{:>12}\n",
+                "{indent}{:<16}{:>9}{:>9.1}{:>10.1}{:>11.1}{:>10}{:>12}\n",
                 run.strategy,
                 run.sessions,
                 run.mean_strokes,

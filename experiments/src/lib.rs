@@ -12,6 +12,7 @@
 
 pub mod compare;
 pub mod fit;
+pub mod headroom;
 pub mod length;
 pub mod plot;
 pub mod repeat;
@@ -22,7 +23,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use detangle_rig::brush::{Brush, Stroke};
+use detangle_rig::brush::{Brush, Stops, Stroke};
 use detangle_rig::hair::Hair;
 use detangle_shared::Config;
 use detangle_shared::config::Wig;
@@ -43,16 +44,19 @@ pub enum Experiment {
     Fit,
     /// Fig. 11: Algorithm 1 against the naive thirds on every wig.
     Compare,
+    /// Beyond the paper: how fast a session can be with no stroke at F_T.
+    Headroom,
 }
 
 impl Experiment {
     /// Every experiment, in the paper's order.
-    pub const ALL: [Experiment; 5] = [
+    pub const ALL: [Experiment; 6] = [
         Experiment::Repeat,
         Experiment::Length,
         Experiment::Speed,
         Experiment::Fit,
         Experiment::Compare,
+        Experiment::Headroom,
     ];
 
     /// Its name on the command line and in file names.
@@ -63,6 +67,7 @@ impl Experiment {
             Experiment::Speed => "speed",
             Experiment::Fit => "fit",
             Experiment::Compare => "compare",
+            Experiment::Headroom => "headroom",
         }
     }
 
@@ -151,6 +156,7 @@ pub fn run(
         Experiment::Speed => speed::run(&lab)?,
         Experiment::Fit => fit::run(&lab)?,
         Experiment::Compare => compare::run(&lab)?,
+        Experiment::Headroom => headroom::run(&lab)?,
     };
     let csv = out.join(format!("{}.csv", experiment.name()));
     let png = out.join(format!("{}.png", experiment.name()));
@@ -222,6 +228,11 @@ impl Lab {
         &self.config
     }
 
+    /// The configuration, to change for one run (as a variant of a strategy).
+    pub fn config_mut(&mut self) -> &mut Config {
+        &mut self.config
+    }
+
     /// The pain threshold F_T, newtons.
     pub fn pain_threshold_n(&self) -> f64 {
         self.config.session.pain_threshold_n
@@ -252,7 +263,7 @@ impl Lab {
     /// The peak of one first stroke from `fraction` at `speed_mm_s` on a fresh `wig`.
     pub fn first_stroke(&self, wig: &Wig, fraction: f64, speed_mm_s: f64, seed: u64) -> Stroke {
         let (mut hair, brush) = self.fresh(wig, seed);
-        brush.stroke(&mut hair, fraction, speed_mm_s, None, |_, _, _| {})
+        brush.stroke(&mut hair, fraction, speed_mm_s, Stops::NONE, |_, _, _| {})
     }
 }
 

@@ -16,7 +16,7 @@ const WIDTH: u32 = 900;
 /// Height of one panel, pixels.
 const PANEL_HEIGHT: u32 = 560;
 /// The colours of successive series.
-const PALETTE: [RGBColor; 8] = [
+const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -25,6 +25,8 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(23, 190, 207),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
 ];
 
 /// How a series is drawn.
@@ -152,6 +154,7 @@ fn draw(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
 ) -> Result<(), String> {
     let (x_range, y_range) = ranges(panel);
+    let corner = emptiest_corner(panel, &x_range, &y_range);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, ("sans-serif", 22))
         .margin(18)
@@ -211,9 +214,39 @@ fn draw(
         .label_font(("sans-serif", 15))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(corner)
         .draw()
         .map_err(|e| e.to_string())
+}
+
+/// Where the legend covers the fewest points: the quarter of the plot
+/// holding the fewest, the upper left first among equals.
+fn emptiest_corner(
+    panel: &Panel,
+    x: &std::ops::Range<f64>,
+    y: &std::ops::Range<f64>,
+) -> SeriesLabelPosition {
+    let (x_mid, y_mid) = ((x.start + x.end) / 2.0, (y.start + y.end) / 2.0);
+    let points: Vec<(f64, f64)> = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .collect();
+    let count = |left: bool, upper: bool| {
+        points
+            .iter()
+            .filter(|&&(px, py)| (px < x_mid) == left && (py >= y_mid) == upper)
+            .count()
+    };
+    [
+        (SeriesLabelPosition::UpperLeft, count(true, true)),
+        (SeriesLabelPosition::UpperRight, count(false, true)),
+        (SeriesLabelPosition::LowerLeft, count(true, false)),
+        (SeriesLabelPosition::LowerRight, count(false, false)),
+    ]
+    .into_iter()
+    .min_by_key(|&(_, n)| n)
+    .map_or(SeriesLabelPosition::UpperLeft, |(corner, _)| corner)
 }
 
 /// Axis ranges that hold every point, spread and threshold with a margin;

@@ -2,6 +2,7 @@
 //! link and pulls hardest; each pass removes some, so the peak falls and
 //! levels off after about three strokes at what the hair's own curl holds.
 
+use detangle_rig::brush::Stops;
 use detangle_shared::model;
 
 use crate::plot::{Panel, Series};
@@ -35,7 +36,13 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
         for seed in 0..SEEDS {
             let (mut hair, brush) = lab.fresh(wig, seed);
             for stroke in &mut peaks {
-                let done = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), None, |_, _, _| {});
+                let done = brush.stroke(
+                    &mut hair,
+                    fraction,
+                    lab.speed_mm_s(),
+                    Stops::NONE,
+                    |_, _, _| {},
+                );
                 stroke.push(done.peak_n);
             }
         }

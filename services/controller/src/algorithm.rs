@@ -101,6 +101,14 @@ impl Brushing {
         }
     }
 
+    /// Replaces the next stroke's start fraction (kept between the shortest
+    /// allowed and 1): for an experiment that chooses lengths by means no
+    /// strategy has, such as a perfect-foresight bound, and still keeps the
+    /// finish test and the stroke limit of every strategy.
+    pub fn choose_next(&mut self, fraction: f64) {
+        self.fraction = fraction.clamp(self.rule.min_fraction, 1.0);
+    }
+
     /// Where the brush is parked when the session ends: above the root, clear of the hair.
     pub fn park_z_mm(&self) -> f64 {
         self.free_end_z_mm + self.hair_length_mm

@@ -21,13 +21,55 @@ pub struct Brush {
     sample_period_s: f64,
 }
 
+/// What ends a stroke before its end: the watchdog's STOP at a reading at
+/// or above `hard_n` (at once), and the controller's own soft limit.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Stops {
+    /// The stop force of the watchdog, newtons: the stroke ends at the first reading at or above it.
+    pub hard_n: Option<f64>,
+    /// The controller's limit inside the stroke.
+    pub soft: Option<SoftLimit>,
+}
+
+impl Stops {
+    /// Nothing stops a stroke before its end.
+    pub const NONE: Stops = Stops {
+        hard_n: None,
+        soft: None,
+    };
+
+    /// Only the watchdog's STOP at `hard_n`.
+    pub fn hard(hard_n: f64) -> Stops {
+        Stops {
+            hard_n: Some(hard_n),
+            soft: None,
+        }
+    }
+}
+
+/// The controller ending a stroke early: at the first reading at or above
+/// `at_n` it asks the arm to stop, and the arm stops `delay_s` later (the
+/// controller's reaction and the arm's). Meanwhile the brush goes on
+/// pulling, and the watchdog's STOP still applies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SoftLimit {
+    /// The force at which the controller ends the stroke, newtons.
+    pub at_n: f64,
+    /// From that reading to the arm standing still, seconds.
+    pub delay_s: f64,
+}
+
 /// What one stroke did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stroke {
     /// The largest load-cell reading, newtons.
     pub peak_n: f64,
-    /// True when the stroke ended early on a reading at the stop force.
+    /// True when the stroke ended early on a reading at the watchdog's stop force.
     pub stopped: bool,
+    /// True when the controller's soft limit ended it early (and the watchdog did not).
+    pub soft_stopped: bool,
+    /// Where the brush left the hair, as a fraction of the length above the free end.
+    pub end_fraction: f64,
     /// Time from leaving the previous stroke's end to leaving the hair, seconds.
     pub duration_s: f64,
 }
@@ -48,15 +90,14 @@ impl Brush {
 
     /// One stroke: up clear of the hair to `fraction` of its length above
     /// the free end, in, down at `speed_mm_s` to the overshoot below the free
-    /// end, out. With `stop_at_n` the stroke ends at the first reading at or
-    /// above it, as Algorithm 1 and the watchdog end it. Every reading goes
+    /// end, out; `stops` may end it earlier. Every reading goes
     /// to `reading` as (seconds into the stroke, machine Z, newtons).
     pub fn stroke(
         &self,
         hair: &mut Hair,
         fraction: f64,
         speed_mm_s: f64,
-        stop_at_n: Option<f64>,
+        stops: Stops,
         mut reading: impl FnMut(f64, f64, f64),
     ) -> Stroke {
         let top = self.free_end_z_mm + fraction * self.length_mm;
@@ -69,7 +110,8 @@ impl Brush {
         hair.advance(self.engage_x_mm, top, engage_s);
         let step_mm = speed_mm_s * self.sample_period_s;
         let (mut z, mut peak_n, mut stopped) = (top, f64::NEG_INFINITY, false);
-        while z > bottom {
+        let mut soft_until: Option<f64> = None;
+        while z > bottom && soft_until.is_none_or(|until| t < until) {
             let dz = step_mm.min(z - bottom);
             z -= dz;
             let dt = dz / speed_mm_s;
@@ -78,15 +120,23 @@ impl Brush {
             let sample = hair.sample_n();
             reading(t, z, sample);
             peak_n = peak_n.max(sample);
-            if stop_at_n.is_some_and(|limit| sample >= limit) {
+            if stops.hard_n.is_some_and(|limit| sample >= limit) {
                 stopped = true;
                 break;
+            }
+            if let Some(soft) = stops.soft
+                && soft_until.is_none()
+                && sample >= soft.at_n
+            {
+                soft_until = Some(t + soft.delay_s);
             }
         }
         hair.advance(0.0, z, engage_s);
         Stroke {
             peak_n,
             stopped,
+            soft_stopped: !stopped && soft_until.is_some() && z > bottom,
+            end_fraction: ((z - self.free_end_z_mm) / self.length_mm).max(0.0),
             duration_s: t + engage_s,
         }
     }
