@@ -48,8 +48,7 @@ impl Run {
         },
     ];
 
-    /// `strategy`, its strokes stopped at F_T.
-    pub const fn guarded(strategy: Strategy) -> Run {
+    const fn guarded(strategy: Strategy) -> Run {
         Run {
             strategy,
             guarded: true,

@@ -15,10 +15,12 @@
 //!   watchdog's STOP at F_T still applies. A stroke it ends counts for the
 //!   strategy as one stopped at F_T: cut short, its peak unknown.
 //!
-//! What it shows: the rule itself is fast enough (with exact predictions it
-//! beats `paper` at half of F_T), the predictions are what costs, and a
-//! limit inside the stroke does not make up for them once the time it
-//! takes to stop the arm is counted.
+//! Times are compared over the sessions every policy finished (a session
+//! cut off at the stroke limit is quicker the shorter its strokes). What it
+//! shows: even knowing every peak in advance, the rule must be allowed
+//! above half of F_T to beat `paper`; `adaptive`'s own predictions cost it
+//! more; and a limit inside the stroke does not make up for them once the
+//! time it takes to stop the arm is counted.
 
 use detangle_controller::algorithm::Brushing;
 use detangle_rig::brush::{Brush, SoftLimit, Stops};
@@ -26,8 +28,11 @@ use detangle_rig::hair::Hair;
 use detangle_shared::config::{Strategy, Wig};
 use detangle_shared::messages::SessionOutcome;
 
-use crate::compare::{self, Run, Session, Summary};
+use crate::compare::{self, Session, Summary};
+use std::collections::HashSet;
+
 use crate::plot::{Panel, Series, Style};
+use crate::table::Table;
 use crate::{ExperimentError, Lab, Results, mean_sd};
 
 /// The `adaptive_margin` of the soft-limit policies: above the default,
@@ -89,10 +94,23 @@ impl Policy {
     }
 }
 
+/// One session as [`session`] brushed it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Brushed {
+    /// What it did.
+    pub session: Session,
+    /// Each stroke's predicted peak (when its strategy predicted one) and
+    /// the peak it pulled, newtons.
+    pub peaks: Vec<(Option<f64>, f64)>,
+}
+
 /// Brushes a fresh `wig` as `policy` says.
-pub fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Session {
+pub fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
+    let f_t = lab.pain_threshold_n();
     match policy {
-        Policy::Strategy(strategy) => compare::session(lab, wig, Run::guarded(strategy), seed),
+        Policy::Strategy(strategy) => {
+            brush_session(lab, wig, strategy, seed, |_, _, _| Stops::hard(f_t))
+        }
         Policy::Foresight { share } => {
             let limit_n = share * lab.pain_threshold_n();
             brush_session(lab, wig, Strategy::Paper, seed, |hair, brush, b| {
@@ -123,18 +141,20 @@ fn brush_session(
     strategy: Strategy,
     seed: u64,
     mut before: impl FnMut(&Hair, &Brush, &mut Brushing) -> Stops,
-) -> Session {
+) -> Brushed {
     let mut config = lab.config().clone();
     config.controller.strategy = strategy;
     let f_t = lab.pain_threshold_n();
     let (mut hair, brush) = lab.fresh(wig, seed);
     let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
-    let mut result = Session::default();
+    let mut result = Brushed::default();
     loop {
         let stops = before(&hair, &brush, &mut brushing);
         let fraction = brushing.next_stroke().fraction;
+        let predicted_n = brushing.predicted_peak_n();
         let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stops, |_, _, _| {});
-        result.add(&stroke, f_t);
+        result.session.add(&stroke, f_t);
+        result.peaks.push((predicted_n, stroke.peak_n));
         let peak_n = if stroke.soft_stopped {
             stroke.peak_n.max(f_t)
         } else {
@@ -143,7 +163,7 @@ fn brush_session(
         match brushing.complete(peak_n).outcome {
             SessionOutcome::Brushing => {}
             outcome => {
-                result.finished = outcome == SessionOutcome::Finished;
+                result.session.finished = outcome == SessionOutcome::Finished;
                 return result;
             }
         }
@@ -152,8 +172,8 @@ fn brush_session(
 
 /// The longest stroke whose peak on an exact copy of `hair` stays under
 /// `limit_n`, at least the shortest allowed: found from the root down, in
-/// tenths of the length, then in [`FORESIGHT_STEP`]s above the first tenth
-/// that stays under. (The peak does not always grow with the length, since
+/// tenths of the length, then in [`FORESIGHT_STEP`]s below the last tenth
+/// that pulls too hard. (The peak does not always grow with the length, since
 /// each stroke draws its own stick-slip; a longer stroke above a tenth that
 /// pulls too hard is not looked for.)
 fn longest_below(lab: &Lab, hair: &Hair, brush: &Brush, limit_n: f64) -> f64 {
@@ -173,15 +193,17 @@ fn longest_below(lab: &Lab, hair: &Hair, brush: &Brush, limit_n: f64) -> f64 {
         let steps = ((from - to) / step + 1e-9).floor() as usize;
         (0..=steps).map(move |i| from - i as f64 * step)
     };
-    let Some(coarse) = scan(1.0, 0.1, shortest).find(|&f| under(f)) else {
-        return shortest;
+    let tenths: Vec<f64> = scan(1.0, 0.1, shortest).collect();
+    // The fine scan runs from just below the last tenth that pulled too
+    // hard down to the first that did not (or to the shortest stroke).
+    let (above, floor) = match tenths.iter().position(|&f| under(f)) {
+        Some(0) => return 1.0,
+        Some(i) => (tenths[i - 1], tenths[i]),
+        None => (tenths[tenths.len() - 1], shortest),
     };
-    if coarse >= 1.0 {
-        return 1.0;
-    }
-    scan(coarse + 0.1 - FORESIGHT_STEP, FORESIGHT_STEP, coarse)
-        .find(|&f| f <= coarse + 1e-9 || under(f))
-        .unwrap_or(coarse)
+    scan(above - FORESIGHT_STEP, FORESIGHT_STEP, floor)
+        .find(|&f| f <= floor + 1e-9 || under(f))
+        .unwrap_or(floor)
 }
 
 /// Every policy on every wig of the lab, its seeds each.
@@ -190,12 +212,17 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     let seeds = lab.seeds(compare::SEEDS);
     let mut progress = lab.progress("headroom", Policy::ALL.len() * lab.wigs().len());
     let mut by_wig = vec![];
+    let mut surprises = vec![];
     for policy in Policy::ALL {
         let mut times = vec![];
         for wig in lab.wigs() {
-            let sessions: Vec<Session> = (0..seeds)
+            let brushed: Vec<Brushed> = (0..seeds)
                 .map(|seed| session(lab, wig, policy, seed))
                 .collect();
+            if policy == Policy::Strategy(Strategy::Adaptive) && wig.curl_ratio() >= CURLY {
+                surprises.extend(brushed.iter().flat_map(|b| log_surprises(&b.peaks, lab)));
+            }
+            let sessions: Vec<Session> = brushed.into_iter().map(|b| b.session).collect();
             compare::push_sessions(&mut table, &policy.name(), wig, &sessions);
             progress.step(sessions.iter().map(|s| s.strokes).sum());
             let time = mean_sd(&sessions.iter().map(|s| s.time_s).collect::<Vec<_>>()).0;
@@ -207,20 +234,20 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
     progress.finish();
     let names: Vec<String> = Policy::ALL.iter().map(|p| p.name()).collect();
     let summary = Summary::of_runs(&table, &names);
-    let paper_time = summary.runs[0].mean_time_s;
+    let common = CommonTimes::of(&table, &names);
     let overall = summary
         .runs
         .iter()
-        .map(|run| Series {
+        .zip(&common.mean_time_s)
+        .map(|(run, &time)| Series {
             style: Style::Markers,
             ..Series::measured(
                 run.strategy.clone(),
-                vec![(run.strokes_at_or_over_ft as f64, run.mean_time_s)],
+                vec![(run.strokes_at_or_over_ft as f64, time)],
             )
         })
         .collect();
     Ok(Results {
-        table,
         panels: vec![
             Panel {
                 title: "Time to brush, by wig and policy".into(),
@@ -232,13 +259,135 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
             Panel {
                 title: "Faster than paper, and never at F_T? (lower left is better)".into(),
                 x_label: "strokes that reached F_T, all sessions".into(),
-                y_label: "mean session time (s)".into(),
+                y_label: format!(
+                    "mean time of the {} sessions all finished (s)",
+                    common.sessions
+                ),
                 series: overall,
-                threshold: Some((paper_time, "paper's mean time".into())),
+                threshold: Some((common.mean_time_s[0], "paper".into())),
             },
         ],
-        summary: summary.table_named("headroom"),
+        summary: text(&summary, &common) + &surprise_text(&surprises, lab),
+        table,
     })
+}
+
+/// Mean session times over the sessions (wig and seed) that every policy
+/// finished: a session cut off at the stroke limit takes less time the
+/// shorter its strokes, so times are compared where all are done.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommonTimes {
+    /// How many sessions every policy finished.
+    pub sessions: usize,
+    /// Their mean time per policy, in the order of the names asked for, seconds.
+    pub mean_time_s: Vec<f64>,
+}
+
+impl CommonTimes {
+    /// The common times of the policies called `names` in a [`compare::session_table`].
+    pub fn of(table: &Table, names: &[String]) -> CommonTimes {
+        let key = |r: &crate::table::Row<'_>| (r.text("wig").to_string(), r.number("seed") as u64);
+        let finished_by = |name: &str| -> HashSet<(String, u64)> {
+            table
+                .rows()
+                .filter(|r| r.text("strategy") == name && r.number("finished") == 1.0)
+                .map(|r| key(&r))
+                .collect()
+        };
+        let common = names
+            .iter()
+            .map(|name| finished_by(name))
+            .reduce(|a, b| &a & &b)
+            .unwrap_or_default();
+        let mean_time_s = names
+            .iter()
+            .map(|name| {
+                let times: Vec<f64> = table
+                    .rows()
+                    .filter(|r| r.text("strategy") == name && common.contains(&key(r)))
+                    .map(|r| r.number("time_s"))
+                    .collect();
+                times.iter().sum::<f64>() / times.len().max(1) as f64
+            })
+            .collect();
+        CommonTimes {
+            sessions: common.len(),
+            mean_time_s,
+        }
+    }
+}
+
+/// Wigs from this curl on are where the sessions are long and the
+/// predictions matter.
+pub const CURLY: f64 = 0.5;
+
+/// `ln(pulled / predicted)` of each stroke of `peaks` whose strategy
+/// predicted it and that pulled more than friction and less than F_T.
+pub fn log_surprises(peaks: &[(Option<f64>, f64)], lab: &Lab) -> Vec<f64> {
+    let f_t = lab.pain_threshold_n();
+    peaks
+        .iter()
+        .filter_map(|&(predicted, peak)| Some((predicted?, peak)))
+        .filter(|&(_, peak)| peak > 0.05 * f_t && peak < f_t)
+        .map(|(predicted, peak)| (peak / predicted).ln())
+        .collect()
+}
+
+/// The line on `adaptive`'s predictions: how far off they were, beside
+/// the spread the stick-slip alone gives the peaks.
+fn surprise_text(surprises: &[f64], lab: &Lab) -> String {
+    let (mean, sd) = mean_sd(surprises);
+    let largest = surprises.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let curls: Vec<f64> = lab
+        .wigs()
+        .iter()
+        .map(|w| w.curl_ratio())
+        .filter(|&c| c >= CURLY)
+        .collect();
+    let slip = |c: f64| detangle_rig::hair::stick_slip_spread(c, lab.speed_mm_s());
+    let (low, high) = (
+        curls.iter().copied().fold(f64::INFINITY, f64::min),
+        curls.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    );
+    format!(
+        "          adaptive's predictions on wigs from R_C {CURLY}: {} strokes, ln(pulled/predicted) mean {mean:+.2}, sd {sd:.2}, largest {largest:+.2} ({:.1}x); the stick-slip alone: sd {:.2} to {:.2}\n",
+        surprises.len(),
+        largest.exp(),
+        slip(low),
+        slip(high),
+    )
+}
+
+/// The table the experiment prints: compare's columns and the common time.
+fn text(summary: &Summary, common: &CommonTimes) -> String {
+    let mut out = format!(
+        "headroom: {:<16}{:>9}{:>9}{:>10}{:>13}{:>11}{:>10}{:>12}\n",
+        "policy",
+        "sessions",
+        "strokes",
+        "time (s)",
+        "finished (s)",
+        "peak (N)",
+        ">= F_T",
+        "unfinished"
+    );
+    for (run, time) in summary.runs.iter().zip(&common.mean_time_s) {
+        out += &format!(
+            "          {:<16}{:>9}{:>9.1}{:>10.1}{:>13.1}{:>11.1}{:>10}{:>12}\n",
+            run.strategy,
+            run.sessions,
+            run.mean_strokes,
+            run.mean_time_s,
+            time,
+            run.max_peak_n,
+            run.strokes_at_or_over_ft,
+            run.unfinished
+        );
+    }
+    out + &format!(
+        "          finished (s): mean time of the {} sessions that every policy finished\n",
+        common.sessions
+    )
 }
 
 #[cfg(test)]
@@ -248,34 +397,34 @@ mod tests {
     use crate::testing::written;
 
     #[test]
-    fn exact_predictions_beat_paper_and_a_soft_limit_does_not() {
+    fn only_exact_predictions_above_half_of_the_threshold_beat_paper() {
         let table = written(Experiment::Headroom);
         let names: Vec<String> = Policy::ALL.iter().map(|p| p.name()).collect();
         let summary = Summary::of_runs(&table, &names);
+        let common = CommonTimes::of(&table, &names);
+        let text = text(&summary, &common);
+        // Each policy's strokes at F_T and its time over the sessions all finished.
         let run = |policy: Policy| {
-            summary
-                .runs
-                .iter()
-                .find(|r| r.strategy == policy.name())
-                .unwrap()
-                .clone()
+            let i = names.iter().position(|n| *n == policy.name()).unwrap();
+            (summary.runs[i].strokes_at_or_over_ft, common.mean_time_s[i])
         };
-        let paper = run(Policy::Strategy(Strategy::Paper));
-        let text = summary.table_named("headroom");
-        assert!(paper.strokes_at_or_over_ft > 0, "{text}");
-        // Foresight never reaches F_T, and gets faster as it may pull harder.
-        let foresight: Vec<_> = [0.5, 0.6, 0.7, 0.9]
-            .map(|share| run(Policy::Foresight { share }))
-            .into();
+        assert!(common.sessions >= 20, "{text}");
+        let (paper_hits, paper) = run(Policy::Strategy(Strategy::Paper));
+        assert!(paper_hits > 0, "{text}");
+        // Foresight never reaches F_T, and is faster the more it may pull.
+        let foresight = [0.5, 0.6, 0.7, 0.9].map(|share| run(Policy::Foresight { share }));
         for (slower, faster) in foresight.iter().zip(&foresight[1..]) {
-            assert_eq!(slower.strokes_at_or_over_ft, 0, "{text}");
-            assert!(faster.total_time_s < slower.total_time_s, "{text}");
+            assert_eq!(slower.0, 0, "{text}");
+            assert!(faster.1 < slower.1, "{text}");
         }
-        // With exact predictions, adaptive's rule aiming at half of F_T is
-        // faster than paper; with its own predictions it is slower.
-        let adaptive = run(Policy::Strategy(Strategy::Adaptive));
-        assert!(foresight[0].total_time_s < paper.total_time_s, "{text}");
-        assert!(adaptive.total_time_s > paper.total_time_s, "{text}");
+        // Knowing every peak, holding them under half of F_T is about as
+        // fast as paper, under 0.6 F_T faster; adaptive, with its own
+        // predictions, is slower.
+        assert!(foresight[0].1 > 0.98 * paper, "{text}");
+        assert!(foresight[1].1 < paper, "{text}");
+        let (adaptive_hits, adaptive) = run(Policy::Strategy(Strategy::Adaptive));
+        assert_eq!(adaptive_hits, 0, "{text}");
+        assert!(adaptive > paper, "{text}");
         // A soft limit that acts at once never reaches F_T, and is still
         // slower than paper; one that takes 50 ms to stop the arm reaches F_T.
         let instant = run(Policy::Soft {
@@ -286,36 +435,71 @@ mod tests {
             share: 0.7,
             delay_ms: 50.0,
         });
-        assert_eq!(instant.strokes_at_or_over_ft, 0, "{text}");
-        assert!(instant.total_time_s > paper.total_time_s, "{text}");
-        assert!(late.strokes_at_or_over_ft > 0, "{text}");
+        assert_eq!(instant.0, 0, "{text}");
+        assert!(instant.1 > paper, "{text}");
+        assert!(late.0 > 0, "{text}");
+    }
+
+    #[test]
+    fn adaptive_mispredicts_curly_hair_by_more_than_its_stick_slip() {
+        let lab = Lab::new(&detangle_shared::Config::default());
+        let mut surprises = vec![];
+        for wig in lab.wigs().iter().filter(|w| w.curl_ratio() >= CURLY) {
+            for seed in 0..compare::SEEDS {
+                let brushed = session(&lab, wig, Policy::Strategy(Strategy::Adaptive), seed);
+                surprises.extend(log_surprises(&brushed.peaks, &lab));
+            }
+        }
+        let (_, sd) = mean_sd(&surprises);
+        let slip = detangle_rig::hair::stick_slip_spread(CURLY, lab.speed_mm_s());
+        assert!(surprises.len() > 300, "{}", surprises.len());
+        assert!(sd > slip && sd < 0.35, "sd {sd}, stick-slip {slip}");
+    }
+
+    #[test]
+    fn a_surprise_is_pulled_over_predicted_for_predicted_strokes_above_friction() {
+        let lab = Lab::new(&detangle_shared::Config::default());
+        let peaks = [
+            (None, 3.0),
+            (Some(2.0), 4.0),
+            (Some(1.0), 0.2),
+            (Some(5.0), 10.5),
+            (Some(4.0), 2.0),
+        ];
+        let surprises = log_surprises(&peaks, &lab);
+        assert_eq!(surprises.len(), 2);
+        assert!((surprises[0] - 2f64.ln()).abs() < 1e-12);
+        assert!((surprises[1] + 2f64.ln()).abs() < 1e-12);
     }
 
     #[test]
     fn foresight_makes_the_longest_stroke_under_its_limit() {
         let lab = Lab::new(&detangle_shared::Config::default());
-        let wig = lab.wig("curly-600").unwrap().clone();
-        let (hair, brush) = lab.fresh(&wig, 0);
-        let limit_n = 5.0;
-        let fraction = longest_below(&lab, &hair, &brush, limit_n);
-        let peak = |fraction: f64| {
-            let mut copy = hair.clone();
-            brush
-                .stroke(
-                    &mut copy,
-                    fraction,
-                    lab.speed_mm_s(),
-                    Stops::NONE,
-                    |_, _, _| {},
-                )
-                .peak_n
-        };
-        assert!(
-            fraction < 1.0,
-            "a curly wig cannot take a full stroke under 5 N"
-        );
-        assert!(peak(fraction) < limit_n);
-        assert!(peak(fraction + FORESIGHT_STEP) >= limit_n);
-        assert!(peak(fraction + 0.1) >= limit_n);
+        let shortest = lab.config().controller.min_fraction;
+        // A tenth of the curly wig pulls less than 5 N, a tenth of the
+        // kinky one more than 8 N.
+        for (name, limit_n, tenth_ok) in
+            [("curly-600", 5.0, true), ("kinky-knotted-150", 8.0, false)]
+        {
+            let wig = lab.wig(name).unwrap().clone();
+            let (hair, brush) = lab.fresh(&wig, 0);
+            let fraction = longest_below(&lab, &hair, &brush, limit_n);
+            let peak = |fraction: f64| {
+                let mut copy = hair.clone();
+                brush
+                    .stroke(
+                        &mut copy,
+                        fraction,
+                        lab.speed_mm_s(),
+                        Stops::NONE,
+                        |_, _, _| {},
+                    )
+                    .peak_n
+            };
+            assert!(fraction > shortest && fraction < 1.0, "{name}: {fraction}");
+            assert_eq!(fraction >= 0.1, tenth_ok, "{name}: {fraction}");
+            assert!(peak(fraction) < limit_n, "{name}");
+            assert!(peak(fraction + FORESIGHT_STEP) >= limit_n, "{name}");
+        }
     }
 }

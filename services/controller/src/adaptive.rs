@@ -152,6 +152,13 @@ impl Adaptive {
         self.surprises.iter().copied().fold(1.0, f64::max)
     }
 
+    /// The peak predicted for the stroke chosen last, when the fit chose it:
+    /// logged beside the peak measured, and the experiments measure the
+    /// prediction's error with it.
+    pub fn predicted_n(&self) -> Option<f64> {
+        self.predicted_n
+    }
+
     /// Takes in the stroke just made and returns the next one's fraction.
     pub fn next_fraction(&mut self, last: StrokeResult) -> f64 {
         let f_t = self.rule.pain_threshold_n;
@@ -258,6 +265,7 @@ mod tests {
         assert!((fit.b - PRIOR_GROWTH).abs() < 1e-12);
         assert!((fit.peak_n(a.gathered(next)) - 4.0).abs() < 1e-6, "{next}");
         assert!(next > 0.1 && next < 0.3, "{next}");
+        assert!((a.predicted_n().unwrap() - 4.0).abs() < 1e-6);
     }
 
     #[test]

@@ -101,6 +101,15 @@ impl Brushing {
         }
     }
 
+    /// The peak force the strategy predicts for the next stroke, newtons,
+    /// when it predicts one (`adaptive`, once its fit chose the length).
+    pub fn predicted_peak_n(&self) -> Option<f64> {
+        match &self.planner {
+            Planner::Adaptive(adaptive) => adaptive.predicted_n(),
+            Planner::Paper | Planner::Naive => None,
+        }
+    }
+
     /// Replaces the next stroke's start fraction (kept between the shortest
     /// allowed and 1): for an experiment that chooses lengths by means no
     /// strategy has, such as a perfect-foresight bound, and still keeps the
@@ -260,6 +269,26 @@ mod tests {
         assert_eq!(b.complete(10.1).outcome, SessionOutcome::Brushing);
         assert_eq!(b.complete(3.0).outcome, SessionOutcome::Brushing);
         assert_eq!(b.complete(3.1).outcome, SessionOutcome::Finished);
+    }
+
+    #[test]
+    fn only_adaptive_predicts_and_only_once_its_fit_chose() {
+        let mut paper = with_strategy(Strategy::Paper);
+        paper.complete(3.0);
+        assert_eq!(paper.predicted_peak_n(), None);
+        let mut adaptive = with_strategy(Strategy::Adaptive);
+        assert_eq!(
+            adaptive.predicted_peak_n(),
+            None,
+            "the sigmoid chose the first"
+        );
+        adaptive.complete(3.0);
+        let predicted = adaptive.predicted_peak_n().unwrap();
+        let margin = ControllerConfig::default().adaptive_margin;
+        assert!(
+            predicted > 0.0 && predicted <= margin * 10.0 + 1e-9,
+            "{predicted}"
+        );
     }
 
     #[test]

@@ -264,6 +264,7 @@ impl Session<'_> {
         );
         loop {
             let planned = brushing.next_stroke();
+            let predicted_n = brushing.predicted_peak_n();
             let end = self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm);
             let peak_n = self.view.peak_n;
             run.attempts += 1;
@@ -310,6 +311,7 @@ impl Session<'_> {
                 section = section.name,
                 stroke = run.attempts,
                 fraction = planned.fraction,
+                predicted_n,
                 peak_n,
                 stopped,
                 cause = stop_cause.describe(),

@@ -245,8 +245,7 @@ impl Hair {
 
     /// The stick-slip spread at the speed the brush moves now.
     fn slip_spread(&self) -> f64 {
-        let speed = self.speed_mm_s.max(SLIP_SLOWEST_MM_S);
-        SLIP * self.curl_ratio * (SLIP_SPEED_MM_S / speed).sqrt()
+        stick_slip_spread(self.curl_ratio, self.speed_mm_s)
     }
 
     /// Moves the tine down from `top` to `bottom` (fractions, top > bottom > 0),
@@ -278,6 +277,14 @@ impl Hair {
             self.knots[bin] = knot * (-k_knot * d).exp();
         }
     }
+}
+
+/// The spread (standard deviation of its logarithm) of the stick-slip
+/// factor on hair of `curl` brushed at `speed_mm_s`: how much a stroke's
+/// pull varies that no knowledge of the hair's link can foresee.
+pub fn stick_slip_spread(curl: f64, speed_mm_s: f64) -> f64 {
+    let speed = speed_mm_s.max(SLIP_SLOWEST_MM_S);
+    SLIP * curl * (SLIP_SPEED_MM_S / speed).sqrt()
 }
 
 /// The share of the initial link that no brushing removes from hair of `curl`.
