@@ -268,19 +268,13 @@ impl Summary {
 
     /// A table a person reads: a row per run.
     pub fn table(&self) -> String {
-        self.table_named("compare")
-    }
-
-    /// The same, headed by the experiment's `name`.
-    pub fn table_named(&self, name: &str) -> String {
-        let indent = " ".repeat(name.len() + 2);
         let mut out = format!(
-            "{name}: {:<16}{:>9}{:>9}{:>10}{:>11}{:>10}{:>12}\n",
+            "compare: {:<16}{:>9}{:>9}{:>10}{:>11}{:>10}{:>12}\n",
             "strategy", "sessions", "strokes", "time (s)", "peak (N)", ">= F_T", "unfinished"
         );
         for run in &self.runs {
             out += &format!(
-                "{indent}{:<16}{:>9}{:>9.1}{:>10.1}{:>11.1}{:>10}{:>12}\n",
+                "         {:<16}{:>9}{:>9.1}{:>10.1}{:>11.1}{:>10}{:>12}\n",
                 run.strategy,
                 run.sessions,
                 run.mean_strokes,

@@ -1,91 +1,97 @@
-//! How fast can brushing be with no stroke at F_T? The `adaptive` strategy
-//! never reaches F_T but is slower than `paper`, which reaches it now and
-//! then. This experiment measures where the time goes, over the same wigs
-//! and seeds as [`compare`](crate::compare):
+//! How fast can brushing be with no stroke at F_T? `adaptive` is slower
+//! than `paper`, which reaches F_T now and then. This experiment measures
+//! where the time goes, over the same wigs and seeds as
+//! [`compare`](crate::compare):
 //!
-//! - `foresight-S`: `adaptive`'s rule with a perfect predictor. Before each
-//!   stroke it brushes exact copies of the hair (its noise included, so each
-//!   copy pulls exactly as the real stroke will) and makes the longest
-//!   stroke whose peak stays under `S · F_T` ([`longest_below`] says how it
-//!   searches). It shares the finish test. It is not a bound on every
-//!   strategy: the shortest session is not always made of the longest strokes.
-//! - `soft-S-Dms`: `adaptive` aiming higher ([`SOFT_MARGIN`] of F_T), its
-//!   controller also ending a stroke at its first reading at `S · F_T`, the
-//!   arm standing still `D` ms later while the brush goes on pulling; the
-//!   watchdog's STOP at F_T still applies. A stroke it ends counts for the
-//!   strategy as one stopped at F_T: cut short, its peak unknown.
+//! - `foresight-S`: the longest stroke whose peak stays under `S · F_T`,
+//!   knowing every peak in advance: before each stroke it brushes exact
+//!   copies of the hair, its noise included, so each copy pulls exactly as
+//!   the real stroke will ([`longest_below`] says how it searches, and that
+//!   it falls back to the shortest stroke when none stays under). That is
+//!   `adaptive`'s rule (its margin is 0.4) with exact predictions, without
+//!   its reach or its caution. It shares the finish test. It bounds that
+//!   rule, not every strategy: the quickest session is not always made of
+//!   the longest strokes.
+//! - `soft-S-Dms`: `adaptive` aiming at [`SOFT_MARGIN`] of F_T, its
+//!   controller also ending a stroke at its first reading at `S · F_T`; the
+//!   arm is told to stop `D` ms later (the controller noticing, the arm
+//!   bridge acting, and as much again for braking, which the simulated arm
+//!   does not do for either stop), while the brush goes on pulling; the
+//!   watchdog's STOP at F_T still applies, at once. A stroke so ended is
+//!   [`Brushing::complete_cut`]: its peak so far is the least it would
+//!   have pulled, and it never counts for the finish test.
 //!
-//! Times are compared over the sessions every policy finished (a session
-//! cut off at the stroke limit is quicker the shorter its strokes). What it
-//! shows: even knowing every peak in advance, the rule must be allowed
-//! above half of F_T to beat `paper`; `adaptive`'s own predictions cost it
-//! more; and a limit inside the stroke does not make up for them once the
-//! time it takes to stop the arm is counted.
+//! Times are compared over the sessions every policy finished, since a
+//! session cut off at the stroke limit is quicker the shorter its strokes.
+//!
+//! What it shows: knowing every peak, the rule must be allowed above half
+//! of F_T to beat `paper`, and `adaptive`'s own predictions (off by more
+//! than the stick-slip alone) cost it more; a soft limit at half of F_T
+//! beats `paper` with no stroke at F_T only if the brush stands still
+//! within about a millimetre of the reading (10 ms at 100 mm/s); at 30 ms,
+//! about what braking from 100 mm/s at the simulated arm's 2000 mm/s²
+//! adds to a quick controller, knots carry strokes past F_T.
+
+use std::collections::HashSet;
 
 use detangle_controller::algorithm::Brushing;
 use detangle_rig::brush::{Brush, SoftLimit, Stops};
 use detangle_rig::hair::Hair;
+use detangle_shared::Config;
 use detangle_shared::config::{Strategy, Wig};
 use detangle_shared::messages::SessionOutcome;
 
 use crate::compare::{self, Session, Summary};
-use std::collections::HashSet;
-
 use crate::plot::{Panel, Series, Style};
 use crate::table::Table;
 use crate::{ExperimentError, Lab, Results, mean_sd};
 
-/// The `adaptive_margin` of the soft-limit policies: above the default,
-/// since the limit is there to catch the strokes that pull more than predicted.
-pub const SOFT_MARGIN: f64 = 0.6;
+/// The `adaptive_margin` of the soft-limit policies: above the default
+/// 0.4, since the limit is there to end the strokes that pull more than
+/// predicted.
+const SOFT_MARGIN: f64 = 0.5;
 
-/// Steps of the stroke lengths `foresight` tries, as a fraction of the hair.
-const FORESIGHT_STEP: f64 = 0.01;
+/// Wigs from this curl on are where sessions are long and predictions matter.
+const CURLY: f64 = 0.5;
 
 /// One way of choosing strokes.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Policy {
+enum Policy {
     /// A strategy as the controller runs it, guarded at F_T.
     Strategy(Strategy),
     /// The longest stroke whose true peak stays under `share · F_T`.
-    Foresight {
-        /// The share of F_T.
-        share: f64,
-    },
-    /// `adaptive` with the controller's own limit inside each stroke.
-    Soft {
-        /// Where the controller ends a stroke, as a share of F_T.
-        share: f64,
-        /// From that reading to the arm standing still, milliseconds.
-        delay_ms: f64,
-    },
+    Foresight { share: f64 },
+    /// `adaptive` with the controller's own limit at `share · F_T` inside
+    /// each stroke, acting `delay_ms` after the reading.
+    Soft { share: f64, delay_ms: f64 },
 }
 
 impl Policy {
     /// Every policy of the experiment, in the order of its table.
-    pub const ALL: [Policy; 9] = [
+    const ALL: [Policy; 10] = [
         Policy::Strategy(Strategy::Paper),
         Policy::Strategy(Strategy::Adaptive),
+        Policy::Foresight { share: 0.4 },
         Policy::Foresight { share: 0.5 },
         Policy::Foresight { share: 0.6 },
         Policy::Foresight { share: 0.7 },
         Policy::Foresight { share: 0.9 },
         Policy::Soft {
-            share: 0.7,
+            share: SOFT_SHARE,
             delay_ms: 0.0,
         },
         Policy::Soft {
-            share: 0.7,
-            delay_ms: 20.0,
+            share: SOFT_SHARE,
+            delay_ms: 10.0,
         },
         Policy::Soft {
-            share: 0.7,
-            delay_ms: 50.0,
+            share: SOFT_SHARE,
+            delay_ms: 30.0,
         },
     ];
 
     /// Its name in the CSV, the table and the plot.
-    pub fn name(self) -> String {
+    fn name(self) -> String {
         match self {
             Policy::Strategy(strategy) => strategy.name().into(),
             Policy::Foresight { share } => format!("foresight-{share}"),
@@ -94,56 +100,58 @@ impl Policy {
     }
 }
 
+/// Where the soft-limit policies end a stroke, as a share of F_T.
+const SOFT_SHARE: f64 = 0.5;
+
 /// One session as [`session`] brushed it.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct Brushed {
-    /// What it did.
-    pub session: Session,
+struct Brushed {
+    session: Session,
     /// Each stroke's predicted peak (when its strategy predicted one) and
     /// the peak it pulled, newtons.
-    pub peaks: Vec<(Option<f64>, f64)>,
+    peaks: Vec<(Option<f64>, f64)>,
 }
 
 /// Brushes a fresh `wig` as `policy` says.
-pub fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
+fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
     let f_t = lab.pain_threshold_n();
+    let mut config = lab.config().clone();
     match policy {
         Policy::Strategy(strategy) => {
-            brush_session(lab, wig, strategy, seed, |_, _, _| Stops::hard(f_t))
+            config.controller.strategy = strategy;
+            brush_session(lab, &config, wig, seed, |_, _, _| Stops::hard(f_t))
         }
         Policy::Foresight { share } => {
-            let limit_n = share * lab.pain_threshold_n();
-            brush_session(lab, wig, Strategy::Paper, seed, |hair, brush, b| {
-                b.choose_next(longest_below(lab, hair, brush, limit_n));
-                Stops::hard(lab.pain_threshold_n())
+            brush_session(lab, &config, wig, seed, |hair, brush, brushing| {
+                brushing.choose_next(longest_below(lab, hair, brush, share * f_t));
+                Stops::hard(f_t)
             })
         }
         Policy::Soft { share, delay_ms } => {
+            config.controller.strategy = Strategy::Adaptive;
+            config.controller.adaptive_margin = SOFT_MARGIN;
             let stops = Stops {
-                hard_n: Some(lab.pain_threshold_n()),
+                hard_n: Some(f_t),
                 soft: Some(SoftLimit {
-                    at_n: share * lab.pain_threshold_n(),
+                    at_n: share * f_t,
                     delay_s: delay_ms / 1e3,
                 }),
             };
-            let mut lab = lab.clone();
-            lab.config_mut().controller.adaptive_margin = SOFT_MARGIN;
-            brush_session(&lab, wig, Strategy::Adaptive, seed, |_, _, _| stops)
+            brush_session(lab, &config, wig, seed, |_, _, _| stops)
         }
     }
 }
 
-/// A session of `strategy` on a fresh `wig`, `before` choosing each
-/// stroke's stops (and, if it likes, its length) on the hair as it is.
+/// A session on a fresh `wig` with the strategy of `config`, `before`
+/// choosing each stroke's stops (and, if it likes, its length) on the hair
+/// as it is.
 fn brush_session(
     lab: &Lab,
+    config: &Config,
     wig: &Wig,
-    strategy: Strategy,
     seed: u64,
     mut before: impl FnMut(&Hair, &Brush, &mut Brushing) -> Stops,
 ) -> Brushed {
-    let mut config = lab.config().clone();
-    config.controller.strategy = strategy;
     let f_t = lab.pain_threshold_n();
     let (mut hair, brush) = lab.fresh(wig, seed);
     let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
@@ -155,55 +163,51 @@ fn brush_session(
         let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stops, |_, _, _| {});
         result.session.add(&stroke, f_t);
         result.peaks.push((predicted_n, stroke.peak_n));
-        let peak_n = if stroke.soft_stopped {
-            stroke.peak_n.max(f_t)
+        let decision = if stroke.soft_stopped {
+            brushing.complete_cut(stroke.peak_n)
         } else {
-            stroke.peak_n
+            brushing.complete(stroke.peak_n)
         };
-        match brushing.complete(peak_n).outcome {
-            SessionOutcome::Brushing => {}
-            outcome => {
-                result.session.finished = outcome == SessionOutcome::Finished;
-                return result;
-            }
+        if decision.outcome != SessionOutcome::Brushing {
+            result.session.finished = decision.outcome == SessionOutcome::Finished;
+            return result;
         }
     }
 }
 
-/// The longest stroke whose peak on an exact copy of `hair` stays under
-/// `limit_n`, at least the shortest allowed: found from the root down, in
-/// tenths of the length, then in [`FORESIGHT_STEP`]s below the last tenth
-/// that pulls too hard. (The peak does not always grow with the length, since
-/// each stroke draws its own stick-slip; a longer stroke above a tenth that
-/// pulls too hard is not looked for.)
+/// The longest stroke, in hundredths of the length, whose peak on an exact
+/// copy of `hair` stays under `limit_n`: looked for from the root down in
+/// tenths, then in hundredths below the last tenth that pulls too hard.
+/// (The peak does not always grow with the length, since each stroke draws
+/// its own stick-slip; a longer stroke above a tenth that pulls too hard is
+/// not looked for.) The shortest stroke allowed when none stays under.
 fn longest_below(lab: &Lab, hair: &Hair, brush: &Brush, limit_n: f64) -> f64 {
+    let fraction = |hundredths: u32| f64::from(hundredths) / 100.0;
     let shortest = lab.config().controller.min_fraction;
-    let under = |fraction: f64| {
+    let lowest = ((shortest * 100.0).ceil() as u32).clamp(1, 100);
+    let under = |hundredths: u32| {
         let mut copy = hair.clone();
         let stroke = brush.stroke(
             &mut copy,
-            fraction,
+            fraction(hundredths),
             lab.speed_mm_s(),
             Stops::NONE,
             |_, _, _| {},
         );
         stroke.peak_n < limit_n
     };
-    let scan = |from: f64, step: f64, to: f64| {
-        let steps = ((from - to) / step + 1e-9).floor() as usize;
-        (0..=steps).map(move |i| from - i as f64 * step)
-    };
-    let tenths: Vec<f64> = scan(1.0, 0.1, shortest).collect();
-    // The fine scan runs from just below the last tenth that pulled too
-    // hard down to the first that did not (or to the shortest stroke).
-    let (above, floor) = match tenths.iter().position(|&f| under(f)) {
+    let tenths: Vec<u32> = (lowest..=100).rev().filter(|h| h % 10 == 0).collect();
+    let (too_hard, found) = match tenths.iter().position(|&h| under(h)) {
         Some(0) => return 1.0,
-        Some(i) => (tenths[i - 1], tenths[i]),
-        None => (tenths[tenths.len() - 1], shortest),
+        Some(i) => (tenths[i - 1], Some(tenths[i])),
+        None => (tenths[tenths.len() - 1], None),
     };
-    scan(above - FORESIGHT_STEP, FORESIGHT_STEP, floor)
-        .find(|&f| f <= floor + 1e-9 || under(f))
-        .unwrap_or(floor)
+    let floor = found.unwrap_or(lowest - 1);
+    (floor + 1..too_hard)
+        .rev()
+        .find(|&h| under(h))
+        .or(found)
+        .map_or(shortest, fraction)
 }
 
 /// Every policy on every wig of the lab, its seeds each.
@@ -264,7 +268,7 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
                     common.sessions
                 ),
                 series: overall,
-                threshold: Some((common.mean_time_s[0], "paper".into())),
+                threshold: (common.sessions > 0).then(|| (common.mean_time_s[0], "paper".into())),
             },
         ],
         summary: text(&summary, &common) + &surprise_text(&surprises, lab),
@@ -276,16 +280,17 @@ pub fn run(lab: &Lab) -> Result<Results, ExperimentError> {
 /// finished: a session cut off at the stroke limit takes less time the
 /// shorter its strokes, so times are compared where all are done.
 #[derive(Debug, Clone, PartialEq)]
-pub struct CommonTimes {
+struct CommonTimes {
     /// How many sessions every policy finished.
-    pub sessions: usize,
-    /// Their mean time per policy, in the order of the names asked for, seconds.
-    pub mean_time_s: Vec<f64>,
+    sessions: usize,
+    /// Their mean time per policy, in the order of the names asked for,
+    /// seconds (NaN when there are none).
+    mean_time_s: Vec<f64>,
 }
 
 impl CommonTimes {
     /// The common times of the policies called `names` in a [`compare::session_table`].
-    pub fn of(table: &Table, names: &[String]) -> CommonTimes {
+    fn of(table: &Table, names: &[String]) -> CommonTimes {
         let key = |r: &crate::table::Row<'_>| (r.text("wig").to_string(), r.number("seed") as u64);
         let finished_by = |name: &str| -> HashSet<(String, u64)> {
             table
@@ -307,7 +312,7 @@ impl CommonTimes {
                     .filter(|r| r.text("strategy") == name && common.contains(&key(r)))
                     .map(|r| r.number("time_s"))
                     .collect();
-                times.iter().sum::<f64>() / times.len().max(1) as f64
+                times.iter().sum::<f64>() / times.len() as f64
             })
             .collect();
         CommonTimes {
@@ -317,13 +322,9 @@ impl CommonTimes {
     }
 }
 
-/// Wigs from this curl on are where the sessions are long and the
-/// predictions matter.
-pub const CURLY: f64 = 0.5;
-
 /// `ln(pulled / predicted)` of each stroke of `peaks` whose strategy
 /// predicted it and that pulled more than friction and less than F_T.
-pub fn log_surprises(peaks: &[(Option<f64>, f64)], lab: &Lab) -> Vec<f64> {
+fn log_surprises(peaks: &[(Option<f64>, f64)], lab: &Lab) -> Vec<f64> {
     let f_t = lab.pain_threshold_n();
     peaks
         .iter()
@@ -336,14 +337,17 @@ pub fn log_surprises(peaks: &[(Option<f64>, f64)], lab: &Lab) -> Vec<f64> {
 /// The line on `adaptive`'s predictions: how far off they were, beside
 /// the spread the stick-slip alone gives the peaks.
 fn surprise_text(surprises: &[f64], lab: &Lab) -> String {
-    let (mean, sd) = mean_sd(surprises);
-    let largest = surprises.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let curls: Vec<f64> = lab
         .wigs()
         .iter()
         .map(|w| w.curl_ratio())
         .filter(|&c| c >= CURLY)
         .collect();
+    if surprises.is_empty() || curls.is_empty() {
+        return format!("          adaptive predicted no stroke on a wig from R_C {CURLY}\n");
+    }
+    let (mean, sd) = mean_sd(surprises);
+    let largest = surprises.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let slip = |c: f64| detangle_rig::hair::stick_slip_spread(c, lab.speed_mm_s());
     let (low, high) = (
         curls.iter().copied().fold(f64::INFINITY, f64::min),
@@ -397,7 +401,7 @@ mod tests {
     use crate::testing::written;
 
     #[test]
-    fn only_exact_predictions_above_half_of_the_threshold_beat_paper() {
+    fn the_room_is_in_the_predictions_and_a_soft_limit_needs_a_quick_stop() {
         let table = written(Experiment::Headroom);
         let names: Vec<String> = Policy::ALL.iter().map(|p| p.name()).collect();
         let summary = Summary::of_runs(&table, &names);
@@ -412,48 +416,55 @@ mod tests {
         let (paper_hits, paper) = run(Policy::Strategy(Strategy::Paper));
         assert!(paper_hits > 0, "{text}");
         // Foresight never reaches F_T, and is faster the more it may pull.
-        let foresight = [0.5, 0.6, 0.7, 0.9].map(|share| run(Policy::Foresight { share }));
+        let foresight = [0.4, 0.5, 0.6, 0.7, 0.9].map(|share| run(Policy::Foresight { share }));
+        for (hits, _) in foresight {
+            assert_eq!(hits, 0, "{text}");
+        }
         for (slower, faster) in foresight.iter().zip(&foresight[1..]) {
-            assert_eq!(slower.0, 0, "{text}");
             assert!(faster.1 < slower.1, "{text}");
         }
         // Knowing every peak, holding them under half of F_T is about as
-        // fast as paper, under 0.6 F_T faster; adaptive, with its own
-        // predictions, is slower.
-        assert!(foresight[0].1 > 0.98 * paper, "{text}");
-        assert!(foresight[1].1 < paper, "{text}");
+        // fast as paper (within 2 %), under 0.6 F_T faster.
+        assert!(foresight[1].1 > 0.98 * paper, "{text}");
+        assert!(foresight[2].1 < paper, "{text}");
+        // adaptive's own predictions cost it time beyond its margin's.
         let (adaptive_hits, adaptive) = run(Policy::Strategy(Strategy::Adaptive));
         assert_eq!(adaptive_hits, 0, "{text}");
-        assert!(adaptive > paper, "{text}");
-        // A soft limit that acts at once never reaches F_T, and is still
-        // slower than paper; one that takes 50 ms to stop the arm reaches F_T.
-        let instant = run(Policy::Soft {
-            share: 0.7,
-            delay_ms: 0.0,
-        });
-        let late = run(Policy::Soft {
-            share: 0.7,
-            delay_ms: 50.0,
-        });
-        assert_eq!(instant.0, 0, "{text}");
-        assert!(instant.1 > paper, "{text}");
-        assert!(late.0 > 0, "{text}");
+        assert!(adaptive > foresight[0].1 && adaptive > paper, "{text}");
+        // A soft limit that stops the brush within a millimetre or so never
+        // reaches F_T and beats paper; one that takes 30 ms reaches F_T.
+        let soft = |delay_ms: f64| {
+            run(Policy::Soft {
+                share: SOFT_SHARE,
+                delay_ms,
+            })
+        };
+        for quick in [soft(0.0), soft(10.0)] {
+            assert_eq!(quick.0, 0, "{text}");
+            assert!(quick.1 < paper, "{text}");
+        }
+        assert!(soft(30.0).0 > 0, "{text}");
     }
 
     #[test]
     fn adaptive_mispredicts_curly_hair_by_more_than_its_stick_slip() {
         let lab = Lab::new(&detangle_shared::Config::default());
-        let mut surprises = vec![];
         for wig in lab.wigs().iter().filter(|w| w.curl_ratio() >= CURLY) {
-            for seed in 0..compare::SEEDS {
-                let brushed = session(&lab, wig, Policy::Strategy(Strategy::Adaptive), seed);
-                surprises.extend(log_surprises(&brushed.peaks, &lab));
-            }
+            let surprises: Vec<f64> = (0..compare::SEEDS)
+                .flat_map(|seed| {
+                    let brushed = session(&lab, wig, Policy::Strategy(Strategy::Adaptive), seed);
+                    log_surprises(&brushed.peaks, &lab)
+                })
+                .collect();
+            let (_, sd) = mean_sd(&surprises);
+            let slip = detangle_rig::hair::stick_slip_spread(wig.curl_ratio(), lab.speed_mm_s());
+            assert!(surprises.len() >= 20, "{}: {}", wig.name, surprises.len());
+            assert!(
+                sd > slip && sd < 0.35,
+                "{}: sd {sd}, stick-slip {slip}",
+                wig.name
+            );
         }
-        let (_, sd) = mean_sd(&surprises);
-        let slip = detangle_rig::hair::stick_slip_spread(CURLY, lab.speed_mm_s());
-        assert!(surprises.len() > 300, "{}", surprises.len());
-        assert!(sd > slip && sd < 0.35, "sd {sd}, stick-slip {slip}");
     }
 
     #[test]
@@ -499,7 +510,7 @@ mod tests {
             assert!(fraction > shortest && fraction < 1.0, "{name}: {fraction}");
             assert_eq!(fraction >= 0.1, tenth_ok, "{name}: {fraction}");
             assert!(peak(fraction) < limit_n, "{name}");
-            assert!(peak(fraction + FORESIGHT_STEP) >= limit_n, "{name}");
+            assert!(peak(fraction + 0.01) >= limit_n, "{name}");
         }
     }
 }

@@ -228,11 +228,6 @@ impl Lab {
         &self.config
     }
 
-    /// The configuration, to change for one run (as a variant of a strategy).
-    pub fn config_mut(&mut self) -> &mut Config {
-        &mut self.config
-    }
-
     /// The pain threshold F_T, newtons.
     pub fn pain_threshold_n(&self) -> f64 {
         self.config.session.pain_threshold_n

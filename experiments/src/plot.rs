@@ -220,7 +220,8 @@ fn draw(
 }
 
 /// Where the legend covers the fewest points: the quarter of the plot
-/// holding the fewest, the upper left first among equals.
+/// holding the fewest of them (points only, not the lines between them),
+/// the upper left first among equals.
 fn emptiest_corner(
     panel: &Panel,
     x: &std::ops::Range<f64>,
@@ -246,7 +247,8 @@ fn emptiest_corner(
     ]
     .into_iter()
     .min_by_key(|&(_, n)| n)
-    .map_or(SeriesLabelPosition::UpperLeft, |(corner, _)| corner)
+    .map(|(corner, _)| corner)
+    .expect("a plot has four corners")
 }
 
 /// Axis ranges that hold every point, spread and threshold with a margin;

@@ -161,6 +161,21 @@ impl Adaptive {
 
     /// Takes in the stroke just made and returns the next one's fraction.
     pub fn next_fraction(&mut self, last: StrokeResult) -> f64 {
+        self.advance(last, false)
+    }
+
+    /// Takes in a stroke that was ended before the free end with `last`'s
+    /// peak so far (a soft limit inside the stroke), and returns the next
+    /// one's fraction. Its peak is the least the whole stroke would have
+    /// pulled: it makes the next target more cautious if it beat the
+    /// prediction, but it is no point of the fit, and like a stroke stopped
+    /// at F_T it counts as no pass and the next is no longer than Algorithm
+    /// 1's length.
+    pub fn next_fraction_after_cut(&mut self, last: StrokeResult) -> f64 {
+        self.advance(last, true)
+    }
+
+    fn advance(&mut self, last: StrokeResult, cut: bool) -> f64 {
         let f_t = self.rule.pain_threshold_n;
         if let Some(predicted) = self.predicted_n.take() {
             self.surprises.push(last.peak_n / predicted);
@@ -168,9 +183,11 @@ impl Adaptive {
                 self.surprises.remove(0);
             }
         }
-        let link = self.gathered(last.fraction);
-        self.strokes.push((last, link));
-        let stopped = last.peak_n >= f_t;
+        let stopped = cut || last.peak_n >= f_t;
+        if !cut {
+            let link = self.gathered(last.fraction);
+            self.strokes.push((last, link));
+        }
         if !stopped {
             self.passes.push(last.fraction);
         }
@@ -291,6 +308,22 @@ mod tests {
         let next = a.next_fraction(stroke(0.2, 0.3));
         assert!(a.fit().is_none());
         assert_eq!(next, rule.next_fraction(0.2, 0.3));
+    }
+
+    #[test]
+    fn a_cut_stroke_is_no_pass_and_no_point_of_the_fit_but_its_surprise_counts() {
+        let rule = adaptive().rule;
+        let mut a = adaptive();
+        let next = a.next_fraction(stroke(0.1, 1.0));
+        let predicted = a.predicted_n().unwrap();
+        let after = a.next_fraction_after_cut(stroke(next, 1.5 * predicted));
+        assert_eq!(a.passes, [0.1]);
+        assert_eq!(a.strokes.len(), 1);
+        assert!((a.caution() - 1.5).abs() < 1e-9);
+        assert!(
+            after <= rule.next_fraction(next, 1.5 * predicted),
+            "{after}"
+        );
     }
 
     #[test]

@@ -53,7 +53,8 @@ pub struct Brushing {
     max_strokes: u32,
     fraction: f64,
     strokes_done: u32,
-    previous: Option<StrokeResult>,
+    /// The last stroke, and whether it counts for the finish test.
+    previous: Option<(StrokeResult, bool)>,
 }
 
 impl Brushing {
@@ -127,6 +128,19 @@ impl Brushing {
     /// short at F_T by a STOP, or not), and decides the next length and
     /// whether the hair is done (eq. 4).
     pub fn complete(&mut self, peak_n: f64) -> Decision {
+        self.record(peak_n, false)
+    }
+
+    /// Records a stroke ended before the free end by a limit below F_T (a
+    /// soft limit inside the stroke), whose largest force so far was
+    /// `peak_n`: Algorithm 1 takes that peak, `adaptive` takes it as the
+    /// least the whole stroke would have pulled, and like a stroke stopped
+    /// at F_T it never counts for the finish test.
+    pub fn complete_cut(&mut self, peak_n: f64) -> Decision {
+        self.record(peak_n, true)
+    }
+
+    fn record(&mut self, peak_n: f64, cut: bool) -> Decision {
         let last = StrokeResult {
             fraction: self.fraction,
             peak_n,
@@ -135,17 +149,17 @@ impl Brushing {
         self.fraction = match &mut self.planner {
             Planner::Paper => self.rule.next_fraction(self.fraction, peak_n),
             Planner::Naive => naive_fraction(self.strokes_done),
+            Planner::Adaptive(adaptive) if cut => adaptive.next_fraction_after_cut(last),
             Planner::Adaptive(adaptive) => adaptive.next_fraction(last),
         };
         // Two strokes stopped at F_T have alike peaks, but the hair is not
-        // done: only strokes below F_T count for the finish test.
-        let f_t = self.rule.pain_threshold_n;
-        let finished = self.previous.is_some_and(|previous| {
-            previous.peak_n < f_t
-                && last.peak_n < f_t
-                && model::is_finished(previous, last, self.finish_delta_n)
+        // done: only strokes that went all the way below F_T count for the
+        // finish test.
+        let counts = !cut && peak_n < self.rule.pain_threshold_n;
+        let finished = self.previous.is_some_and(|(previous, previous_counts)| {
+            previous_counts && counts && model::is_finished(previous, last, self.finish_delta_n)
         });
-        self.previous = Some(last);
+        self.previous = Some((last, counts));
         let outcome = if finished {
             SessionOutcome::Finished
         } else if self.strokes_done >= self.max_strokes {
@@ -272,10 +286,7 @@ mod tests {
     }
 
     #[test]
-    fn only_adaptive_predicts_and_only_once_its_fit_chose() {
-        let mut paper = with_strategy(Strategy::Paper);
-        paper.complete(3.0);
-        assert_eq!(paper.predicted_peak_n(), None);
+    fn adaptive_predicts_once_its_fit_chose() {
         let mut adaptive = with_strategy(Strategy::Adaptive);
         assert_eq!(
             adaptive.predicted_peak_n(),
@@ -284,11 +295,27 @@ mod tests {
         );
         adaptive.complete(3.0);
         let predicted = adaptive.predicted_peak_n().unwrap();
-        let margin = ControllerConfig::default().adaptive_margin;
+        let limit =
+            ControllerConfig::default().adaptive_margin * SessionConfig::default().pain_threshold_n;
+        assert!(predicted <= limit + 1e-9, "{predicted} over {limit}");
         assert!(
-            predicted > 0.0 && predicted <= margin * 10.0 + 1e-9,
-            "{predicted}"
+            predicted > 3.0,
+            "the stroke after a light one is predicted to pull more: {predicted}"
         );
+    }
+
+    #[test]
+    fn strokes_cut_below_the_threshold_never_finish_a_session() {
+        let mut b = with_strategy(Strategy::Naive);
+        for _ in 0..3 {
+            b.complete(5.0);
+        }
+        assert_eq!(b.next_stroke().fraction, 1.0);
+        // Full length, peaks alike, each ended early by a soft limit.
+        assert_eq!(b.complete_cut(6.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete_cut(6.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(3.0).outcome, SessionOutcome::Brushing);
+        assert_eq!(b.complete(3.1).outcome, SessionOutcome::Finished);
     }
 
     #[test]

@@ -23,7 +23,8 @@ pub struct Brush {
 
 /// What ends a stroke before its end: the watchdog's STOP at a reading at
 /// or above `hard_n` (at once), and the controller's own soft limit.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// Either way the arm halts where it is told to: braking is not simulated.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stops {
     /// The stop force of the watchdog, newtons: the stroke ends at the first reading at or above it.
     pub hard_n: Option<f64>,
@@ -48,14 +49,15 @@ impl Stops {
 }
 
 /// The controller ending a stroke early: at the first reading at or above
-/// `at_n` it asks the arm to stop, and the arm stops `delay_s` later (the
-/// controller's reaction and the arm's). Meanwhile the brush goes on
-/// pulling, and the watchdog's STOP still applies.
+/// `at_n` it decides to stop, and the arm is told to `delay_s` later (the
+/// controller noticing, the message, the arm bridge acting), where the
+/// watchdog's STOP tells it at once. Meanwhile the brush goes on pulling,
+/// and the watchdog's STOP still applies.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoftLimit {
     /// The force at which the controller ends the stroke, newtons.
     pub at_n: f64,
-    /// From that reading to the arm standing still, seconds.
+    /// From that reading to the arm being told to stop, seconds.
     pub delay_s: f64,
 }
 
@@ -66,9 +68,11 @@ pub struct Stroke {
     pub peak_n: f64,
     /// True when the stroke ended early on a reading at the watchdog's stop force.
     pub stopped: bool,
-    /// True when the controller's soft limit ended it early (and the watchdog did not).
+    /// True when the controller's soft limit ended it before the free end
+    /// (and the watchdog did not).
     pub soft_stopped: bool,
-    /// Where the brush left the hair, as a fraction of the length above the free end.
+    /// Where the brush left the hair, as a fraction of the length above the
+    /// free end (0 when it went all the way).
     pub end_fraction: f64,
     /// Time from leaving the previous stroke's end to leaving the hair, seconds.
     pub duration_s: f64,
@@ -139,5 +143,71 @@ impl Brush {
             end_fraction: ((z - self.free_end_z_mm) / self.length_mm).max(0.0),
             duration_s: t + engage_s,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A curly wig (R_C 0.6) without knots, on a load cell without noise.
+    fn curly() -> (Hair, Brush) {
+        let wig = Wig {
+            name: "test".into(),
+            pitch_mm: 10.0,
+            radius_mm: 6.0,
+            length_mm: 200.0,
+            knots: vec![],
+        };
+        let mut config = Config::default();
+        config.rig.noise_n = 0.0;
+        (Hair::new(&wig, &config), Brush::new(&wig, &config))
+    }
+
+    /// A full stroke at 100 mm/s with a soft limit at 3 N after `delay_s`
+    /// and the watchdog's stop at `hard_n`, and how long after the first
+    /// reading at 3 N its last reading came.
+    fn soft(delay_s: f64, hard_n: f64) -> (Stroke, f64) {
+        let (mut hair, brush) = curly();
+        let stops = Stops {
+            hard_n: Some(hard_n),
+            soft: Some(SoftLimit { at_n: 3.0, delay_s }),
+        };
+        let (mut over_at, mut last_t) = (None, 0.0);
+        let stroke = brush.stroke(&mut hair, 1.0, 100.0, stops, |t, _, f| {
+            if f >= 3.0 && over_at.is_none() {
+                over_at = Some(t);
+            }
+            last_t = t;
+        });
+        (stroke, last_t - over_at.expect("the stroke reaches 3 N"))
+    }
+
+    #[test]
+    fn a_soft_limit_ends_the_stroke_its_delay_after_the_reading() {
+        let (at_once, after) = soft(0.0, 10.0);
+        assert!(at_once.soft_stopped && !at_once.stopped, "{at_once:?}");
+        assert_eq!(after, 0.0, "ended on the reading at the limit");
+        assert!(at_once.end_fraction > 0.1, "{at_once:?}");
+        let (late, after) = soft(0.05, 10.0);
+        assert!(late.soft_stopped, "{late:?}");
+        assert!((after - 0.05).abs() < 1.5e-3, "one sample at most: {after}");
+        assert!(late.peak_n > at_once.peak_n && late.end_fraction < at_once.end_fraction);
+        assert!(late.duration_s > at_once.duration_s);
+    }
+
+    #[test]
+    fn the_watchdogs_stop_still_applies_and_a_late_limit_is_no_limit() {
+        // The stop at 3.5 N comes within the soft limit's delay.
+        let (stopped, _) = soft(0.5, 3.5);
+        assert!(stopped.stopped && !stopped.soft_stopped, "{stopped:?}");
+        assert!(stopped.peak_n >= 3.5 && stopped.peak_n < 3.7, "{stopped:?}");
+        // A delay longer than the rest of the stroke: it reaches the free end.
+        let (full, _) = soft(10.0, 100.0);
+        let (mut hair, brush) = curly();
+        let unlimited = brush.stroke(&mut hair, 1.0, 100.0, Stops::NONE, |_, _, _| {});
+        assert!(!full.soft_stopped && !full.stopped, "{full:?}");
+        assert_eq!(full.end_fraction, 0.0);
+        assert_eq!(full.peak_n, unlimited.peak_n);
     }
 }

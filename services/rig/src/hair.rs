@@ -308,7 +308,7 @@ mod tests {
     use detangle_shared::config::Knot;
 
     use super::*;
-    use crate::brush::{Brush, SoftLimit, Stops};
+    use crate::brush::{Brush, Stops};
 
     /// Brushing speed of the test strokes, millimetres per second.
     const SPEED_MM_S: f64 = 100.0;
@@ -446,44 +446,6 @@ mod tests {
         });
         assert!(stroke.stopped);
         assert!(last >= 10.0 && stroke.peak_n == last, "{stroke:?}");
-    }
-
-    #[test]
-    fn a_soft_limit_ends_the_stroke_its_delay_after_the_reading_and_the_stop_still_applies() {
-        let wig = wig(6.0, vec![]);
-        let config = quiet();
-        let brush = Brush::new(&wig, &config);
-        let soft = |delay_s: f64, hard_n: f64| {
-            let mut hair = Hair::new(&wig, &config);
-            let mut over_at = None;
-            let mut last_t = 0.0;
-            let stops = Stops {
-                hard_n: Some(hard_n),
-                soft: Some(SoftLimit { at_n: 3.0, delay_s }),
-            };
-            let stroke = brush.stroke(&mut hair, 1.0, SPEED_MM_S, stops, |t, _, f| {
-                if f >= 3.0 && over_at.is_none() {
-                    over_at = Some(t);
-                }
-                last_t = t;
-            });
-            (stroke, last_t - over_at.unwrap())
-        };
-        let (at_once, after) = soft(0.0, 10.0);
-        assert!(at_once.soft_stopped && !at_once.stopped, "{at_once:?}");
-        assert_eq!(after, 0.0, "ended on the reading at the limit");
-        assert!(at_once.end_fraction > 0.1, "{at_once:?}");
-        let (late, after) = soft(0.05, 10.0);
-        assert!(late.soft_stopped, "{late:?}");
-        assert!((after - 0.05).abs() < 1.5e-3, "{after}");
-        assert!(late.peak_n > at_once.peak_n && late.end_fraction < at_once.end_fraction);
-        // The watchdog's stop at 3.5 N comes within the soft limit's delay.
-        let (stopped, _) = soft(0.5, 3.5);
-        assert!(stopped.stopped && !stopped.soft_stopped, "{stopped:?}");
-        assert!(
-            stopped.peak_n >= 3.5 && stopped.peak_n < 3.5 + 0.2,
-            "{stopped:?}"
-        );
     }
 
     #[test]
