@@ -1,16 +1,18 @@
 //! Fig. 11, and beyond it: every strategy (`paper`, `naive`, `adaptive`) on
 //! every wig of the library with several seeds, as the controller's own
 //! [`Brushing`] runs them, each stroke stopped at the first reading at F_T
-//! as the watchdog stops it. The paper's naive baseline had no such stop;
-//! it is run once more without it (`naive-unguarded`) to show what it
-//! would pull: the naive brush is quicker, and it hurts on curly hair.
+//! as the watchdog stops it, the arm then braking as the simulated GRBL
+//! brakes. The paper's naive baseline had no such stop; it is run once more
+//! without it (`naive-unguarded`) to show what it would pull: the naive
+//! brush is quicker, and it hurts on curly hair.
 //!
 //! On the curly wigs the model finds what the paper's 10 Hz readings hid:
-//! a stroke stopped at F_T has `f_max ≈ F_T`, so Algorithm 1's shrink `b_l ·
-//! F_T / f_max` hardly shortens the next one, and it meets F_T again. The
-//! adaptive strategy learns how the hair's force grows with the link a
-//! stroke gathers and aims well below F_T: it never meets it, at the cost
-//! of some time.
+//! the stop at F_T does not hold the pull at F_T. The brush pulls on while
+//! the arm brakes (2.5 mm from 100 mm/s), and where a stroke gathers link
+//! fast the pull doubles meanwhile; Algorithm 1 then shrinks the next
+//! stroke by that peak, yet meets F_T again. The adaptive strategy learns
+//! how the hair's force grows with the link a stroke gathers and aims well
+//! below F_T: it never meets it, at the cost of some time.
 
 use detangle_controller::algorithm::Brushing;
 use detangle_rig::brush::{Stops, Stroke};
@@ -295,7 +297,7 @@ mod tests {
     use crate::testing::written;
 
     #[test]
-    fn naive_hurts_curly_hair_where_algorithm_1_stops_at_the_threshold_and_is_faster() {
+    fn naive_hurts_curly_hair_more_than_algorithm_1_and_is_faster() {
         let table = written(Experiment::Compare);
         let f_t = detangle_shared::Config::default().session.pain_threshold_n;
         let rows = |name: &str| -> Vec<_> {
@@ -309,9 +311,10 @@ mod tests {
         for row in &paper {
             let wig = row.text("wig");
             let curl = row.number("curl_ratio");
-            // Algorithm 1 stops a stroke on the first reading at F_T, so its
-            // largest force is F_T plus at most one sample's rise.
-            assert!(row.number("max_peak_n") < 1.05 * f_t, "{wig}");
+            // Algorithm 1 stops a stroke on the first reading at F_T, and
+            // the pull rises on while the arm brakes: past F_T, but not
+            // to three times it.
+            assert!(row.number("max_peak_n") < 3.0 * f_t, "{wig}");
             if curl < 0.5 {
                 assert_eq!(row.number("strokes_at_or_over_ft"), 0.0, "{wig}");
             }
@@ -319,6 +322,11 @@ mod tests {
                 assert_eq!(row.number("finished"), 1.0, "{wig}");
             }
         }
+        let paper_max = paper
+            .iter()
+            .map(|r| r.number("max_peak_n"))
+            .fold(0.0, f64::max);
+        assert!(paper_max > 2.0 * f_t, "braking doubles a pull: {paper_max}");
         for row in naive.iter().filter(|r| r.number("curl_ratio") >= 0.4) {
             assert!(row.number("max_peak_n") > f_t, "{}", row.text("wig"));
         }

@@ -15,22 +15,19 @@
 //! - `soft-S-Dms`: `adaptive` aiming at [`SOFT_MARGIN`] of F_T, its
 //!   controller also ending a stroke at its first reading at `S · F_T`; the
 //!   arm is told to stop `D` ms later (the controller noticing, the arm
-//!   bridge acting, and as much again for braking, which the simulated arm
-//!   does not do for either stop), while the brush goes on pulling; the
-//!   watchdog's STOP at F_T still applies, at once. A stroke so ended is
-//!   [`Brushing::complete_cut`]: its peak so far is the least it would
+//!   bridge acting), while the brush goes on pulling, and then brakes as
+//!   after the watchdog's STOP, which still applies at F_T. A stroke so
+//!   ended is [`Brushing::complete_cut`]: its peak is the least it would
 //!   have pulled, and it never counts for the finish test.
 //!
 //! Times are compared over the sessions every policy finished, since a
 //! session cut off at the stroke limit is quicker the shorter its strokes.
 //!
-//! What it shows: knowing every peak, the rule must be allowed above half
-//! of F_T to beat `paper`, and `adaptive`'s own predictions (off by more
-//! than the stick-slip alone) cost it more; a soft limit at half of F_T
-//! beats `paper` with no stroke at F_T only if the brush stands still
-//! within about a millimetre of the reading (10 ms at 100 mm/s); at 30 ms,
-//! about what braking from 100 mm/s at the simulated arm's 2000 mm/s²
-//! adds to a quick controller, knots carry strokes past F_T.
+//! What it shows: knowing every peak, the rule beats `paper` at half of
+//! F_T but not at `adaptive`'s 0.4, and `adaptive`'s own predictions (off by
+//! more than the stick-slip alone) cost it more; and no limit inside the stroke
+//! keeps the pull under F_T, even at 0.3 F_T acting at once, since the
+//! pull goes on rising over the 2.5 mm the arm takes to brake.
 
 use std::collections::HashSet;
 
@@ -77,16 +74,16 @@ impl Policy {
         Policy::Foresight { share: 0.7 },
         Policy::Foresight { share: 0.9 },
         Policy::Soft {
-            share: SOFT_SHARE,
+            share: 0.3,
             delay_ms: 0.0,
         },
         Policy::Soft {
-            share: SOFT_SHARE,
-            delay_ms: 10.0,
+            share: 0.5,
+            delay_ms: 0.0,
         },
         Policy::Soft {
-            share: SOFT_SHARE,
-            delay_ms: 30.0,
+            share: 0.5,
+            delay_ms: 10.0,
         },
     ];
 
@@ -99,9 +96,6 @@ impl Policy {
         }
     }
 }
-
-/// Where the soft-limit policies end a stroke, as a share of F_T.
-const SOFT_SHARE: f64 = 0.5;
 
 /// One session as [`session`] brushed it.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -401,7 +395,7 @@ mod tests {
     use crate::testing::written;
 
     #[test]
-    fn the_room_is_in_the_predictions_and_a_soft_limit_needs_a_quick_stop() {
+    fn the_room_is_in_the_predictions_and_a_soft_limit_does_not_hold_the_pull() {
         let table = written(Experiment::Headroom);
         let names: Vec<String> = Policy::ALL.iter().map(|p| p.name()).collect();
         let summary = Summary::of_runs(&table, &names);
@@ -423,27 +417,21 @@ mod tests {
         for (slower, faster) in foresight.iter().zip(&foresight[1..]) {
             assert!(faster.1 < slower.1, "{text}");
         }
-        // Knowing every peak, holding them under half of F_T is about as
-        // fast as paper (within 2 %), under 0.6 F_T faster.
-        assert!(foresight[1].1 > 0.98 * paper, "{text}");
-        assert!(foresight[2].1 < paper, "{text}");
+        // Knowing every peak, holding them under adaptive's 0.4 F_T is
+        // slower than paper, under half of F_T faster.
+        assert!(foresight[0].1 > paper, "{text}");
+        assert!(foresight[1].1 < paper, "{text}");
         // adaptive's own predictions cost it time beyond its margin's.
         let (adaptive_hits, adaptive) = run(Policy::Strategy(Strategy::Adaptive));
         assert_eq!(adaptive_hits, 0, "{text}");
         assert!(adaptive > foresight[0].1 && adaptive > paper, "{text}");
-        // A soft limit that stops the brush within a millimetre or so never
-        // reaches F_T and beats paper; one that takes 30 ms reaches F_T.
-        let soft = |delay_ms: f64| {
-            run(Policy::Soft {
-                share: SOFT_SHARE,
-                delay_ms,
-            })
-        };
-        for quick in [soft(0.0), soft(10.0)] {
-            assert_eq!(quick.0, 0, "{text}");
-            assert!(quick.1 < paper, "{text}");
+        // A limit inside the stroke reaches F_T while the arm brakes, even
+        // at 0.3 F_T acting at once.
+        for policy in Policy::ALL {
+            if let Policy::Soft { .. } = policy {
+                assert!(run(policy).0 > 0, "{}: {text}", policy.name());
+            }
         }
-        assert!(soft(30.0).0 > 0, "{text}");
     }
 
     #[test]

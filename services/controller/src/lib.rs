@@ -266,6 +266,10 @@ impl Session<'_> {
             let planned = brushing.next_stroke();
             let predicted_n = brushing.predicted_peak_n();
             let end = self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm);
+            // A stopped stroke pulls on while the arm brakes: its peak is
+            // read once the STOP has settled (the arm still, the watchdog
+            // cleared), the samples of the braking counted.
+            let settled = matches!(end, MotionEnd::Stopped(_)).then(|| self.settle());
             let peak_n = self.view.peak_n;
             run.attempts += 1;
             let (next_fraction, mut outcome, stop_cause) = match end {
@@ -322,17 +326,17 @@ impl Session<'_> {
             // After a STOP the brush is cleared from the hair before anything
             // else, the section's last stroke too (the park or the next
             // section's stroke would be refused while it is latched).
-            let recovered = match end {
-                MotionEnd::Stopped(_)
+            let recovered = match (end, settled) {
+                (MotionEnd::Stopped(_), Some(settled))
                     if matches!(
                         outcome,
                         SessionOutcome::Brushing | SessionOutcome::StrokeLimit
                     ) =>
                 {
-                    self.settle().and_then(|()| self.retract())
+                    settled.and_then(|()| self.retract())
                 }
-                MotionEnd::Fault if outcome == SessionOutcome::Brushing => self.settle(),
-                _ => Ok(()),
+                (MotionEnd::Fault, _) if outcome == SessionOutcome::Brushing => self.settle(),
+                (_, settled) => settled.unwrap_or(Ok(())),
             };
             if let Err(Halt::Outcome(halted, why)) = &recovered {
                 tracing::warn!(why, "cannot go on");

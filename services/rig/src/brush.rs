@@ -18,12 +18,13 @@ pub struct Brush {
     engage_x_mm: f64,
     overshoot_mm: f64,
     travel_mm_s: f64,
+    brake_mm_s2: f64,
     sample_period_s: f64,
 }
 
 /// What ends a stroke before its end: the watchdog's STOP at a reading at
 /// or above `hard_n` (at once), and the controller's own soft limit.
-/// Either way the arm halts where it is told to: braking is not simulated.
+/// Either way the arm then brakes, and the brush pulls until it stands still.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stops {
     /// The stop force of the watchdog, newtons: the stroke ends at the first reading at or above it.
@@ -52,12 +53,13 @@ impl Stops {
 /// `at_n` it decides to stop, and the arm is told to `delay_s` later (the
 /// controller noticing, the message, the arm bridge acting), where the
 /// watchdog's STOP tells it at once. Meanwhile the brush goes on pulling,
-/// and the watchdog's STOP still applies.
+/// and the watchdog's STOP still applies; then the arm brakes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoftLimit {
     /// The force at which the controller ends the stroke, newtons.
     pub at_n: f64,
-    /// From that reading to the arm being told to stop, seconds.
+    /// From that reading to the arm being told to stop, seconds (its
+    /// braking comes after).
     pub delay_s: f64,
 }
 
@@ -88,13 +90,16 @@ impl Brush {
             engage_x_mm: config.arm.engage_x_mm,
             overshoot_mm: config.controller.overshoot_mm,
             travel_mm_s: config.arm.travel_feed_mm_per_min / 60.0,
+            brake_mm_s2: config.rig.accel_mm_per_s2,
             sample_period_s: 1.0 / config.sensor.rate_hz,
         }
     }
 
     /// One stroke: up clear of the hair to `fraction` of its length above
     /// the free end, in, down at `speed_mm_s` to the overshoot below the free
-    /// end, out; `stops` may end it earlier. Every reading goes
+    /// end, out; `stops` may end it earlier, the arm braking at the rig's
+    /// acceleration (`rig.accel_mm_per_s2`, as the GRBL simulator brakes)
+    /// and the brush pulling until it stands still. Every reading goes
     /// to `reading` as (seconds into the stroke, machine Z, newtons).
     pub fn stroke(
         &self,
@@ -112,27 +117,42 @@ impl Brush {
         hair.advance(0.0, top, t);
         t += engage_s;
         hair.advance(self.engage_x_mm, top, engage_s);
-        let step_mm = speed_mm_s * self.sample_period_s;
+        let period = self.sample_period_s;
         let (mut z, mut peak_n, mut stopped) = (top, f64::NEG_INFINITY, false);
         let mut soft_until: Option<f64> = None;
-        while z > bottom && soft_until.is_none_or(|until| t < until) {
-            let dz = step_mm.min(z - bottom);
+        // The brush's speed; once told to stop it brakes, pulling on.
+        let (mut speed, mut braking) = (speed_mm_s, false);
+        while z > bottom && speed > 0.0 {
+            let (dz, dt) = if braking {
+                let dt = period.min(speed / self.brake_mm_s2);
+                let slower = speed - self.brake_mm_s2 * dt;
+                let dz = (0.5 * (speed + slower) * dt).min(z - bottom);
+                speed = slower;
+                (dz, dt)
+            } else {
+                let dz = (speed * period).min(z - bottom);
+                (dz, dz / speed)
+            };
+            if dz <= 0.0 {
+                break;
+            }
             z -= dz;
-            let dt = dz / speed_mm_s;
             t += dt;
             hair.advance(self.engage_x_mm, z, dt);
             let sample = hair.sample_n();
             reading(t, z, sample);
             peak_n = peak_n.max(sample);
+            if braking {
+                continue;
+            }
             if stops.hard_n.is_some_and(|limit| sample >= limit) {
                 stopped = true;
-                break;
-            }
-            if let Some(soft) = stops.soft
-                && soft_until.is_none()
-                && sample >= soft.at_n
-            {
-                soft_until = Some(t + soft.delay_s);
+                braking = true;
+            } else if let Some(soft) = stops.soft {
+                if soft_until.is_none() && sample >= soft.at_n {
+                    soft_until = Some(t + soft.delay_s);
+                }
+                braking = soft_until.is_some_and(|until| t >= until);
             }
         }
         hair.advance(0.0, z, engage_s);
@@ -164,10 +184,13 @@ mod tests {
         (Hair::new(&wig, &config), Brush::new(&wig, &config))
     }
 
+    /// Braking from 100 mm/s at the default 2000 mm/s²: 50 ms, 2.5 mm.
+    const BRAKING_S: f64 = 0.05;
+
     /// A full stroke at 100 mm/s with a soft limit at 3 N after `delay_s`
-    /// and the watchdog's stop at `hard_n`, and how long after the first
-    /// reading at 3 N its last reading came.
-    fn soft(delay_s: f64, hard_n: f64) -> (Stroke, f64) {
+    /// and the watchdog's stop at `hard_n`; how long after the first reading
+    /// at `from_n` the last reading came, and the Z it came at.
+    fn soft(delay_s: f64, hard_n: f64, from_n: f64) -> (Stroke, f64) {
         let (mut hair, brush) = curly();
         let stops = Stops {
             hard_n: Some(hard_n),
@@ -175,35 +198,50 @@ mod tests {
         };
         let (mut over_at, mut last_t) = (None, 0.0);
         let stroke = brush.stroke(&mut hair, 1.0, 100.0, stops, |t, _, f| {
-            if f >= 3.0 && over_at.is_none() {
+            if f >= from_n && over_at.is_none() {
                 over_at = Some(t);
             }
             last_t = t;
         });
-        (stroke, last_t - over_at.expect("the stroke reaches 3 N"))
+        (
+            stroke,
+            last_t - over_at.expect("the stroke reaches the force"),
+        )
     }
 
     #[test]
-    fn a_soft_limit_ends_the_stroke_its_delay_after_the_reading() {
-        let (at_once, after) = soft(0.0, 10.0);
+    fn a_soft_limit_ends_the_stroke_its_delay_and_the_braking_after_the_reading() {
+        let (at_once, after) = soft(0.0, 100.0, 3.0);
         assert!(at_once.soft_stopped && !at_once.stopped, "{at_once:?}");
-        assert_eq!(after, 0.0, "ended on the reading at the limit");
+        assert!((after - BRAKING_S).abs() < 1.5e-3, "braking only: {after}");
         assert!(at_once.end_fraction > 0.1, "{at_once:?}");
-        let (late, after) = soft(0.05, 10.0);
+        assert!(at_once.peak_n > 3.0, "the brush pulls on while it brakes");
+        let (late, after) = soft(0.05, 100.0, 3.0);
         assert!(late.soft_stopped, "{late:?}");
-        assert!((after - 0.05).abs() < 1.5e-3, "one sample at most: {after}");
+        assert!((after - 0.05 - BRAKING_S).abs() < 2.5e-3, "{after}");
         assert!(late.peak_n > at_once.peak_n && late.end_fraction < at_once.end_fraction);
         assert!(late.duration_s > at_once.duration_s);
     }
 
     #[test]
-    fn the_watchdogs_stop_still_applies_and_a_late_limit_is_no_limit() {
-        // The stop at 3.5 N comes within the soft limit's delay.
-        let (stopped, _) = soft(0.5, 3.5);
+    fn the_watchdogs_stop_brakes_at_once_and_a_late_limit_is_no_limit() {
+        // The stop at 3.5 N comes within the soft limit's delay; the brush
+        // stands still a braking time after the reading, and went 2.5 mm.
+        let (stopped, after) = soft(0.5, 3.5, 3.5);
         assert!(stopped.stopped && !stopped.soft_stopped, "{stopped:?}");
-        assert!(stopped.peak_n >= 3.5 && stopped.peak_n < 3.7, "{stopped:?}");
+        assert!((after - BRAKING_S).abs() < 1.5e-3, "{after}");
+        let (mut hair, brush) = curly();
+        let mut at_stop = None;
+        brush.stroke(&mut hair, 1.0, 100.0, Stops::NONE, |_, z, f| {
+            if f >= 3.5 && at_stop.is_none() {
+                at_stop = Some(z);
+            }
+        });
+        let travelled = at_stop.unwrap() - (20.0 + stopped.end_fraction * 200.0);
+        assert!((travelled - 2.5).abs() < 0.11, "{travelled} mm");
+        assert!(stopped.peak_n > 3.5, "{stopped:?}");
         // A delay longer than the rest of the stroke: it reaches the free end.
-        let (full, _) = soft(10.0, 100.0);
+        let (full, _) = soft(10.0, f64::INFINITY, 3.0);
         let (mut hair, brush) = curly();
         let unlimited = brush.stroke(&mut hair, 1.0, 100.0, Stops::NONE, |_, _, _| {});
         assert!(!full.soft_stopped && !full.stopped, "{full:?}");

@@ -435,17 +435,24 @@ mod tests {
     }
 
     #[test]
-    fn a_stroke_that_stops_at_the_limit_ends_there() {
+    fn a_stroke_stopped_at_the_limit_pulls_on_while_the_arm_brakes() {
         let wig = wig(6.0, vec![]);
         let config = quiet();
         let mut hair = Hair::new(&wig, &config);
         let brush = Brush::new(&wig, &config);
-        let mut last = 0.0;
+        let mut readings = vec![];
         let stroke = brush.stroke(&mut hair, 1.0, SPEED_MM_S, Stops::hard(10.0), |_, _, f| {
-            last = f
+            readings.push(f)
         });
         assert!(stroke.stopped);
-        assert!(last >= 10.0 && stroke.peak_n == last, "{stroke:?}");
+        let first_over = readings.iter().position(|&f| f >= 10.0).unwrap();
+        // 50 ms of braking at the 1 kHz load cell.
+        assert!(
+            (readings.len() - 1 - first_over).abs_diff(50) <= 1,
+            "{}",
+            readings.len()
+        );
+        assert!(stroke.peak_n > readings[first_over], "{stroke:?}");
     }
 
     #[test]
