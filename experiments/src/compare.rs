@@ -9,8 +9,8 @@
 //! On the curly wigs the model finds what the paper's 10 Hz readings hid:
 //! the stop at F_T does not hold the pull at F_T. The brush pulls on while
 //! the arm brakes (2.5 mm from 100 mm/s), and where a stroke gathers link
-//! fast the pull doubles meanwhile; Algorithm 1 then shrinks the next
-//! stroke by that peak, yet meets F_T again. The adaptive strategy learns
+//! fast the pull rises by a fifth meanwhile; Algorithm 1 then shrinks the
+//! next stroke by that peak, yet meets F_T again. The adaptive strategy learns
 //! how the hair's force grows with the link a stroke gathers and aims well
 //! below F_T: it never meets it, at the cost of some time.
 
@@ -312,9 +312,8 @@ mod tests {
             let wig = row.text("wig");
             let curl = row.number("curl_ratio");
             // Algorithm 1 stops a stroke on the first reading at F_T, and
-            // the pull rises on while the arm brakes: past F_T, but not
-            // to three times it.
-            assert!(row.number("max_peak_n") < 3.0 * f_t, "{wig}");
+            // the pull rises on while the arm brakes: past F_T, but not by half.
+            assert!(row.number("max_peak_n") < 1.5 * f_t, "{wig}");
             if curl < 0.5 {
                 assert_eq!(row.number("strokes_at_or_over_ft"), 0.0, "{wig}");
             }
@@ -326,7 +325,10 @@ mod tests {
             .iter()
             .map(|r| r.number("max_peak_n"))
             .fold(0.0, f64::max);
-        assert!(paper_max > 2.0 * f_t, "braking doubles a pull: {paper_max}");
+        assert!(
+            paper_max > 1.1 * f_t,
+            "braking carries a pull past F_T: {paper_max}"
+        );
         for row in naive.iter().filter(|r| r.number("curl_ratio") >= 0.4) {
             assert!(row.number("max_peak_n") > f_t, "{}", row.text("wig"));
         }

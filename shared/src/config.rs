@@ -475,7 +475,9 @@ pub struct ControllerConfig {
     /// Longest the controller waits, after a STOP or a fault, for the
     /// watchdog to clear and the arm to be idle again, seconds.
     pub clear_timeout_s: f64,
-    /// How each stroke's length is chosen.
+    /// How each stroke's length is chosen. `adaptive` by default: with
+    /// Algorithm 1 a stroke meets F_T now and then, and its pull rises past
+    /// F_T while the arm brakes.
     pub strategy: Strategy,
     /// `adaptive`: the largest share of F_T a stroke's predicted peak may reach.
     pub adaptive_margin: f64,
@@ -527,7 +529,7 @@ impl Default for ControllerConfig {
             motion_timeout_s: 30.0,
             lease_ms: 100.0,
             clear_timeout_s: 10.0,
-            strategy: Strategy::Paper,
+            strategy: Strategy::Adaptive,
             adaptive_margin: 0.4,
             adaptive_reach: 0.2,
         }

@@ -183,12 +183,13 @@ fn naive_fraction(done: u32) -> f64 {
 mod tests {
     use super::*;
 
+    /// Algorithm 1 on hair of `curl_ratio`.
     fn brushing(curl_ratio: f64) -> Brushing {
-        Brushing::new(
-            curl_ratio,
-            &ControllerConfig::default(),
-            &SessionConfig::default(),
-        )
+        let controller = ControllerConfig {
+            strategy: Strategy::Paper,
+            ..ControllerConfig::default()
+        };
+        Brushing::new(curl_ratio, &controller, &SessionConfig::default())
     }
 
     #[test]

@@ -124,8 +124,11 @@ impl Brush {
         let (mut speed, mut braking) = (speed_mm_s, false);
         while z > bottom && speed > 0.0 {
             let (dz, dt) = if braking {
-                let dt = period.min(speed / self.brake_mm_s2);
-                let slower = speed - self.brake_mm_s2 * dt;
+                let (dt, slower) = if speed <= self.brake_mm_s2 * period {
+                    (speed / self.brake_mm_s2, 0.0)
+                } else {
+                    (period, speed - self.brake_mm_s2 * period)
+                };
                 let dz = (0.5 * (speed + slower) * dt).min(z - bottom);
                 speed = slower;
                 (dz, dt)
@@ -142,12 +145,13 @@ impl Brush {
             let sample = hair.sample_n();
             reading(t, z, sample);
             peak_n = peak_n.max(sample);
-            if braking {
-                continue;
-            }
             if stops.hard_n.is_some_and(|limit| sample >= limit) {
+                // The watchdog latches on this reading even while the arm
+                // already brakes for the soft limit; braking goes on alike.
                 stopped = true;
                 braking = true;
+            } else if braking {
+                continue;
             } else if let Some(soft) = stops.soft {
                 if soft_until.is_none() && sample >= soft.at_n {
                     soft_until = Some(t + soft.delay_s);
@@ -188,8 +192,8 @@ mod tests {
     const BRAKING_S: f64 = 0.05;
 
     /// A full stroke at 100 mm/s with a soft limit at 3 N after `delay_s`
-    /// and the watchdog's stop at `hard_n`; how long after the first reading
-    /// at `from_n` the last reading came, and the Z it came at.
+    /// and the watchdog's stop at `hard_n`, and how long after the first
+    /// reading at `from_n` the last reading came.
     fn soft(delay_s: f64, hard_n: f64, from_n: f64) -> (Stroke, f64) {
         let (mut hair, brush) = curly();
         let stops = Stops {

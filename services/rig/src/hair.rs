@@ -102,6 +102,10 @@ pub struct Hair {
     stroking: bool,
     brush: Option<(f64, f64)>,
     speed_mm_s: f64,
+    /// The fastest the brush has moved in this stroke: what sets the
+    /// stick-slip's spread, so that braking at a stroke's end does not make
+    /// the brush slip as if the whole stroke had been slow.
+    stroke_speed_mm_s: f64,
     slip: Slip,
     noise: Noise,
     noise_n: f64,
@@ -181,6 +185,7 @@ impl Hair {
             stroking: false,
             brush: None,
             speed_mm_s: 0.0,
+            stroke_speed_mm_s: 0.0,
             slip: Slip {
                 noise: Noise::new(rig.seed ^ 0x5eed_511f),
                 bin: None,
@@ -216,7 +221,9 @@ impl Hair {
         } else {
             if self.load == 0.0 && !self.stroking {
                 self.slip.restart();
+                self.stroke_speed_mm_s = 0.0;
             }
+            self.stroke_speed_mm_s = self.stroke_speed_mm_s.max(self.speed_mm_s);
             self.comb(from.min(1.0), to);
             self.stroking = true;
         }
@@ -243,9 +250,9 @@ impl Hair {
         (z_mm - self.free_end_z_mm) / self.length_mm
     }
 
-    /// The stick-slip spread at the speed the brush moves now.
+    /// The stick-slip spread at the fastest speed of this stroke so far.
     fn slip_spread(&self) -> f64 {
-        stick_slip_spread(self.curl_ratio, self.speed_mm_s)
+        stick_slip_spread(self.curl_ratio, self.stroke_speed_mm_s)
     }
 
     /// Moves the tine down from `top` to `bottom` (fractions, top > bottom > 0),
