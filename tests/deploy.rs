@@ -10,6 +10,7 @@ use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use detangle::launch::System;
@@ -34,23 +35,36 @@ const SERVICES: [Role; 6] = [
 /// systemd's watchdog timeout handed to each process: it must ping every 150 ms.
 const WATCHDOG_USEC: u64 = 300_000;
 
-/// One service started as systemd would start it, and its notify socket.
-/// The child is killed when dropped, so that a failing test leaves no
-/// process behind (a stray sensor would reopen its port's link, which may
-/// by then name another test's pseudo-terminal).
+/// One service started as systemd would start it, and its notify socket,
+/// read at once by a thread of its own as systemd reads it: a unix datagram
+/// socket queues only `net.unix.max_dgram_qlen` (10) messages, and a full
+/// queue makes the service's notification fail. The child is killed when
+/// dropped, so that a failing test leaves no process behind (a stray sensor
+/// would reopen its port's link, which may by then name another test's
+/// pseudo-terminal).
 struct Notified {
     role: Role,
     child: Reaped,
-    socket: UnixDatagram,
+    said: mpsc::Receiver<(Instant, String)>,
 }
 
 impl Notified {
     fn start(role: Role, run_dir: &Path) -> Notified {
         let path = run_dir.join(format!("notify-{}.sock", role.name()));
         let socket = UnixDatagram::bind(&path).unwrap();
-        socket
-            .set_read_timeout(Some(Duration::from_millis(50)))
-            .unwrap();
+        let (tell, said) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buffer = [0u8; 256];
+            // Ends when the test drops the receiver and the next message comes.
+            while let Ok(n) = socket.recv(&mut buffer) {
+                let at = Instant::now();
+                for line in String::from_utf8_lossy(&buffer[..n]).lines() {
+                    if tell.send((at, line.to_string())).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
         let log = std::fs::File::create(run_dir.join(format!("{}.log", role.name()))).unwrap();
         let child = Command::new(bin_dir().join(format!("detangle-{}", role.name())))
             .arg("--config")
@@ -65,21 +79,28 @@ impl Notified {
         Notified {
             role,
             child: Reaped(child),
-            socket,
+            said,
         }
     }
 
     /// The notifications received within `window`, each with when it came.
     fn receive_for(&self, window: Duration) -> Vec<(Instant, String)> {
-        let mut got = vec![];
+        self.receive_until(None, window)
+    }
+
+    /// The notifications received until `last` came (it included), or
+    /// until `window` passed.
+    fn receive_until(&self, last: Option<&str>, window: Duration) -> Vec<(Instant, String)> {
         let until = Instant::now() + window;
-        let mut buffer = [0u8; 256];
-        while Instant::now() < until {
-            if let Ok(n) = self.socket.recv(&mut buffer) {
-                let text = String::from_utf8_lossy(&buffer[..n]);
-                for line in text.lines() {
-                    got.push((Instant::now(), line.to_string()));
-                }
+        let mut got = vec![];
+        while let Some(left) = until.checked_duration_since(Instant::now()) {
+            let Ok(message) = self.said.recv_timeout(left) else {
+                break;
+            };
+            let done = last == Some(message.1.as_str());
+            got.push(message);
+            if done {
+                break;
             }
         }
         got
@@ -176,11 +197,12 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
         );
     }
 
-    // A clean stop says STOPPING=1 and exits 0.
+    // A clean stop says STOPPING=1 and exits 0 (systemd waits far longer
+    // than the 5 s given here before it kills).
     for service in &mut services {
         kill(Pid::from_raw(service.child.0.id() as i32), Signal::SIGTERM).unwrap();
         let said: Vec<String> = service
-            .receive_for(Duration::from_millis(1500))
+            .receive_until(Some("STOPPING=1"), Duration::from_secs(5))
             .into_iter()
             .map(|(_, line)| line)
             .collect();
