@@ -136,9 +136,6 @@ impl Brush {
                 let dz = (speed * period).min(z - bottom);
                 (dz, dz / speed)
             };
-            if dz <= 0.0 {
-                break;
-            }
             z -= dz;
             t += dt;
             hair.advance(self.engage_x_mm, z, dt);
