@@ -251,6 +251,20 @@ impl SensorFormat {
     }
 }
 
+/// What plays the arm's GRBL controller in the rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RigArm {
+    /// The rig's own model of GRBL 1.1, stepped in simulated time: fast,
+    /// and checked against the firmware by the rig's differential test.
+    #[serde(rename = "model")]
+    Model,
+    /// The real GRBL 1.1h firmware (grbl-sim, built from
+    /// `../shared/peers/grbl-1.1h`), which the rig relays the line to and
+    /// whose step trace moves the brush.
+    #[serde(rename = "grbl-1.1h")]
+    Grbl11h,
+}
+
 /// How the simulated board ends each text line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -638,6 +652,8 @@ impl Default for WatchdogConfig {
 pub struct RigConfig {
     /// Name of the wig in the library that hangs in the live rig.
     pub wig: String,
+    /// What plays the arm's controller: the rig's model or the real firmware.
+    pub arm: RigArm,
     /// Share of the removable link a stroke removes from the hair it passes.
     pub removal: f64,
     /// Standard deviation of the load cell's noise, newtons.
@@ -669,6 +685,7 @@ impl Default for RigConfig {
     fn default() -> Self {
         Self {
             wig: DEFAULT_WIG.to_string(),
+            arm: RigArm::Model,
             removal: 0.5,
             noise_n: 0.03,
             seed: 1,

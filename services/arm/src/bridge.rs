@@ -10,15 +10,16 @@
 //! thread's job; the bridge does what follows a STOP: it discards the
 //! queue, reports Stopped with the cause and refuses motion until release.
 
-use detangle_shared::config::{Config, StopAction};
+use detangle_shared::config::Config;
 use detangle_shared::messages::{ArmPhase, ArmState, Lease, Stamper, StopCause, StrokeCommand};
 use tracing::{debug, error, info, warn};
 
+use crate::board::{Board, Needs};
 use crate::grbl::{
-    CYCLE_START, JOG_CANCEL, MachineState, Position, Response, STATUS_QUERY, Status, parse_line,
+    CYCLE_START, MachineState, Position, Response, SOFT_RESET, STATUS_QUERY, Status, parse_line,
 };
 use crate::lease::Permit;
-use crate::plan::{Jog, MotionPlan, MotionSettings};
+use crate::plan::{MotionPlan, MotionSettings};
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::Streamer;
 
@@ -30,13 +31,21 @@ pub const ANSWER_TIMEOUT_NS: u64 = 2_000_000_000;
 #[derive(Debug)]
 pub struct Bridge {
     settings: MotionSettings,
-    stop_action: StopAction,
+    /// The byte that stops the arm, also sent after a STOP to cancel a jog
+    /// that entered GRBL's planner afterwards.
+    stop_byte: u8,
+    /// What the configuration asks of the board's settings.
+    needs: Needs,
+    /// The board's settings, as `$$` reported them on this line.
+    board: Board,
+    /// Why the bridge cannot work with this board; set once, fatal.
+    refusal: Option<String>,
     status_period_ns: u64,
     /// How long a motion may wait for its first lease, nanoseconds.
     lease_ns: u64,
     /// A serial line is open: bytes may be written.
     online: bool,
-    /// The arm answered a status query on this line.
+    /// The arm answered a status query on this line and its settings fit.
     connected: bool,
     last_heard_ns: u64,
     next_poll_ns: u64,
@@ -46,6 +55,8 @@ pub struct Bridge {
     stops_seen: u64,
     /// A stop byte or jog cancel was written and the arm has not yet been seen not jogging.
     cancelling: bool,
+    /// A soft reset was written and GRBL's banner has not come back yet.
+    resetting: bool,
     plan: Option<MotionPlan>,
     /// The lease standing for the motion in `plan`.
     permit: Option<Permit>,
@@ -73,7 +84,10 @@ impl Bridge {
         let arm = &config.arm;
         Bridge {
             settings: MotionSettings::from(arm),
-            stop_action: arm.stop_action,
+            stop_byte: stop_byte(arm.stop_action),
+            needs: Needs::from(config),
+            board: Board::default(),
+            refusal: None,
             status_period_ns: (1e9 / arm.status_hz) as u64,
             lease_ns: (config.controller.lease_ms * 1e6) as u64,
             online: false,
@@ -83,6 +97,7 @@ impl Bridge {
             latched: StopState::INITIAL.cause,
             stops_seen: StopState::INITIAL.count,
             cancelling: false,
+            resetting: false,
             plan: None,
             permit: None,
             last_lease: None,
@@ -118,11 +133,17 @@ impl Bridge {
     pub fn link_opened(&mut self, now_ns: u64) {
         self.online = true;
         self.connected = false;
+        self.board = Board::default();
         self.streamer.reset();
         self.cancelling = false;
+        self.resetting = false;
         self.last_heard_ns = now_ns;
         self.next_poll_ns = now_ns + self.status_period_ns;
+        // Ends whatever line an earlier client left unfinished: GRBL answers
+        // the `\r` and the `\n` each, as two lines.
         self.output.extend_from_slice(b"\r\n");
+        self.streamer.sent(String::new());
+        self.streamer.sent(String::new());
         self.output.push(STATUS_QUERY);
     }
 
@@ -142,10 +163,17 @@ impl Bridge {
         self.fault = None;
         self.online = false;
         self.connected = false;
+        self.board = Board::default();
         self.waiting_for_rest = false;
         self.output.clear();
         self.streamer.reset();
         self.publish(now_ns, false);
+    }
+
+    /// Why this board cannot be used as configured (its `$$` settings do
+    /// not fit the configuration); the bridge must not go on.
+    pub fn refusal(&self) -> Option<&str> {
+        self.refusal.as_deref()
     }
 
     /// True when the arm has not answered a status query for [`ANSWER_TIMEOUT_NS`].
@@ -217,7 +245,7 @@ impl Bridge {
             );
             return;
         }
-        match MotionPlan::new(command, &self.settings) {
+        match MotionPlan::new(command, &self.settings, &self.position) {
             Ok(plan) => {
                 let mut permit = Permit::awaiting(stroke, now_ns, self.lease_ns);
                 if let Some(lease) = &self.last_lease {
@@ -255,10 +283,15 @@ impl Bridge {
     pub fn on_line(&mut self, line: &str, now_ns: u64) {
         match parse_line(line) {
             Ok(Response::Ok) => match self.streamer.answered() {
+                Some(answered) if answered.line == Board::QUERY => self.settings_read(now_ns),
+                Some(answered) if answered.line.is_empty() => {}
                 Some(answered) if answered.abandoned => {
-                    debug!(
+                    // Sent before the STOP and still in GRBL's receive
+                    // buffer when the stop byte came: it entered the
+                    // planner after the cancel, and moves unless cancelled.
+                    warn!(
                         line = answered.line,
-                        "an abandoned jog entered the planner: cancelling it"
+                        "a jog sent before the stop entered the planner: stopping it"
                     );
                     self.cancel_jogs();
                 }
@@ -267,9 +300,17 @@ impl Bridge {
                         plan.mark_accepted();
                     }
                 }
-                None => debug!("ok with no line outstanding (the wake-up line)"),
+                None => warn!("ok with no line outstanding"),
             },
             Ok(Response::Error(code)) => match self.streamer.answered() {
+                Some(answered) if answered.line == Board::QUERY => {
+                    // `$$` is refused while GRBL holds or runs a cycle: asked again at rest.
+                    debug!(code, "GRBL did not report its settings yet");
+                    self.board = Board::default();
+                }
+                Some(answered) if answered.line.is_empty() => {
+                    debug!(code, "GRBL refused what an earlier client left unfinished")
+                }
                 Some(answered) if !answered.abandoned => {
                     error!(
                         line = answered.line,
@@ -299,9 +340,15 @@ impl Bridge {
             Ok(Response::Welcome(version)) => {
                 warn!(version, "GRBL (re)started: its buffers are empty");
                 self.streamer.reset();
+                self.cancelling = false;
+                self.resetting = false;
+                if !self.board.is_read() {
+                    self.board = Board::default();
+                }
                 self.abandon(StopCause::None, now_ns);
             }
             Ok(Response::Feedback(message)) => info!(message, "GRBL message"),
+            Ok(Response::Setting { number, value }) => self.board.record(number, value),
             Err(e) => warn!(error = %e, "ignoring a line from the arm"),
         }
     }
@@ -389,7 +436,7 @@ impl Bridge {
         if self.online {
             if !written {
                 // The stop thread had no line to write to: the stop byte goes first of anything.
-                self.output.insert(0, stop_byte(self.stop_action));
+                self.output.insert(0, self.stop_byte);
             }
             self.cancelling = true;
         }
@@ -417,15 +464,6 @@ impl Bridge {
         self.last_heard_ns = now_ns;
         self.position = status.position;
         self.streamer.on_report(status.buffers);
-        if !self.connected {
-            self.connected = true;
-            info!(
-                state = ?status.state,
-                x_mm = status.position.x,
-                z_mm = status.position.z,
-                "the arm answered"
-            );
-        }
         if status.state != MachineState::Jog {
             self.cancelling = false;
         } else if self.latched.is_some() && !self.cancelling {
@@ -433,17 +471,69 @@ impl Bridge {
             // motion left by an earlier bridge): cancel it.
             self.cancel_jogs();
         }
-        if self.waiting_for_rest
-            && self.latched.is_none()
-            && status.state == (MachineState::Hold { complete: true })
-            && status.buffers.is_some_and(|b| b.blocks_queued() == 0)
-        {
+        let held = status.state == (MachineState::Hold { complete: true })
+            && status.buffers.is_none_or(|b| b.blocks_queued() == 0);
+        if held && !self.streamer.all_answered() && !self.resetting {
+            // GRBL parses no line while it holds: what waits in its receive
+            // buffer (sent before a STOP, or left by an earlier bridge)
+            // would run the moment the hold ends. At rest a soft reset
+            // discards it, keeps the position and raises no alarm.
+            warn!("GRBL holds with lines in its receive buffer: soft reset to discard them");
+            self.output.push(SOFT_RESET);
+            self.resetting = true;
+        }
+        if !self.connected {
+            self.ask_for_settings(status);
+        }
+        if self.waiting_for_rest && self.latched.is_none() && held && self.streamer.all_answered() {
             // A feed-hold STOP that found the arm at rest left GRBL holding
             // with nothing queued: resuming moves nothing and lets the motion start.
             self.output.push(CYCLE_START);
         }
         self.track_motion(status, now_ns);
         self.publish(now_ns, true);
+    }
+
+    /// Asks for `$$` once GRBL is at rest, every line answered and no
+    /// reset under way (it refuses `$$` while holding).
+    fn ask_for_settings(&mut self, status: &Status) {
+        let at_rest = matches!(status.state, MachineState::Idle | MachineState::Alarm);
+        if self.board.is_requested() || !at_rest || !self.streamer.all_answered() || self.resetting
+        {
+            return;
+        }
+        info!(
+            state = ?status.state,
+            x_mm = status.position.x,
+            y_mm = status.position.y,
+            z_mm = status.position.z,
+            "the arm answered; reading its settings"
+        );
+        self.output.extend_from_slice(Board::QUERY.as_bytes());
+        self.output.push(b'\n');
+        self.streamer.sent(Board::QUERY.into());
+        self.board.requested();
+    }
+
+    /// `$$` was answered: the board's settings are checked against the configuration.
+    fn settings_read(&mut self, now_ns: u64) {
+        match self.board.check(&self.needs) {
+            Ok(summary) => {
+                info!(
+                    max_rate_mm_per_min = ?summary.max_rate_mm_per_min,
+                    accel_mm_per_s2 = ?summary.accel_mm_per_s2,
+                    travel_mm = ?summary.travel_mm,
+                    braking_at_stroke_feed_mm = summary.braking_mm,
+                    "GRBL settings fit the configuration; the arm is connected"
+                );
+                self.connected = true;
+                self.publish(now_ns, false);
+            }
+            Err(reason) => {
+                error!(reason, "GRBL settings do not fit the configuration");
+                self.refusal = Some(reason);
+            }
+        }
     }
 
     fn track_motion(&mut self, status: &Status, now_ns: u64) {
@@ -460,34 +550,44 @@ impl Bridge {
         }
         let at_rest = status.at_rest() && self.streamer.all_answered();
         if self.waiting_for_rest {
-            self.waiting_for_rest = !at_rest;
+            if at_rest {
+                // The motion begins where the arm came to rest.
+                self.waiting_for_rest = false;
+                plan.start_from(&status.position);
+            }
             return;
         }
-        plan.observe(&status.position, status.buffers.map(|b| b.blocks_queued()));
+        plan.observe(
+            &status.position,
+            status.buffers.map(|b| b.blocks_queued()),
+            at_rest,
+        );
         if !at_rest {
             return;
         }
-        if plan.all_reached() && plan.ends_at(&status.position) {
+        // At rest with every line answered, GRBL ran every jog it was sent:
+        // the arm stands at the last one's target unless something else
+        // (a hold, a cancel, a limit) cut the motion short.
+        if let Some(last) = plan.last_sent()
+            && !last.ends_at(&status.position)
+        {
+            let short_of = plan.first_unreached().unwrap_or(last).line();
+            error!(
+                stroke = plan.stroke(),
+                line = short_of,
+                x_mm = status.position.x,
+                y_mm = status.position.y,
+                z_mm = status.position.z,
+                "the arm came to rest short of a jog's target: motion abandoned"
+            );
+            self.abandon(StopCause::None, now_ns);
+            return;
+        }
+        if plan.all_reached() {
             info!(stroke = plan.stroke(), "motion done");
             self.last_completed = plan.stroke();
             self.plan = None;
-            return;
         }
-        let short_of = match plan.first_unreached() {
-            Some(jog) => jog.line(),
-            // Every jog sent so far is done (they may have been moves to
-            // where the arm already stood): the rest is still to be streamed.
-            None if plan.next_unsent().is_some() => return,
-            None => plan.jogs().last().map(Jog::line).unwrap_or_default(),
-        };
-        error!(
-            stroke = plan.stroke(),
-            line = short_of,
-            x_mm = status.position.x,
-            z_mm = status.position.z,
-            "the arm came to rest short of a jog's target: motion abandoned"
-        );
-        self.abandon(StopCause::None, now_ns);
     }
 
     /// Gives up the running motion: cancel what GRBL has, forget what was
@@ -504,10 +604,12 @@ impl Bridge {
         self.publish(now_ns, false);
     }
 
-    /// Writes a jog cancel; no other is sent for a running jog until the arm is seen not jogging.
+    /// Writes the stop byte (a feed hold or jog cancel cancels a running
+    /// jog); no other is sent for a running jog until the arm is seen not
+    /// jogging.
     fn cancel_jogs(&mut self) {
         if self.online {
-            self.output.push(JOG_CANCEL);
+            self.output.push(self.stop_byte);
             self.cancelling = true;
         }
     }
@@ -550,11 +652,11 @@ mod tests {
     use std::collections::VecDeque;
     use std::convert::Infallible;
 
-    use detangle_shared::config::ArmConfig;
+    use detangle_shared::config::{ArmConfig, StopAction};
     use detangle_shared::messages::MotionKind;
 
     use super::*;
-    use crate::grbl::{Axis, FEED_HOLD};
+    use crate::grbl::{FEED_HOLD, JOG_CANCEL};
 
     const IDLE: &str = "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>";
     /// `controller.lease_ms` by default, in nanoseconds.
@@ -588,13 +690,46 @@ mod tests {
         }
     }
 
-    /// Connected to an idle arm, with the watchdog heard and not latched.
-    fn connected(stop_action: StopAction) -> Bridge {
+    /// What `$$` gives on the rig's board: GRBL 1.1h's defaults with feed,
+    /// acceleration and travel set up.
+    const SETTINGS: [&str; 13] = [
+        "$10=1",
+        "$20=0",
+        "$22=0",
+        "$110=20000.000",
+        "$111=20000.000",
+        "$112=20000.000",
+        "$120=2000.000",
+        "$121=2000.000",
+        "$122=2000.000",
+        "$130=200.000",
+        "$131=1000.000",
+        "$132=1000.000",
+        "ok",
+    ];
+
+    /// A line just opened to an idle arm: the wake-up answered, the
+    /// settings asked for; the watchdog heard and not latched.
+    fn opened(stop_action: StopAction) -> Bridge {
         let mut bridge = Bridge::new(&config(stop_action));
         bridge.link_opened(0);
         assert_eq!(bridge.take_output(), b"\r\n?");
+        bridge.on_line("ok", 1);
+        bridge.on_line("ok", 1);
         bridge.on_line(IDLE, 1);
+        assert_eq!(bridge.take_output(), b"$$\n");
         bridge.on_stop(released(0), 1);
+        assert_eq!(bridge.phase(), ArmPhase::Connecting);
+        bridge
+    }
+
+    /// Connected to an idle arm, with the watchdog heard and not latched.
+    fn connected(stop_action: StopAction) -> Bridge {
+        let mut bridge = opened(stop_action);
+        for line in SETTINGS {
+            bridge.on_line(line, 1);
+        }
+        assert_eq!(bridge.phase(), ArmPhase::Idle);
         bridge.take_states();
         bridge
     }
@@ -647,10 +782,28 @@ mod tests {
     /// A GRBL that accepts every jog at once and finishes one block per status report.
     #[derive(Default)]
     struct FakeArm {
-        planner: VecDeque<(Axis, f64)>,
+        planner: VecDeque<[Option<f64>; 3]>,
         position: Position,
         deepest: usize,
         received: Vec<String>,
+        /// Report the planner (`Bf:`), as `$10=3` asks.
+        buffers: bool,
+    }
+
+    /// A jog line's targets, X, Y and Z.
+    fn targets(line: &str) -> [Option<f64>; 3] {
+        let rest = line.strip_prefix("$J=G90 ").expect("an absolute jog");
+        let mut target = [None; 3];
+        for word in rest.split(' ') {
+            let axis = match word.as_bytes()[0] {
+                b'X' => 0,
+                b'Y' => 1,
+                b'Z' => 2,
+                _ => continue,
+            };
+            target[axis] = Some(word[1..].parse().unwrap());
+        }
+        target
     }
 
     impl FakeArm {
@@ -665,16 +818,7 @@ mod tests {
         fn deliver(&mut self, bridge: &mut Bridge, now: u64) {
             bridge.take_output();
             for line in stream(bridge, now) {
-                let rest = line.strip_prefix("$J=G90 ").unwrap();
-                // A travel to a section moves Y too: all at Y 0 here.
-                let rest = rest.strip_prefix("Y0.000 ").unwrap_or(rest);
-                let axis = if rest.starts_with('X') {
-                    Axis::X
-                } else {
-                    Axis::Z
-                };
-                let target: f64 = rest[1..].split(' ').next().unwrap().parse().unwrap();
-                self.planner.push_back((axis, target));
+                self.planner.push_back(targets(&line));
                 self.deepest = self.deepest.max(self.planner.len());
                 self.received.push(line);
                 bridge.on_line("ok", now);
@@ -683,22 +827,24 @@ mod tests {
 
         /// Finishes the oldest block, sends a status report and lets the bridge poll.
         fn report(&mut self, bridge: &mut Bridge, now: u64) {
-            if let Some((axis, target)) = self.planner.pop_front() {
-                match axis {
-                    Axis::X => self.position.x = target,
-                    Axis::Z => self.position.z = target,
-                }
+            if let Some([x, y, z]) = self.planner.pop_front() {
+                let p = &mut self.position;
+                (p.x, p.y, p.z) = (x.unwrap_or(p.x), y.unwrap_or(p.y), z.unwrap_or(p.z));
             }
             let state = if self.planner.is_empty() {
                 "Idle"
             } else {
                 "Jog"
             };
+            let buffers = if self.buffers {
+                format!("|Bf:{},128", 15 - self.planner.len())
+            } else {
+                String::new()
+            };
+            let p = &self.position;
             let report = format!(
-                "<{state}|MPos:{:.3},0.000,{:.3}|Bf:{},128|FS:0,0>",
-                self.position.x,
-                self.position.z,
-                15 - self.planner.len()
+                "<{state}|MPos:{:.3},{:.3},{:.3}{buffers}|FS:0,0>",
+                p.x, p.y, p.z
             );
             bridge.on_line(&report, now);
             bridge.poll(now);
@@ -730,7 +876,15 @@ mod tests {
         bridge.on_line("ok", 1);
         bridge.on_line("ok", 1);
         assert!(bridge.take_states().is_empty());
-        bridge.on_line("<Idle|MPos:0.000,0.000,42.000|Bf:15,128|FS:0,0>", 7);
+        bridge.on_line("<Idle|MPos:0.000,0.000,42.000|FS:0,0>", 7);
+        assert_eq!(bridge.take_output(), b"$$\n", "its settings are read first");
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Connecting, 0, StopCause::None)
+        );
+        for line in SETTINGS {
+            bridge.on_line(line, 7);
+        }
         let states = bridge.take_states();
         assert_eq!(states.len(), 1);
         assert_eq!(
@@ -755,59 +909,84 @@ mod tests {
 
     #[test]
     fn a_stroke_goes_through_its_phases_as_the_arm_reports_progress() {
-        let mut bridge = connected(StopAction::JogCancel);
-        start(&mut bridge, 7, MotionKind::Stroke, 10);
-        let mut arm = FakeArm::default();
-        bridge.poll(10);
-        let mut now = 10;
-        while bridge.phase() != ArmPhase::Idle {
-            now += 1;
-            arm.exchange(&mut bridge, now);
-            assert!(now < 1000, "stuck in {:?}", bridge.phase());
+        for buffers in [false, true] {
+            let mut bridge = connected(StopAction::JogCancel);
+            start(&mut bridge, 7, MotionKind::Stroke, 10);
+            let mut arm = FakeArm {
+                buffers,
+                ..FakeArm::default()
+            };
+            bridge.poll(10);
+            let mut now = 10;
+            while bridge.phase() != ArmPhase::Idle {
+                now += 1;
+                arm.exchange(&mut bridge, now);
+                assert!(now < 1000, "stuck in {:?}", bridge.phase());
+            }
+            let expected: Vec<String> = MotionPlan::new(
+                &command(7, MotionKind::Stroke),
+                &MotionSettings::from(&ArmConfig::default()),
+                &Position::default(),
+            )
+            .unwrap()
+            .jogs()
+            .iter()
+            .map(|j| j.line())
+            .collect();
+            assert_eq!(arm.received, expected);
+            assert_eq!(arm.deepest, 2, "at most two blocks in the planner");
+            let states = bridge.take_states();
+            assert_eq!(
+                distinct_phases(&states),
+                [
+                    (ArmPhase::Approaching, 7),
+                    (ArmPhase::Stroking, 7),
+                    (ArmPhase::Retracting, 7),
+                    (ArmPhase::Idle, 7)
+                ]
+            );
+            let last = states.last().unwrap();
+            assert_eq!(
+                (last.x_mm, last.z_mm, last.stop_cause),
+                (0.0, 5.0, StopCause::None)
+            );
         }
-        let expected: Vec<String> = MotionPlan::new(
-            &command(7, MotionKind::Stroke),
-            &MotionSettings::from(&ArmConfig::default()),
-        )
-        .unwrap()
-        .jogs()
-        .iter()
-        .map(|j| j.line())
-        .collect();
-        assert_eq!(arm.received, expected);
-        assert_eq!(arm.deepest, 2, "at most two blocks in the planner");
-        let states = bridge.take_states();
-        assert_eq!(
-            distinct_phases(&states),
-            [
-                (ArmPhase::Approaching, 7),
-                (ArmPhase::Stroking, 7),
-                (ArmPhase::Retracting, 7),
-                (ArmPhase::Idle, 7)
-            ]
-        );
-        let last = states.last().unwrap();
-        assert_eq!(
-            (last.x_mm, last.z_mm, last.stop_cause),
-            (0.0, 5.0, StopCause::None)
-        );
     }
 
     #[test]
     fn stroking_begins_only_once_the_engage_has_finished() {
+        // No `Bf:` in the reports ($10=1): progress is the position passing targets.
         let mut bridge = connected(StopAction::JogCancel);
         start(&mut bridge, 1, MotionKind::Stroke, 10);
         bridge.poll(10);
-        bridge.on_line(IDLE, 11);
-        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        let at = |state: &str, x: f64| format!("<{state}|MPos:{x:.3},0.000,20.000|FS:0,0>");
+        bridge.on_line(&at("Idle", 0.0), 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2, "disengage and travel");
         bridge.on_line("ok", 12);
         bridge.on_line("ok", 12);
-        bridge.on_line("<Jog|MPos:0.000,0.000,20.000|Bf:14,128|FS:15000,0>", 13);
-        assert_eq!(pump(&mut bridge, 13), ["$J=G90 X30.000 F15000.000"]);
+        bridge.on_line(&at("Idle", 0.0), 13);
+        let engage = pump(&mut bridge, 13);
+        assert_eq!(
+            engage,
+            ["$J=G90 X5.000 F15000.000", "$J=G90 X10.000 F15000.000"]
+        );
         bridge.on_line("ok", 14);
-        bridge.on_line("<Jog|MPos:29.900,0.000,20.000|Bf:13,128|FS:15000,0>", 15);
+        bridge.on_line("ok", 14);
+        // Blending through X5 without stopping there: the next segment goes out.
+        bridge.on_line(&at("Jog", 6.2), 15);
+        assert_eq!(pump(&mut bridge, 15), ["$J=G90 X15.000 F15000.000"]);
+        for (x, next) in [(12.0, "X20"), (17.5, "X25"), (21.0, "X30"), (26.0, "Z15")] {
+            bridge.on_line("ok", 16);
+            bridge.on_line(&at("Jog", x), 16);
+            assert_eq!(bridge.phase(), ArmPhase::Approaching);
+            let sent = pump(&mut bridge, 16);
+            assert_eq!(sent.len(), 1, "{sent:?}");
+            assert!(sent[0].contains(next), "{sent:?}");
+        }
+        bridge.on_line("ok", 17);
+        bridge.on_line(&at("Jog", 29.9), 17);
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
-        bridge.on_line("<Jog|MPos:29.960,0.000,20.000|Bf:14,128|FS:15000,0>", 16);
+        bridge.on_line(&at("Jog", 29.96), 18);
         assert_eq!(bridge.phase(), ArmPhase::Stroking);
     }
 
@@ -841,6 +1020,9 @@ mod tests {
             arm.received,
             [
                 "$J=G90 X0.000 F15000.000",
+                "$J=G90 Y0.000 Z5.000 F15000.000",
+                "$J=G90 Y0.000 Z10.000 F15000.000",
+                "$J=G90 Y0.000 Z15.000 F15000.000",
                 "$J=G90 Y0.000 Z20.000 F15000.000"
             ]
         );
@@ -1065,12 +1247,14 @@ mod tests {
         bridge.on_command(&command(7, MotionKind::Stroke), 10);
         bridge.poll(10);
         let mut arm = FakeArm::default();
-        for now in 11..15 {
+        let mut now = 10;
+        while bridge.phase() != ArmPhase::Stroking {
+            now += 1;
             arm.exchange(&mut bridge, now);
+            assert!(now < 100, "stuck in {:?}", bridge.phase());
         }
         let sent = arm.received.len();
         assert!(sent > 2, "the motion ran: {:?}", arm.received);
-        assert_eq!(bridge.phase(), ArmPhase::Stroking);
         bridge.take_output();
         bridge.on_lease(&lease(7, 2000), 500);
         bridge.poll(1999);
@@ -1161,7 +1345,7 @@ mod tests {
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
         assert_eq!(
             pump(&mut bridge, 13),
-            ["$J=G90 X30.000 F15000.000", "$J=G90 Z15.000 F6000.000"]
+            ["$J=G90 X5.000 F15000.000", "$J=G90 X10.000 F15000.000"]
         );
     }
 
@@ -1170,10 +1354,11 @@ mod tests {
         let mut bridge = connected(StopAction::JogCancel);
         start(&mut bridge, 2, MotionKind::Park, 10);
         bridge.on_line(IDLE, 11);
-        pump(&mut bridge, 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
         bridge.on_line("ok", 12);
         bridge.on_line("ok", 12);
-        bridge.on_line("<Idle|MPos:0.000,0.000,12.000|Bf:15,128|FS:0,0>", 13);
+        // Something else stopped the arm between the two targets (Z0 and Z5).
+        bridge.on_line("<Idle|MPos:0.000,0.000,3.000|Bf:15,128|FS:0,0>", 13);
         assert_eq!(bridge.phase(), ArmPhase::Fault);
     }
 
@@ -1221,7 +1406,12 @@ mod tests {
         );
         // A new line: Stopped as soon as the arm answers, since the STOP is latched.
         bridge.link_opened(200);
+        bridge.on_line("ok", 201);
+        bridge.on_line("ok", 201);
         bridge.on_line(IDLE, 201);
+        for line in SETTINGS {
+            bridge.on_line(line, 201);
+        }
         assert_eq!(bridge.phase(), ArmPhase::Stopped);
     }
 
@@ -1241,10 +1431,15 @@ mod tests {
 
     #[test]
     fn shutdown_cancels_jogs() {
-        let (mut bridge, _arm) = mid_stroke(StopAction::FeedHold);
-        bridge.take_output();
-        bridge.shutdown();
-        assert_eq!(bridge.take_output(), [JOG_CANCEL]);
+        for (action, byte) in [
+            (StopAction::JogCancel, JOG_CANCEL),
+            (StopAction::FeedHold, FEED_HOLD),
+        ] {
+            let (mut bridge, _arm) = mid_stroke(action);
+            bridge.take_output();
+            bridge.shutdown();
+            assert_eq!(bridge.take_output(), [byte]);
+        }
     }
 
     #[test]

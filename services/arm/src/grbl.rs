@@ -5,18 +5,22 @@
 //! Plain functions on text, no I/O, so that every quirk of the protocol is
 //! pinned down by a unit test rather than discovered on the arm.
 
-use std::fmt;
-
 /// Realtime byte: ask for a status report. GRBL answers at once, whatever it is doing.
 pub const STATUS_QUERY: u8 = b'?';
 /// Realtime byte: feed hold. While jogging GRBL 1.1 treats it as a jog
-/// cancel (decelerate, discard every queued jog); at rest it enters `Hold:0`
-/// until [`CYCLE_START`].
+/// cancel (decelerate, flush the planner); at rest it enters `Hold:0`,
+/// where GRBL parses no line (a line received then waits in its receive
+/// buffer, and runs once [`CYCLE_START`] ends the hold).
 pub const FEED_HOLD: u8 = b'!';
 /// Realtime byte: cycle start, which ends a hold.
 pub const CYCLE_START: u8 = b'~';
-/// Realtime byte: decelerate to a stop and discard every queued jog.
+/// Realtime byte: decelerate to a stop and flush the planner. GRBL honours
+/// it only in the `Jog` state, and keeps what waits in its receive buffer:
+/// a jog line there runs after the cancel.
 pub const JOG_CANCEL: u8 = 0x85;
+/// Realtime byte: soft reset. At rest it empties the receive buffer and
+/// the planner and keeps the position; while moving it raises an alarm.
+pub const SOFT_RESET: u8 = 0x18;
 /// `Bf:` blocks available when GRBL's 16-block planner is empty (one block is reserved).
 pub const PLANNER_BLOCKS_WHEN_EMPTY: u16 = 15;
 /// Size of GRBL's serial receive buffer, bytes.
@@ -112,6 +116,13 @@ pub enum Response {
     Welcome(String),
     /// A bracketed message such as `[MSG:'$H'|'$X' to unlock]`, without the brackets.
     Feedback(String),
+    /// One line of the `$$` settings report, `$110=20000.000`.
+    Setting {
+        /// The setting's number.
+        number: u16,
+        /// Its value.
+        value: f64,
+    },
 }
 
 /// A line from GRBL that is not what GRBL 1.1 sends.
@@ -147,10 +158,18 @@ pub fn parse_line(line: &str) -> Result<Response, ParseError> {
         Ok(Response::Welcome(version.to_string()))
     } else if let Some(inner) = text.strip_prefix('[').and_then(|t| t.strip_suffix(']')) {
         Ok(Response::Feedback(inner.to_string()))
+    } else if let Some((number, value)) = text.strip_prefix('$').and_then(|t| t.split_once('=')) {
+        match (number.parse(), value.parse::<f64>()) {
+            (Ok(number), Ok(value)) if value.is_finite() => Ok(Response::Setting { number, value }),
+            _ => Err(malformed(
+                text,
+                "a setting is $N=value, with N a whole number and value a finite number",
+            )),
+        }
     } else {
         Err(malformed(
             text,
-            "not a GRBL 1.1 response: expected ok, error:N, ALARM:N, <status>, [message] or the Grbl banner",
+            "not a GRBL 1.1 response: expected ok, error:N, ALARM:N, <status>, [message], $N=value or the Grbl banner",
         ))
     }
 }
@@ -253,52 +272,17 @@ fn parse_numbers<T: std::str::FromStr + Copy + Default, const N: usize>(
     parts.next().is_none().then_some(out)
 }
 
-/// The axes detangle moves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Axis {
-    /// In and out of the hair.
-    X,
-    /// Up and down along the hair.
-    Z,
-}
-
-impl Axis {
-    /// This axis's coordinate in `position`.
-    pub fn of(self, position: &Position) -> f64 {
-        match self {
-            Axis::X => position.x,
-            Axis::Z => position.z,
+/// An absolute jog of the axes given, in the order X, Y, Z, e.g.
+/// `$J=G90 Y80.000 Z115.000 F15000.000` (no line ending).
+pub fn jog_line(target: [Option<f64>; 3], feed_mm_per_min: f64) -> String {
+    let mut line = String::from("$J=G90");
+    for (name, value) in ["X", "Y", "Z"].into_iter().zip(target) {
+        if let Some(mm) = value {
+            line.push_str(&format!(" {name}{}", millimetres(mm)));
         }
     }
-}
-
-impl fmt::Display for Axis {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Axis::X => "X",
-            Axis::Z => "Z",
-        })
-    }
-}
-
-/// An absolute jog of one axis, e.g. `$J=G90 Z115.000 F6000.000` (no line ending).
-pub fn jog_line(axis: Axis, target_mm: f64, feed_mm_per_min: f64) -> String {
-    format!(
-        "$J=G90 {axis}{} F{}",
-        millimetres(target_mm),
-        millimetres(feed_mm_per_min)
-    )
-}
-
-/// An absolute jog of one axis together with Y, which places the brush at
-/// a section of the head, e.g. `$J=G90 Y80.000 Z115.000 F15000.000`.
-pub fn section_jog_line(y_mm: f64, axis: Axis, target_mm: f64, feed_mm_per_min: f64) -> String {
-    format!(
-        "$J=G90 Y{} {axis}{} F{}",
-        millimetres(y_mm),
-        millimetres(target_mm),
-        millimetres(feed_mm_per_min)
-    )
+    line.push_str(&format!(" F{}", millimetres(feed_mm_per_min)));
+    line
 }
 
 /// A number with three decimals, never `-0.000`.
@@ -424,6 +408,27 @@ mod tests {
     }
 
     #[test]
+    fn settings_lines_are_read() {
+        assert_eq!(
+            parse_line("$110=20000.000\r").unwrap(),
+            Response::Setting {
+                number: 110,
+                value: 20000.0
+            }
+        );
+        assert_eq!(
+            parse_line("$10=1").unwrap(),
+            Response::Setting {
+                number: 10,
+                value: 1.0
+            }
+        );
+        for bad in ["$x=1", "$110=", "$110=fast", "$=3"] {
+            assert!(parse_line(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
     fn banner_and_messages_are_read() {
         assert_eq!(
             parse_line("Grbl 1.1h ['$' for help]").unwrap(),
@@ -437,16 +442,16 @@ mod tests {
 
     #[test]
     fn jogs_are_absolute_with_three_decimals() {
-        assert_eq!(jog_line(Axis::X, 0.0, 15000.0), "$J=G90 X0.000 F15000.000");
+        let x = |mm| [Some(mm), None, None];
+        let z = |mm| [None, None, Some(mm)];
+        assert_eq!(jog_line(x(0.0), 15000.0), "$J=G90 X0.000 F15000.000");
+        assert_eq!(jog_line(z(115.0), 6000.0), "$J=G90 Z115.000 F6000.000");
+        assert_eq!(jog_line(z(12.34567), 600.5), "$J=G90 Z12.346 F600.500");
+        assert_eq!(jog_line(x(-0.0001), 100.0), "$J=G90 X0.000 F100.000");
+        assert_eq!(jog_line(z(-3.5), 100.0), "$J=G90 Z-3.500 F100.000");
         assert_eq!(
-            jog_line(Axis::Z, 115.0, 6000.0),
-            "$J=G90 Z115.000 F6000.000"
+            jog_line([None, Some(80.0), Some(115.0)], 15000.0),
+            "$J=G90 Y80.000 Z115.000 F15000.000"
         );
-        assert_eq!(
-            jog_line(Axis::Z, 12.34567, 600.5),
-            "$J=G90 Z12.346 F600.500"
-        );
-        assert_eq!(jog_line(Axis::X, -0.0001, 100.0), "$J=G90 X0.000 F100.000");
-        assert_eq!(jog_line(Axis::Z, -3.5, 100.0), "$J=G90 Z-3.500 F100.000");
     }
 }

@@ -14,12 +14,14 @@
 //! thread's decision for the bookkeeping.
 //!
 //! The logic lives in plain structs with no IPC, each unit-tested on its own:
-//! [`grbl`] (the protocol), [`plan`] (commands into jogs, and phases),
+//! [`grbl`] (the protocol), [`board`] (the board's `$$` settings against
+//! the configuration), [`plan`] (commands into jogs, and phases),
 //! [`streamer`] (flow control), [`lease`] (motion permits), [`stop`] (when
 //! to stop) and [`bridge`] (all of the main loop's decisions). [`link`] is
 //! the serial line.
 #![deny(missing_docs)]
 
+pub mod board;
 pub mod bridge;
 pub mod grbl;
 pub mod lease;
@@ -154,6 +156,14 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         }
         for state in bridge.take_states() {
             ipc::send(&states, state);
+        }
+        if let Some(reason) = bridge.refusal().map(str::to_string) {
+            bridge.shutdown();
+            if let Some(open) = link.as_mut() {
+                let _ = open.write(&bridge.take_output());
+            }
+            stop_thread.stop();
+            return Err(format!("arm.port {}: {reason}", arm.port).into());
         }
         if bridge.phase() != ArmPhase::Connecting {
             retry.succeeded();

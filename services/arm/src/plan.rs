@@ -1,14 +1,23 @@
 //! The motion planner: turns a [`StrokeCommand`] into the absolute GRBL jogs
-//! that carry it out, and follows the arm's reported position to know which
-//! of them have finished and so which [`ArmPhase`] the motion is in.
+//! that carry it out, and follows what the arm reports to know which of
+//! them have finished and so which [`ArmPhase`] the motion is in.
 //!
-//! A stroke is cut into short segments so that the arm never has much motion
-//! queued: if the bridge dies, the arm runs at most what is in its planner.
+//! Every motion, not only the stroke, is cut into segments of at most
+//! `arm.segment_mm`: the disengage, the travel to the section and the start
+//! height, the engage, the stroke and the retreat. With at most
+//! [`MAX_PLANNER_BLOCKS`](crate::streamer::MAX_PLANNER_BLOCKS) of them in
+//! GRBL's planner, a dead bridge leaves the arm that much motion, and GRBL
+//! plans the last block it holds to end at rest, so the arm stops within
+//! it whatever the feed.
+//!
+//! A jog is done once the reported position has passed its target along
+//! the jog's own direction: collinear segments blend at their junctions, so
+//! a moving arm never reports a segment's exact target.
 
 use detangle_shared::config::ArmConfig;
 use detangle_shared::messages::{ArmPhase, MotionKind, StrokeCommand};
 
-use crate::grbl::{Axis, Position, jog_line, section_jog_line};
+use crate::grbl::{Position, jog_line};
 
 /// How close the reported position must come to a jog's target for the jog to count as done, millimetres.
 pub const REACHED_MM: f64 = 0.05;
@@ -20,7 +29,7 @@ pub struct MotionSettings {
     pub travel_feed_mm_per_min: f64,
     /// X at which the brush is in the hair, millimetres.
     pub engage_x_mm: f64,
-    /// Longest stroke segment, millimetres.
+    /// Longest jog of any motion, millimetres.
     pub segment_mm: f64,
 }
 
@@ -34,16 +43,23 @@ impl From<&ArmConfig> for MotionSettings {
     }
 }
 
-/// One absolute jog of one axis, and the phase the motion is in while it runs.
+/// A machine position as X, Y and Z, millimetres.
+pub type Point = [f64; 3];
+
+fn point(position: &Position) -> Point {
+    [position.x, position.y, position.z]
+}
+
+/// One absolute jog, and the phase the motion is in while it runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Jog {
-    /// The axis that moves.
-    pub axis: Axis,
-    /// Where it moves to, machine millimetres.
-    pub target_mm: f64,
-    /// The section's Y, travelled to in the same jog: set on the travel to
-    /// a stroke's start height, so that moving between sections adds no jog.
-    pub section_y_mm: Option<f64>,
+    /// Where the arm is when the jog starts: the previous jog's target, or
+    /// where the arm stood when the motion began.
+    pub from: Point,
+    /// Where the jog ends.
+    pub to: Point,
+    /// The axes its line names (X, Y, Z): those its part of the motion moves.
+    pub axes: [bool; 3],
     /// How fast, millimetres per minute.
     pub feed_mm_per_min: f64,
     /// The phase reported until this jog has finished.
@@ -53,19 +69,35 @@ pub struct Jog {
 impl Jog {
     /// The GRBL line for this jog, without line ending.
     pub fn line(&self) -> String {
-        match self.section_y_mm {
-            Some(y) => section_jog_line(y, self.axis, self.target_mm, self.feed_mm_per_min),
-            None => jog_line(self.axis, self.target_mm, self.feed_mm_per_min),
-        }
+        let target = std::array::from_fn(|i| self.axes[i].then_some(self.to[i]));
+        jog_line(target, self.feed_mm_per_min)
     }
 
-    /// True when `position` is at this jog's target.
-    pub fn reached(&self, position: &Position) -> bool {
-        let y_reached = self
-            .section_y_mm
-            .is_none_or(|y| (position.y - y).abs() <= REACHED_MM);
-        y_reached && (self.axis.of(position) - self.target_mm).abs() <= REACHED_MM
+    /// Its length, millimetres.
+    pub fn length_mm(&self) -> f64 {
+        distance(&self.from, &self.to)
     }
+
+    /// True when `position` is at this jog's target or past it along the
+    /// jog's direction, on every axis it moves. A jog that moves nothing
+    /// (to where the arm already stands) is done as soon as the one before it.
+    pub fn reached(&self, position: &Position) -> bool {
+        let at = point(position);
+        (0..3).all(|i| {
+            let travel = self.to[i] - self.from[i];
+            travel.abs() <= REACHED_MM || (at[i] - self.to[i]) * travel.signum() >= -REACHED_MM
+        })
+    }
+
+    /// True when `position` is at this jog's target on every axis.
+    pub fn ends_at(&self, position: &Position) -> bool {
+        let at = point(position);
+        (0..3).all(|i| (at[i] - self.to[i]).abs() <= REACHED_MM)
+    }
+}
+
+fn distance(a: &Point, b: &Point) -> f64 {
+    (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>().sqrt()
 }
 
 /// A command that cannot be carried out as given.
@@ -82,27 +114,37 @@ pub struct PlanError {
     pub allowed: String,
 }
 
-/// The heights a stroke from `start_z` down to `end_z` stops at: equal
-/// segments no longer than `max_segment`, the last exactly at `end_z`.
-pub fn segment_targets(start_z: f64, end_z: f64, max_segment: f64) -> Vec<f64> {
-    let length = (start_z - end_z).abs();
+/// The points a straight move from `from` to `to` stops at: equal
+/// segments no longer than `max_segment`, the last exactly at `to`, and
+/// one (at `to`) when the move is shorter than a rounding error.
+pub fn segment_targets(from: Point, to: Point, max_segment: f64) -> Vec<Point> {
+    let length = distance(&from, &to);
     // The tolerance keeps 115 / 5 at 23 segments despite rounding.
     let count = ((length / max_segment) - 1e-9).ceil().max(1.0) as usize;
     (1..=count)
         .map(|i| {
             if i == count {
-                end_z
+                to
             } else {
-                start_z + (end_z - start_z) * i as f64 / count as f64
+                let share = i as f64 / count as f64;
+                std::array::from_fn(|a| from[a] + (to[a] - from[a]) * share)
             }
         })
         .collect()
 }
 
+/// One straight part of a motion: which axes move to where, how fast, in which phase.
+struct Leg {
+    target: [Option<f64>; 3],
+    feed_mm_per_min: f64,
+    phase: ArmPhase,
+}
+
 /// One motion being carried out: its jogs, how many were sent, how many finished.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotionPlan {
-    stroke: u32,
+    command: StrokeCommand,
+    settings: MotionSettings,
     jogs: Vec<Jog>,
     sent: usize,
     accepted: usize,
@@ -110,97 +152,57 @@ pub struct MotionPlan {
 }
 
 impl MotionPlan {
-    /// Expands a command into its jogs, all absolute:
-    /// a stroke disengages (X0), travels to its section (Y) and start height,
-    /// engages, brushes down in segments and disengages; a park disengages
-    /// and travels to its section and start height.
+    /// Checks a command and expands it into its jogs from `from`, all
+    /// absolute: a stroke disengages (X0), travels to its section (Y) and
+    /// start height, engages, brushes down and disengages; a park
+    /// disengages and travels to its section and start height; a retract
+    /// disengages. Each part is cut into segments of at most
+    /// `settings.segment_mm`.
     pub fn new(
         command: &StrokeCommand,
         settings: &MotionSettings,
+        from: &Position,
     ) -> Result<MotionPlan, PlanError> {
-        let stroke = command.stroke;
-        let invalid = |field, value, allowed: &str| PlanError {
-            stroke,
-            field,
-            value,
-            allowed: allowed.to_string(),
-        };
-        if !command.start_z_mm.is_finite() {
-            return Err(invalid(
-                "start_z_mm",
-                command.start_z_mm,
-                "must be a finite height",
-            ));
-        }
-        let travel = settings.travel_feed_mm_per_min;
-        if !command.y_mm.is_finite() {
-            return Err(invalid("y_mm", command.y_mm, "must be a finite position"));
-        }
-        let jog = |axis, target_mm, feed_mm_per_min, phase| Jog {
-            axis,
-            target_mm,
-            section_y_mm: None,
-            feed_mm_per_min,
-            phase,
-        };
-        if command.kind == MotionKind::Retract {
-            return Ok(MotionPlan {
-                stroke,
-                jogs: vec![jog(Axis::X, 0.0, travel, ArmPhase::Retracting)],
-                sent: 0,
-                accepted: 0,
-                reached: 0,
-            });
-        }
-        let mut jogs = vec![
-            jog(Axis::X, 0.0, travel, ArmPhase::Approaching),
-            Jog {
-                section_y_mm: Some(command.y_mm),
-                ..jog(Axis::Z, command.start_z_mm, travel, ArmPhase::Approaching)
-            },
-        ];
-        if command.kind == MotionKind::Stroke {
-            let feed = command.feed_mm_per_min;
-            if !(feed.is_finite() && feed > 0.0) {
-                return Err(invalid(
-                    "feed_mm_per_min",
-                    feed,
-                    "must be a positive number",
-                ));
-            }
-            if !(command.end_z_mm.is_finite() && command.end_z_mm < command.start_z_mm) {
-                return Err(invalid(
-                    "end_z_mm",
-                    command.end_z_mm,
-                    &format!(
-                        "must be a finite height below start_z_mm ({}): a stroke brushes downwards",
-                        command.start_z_mm
-                    ),
-                ));
-            }
-            jogs.push(jog(
-                Axis::X,
-                settings.engage_x_mm,
-                travel,
-                ArmPhase::Approaching,
-            ));
-            for z in segment_targets(command.start_z_mm, command.end_z_mm, settings.segment_mm) {
-                jogs.push(jog(Axis::Z, z, feed, ArmPhase::Stroking));
-            }
-            jogs.push(jog(Axis::X, 0.0, travel, ArmPhase::Retracting));
-        }
-        Ok(MotionPlan {
-            stroke,
-            jogs,
+        check(command)?;
+        let mut plan = MotionPlan {
+            command: *command,
+            settings: settings.clone(),
+            jogs: Vec::new(),
             sent: 0,
             accepted: 0,
             reached: 0,
-        })
+        };
+        plan.start_from(from);
+        Ok(plan)
+    }
+
+    /// Lays the jogs out again from where the arm stands, before any was
+    /// sent: the motion begins where the arm came to rest.
+    pub fn start_from(&mut self, from: &Position) {
+        let mut at = point(from);
+        self.jogs.clear();
+        for leg in legs(&self.command, &self.settings) {
+            let to: Point = std::array::from_fn(|i| leg.target[i].unwrap_or(at[i]));
+            let axes = leg.target.map(|t| t.is_some());
+            for target in segment_targets(at, to, self.settings.segment_mm) {
+                self.jogs.push(Jog {
+                    from: at,
+                    to: target,
+                    axes,
+                    feed_mm_per_min: leg.feed_mm_per_min,
+                    phase: leg.phase,
+                });
+                at = target;
+            }
+        }
+        self.sent = 0;
+        self.accepted = 0;
+        self.reached = 0;
     }
 
     /// The controller's number for this motion.
     pub fn stroke(&self) -> u32 {
-        self.stroke
+        self.command.stroke
     }
 
     /// Every jog of the motion, in order.
@@ -218,6 +220,11 @@ impl MotionPlan {
         self.sent = (self.sent + 1).min(self.jogs.len());
     }
 
+    /// True once any jog of the motion was written.
+    pub fn started(&self) -> bool {
+        self.sent > 0
+    }
+
     /// Jogs sent whose target has not been reached yet.
     pub fn in_flight(&self) -> usize {
         self.sent - self.reached
@@ -231,17 +238,21 @@ impl MotionPlan {
 
     /// Advances past every finished jog, in order.
     ///
-    /// GRBL answers a jog when it enters the planner and reports the blocks
-    /// still queued, so `accepted − queued` jogs have finished. That is exact
-    /// even when blended segments pass their targets without stopping, which
-    /// a polled position never shows. Without a planner report, the reported
-    /// position at a jog's target is the evidence.
-    pub fn observe(&mut self, position: &Position, blocks_queued: Option<usize>) {
+    /// GRBL answers a jog when it enters the planner; when it reports its
+    /// planner (`Bf:`, with `$10` bit 1), `accepted − queued` jogs have
+    /// finished. Otherwise a jog is done once the position has passed its
+    /// target. `at_rest` says GRBL is idle with every line answered: every
+    /// jog sent has then run, and if the arm stands at the last one's
+    /// target, all of them are done.
+    pub fn observe(&mut self, position: &Position, blocks_queued: Option<usize>, at_rest: bool) {
         if let Some(queued) = blocks_queued {
             self.reached = self.reached.max(self.accepted.saturating_sub(queued));
         }
         while self.reached < self.sent && self.jogs[self.reached].reached(position) {
             self.reached += 1;
+        }
+        if at_rest && self.sent > 0 && self.jogs[self.sent - 1].ends_at(position) {
+            self.reached = self.sent;
         }
     }
 
@@ -250,24 +261,9 @@ impl MotionPlan {
         self.reached == self.jogs.len()
     }
 
-    /// True when `position` is where the motion ends: at the last target of
-    /// every axis it moves. A motion whose blocks all left the planner but
-    /// that rests elsewhere was cut short by something other than the bridge.
-    pub fn ends_at(&self, position: &Position) -> bool {
-        let at_section = self
-            .jogs
-            .iter()
-            .rev()
-            .find_map(|jog| jog.section_y_mm)
-            .is_none_or(|y| (position.y - y).abs() <= REACHED_MM);
-        at_section
-            && [Axis::X, Axis::Z].into_iter().all(|axis| {
-                self.jogs
-                    .iter()
-                    .rev()
-                    .find(|jog| jog.axis == axis)
-                    .is_none_or(|jog| (axis.of(position) - jog.target_mm).abs() <= REACHED_MM)
-            })
+    /// The last jog written, if any.
+    pub fn last_sent(&self) -> Option<&Jog> {
+        self.sent.checked_sub(1).map(|i| &self.jogs[i])
     }
 
     /// The oldest sent jog whose target has not been reached.
@@ -280,6 +276,79 @@ impl MotionPlan {
         let index = self.reached.min(self.jogs.len() - 1);
         self.jogs[index].phase
     }
+}
+
+/// Refuses a command that cannot be carried out, naming the field.
+fn check(command: &StrokeCommand) -> Result<(), PlanError> {
+    let invalid = |field, value, allowed: &str| PlanError {
+        stroke: command.stroke,
+        field,
+        value,
+        allowed: allowed.to_string(),
+    };
+    if !command.start_z_mm.is_finite() {
+        return Err(invalid(
+            "start_z_mm",
+            command.start_z_mm,
+            "must be a finite height",
+        ));
+    }
+    if !command.y_mm.is_finite() {
+        return Err(invalid("y_mm", command.y_mm, "must be a finite position"));
+    }
+    if command.kind != MotionKind::Stroke {
+        return Ok(());
+    }
+    let feed = command.feed_mm_per_min;
+    if !(feed.is_finite() && feed > 0.0) {
+        return Err(invalid(
+            "feed_mm_per_min",
+            feed,
+            "must be a positive number",
+        ));
+    }
+    if !(command.end_z_mm.is_finite() && command.end_z_mm < command.start_z_mm) {
+        return Err(invalid(
+            "end_z_mm",
+            command.end_z_mm,
+            &format!(
+                "must be a finite height below start_z_mm ({}): a stroke brushes downwards",
+                command.start_z_mm
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The straight parts of a checked command, in order.
+fn legs(command: &StrokeCommand, settings: &MotionSettings) -> Vec<Leg> {
+    let travel = settings.travel_feed_mm_per_min;
+    let x = |x, phase| Leg {
+        target: [Some(x), None, None],
+        feed_mm_per_min: travel,
+        phase,
+    };
+    if command.kind == MotionKind::Retract {
+        return vec![x(0.0, ArmPhase::Retracting)];
+    }
+    let mut legs = vec![
+        x(0.0, ArmPhase::Approaching),
+        Leg {
+            target: [None, Some(command.y_mm), Some(command.start_z_mm)],
+            feed_mm_per_min: travel,
+            phase: ArmPhase::Approaching,
+        },
+    ];
+    if command.kind == MotionKind::Stroke {
+        legs.push(x(settings.engage_x_mm, ArmPhase::Approaching));
+        legs.push(Leg {
+            target: [None, None, Some(command.end_z_mm)],
+            feed_mm_per_min: command.feed_mm_per_min,
+            phase: ArmPhase::Stroking,
+        });
+        legs.push(x(0.0, ArmPhase::Retracting));
+    }
+    legs
 }
 
 #[cfg(test)]
@@ -307,52 +376,84 @@ mod tests {
         }
     }
 
+    fn at(x: f64, y: f64, z: f64) -> Position {
+        Position { x, y, z }
+    }
+
+    fn plan(kind: MotionKind, start: f64, end: f64, from: Position) -> MotionPlan {
+        MotionPlan::new(&command(kind, start, end), &settings(), &from).unwrap()
+    }
+
     fn lines(plan: &MotionPlan) -> Vec<String> {
         plan.jogs().iter().map(Jog::line).collect()
     }
 
     #[test]
-    fn a_stroke_expands_into_absolute_jogs() {
-        let plan = MotionPlan::new(&command(MotionKind::Stroke, 120.0, 5.0), &settings()).unwrap();
+    fn a_stroke_from_its_start_expands_into_absolute_segments() {
+        // The arm already clear of the hair, at the start height.
+        let plan = plan(MotionKind::Stroke, 120.0, 5.0, at(0.0, 0.0, 120.0));
         let mut expected = vec![
             "$J=G90 X0.000 F15000.000".to_string(),
             "$J=G90 Y0.000 Z120.000 F15000.000".into(),
-            "$J=G90 X30.000 F15000.000".into(),
         ];
+        for x in [5, 10, 15, 20, 25, 30] {
+            expected.push(format!("$J=G90 X{x}.000 F15000.000"));
+        }
         for i in 1..=23 {
             expected.push(format!("$J=G90 Z{:.3} F6000.000", 120.0 - 5.0 * i as f64));
         }
-        expected.push("$J=G90 X0.000 F15000.000".into());
+        for x in [25, 20, 15, 10, 5, 0] {
+            expected.push(format!("$J=G90 X{x}.000 F15000.000"));
+        }
         assert_eq!(lines(&plan), expected);
-        assert_eq!(expected[25], "$J=G90 Z5.000 F6000.000");
         let phases: Vec<_> = plan.jogs().iter().map(|j| j.phase).collect();
-        assert_eq!(phases[..3], [ArmPhase::Approaching; 3]);
-        assert!(phases[3..26].iter().all(|p| *p == ArmPhase::Stroking));
-        assert_eq!(phases[26], ArmPhase::Retracting);
+        assert!(phases[..8].iter().all(|p| *p == ArmPhase::Approaching));
+        assert!(phases[8..31].iter().all(|p| *p == ArmPhase::Stroking));
+        assert!(phases[31..].iter().all(|p| *p == ArmPhase::Retracting));
     }
 
     #[test]
-    fn a_travel_reaches_its_section_only_at_its_y() {
-        let mut park = command(MotionKind::Park, 150.0, 0.0);
-        park.y_mm = 80.0;
-        let plan = MotionPlan::new(&park, &settings()).unwrap();
-        let travel = &plan.jogs()[1];
-        assert_eq!(travel.line(), "$J=G90 Y80.000 Z150.000 F15000.000");
-        assert!(!travel.reached(&Position {
-            x: 0.0,
-            y: 0.0,
-            z: 150.0
-        }));
-        assert!(travel.reached(&Position {
-            x: 0.0,
-            y: 80.0,
-            z: 150.0
-        }));
+    fn every_part_of_every_motion_is_cut_into_short_segments() {
+        let mut travel = command(MotionKind::Stroke, 150.0, 5.0);
+        travel.y_mm = 80.0;
+        for (kind, from) in [
+            (MotionKind::Stroke, at(30.0, 0.0, 10.0)),
+            (MotionKind::Park, at(30.0, 200.0, 300.0)),
+            (MotionKind::Retract, at(30.0, 80.0, 60.0)),
+        ] {
+            let mut command = travel;
+            command.kind = kind;
+            let plan = MotionPlan::new(&command, &settings(), &from).unwrap();
+            for jog in plan.jogs() {
+                assert!(jog.length_mm() <= 5.0 + 1e-9, "{kind:?}: {jog:?}");
+            }
+            for pair in plan.jogs().windows(2) {
+                assert_eq!(pair[0].to, pair[1].from, "{kind:?}: one path");
+            }
+            assert_eq!(plan.jogs()[0].from, point(&from));
+            assert_eq!(
+                plan.jogs().last().unwrap().to[0],
+                0.0,
+                "ends clear of the hair"
+            );
+        }
+        // The travel moves Y and Z together along one line, and reaches the section.
+        let plan = MotionPlan::new(&travel, &settings(), &at(0.0, 0.0, 10.0)).unwrap();
+        let travel_jogs: Vec<&Jog> = plan
+            .jogs()
+            .iter()
+            .filter(|j| j.axes == [false, true, true])
+            .collect();
+        assert_eq!(travel_jogs.len(), 33, "hypot(80, 140) = 161.2 mm");
+        assert_eq!(
+            travel_jogs.last().unwrap().line(),
+            "$J=G90 Y80.000 Z150.000 F15000.000"
+        );
     }
 
     #[test]
     fn a_park_disengages_and_travels() {
-        let plan = MotionPlan::new(&command(MotionKind::Park, 150.0, 0.0), &settings()).unwrap();
+        let plan = plan(MotionKind::Park, 150.0, 0.0, at(0.0, 0.0, 145.0));
         assert_eq!(
             lines(&plan),
             [
@@ -360,6 +461,13 @@ mod tests {
                 "$J=G90 Y0.000 Z150.000 F15000.000"
             ]
         );
+    }
+
+    #[test]
+    fn a_retract_only_disengages() {
+        let plan = plan(MotionKind::Retract, 80.0, 80.0, at(4.0, 0.0, 60.0));
+        assert_eq!(lines(&plan), ["$J=G90 X0.000 F15000.000"]);
+        assert_eq!(plan.phase(), ArmPhase::Retracting);
     }
 
     #[test]
@@ -371,10 +479,10 @@ mod tests {
             (200.0, 0.0, 0.7),
             (10.0, -7.0, 50.0),
         ] {
-            let targets = segment_targets(start, end, max);
-            assert_eq!(*targets.last().unwrap(), end);
+            let targets = segment_targets([0.0, 0.0, start], [0.0, 0.0, end], max);
+            assert_eq!(targets.last().unwrap()[2], end);
             let mut previous = start;
-            for z in &targets {
+            for [_, _, z] in &targets {
                 let length = previous - z;
                 assert!(
                     length > 0.0 && length <= max + 1e-9,
@@ -385,12 +493,14 @@ mod tests {
             let fewest = ((start - end) / max).ceil() as usize;
             assert_eq!(targets.len(), fewest.max(1), "{start}->{end} by {max}");
         }
+        assert_eq!(segment_targets([1.0; 3], [1.0; 3], 5.0), [[1.0; 3]]);
     }
 
     #[test]
     fn impossible_commands_are_refused_with_the_field_named() {
-        let err =
-            MotionPlan::new(&command(MotionKind::Stroke, 5.0, 120.0), &settings()).unwrap_err();
+        let from = Position::default();
+        let err = MotionPlan::new(&command(MotionKind::Stroke, 5.0, 120.0), &settings(), &from)
+            .unwrap_err();
         assert_eq!(err.field, "end_z_mm");
         assert!(
             err.to_string()
@@ -400,82 +510,103 @@ mod tests {
         let mut bad_feed = command(MotionKind::Stroke, 120.0, 5.0);
         bad_feed.feed_mm_per_min = 0.0;
         assert_eq!(
-            MotionPlan::new(&bad_feed, &settings()).unwrap_err().field,
+            MotionPlan::new(&bad_feed, &settings(), &from)
+                .unwrap_err()
+                .field,
             "feed_mm_per_min"
         );
-        let err =
-            MotionPlan::new(&command(MotionKind::Park, f64::NAN, 0.0), &settings()).unwrap_err();
+        let err = MotionPlan::new(
+            &command(MotionKind::Park, f64::NAN, 0.0),
+            &settings(),
+            &from,
+        )
+        .unwrap_err();
         assert_eq!(err.field, "start_z_mm");
     }
 
     #[test]
-    fn phases_follow_the_reported_position() {
-        let mut plan =
-            MotionPlan::new(&command(MotionKind::Stroke, 20.0, 10.0), &settings()).unwrap();
-        let at = |x, z| Position { x, y: 0.0, z };
+    fn a_jog_is_done_once_the_arm_has_passed_its_target() {
+        // Blended segments: the arm goes through a target without stopping
+        // there, and a status report catches it somewhere beyond.
+        let mut plan = plan(MotionKind::Stroke, 20.0, 10.0, at(0.0, 0.0, 20.0));
         for _ in 0..plan.jogs().len() {
             plan.mark_sent();
         }
         assert_eq!(plan.phase(), ArmPhase::Approaching);
-        // Already at X0: the disengage is done at once; Z not yet at 20.
-        plan.observe(&at(0.0, 60.0), None);
-        assert_eq!(plan.in_flight(), plan.jogs().len() - 1);
-        // Passing a later target out of order does not count.
-        plan.observe(&at(30.0, 60.0), None);
-        assert_eq!(plan.phase(), ArmPhase::Approaching);
-        plan.observe(&at(0.0, 20.03), None);
-        assert_eq!(plan.phase(), ArmPhase::Approaching);
-        plan.observe(&at(30.0, 20.0), None);
-        assert_eq!(plan.phase(), ArmPhase::Stroking);
-        plan.observe(&at(30.0, 15.0), None);
-        assert_eq!(plan.phase(), ArmPhase::Stroking);
-        plan.observe(&at(30.0, 10.0), None);
-        assert_eq!(plan.phase(), ArmPhase::Retracting);
-        assert!(!plan.all_reached());
+        // Disengage and travel move nothing: done at once. Engaging, between targets.
+        plan.observe(&at(12.3, 0.0, 20.0), None, false);
         assert_eq!(
             plan.first_unreached().unwrap().line(),
-            "$J=G90 X0.000 F15000.000"
+            "$J=G90 X15.000 F15000.000"
         );
-        plan.observe(&at(0.0, 10.0), None);
+        plan.observe(&at(30.0, 0.0, 16.2), None, false);
+        assert_eq!(plan.phase(), ArmPhase::Stroking);
+        assert_eq!(
+            plan.first_unreached().unwrap().line(),
+            "$J=G90 Z15.000 F6000.000"
+        );
+        // Stroking down: a report beyond the first target and short of the second.
+        plan.observe(&at(30.0, 0.0, 13.7), None, false);
+        assert_eq!(
+            plan.first_unreached().unwrap().line(),
+            "$J=G90 Z10.000 F6000.000"
+        );
+        plan.observe(&at(27.9, 0.0, 10.0), None, false);
+        assert_eq!(plan.phase(), ArmPhase::Retracting);
+        // Passing a later target out of order does not count.
+        let mut other = plan.clone();
+        other.observe(&at(27.9, 0.0, 25.0), None, false);
+        assert_eq!(other.first_unreached(), plan.first_unreached());
+        plan.observe(&at(0.0, 0.0, 10.0), None, true);
         assert!(plan.all_reached());
         assert_eq!(plan.in_flight(), 0);
     }
 
     #[test]
-    fn a_retract_only_disengages() {
-        let plan = MotionPlan::new(&command(MotionKind::Retract, 80.0, 80.0), &settings()).unwrap();
-        let lines: Vec<String> = plan.jogs().iter().map(Jog::line).collect();
-        assert_eq!(lines, ["$J=G90 X0.000 F15000.000"]);
-        assert_eq!(plan.phase(), ArmPhase::Retracting);
-    }
-
-    #[test]
     fn blended_segments_finish_by_the_planner_count() {
-        let mut plan =
-            MotionPlan::new(&command(MotionKind::Stroke, 20.0, 10.0), &settings()).unwrap();
-        let at = |x, z| Position { x, y: 0.0, z };
+        let mut plan = plan(MotionKind::Stroke, 20.0, 10.0, at(0.0, 0.0, 20.0));
         for _ in 0..plan.jogs().len() {
             plan.mark_sent();
             plan.mark_accepted();
         }
-        // Mid-stroke, between targets: two blocks still queued.
-        plan.observe(&at(30.0, 13.7), Some(2));
+        // Retracting: two blocks still queued, so all but two are done.
+        plan.observe(&at(7.0, 0.0, 10.0), Some(2), false);
         assert_eq!(plan.in_flight(), 2);
-        assert_eq!(plan.phase(), ArmPhase::Stroking);
-        plan.observe(&at(0.0, 10.0), Some(0));
+        plan.observe(&at(0.0, 0.0, 10.0), Some(0), true);
         assert!(plan.all_reached());
     }
 
     #[test]
+    fn at_rest_at_the_last_target_sent_every_sent_jog_is_done() {
+        let mut plan = plan(MotionKind::Stroke, 40.0, 10.0, at(0.0, 0.0, 40.0));
+        for _ in 0..10 {
+            plan.mark_sent();
+        }
+        let last_sent = plan.jogs()[9].to;
+        plan.observe(&at(last_sent[0], last_sent[1], last_sent[2]), None, true);
+        assert_eq!(plan.in_flight(), 0);
+        assert!(plan.first_unreached().is_none());
+        assert!(!plan.all_reached());
+        // Resting anywhere else leaves the jog unreached: something cut it short.
+        let mut short = plan.clone();
+        short.start_from(&at(0.0, 0.0, 40.0));
+        for _ in 0..10 {
+            short.mark_sent();
+        }
+        short.observe(&at(30.0, 0.0, 36.0), None, true);
+        assert!(short.first_unreached().is_some());
+    }
+
+    #[test]
     fn unsent_jogs_are_never_counted_as_reached() {
-        let mut plan = MotionPlan::new(&command(MotionKind::Park, 0.0, 0.0), &settings()).unwrap();
-        plan.observe(&Position::default(), None);
+        let mut plan = plan(MotionKind::Park, 0.0, 0.0, Position::default());
+        plan.observe(&Position::default(), None, true);
         assert_eq!(plan.first_unreached(), None);
         plan.mark_sent();
-        plan.observe(&Position::default(), None);
+        plan.observe(&Position::default(), None, true);
         assert!(!plan.all_reached());
         plan.mark_sent();
-        plan.observe(&Position::default(), None);
+        plan.observe(&Position::default(), None, true);
         assert!(plan.all_reached());
         assert_eq!(plan.next_unsent(), None);
     }

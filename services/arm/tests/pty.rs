@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use detangle_arm::bridge::Bridge;
 use detangle_arm::cycle;
-use detangle_arm::grbl::JOG_CANCEL;
+use detangle_arm::grbl::{JOG_CANCEL, Position};
 use detangle_arm::link::{Link, LinkError};
 use detangle_arm::plan::{MotionPlan, MotionSettings};
 use detangle_arm::stop_link::StopLink;
@@ -28,6 +28,11 @@ use detangle_shared::messages::{
     StopReport, StrokeCommand,
 };
 use serialport::{SerialPort, TTYPort};
+
+/// What `$$` prints: GRBL 1.1h's status mask and limits, with feed,
+/// acceleration and travel set up for the rig.
+const SETTINGS: &str = "$10=1\r\n$20=0\r\n$110=20000.000\r\n$111=20000.000\r\n$112=20000.000\r\n\
+    $120=2000.000\r\n$121=2000.000\r\n$122=2000.000\r\n$130=200.000\r\n$131=1000.000\r\n$132=1000.000\r\n";
 
 /// What the fake GRBL received, in order.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,8 +48,8 @@ struct Record {
 }
 
 /// GRBL reduced to what the bridge relies on: `ok` per line (a jog enters the
-/// planner at once), one planner block finished per status query, `0x85`
-/// empties the planner.
+/// planner at once), its settings for `$$`, one planner block finished per
+/// status query, `0x85` empties the planner.
 struct FakeGrbl {
     record: Arc<Mutex<Record>>,
     stop: Arc<AtomicBool>,
@@ -58,8 +63,8 @@ impl FakeGrbl {
         let stop = Arc::new(AtomicBool::new(false));
         let (thread_record, thread_stop) = (record.clone(), stop.clone());
         let thread = std::thread::spawn(move || {
-            let mut planner: VecDeque<(char, f64)> = VecDeque::new();
-            let (mut x, mut z) = (0.0, 0.0);
+            let mut planner: VecDeque<[Option<f64>; 3]> = VecDeque::new();
+            let mut position = [0.0f64; 3];
             let mut line = String::new();
             let mut buffer = [0u8; 256];
             while !thread_stop.load(Ordering::SeqCst) {
@@ -72,16 +77,15 @@ impl FakeGrbl {
                 for &byte in &buffer[..n] {
                     match byte {
                         b'?' => {
-                            if let Some((axis, target)) = planner.pop_front() {
-                                if axis == 'X' {
-                                    x = target;
-                                } else {
-                                    z = target;
+                            if let Some(target) = planner.pop_front() {
+                                for (axis, value) in position.iter_mut().zip(target) {
+                                    *axis = value.unwrap_or(*axis);
                                 }
                             }
                             let state = if planner.is_empty() { "Idle" } else { "Jog" };
+                            let [x, y, z] = position;
                             reply += &format!(
-                                "<{state}|MPos:{x:.3},0.000,{z:.3}|Bf:{},128|FS:0,0>\r\n",
+                                "<{state}|MPos:{x:.3},{y:.3},{z:.3}|Bf:{},128|FS:0,0>\r\n",
                                 15 - planner.len()
                             );
                         }
@@ -93,10 +97,17 @@ impl FakeGrbl {
                         }
                         b'\r' | b'\n' => {
                             let text = std::mem::take(&mut line);
+                            if text == "$$" {
+                                reply += SETTINGS;
+                            }
                             if let Some(jog) = text.strip_prefix("$J=G90 ") {
-                                let axis = jog.chars().next().unwrap();
-                                let target = jog[1..].split(' ').next().unwrap().parse().unwrap();
-                                planner.push_back((axis, target));
+                                let mut target = [None; 3];
+                                for word in jog.split(' ') {
+                                    if let Some(axis) = "XYZ".find(&word[..1]) {
+                                        target[axis] = Some(word[1..].parse().unwrap());
+                                    }
+                                }
+                                planner.push_back(target);
                                 record.deepest_planner = record.deepest_planner.max(planner.len());
                                 record.received.push(Received::Line(text));
                             }
@@ -371,7 +382,8 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     assert_eq!(harness.last(), (ArmPhase::Idle, 0, StopCause::None));
 
     // A whole stroke: exactly the planned lines, never more than two blocks queued.
-    let expected: Vec<String> = MotionPlan::new(&command(1), &MotionSettings::from(&config.arm))
+    let settings = MotionSettings::from(&config.arm);
+    let expected: Vec<String> = MotionPlan::new(&command(1), &settings, &Position::default())
         .unwrap()
         .jogs()
         .iter()
@@ -443,6 +455,17 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
             .all(|r| matches!(r, Received::Realtime(_))),
         "a line followed the jog cancel: {received:?}"
     );
+    // Stroke 2 starts where stroke 1 ended, clear of the hair at its end height.
+    let end_of_one = Position {
+        z: command(1).end_z_mm,
+        ..Position::default()
+    };
+    let expected: Vec<String> = MotionPlan::new(&command(2), &settings, &end_of_one)
+        .unwrap()
+        .jogs()
+        .iter()
+        .map(|j| j.line())
+        .collect();
     let stroke_two = &grbl.lines()[before..];
     assert!(
         stroke_two.len() < expected.len(),
@@ -453,7 +476,15 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         harness.last(),
         (ArmPhase::Stopped, 2, StopCause::ForceThreshold)
     );
-    assert_eq!(jog_cancels(&grbl), 1, "one stop byte for one STOP");
+    // One stop byte for the STOP, and one more for each jog written before
+    // it whose `ok` came after it (it may have entered the planner after
+    // the cancel, as on GRBL when the line still waited in its receive
+    // buffer): at most the two lines flow control lets be in flight.
+    let cancels = jog_cancels(&grbl);
+    assert!(
+        (1..=3).contains(&cancels),
+        "{cancels} stop bytes for one STOP"
+    );
 
     // Refused while latched: published as Stopped for that stroke, nothing sent.
     let sent = grbl.lines().len();
@@ -481,7 +512,9 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         harness.last(),
         (ArmPhase::Stopped, 1, StopCause::WatchdogSilent)
     );
-    wait_for("the second jog cancel", || jog_cancels(&grbl) == 2);
+    wait_for("the silence's jog cancel", || {
+        jog_cancels(&grbl) == cancels + 1
+    });
     let report = next_report();
     assert_eq!(report.cause, StopCause::WatchdogSilent);
     assert!(

@@ -36,6 +36,12 @@ pub enum RigError {
         /// What the OS said.
         source: io::Error,
     },
+    /// The GRBL firmware playing the arm (`rig.arm = "grbl-1.1h"`) ended.
+    #[error("rig.arm: the GRBL 1.1h firmware exited")]
+    FirmwareExited,
+    /// The GRBL firmware could not be built or started.
+    #[error("rig.arm = \"grbl-1.1h\": {0}")]
+    Firmware(#[from] Box<crate::firmware::FirmwareError>),
     /// The real-time loop panicked (its message went to stderr).
     #[error("rig loop panicked")]
     LoopPanicked,

@@ -7,8 +7,10 @@
 //! `RigCommand` on `ipc::RIG_COMMAND`.
 #![deny(missing_docs)]
 
+pub mod arm;
 pub mod brush;
 pub mod error;
+pub mod firmware;
 pub mod gcode;
 pub mod grbl;
 pub mod hair;
@@ -28,15 +30,21 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Sender;
 use std::time::{Duration, Instant};
 
+use detangle_shared::Config;
 use detangle_shared::clock::now_ns;
+use detangle_shared::config::RigArm;
 use detangle_shared::ipc;
 use detangle_shared::messages::RigCommand;
 use detangle_shared::process::Context;
 
+use crate::arm::{Arm, Relay};
 use crate::error::RigError;
+use crate::firmware::Firmware;
+use crate::grbl::Grbl;
 use crate::loadcell::Fault;
 use crate::pty::{ExclusiveWatch, Link, Pty};
 use crate::record::Recorder;
+use crate::settings::Settings;
 
 /// How often the main thread checks for shutdown and fault commands and
 /// sends its heartbeat.
@@ -54,6 +62,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     // Listening before the devices appear, so no command sent once they
     // exist is missed.
     let commands = ipc::subscriber(&ctx.node, &ipc::RIG_COMMAND)?;
+    // Set up before the arm's port appears, so no client sees a board
+    // that is still starting.
+    let controller = controller(&config)?;
     let loadcell = Pty::open("sensor.port")?;
     let arm = Pty::open("arm.port")?;
     let _loadcell_link = Link::create("sensor.port", &config.sensor.port, loadcell.path())?;
@@ -96,7 +107,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         watches: watch_sender,
         stop: stop.clone(),
     };
-    let sim = sim::spawn(&config, loadcell, arm, recorder, channels)?;
+    let sim = sim::spawn(&config, controller, loadcell, arm, recorder, channels)?;
     let mut last_reclaim = Instant::now();
     while !ctx.shutdown.requested() && !sim.is_finished() {
         ctx.heartbeat.tick();
@@ -116,6 +127,32 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     match sim.join() {
         Ok(result) => Ok(result?),
         Err(_) => Err(RigError::LoopPanicked.into()),
+    }
+}
+
+/// The arm's controller `rig.arm` names. The firmware is built if need be,
+/// started in a directory of its own, and set up as an operator sets up a
+/// board: the rig's feed, acceleration and travel on every axis
+/// (`$110`–`$132`), as the model has them; the rest keeps the firmware's
+/// defaults.
+fn controller(config: &Config) -> Result<Arm, RigError> {
+    let rig = &config.rig;
+    match rig.arm {
+        RigArm::Model => Ok(Arm::Model(Grbl::new(Settings::new(rig)))),
+        RigArm::Grbl11h => {
+            let exe = firmware::build().map_err(Box::new)?;
+            let dir = std::env::temp_dir().join(format!("detangle-grbl-{}", std::process::id()));
+            let travel = Settings::new(rig).travel_mm();
+            let mut settings = Vec::new();
+            for (axis, travel_mm) in (0..3).zip(travel) {
+                settings.push((110 + axis, rig.max_feed_mm_per_min));
+                settings.push((120 + axis, rig.accel_mm_per_s2));
+                settings.push((130 + axis, travel_mm));
+            }
+            let firmware = Firmware::start(&exe, &dir, &settings).map_err(Box::new)?;
+            tracing::info!(exe = %exe.display(), dir = %dir.display(), "GRBL 1.1h firmware ready");
+            Ok(Arm::Firmware(Relay::new(firmware)))
+        }
     }
 }
 

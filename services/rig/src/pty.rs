@@ -106,6 +106,12 @@ impl Pty {
         self.master.as_fd()
     }
 
+    /// The slave side, for a child process that plays the device's client
+    /// on its standard input and output.
+    pub fn slave(&self) -> BorrowedFd<'_> {
+        self.slave.as_fd()
+    }
+
     /// Reads what the client wrote; `Ok(0)` when nothing is waiting.
     pub fn read(&self, buf: &mut [u8]) -> nix::Result<usize> {
         loop {

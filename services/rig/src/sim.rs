@@ -23,13 +23,13 @@ use nix::errno::Errno;
 use nix::poll::{PollFd, PollFlags, ppoll};
 use nix::sys::time::TimeSpec;
 
+use crate::arm::Arm;
 use crate::error::RigError;
-use crate::grbl::{Event, Grbl, STATUS_QUERY};
+use crate::grbl::{Event, STATUS_QUERY};
 use crate::hair::Hair;
 use crate::loadcell::{Fault, Firmware, LoadCell, Sent};
 use crate::pty::{Delivery, ExclusiveWatch, Link, Pty};
 use crate::record::{Recorder, Row};
-use crate::settings::Settings;
 
 /// Length of one simulation step, nanoseconds (1 kHz).
 pub const STEP_NS: u64 = 1_000_000;
@@ -90,7 +90,7 @@ impl Head {
 
 /// The simulation and its two devices.
 struct Sim {
-    grbl: Grbl,
+    controller: Arm,
     /// The head: each section's hair at its Y.
     head: Head,
     cell: LoadCell,
@@ -143,6 +143,7 @@ pub struct Channels {
 /// when it ends. It returns an error only if a device or the record fails.
 pub fn spawn(
     config: &Config,
+    controller: Arm,
     loadcell: Pty,
     arm: Pty,
     recorder: Option<Recorder>,
@@ -155,7 +156,7 @@ pub fn spawn(
     } = channels;
     let start_ns = now_ns();
     let sim = Sim {
-        grbl: Grbl::new(Settings::new(&config.rig)),
+        controller: controller,
         head: Head::new(config),
         cell: LoadCell::new(&config.sensor, start_ns),
         board: Firmware::new(config, start_ns),
@@ -186,16 +187,19 @@ pub fn spawn(
 
 impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
-        self.head.advance(self.grbl.position(), 0.0);
+        self.head.advance(self.controller.position(), 0.0);
         let start = self.start_ns;
-        self.record(start, Row::Position(self.grbl.state().name()));
+        self.record(
+            start,
+            Row::Position(&self.controller.state_name().to_string()),
+        );
         self.send_to_arm()?;
         while !stop.load(Ordering::Relaxed) {
             let read_ns = self.read_arm()?;
             let now = read_ns.unwrap_or_else(now_ns);
             self.advance_to(now)?;
             if let Some(t) = read_ns {
-                self.grbl.receive(&self.arm_input);
+                self.controller.receive(&self.arm_input);
                 self.record_events(t);
             }
             self.take_faults()?;
@@ -219,9 +223,9 @@ impl Sim {
         while self.step_time(self.steps + 1) <= now {
             self.steps += 1;
             let t = self.step_time(self.steps);
-            self.grbl.step(STEP_NS as f64 * 1e-9);
+            self.controller.step(STEP_NS as f64 * 1e-9);
             self.head
-                .advance(self.grbl.position(), STEP_NS as f64 * 1e-9);
+                .advance(self.controller.position(), STEP_NS as f64 * 1e-9);
             self.record_events(t);
             self.record_step(t);
             self.send_samples(t)?;
@@ -230,11 +234,11 @@ impl Sim {
     }
 
     fn record_step(&mut self, t: u64) {
-        let moving = self.grbl.speed_mm_per_min() > 0.0;
+        let moving = self.controller.speed_mm_per_min() > 0.0;
         let due = t - self.last_position_row_ns >= POSITION_EVERY_NS;
         if (moving && due) || (self.was_moving && !moving) {
             self.last_position_row_ns = t;
-            self.record(t, Row::Position(self.grbl.state().name()));
+            self.record(t, Row::Position(&self.controller.state_name().to_string()));
         }
         self.was_moving = moving;
         let above = self.head.brushed().force_n() >= FORCE_MARK_N;
@@ -276,7 +280,7 @@ impl Sim {
                     Sent::Bad(kind) => Some(Row::Bad(kind)),
                 };
                 if let (Some(row), Some(recorder)) = (row, &mut self.recorder) {
-                    recorder.row(written_ns, self.grbl.position(), row);
+                    recorder.row(written_ns, self.controller.position(), row);
                 }
             }
         }
@@ -369,7 +373,7 @@ impl Sim {
     /// arrived, lines when they were executed (a line waiting for planner
     /// space is executed by a later step).
     fn record_events(&mut self, t: u64) {
-        for event in self.grbl.take_events() {
+        for event in self.controller.take_events() {
             match event {
                 Event::Realtime(STATUS_QUERY) => {}
                 Event::Realtime(byte) => self.record(t, Row::Realtime(byte)),
@@ -432,7 +436,7 @@ impl Sim {
     }
 
     fn send_to_arm(&mut self) -> Result<(), RigError> {
-        let out = self.grbl.take_output();
+        let out = self.controller.take_output();
         if out.is_empty() {
             return Ok(());
         }
@@ -452,6 +456,9 @@ impl Sim {
     }
 
     fn housekeeping(&mut self, now: u64) -> Result<(), RigError> {
+        if !self.controller.is_alive() {
+            return Err(RigError::FirmwareExited);
+        }
         self.replug_if_due(now)?;
         if self.unplugged_until.is_none() {
             self.watch_cell_client(now)?;
@@ -466,7 +473,10 @@ impl Sim {
     fn wait(&self) -> Result<(), RigError> {
         let next = self.step_time(self.steps + 1).min(self.cell.next_due_ns());
         let timeout = Duration::from_nanos(next.saturating_sub(now_ns()));
-        let mut fds = [PollFd::new(self.arm.master(), PollFlags::POLLIN)];
+        let mut fds = vec![PollFd::new(self.arm.master(), PollFlags::POLLIN)];
+        if let Arm::Firmware(relay) = &self.controller {
+            fds.push(PollFd::new(relay.fd(), PollFlags::POLLIN));
+        }
         match ppoll(&mut fds, Some(TimeSpec::from_duration(timeout)), None) {
             Ok(_) | Err(Errno::EINTR) => Ok(()),
             Err(source) => Err(RigError::Pty {
@@ -479,7 +489,7 @@ impl Sim {
 
     fn record(&mut self, t: u64, row: Row) {
         if let Some(recorder) = &mut self.recorder {
-            recorder.row(t, self.grbl.position(), row);
+            recorder.row(t, self.controller.position(), row);
         }
     }
 }
@@ -533,7 +543,10 @@ mod tests {
             watches,
             stop: stop.clone(),
         };
-        let handle = spawn(&config, loadcell, arm, Some(recorder), channels).unwrap();
+        let controller = Arm::Model(crate::grbl::Grbl::new(crate::settings::Settings::new(
+            &config.rig,
+        )));
+        let handle = spawn(&config, controller, loadcell, arm, Some(recorder), channels).unwrap();
 
         // The arm, through its symlink: banner, status report, a jog.
         let mut arm = OpenOptions::new()

@@ -1,0 +1,169 @@
+//! The arm the rig presents on `arm.port` (`rig.arm`): its own model of
+//! GRBL 1.1, or the real GRBL 1.1h firmware, to which the rig relays the
+//! client's bytes unchanged and whose replies it relays back.
+//!
+//! Either way the loop in [`sim`](crate::sim) sees one interface: bytes
+//! in, time passing, replies out, what was received (for the record), and
+//! where the brush is. With the firmware, the position is the firmware's
+//! own (its step trace) and the state is the one its latest status report
+//! gave.
+
+use crate::firmware::Firmware;
+use crate::grbl::{CYCLE_START, Event, FEED_HOLD, Grbl, JOG_CANCEL, SOFT_RESET, STATUS_QUERY};
+use crate::motion::Vec3;
+
+/// The arm's controller.
+#[derive(Debug)]
+pub enum Arm {
+    /// The rig's model, stepped with the simulation.
+    Model(Grbl),
+    /// The real firmware, running on its own terminal.
+    Firmware(Relay),
+}
+
+impl Arm {
+    /// Takes the bytes the client wrote.
+    pub fn receive(&mut self, bytes: &[u8]) {
+        match self {
+            Arm::Model(grbl) => grbl.receive(bytes),
+            Arm::Firmware(relay) => relay.receive(bytes),
+        }
+    }
+
+    /// Lets `dt_s` seconds pass: the model steps, the firmware's replies
+    /// and step trace are read.
+    pub fn step(&mut self, dt_s: f64) {
+        match self {
+            Arm::Model(grbl) => grbl.step(dt_s),
+            Arm::Firmware(relay) => relay.poll(),
+        }
+    }
+
+    /// Replies for the client produced since the last call.
+    pub fn take_output(&mut self) -> Vec<u8> {
+        match self {
+            Arm::Model(grbl) => grbl.take_output(),
+            Arm::Firmware(relay) => std::mem::take(&mut relay.output),
+        }
+    }
+
+    /// What the controller received since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        match self {
+            Arm::Model(grbl) => grbl.take_events(),
+            Arm::Firmware(relay) => std::mem::take(&mut relay.events),
+        }
+    }
+
+    /// Machine position, millimetres.
+    pub fn position(&self) -> Vec3 {
+        match self {
+            Arm::Model(grbl) => grbl.position(),
+            Arm::Firmware(relay) => relay.firmware.position(),
+        }
+    }
+
+    /// Speed along the path, millimetres per minute.
+    pub fn speed_mm_per_min(&self) -> f64 {
+        match self {
+            Arm::Model(grbl) => grbl.speed_mm_per_min(),
+            Arm::Firmware(relay) => relay.firmware.speed_mm_per_s() * 60.0,
+        }
+    }
+
+    /// The machine state as a status report names it (`Idle`, `Jog`, `Hold:0`…).
+    pub fn state_name(&self) -> &str {
+        match self {
+            Arm::Model(grbl) => grbl.state().name(),
+            Arm::Firmware(relay) => &relay.state,
+        }
+    }
+
+    /// True while the firmware runs (always, for the model).
+    pub fn is_alive(&mut self) -> bool {
+        match self {
+            Arm::Model(_) => true,
+            Arm::Firmware(relay) => relay.firmware.is_running(),
+        }
+    }
+}
+
+/// The real firmware between the client's terminal and the rig.
+#[derive(Debug)]
+pub struct Relay {
+    firmware: Firmware,
+    /// The line being received from the client, for the record.
+    line: Vec<u8>,
+    /// Replies being read from the firmware, up to the end of a line, for its state.
+    reply: Vec<u8>,
+    state: String,
+    output: Vec<u8>,
+    events: Vec<Event>,
+}
+
+impl Relay {
+    /// Relays to `firmware`, which is at rest.
+    pub fn new(firmware: Firmware) -> Relay {
+        Relay {
+            firmware,
+            line: Vec::new(),
+            reply: Vec::new(),
+            state: "Idle".into(),
+            output: Vec::new(),
+            events: Vec::new(),
+        }
+    }
+
+    /// The firmware's terminal, for the loop to wake on its replies.
+    pub fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        self.firmware.fd()
+    }
+
+    /// Forwards the client's bytes, noting realtime bytes and whole lines
+    /// as they pass (a line is recorded when it reaches the firmware, which
+    /// may run it later).
+    fn receive(&mut self, bytes: &[u8]) {
+        for &byte in bytes {
+            match byte {
+                STATUS_QUERY | FEED_HOLD | CYCLE_START | JOG_CANCEL | SOFT_RESET => {
+                    self.events.push(Event::Realtime(byte))
+                }
+                b'\n' => {
+                    let line = String::from_utf8_lossy(&self.line)
+                        .trim_end_matches('\r')
+                        .to_string();
+                    self.line.clear();
+                    self.events.push(Event::Line(line));
+                }
+                _ => self.line.push(byte),
+            }
+        }
+        if let Err(e) = self.firmware.write(bytes) {
+            tracing::warn!(error = %e, "cannot relay to the firmware");
+        }
+    }
+
+    /// Reads the firmware's replies (noting the state of each status
+    /// report) and its step trace.
+    fn poll(&mut self) {
+        self.firmware.follow_trace();
+        let mut buf = [0u8; 1024];
+        while let Ok(n) = self.firmware.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            self.output.extend_from_slice(&buf[..n]);
+            self.reply.extend_from_slice(&buf[..n]);
+        }
+        while let Some(end) = self.reply.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = self.reply.drain(..=end).collect();
+            if let Some(report) = line.strip_prefix(b"<") {
+                let state = report
+                    .split(|&b| b == b'|' || b == b'>')
+                    .next()
+                    .unwrap_or_default();
+                self.state = String::from_utf8_lossy(state).into_owned();
+            }
+        }
+    }
+}

@@ -1,0 +1,418 @@
+//! The real GRBL 1.1h firmware as the rig's arm: grbl-sim, which compiles
+//! the unmodified firmware for a PC, built from `../shared/peers/grbl-1.1h`
+//! and run as its own process on a pseudo-terminal the rig owns.
+//!
+//! [`build`] compiles it once into `target/grbl-1.1h/` (a few seconds,
+//! `cc` and `make` only), under a lock so that parallel tests build it
+//! once. [`Firmware::start`] runs it in a directory of its own (its
+//! settings live in `EEPROM.DAT` there), sets the board up as an operator
+//! would (`$110=…`), reads its steps per millimetre from `$$`, and follows
+//! its step trace, which gives the machine position as the firmware's own
+//! steppers move, for the hair to follow.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Read};
+use std::os::fd::BorrowedFd;
+use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nix::fcntl::{Flock, FlockArg};
+
+use crate::error::RigError;
+use crate::motion::Vec3;
+use crate::pty::Pty;
+
+/// What the rig's `rig.arm` calls the real firmware.
+pub const NAME: &str = "grbl-1.1h";
+/// Where the firmware's source is looked for when `DETANGLE_GRBL_SOURCE` is not set:
+/// `../shared/peers/grbl-1.1h` beside the checkout.
+const DEFAULT_SOURCE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/peers/grbl-1.1h"
+);
+/// The checkout's `target/`, where the firmware is built unless `CARGO_TARGET_DIR` says otherwise.
+const DEFAULT_TARGET: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target");
+/// Simulated time between two rows of the step trace, seconds.
+const TRACE_PERIOD_S: &str = "0.001";
+/// With no new row of the step trace for this long, the arm stands still.
+const TRACE_QUIET: Duration = Duration::from_millis(20);
+/// How long the firmware may take to start and to answer each setup line.
+/// Generous: grbl-sim runs slower than real time on a busy machine.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(20);
+
+/// Why the firmware could not be built or started.
+#[derive(Debug, thiserror::Error)]
+pub enum FirmwareError {
+    /// The source folder is not where it was looked for.
+    #[error(
+        "GRBL 1.1h source not found at {0}: it belongs in ../shared/peers/grbl-1.1h beside the checkout, or set DETANGLE_GRBL_SOURCE"
+    )]
+    NoSource(PathBuf),
+    /// `make` failed; its output is in the log.
+    #[error("building GRBL 1.1h failed ({status}); see {log}")]
+    Build {
+        /// How make ended.
+        status: std::process::ExitStatus,
+        /// The build's output.
+        log: PathBuf,
+    },
+    /// A file operation failed.
+    #[error("{what} {path}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        source: io::Error,
+    },
+    /// The firmware's terminal could not be set up.
+    #[error(transparent)]
+    Pty(#[from] RigError),
+    /// The firmware did not say what it should have during setup.
+    #[error("GRBL 1.1h firmware: {0}")]
+    Dialogue(String),
+}
+
+fn io_error<'a>(
+    what: &'static str,
+    path: &'a Path,
+) -> impl FnOnce(io::Error) -> FirmwareError + 'a {
+    move |source| FirmwareError::Io {
+        what,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The firmware's source folder: `DETANGLE_GRBL_SOURCE`, or `../shared/peers/grbl-1.1h` beside the checkout.
+pub fn source_dir() -> PathBuf {
+    std::env::var_os("DETANGLE_GRBL_SOURCE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_SOURCE))
+}
+
+/// Builds the firmware into `target/grbl-1.1h/grbl_sim.exe` unless it is
+/// there already, and returns its path. Parallel callers wait for one build.
+pub fn build() -> Result<PathBuf, FirmwareError> {
+    let source = source_dir();
+    if !source.join("grbl/grbl/grbl-sim/Makefile").is_file() {
+        return Err(FirmwareError::NoSource(source));
+    }
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_TARGET));
+    let out = target.join(NAME);
+    fs::create_dir_all(&out).map_err(io_error("create", &out))?;
+    let exe = out.join("grbl_sim.exe");
+    let lock_path = out.join("build.lock");
+    let lock_file = File::create(&lock_path).map_err(io_error("create", &lock_path))?;
+    let _lock = Flock::lock(lock_file, FlockArg::LockExclusive)
+        .map_err(|(_, errno)| io_error("lock", &lock_path)(errno.into()))?;
+    if exe.is_file() {
+        return Ok(exe);
+    }
+    let work = out.join("build");
+    if work.exists() {
+        fs::remove_dir_all(&work).map_err(io_error("remove", &work))?;
+    }
+    // A copy, writable: the peer's folder is read-only in CI.
+    run_logged(
+        Command::new("cp").arg("-R").arg(&source).arg(&work),
+        &out.join("copy.log"),
+    )?;
+    run_logged(
+        Command::new("chmod").arg("-R").arg("u+w").arg(&work),
+        &out.join("copy.log"),
+    )?;
+    let sim = work.join("grbl/grbl/grbl-sim");
+    run_logged(
+        Command::new("make")
+            .arg("-C")
+            .arg(&sim)
+            .arg("new")
+            .arg("FLAGS=-g -O3 -fcommon"),
+        &out.join("build.log"),
+    )?;
+    let built = sim.join("grbl_sim.exe");
+    fs::rename(&built, &exe).map_err(io_error("move", &built))?;
+    Ok(exe)
+}
+
+/// Runs `command` with its output in `log`; an error names the log.
+fn run_logged(command: &mut Command, log: &Path) -> Result<(), FirmwareError> {
+    let file = File::create(log).map_err(io_error("create", log))?;
+    let err = file.try_clone().map_err(io_error("open", log))?;
+    let status = command
+        .stdout(file)
+        .stderr(err)
+        .status()
+        .map_err(io_error("run the build for", log))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(FirmwareError::Build {
+            status,
+            log: log.to_path_buf(),
+        })
+    }
+}
+
+/// The firmware running on a pseudo-terminal, and where its steppers are.
+#[derive(Debug)]
+pub struct Firmware {
+    child: Child,
+    pty: Pty,
+    dir: PathBuf,
+    trace: File,
+    trace_text: Vec<u8>,
+    steps_per_mm: Vec3,
+    position: Vec3,
+    /// The simulated time of the last trace row, seconds.
+    trace_time_s: f64,
+    speed_mm_per_s: f64,
+    last_row: Instant,
+}
+
+impl Firmware {
+    /// Starts `exe` in a fresh directory `dir`, waits for its banner, sends
+    /// each `$N=value` of `settings` (each must be answered `ok`), and reads
+    /// the steps per millimetre from `$$`. The firmware dies with the
+    /// thread that started it.
+    pub fn start(
+        exe: &Path,
+        dir: &Path,
+        settings: &[(u16, f64)],
+    ) -> Result<Firmware, FirmwareError> {
+        if dir.exists() {
+            fs::remove_dir_all(dir).map_err(io_error("remove", dir))?;
+        }
+        fs::create_dir_all(dir).map_err(io_error("create", dir))?;
+        let fifo = dir.join("steps");
+        nix::unistd::mkfifo(&fifo, nix::sys::stat::Mode::S_IRWXU)
+            .map_err(|errno| io_error("create the fifo", &fifo)(errno.into()))?;
+        // Open for reading first, without waiting for a writer, so the
+        // firmware's own open of the trace does not block.
+        let trace = OpenOptions::new()
+            .read(true)
+            .custom_flags(nix::libc::O_NONBLOCK)
+            .open(&fifo)
+            .map_err(io_error("open", &fifo))?;
+        let pty = Pty::open("rig.arm")?;
+        let terminal = |what| {
+            let path = pty.path().to_path_buf();
+            move |source| FirmwareError::Io { what, path, source }
+        };
+        let stdin = pty
+            .slave()
+            .try_clone_to_owned()
+            .map_err(terminal("share"))?;
+        let stdout = pty
+            .slave()
+            .try_clone_to_owned()
+            .map_err(terminal("share"))?;
+        let log = dir.join("stderr.log");
+        let stderr = File::create(&log).map_err(io_error("create", &log))?;
+        let mut command = Command::new(exe);
+        command
+            .args(["-n", "-r", TRACE_PERIOD_S, "-b", "/dev/null", "-s"])
+            .arg(&fifo)
+            .current_dir(dir)
+            .stdin(Stdio::from(stdin))
+            .stdout(Stdio::from(stdout))
+            .stderr(stderr);
+        // SAFETY: the closure only makes one async-signal-safe system call (prctl).
+        unsafe {
+            command.pre_exec(|| {
+                nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
+                    .map_err(io::Error::from)
+            });
+        }
+        let child = command.spawn().map_err(io_error("start", exe))?;
+        let mut firmware = Firmware {
+            child,
+            pty,
+            dir: dir.to_path_buf(),
+            trace,
+            trace_text: Vec::new(),
+            steps_per_mm: [250.0; 3],
+            position: [0.0; 3],
+            trace_time_s: 0.0,
+            speed_mm_per_s: 0.0,
+            last_row: Instant::now(),
+        };
+        firmware.read_until(|text| text.contains("['$' for help]\r\n"), "its banner")?;
+        for (number, value) in settings {
+            firmware.command(&format!("${number}={value}"))?;
+        }
+        let table = firmware.command("$$")?;
+        for (axis, steps) in firmware.steps_per_mm.iter_mut().enumerate() {
+            let key = format!("${}=", 100 + axis);
+            *steps = table
+                .lines()
+                .find_map(|line| line.strip_prefix(key.as_str()))
+                .and_then(|value| value.trim().parse().ok())
+                .filter(|steps: &f64| *steps > 0.0)
+                .ok_or_else(|| FirmwareError::Dialogue(format!("$$ gave no {key} in {table:?}")))?;
+        }
+        Ok(firmware)
+    }
+
+    /// Sends one line and returns what came back up to its `ok`; an `error:N` is an error.
+    pub fn command(&mut self, line: &str) -> Result<String, FirmwareError> {
+        self.write(format!("{line}\n").as_bytes())?;
+        let answer = self.read_until(
+            |text| text.ends_with("ok\r\n") || text.contains("error:"),
+            line,
+        )?;
+        if answer.contains("error:") {
+            return Err(FirmwareError::Dialogue(format!(
+                "{line:?} was answered {answer:?}"
+            )));
+        }
+        Ok(answer)
+    }
+
+    fn read_until(
+        &mut self,
+        done: impl Fn(&str) -> bool,
+        waiting_for: &str,
+    ) -> Result<String, FirmwareError> {
+        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let mut text = String::new();
+        let mut buf = [0u8; 1024];
+        while !done(&text) {
+            if Instant::now() > deadline {
+                return Err(FirmwareError::Dialogue(format!(
+                    "no answer to {waiting_for} in {} s; it said {text:?}",
+                    ANSWER_TIMEOUT.as_secs()
+                )));
+            }
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Err(FirmwareError::Dialogue(format!(
+                    "exited ({status}) while waiting for {waiting_for}; see {}",
+                    self.dir.join("stderr.log").display()
+                )));
+            }
+            let n = self.read(&mut buf).map_err(|errno| FirmwareError::Io {
+                what: "read from",
+                path: self.pty.path().to_path_buf(),
+                source: errno.into(),
+            })?;
+            if n == 0 {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            text.push_str(&String::from_utf8_lossy(&buf[..n]));
+            self.follow_trace();
+        }
+        Ok(text)
+    }
+
+    /// Writes bytes to the firmware's serial line.
+    pub fn write(&self, bytes: &[u8]) -> Result<(), FirmwareError> {
+        self.pty
+            .send(bytes)
+            .map(drop)
+            .map_err(|errno| FirmwareError::Io {
+                what: "write to",
+                path: self.pty.path().to_path_buf(),
+                source: errno.into(),
+            })
+    }
+
+    /// Reads what the firmware sent; `Ok(0)` when nothing is waiting.
+    pub fn read(&self, buf: &mut [u8]) -> nix::Result<usize> {
+        self.pty.read(buf)
+    }
+
+    /// The firmware's side of its terminal, for polling.
+    pub fn fd(&self) -> BorrowedFd<'_> {
+        self.pty.master()
+    }
+
+    /// True while the firmware process runs.
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Takes in the step trace written since the last call.
+    pub fn follow_trace(&mut self) {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = self.trace.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            self.trace_text.extend_from_slice(&buf[..n]);
+        }
+        while let Some(end) = self.trace_text.iter().position(|&b| b == b'\n') {
+            let row: Vec<u8> = self.trace_text.drain(..=end).collect();
+            if let Some((time_s, steps)) = parse_trace_row(&String::from_utf8_lossy(&row)) {
+                let position: Vec3 = std::array::from_fn(|i| steps[i] / self.steps_per_mm[i]);
+                let dt = time_s - self.trace_time_s;
+                if dt > 0.0 {
+                    let moved = (0..3)
+                        .map(|i| (position[i] - self.position[i]).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    self.speed_mm_per_s = moved / dt;
+                }
+                self.position = position;
+                self.trace_time_s = time_s;
+                self.last_row = Instant::now();
+            }
+        }
+        if self.last_row.elapsed() > TRACE_QUIET {
+            self.speed_mm_per_s = 0.0;
+        }
+    }
+
+    /// Machine position from the step trace, millimetres.
+    pub fn position(&self) -> Vec3 {
+        self.position
+    }
+
+    /// Speed along the path from the step trace, millimetres per second.
+    pub fn speed_mm_per_s(&self) -> f64 {
+        self.speed_mm_per_s
+    }
+}
+
+impl Drop for Firmware {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// One row of grbl-sim's step trace, `   1.37500 10, 0, 0, 0`: simulated
+/// seconds and the step counts of X, Y and Z. Block headers (`# block
+/// number 3`) and anything else give `None`.
+fn parse_trace_row(row: &str) -> Option<(f64, Vec3)> {
+    let mut fields = row.split([' ', ',']).filter(|f| !f.is_empty());
+    let time_s = fields.next()?.parse().ok()?;
+    let mut steps = [0.0; 3];
+    for slot in &mut steps {
+        *slot = fields.next()?.trim().parse::<i64>().ok()? as f64;
+    }
+    Some((time_s, steps))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trace_rows_give_time_and_steps() {
+        assert_eq!(
+            parse_trace_row("     1.37500 10, -250, 7500, 0\n"),
+            Some((1.375, [10.0, -250.0, 7500.0]))
+        );
+        assert_eq!(parse_trace_row("# block number 3\n"), None);
+        assert_eq!(parse_trace_row("     1.37500 10, 0\n"), None);
+        assert_eq!(parse_trace_row(""), None);
+    }
+}
