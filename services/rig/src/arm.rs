@@ -138,9 +138,7 @@ impl Relay {
                 _ => self.line.push(byte),
             }
         }
-        if let Err(e) = self.firmware.write(bytes) {
-            tracing::warn!(error = %e, "cannot relay to the firmware");
-        }
+        self.firmware.write(bytes);
     }
 
     /// Reads the firmware's replies (noting the state of each status

@@ -9,21 +9,34 @@
 //! would (`$110=…`), reads its steps per millimetre from `$$`, and follows
 //! its step trace, which gives the machine position as the firmware's own
 //! steppers move, for the hair to follow.
+//!
+//! Bytes reach the firmware one at a time, as a UART delivers them:
+//! grbl-sim polls its standard input with `select` and then `getchar`, so
+//! of several bytes waiting it takes the first and leaves the rest in
+//! stdio's buffer, where `select` no longer sees them, until more bytes
+//! arrive. Its standard input is therefore a pipe, whose unread count is
+//! exact the moment a byte is written (a terminal's is not: it hands bytes
+//! over to its reader from a kernel worker), and a feeder thread writes
+//! each byte only once the firmware has read the one before. Its standard
+//! output is the terminal, which the rig reads: a terminal keeps its
+//! replies line-buffered, as they are on the wire.
 
 use std::fs::{self, File, OpenOptions};
-use std::io::{self, Read};
-use std::os::fd::BorrowedFd;
+use std::io::{self, Read, Write};
+use std::os::fd::{AsFd, BorrowedFd};
 use std::os::unix::fs::OpenOptionsExt;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use nix::fcntl::{Flock, FlockArg};
 
 use crate::error::RigError;
 use crate::motion::Vec3;
-use crate::pty::Pty;
+use crate::pty::{Pty, queued};
 
 /// What the rig's `rig.arm` calls the real firmware.
 pub const NAME: &str = "grbl-1.1h";
@@ -39,6 +52,8 @@ const DEFAULT_TARGET: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target"
 const TRACE_PERIOD_S: &str = "0.001";
 /// With no new row of the step trace for this long, the arm stands still.
 const TRACE_QUIET: Duration = Duration::from_millis(20);
+/// How often the feeder looks whether the firmware has read the last byte.
+const FEED_POLL: Duration = Duration::from_micros(50);
 /// How long the firmware may take to start and to answer each setup line.
 /// Generous: grbl-sim runs slower than real time on a busy machine.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(20);
@@ -161,11 +176,70 @@ fn run_logged(command: &mut Command, log: &Path) -> Result<(), FirmwareError> {
     }
 }
 
+/// Writes bytes to the firmware's terminal one at a time, each once the
+/// firmware has read the one before it, in the order they were handed over.
+#[derive(Debug)]
+struct Feeder {
+    bytes: Option<Sender<Vec<u8>>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Feeder {
+    fn spawn(input: File) -> io::Result<Feeder> {
+        let (bytes, queue) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("grbl-feeder".into())
+            .spawn(move || feed(input, &queue))?;
+        Ok(Feeder {
+            bytes: Some(bytes),
+            thread: Some(thread),
+        })
+    }
+
+    fn write(&self, bytes: &[u8]) {
+        if let Some(sender) = &self.bytes {
+            // Fails only once the thread ended on a terminal error, logged there.
+            let _ = sender.send(bytes.to_vec());
+        }
+    }
+}
+
+impl Drop for Feeder {
+    fn drop(&mut self) {
+        self.bytes = None;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+fn feed(mut input: File, queue: &Receiver<Vec<u8>>) {
+    while let Ok(bytes) = queue.recv() {
+        for byte in bytes {
+            loop {
+                match queued(input.as_fd()) {
+                    Ok(0) => break,
+                    Ok(_) => std::thread::sleep(FEED_POLL),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "cannot count the firmware's unread bytes");
+                        return;
+                    }
+                }
+            }
+            if let Err(e) = input.write_all(&[byte]) {
+                tracing::warn!(error = %e, "cannot write to the firmware");
+                return;
+            }
+        }
+    }
+}
+
 /// The firmware running on a pseudo-terminal, and where its steppers are.
 #[derive(Debug)]
 pub struct Firmware {
     child: Child,
     pty: Pty,
+    feeder: Feeder,
     dir: PathBuf,
     trace: File,
     trace_text: Vec<u8>,
@@ -206,10 +280,8 @@ impl Firmware {
             let path = pty.path().to_path_buf();
             move |source| FirmwareError::Io { what, path, source }
         };
-        let stdin = pty
-            .slave()
-            .try_clone_to_owned()
-            .map_err(terminal("share"))?;
+        let (stdin, input) = nix::unistd::pipe2(nix::fcntl::OFlag::O_CLOEXEC)
+            .map_err(|errno| io_error("make the input pipe for", exe)(errno.into()))?;
         let stdout = pty
             .slave()
             .try_clone_to_owned()
@@ -232,9 +304,12 @@ impl Firmware {
             });
         }
         let child = command.spawn().map_err(io_error("start", exe))?;
+        let feeder =
+            Feeder::spawn(File::from(input)).map_err(io_error("start the feeder for", exe))?;
         let mut firmware = Firmware {
             child,
             pty,
+            feeder,
             dir: dir.to_path_buf(),
             trace,
             trace_text: Vec::new(),
@@ -263,7 +338,7 @@ impl Firmware {
 
     /// Sends one line and returns what came back up to its `ok`; an `error:N` is an error.
     pub fn command(&mut self, line: &str) -> Result<String, FirmwareError> {
-        self.write(format!("{line}\n").as_bytes())?;
+        self.write(format!("{line}\n").as_bytes());
         let answer = self.read_until(
             |text| text.ends_with("ok\r\n") || text.contains("error:"),
             line,
@@ -311,16 +386,10 @@ impl Firmware {
         Ok(text)
     }
 
-    /// Writes bytes to the firmware's serial line.
-    pub fn write(&self, bytes: &[u8]) -> Result<(), FirmwareError> {
-        self.pty
-            .send(bytes)
-            .map(drop)
-            .map_err(|errno| FirmwareError::Io {
-                what: "write to",
-                path: self.pty.path().to_path_buf(),
-                source: errno.into(),
-            })
+    /// Hands bytes to the firmware's serial line, which delivers them in
+    /// order, one at a time.
+    pub fn write(&self, bytes: &[u8]) {
+        self.feeder.write(bytes);
     }
 
     /// Reads what the firmware sent; `Ok(0)` when nothing is waiting.

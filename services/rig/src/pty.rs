@@ -142,10 +142,7 @@ impl Pty {
 
     /// Bytes queued for the client that it has not read yet.
     pub fn unread(&self) -> nix::Result<usize> {
-        let mut count: nix::libc::c_int = 0;
-        // SAFETY: FIONREAD writes one c_int through the pointer, which points at `count`.
-        unsafe { ioctl::fionread(self.slave.as_raw_fd(), &mut count) }?;
-        Ok(usize::try_from(count).unwrap_or(0))
+        queued(self.slave.as_fd())
     }
 
     /// Throws away everything queued for the client.
@@ -185,6 +182,14 @@ impl Pty {
             }
         }
     }
+}
+
+/// Bytes waiting to be read from `fd` (a terminal or a pipe).
+pub(crate) fn queued(fd: BorrowedFd<'_>) -> nix::Result<usize> {
+    let mut count: nix::libc::c_int = 0;
+    // SAFETY: FIONREAD writes one c_int through the pointer, which points at `count`.
+    unsafe { ioctl::fionread(fd.as_raw_fd(), &mut count) }?;
+    Ok(usize::try_from(count).unwrap_or(0))
 }
 
 /// Clears an exclusive-open flag that a killed client left on a terminal.
