@@ -578,7 +578,7 @@ impl Default for ArmConfig {
         Self {
             port: "/tmp/detangle/arm".into(),
             baud: 115_200,
-            stop_action: StopAction::JogCancel,
+            stop_action: StopAction::FeedHold,
             travel_feed_mm_per_min: 15_000.0,
             engage_x_mm: 30.0,
             segment_mm: 5.0,
@@ -592,9 +592,11 @@ impl Default for ArmConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StopAction {
-    /// `0x85`: decelerate and discard every queued jog.
+    /// `0x85`: cancels a running jog (decelerate, flush the planner); GRBL
+    /// ignores it in any other state.
     JogCancel,
-    /// `!`: decelerate and hold; the queue stays until cancelled.
+    /// `!`: cancels a running jog as `0x85` does; at rest GRBL holds, and a
+    /// jog line that reaches it then waits instead of starting.
     FeedHold,
 }
 

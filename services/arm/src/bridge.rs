@@ -21,10 +21,13 @@ use crate::grbl::{
 use crate::lease::Permit;
 use crate::plan::{MotionPlan, MotionSettings};
 use crate::stop::{StopState, stop_byte};
-use crate::streamer::Streamer;
+use crate::streamer::{Streamer, Unanswered};
 
 /// How long the arm may leave `?` unanswered before the line counts as failed, nanoseconds.
 pub const ANSWER_TIMEOUT_NS: u64 = 2_000_000_000;
+/// How long GRBL may report itself idle with lines unanswered, after the
+/// last line was written, before their answers count as lost, nanoseconds.
+pub const LOST_ANSWER_NS: u64 = 500_000_000;
 
 /// What the arm bridge knows and decides, independent of how bytes and
 /// messages travel.
@@ -48,6 +51,8 @@ pub struct Bridge {
     /// The arm answered a status query on this line and its settings fit.
     connected: bool,
     last_heard_ns: u64,
+    /// When the last line was written.
+    last_line_ns: u64,
     next_poll_ns: u64,
     /// Why motion is stopped, as the stop thread decided; `None` while it may move.
     latched: Option<StopCause>,
@@ -93,6 +98,7 @@ impl Bridge {
             online: false,
             connected: false,
             last_heard_ns: 0,
+            last_line_ns: 0,
             next_poll_ns: 0,
             latched: StopState::INITIAL.cause,
             stops_seen: StopState::INITIAL.count,
@@ -144,6 +150,7 @@ impl Bridge {
         self.output.extend_from_slice(b"\r\n");
         self.streamer.sent(String::new());
         self.streamer.sent(String::new());
+        self.last_line_ns = now_ns;
         self.output.push(STATUS_QUERY);
     }
 
@@ -283,23 +290,7 @@ impl Bridge {
     pub fn on_line(&mut self, line: &str, now_ns: u64) {
         match parse_line(line) {
             Ok(Response::Ok) => match self.streamer.answered() {
-                Some(answered) if answered.line == Board::QUERY => self.settings_read(now_ns),
-                Some(answered) if answered.line.is_empty() => {}
-                Some(answered) if answered.abandoned => {
-                    // Sent before the STOP and still in GRBL's receive
-                    // buffer when the stop byte came: it entered the
-                    // planner after the cancel, and moves unless cancelled.
-                    warn!(
-                        line = answered.line,
-                        "a jog sent before the stop entered the planner: stopping it"
-                    );
-                    self.cancel_jogs();
-                }
-                Some(_) => {
-                    if let Some(plan) = self.plan.as_mut() {
-                        plan.mark_accepted();
-                    }
-                }
+                Some(answered) => self.accepted(&answered, now_ns),
                 None => warn!("ok with no line outstanding"),
             },
             Ok(Response::Error(code)) => match self.streamer.answered() {
@@ -353,6 +344,26 @@ impl Bridge {
         }
     }
 
+    /// GRBL accepted `answered` (`ok`).
+    fn accepted(&mut self, answered: &Unanswered, now_ns: u64) {
+        if answered.line == Board::QUERY {
+            self.settings_read(now_ns);
+        } else if answered.line.is_empty() {
+            // The wake-up line.
+        } else if answered.abandoned {
+            // Sent before the STOP and perhaps still in GRBL's receive
+            // buffer when the stop byte came: then it entered the planner
+            // after the cancel, and moves unless cancelled.
+            warn!(
+                line = answered.line,
+                "a jog sent before the stop entered the planner: stopping it"
+            );
+            self.cancel_jogs();
+        } else if let Some(plan) = self.plan.as_mut() {
+            plan.mark_accepted();
+        }
+    }
+
     /// Time passes: ask for a status report when one is due, and cancel the
     /// motion if its lease ran out (or never came).
     pub fn poll(&mut self, now_ns: u64) {
@@ -401,6 +412,7 @@ impl Bridge {
                 plan.mark_sent();
             }
             self.streamer.sent(line.clone());
+            self.last_line_ns = now_ns;
             debug!(
                 line,
                 unanswered_bytes = self.streamer.unanswered_bytes(),
@@ -482,8 +494,24 @@ impl Bridge {
             self.output.push(SOFT_RESET);
             self.resetting = true;
         }
+        if status.state == MachineState::Idle
+            && !self.streamer.all_answered()
+            && now_ns.saturating_sub(self.last_line_ns) > LOST_ANSWER_NS
+        {
+            // Idle, GRBL parses a line within milliseconds of receiving
+            // it: these answers were garbled or lost on the line. Counted
+            // as accepted; where one was not, the arm comes to rest short
+            // of its target and the motion is abandoned.
+            warn!(
+                lines = self.streamer.unanswered_lines(),
+                "GRBL is idle with lines unanswered: their answers were lost on the line"
+            );
+            while let Some(answered) = self.streamer.answered() {
+                self.accepted(&answered, now_ns);
+            }
+        }
         if !self.connected {
-            self.ask_for_settings(status);
+            self.ask_for_settings(status, now_ns);
         }
         if self.waiting_for_rest && self.latched.is_none() && held && self.streamer.all_answered() {
             // A feed-hold STOP that found the arm at rest left GRBL holding
@@ -496,7 +524,7 @@ impl Bridge {
 
     /// Asks for `$$` once GRBL is at rest, every line answered and no
     /// reset under way (it refuses `$$` while holding).
-    fn ask_for_settings(&mut self, status: &Status) {
+    fn ask_for_settings(&mut self, status: &Status, now_ns: u64) {
         let at_rest = matches!(status.state, MachineState::Idle | MachineState::Alarm);
         if self.board.is_requested() || !at_rest || !self.streamer.all_answered() || self.resetting
         {
@@ -512,6 +540,7 @@ impl Bridge {
         self.output.extend_from_slice(Board::QUERY.as_bytes());
         self.output.push(b'\n');
         self.streamer.sent(Board::QUERY.into());
+        self.last_line_ns = now_ns;
         self.board.requested();
     }
 
@@ -1413,6 +1442,96 @@ mod tests {
             bridge.on_line(line, 201);
         }
         assert_eq!(bridge.phase(), ArmPhase::Stopped);
+    }
+
+    #[test]
+    fn a_board_whose_settings_do_not_fit_is_refused_with_the_setting_named() {
+        let mut bridge = opened(StopAction::FeedHold);
+        for line in SETTINGS {
+            let line = if line.starts_with("$112=") {
+                "$112=500.000"
+            } else {
+                line
+            };
+            bridge.on_line(line, 2);
+        }
+        let reason = bridge.refusal().expect("refused");
+        assert!(
+            reason.starts_with("$112=500: the Z axis's fastest rate"),
+            "{reason}"
+        );
+        assert_eq!(bridge.phase(), ArmPhase::Connecting);
+        start(&mut bridge, 1, MotionKind::Park, 3);
+        assert!(
+            pump(&mut bridge, 3).is_empty(),
+            "no motion on a board that does not fit"
+        );
+    }
+
+    #[test]
+    fn a_hold_with_lines_in_grbls_buffer_is_reset_before_anything_resumes_it() {
+        // A feed-hold STOP reached an idle GRBL while the motion's first two
+        // lines were still in its receive buffer: it holds and parses
+        // neither, and `~` would run them.
+        let mut bridge = connected(StopAction::FeedHold);
+        start(&mut bridge, 2, MotionKind::Park, 10);
+        bridge.on_line(IDLE, 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.take_output();
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 12);
+        let held = "<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>";
+        bridge.on_line(held, 13);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
+        bridge.on_line(held, 14);
+        assert!(bridge.take_output().is_empty(), "one reset");
+        bridge.on_line("Grbl 1.1h ['$' for help]", 15);
+        bridge.on_stop(released(1), 16);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 17);
+        assert!(!bridge.take_output().contains(&CYCLE_START));
+        start(&mut bridge, 3, MotionKind::Park, 18);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 19);
+        assert_eq!(pump(&mut bridge, 19).len(), 2, "the next motion runs");
+    }
+
+    #[test]
+    fn a_feed_hold_left_at_rest_is_resumed_for_the_next_motion_without_buffer_reports() {
+        let mut bridge = connected(StopAction::FeedHold);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        bridge.on_stop(released(1), 6);
+        start(&mut bridge, 2, MotionKind::Park, 7);
+        bridge.take_output();
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>", 8);
+        assert_eq!(bridge.take_output(), [CYCLE_START]);
+        assert!(
+            stream(&mut bridge, 8).is_empty(),
+            "nothing until GRBL is idle"
+        );
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 9);
+        assert_eq!(stream(&mut bridge, 9).len(), 2);
+    }
+
+    #[test]
+    fn answers_lost_on_the_line_are_counted_once_grbl_stays_idle() {
+        let mut bridge = connected(StopAction::FeedHold);
+        start(&mut bridge, 2, MotionKind::Retract, 10);
+        bridge.on_line(IDLE, 11);
+        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F15000.000"]);
+        // Its `ok` arrives garbled.
+        bridge.on_line("oP", 12);
+        bridge.on_line(IDLE, 13);
+        assert_eq!(
+            bridge.phase(),
+            ArmPhase::Retracting,
+            "waiting for the answer"
+        );
+        bridge.on_line(IDLE, 11 + LOST_ANSWER_NS);
+        assert_eq!(bridge.phase(), ArmPhase::Retracting, "not yet");
+        bridge.on_line(IDLE, 12 + LOST_ANSWER_NS);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Idle, 2, StopCause::None),
+            "done once GRBL stayed idle"
+        );
     }
 
     #[test]

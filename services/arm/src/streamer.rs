@@ -95,6 +95,11 @@ impl Streamer {
         self.unanswered.is_empty()
     }
 
+    /// How many lines were written and not yet answered.
+    pub fn unanswered_lines(&self) -> usize {
+        self.unanswered.len()
+    }
+
     /// Bytes of lines written and not yet answered.
     pub fn unanswered_bytes(&self) -> usize {
         self.unanswered_bytes

@@ -153,15 +153,19 @@ impl Relay {
             self.output.extend_from_slice(&buf[..n]);
             self.reply.extend_from_slice(&buf[..n]);
         }
-        while let Some(end) = self.reply.iter().position(|&b| b == b'\n') {
-            let line: Vec<u8> = self.reply.drain(..=end).collect();
-            if let Some(report) = line.strip_prefix(b"<") {
+        // Only the newest status report's state matters.
+        if let Some(end) = self.reply.iter().rposition(|&b| b == b'\n') {
+            let newest = self.reply[..end]
+                .rsplit(|&b| b == b'\n')
+                .find_map(|line| line.strip_prefix(b"<"));
+            if let Some(report) = newest {
                 let state = report
                     .split(|&b| b == b'|' || b == b'>')
                     .next()
                     .unwrap_or_default();
                 self.state = String::from_utf8_lossy(state).into_owned();
             }
+            self.reply.drain(..=end);
         }
     }
 }

@@ -20,6 +20,19 @@
 //! each byte only once the firmware has read the one before. Its standard
 //! output is the terminal, which the rig reads: a terminal keeps its
 //! replies line-buffered, as they are on the wire.
+//!
+//! The firmware runs on one CPU. grbl-sim plays the AVR's interrupts on a
+//! second thread, and its ring buffers and stepper state are shared
+//! between the two threads unsynchronised, as they safely are on the
+//! single-core AVR. Run on two cores at once they race: characters of its
+//! replies and of the lines it receives come out swapped or repeated, and
+//! its stepper can stop in the middle of a jog while it reports `Jog` (seen
+//! here within two strokes). Kept on one core, as on the AVR, neither
+//! happened in hundreds of jogs. It also runs at the lowest priority
+//! (nice 19): it keeps its CPU busy, and the real firmware runs on a
+//! board of its own, so it must not take the CPU from the sensor, the
+//! watchdog and the bridge. Its clock is approximate anyway (it slows
+//! down when starved), and tests judge it by the positions it reports.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
@@ -52,6 +65,8 @@ const DEFAULT_TARGET: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target"
 const TRACE_PERIOD_S: &str = "0.001";
 /// With no new row of the step trace for this long, the arm stands still.
 const TRACE_QUIET: Duration = Duration::from_millis(20);
+/// The firmware's nice value: the lowest priority.
+const LOWEST_PRIORITY: nix::libc::c_int = 19;
 /// How often the feeder looks whether the firmware has read the last byte.
 const FEED_POLL: Duration = Duration::from_micros(50);
 /// How long the firmware may take to start and to answer each setup line.
@@ -296,11 +311,17 @@ impl Firmware {
             .stdin(Stdio::from(stdin))
             .stdout(Stdio::from(stdout))
             .stderr(stderr);
-        // SAFETY: the closure only makes one async-signal-safe system call (prctl).
+        let one_cpu = one_cpu().map_err(|errno| io_error("choose a CPU for", exe)(errno.into()))?;
+        // SAFETY: the closure makes only async-signal-safe system calls
+        // (prctl, sched_setaffinity, setpriority) and allocates nothing.
         unsafe {
-            command.pre_exec(|| {
-                nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
-                    .map_err(io::Error::from)
+            command.pre_exec(move || {
+                nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)?;
+                nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &one_cpu)?;
+                if nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, LOWEST_PRIORITY) != 0 {
+                    return Err(io::Error::last_os_error());
+                }
+                Ok(())
             });
         }
         let child = command.spawn().map_err(io_error("start", exe))?;
@@ -407,32 +428,48 @@ impl Firmware {
         matches!(self.child.try_wait(), Ok(None))
     }
 
-    /// Takes in the step trace written since the last call.
+    /// Takes in the step trace written since the last call: the newest
+    /// row is where the arm is, the one before it gives its speed. Older
+    /// rows are passed over unparsed, so a backlog costs one scan.
     pub fn follow_trace(&mut self) {
-        let mut buf = [0u8; 4096];
+        let mut buf = [0u8; 8192];
         while let Ok(n) = self.trace.read(&mut buf) {
             if n == 0 {
                 break;
             }
             self.trace_text.extend_from_slice(&buf[..n]);
         }
-        while let Some(end) = self.trace_text.iter().position(|&b| b == b'\n') {
-            let row: Vec<u8> = self.trace_text.drain(..=end).collect();
-            if let Some((time_s, steps)) = parse_trace_row(&String::from_utf8_lossy(&row)) {
-                let position: Vec3 = std::array::from_fn(|i| steps[i] / self.steps_per_mm[i]);
-                let dt = time_s - self.trace_time_s;
-                if dt > 0.0 {
-                    let moved = (0..3)
-                        .map(|i| (position[i] - self.position[i]).powi(2))
-                        .sum::<f64>()
-                        .sqrt();
-                    self.speed_mm_per_s = moved / dt;
-                }
-                self.position = position;
-                self.trace_time_s = time_s;
-                self.last_row = Instant::now();
+        let Some(end) = self.trace_text.iter().rposition(|&b| b == b'\n') else {
+            return self.note_quiet();
+        };
+        let complete = &self.trace_text[..end];
+        let mut rows = complete
+            .rsplit(|&b| b == b'\n')
+            .filter_map(|row| parse_trace_row(&String::from_utf8_lossy(row)));
+        if let Some((time_s, steps)) = rows.next() {
+            let position: Vec3 = std::array::from_fn(|i| steps[i] / self.steps_per_mm[i]);
+            let (before_s, before) = rows
+                .next()
+                .map(|(t, steps)| (t, std::array::from_fn(|i| steps[i] / self.steps_per_mm[i])))
+                .unwrap_or((self.trace_time_s, self.position));
+            let dt = time_s - before_s;
+            if dt > 0.0 {
+                let moved = (0..3)
+                    .map(|i| (position[i] - before[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                self.speed_mm_per_s = moved / dt;
             }
+            self.position = position;
+            self.trace_time_s = time_s;
+            self.last_row = Instant::now();
         }
+        self.trace_text.drain(..=end);
+        self.note_quiet();
+    }
+
+    /// With no new row for a while, the arm stands still.
+    fn note_quiet(&mut self) {
         if self.last_row.elapsed() > TRACE_QUIET {
             self.speed_mm_per_s = 0.0;
         }
@@ -455,6 +492,18 @@ impl Drop for Firmware {
         let _ = self.child.wait();
         let _ = fs::remove_dir_all(&self.dir);
     }
+}
+
+/// The last CPU this process may run on, alone in a set.
+fn one_cpu() -> nix::Result<nix::sched::CpuSet> {
+    let allowed = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))?;
+    let last = (0..nix::sched::CpuSet::count())
+        .rev()
+        .find(|&cpu| allowed.is_set(cpu).unwrap_or(false))
+        .unwrap_or(0);
+    let mut one = nix::sched::CpuSet::new();
+    one.set(last)?;
+    Ok(one)
 }
 
 /// One row of grbl-sim's step trace, `   1.37500 10, 0, 0, 0`: simulated

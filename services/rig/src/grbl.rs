@@ -1,43 +1,90 @@
-//! A GRBL 1.1 controller for the simulated arm, as its interface documents
-//! describe it, for what detangle uses: jogging, the realtime commands,
-//! status reports and settings.
+//! A model of the GRBL 1.1h firmware for the simulated arm, for what
+//! detangle uses: jogging, the realtime commands, status reports, alarms
+//! and settings. The firmware's source (`../shared/peers/grbl-1.1h`) is
+//! the reference, and `tests/differential.rs` runs the same byte scripts
+//! through this model and through the firmware itself (grbl-sim) and
+//! checks that replies, states and positions agree.
 //!
 //! A plain state machine: [`Grbl::receive`] takes the bytes a client sent,
 //! [`Grbl::step`] advances time, and the replies collect until
 //! [`Grbl::take_output`]. The serial line itself is the caller's business.
 //!
-//! As in GRBL 1.1, a feed hold `!` during a jog cancels the jog exactly as
-//! a jog cancel `0x85` does: the arm decelerates to a stop, every queued jog
-//! is flushed, and the state goes from `Jog` to `Idle` (never `Hold`). As
-//! jogging is the only motion simulated, a feed hold holds (`Hold:0`) only
-//! when it arrives while idle, until `~` resumes.
+//! What it models, as the firmware does it:
+//! - The serial receive buffer (128 bytes; bytes that find it full are
+//!   lost, as on a board) and the main loop's line handling: `\r` and
+//!   `\n` each end a line (so `\r\n` is answered twice), spaces, control
+//!   characters, `/` and comments are dropped, letters upper-cased, a line
+//!   over 79 characters is `error:11`.
+//! - Realtime bytes act when they arrive, wherever they fall. `?` reports
+//!   the state; `0x85` cancels a jog and is ignored in any other state; a
+//!   feed hold `!` during a jog is a jog cancel (the state stays `Jog`
+//!   while the arm brakes, then `Idle`), at rest it enters `Hold:0`, which
+//!   only `~` ends; a soft reset `0x18` at rest prints the banner and
+//!   keeps the position, and while moving it kills the steppers, reports
+//!   `ALARM:3` and, half a second later (the firmware's `delay_ms(500)`),
+//!   the banner and `[MSG:'$H'|'$X' to unlock]`, leaving `Alarm` until `$X`.
+//!   A reset flushes the receive buffer and the planner.
+//! - While a jog cancel brakes, or while held, the main loop is suspended
+//!   and parses no line: lines wait in the receive buffer and run once the
+//!   suspend ends. A jog cancel flushes the planner, not the receive
+//!   buffer. A jog waiting for planner space (`ok` withheld) survives a
+//!   cancel and is planned afterwards from where the arm stopped.
+//! - `$J=` jogs parsed and checked as `gc_execute_line` does (see
+//!   [`gcode`]), planned and run as the planner and stepper do (see
+//!   [`motion`]): blending through junctions, braking after the step
+//!   segments already queued.
+//! - Status reports as `$10` asks (`MPos` or `WPos`, `Bf:` with bit 1),
+//!   `FS:` with the feed the step preparation has reached, `WCO:` and
+//!   `Ov:` on the firmware's refresh counts. The simulator's `Pn:` field
+//!   (its pins all read as triggered) is not modelled.
+//! - `$`, `$$`, `$#`, `$G`, `$I`, `$N`, `$X`, `$H` (error:5 with homing
+//!   off) and `$N=value` with the firmware's checks and codes, and soft
+//!   limits (`$20`, which needs homing `$22`) over GRBL's negative machine
+//!   space.
 //!
-//! Two departures remain. Where detangle's design asks more than GRBL 1.1
-//! gives, the rig follows the design: a jog cancel (or a feed hold during a
-//! jog) also discards jog lines received before it that still wait for
-//! planner space, answering each `ok`, so that nothing sent before a stop
-//! moves the arm after it. And a jog cancel ends a feed hold taken while
-//! idle, where GRBL ignores `0x85` outside `Jog` and only `~` ends the hold.
+//! Not modelled: g-code other than jogs (its words are checked as GRBL
+//! checks them, then it is answered `error:20` instead of run), check mode
+//! `$C`, sleep `$SLP`, `$RST=`, stored startup lines and build info
+//! (`$Nx=`, `$I=`), homing cycles, the safety door and the override bytes
+//! (`0x84`, `0x90`–`0xA1`), which are dropped.
 
 use std::collections::VecDeque;
 
-use crate::gcode;
-use crate::motion::{Block, Motion, Vec3};
-use crate::settings::Settings;
+use crate::gcode::{self, Jog};
+use crate::motion::{self, Motion, Vec3};
+use crate::settings::{Settings, print_float};
 use crate::status::GrblError;
 
 /// What GRBL prints when it starts or is reset.
 pub const BANNER: &str = "\r\nGrbl 1.1h ['$' for help]\r\n";
 /// GRBL's planner ring size (`BLOCK_BUFFER_SIZE`).
-pub const BLOCK_BUFFER_SIZE: usize = 16;
+pub const BLOCK_BUFFER_SIZE: usize = motion::PLANNER_BLOCKS + 1;
 /// Blocks the planner holds at once: the ring keeps one slot free.
-pub const PLANNER_BLOCKS: usize = BLOCK_BUFFER_SIZE - 1;
+pub const PLANNER_BLOCKS: usize = motion::PLANNER_BLOCKS;
 /// GRBL's serial receive buffer, which clients count characters against.
 pub const RX_BUFFER_SIZE: usize = 128;
 /// GRBL's line buffer; a line may keep one character less.
 const LINE_BUFFER_SIZE: usize = 80;
-/// The `$` help line, listing what this controller supports.
-const HELP: &str = "[HLP:$$ $x=val $J=line $X ~ ! ? ctrl-x]\r\n";
+/// `$`: GRBL's help line.
+const HELP: &str = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]\r\n";
+/// `$G`: the parser's modes, which only g-code (never a jog) changes.
+const GCODE_MODES: &str = "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\n";
+/// `$I`: the build info.
+const BUILD_INFO: &str = "[VER:1.1h.20190830:]\r\n[OPT:V,15,128]\r\n";
+/// `$N`: the startup lines, none stored.
+const STARTUP_LINES: &str = "$N0=\r\n$N1=\r\n";
+/// What a reset prints after the banner while in alarm.
+const ALARM_LOCK: &str = "[MSG:'$H'|'$X' to unlock]\r\n";
+/// What `$X` prints when it clears an alarm.
+const ALARM_UNLOCK: &str = "[MSG:Caution: Unlocked]\r\n";
+/// A reset while moving: the position may be lost (`EXEC_ALARM_ABORT_CYCLE`).
+const ALARM_ABORT_CYCLE: &str = "ALARM:3\r\n";
+/// `report_alarm_message` waits this long before the reset goes on, seconds.
+const ALARM_DELAY_S: f64 = 0.5;
+/// Status reports between two `WCO:` fields, busy and idle (`config.h`).
+const WCO_REFRESH: (u8, u8) = (30, 10);
+/// Status reports between two `Ov:` fields, busy and idle.
+const OVR_REFRESH: (u8, u8) = (20, 10);
 
 /// Realtime command: status report query.
 pub const STATUS_QUERY: u8 = b'?';
@@ -64,11 +111,12 @@ pub enum Event {
 pub enum State {
     /// At rest with nothing to do.
     Idle,
-    /// Running jogs (also while a jog cancel, or a feed hold, decelerates
-    /// them to a stop).
+    /// Running jogs (also while a jog cancel, or a feed hold, brakes them).
     Jog,
     /// Feed hold taken while idle, at rest (`Hold:0`).
     Hold,
+    /// Locked after a reset while moving (or at power-up with homing on), until `$X`.
+    Alarm,
 }
 
 impl State {
@@ -78,6 +126,7 @@ impl State {
             State::Idle => "Idle",
             State::Jog => "Jog",
             State::Hold => "Hold:0",
+            State::Alarm => "Alarm",
         }
     }
 }
@@ -105,15 +154,16 @@ impl Line {
     /// Adds one received byte, filtered as GRBL's protocol loop filters it.
     fn push(&mut self, byte: u8) {
         self.raw.push(char::from(byte));
-        if self.in_parentheses {
-            self.in_parentheses = byte != b')';
-            return;
-        }
-        // Comments, spaces and control characters are dropped.
-        if self.in_semicolon_comment || byte <= b' ' {
+        if self.overflow || self.in_semicolon_comment || self.in_parentheses {
+            // Everything up to the line end is dropped, except that `)` ends a `(` comment.
+            if byte == b')' {
+                self.in_parentheses = false;
+            }
             return;
         }
         match byte {
+            // Spaces and control characters; `/` (block delete) is not supported.
+            0..=b' ' | b'/' => {}
             b'(' => self.in_parentheses = true,
             b';' => self.in_semicolon_comment = true,
             _ if self.clean.len() >= LINE_BUFFER_SIZE - 1 => self.overflow = true,
@@ -127,39 +177,50 @@ impl Line {
 pub struct Grbl {
     settings: Settings,
     motion: Motion,
-    mode: State,
-    /// A jog cancel (or a feed hold during a jog) is decelerating; the
-    /// planner is flushed when it stops.
+    state: State,
+    /// A jog cancel (or a feed hold during a jog) brakes; the planner is
+    /// flushed when the arm stands.
     cancelling: bool,
     rx: VecDeque<u8>,
     overflowing: bool,
     line: Line,
-    /// A jog whose block waits for planner space; its `ok` is withheld.
-    waiting: Option<Block>,
-    /// Bytes taken out of the receive buffer so far.
-    consumed: u64,
-    /// Jog lines ending at or before this byte count were received before
-    /// the last jog cancel and are discarded.
-    discard_jogs_through: u64,
+    /// A jog waiting for planner space; its `ok` is withheld.
+    waiting: Option<Jog>,
+    /// The g-code parser's position, the reference of incremental jogs.
+    parser_position: Vec3,
+    /// A reset while moving: seconds until it completes.
+    resetting: Option<f64>,
+    wco_counter: u8,
+    ovr_counter: u8,
     out: Vec<u8>,
     events: Vec<Event>,
 }
 
 impl Grbl {
-    /// A controller that has just started at machine zero, its banner ready to send.
+    /// A controller that has just powered up at machine zero, its banner
+    /// ready to send; in alarm if homing is enabled, as GRBL's homing lock.
     pub fn new(settings: Settings) -> Grbl {
+        let mut out = BANNER.to_string();
+        let state = if settings.homing() {
+            out.push_str(ALARM_LOCK);
+            State::Alarm
+        } else {
+            State::Idle
+        };
         Grbl {
             settings,
             motion: Motion::new([0.0; 3]),
-            mode: State::Idle,
+            state,
             cancelling: false,
             rx: VecDeque::with_capacity(RX_BUFFER_SIZE),
             overflowing: false,
             line: Line::default(),
             waiting: None,
-            consumed: 0,
-            discard_jogs_through: 0,
-            out: BANNER.as_bytes().to_vec(),
+            parser_position: [0.0; 3],
+            resetting: None,
+            wco_counter: 0,
+            ovr_counter: 0,
+            out: out.into_bytes(),
             events: Vec::new(),
         }
     }
@@ -172,11 +233,17 @@ impl Grbl {
             match byte {
                 STATUS_QUERY | FEED_HOLD | CYCLE_START | JOG_CANCEL | SOFT_RESET => {
                     self.events.push(Event::Realtime(byte));
-                    self.realtime(byte);
+                    // During a reset's alarm report, realtime requests are
+                    // cleared with the rest of the state.
+                    if self.resetting.is_none() {
+                        self.realtime(byte);
+                    }
                 }
                 // Other extended-ASCII realtime commands (overrides, safety
-                // door) are not simulated; GRBL never buffers such bytes.
+                // door) are not modelled; GRBL never buffers such bytes.
                 0x80..=0xFF => {}
+                // Flushed by the reset under way.
+                _ if self.resetting.is_some() => {}
                 _ if self.rx.len() >= RX_BUFFER_SIZE => {
                     if !self.overflowing {
                         tracing::warn!(
@@ -195,23 +262,38 @@ impl Grbl {
         }
     }
 
-    /// Advances the arm by `dt_s` seconds, then plans a waiting jog if a
-    /// block finished and made room for it.
+    /// Advances the arm by `dt_s` seconds; then ends a jog cancel whose
+    /// braking has finished, plans a waiting jog if a block made room for
+    /// it, and parses what the receive buffer holds.
     pub fn step(&mut self, dt_s: f64) {
-        self.motion.step(dt_s, self.cancelling);
-        if self.cancelling && self.motion.speed_mm_per_s() == 0.0 {
-            self.finish_cancel();
+        if let Some(left) = self.resetting {
+            if left > dt_s {
+                self.resetting = Some(left - dt_s);
+            } else {
+                self.resetting = None;
+                self.reinitialise();
+            }
+            return;
         }
-        if self.mode == State::Jog && self.motion.queued() == 0 {
-            self.mode = State::Idle;
+        self.motion.step(dt_s);
+        if self.cancelling && self.motion.held() {
+            // plan_reset, st_reset, gc_sync_position, plan_sync_position.
+            self.motion.stop(&self.settings.machine());
+            self.parser_position = self.motion.position();
+            self.cancelling = false;
+            self.state = State::Idle;
         }
-        if self.motion.queued() < PLANNER_BLOCKS
-            && let Some(block) = self.waiting.take()
+        if self.state == State::Jog && !self.cancelling && !self.motion.busy() {
+            self.state = State::Idle;
+        }
+        if !self.cancelling
+            && self.motion.queued() < PLANNER_BLOCKS
+            && let Some(jog) = self.waiting.take()
         {
-            self.plan(block);
+            self.plan(jog);
             self.out.extend_from_slice(b"ok\r\n");
-            self.process();
         }
+        self.process();
     }
 
     /// Replies and reports produced since the last call.
@@ -236,93 +318,175 @@ impl Grbl {
 
     /// The state a status report would show now.
     pub fn state(&self) -> State {
-        self.mode
+        self.state
     }
 
-    /// The status report `?` answers:
-    /// `<State|MPos:x,y,z|Bf:blocks free,bytes free|FS:feed,0>`.
+    /// The status report `?` would answer now, e.g.
+    /// `<Jog|MPos:x,y,z|FS:feed,0>` (fields as `$10` asks).
     pub fn status_report(&self) -> String {
-        let [x, y, z] = self
-            .position()
-            .map(|v| if v.abs() < 0.0005 { 0.0 } else { v });
-        format!(
-            "<{}|MPos:{x:.3},{y:.3},{z:.3}|Bf:{},{}|FS:{},0>\r\n",
-            self.state().name(),
-            PLANNER_BLOCKS - self.motion.queued(),
-            RX_BUFFER_SIZE - self.rx.len(),
-            self.speed_mm_per_min().round() as u64,
-        )
+        self.report_fields().0
+    }
+
+    /// The report and the refresh counters after it (`report_realtime_status`).
+    fn report_fields(&self) -> (String, u8, u8) {
+        let busy = matches!(self.state, State::Jog | State::Hold);
+        let pick = |(busy_count, idle_count): (u8, u8)| {
+            let count = if busy { busy_count } else { idle_count };
+            count - 1
+        };
+        let (mut wco, mut ovr) = (self.wco_counter, self.ovr_counter);
+        let show_wco = if wco > 0 {
+            wco -= 1;
+            false
+        } else {
+            wco = pick(WCO_REFRESH);
+            if ovr == 0 {
+                ovr = 1;
+            }
+            true
+        };
+        let show_ovr = if ovr > 0 {
+            ovr -= 1;
+            false
+        } else {
+            ovr = pick(OVR_REFRESH);
+            true
+        };
+        let inches = self.settings.report_inches();
+        let coord = |mm: f64| {
+            if inches {
+                print_float((mm / 25.4) as f32, 4)
+            } else {
+                print_float(mm as f32, 3)
+            }
+        };
+        let machine = self.settings.machine();
+        let position = self.position();
+        let steps: Vec<String> = (0..3)
+            .map(|i| {
+                coord((position[i] * machine.steps_per_mm[i]).round() / machine.steps_per_mm[i])
+            })
+            .collect();
+        let mut report = format!(
+            "<{}|{}:{}",
+            self.state.name(),
+            if self.settings.report_machine_position() {
+                "MPos"
+            } else {
+                "WPos"
+            },
+            steps.join(",")
+        );
+        if self.settings.report_buffer_state() {
+            report.push_str(&format!(
+                "|Bf:{},{}",
+                PLANNER_BLOCKS - self.motion.queued(),
+                RX_BUFFER_SIZE - self.rx.len()
+            ));
+        }
+        let feed = if self.state == State::Jog {
+            self.motion.prepared_speed_mm_per_s() * 60.0
+        } else {
+            0.0
+        };
+        let feed = if inches {
+            print_float((feed / 25.4) as f32, 1)
+        } else {
+            print_float(feed as f32, 0)
+        };
+        report.push_str(&format!("|FS:{feed},0"));
+        if show_wco {
+            report.push_str(&format!("|WCO:{0},{0},{0}", coord(0.0)));
+        }
+        if show_ovr {
+            report.push_str("|Ov:100,100,100");
+        }
+        report.push_str(">\r\n");
+        (report, wco, ovr)
     }
 
     fn realtime(&mut self, byte: u8) {
         match byte {
             STATUS_QUERY => {
-                let report = self.status_report();
+                let (report, wco, ovr) = self.report_fields();
+                (self.wco_counter, self.ovr_counter) = (wco, ovr);
                 self.out.extend_from_slice(report.as_bytes());
             }
-            FEED_HOLD => match self.mode {
+            FEED_HOLD => match self.state {
                 // GRBL turns a feed hold during a jog into a jog cancel.
                 State::Jog => self.jog_cancel(),
-                // Nothing moves (jogs are refused while holding).
-                State::Idle => self.mode = State::Hold,
-                State::Hold => {}
+                State::Idle => self.state = State::Hold,
+                State::Hold | State::Alarm => {}
             },
             CYCLE_START => {
-                if self.mode == State::Hold {
-                    self.mode = State::Idle;
+                if self.state == State::Hold {
+                    self.state = State::Idle;
+                    self.process();
                 }
             }
-            JOG_CANCEL => self.jog_cancel(),
+            JOG_CANCEL => {
+                if self.state == State::Jog {
+                    self.jog_cancel();
+                }
+            }
             _ => self.soft_reset(),
         }
     }
 
     fn jog_cancel(&mut self) {
-        if self.mode == State::Idle {
-            return;
+        // A second cancel while braking changes nothing.
+        if !self.cancelling {
+            self.cancelling = true;
+            self.motion.hold();
         }
-        if self.waiting.take().is_some() {
-            self.out.extend_from_slice(b"ok\r\n");
-        }
-        self.discard_jogs_through = self.consumed + self.rx.len() as u64;
-        self.cancelling = true;
-        if self.motion.speed_mm_per_s() == 0.0 {
-            self.finish_cancel();
-        }
-        self.process();
-    }
-
-    fn finish_cancel(&mut self) {
-        self.motion.clear();
-        self.cancelling = false;
-        self.mode = State::Idle;
     }
 
     fn soft_reset(&mut self) {
-        self.motion.clear();
-        self.mode = State::Idle;
+        if self.state == State::Jog {
+            // mc_reset kills the steppers mid-move: the position may be lost.
+            self.motion.stop(&self.settings.machine());
+            self.state = State::Alarm;
+            self.out.extend_from_slice(ALARM_ABORT_CYCLE.as_bytes());
+            self.resetting = Some(ALARM_DELAY_S);
+        } else {
+            self.reinitialise();
+        }
+    }
+
+    /// What `main` does after an abort: buffers, planner and parser
+    /// cleared, the position kept, the banner, and the alarm lock message
+    /// if in alarm.
+    fn reinitialise(&mut self) {
+        self.motion.stop(&self.settings.machine());
+        self.parser_position = self.motion.position();
         self.cancelling = false;
         self.waiting = None;
         self.rx.clear();
         self.line = Line::default();
         self.overflowing = false;
+        self.wco_counter = 0;
+        self.ovr_counter = 0;
         self.out.extend_from_slice(BANNER.as_bytes());
+        if self.state == State::Alarm {
+            self.out.extend_from_slice(ALARM_LOCK.as_bytes());
+        } else {
+            self.state = State::Idle;
+        }
     }
 
-    /// Turns buffered bytes into lines and executes them, until a jog has
-    /// to wait for planner space.
+    /// The main loop: turns buffered bytes into lines and executes them,
+    /// unless a suspend (jog cancel, hold) is active or a jog waits for
+    /// planner space.
     fn process(&mut self) {
-        while self.waiting.is_none() {
+        while self.waiting.is_none() && !self.cancelling && self.state != State::Hold {
             let Some(byte) = self.rx.pop_front() else {
                 return;
             };
-            self.consumed += 1;
             match byte {
-                b'\n' => {
+                b'\n' | b'\r' => {
                     let line = std::mem::take(&mut self.line);
                     self.execute(line);
                 }
-                b'\r' => {}
                 _ => self.line.push(byte),
             }
         }
@@ -331,8 +495,15 @@ impl Grbl {
     fn execute(&mut self, line: Line) {
         let result = if line.overflow {
             Err(GrblError::Overflow)
+        } else if line.clean.is_empty() {
+            Ok(Reply::Ok)
+        } else if line.clean.starts_with('$') {
+            self.system(&line.clean)
+        } else if matches!(self.state, State::Alarm | State::Jog) {
+            Err(GrblError::SystemGcLock)
         } else {
-            self.command(&line.clean)
+            // G-code other than jogs is not modelled.
+            gcode::check_words(&line.clean).and(Err(GrblError::UnsupportedCommand))
         };
         self.events.push(Event::Line(line.raw));
         match result {
@@ -342,73 +513,137 @@ impl Grbl {
         }
     }
 
-    fn command(&mut self, line: &str) -> Result<Reply, GrblError> {
-        if line.is_empty() {
+    /// A `$` line, as `system_execute_line` handles it.
+    fn system(&mut self, line: &str) -> Result<Reply, GrblError> {
+        let rest = &line[1..];
+        let Some(command) = rest.bytes().next() else {
+            self.out.extend_from_slice(HELP.as_bytes());
             return Ok(Reply::Ok);
-        }
-        let Some(system) = line.strip_prefix('$') else {
-            // G-code other than jogs is not simulated.
-            gcode::words(line)?;
-            return Err(GrblError::UnsupportedCommand);
         };
-        match system {
-            "" => self.out.extend_from_slice(HELP.as_bytes()),
-            "$" => {
-                if self.mode == State::Hold {
+        let at_rest = matches!(self.state, State::Idle | State::Alarm);
+        match command {
+            b'J' => {
+                if !matches!(self.state, State::Idle | State::Jog) {
                     return Err(GrblError::IdleError);
                 }
-                let report = self.settings.report();
-                self.out.extend_from_slice(report.as_bytes());
-            }
-            // No alarm is simulated, so there is nothing to unlock.
-            "X" => {}
-            _ => {
-                if let Some(body) = system.strip_prefix("J=") {
-                    return self.jog(body);
-                }
-                if !system.starts_with(|c: char| c.is_ascii_digit()) {
+                if !rest.starts_with("J=") {
                     return Err(GrblError::InvalidStatement);
                 }
-                if self.mode != State::Idle {
+                return self.jog(line);
+            }
+            b'$' | b'G' | b'C' | b'X' => {
+                if rest.len() > 1 {
+                    return Err(GrblError::InvalidStatement);
+                }
+                match command {
+                    b'$' => {
+                        let report = self.settings.report();
+                        self.out.extend_from_slice(report.as_bytes());
+                    }
+                    b'G' => self.out.extend_from_slice(GCODE_MODES.as_bytes()),
+                    b'C' => return Err(GrblError::UnsupportedCommand),
+                    _ => {
+                        if self.state == State::Alarm {
+                            self.out.extend_from_slice(ALARM_UNLOCK.as_bytes());
+                            self.state = State::Idle;
+                        }
+                    }
+                }
+            }
+            _ if !at_rest => return Err(GrblError::IdleError),
+            b'#' => {
+                if rest.len() > 1 {
+                    return Err(GrblError::InvalidStatement);
+                }
+                let parameters = self.parameters();
+                self.out.extend_from_slice(parameters.as_bytes());
+            }
+            b'H' => {
+                if !self.settings.homing() {
+                    return Err(GrblError::SettingDisabled);
+                }
+                return Err(GrblError::UnsupportedCommand);
+            }
+            b'S' => {
+                if rest != "SLP" {
+                    return Err(GrblError::InvalidStatement);
+                }
+                return Err(GrblError::UnsupportedCommand);
+            }
+            b'I' if rest.len() == 1 => self.out.extend_from_slice(BUILD_INFO.as_bytes()),
+            b'I' => {
+                if !rest.starts_with("I=") {
+                    return Err(GrblError::InvalidStatement);
+                }
+                return Err(GrblError::UnsupportedCommand);
+            }
+            b'R' => {
+                let valid = rest.len() == 5
+                    && rest.starts_with("RST=")
+                    && matches!(rest.as_bytes()[4], b'$' | b'#' | b'*');
+                if !valid {
+                    return Err(GrblError::InvalidStatement);
+                }
+                return Err(GrblError::UnsupportedCommand);
+            }
+            b'N' if rest.len() == 1 => self.out.extend_from_slice(STARTUP_LINES.as_bytes()),
+            b'N' => {
+                if self.state != State::Idle {
                     return Err(GrblError::IdleError);
                 }
-                self.settings.set(system)?;
+                let mut at = 1;
+                gcode::read_float(rest.as_bytes(), &mut at).ok_or(GrblError::BadNumberFormat)?;
+                if rest.as_bytes().get(at) != Some(&b'=') {
+                    return Err(GrblError::InvalidStatement);
+                }
+                // Storing a startup line runs it as g-code first.
+                return Err(GrblError::UnsupportedCommand);
             }
+            _ => self.settings.set(rest)?,
         }
         Ok(Reply::Ok)
     }
 
-    fn jog(&mut self, body: &str) -> Result<Reply, GrblError> {
-        if self.mode == State::Hold {
-            return Err(GrblError::IdleError);
-        }
-        let jog = gcode::parse_jog(body)?;
-        let start = self.motion.planned_end();
-        let target = jog.target(start);
-        let travel = self.settings.travel_mm();
-        if self.settings.soft_limits() && (0..3).any(|i| !(0.0..=travel[i]).contains(&target[i])) {
+    /// `$#`: the coordinate offsets, which only g-code changes, all zero.
+    fn parameters(&self) -> String {
+        let zero = if self.settings.report_inches() {
+            "0.0000"
+        } else {
+            "0.000"
+        };
+        let axes = format!("{zero},{zero},{zero}");
+        let mut out: String = [
+            "G54", "G55", "G56", "G57", "G58", "G59", "G28", "G30", "G92",
+        ]
+        .iter()
+        .map(|name| format!("[{name}:{axes}]\r\n"))
+        .collect();
+        out.push_str(&format!("[TLO:{zero}]\r\n[PRB:{axes}:0]\r\n"));
+        out
+    }
+
+    fn jog(&mut self, line: &str) -> Result<Reply, GrblError> {
+        let jog = gcode::parse_jog(line, self.parser_position)?;
+        if self.settings.soft_limits() && self.settings.exceeds_travel(jog.target) {
             return Err(GrblError::TravelExceeded);
         }
-        if self.cancelling || self.consumed <= self.discard_jogs_through {
-            tracing::debug!(jog = body, "jog discarded by jog cancel");
-            return Ok(Reply::Ok);
-        }
-        let Some(block) = Block::new(start, target, jog.feed_mm_per_min, &self.settings.limits())
-        else {
-            return Ok(Reply::Ok);
-        };
         if self.motion.queued() >= PLANNER_BLOCKS {
-            self.waiting = Some(block);
+            // mc_line waits for planner space.
+            self.waiting = Some(jog);
             return Ok(Reply::Waiting);
         }
-        self.plan(block);
+        self.plan(jog);
         Ok(Reply::Ok)
     }
 
-    fn plan(&mut self, block: Block) {
-        self.motion.push(block);
-        if self.mode == State::Idle {
-            self.mode = State::Jog;
+    /// Plans a jog from the end of the plan (`mc_line`, `jog_execute`).
+    fn plan(&mut self, jog: Jog) {
+        let planned = self
+            .motion
+            .plan(jog.target, jog.feed_mm_per_min, &self.settings.machine());
+        self.parser_position = jog.target;
+        if planned && self.state == State::Idle {
+            self.state = State::Jog;
         }
     }
 }
@@ -419,11 +654,19 @@ mod tests {
     use detangle_shared::config::RigConfig;
 
     const DT: f64 = 0.001;
+    const ACCEL: f64 = 2000.0;
 
     fn grbl() -> Grbl {
         let mut grbl = Grbl::new(Settings::new(&RigConfig::default()));
         assert_eq!(text(&mut grbl), BANNER);
         grbl
+    }
+
+    /// A controller that reports the buffer state too (`$10=3`).
+    fn grbl_bf() -> Grbl {
+        let mut g = grbl();
+        assert_eq!(send(&mut g, b"$10=3\n"), "ok\r\n");
+        g
     }
 
     fn text(grbl: &mut Grbl) -> String {
@@ -441,10 +684,13 @@ mod tests {
         }
     }
 
-    fn run_until_idle(grbl: &mut Grbl) {
+    /// Steps until idle; returns what was said meanwhile.
+    fn run_until_idle(grbl: &mut Grbl) -> String {
+        let mut said = String::new();
         for _ in 0..1_000_000 {
+            said.push_str(&text(grbl));
             if grbl.state() == State::Idle {
-                return;
+                return said;
             }
             grbl.step(DT);
         }
@@ -456,44 +702,84 @@ mod tests {
     }
 
     #[test]
-    fn status_report_has_grbl_format() {
+    fn status_reports_follow_10_and_the_refresh_counts() {
         let mut g = grbl();
+        // $10=1: MPos, no buffer state; WCO first, then Ov, then neither.
         assert_eq!(
             status(&mut g),
-            "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n"
+            "<Idle|MPos:0.000,0.000,0.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n"
         );
+        assert_eq!(
+            status(&mut g),
+            "<Idle|MPos:0.000,0.000,0.000|FS:0,0|Ov:100,100,100>\r\n"
+        );
+        assert_eq!(status(&mut g), "<Idle|MPos:0.000,0.000,0.000|FS:0,0>\r\n");
+        // Idle: WCO every 10 reports.
+        let fields: Vec<bool> = (0..20).map(|_| status(&mut g).contains("WCO:")).collect();
+        assert_eq!(fields.iter().filter(|&&w| w).count(), 2, "{fields:?}");
+        assert_eq!(send(&mut g, b"$10=2\n"), "ok\r\n");
+        assert!(status(&mut g).starts_with("<Idle|WPos:0.000,0.000,0.000|Bf:15,128|FS:0,0"));
+        assert_eq!(send(&mut g, b"$10=3\n"), "ok\r\n");
+        assert!(status(&mut g).starts_with("<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0"));
+        // The pure report does not advance the counters.
+        let peek = g.status_report();
+        assert_eq!(g.status_report(), peek);
+        assert_eq!(status(&mut g), peek);
     }
 
+    /// Codes the firmware gave for these lines (see tests/differential.rs).
     #[test]
-    fn lines_get_ok_or_grbl_error_codes() {
+    fn lines_get_ok_or_the_firmware_s_error_codes() {
         let mut g = grbl();
-        let cases: [(&[u8], &str); 14] = [
+        let cases: &[(&[u8], &str)] = &[
             (b"\n", "ok\r\n"),
-            (b"\r\n", "ok\r\n"),
+            // `\r` and `\n` each end a line.
+            (b"\r\n", "ok\r\nok\r\n"),
             (b"$X\n", "ok\r\n"),
-            (b"$Q\n", "error:3\r\n"),
-            (b"$J=X10\n", "error:16\r\n"),
+            (b"$Q\n", "error:2\r\n"),
+            (b"$XX\n", "error:3\r\n"),
+            (b"$J\n", "error:3\r\n"),
+            (b"$J=X10\n", "error:22\r\n"),
             (b"$J=G0X10F100\n", "error:16\r\n"),
-            (b"$J=X250F100\n", "error:15\r\n"),
-            (b"$J=G91Z-1F100\n", "error:15\r\n"),
             (b"$J=X1.2.3F100\n", "error:1\r\n"),
             (b"$J=XF100\n", "error:2\r\n"),
             (b"$J=X1X2F100\n", "error:25\r\n"),
+            (b"$J=X10F100S100\n", "error:36\r\n"),
+            (b"$J=X1;F100\n", "error:22\r\n"),
             (b"G0X1\n", "error:20\r\n"),
             (b"G0X\n", "error:2\r\n"),
             (b"1\n", "error:1\r\n"),
+            (b"$H\n", "error:5\r\n"),
+            (b"$20=1\n", "error:10\r\n"),
+            (b"$0=2\n", "error:6\r\n"),
+            (b"$110=1e3\n", "error:3\r\n"),
+            (
+                b"$G\n",
+                "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\nok\r\n",
+            ),
+            (b"$I\n", "[VER:1.1h.20190830:]\r\n[OPT:V,15,128]\r\nok\r\n"),
+            (b"$N\n", "$N0=\r\n$N1=\r\nok\r\n"),
+            (
+                b"$\n",
+                "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]\r\nok\r\n",
+            ),
         ];
         for (line, reply) in cases {
             assert_eq!(
                 send(&mut g, line),
-                reply,
+                *reply,
                 "{}",
                 String::from_utf8_lossy(line)
             );
         }
         let long = format!("$J=X1F100{}\n", "0".repeat(90));
         assert_eq!(send(&mut g, long.as_bytes()), "error:11\r\n");
-        assert_eq!(send(&mut g, b"$\n"), format!("{HELP}ok\r\n"));
+        let parameters = send(&mut g, b"$#\n");
+        assert!(
+            parameters.starts_with("[G54:0.000,0.000,0.000]\r\n")
+                && parameters.ends_with("[TLO:0.000]\r\n[PRB:0.000,0.000,0.000:0]\r\nok\r\n"),
+            "{parameters}"
+        );
         let settings = send(&mut g, b"$$\n");
         assert!(
             settings.starts_with("$0=10\r\n") && settings.ends_with("$132=1000.000\r\nok\r\n"),
@@ -507,7 +793,6 @@ mod tests {
     fn a_jog_runs_to_its_target_spaces_case_and_comments_allowed() {
         let mut g = grbl();
         assert_eq!(send(&mut g, b"$j=g91 x10 (ten) z5 f6000 ; go\n"), "ok\r\n");
-        g.step(DT);
         assert_eq!(g.state(), State::Jog);
         run_until_idle(&mut g);
         assert_eq!(g.position(), [10.0, 0.0, 5.0]);
@@ -539,8 +824,8 @@ mod tests {
     }
 
     #[test]
-    fn planner_full_withholds_ok_until_a_block_finishes() {
-        let mut g = grbl();
+    fn planner_full_withholds_ok_until_a_block_is_prepared() {
+        let mut g = grbl_bf();
         let mut lines = String::new();
         for i in 0..17 {
             let z = if i % 2 == 0 { 10 } else { 0 };
@@ -556,23 +841,27 @@ mod tests {
             g.step(DT);
             steps += 1;
         }
-        // The first block (10 mm, rest to rest at 100 mm/s, 2000 mm/s²) takes about 150 ms.
-        assert!((140..=160).contains(&steps), "{steps}");
+        // The first block (10 mm, rest to rest at 100 mm/s, 2000 mm/s²)
+        // takes 150 ms; it leaves the planner once fully prepared, with
+        // 40-50 ms of it still to run.
+        assert!((100..=110).contains(&steps), "{steps}");
         // The 17th was taken in too and waits in its turn.
         assert!(status(&mut g).contains("|Bf:0,128|"));
     }
 
-    /// A long jog at 200 mm/s with the planner full and lines waiting
-    /// behind it, then `stop_byte`: the arm decelerates within `v²/2a`,
-    /// every queued and waiting jog is flushed and answered, and the state
-    /// goes from `Jog` to `Idle`. Returns the controller, stopped.
+    /// A long jog at 200 mm/s with the planner full, a jog waiting for
+    /// space and lines behind it, then `stop_byte`: the arm runs the
+    /// queued segments and brakes, the planner is flushed, and then the
+    /// waiting jog runs from where the arm stopped and the lines behind it
+    /// after it, as on the firmware.
     fn stop_a_jog(stop_byte: u8) -> Grbl {
-        let mut g = grbl();
-        send(&mut g, b"$J=Z500F12000\n");
+        let mut g = grbl_bf();
+        assert_eq!(send(&mut g, b"$J=Z500F12000\n"), "ok\r\n");
         let mut lines = String::new();
-        for i in 0..20 {
-            lines.push_str(&format!("$J=G91Z{}F12000\n", i + 1));
+        for i in 1..=19 {
+            lines.push_str(&format!("$J=G91Z{i}F12000\n"));
         }
+        // 14 more fill the planner; the 15th (Z+15, to 620) waits.
         assert_eq!(
             send(&mut g, lines.as_bytes()).matches("ok").count(),
             PLANNER_BLOCKS - 1
@@ -581,22 +870,30 @@ mod tests {
         let v = g.speed_mm_per_min() / 60.0;
         assert!((v - 200.0).abs() < 1e-9, "{v}");
         let z0 = g.position()[2];
-        // The waiting jog is answered, the lines behind it too, and none moves the arm.
-        let out = send(&mut g, &[stop_byte]);
-        assert_eq!(out.matches("ok").count(), 6, "{out}");
+        assert_eq!(send(&mut g, &[stop_byte]), "");
         assert_eq!(g.state(), State::Jog);
         assert!(status(&mut g).starts_with("<Jog|"));
-        run(&mut g, 0.2);
-        assert_eq!(g.state(), State::Idle);
-        let travelled = g.position()[2] - z0;
-        assert!(travelled <= v * v / (2.0 * 2000.0) + 1e-9, "{travelled}");
-        assert!(status(&mut g).contains("|Bf:15,128|"));
-        run(&mut g, 0.5);
-        assert_eq!(g.position()[2], z0 + travelled);
-        // Jogs sent after the stop run normally, from where the arm stopped.
-        assert_eq!(send(&mut g, b"$J=G91Z1F600\n"), "ok\r\n");
-        run_until_idle(&mut g);
-        assert!((g.position()[2] - (z0 + travelled + 1.0)).abs() < 1e-9);
+        // The waiting jog is answered once the cancel is over.
+        let mut steps = 0;
+        let mut said = String::new();
+        while !said.contains("ok") {
+            assert_eq!(g.state(), State::Jog);
+            g.step(DT);
+            steps += 1;
+            said = text(&mut g);
+        }
+        let stopped = g.position()[2];
+        let travelled = stopped - z0;
+        let brake = v * v / (2.0 * ACCEL);
+        assert!(
+            (brake + v * 0.04 - 0.01..=brake + v * 0.05 + 0.01).contains(&travelled),
+            "{travelled}"
+        );
+        assert!(steps as f64 * DT <= 0.05 + v / ACCEL + 0.002, "{steps}");
+        // The waiting jog goes to its own target, the lines after it from there.
+        said.push_str(&run_until_idle(&mut g));
+        assert_eq!(said.matches("ok").count(), 5, "{said}");
+        assert!((g.position()[2] - (620.0 + 16.0 + 17.0 + 18.0 + 19.0)).abs() < 1e-9);
         let rt: Vec<Event> = g
             .take_events()
             .into_iter()
@@ -604,17 +901,13 @@ mod tests {
             .collect();
         assert_eq!(
             rt,
-            vec![
-                Event::Realtime(stop_byte),
-                Event::Realtime(STATUS_QUERY),
-                Event::Realtime(STATUS_QUERY)
-            ]
+            vec![Event::Realtime(stop_byte), Event::Realtime(STATUS_QUERY)]
         );
         g
     }
 
     #[test]
-    fn jog_cancel_decelerates_and_flushes_every_queued_jog() {
+    fn jog_cancel_brakes_flushes_the_planner_but_not_the_receive_buffer() {
         stop_a_jog(JOG_CANCEL);
     }
 
@@ -638,14 +931,15 @@ mod tests {
         run(&mut hold, 0.15);
         run(&mut cancel, 0.15);
         assert_eq!(hold.state(), State::Jog);
-        // Mid-line too: the rest of the line still arrives after the stop.
+        // Mid-line too: the rest of the line arrives during the cancel and
+        // runs after it.
         let (before, after): (&[u8], &[u8]) = (b"$J=G91X1", b"F600\n");
         for (g, stop) in [(&mut hold, FEED_HOLD), (&mut cancel, JOG_CANCEL)] {
             g.receive(before);
             g.receive(&[stop]);
             g.receive(after);
         }
-        for _ in 0..300 {
+        for _ in 0..400 {
             assert_eq!(text(&mut hold), text(&mut cancel));
             assert_eq!(hold.state(), cancel.state());
             assert_eq!(hold.position(), cancel.position());
@@ -658,28 +952,54 @@ mod tests {
     }
 
     #[test]
-    fn feed_hold_when_idle_is_hold_0_until_cycle_start() {
+    fn a_line_sent_with_a_jog_cancel_runs_after_it() {
         let mut g = grbl();
-        send(&mut g, b"!");
-        assert_eq!(g.state(), State::Hold);
-        let held = status(&mut g);
-        assert_eq!(held, "<Hold:0|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n");
-        // Jogs and the settings report are refused while holding.
-        assert_eq!(send(&mut g, b"$J=X1F100\n"), "error:8\r\n");
-        assert_eq!(send(&mut g, b"$$\n"), "error:8\r\n");
-        send(&mut g, b"!");
-        assert_eq!(g.state(), State::Hold);
-        send(&mut g, b"~");
-        assert_eq!(g.state(), State::Idle);
-        // A jog cancel when idle does nothing.
-        send(&mut g, &[JOG_CANCEL]);
-        assert_eq!(send(&mut g, b"$J=X1F600\n"), "ok\r\n");
+        assert_eq!(send(&mut g, b"$J=G91X100F6000\n"), "ok\r\n");
+        run(&mut g, 0.3);
+        assert_eq!(send(&mut g, b"\x85$J=G91X5F3000\n"), "");
+        let said = run_until_idle(&mut g);
+        assert_eq!(said, "ok\r\n");
+        let stopped_at = g.position()[0];
+        let brake = 2.5;
+        assert!(
+            (27.5 + 4.0 + brake + 5.0 - 0.1..=27.5 + 5.0 + brake + 5.0 + 0.1).contains(&stopped_at),
+            "{stopped_at}"
+        );
     }
 
     #[test]
-    fn jog_cancel_ends_a_hold_taken_while_idle() {
-        let mut g = grbl();
+    fn feed_hold_when_idle_is_hold_0_until_cycle_start() {
+        let mut g = grbl_bf();
         send(&mut g, b"!");
+        assert_eq!(g.state(), State::Hold);
+        let held = status(&mut g);
+        assert!(
+            held.starts_with("<Hold:0|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0"),
+            "{held}"
+        );
+        // Lines wait in the receive buffer, unanswered.
+        assert_eq!(send(&mut g, b"$J=X1F600\n$$\n"), "");
+        assert!(status(&mut g).contains("|Bf:15,115|"));
+        // Neither a second hold nor a jog cancel ends it.
+        send(&mut g, b"!");
+        send(&mut g, &[JOG_CANCEL]);
+        run(&mut g, 0.1);
+        assert_eq!(g.state(), State::Hold);
+        assert_eq!(g.position(), [0.0; 3]);
+        // Cycle start: the waiting lines run.
+        let out = send(&mut g, b"~");
+        assert!(
+            out.starts_with("ok\r\n$0=10\r\n") && out.ends_with("ok\r\n"),
+            "{out}"
+        );
+        assert_eq!(g.state(), State::Jog);
+        run_until_idle(&mut g);
+        assert_eq!(g.position(), [1.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn jog_cancel_outside_a_jog_does_nothing() {
+        let mut g = grbl();
         send(&mut g, &[JOG_CANCEL]);
         assert_eq!(g.state(), State::Idle);
         assert_eq!(send(&mut g, b"$J=X1F600\n"), "ok\r\n");
@@ -688,19 +1008,93 @@ mod tests {
     }
 
     #[test]
-    fn soft_reset_stops_at_once_flushes_and_prints_the_banner() {
-        let mut g = grbl();
-        send(&mut g, b"$J=G91Z100F6000\n$J=G91Z100F6000\n$J=G9");
-        run(&mut g, 0.2);
-        let z = g.position()[2];
+    fn soft_reset_at_rest_prints_the_banner_and_keeps_the_position() {
+        let mut g = grbl_bf();
+        send(&mut g, b"$J=G91Z5F6000\n");
+        run_until_idle(&mut g);
+        send(&mut g, b"$J=G9");
         assert_eq!(send(&mut g, &[SOFT_RESET]), BANNER);
         assert_eq!(g.state(), State::Idle);
-        assert_eq!(g.speed_mm_per_min(), 0.0);
-        run(&mut g, 0.1);
-        assert_eq!(g.position()[2], z);
+        assert_eq!(g.position(), [0.0, 0.0, 5.0]);
         // The half line before the reset is gone.
         assert_eq!(send(&mut g, b"1Z1F100\n"), "error:1\r\n");
-        assert!(status(&mut g).contains("|Bf:15,128|"));
+        let report = status(&mut g);
+        assert!(
+            report.starts_with("<Idle|MPos:0.000,0.000,5.000|Bf:15,128|"),
+            "{report}"
+        );
+        assert!(report.contains("|WCO:"), "counters restart: {report}");
+        // A reset in a hold ends it, without alarm.
+        send(&mut g, b"!");
+        assert_eq!(send(&mut g, &[SOFT_RESET]), BANNER);
+        assert_eq!(g.state(), State::Idle);
+    }
+
+    #[test]
+    fn soft_reset_while_moving_kills_the_steppers_and_alarms() {
+        let mut g = grbl();
+        send(&mut g, b"$J=G91Z100F6000\n$J=G91Z100F6000\n");
+        run(&mut g, 0.2);
+        let z = g.position()[2];
+        assert_eq!(send(&mut g, &[SOFT_RESET]), ALARM_ABORT_CYCLE);
+        assert_eq!(g.state(), State::Alarm);
+        assert_eq!(g.speed_mm_per_min(), 0.0);
+        // During the alarm report's delay, requests are lost and lines flushed.
+        run(&mut g, 0.25);
+        assert_eq!(send(&mut g, b"?$X\n"), "");
+        run(&mut g, 0.26);
+        assert_eq!(text(&mut g), format!("{BANNER}{ALARM_LOCK}"));
+        assert!((g.position()[2] - z).abs() <= 0.002);
+        assert!(status(&mut g).starts_with("<Alarm|"));
+        assert_eq!(send(&mut g, b"$J=X1F100\n"), "error:8\r\n");
+        assert_eq!(send(&mut g, b"G0X1\n"), "error:9\r\n");
+        assert!(send(&mut g, b"$$\n").ends_with("ok\r\n"));
+        // A reset in alarm stays in alarm.
+        assert_eq!(send(&mut g, &[SOFT_RESET]), format!("{BANNER}{ALARM_LOCK}"));
+        assert_eq!(send(&mut g, b"$X\n"), format!("{ALARM_UNLOCK}ok\r\n"));
+        assert_eq!(g.state(), State::Idle);
+        assert_eq!(send(&mut g, b"$X\n"), "ok\r\n");
+    }
+
+    #[test]
+    fn homing_enabled_powers_up_in_alarm() {
+        let mut settings = Settings::new(&RigConfig::default());
+        settings.set("22=1").unwrap();
+        let mut g = Grbl::new(settings);
+        assert_eq!(text(&mut g), format!("{BANNER}{ALARM_LOCK}"));
+        assert_eq!(g.state(), State::Alarm);
+    }
+
+    #[test]
+    fn soft_limits_keep_jogs_in_the_negative_machine_space() {
+        let mut g = grbl();
+        assert_eq!(send(&mut g, b"$22=1\n$20=1\n"), "ok\r\nok\r\n");
+        assert_eq!(send(&mut g, b"$J=X1F600\n"), "error:15\r\n");
+        assert_eq!(send(&mut g, b"$J=X-250F600\n"), "error:15\r\n");
+        assert_eq!(send(&mut g, b"$J=X-1F600\n"), "ok\r\n");
+        run_until_idle(&mut g);
+        assert_eq!(g.position(), [-1.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn collinear_jogs_blend_at_full_feed() {
+        let mut g = grbl();
+        let lines: String = (0..4).map(|_| "$J=G91Z10F6000\n").collect();
+        assert_eq!(send(&mut g, lines.as_bytes()).matches("ok").count(), 4);
+        let mut slowest = f64::INFINITY;
+        while g.state() == State::Jog {
+            g.step(DT);
+            let z = g.position()[2];
+            if (5.0..35.0).contains(&z) {
+                slowest = slowest.min(g.speed_mm_per_min());
+            }
+            // The reported feed runs up to 50 ms (5 mm) ahead of the arm.
+            if (5.0..30.0).contains(&z) {
+                assert!(g.status_report().contains("|FS:6000,0"), "{z}");
+            }
+        }
+        assert!((slowest - 6000.0).abs() < 1e-6, "{slowest}");
+        assert_eq!(g.position(), [0.0, 0.0, 40.0]);
     }
 
     #[test]
@@ -710,19 +1104,21 @@ mod tests {
         assert!(send(&mut g, b"$$\n").contains("$120=100.000\r\n"));
         send(&mut g, b"$J=X10F6000\n");
         run(&mut g, 0.1);
-        // 100 mm/s² for 0.1 s: 10 mm/s.
+        // 100 mm/s² for 0.1 s: 10 mm/s (a segment averages ±0.5 of it).
         assert!(
-            (g.speed_mm_per_min() - 600.0).abs() < 1e-6,
+            (g.speed_mm_per_min() - 600.0).abs() <= 30.0 + 1e-6,
             "{}",
             g.speed_mm_per_min()
         );
         assert_eq!(send(&mut g, b"$120=2000\n"), "error:8\r\n");
         assert_eq!(send(&mut g, b"$20=0\n"), "error:8\r\n");
+        // But $$ and $G are answered while jogging.
+        assert!(send(&mut g, b"$$\n").ends_with("ok\r\n"));
     }
 
     #[test]
     fn bytes_beyond_the_receive_buffer_are_lost() {
-        let mut g = grbl();
+        let mut g = grbl_bf();
         let mut lines = String::new();
         for _ in 0..PLANNER_BLOCKS + 1 {
             lines.push_str("$J=G91X1F60\n");
