@@ -5,6 +5,12 @@
 //! the configuration implies for that fault, that it never moved while a
 //! STOP was latched, that every sample at or above F_T was answered by a
 //! STOP, that the restarted process rejoined, and that the session finished.
+//!
+//! The same faults run again with the real GRBL 1.1h firmware as the arm
+//! (`deploy/rig-grbl-1.1h.toml`), judged from the positions the firmware's
+//! own steppers report. Its clock runs slower than real time, so there the
+//! bounds are distances: how far the arm may go, at the stroke's feed,
+//! before the fault is noticed, plus the firmware's braking.
 
 mod util;
 
@@ -25,8 +31,19 @@ use util::{
 /// measure the machine, not detangle.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// Fault moments per process.
+/// Fault moments per process, on the model and on the firmware (whose
+/// sessions take about 2.5 times as long).
 const MOMENTS: usize = 10;
+const FIRMWARE_MOMENTS: usize = 3;
+/// On the firmware, faults come only while the brush is this far above the
+/// stroke's end: the stroke then outlasts the time to notice the fault, so
+/// the arm is still at the stroke's feed when it is stopped.
+const FIRMWARE_CLEARANCE_MM: f64 = 40.0;
+/// How long GRBL 1.1h runs on at full speed after a stop byte before it
+/// decelerates (its step segment buffer, measured on the firmware), seconds.
+const GRBL_HOLD_DELAY_S: f64 = 0.05;
+/// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
+const FIRMWARE_MARGIN_MM: f64 = 1.0;
 /// The stated margin on every stop bound, milliseconds: what a shared
 /// two-core machine without real-time scheduling may add to a process's
 /// wake-up (the stop path itself takes well under a millisecond).
@@ -53,6 +70,26 @@ fn braking_ms(config: &Config) -> f64 {
     1000.0 * speed / config.rig.accel_mm_per_s2
 }
 
+/// How far the real firmware runs after a stop byte from `speed` mm/s:
+/// at full speed through its segment buffer, then braking at `$120`…
+fn firmware_braking_mm(speed: f64, config: &Config) -> f64 {
+    speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
+}
+
+/// On the firmware, how far the arm may go after a fault of `role`,
+/// millimetres: at the stroke's feed until the fault is noticed (the
+/// firmware, slower than real time, goes less far in that time), then its
+/// braking; a dead bridge leaves its two queued segments, which GRBL plans
+/// to end at rest.
+fn firmware_stop_bound_mm(role: Role, config: &Config) -> Option<f64> {
+    let speed = config.controller.feed_mm_per_min / 60.0;
+    if role == Role::Arm {
+        return Some(2.0 * config.arm.segment_mm + FIRMWARE_MARGIN_MM);
+    }
+    let noticed_ms = stop_bound_ms(role, config)? - braking_ms(config) + MARGIN_MS;
+    Some(speed * noticed_ms / 1000.0 + firmware_braking_mm(speed, config) + FIRMWARE_MARGIN_MM)
+}
+
 /// The bound the configuration implies for a fault of `role`, milliseconds:
 /// how long until the fault is noticed (or the arm runs out of motion), plus
 /// braking.
@@ -69,15 +106,32 @@ fn stop_bound_ms(role: Role, config: &Config) -> Option<f64> {
     Some(noticed + braking_ms(config))
 }
 
-fn inject(role: Role, seed: u64) {
+/// What plays the arm in a fault test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Arm {
+    Model,
+    Firmware,
+}
+
+fn inject(role: Role, seed: u64, arm: Arm) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = run_dir(&format!("fault-{}", role.name()));
-    let config = util::config(role.name(), &dir);
+    let name = match arm {
+        Arm::Model => format!("fault-{}", role.name()),
+        Arm::Firmware => format!("fault-grbl-{}", role.name()),
+    };
+    let dir = run_dir(&name);
+    let (config, wanted) = match arm {
+        Arm::Model => (util::config(role.name(), &dir), MOMENTS),
+        Arm::Firmware => match util::firmware_config(role.name(), &dir) {
+            Some(config) => (config, FIRMWARE_MOMENTS),
+            None => return,
+        },
+    };
     let mut h = Harness::start(config.clone(), &dir);
     let mut rng = Rng::new(seed);
     let mut moments = vec![];
     let mut sessions = 1;
-    while moments.len() < MOMENTS {
+    while moments.len() < wanted {
         if h.seen.session_over() {
             // The hair is done before every moment came: a new session,
             // from a freshly started controller.
@@ -99,7 +153,10 @@ fn inject(role: Role, seed: u64) {
             dir.display()
         );
         h.pump_for(Duration::from_millis(rng.range(20, 300)));
-        if !h.seen.stroking() {
+        let clear_of_the_end = h.seen.arm.is_some_and(|a| {
+            arm == Arm::Model || a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+        });
+        if !h.seen.stroking() || !clear_of_the_end {
             continue;
         }
         let fault = if rng.range(0, 2) == 0 {
@@ -155,9 +212,28 @@ fn inject(role: Role, seed: u64) {
     }
 
     let rows = read_record(&dir.join("rig-record.csv"));
-    if let Some(bound) = stop_bound_ms(role, &config) {
-        for m in &moments {
-            let stopped = last_motion(&rows, m.at_ns, m.recovered_ns);
+    match arm {
+        Arm::Model => assert_stopped_in_time(role, &config, &rows, &moments),
+        Arm::Firmware => assert_stopped_in_distance(role, &config, &rows, &moments),
+    }
+    assert_still_while_latched(&rows, &seen, &config, arm);
+    assert_every_overload_answered(&seen);
+    eprintln!(
+        "{} on the {arm:?}: {} moments ({} kills), {sessions} session(s), {} strokes in the last",
+        role.name(),
+        moments.len(),
+        moments.iter().filter(|m| m.fault == Fault::Kill).count(),
+        seen.reports.last().map_or(0, |r| r.stroke)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// On the model: the arm stopped within the time bound of the fault, and
+/// without its bridge ran no further than its queued segments.
+fn assert_stopped_in_time(role: Role, config: &Config, rows: &[Row], moments: &[Moment]) {
+    if let Some(bound) = stop_bound_ms(role, config) {
+        for m in moments {
+            let stopped = last_motion(rows, m.at_ns, m.recovered_ns);
             let took_ms = (stopped - m.at_ns) as f64 / 1e6;
             assert!(
                 took_ms <= bound + MARGIN_MS,
@@ -167,8 +243,8 @@ fn inject(role: Role, seed: u64) {
                 m.at_ns
             );
             if role == Role::Arm {
-                let ran = travel(&rows, m.at_ns, m.recovered_ns);
-                let braking_mm = braking_ms(&config) * config.controller.feed_mm_per_min / 60_000.0;
+                let ran = travel(rows, m.at_ns, m.recovered_ns);
+                let braking_mm = braking_ms(config) * config.controller.feed_mm_per_min / 60_000.0;
                 let limit = 2.0 * config.arm.segment_mm + braking_mm;
                 assert!(
                     ran <= limit,
@@ -177,22 +253,50 @@ fn inject(role: Role, seed: u64) {
             }
         }
     }
-    assert_still_while_latched(&rows, &seen, &config);
-    assert_every_overload_answered(&seen);
-    eprintln!(
-        "{}: {} moments ({} kills), {sessions} session(s), {} strokes in the last",
-        role.name(),
-        moments.len(),
-        moments.iter().filter(|m| m.fault == Fault::Kill).count(),
-        seen.reports.last().map_or(0, |r| r.stroke)
-    );
-    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// On the firmware: the arm came to rest before the process was back, and
+/// had gone no further than the distance bound of the fault.
+fn assert_stopped_in_distance(role: Role, config: &Config, rows: &[Row], moments: &[Moment]) {
+    let Some(bound) = firmware_stop_bound_mm(role, config) else {
+        return;
+    };
+    for m in moments {
+        let stopped = last_motion(rows, m.at_ns, m.recovered_ns);
+        let ran = travel(rows, m.at_ns, m.recovered_ns);
+        assert!(
+            stopped < m.recovered_ns && ran <= bound,
+            "{:?} of {} at {}: the arm ran {ran:.2} mm (bound {bound:.2}), at rest {} ms after",
+            m.fault,
+            role.name(),
+            m.at_ns,
+            (stopped - m.at_ns) / 1_000_000
+        );
+    }
 }
 
 /// The arm never moved while a STOP was latched: once it had time to
-/// brake, its position stays put until the STOP is cleared.
-fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config) {
-    let settle_ns = ((braking_ms(config) + MARGIN_MS) * 1e6) as u64;
+/// brake, its position stays put until the STOP is cleared. On the
+/// firmware, whose clock is slower than real time, braking is judged by
+/// distance: from the latch to the clear it goes no further than braking
+/// from the fastest feed, and it has come to rest a second later.
+fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config, arm: Arm) {
+    let settle_ms = match arm {
+        Arm::Model => braking_ms(config) + MARGIN_MS,
+        Arm::Firmware => {
+            let fastest = config.arm.travel_feed_mm_per_min / 60.0;
+            let limit = firmware_braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
+            for (latched, cleared) in seen.latches() {
+                let ran = travel(rows, latched, cleared);
+                assert!(
+                    ran <= limit,
+                    "the arm ran {ran:.2} mm while STOP was latched at {latched} (limit {limit:.2})"
+                );
+            }
+            1000.0
+        }
+    };
+    let settle_ns = (settle_ms * 1e6) as u64;
     for (latched, cleared) in seen.latches() {
         let from = latched + settle_ns;
         if from < cleared {
@@ -229,27 +333,115 @@ fn assert_every_overload_answered(seen: &Observer) {
 
 #[test]
 fn killing_or_freezing_the_sensor_stops_the_arm_within_the_staleness_bound() {
-    inject(Role::Sensor, 11);
+    inject(Role::Sensor, 11, Arm::Model);
 }
 
 #[test]
 fn killing_or_freezing_the_watchdog_stops_the_arm_within_the_heartbeat_timeout() {
-    inject(Role::Watchdog, 12);
+    inject(Role::Watchdog, 12, Arm::Model);
 }
 
 #[test]
 fn killing_or_freezing_the_controller_stops_the_arm_within_one_lease() {
-    inject(Role::Controller, 13);
+    inject(Role::Controller, 13, Arm::Model);
 }
 
 #[test]
 fn killing_or_freezing_the_arm_bridge_leaves_at_most_its_queued_segments() {
-    inject(Role::Arm, 14);
+    inject(Role::Arm, 14, Arm::Model);
 }
 
 #[test]
 fn killing_or_freezing_the_camera_does_not_disturb_the_session() {
-    inject(Role::Camera, 15);
+    inject(Role::Camera, 15, Arm::Model);
+}
+
+#[test]
+fn on_the_real_firmware_killing_or_freezing_the_sensor_stops_the_arm_within_its_bound() {
+    inject(Role::Sensor, 21, Arm::Firmware);
+}
+
+#[test]
+fn on_the_real_firmware_killing_or_freezing_the_watchdog_stops_the_arm_within_its_bound() {
+    inject(Role::Watchdog, 22, Arm::Firmware);
+}
+
+#[test]
+fn on_the_real_firmware_killing_or_freezing_the_controller_stops_the_arm_within_its_bound() {
+    inject(Role::Controller, 23, Arm::Firmware);
+}
+
+#[test]
+fn on_the_real_firmware_killing_or_freezing_the_arm_bridge_leaves_at_most_its_queued_segments() {
+    inject(Role::Arm, 24, Arm::Firmware);
+}
+
+#[test]
+fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_braking() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = run_dir("spike-grbl");
+    let Some(config) = util::firmware_config("spike", &dir) else {
+        return;
+    };
+    let mut h = Harness::start(config.clone(), &dir);
+    let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+    let mut stamper = Stamper::default();
+    let speed = config.controller.feed_mm_per_min / 60.0;
+    let mut spikes = 0;
+    while spikes < FIRMWARE_MOMENTS {
+        assert!(
+            h.pump_until(Duration::from_secs(120), |s| s.stroking()
+                && s.arm.is_some_and(
+                    |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+                )),
+            "no stroke; logs in {}",
+            dir.display()
+        );
+        let reports = h.seen.stops.len();
+        ipc::send(
+            &rig,
+            RigCommand {
+                stamp: stamper.stamp(),
+                fault: LineFault::Spike,
+                force_n: config.session.pain_threshold_n * 1.5,
+                duration_ms: 0,
+                bad_input: BadInput::Empty,
+            },
+        );
+        assert!(
+            h.pump_until(Duration::from_secs(5), |s| s.stops.len() > reports),
+            "the spike brought no STOP"
+        );
+        let stop = h.seen.stops[reports];
+        assert_eq!(stop.cause, StopCause::ForceThreshold);
+        spikes += 1;
+        let reported = h.seen.reports.len();
+        h.pump_until(Duration::from_secs(120), |s| {
+            s.reports.len() >= reported + 2 || s.session_over()
+        });
+    }
+    drop(rig);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    let rows = read_record(&dir.join("rig-record.csv"));
+    let limit = firmware_braking_mm(speed, &config) + FIRMWARE_MARGIN_MM;
+    for stop in seen
+        .stops
+        .iter()
+        .filter(|s| s.cause == StopCause::ForceThreshold)
+    {
+        // From the stop byte until the arm has long been still.
+        let ran = travel(&rows, stop.written_ns, stop.written_ns + 3_000_000_000);
+        assert!(
+            ran <= limit,
+            "after the stop byte at {} the arm ran {ran:.2} mm (braking from {speed} mm/s: {limit:.2})",
+            stop.written_ns
+        );
+        eprintln!("firmware braking after a STOP at F_T: {ran:.2} mm (bound {limit:.2})");
+    }
+    assert_still_while_latched(&rows, &seen, &config, Arm::Firmware);
+    assert_every_overload_answered(&seen);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -124,3 +124,45 @@ fn the_sections_of_a_head_are_brushed_in_turn() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_session_on_the_real_grbl_firmware_finishes_as_on_the_model() {
+    let dir = util::run_dir("session-grbl");
+    let Some(config) = util::firmware_config("sgrbl", &dir) else {
+        return;
+    };
+    let config = judging_the_brushing(config);
+    let pain_threshold_n = config.session.pain_threshold_n;
+    let free_end_z_mm = config.session.free_end_z_mm;
+    let h = Harness::start(config, &dir);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
+    assert!(
+        leftovers.is_clean(),
+        "{leftovers:?}; logs in {}",
+        dir.display()
+    );
+    let last = seen.reports.last().expect("strokes");
+    assert_eq!(last.outcome, SessionOutcome::Finished, "{last:?}");
+    for report in &seen.reports {
+        assert!(
+            !report.stopped,
+            "stroke {} was stopped: {report:?}",
+            report.stroke
+        );
+        assert!(report.peak_force_n < pain_threshold_n, "{report:?}");
+    }
+    // The brush went where the firmware's own steppers took it: down past
+    // the free end in every stroke, and clear of the hair at the end.
+    let rows = util::read_record(&dir.join("rig-record.csv"));
+    let positions: Vec<&util::Row> = rows.iter().filter(|r| r.event == "pos").collect();
+    let lowest = positions
+        .iter()
+        .map(|r| r.z_mm)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        lowest < free_end_z_mm,
+        "the brush never passed the free end: {lowest} mm"
+    );
+    assert_eq!(positions.last().map(|r| r.x_mm), Some(0.0));
+    let _ = std::fs::remove_dir_all(&dir);
+}

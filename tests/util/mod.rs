@@ -37,11 +37,38 @@ pub fn run_dir(name: &str) -> PathBuf {
 /// The default configuration, isolated in `dir` with its own prefix and
 /// with the rig recording the arm.
 pub fn config(name: &str, dir: &Path) -> Config {
-    let mut config = Config::default();
+    isolated(Config::default(), name, dir)
+}
+
+/// `config` on its own iceoryx2 instance and paths in `dir`, with the rig recording the arm.
+fn isolated(mut config: Config, name: &str, dir: &Path) -> Config {
     let prefix = format!("dt{}{}_", &name[..name.len().min(6)], std::process::id());
     launch::isolate(&mut config, dir, &prefix);
     config.rig.record = dir.join("rig-record.csv").display().to_string();
     config
+}
+
+/// The configuration of the rig on the real GRBL 1.1h firmware
+/// (`deploy/rig-grbl-1.1h.toml`), isolated in `dir` like [`config`]; `None`
+/// when the firmware's source is not beside the checkout, said plainly, and
+/// a failure in CI (`CI=true`), where it must be.
+pub fn firmware_config(name: &str, dir: &Path) -> Option<Config> {
+    match detangle_rig::firmware::build() {
+        Ok(_) => {}
+        Err(e @ detangle_rig::firmware::FirmwareError::NoSource(_)) => {
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "CI must test on the real firmware: {e}"
+            );
+            eprintln!("SKIPPED: no test on the real GRBL firmware here: {e}");
+            return None;
+        }
+        Err(e) => panic!("{e}"),
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/rig-grbl-1.1h.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let config = Config::parse(&text, &path.display().to_string()).unwrap();
+    Some(isolated(config, name, dir))
 }
 
 /// A running system and what the test has seen of it.
