@@ -19,18 +19,20 @@ use detangle_shared::clock;
 use detangle_shared::config::{IpcConfig, WaitMode};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, BadInput, ClearRequest, ForceSample, LineFault, RigCommand, Role, SafetyState,
-    Stamper, StopReport,
+    ArmPhase, ArmState, BadInput, ClearRequest, ForceSample, LineFault, RigCommand, Role,
+    SafetyState, Stamper, StopReport,
 };
 use detangle_shared::process::Shutdown;
 use hdrhistogram::Histogram;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::port_factory::PortFactory as _;
 use serde::Serialize;
 
 use crate::launch::{self, LaunchError, System};
 
 /// Processes the stop path needs; the controller and camera are left out.
-const STOP_PATH: [Role; 4] = [Role::Rig, Role::Watchdog, Role::Sensor, Role::Arm];
+pub(crate) const STOP_PATH: [Role; 4] = [Role::Rig, Role::Watchdog, Role::Sensor, Role::Arm];
 /// Longest wait for one trip's stop report before the bench gives up.
 const TRIP_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -119,6 +121,11 @@ pub enum BenchError {
     },
     /// The rig's record could not be read.
     Record(std::io::Error),
+    /// On the firmware, no stroke reached the height for its stop.
+    NoStroke {
+        /// Which trip.
+        trip: usize,
+    },
 }
 
 impl std::fmt::Display for BenchError {
@@ -128,6 +135,10 @@ impl std::fmt::Display for BenchError {
             BenchError::Ipc(e) => write!(f, "{e}"),
             BenchError::NoClear { trip } => write!(f, "trip {trip}: the watchdog would not clear"),
             BenchError::Record(e) => write!(f, "reading the rig's record: {e}"),
+            BenchError::NoStroke { trip } => write!(
+                f,
+                "trip {trip}: the firmware's stroke never reached the height for its stop (logs in the run directory)"
+            ),
         }
     }
 }
@@ -378,29 +389,16 @@ fn drive_trips(
         // and wait until the arm bridge has released too: a bridge still
         // stopped (say, for a watchdog it did not hear in time) has nothing
         // to stop, and the trip would measure nothing.
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let mut asked = Instant::now() - Duration::from_secs(1);
-        loop {
-            ipc::drain(&safety, |s| latest = Some(*s));
-            ipc::drain(&stops, |_| {});
-            ipc::drain(&arm, |a| arm_phase = Some(a.phase));
-            let released = latest.is_some_and(|s| !s.latched);
-            if released && arm_phase == Some(ArmPhase::Idle) {
-                break;
-            }
-            if Instant::now() > deadline {
-                return Err(BenchError::NoClear { trip });
-            }
-            if !released && asked.elapsed() > Duration::from_millis(20) {
-                let request = ClearRequest {
-                    stamp: clear_stamper.stamp(),
-                    requester: Role::Controller,
-                };
-                ipc::send(&clears, request);
-                asked = Instant::now();
-            }
-            thread::sleep(Duration::from_micros(200));
+        let mut released = Released {
+            clears: &clears,
+            safety: &safety,
+            arm: &arm,
+            stamper: &mut clear_stamper,
+        };
+        if !released.wait(&mut latest, &mut arm_phase, |_| {}) {
+            return Err(BenchError::NoClear { trip });
         }
+        ipc::drain(&stops, |_| {});
         let command = RigCommand {
             stamp: rig_stamper.stamp(),
             fault: LineFault::Spike,
@@ -431,6 +429,55 @@ fn drive_trips(
     Ok(reports)
 }
 
+/// Asks the watchdog to clear until it has, and waits until the arm bridge
+/// reports itself idle.
+pub(crate) struct Released<'a> {
+    /// Where clear requests go.
+    pub clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
+    /// The watchdog's safety states.
+    pub safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
+    /// The arm bridge's states.
+    pub arm: &'a Subscriber<ipc::Service, ArmState, ()>,
+    /// Stamps the clear requests.
+    pub stamper: &'a mut Stamper,
+}
+
+impl Released<'_> {
+    /// True once released and idle, false after 10 s; `arm` sees every arm state on the way.
+    pub fn wait(
+        &mut self,
+        latest: &mut Option<SafetyState>,
+        phase: &mut Option<ArmPhase>,
+        mut arm: impl FnMut(&ArmState),
+    ) -> bool {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut asked = Instant::now() - Duration::from_secs(1);
+        loop {
+            ipc::drain(self.safety, |s| *latest = Some(*s));
+            ipc::drain(self.arm, |a| {
+                *phase = Some(a.phase);
+                arm(a);
+            });
+            let released = latest.is_some_and(|s| !s.latched);
+            if released && *phase == Some(ArmPhase::Idle) {
+                return true;
+            }
+            if Instant::now() > deadline {
+                return false;
+            }
+            if !released && asked.elapsed() > Duration::from_millis(20) {
+                let request = ClearRequest {
+                    stamp: self.stamper.stamp(),
+                    requester: Role::Controller,
+                };
+                ipc::send(self.clears, request);
+                asked = Instant::now();
+            }
+            thread::sleep(Duration::from_micros(200));
+        }
+    }
+}
+
 /// Pairs each `spike` row of the rig's record with the next stop byte the
 /// rig received (`rt` row), nanoseconds apart.
 fn rig_to_rig(record: &str) -> Vec<u64> {
@@ -458,7 +505,7 @@ fn rig_to_rig(record: &str) -> Vec<u64> {
 
 /// A progress line on a terminal, rewritten in place; nothing in a log.
 /// An empty line clears it.
-fn progress(line: &str) {
+pub(crate) fn progress(line: &str) {
     if std::io::stderr().is_terminal() {
         eprint!("\r\x1b[K{line}");
     }

@@ -8,6 +8,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod firmware_bench;
 pub mod fit_k;
 pub mod launch;
 pub mod report;

@@ -153,6 +153,13 @@ enum Bench {
         /// Wait modes to measure.
         #[arg(long, value_enum, default_values_t = [Mode::Event, Mode::Spin])]
         mode: Vec<Mode>,
+        /// Also measure the firmware's side of the stop on the real GRBL
+        /// 1.1h firmware: how long and how far the arm runs after the stop byte.
+        #[arg(long, value_enum)]
+        arm: Option<ArmKind>,
+        /// Stops measured on the firmware, with `--arm grbl-1.1h`.
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
+        firmware_trips: u32,
         /// Also write the figures to this JSON file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -197,6 +204,14 @@ enum Bench {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// What plays the arm, on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ArmKind {
+    /// The real GRBL 1.1h firmware.
+    #[value(name = "grbl-1.1h")]
+    Grbl11h,
 }
 
 /// A wait mode on the command line.
@@ -284,9 +299,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     config,
                     trips,
                     mode,
+                    arm,
+                    firmware_trips,
                     json,
                 },
-        } => bench_stop(config, trips, &mode, json),
+        } => bench_stop(config, trips, &mode, arm.map(|_| firmware_trips), json),
         Command::Bench {
             bench:
                 Bench::Sensor {
@@ -493,6 +510,7 @@ fn bench_stop(
     config_path: Option<PathBuf>,
     trips: usize,
     modes: &[Mode],
+    firmware_trips: Option<u32>,
     json: Option<PathBuf>,
 ) -> Result<ExitCode> {
     if trips == 0 {
@@ -503,8 +521,19 @@ fn bench_stop(
     let modes: Vec<WaitMode> = modes.iter().map(|&m| m.into()).collect();
     let figures = detangle::bench::run(&config, &bin_dir()?, &modes, trips, &shutdown)?;
     print!("{}", detangle::bench::table(&figures, trips));
+    let firmware = match firmware_trips {
+        Some(n) => {
+            let stop = detangle::firmware_bench::run(&config, &bin_dir()?, n as usize, &shutdown)?;
+            print!("{}", detangle::firmware_bench::table(&stop));
+            Some(stop)
+        }
+        None => None,
+    };
     if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&figures)?;
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "wait_modes": figures,
+            "firmware": firmware,
+        }))?;
         std::fs::write(&path, text + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }
