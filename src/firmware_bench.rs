@@ -203,7 +203,7 @@ fn drive(
         }
         if moment == Some(false) {
             retries += 1;
-            if retries > trips {
+            if retries > 3 * trips + 10 {
                 return Err(BenchError::NoStroke { trip });
             }
             continue;

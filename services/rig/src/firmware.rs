@@ -41,6 +41,8 @@ use std::os::unix::fs::OpenOptionsExt;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -196,17 +198,22 @@ fn run_logged(command: &mut Command, log: &Path) -> Result<(), FirmwareError> {
 #[derive(Debug)]
 struct Feeder {
     bytes: Option<Sender<Vec<u8>>>,
+    /// Set when the feeder must end, even with bytes still unread (the firmware is gone).
+    stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl Feeder {
     fn spawn(input: File) -> io::Result<Feeder> {
         let (bytes, queue) = mpsc::channel();
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread_stop = stop.clone();
         let thread = std::thread::Builder::new()
             .name("grbl-feeder".into())
-            .spawn(move || feed(input, &queue))?;
+            .spawn(move || feed(input, &queue, &thread_stop))?;
         Ok(Feeder {
             bytes: Some(bytes),
+            stop,
             thread: Some(thread),
         })
     }
@@ -222,16 +229,20 @@ impl Feeder {
 impl Drop for Feeder {
     fn drop(&mut self) {
         self.bytes = None;
+        self.stop.store(true, Ordering::Relaxed);
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
     }
 }
 
-fn feed(mut input: File, queue: &Receiver<Vec<u8>>) {
+fn feed(mut input: File, queue: &Receiver<Vec<u8>>, stop: &AtomicBool) {
     while let Ok(bytes) = queue.recv() {
         for byte in bytes {
             loop {
+                if stop.load(Ordering::Relaxed) {
+                    return;
+                }
                 match queued(input.as_fd()) {
                     Ok(0) => break,
                     Ok(_) => std::thread::sleep(FEED_POLL),
