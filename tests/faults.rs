@@ -40,7 +40,8 @@ const FIRMWARE_MOMENTS: usize = 3;
 /// the arm is still at the stroke's feed when it is stopped.
 const FIRMWARE_CLEARANCE_MM: f64 = 40.0;
 /// How long GRBL 1.1h runs on at full speed after a stop byte before it
-/// decelerates (its step segment buffer, measured on the firmware), seconds.
+/// decelerates (its step segment buffer: 40–50 ms, measured on the
+/// firmware, and the rig's model does the same), seconds.
 const GRBL_HOLD_DELAY_S: f64 = 0.05;
 /// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
 const FIRMWARE_MARGIN_MM: f64 = 1.0;
@@ -64,15 +65,17 @@ struct Moment {
     recovered_ns: u64,
 }
 
-/// Milliseconds the arm takes to brake from brushing speed to rest.
+/// Milliseconds the arm takes from a stop byte to rest from brushing
+/// speed: GRBL's segment buffer at full speed, then braking.
 fn braking_ms(config: &Config) -> f64 {
     let speed = config.controller.feed_mm_per_min / 60.0;
-    1000.0 * speed / config.rig.accel_mm_per_s2
+    1000.0 * (GRBL_HOLD_DELAY_S + speed / config.rig.accel_mm_per_s2)
 }
 
-/// How far the real firmware runs after a stop byte from `speed` mm/s:
-/// at full speed through its segment buffer, then braking at `$120`…
-fn firmware_braking_mm(speed: f64, config: &Config) -> f64 {
+/// How far GRBL (the firmware, and the rig's model of it) runs after a
+/// stop byte from `speed` mm/s: at full speed through its segment buffer,
+/// then braking at `$120`…
+fn braking_mm(speed: f64, config: &Config) -> f64 {
     speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
 }
 
@@ -87,7 +90,7 @@ fn firmware_stop_bound_mm(role: Role, config: &Config) -> Option<f64> {
         return Some(2.0 * config.arm.segment_mm + FIRMWARE_MARGIN_MM);
     }
     let noticed_ms = stop_bound_ms(role, config)? - braking_ms(config) + MARGIN_MS;
-    Some(speed * noticed_ms / 1000.0 + firmware_braking_mm(speed, config) + FIRMWARE_MARGIN_MM)
+    Some(speed * noticed_ms / 1000.0 + braking_mm(speed, config) + FIRMWARE_MARGIN_MM)
 }
 
 /// The bound the configuration implies for a fault of `role`, milliseconds:
@@ -244,8 +247,8 @@ fn assert_stopped_in_time(role: Role, config: &Config, rows: &[Row], moments: &[
             );
             if role == Role::Arm {
                 let ran = travel(rows, m.at_ns, m.recovered_ns);
-                let braking_mm = braking_ms(config) * config.controller.feed_mm_per_min / 60_000.0;
-                let limit = 2.0 * config.arm.segment_mm + braking_mm;
+                let speed = config.controller.feed_mm_per_min / 60.0;
+                let limit = 2.0 * config.arm.segment_mm + braking_mm(speed, config);
                 assert!(
                     ran <= limit,
                     "the arm ran {ran:.2} mm without its bridge (limit {limit:.2})"
@@ -285,7 +288,7 @@ fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config, ar
         Arm::Model => braking_ms(config) + MARGIN_MS,
         Arm::Firmware => {
             let fastest = config.arm.travel_feed_mm_per_min / 60.0;
-            let limit = firmware_braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
+            let limit = braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
             for (latched, cleared) in seen.latches() {
                 let ran = travel(rows, latched, cleared);
                 assert!(
@@ -424,7 +427,7 @@ fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_br
     let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
     assert!(leftovers.is_clean(), "{leftovers:?}");
     let rows = read_record(&dir.join("rig-record.csv"));
-    let limit = firmware_braking_mm(speed, &config) + FIRMWARE_MARGIN_MM;
+    let limit = braking_mm(speed, &config) + FIRMWARE_MARGIN_MM;
     for stop in seen
         .stops
         .iter()

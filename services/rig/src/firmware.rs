@@ -65,8 +65,14 @@ const DEFAULT_SOURCE: &str = concat!(
 const DEFAULT_TARGET: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../target");
 /// Simulated time between two rows of the step trace, seconds.
 const TRACE_PERIOD_S: &str = "0.001";
-/// With no new row of the step trace for this long, the arm stands still.
-const TRACE_QUIET: Duration = Duration::from_millis(20);
+/// With no new row of the step trace for this long, the arm stands still
+/// (at nice 19, a starved firmware can go some milliseconds between rows
+/// while it moves).
+const TRACE_QUIET: Duration = Duration::from_millis(100);
+/// While waiting for the banner, a status query this often: grbl-sim can
+/// leave what it printed unsent until it next writes (its two threads race
+/// over the transmit flag), and a query makes it write.
+const NUDGE_EVERY: Duration = Duration::from_millis(500);
 /// The firmware's nice value: the lowest priority.
 const LOWEST_PRIORITY: nix::libc::c_int = 19;
 /// How often the feeder looks whether the firmware has read the last byte.
@@ -351,7 +357,11 @@ impl Firmware {
             speed_mm_per_s: 0.0,
             last_row: Instant::now(),
         };
-        firmware.read_until(|text| text.contains("['$' for help]\r\n"), "its banner")?;
+        firmware.read_until(
+            |text| text.contains("['$' for help]\r\n"),
+            "its banner",
+            true,
+        )?;
         for (number, value) in settings {
             firmware.command(&format!("${number}={value}"))?;
         }
@@ -374,6 +384,7 @@ impl Firmware {
         let answer = self.read_until(
             |text| text.ends_with("ok\r\n") || text.contains("error:"),
             line,
+            false,
         )?;
         if answer.contains("error:") {
             return Err(FirmwareError::Dialogue(format!(
@@ -383,12 +394,16 @@ impl Firmware {
         Ok(answer)
     }
 
+    /// Reads until `done` accepts what came; with `nudge`, asks for a
+    /// status report now and then meanwhile.
     fn read_until(
         &mut self,
         done: impl Fn(&str) -> bool,
         waiting_for: &str,
+        nudge: bool,
     ) -> Result<String, FirmwareError> {
         let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let mut nudged = Instant::now();
         let mut text = String::new();
         let mut buf = [0u8; 1024];
         while !done(&text) {
@@ -411,6 +426,10 @@ impl Firmware {
             })?;
             if n == 0 {
                 std::thread::sleep(Duration::from_millis(2));
+            }
+            if nudge && nudged.elapsed() > NUDGE_EVERY {
+                self.write(b"?");
+                nudged = Instant::now();
             }
             text.push_str(&String::from_utf8_lossy(&buf[..n]));
             self.follow_trace();

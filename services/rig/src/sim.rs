@@ -156,7 +156,7 @@ pub fn spawn(
     } = channels;
     let start_ns = now_ns();
     let sim = Sim {
-        controller: controller,
+        controller,
         head: Head::new(config),
         cell: LoadCell::new(&config.sensor, start_ns),
         board: Firmware::new(config, start_ns),
@@ -189,10 +189,7 @@ impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
         self.head.advance(self.controller.position(), 0.0);
         let start = self.start_ns;
-        self.record(
-            start,
-            Row::Position(&self.controller.state_name().to_string()),
-        );
+        self.record_position(start);
         self.send_to_arm()?;
         while !stop.load(Ordering::Relaxed) {
             let read_ns = self.read_arm()?;
@@ -238,7 +235,7 @@ impl Sim {
         let due = t - self.last_position_row_ns >= POSITION_EVERY_NS;
         if (moving && due) || (self.was_moving && !moving) {
             self.last_position_row_ns = t;
-            self.record(t, Row::Position(&self.controller.state_name().to_string()));
+            self.record_position(t);
         }
         self.was_moving = moving;
         let above = self.head.brushed().force_n() >= FORCE_MARK_N;
@@ -487,6 +484,14 @@ impl Sim {
         }
     }
 
+    /// A `pos` row: where the arm is, with its state.
+    fn record_position(&mut self, t: u64) {
+        if let Some(recorder) = &mut self.recorder {
+            let row = Row::Position(self.controller.state_name());
+            recorder.row(t, self.controller.position(), row);
+        }
+    }
+
     fn record(&mut self, t: u64, row: Row) {
         if let Some(recorder) = &mut self.recorder {
             recorder.row(t, self.controller.position(), row);
@@ -560,7 +565,10 @@ mod tests {
         assert!(banner.contains("Grbl 1.1h ['$' for help]"), "{banner}");
         arm.write_all(b"?").unwrap();
         let report = read_until(&mut arm, Duration::from_secs(5), |t| t.ends_with(">\r\n"));
-        assert_eq!(report, "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n");
+        assert_eq!(
+            report,
+            "<Idle|MPos:0.000,0.000,0.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n"
+        );
         arm.write_all(b"$J=G91 Z5 F3000\n").unwrap();
         assert_eq!(
             read_until(&mut arm, Duration::from_secs(5), |t| t.ends_with("\r\n")),
