@@ -28,9 +28,9 @@ use crate::launch::{self, LaunchError, System};
 const FIRMWARE_CONFIG: &str = include_str!("../deploy/rig-grbl-1.1h.toml");
 /// The stroke each trip makes, machine Z millimetres: long enough to reach
 /// the stroke's feed before the spike at [`SPIKE_BELOW_MM`].
-const STROKE_FROM_MM: f64 = 140.0;
+const STROKE_FROM_MM: f64 = 130.0;
 /// The spike is sent once the brush is below this height.
-const SPIKE_BELOW_MM: f64 = 110.0;
+const SPIKE_BELOW_MM: f64 = 118.0;
 /// After its last recorded motion, the arm must stay still this long to count as at rest.
 const AT_REST: Duration = Duration::from_millis(600);
 

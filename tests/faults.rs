@@ -433,8 +433,14 @@ fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_br
         .iter()
         .filter(|s| s.cause == StopCause::ForceThreshold)
     {
-        // From the stop byte until the arm has long been still.
-        let ran = travel(&rows, stop.written_ns, stop.written_ns + 3_000_000_000);
+        // From the stop byte to the next line the bridge sent, which it
+        // sends only once the arm is at rest again (the STOP may be cleared
+        // while the arm still brakes, the firmware's clock being slow).
+        let next_line = rows
+            .iter()
+            .find(|r| r.event == "line" && r.t_ns > stop.written_ns)
+            .map_or(u64::MAX, |r| r.t_ns);
+        let ran = travel(&rows, stop.written_ns, next_line);
         assert!(
             ran <= limit,
             "after the stop byte at {} the arm ran {ran:.2} mm (braking from {speed} mm/s: {limit:.2})",

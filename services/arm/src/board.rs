@@ -88,6 +88,17 @@ impl Board {
         !self.values.is_empty()
     }
 
+    /// True when the report lacks a setting the check needs (a line lost
+    /// or garbled on the way): worth asking again rather than refusing.
+    pub fn incomplete(&self) -> bool {
+        let needed = [10, 20]
+            .into_iter()
+            .chain(110..113)
+            .chain(120..123)
+            .chain(130..133);
+        needed.into_iter().any(|n| !self.values.contains_key(&n))
+    }
+
     /// One `$N=value` line of the report.
     pub fn record(&mut self, number: u16, value: f64) {
         self.values.insert(number, value);
@@ -211,5 +222,9 @@ mod tests {
         );
         let missing = refusal(|b| *b = Board::default());
         assert_eq!(missing, "GRBL's $$ did not report $10");
+        assert!(Board::default().incomplete() && !rig_board().incomplete());
+        let mut garbled = rig_board();
+        garbled.values.remove(&121);
+        assert!(garbled.incomplete());
     }
 }

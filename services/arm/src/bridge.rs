@@ -546,6 +546,11 @@ impl Bridge {
 
     /// `$$` was answered: the board's settings are checked against the configuration.
     fn settings_read(&mut self, now_ns: u64) {
+        if self.board.incomplete() {
+            warn!("GRBL's settings report came incomplete (a line lost on the way): asking again");
+            self.board = Board::default();
+            return;
+        }
         match self.board.check(&self.needs) {
             Ok(summary) => {
                 info!(
@@ -1466,6 +1471,24 @@ mod tests {
             pump(&mut bridge, 3).is_empty(),
             "no motion on a board that does not fit"
         );
+    }
+
+    #[test]
+    fn a_settings_report_with_a_line_lost_is_asked_for_again() {
+        let mut bridge = opened(StopAction::FeedHold);
+        for line in SETTINGS.iter().filter(|l| !l.starts_with("$121=")) {
+            bridge.on_line(line, 2);
+        }
+        assert_eq!(
+            (bridge.refusal(), bridge.phase()),
+            (None, ArmPhase::Connecting)
+        );
+        bridge.on_line(IDLE, 3);
+        assert_eq!(bridge.take_output(), b"$$\n");
+        for line in SETTINGS {
+            bridge.on_line(line, 4);
+        }
+        assert_eq!(bridge.phase(), ArmPhase::Idle);
     }
 
     #[test]
