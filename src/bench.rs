@@ -374,10 +374,8 @@ fn drive_trips(
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let stops = ipc::subscriber(node, &ipc::STOP_REPORT)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
-    let mut arm_phase = None;
+    let mut released = Released::new(&clears, &safety, &arm);
     let mut rig_stamper = Stamper::default();
-    let mut clear_stamper = Stamper::default();
-    let mut latest: Option<SafetyState> = None;
     let mut reports = Vec::with_capacity(trips);
     let spike_n = 2.0 * config.session.pain_threshold_n;
     let mode = mode_name(config.ipc.wait_mode);
@@ -389,13 +387,7 @@ fn drive_trips(
         // and wait until the arm bridge has released too: a bridge still
         // stopped (say, for a watchdog it did not hear in time) has nothing
         // to stop, and the trip would measure nothing.
-        let mut released = Released {
-            clears: &clears,
-            safety: &safety,
-            arm: &arm,
-            stamper: &mut clear_stamper,
-        };
-        if !released.wait(&mut latest, &mut arm_phase, |_| {}) {
+        if !released.wait() {
             return Err(BenchError::NoClear { trip });
         }
         ipc::drain(&stops, |_| {});
@@ -432,34 +424,40 @@ fn drive_trips(
 /// Asks the watchdog to clear until it has, and waits until the arm bridge
 /// reports itself idle.
 pub(crate) struct Released<'a> {
-    /// Where clear requests go.
-    pub clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
-    /// The watchdog's safety states.
-    pub safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
-    /// The arm bridge's states.
-    pub arm: &'a Subscriber<ipc::Service, ArmState, ()>,
-    /// Stamps the clear requests.
-    pub stamper: &'a mut Stamper,
+    clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
+    safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
+    arm: &'a Subscriber<ipc::Service, ArmState, ()>,
+    stamper: Stamper,
+    latest: Option<SafetyState>,
+    phase: Option<ArmPhase>,
 }
 
-impl Released<'_> {
-    /// True once released and idle, false after 10 s; `arm` sees every arm state on the way.
-    pub fn wait(
-        &mut self,
-        latest: &mut Option<SafetyState>,
-        phase: &mut Option<ArmPhase>,
-        mut arm: impl FnMut(&ArmState),
-    ) -> bool {
+impl<'a> Released<'a> {
+    /// Clears through `clears`, judged from `safety` and `arm`.
+    pub fn new(
+        clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
+        safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
+        arm: &'a Subscriber<ipc::Service, ArmState, ()>,
+    ) -> Self {
+        Released {
+            clears,
+            safety,
+            arm,
+            stamper: Stamper::default(),
+            latest: None,
+            phase: None,
+        }
+    }
+
+    /// True once released and idle, false after 10 s.
+    pub fn wait(&mut self) -> bool {
         let deadline = Instant::now() + Duration::from_secs(10);
         let mut asked = Instant::now() - Duration::from_secs(1);
         loop {
-            ipc::drain(self.safety, |s| *latest = Some(*s));
-            ipc::drain(self.arm, |a| {
-                *phase = Some(a.phase);
-                arm(a);
-            });
-            let released = latest.is_some_and(|s| !s.latched);
-            if released && *phase == Some(ArmPhase::Idle) {
+            ipc::drain(self.safety, |s| self.latest = Some(*s));
+            ipc::drain(self.arm, |a| self.phase = Some(a.phase));
+            let released = self.latest.is_some_and(|s| !s.latched);
+            if released && self.phase == Some(ArmPhase::Idle) {
                 return true;
             }
             if Instant::now() > deadline {

@@ -133,11 +133,9 @@ fn drive(
     let commands = ipc::publisher(node, &ipc::STROKE_COMMAND)?;
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
-    let mut stampers = [Stamper::default(), Stamper::default(), Stamper::default()];
-    let [rig_stamper, clear_stamper, command_stamper] = &mut stampers;
+    let mut released = Released::new(&clears, &safety, &arm);
+    let (mut rig_stamper, mut command_stamper) = (Stamper::default(), Stamper::default());
     let mut lease_stamper = Stamper::default();
-    let mut latest: Option<SafetyState> = None;
-    let mut phase = None;
     let lease_ns = (config.controller.lease_ms * 1e6) as u64;
     let mut trip = 1;
     let mut retries = 0;
@@ -145,13 +143,7 @@ fn drive(
         if shutdown.requested() {
             return Err(LaunchError::Interrupted.into());
         }
-        let mut released = Released {
-            clears: &clears,
-            safety: &safety,
-            arm: &arm,
-            stamper: clear_stamper,
-        };
-        if !released.wait(&mut latest, &mut phase, |_| {}) {
+        if !released.wait() {
             return Err(BenchError::NoClear { trip });
         }
         let stroke = (trip + retries) as u32;

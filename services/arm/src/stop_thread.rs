@@ -288,7 +288,8 @@ mod tests {
     #[test]
     fn settings_come_from_the_configuration() {
         let s = settings();
-        assert_eq!((s.timeout_ns, s.stop_byte), (50 * MS, 0x85));
+        // Feed hold by default: it cancels a jog as 0x85 does, and holds a board at rest.
+        assert_eq!((s.timeout_ns, s.stop_byte), (50 * MS, b'!'));
         assert_eq!(s.event_wait(), Duration::from_millis(5));
     }
 
@@ -332,7 +333,7 @@ mod tests {
         link.detach();
         let mut bytes = Vec::new();
         (&reader).read_to_end(&mut bytes).unwrap();
-        assert_eq!(bytes, [0x85, 0x85], "one byte per STOP");
+        assert_eq!(bytes, [b'!', b'!'], "one byte per STOP");
         assert_eq!(reports.len(), 2);
         let (force, silence) = (reports[0], reports[1]);
         assert_eq!(
@@ -346,7 +347,7 @@ mod tests {
                 StopCause::ForceThreshold,
                 1010 * MS - 300_000,
                 1010 * MS,
-                0x85
+                b'!'
             )
         );
         assert!(force.written_ns > 0);

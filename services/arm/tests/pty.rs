@@ -21,7 +21,7 @@ use detangle_arm::plan::{MotionPlan, MotionSettings};
 use detangle_arm::stop_link::StopLink;
 use detangle_arm::stop_thread::{self, StopSettings};
 use detangle_shared::clock;
-use detangle_shared::config::{ArmConfig, Config, IpcConfig};
+use detangle_shared::config::{ArmConfig, Config, IpcConfig, StopAction};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, SafetyState, Stamper, StopCause,
@@ -339,6 +339,8 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
             port: path.clone(),
             status_hz: 200.0,
             watchdog_timeout_ms: 1000.0,
+            // The jog cancel, which this GRBL stand-in knows.
+            stop_action: StopAction::JogCancel,
             ..ArmConfig::default()
         },
         ..Config::default()
