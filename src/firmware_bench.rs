@@ -15,8 +15,7 @@ use detangle_shared::Config;
 use detangle_shared::config::RigArm;
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, SafetyState, Stamper,
-    StrokeCommand,
+    ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, Stamper, StrokeCommand,
 };
 use detangle_shared::process::Shutdown;
 use serde::Serialize;
