@@ -422,7 +422,7 @@ fn drive_trips(
 }
 
 /// Asks the watchdog to clear until it has, and waits until the arm bridge
-/// reports itself idle.
+/// reports the arm at rest.
 pub(crate) struct Released<'a> {
     clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
     safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
@@ -449,7 +449,7 @@ impl<'a> Released<'a> {
         }
     }
 
-    /// True once released and idle, false after 10 s.
+    /// True once released and at rest, false after 10 s.
     pub fn wait(&mut self) -> bool {
         let deadline = Instant::now() + Duration::from_secs(10);
         let mut asked = Instant::now() - Duration::from_secs(1);
@@ -457,7 +457,9 @@ impl<'a> Released<'a> {
             ipc::drain(self.safety, |s| self.latest = Some(*s));
             ipc::drain(self.arm, |a| self.phase = Some(a.phase));
             let released = self.latest.is_some_and(|s| !s.latched);
-            if released && self.phase == Some(ArmPhase::Idle) {
+            // Idle, or a motion that ended in a fault (the firmware refused
+            // a line garbled on its way): either way the arm is at rest.
+            if released && matches!(self.phase, Some(ArmPhase::Idle | ArmPhase::Fault)) {
                 return true;
             }
             if Instant::now() > deadline {
