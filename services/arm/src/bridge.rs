@@ -190,14 +190,15 @@ impl Bridge {
 
     /// The stop thread's decision, taken in before anything else each pass.
     /// A new STOP (the stop thread has written the stop byte) abandons the
-    /// motion, discards every jog not yet written and reports Stopped; a new
-    /// cause is reported; a release returns to Idle.
+    /// motion, discards every jog not yet written and reports Stopped, even
+    /// when it was released before this read; a new cause is reported; a
+    /// release returns to Idle.
     pub fn on_stop(&mut self, stop: StopState, now_ns: u64) {
+        if stop.count != self.stops_seen {
+            self.stops_seen = stop.count;
+            self.halt(stop.cause.unwrap_or(stop.tripped), stop.written, now_ns);
+        }
         match stop.cause {
-            Some(cause) if stop.count != self.stops_seen => {
-                self.stops_seen = stop.count;
-                self.halt(cause, stop.written, now_ns);
-            }
             Some(cause) => {
                 if self.latched != Some(cause) {
                     debug!(cause = cause.describe(), "still stopped");
@@ -212,6 +213,14 @@ impl Bridge {
                 }
             }
         }
+    }
+
+    /// The number of the last STOP taken in: a jog line may be written only
+    /// while the stop thread has made no STOP since (see [`StopLink::write_line`]).
+    ///
+    /// [`StopLink::write_line`]: crate::stop_link::StopLink::write_line
+    pub fn stops_seen(&self) -> u64 {
+        self.stops_seen
     }
 
     /// A lease from the controller, for the running motion or the next one.
@@ -713,14 +722,17 @@ mod tests {
             cause: Some(cause),
             count,
             written,
+            tripped: cause,
         }
     }
 
+    /// Released after STOP number `count`, which was a force STOP.
     fn released(count: u64) -> StopState {
         StopState {
             cause: None,
             count,
             written: true,
+            tripped: StopCause::ForceThreshold,
         }
     }
 
@@ -1104,6 +1116,40 @@ mod tests {
             "nothing sent after the STOP"
         );
         assert_eq!(bridge.phase(), ArmPhase::Stopped);
+    }
+
+    #[test]
+    fn a_stop_released_before_the_main_loop_saw_it_still_halts_the_motion() {
+        let (mut bridge, mut arm) = mid_stroke(StopAction::FeedHold);
+        let unsent = bridge.plan.as_ref().unwrap().jogs().len();
+        // The stop thread tripped on silence and released on the next fresh
+        // state, both between two reads of the main loop.
+        let mut stop = released(1);
+        stop.tripped = StopCause::WatchdogSilent;
+        bridge.on_stop(stop, 100);
+        let states = bridge.take_states();
+        assert_eq!(
+            states
+                .iter()
+                .map(|s| (s.phase, s.stroke, s.stop_cause))
+                .collect::<Vec<_>>(),
+            [
+                (ArmPhase::Stopped, 7, StopCause::WatchdogSilent),
+                (ArmPhase::Idle, 0, StopCause::None)
+            ],
+            "the halt is published, then the release"
+        );
+        assert!(bridge.plan.is_none(), "the stopped motion is discarded");
+        let sent_before = arm.received.len();
+        for now in 101..200 {
+            arm.exchange(&mut bridge, now);
+            assert!(
+                pump(&mut bridge, now).is_empty(),
+                "nothing of the motion is streamed"
+            );
+        }
+        assert_eq!(arm.received.len(), sent_before, "{unsent} jogs planned");
+        assert_eq!(bridge.stops_seen(), 1);
     }
 
     #[test]

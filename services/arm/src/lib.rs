@@ -83,8 +83,9 @@ pub fn cycle(
     }
     bridge.poll(now);
     link.write(&bridge.take_output())?;
+    let stops_seen = bridge.stops_seen();
     bridge
-        .stream(now, |line| stop.write_line(line))
+        .stream(now, |line| stop.write_line(line, stops_seen))
         .map_err(|source| link.error(source))?;
     if bridge.is_silent(now) {
         return Err(LinkError::Silent {

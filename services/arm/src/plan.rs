@@ -451,6 +451,28 @@ mod tests {
         );
     }
 
+    proptest::proptest! {
+        /// What a dead bridge leaves queued is at most two segments, so no
+        /// jog of any motion, from anywhere in the arm's travel, is longer.
+        #[test]
+        fn no_jog_of_any_motion_is_longer_than_a_segment(
+            kind in proptest::sample::select(vec![MotionKind::Stroke, MotionKind::Park, MotionKind::Retract]),
+            from in (0.0..60.0f64, 0.0..300.0f64, 0.0..300.0f64),
+            y_mm in 0.0..300.0f64,
+            start_z_mm in 10.0..300.0f64,
+            stroke_mm in 0.1..300.0f64,
+            segment_mm in 0.5..20.0f64,
+        ) {
+            let mut command = command(kind, start_z_mm, (start_z_mm - stroke_mm).max(0.0));
+            command.y_mm = y_mm;
+            let settings = MotionSettings { segment_mm, ..settings() };
+            let plan = MotionPlan::new(&command, &settings, &at(from.0, from.1, from.2)).unwrap();
+            for jog in plan.jogs() {
+                proptest::prop_assert!(jog.length_mm() <= segment_mm + 1e-9, "{:?}: {:?}", kind, jog);
+            }
+        }
+    }
+
     #[test]
     fn a_park_disengages_and_travels() {
         let plan = plan(MotionKind::Park, 150.0, 0.0, at(0.0, 0.0, 145.0));

@@ -30,6 +30,10 @@ pub struct StopState {
     pub count: u64,
     /// The stop byte of STOP number `count` reached the serial line.
     pub written: bool,
+    /// Why STOP number `count` was made. The main loop may first see a
+    /// STOP after it was already released (a trip and a release between
+    /// two of its reads); it must still halt the motion, for this cause.
+    pub tripped: StopCause,
 }
 
 impl StopState {
@@ -38,6 +42,7 @@ impl StopState {
         cause: Some(StopCause::WatchdogSilent),
         count: 0,
         written: false,
+        tripped: StopCause::None,
     };
 }
 
@@ -71,7 +76,10 @@ pub enum Change {
 #[derive(Debug, Clone)]
 pub struct StopDecider {
     timeout_ns: u64,
-    /// When the last fresh safety state arrived.
+    /// When the newest fresh safety state was published (by the
+    /// watchdog's stamp, on the same machine-wide clock): silence is
+    /// counted from there, not from its arrival, so that a state that
+    /// was late already does not stretch the bound.
     last_heard_ns: Option<u64>,
     cause: Option<StopCause>,
 }
@@ -94,11 +102,16 @@ impl StopDecider {
 
     /// A safety state arrived at `now_ns`. It is fresh when it was published
     /// within the timeout; only a fresh state counts as the watchdog's
-    /// heartbeat or releases a STOP, but any latched state stops the arm.
+    /// heartbeat (from the moment it was published) or releases a STOP,
+    /// but any latched state stops the arm.
     pub fn on_safety(&mut self, safety: &SafetyState, now_ns: u64) -> Change {
-        let fresh = now_ns.saturating_sub(safety.stamp.timestamp_ns) <= self.timeout_ns;
+        let published_ns = safety.stamp.timestamp_ns.min(now_ns);
+        let fresh = now_ns - published_ns <= self.timeout_ns;
         if fresh {
-            self.last_heard_ns = Some(now_ns);
+            self.last_heard_ns = Some(
+                self.last_heard_ns
+                    .map_or(published_ns, |t| t.max(published_ns)),
+            );
         }
         match (safety.latched, self.cause) {
             (true, None) => {
@@ -314,6 +327,42 @@ mod tests {
             Change::Cause
         );
         assert_eq!(decider.cause(), None);
+    }
+
+    #[test]
+    fn silence_counts_from_the_publication_not_the_arrival() {
+        let mut decider = running();
+        // Published at 1010 ms, read 49 ms later: fresh, but it proves the
+        // watchdog alive only up to 1010 ms.
+        assert_eq!(
+            decider.on_safety(&clear(1010 * MS), 1059 * MS),
+            Change::Same
+        );
+        assert_eq!(decider.on_time(1010 * MS + TIMEOUT), Change::Same);
+        assert_eq!(
+            decider.on_time(1010 * MS + TIMEOUT + 1),
+            Change::Trip(Trip {
+                cause: StopCause::WatchdogSilent,
+                trigger_ns: 1010 * MS + TIMEOUT,
+                latched_ns: 1010 * MS + TIMEOUT + 1,
+                received_ns: 1010 * MS + TIMEOUT + 1,
+            })
+        );
+        // An older state read after a newer one does not move the heartbeat back.
+        let mut decider = running();
+        assert_eq!(
+            decider.on_safety(&clear(1030 * MS), 1031 * MS),
+            Change::Same
+        );
+        assert_eq!(
+            decider.on_safety(&clear(1020 * MS), 1032 * MS),
+            Change::Same
+        );
+        assert_eq!(decider.on_time(1030 * MS + TIMEOUT), Change::Same);
+        assert!(matches!(
+            decider.on_time(1030 * MS + TIMEOUT + 1),
+            Change::Trip(_)
+        ));
     }
 
     #[test]

@@ -86,11 +86,13 @@ impl StopLink {
         }
     }
 
-    /// Writes one jog line unless the arm is stopped; `Ok(false)` when the
-    /// gate is closed and nothing was written.
-    pub fn write_line(&self, line: &[u8]) -> io::Result<bool> {
+    /// Writes one jog line unless the arm is stopped, or a STOP came after
+    /// number `stops_seen` (the last the main loop took in), even one
+    /// already released: that STOP ended the motion this line belongs to.
+    /// `Ok(false)` when nothing was written.
+    pub fn write_line(&self, line: &[u8], stops_seen: u64) -> io::Result<bool> {
         let port = lock(&self.port);
-        if self.halted.load(Ordering::SeqCst) {
+        if self.halted.load(Ordering::SeqCst) || lock(&self.state).count != stops_seen {
             return Ok(false);
         }
         let Some(file) = port.as_ref() else {
@@ -125,6 +127,16 @@ mod tests {
 
     use super::*;
 
+    /// STOP number 1, a force STOP, still stopped for `cause` (or released).
+    fn force_stop(cause: Option<StopCause>) -> StopState {
+        StopState {
+            cause,
+            count: 1,
+            written: true,
+            tripped: StopCause::ForceThreshold,
+        }
+    }
+
     fn piped() -> (StopLink, io::PipeReader) {
         let (reader, writer) = io::pipe().unwrap();
         let link = StopLink::default();
@@ -144,13 +156,12 @@ mod tests {
     fn lines_wait_until_the_watchdog_releases_the_arm() {
         let (link, reader) = piped();
         assert_eq!(link.state(), StopState::INITIAL);
-        assert!(!link.write_line(b"$J=G90 X0.000 F100.000\n").unwrap());
+        assert!(!link.write_line(b"$J=G90 X0.000 F100.000\n", 0).unwrap());
         link.publish(StopState {
             cause: None,
-            count: 0,
-            written: false,
+            ..StopState::INITIAL
         });
-        assert!(link.write_line(b"$J=G90 X1.000 F100.000\n").unwrap());
+        assert!(link.write_line(b"$J=G90 X1.000 F100.000\n", 0).unwrap());
         assert_eq!(written(&link, reader), b"$J=G90 X1.000 F100.000\n");
     }
 
@@ -159,8 +170,7 @@ mod tests {
         let (link, reader) = piped();
         link.publish(StopState {
             cause: None,
-            count: 0,
-            written: false,
+            ..StopState::INITIAL
         });
         let before = clock::now_ns();
         let StopWrite::Written { at_ns } = link.write_stop(0x85) else {
@@ -168,21 +178,17 @@ mod tests {
         };
         assert!(at_ns >= before);
         assert!(
-            !link.write_line(b"late\n").unwrap(),
+            !link.write_line(b"late\n", 0).unwrap(),
             "the gate closed first"
         );
-        link.publish(StopState {
-            cause: Some(StopCause::ForceThreshold),
-            count: 1,
-            written: true,
-        });
-        assert!(!link.write_line(b"later\n").unwrap());
-        link.publish(StopState {
-            cause: None,
-            count: 1,
-            written: true,
-        });
-        assert!(link.write_line(b"after\n").unwrap());
+        link.publish(force_stop(Some(StopCause::ForceThreshold)));
+        assert!(!link.write_line(b"later\n", 1).unwrap());
+        link.publish(force_stop(None));
+        assert!(
+            !link.write_line(b"stale\n", 0).unwrap(),
+            "a line of the motion before STOP 1 never follows it"
+        );
+        assert!(link.write_line(b"after\n", 1).unwrap());
         assert_eq!(written(&link, reader), b"\x85after\n");
     }
 
@@ -191,11 +197,10 @@ mod tests {
         let link = StopLink::default();
         assert!(matches!(link.write_stop(b'!'), StopWrite::NoLine));
         link.publish(StopState {
-            cause: None,
-            count: 1,
             written: false,
+            ..force_stop(None)
         });
-        let err = link.write_line(b"x\n").unwrap_err();
+        let err = link.write_line(b"x\n", 1).unwrap_err();
         assert_eq!(err.kind(), io::ErrorKind::NotConnected);
     }
 

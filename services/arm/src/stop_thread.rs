@@ -114,6 +114,7 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
             cause: Some(trip.cause),
             count: self.state.count + 1,
             written: matches!(written, StopWrite::Written { .. }),
+            tripped: trip.cause,
         };
         self.link.publish(self.state);
         let cause = trip.cause.describe();
@@ -311,7 +312,8 @@ mod tests {
             StopState {
                 cause: Some(StopCause::ForceThreshold),
                 count: 1,
-                written: true
+                written: true,
+                tripped: StopCause::ForceThreshold,
             }
         );
         stopper.on_safety(&safety(false, 1030 * MS), 1030 * MS);
@@ -325,7 +327,8 @@ mod tests {
             StopState {
                 cause: Some(StopCause::WatchdogSilent),
                 count: 2,
-                written: true
+                written: true,
+                tripped: StopCause::WatchdogSilent,
             }
         );
         stopper.on_tick(2000 * MS);
@@ -370,7 +373,8 @@ mod tests {
             StopState {
                 cause: Some(StopCause::ForceThreshold),
                 count: 1,
-                written: false
+                written: false,
+                tripped: StopCause::ForceThreshold,
             }
         );
         assert!(reports.is_empty());
