@@ -469,6 +469,7 @@ impl<'a> Released<'a> {
                 let request = ClearRequest {
                     stamp: self.stamper.stamp(),
                     requester: Role::Controller,
+                    withdraw: false,
                 };
                 ipc::send(self.clears, request);
                 asked = Instant::now();

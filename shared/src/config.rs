@@ -188,7 +188,10 @@ pub struct SensorConfig {
     /// `scale * (reading - zero)`. Written by `detangle calibrate`.
     pub zero: f64,
     /// Calibration: newtons per count for `counts` and `binary`, a
-    /// correction factor for the others (1 trusts the board).
+    /// correction factor for the others (1 trusts the board). It may be
+    /// negative: many boards count down under tension, and `detangle
+    /// calibrate` measures the sign with a known pull. A wrong sign cannot
+    /// hide a pull from the watchdog, which judges the force's size.
     pub scale: f64,
     /// Tare at the start of each session: the controller asks for it with
     /// the brush clear of the hair, and the sensor takes the mean reading as
@@ -566,6 +569,12 @@ pub struct ArmConfig {
     pub engage_x_mm: f64,
     /// Longest single jog of a stroke, millimetres.
     pub segment_mm: f64,
+    /// A snagged brush, withdrawn while a STOP is latched, first backs up
+    /// this far along the stroke (the way that slackens the hair),
+    /// millimetres…
+    pub withdraw_back_mm: f64,
+    /// …then leaves the hair, both at this slow feed, millimetres per minute.
+    pub withdraw_feed_mm_per_min: f64,
     /// How often the arm's status is polled, hertz.
     pub status_hz: f64,
     /// How long the watchdog's safety state may be missing before the arm
@@ -582,6 +591,8 @@ impl Default for ArmConfig {
             travel_feed_mm_per_min: 15_000.0,
             engage_x_mm: 30.0,
             segment_mm: 5.0,
+            withdraw_back_mm: 10.0,
+            withdraw_feed_mm_per_min: 300.0,
             status_hz: 50.0,
             watchdog_timeout_ms: 50.0,
         }
@@ -626,13 +637,27 @@ pub struct WatchdogConfig {
     pub max_sequence_gap: u64,
     /// How often the watchdog checks that the sensor process is alive, milliseconds.
     pub sensor_check_ms: f64,
-    /// Readings that stay exactly the same this long mean a stuck sensor, milliseconds.
+    /// Readings that stay exactly the same this long while the brush
+    /// strokes through the hair mean a stuck sensor, milliseconds…
+    /// (At rest they are not judged: a quiet load cell that prints few
+    /// digits repeats its reading for ever.)
     pub stuck_after_ms: f64,
+    /// …and over at least this many samples, so that a slow line (10 Hz)
+    /// is not called stuck for two equal readings.
+    pub stuck_after_samples: u64,
     /// A STOP clears only once the force stayed below this share of F_T…
     pub release_fraction: f64,
-    /// …for this long, milliseconds.
+    /// …for this long, milliseconds (at least [`MIN_RELEASE_DWELL_MS`]).
     pub release_dwell_ms: f64,
+    /// During a withdrawal of a snagged brush, how far the pull may rise
+    /// above the lowest seen since before the withdrawal is stopped, newtons:
+    /// the load cell's noise, not a pull.
+    pub withdraw_rise_n: f64,
 }
+
+/// The shortest release dwell: a clear must rest on more than one calm
+/// sample, and 50 ms is five samples at the paper's 100 Hz.
+pub const MIN_RELEASE_DWELL_MS: f64 = 50.0;
 
 impl Default for WatchdogConfig {
     fn default() -> Self {
@@ -642,8 +667,10 @@ impl Default for WatchdogConfig {
             max_sequence_gap: 16,
             sensor_check_ms: 10.0,
             stuck_after_ms: 100.0,
+            stuck_after_samples: 5,
             release_fraction: 0.5,
             release_dwell_ms: 200.0,
+            withdraw_rise_n: 0.25,
         }
     }
 }
@@ -1030,6 +1057,13 @@ impl Config {
         )?;
         range("arm.engage_x_mm", arm.engage_x_mm, 1.0, 200.0)?;
         range("arm.segment_mm", arm.segment_mm, 0.5, 50.0)?;
+        range("arm.withdraw_back_mm", arm.withdraw_back_mm, 0.0, 100.0)?;
+        range(
+            "arm.withdraw_feed_mm_per_min",
+            arm.withdraw_feed_mm_per_min,
+            10.0,
+            3000.0,
+        )?;
         range("arm.status_hz", arm.status_hz, 5.0, 200.0)?;
         range(
             "arm.watchdog_timeout_ms",
@@ -1051,13 +1085,20 @@ impl Config {
         )?;
         range("watchdog.sensor_check_ms", w.sensor_check_ms, 1.0, 1000.0)?;
         range("watchdog.stuck_after_ms", w.stuck_after_ms, 10.0, 10_000.0)?;
+        range(
+            "watchdog.stuck_after_samples",
+            w.stuck_after_samples as f64,
+            2.0,
+            10_000.0,
+        )?;
         range("watchdog.release_fraction", w.release_fraction, 0.05, 0.95)?;
         range(
             "watchdog.release_dwell_ms",
             w.release_dwell_ms,
-            0.0,
+            MIN_RELEASE_DWELL_MS,
             10_000.0,
         )?;
+        range("watchdog.withdraw_rise_n", w.withdraw_rise_n, 0.01, 2.0)?;
         let period_ms = 1000.0 / w.publish_hz;
         if arm.watchdog_timeout_ms < 2.0 * period_ms {
             return Err(ConfigError::Invalid {
@@ -1496,6 +1537,17 @@ mod tests {
     fn defaults_survive_a_round_trip() {
         let text = Config::default().to_toml();
         assert_eq!(Config::parse(&text, "test").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn a_release_dwell_below_its_floor_is_refused() {
+        let err = Config::parse("[watchdog]\nrelease_dwell_ms = 0\n", "test").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "watchdog.release_dwell_ms = 0: must be between 50 and 10000"
+        );
+        let config = Config::parse("[watchdog]\nrelease_dwell_ms = 50\n", "test").unwrap();
+        assert_eq!(config.watchdog.release_dwell_ms, MIN_RELEASE_DWELL_MS);
     }
 
     #[test]

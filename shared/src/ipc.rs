@@ -67,14 +67,14 @@ pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v2/stroke-
 /// The arm's state, arm bridge → controller.
 pub const ARM_STATE: Topic<ArmState> = Topic::new("detangle/v1/arm-state", 64, 1, 2);
 /// The latched STOP, watchdog → arm bridge and controller.
-pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v1/safety", 64, 1, 2);
+pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v2/safety", 64, 1, 2);
 /// Liveness of every process, for the demo, the tests and (later) the recorder.
 pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256, 0, 16);
 /// One line per stroke, controller → whoever shows the session.
 pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v2/stroke-report", 256, 0, 2);
 
 /// Requests to clear a latched STOP, controller (or operator) → watchdog.
-pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v1/clear-request", 16, 0, 4);
+pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v2/clear-request", 16, 0, 4);
 /// Leases on the running motion, controller → arm bridge.
 pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
 /// Every STOP the arm bridge carried out, with its timing.

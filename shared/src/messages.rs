@@ -364,7 +364,7 @@ pub struct ArmState {
 /// Why a STOP was latched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.StopCause")]
+#[type_name("detangle.v2.StopCause")]
 pub enum StopCause {
     /// No STOP.
     None,
@@ -377,8 +377,9 @@ pub enum StopCause {
     InvalidSample,
     /// The sensor process is gone (its iceoryx2 node is dead or missing).
     SensorGone,
-    /// The readings stopped changing: a frozen amplifier or firmware (a live
-    /// load cell always shows some noise).
+    /// The readings stopped changing while the brush stroked through the
+    /// hair, where a live load cell's must change: a frozen amplifier or
+    /// firmware. (At rest a quiet cell may repeat its reading for ever.)
     StuckSensor,
     /// The watchdog has just started: it begins latched and, like any STOP,
     /// clears only on request once the force has been calm for the dwell time.
@@ -390,6 +391,9 @@ pub enum StopCause {
     /// out, so the motion was cancelled (a controller that stops renewing
     /// may be dead).
     LeaseExpired,
+    /// A withdrawal of the brush, allowed while latched, was ended: the pull
+    /// rose while the brush was backed out of a snag.
+    PullRose,
 }
 
 impl StopCause {
@@ -405,6 +409,7 @@ impl StopCause {
             StopCause::Startup => "the watchdog has started and not yet been cleared",
             StopCause::WatchdogSilent => "the watchdog went silent",
             StopCause::LeaseExpired => "the controller's lease ran out",
+            StopCause::PullRose => "the pull rose while the brush was withdrawn",
         }
     }
 }
@@ -413,7 +418,7 @@ impl StopCause {
 /// that its absence is noticed.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.SafetyState")]
+#[type_name("detangle.v2.SafetyState")]
 pub struct SafetyState {
     /// Stamped when the watchdog published it.
     pub stamp: Stamp,
@@ -429,12 +434,15 @@ pub struct SafetyState {
     pub clear_request: u64,
     /// Why that request was refused; [`ClearRefusal::None`] when it was granted.
     pub clear_refusal: ClearRefusal,
+    /// While latched: the arm may withdraw a snagged brush (and nothing
+    /// else), until this turns false again, which is a new STOP.
+    pub withdraw_allowed: bool,
 }
 
 /// Why the watchdog refused to clear a STOP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.ClearRefusal")]
+#[type_name("detangle.v2.ClearRefusal")]
 pub enum ClearRefusal {
     /// Not refused: the STOP was cleared (or there was nothing to answer).
     None,
@@ -448,6 +456,8 @@ pub enum ClearRefusal {
     NoSamples,
     /// The sensor process is gone.
     SensorGone,
+    /// The readings froze while the brush moved, and have not changed since.
+    SensorStuck,
 }
 
 impl ClearRefusal {
@@ -462,6 +472,9 @@ impl ClearRefusal {
             }
             ClearRefusal::NoSamples => "valid force samples are not arriving",
             ClearRefusal::SensorGone => "the sensor process is gone",
+            ClearRefusal::SensorStuck => {
+                "the force readings froze while the brush moved and have not changed since"
+            }
         }
     }
 }
@@ -470,12 +483,15 @@ impl ClearRefusal {
 /// the next [`SafetyState`], which names this request's sequence number.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.ClearRequest")]
+#[type_name("detangle.v2.ClearRequest")]
 pub struct ClearRequest {
     /// Stamped when sent; the sequence number identifies the request.
     pub stamp: Stamp,
     /// Who asks.
     pub requester: Role,
+    /// Asks leave to withdraw a snagged brush while the STOP stays latched,
+    /// instead of a clear; the answer is [`SafetyState::withdraw_allowed`].
+    pub withdraw: bool,
 }
 
 /// The controller's permission for the arm to go on with `stroke` until

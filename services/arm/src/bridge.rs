@@ -11,7 +11,9 @@
 //! queue, reports Stopped with the cause and refuses motion until release.
 
 use detangle_shared::config::Config;
-use detangle_shared::messages::{ArmPhase, ArmState, Lease, Stamper, StopCause, StrokeCommand};
+use detangle_shared::messages::{
+    ArmPhase, ArmState, Lease, MotionKind, Stamper, StopCause, StrokeCommand,
+};
 use tracing::{debug, error, info, warn};
 
 use crate::board::{Board, Needs};
@@ -56,6 +58,8 @@ pub struct Bridge {
     next_poll_ns: u64,
     /// Why motion is stopped, as the stop thread decided; `None` while it may move.
     latched: Option<StopCause>,
+    /// While stopped, the watchdog allows the withdrawal of a snagged brush.
+    withdraw_allowed: bool,
     /// The number of the last STOP taken in from the stop thread.
     stops_seen: u64,
     /// A stop byte or jog cancel was written and the arm has not yet been seen not jogging.
@@ -101,6 +105,7 @@ impl Bridge {
             last_line_ns: 0,
             next_poll_ns: 0,
             latched: StopState::INITIAL.cause,
+            withdraw_allowed: false,
             stops_seen: StopState::INITIAL.count,
             cancelling: false,
             resetting: false,
@@ -198,6 +203,13 @@ impl Bridge {
             self.stops_seen = stop.count;
             self.halt(stop.cause.unwrap_or(stop.tripped), stop.written, now_ns);
         }
+        if self.withdraw_allowed != stop.withdraw {
+            self.withdraw_allowed = stop.withdraw;
+            info!(
+                allowed = stop.withdraw,
+                "the watchdog's leave to withdraw the brush"
+            );
+        }
         match stop.cause {
             Some(cause) => {
                 if self.latched != Some(cause) {
@@ -243,7 +255,11 @@ impl Bridge {
             self.publish(now_ns, true);
             return;
         }
-        if let Some(cause) = self.latched {
+        let withdrawal = self.latched.is_some()
+            && self.withdraw_allowed
+            && command.kind == MotionKind::Retract
+            && self.plan.is_none();
+        if let Some(cause) = self.latched.filter(|_| !withdrawal) {
             warn!(
                 stroke,
                 cause = cause.describe(),
@@ -261,7 +277,12 @@ impl Bridge {
             );
             return;
         }
-        match MotionPlan::new(command, &self.settings, &self.position) {
+        let planned = if withdrawal {
+            MotionPlan::withdrawal(command, &self.settings, &self.position)
+        } else {
+            MotionPlan::new(command, &self.settings, &self.position)
+        };
+        match planned {
             Ok(plan) => {
                 let mut permit = Permit::awaiting(stroke, now_ns, self.lease_ns);
                 if let Some(lease) = &self.last_lease {
@@ -275,6 +296,7 @@ impl Bridge {
                     feed_mm_per_min = command.feed_mm_per_min,
                     jogs = plan.jogs().len(),
                     leased = permit.granted(),
+                    withdrawal,
                     "motion accepted"
                 );
                 self.plan = Some(plan);
@@ -439,7 +461,8 @@ impl Bridge {
 
     /// The next jog line that may be written now, without its line ending.
     fn next_line(&self, now_ns: u64) -> Option<String> {
-        if !self.connected || self.latched.is_some() || self.waiting_for_rest {
+        let stopped = self.latched.is_some() && !self.withdrawing();
+        if !self.connected || stopped || self.waiting_for_rest {
             return None;
         }
         let plan = self.plan.as_ref()?;
@@ -450,6 +473,11 @@ impl Bridge {
         self.streamer
             .may_send(line.len() + 1, plan.in_flight())
             .then_some(line)
+    }
+
+    /// A withdrawal runs while stopped, with the watchdog's leave.
+    fn withdrawing(&self) -> bool {
+        self.withdraw_allowed && self.plan.as_ref().is_some_and(MotionPlan::is_withdrawal)
     }
 
     /// A new STOP from the stop thread: the motion ends here.
@@ -487,7 +515,7 @@ impl Bridge {
         self.streamer.on_report(status.buffers);
         if status.state != MachineState::Jog {
             self.cancelling = false;
-        } else if self.latched.is_some() && !self.cancelling {
+        } else if self.latched.is_some() && !self.withdrawing() && !self.cancelling {
             // Jogging while stopped, with no cancel under way (such as
             // motion left by an earlier bridge): cancel it.
             self.cancel_jogs();
@@ -522,7 +550,8 @@ impl Bridge {
         if !self.connected {
             self.ask_for_settings(status, now_ns);
         }
-        if self.waiting_for_rest && self.latched.is_none() && held && self.streamer.all_answered() {
+        let may_start = self.latched.is_none() || self.withdrawing();
+        if self.waiting_for_rest && may_start && held && self.streamer.all_answered() {
             // A feed-hold STOP that found the arm at rest left GRBL holding
             // with nothing queued: resuming moves nothing and lets the motion start.
             self.output.push(CYCLE_START);
@@ -661,7 +690,10 @@ impl Bridge {
         if !self.connected {
             (ArmPhase::Connecting, self.subject, StopCause::None)
         } else if let Some(cause) = self.latched {
-            (ArmPhase::Stopped, self.subject, cause)
+            match &self.plan {
+                Some(plan) if self.withdrawing() => (plan.phase(), plan.stroke(), cause),
+                _ => (ArmPhase::Stopped, self.subject, cause),
+            }
         } else if let Some(plan) = &self.plan {
             (plan.phase(), plan.stroke(), StopCause::None)
         } else if let Some(cause) = self.fault {
@@ -696,7 +728,6 @@ mod tests {
     use std::convert::Infallible;
 
     use detangle_shared::config::{ArmConfig, StopAction};
-    use detangle_shared::messages::MotionKind;
 
     use super::*;
     use crate::grbl::{FEED_HOLD, JOG_CANCEL};
@@ -723,6 +754,7 @@ mod tests {
             count,
             written,
             tripped: cause,
+            withdraw: false,
         }
     }
 
@@ -733,6 +765,7 @@ mod tests {
             count,
             written: true,
             tripped: StopCause::ForceThreshold,
+            withdraw: false,
         }
     }
 
@@ -1226,6 +1259,78 @@ mod tests {
         assert_eq!(bridge.take_output(), [JOG_CANCEL]);
         bridge.on_line(jogging, 17);
         assert!(bridge.take_output().is_empty());
+    }
+
+    #[test]
+    fn a_snagged_brush_is_withdrawn_while_latched_only_with_the_watchdogs_leave() {
+        let (mut bridge, mut arm) = mid_stroke(StopAction::FeedHold);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 100);
+        for now in 101..110 {
+            arm.exchange(&mut bridge, now);
+        }
+        bridge.take_states();
+        // No leave: a retract is refused like any motion.
+        start(&mut bridge, 8, MotionKind::Retract, 110);
+        assert_eq!(last_state(&mut bridge).0, ArmPhase::Stopped);
+        assert!(pump(&mut bridge, 111).is_empty());
+        let leave = StopState {
+            withdraw: true,
+            ..stopped(StopCause::ForceThreshold, 1, true)
+        };
+        bridge.on_stop(leave, 112);
+        start(&mut bridge, 9, MotionKind::Stroke, 112);
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 9, StopCause::ForceThreshold),
+            "the leave is for a withdrawal only"
+        );
+        start(&mut bridge, 10, MotionKind::Retract, 113);
+        let before = arm.received.len();
+        for ms in 1..2000 {
+            let now = 113 + ms * 1_000_000;
+            bridge.on_stop(leave, now);
+            arm.exchange(&mut bridge, now);
+        }
+        let lines = &arm.received[before..];
+        assert!(lines.len() > 2, "{lines:?}");
+        assert!(
+            lines.iter().all(|l| l.ends_with("F300.000")),
+            "slowly: {lines:?}"
+        );
+        assert!(lines[0].starts_with("$J=G90 Z"), "up first: {lines:?}");
+        assert_eq!(lines.last().unwrap(), "$J=G90 X0.000 F300.000");
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 10, StopCause::ForceThreshold),
+            "withdrawn, still latched"
+        );
+        assert!(bridge.plan.is_none());
+    }
+
+    #[test]
+    fn the_end_of_the_leave_halts_the_withdrawal() {
+        let mut bridge = connected(StopAction::FeedHold);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        let leave = StopState {
+            withdraw: true,
+            ..stopped(StopCause::ForceThreshold, 1, true)
+        };
+        bridge.on_stop(leave, 6);
+        bridge.on_line("<Idle|MPos:30.000,0.000,40.000|Bf:15,128|FS:0,0>", 7);
+        start(&mut bridge, 3, MotionKind::Retract, 8);
+        bridge.on_line("<Idle|MPos:30.000,0.000,40.000|Bf:15,128|FS:0,0>", 9);
+        assert_eq!(pump(&mut bridge, 9).len(), 2);
+        assert_eq!(bridge.phase(), ArmPhase::Retracting);
+        // The pull rose: the stop thread wrote the stop byte for STOP 2.
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 2, true), 10);
+        assert!(bridge.plan.is_none());
+        assert_eq!(
+            last_state(&mut bridge),
+            (ArmPhase::Stopped, 3, StopCause::ForceThreshold)
+        );
+        bridge.on_line("ok", 11);
+        bridge.on_line("ok", 11);
+        assert!(pump(&mut bridge, 12).is_empty());
     }
 
     #[test]

@@ -31,6 +31,10 @@ pub struct MotionSettings {
     pub engage_x_mm: f64,
     /// Longest jog of any motion, millimetres.
     pub segment_mm: f64,
+    /// How far a withdrawal backs up along the stroke, millimetres.
+    pub withdraw_back_mm: f64,
+    /// The withdrawal's slow feed, millimetres per minute.
+    pub withdraw_feed_mm_per_min: f64,
 }
 
 impl From<&ArmConfig> for MotionSettings {
@@ -39,6 +43,8 @@ impl From<&ArmConfig> for MotionSettings {
             travel_feed_mm_per_min: arm.travel_feed_mm_per_min,
             engage_x_mm: arm.engage_x_mm,
             segment_mm: arm.segment_mm,
+            withdraw_back_mm: arm.withdraw_back_mm,
+            withdraw_feed_mm_per_min: arm.withdraw_feed_mm_per_min,
         }
     }
 }
@@ -145,6 +151,8 @@ struct Leg {
 pub struct MotionPlan {
     command: StrokeCommand,
     settings: MotionSettings,
+    /// Backs a snagged brush out while a STOP is latched.
+    withdrawal: bool,
     jogs: Vec<Jog>,
     sent: usize,
     accepted: usize,
@@ -167,6 +175,7 @@ impl MotionPlan {
         let mut plan = MotionPlan {
             command: *command,
             settings: settings.clone(),
+            withdrawal: false,
             jogs: Vec::new(),
             sent: 0,
             accepted: 0,
@@ -176,12 +185,37 @@ impl MotionPlan {
         Ok(plan)
     }
 
+    /// The withdrawal of a snagged brush from `from`, for the retract
+    /// command that asks for it while a STOP is latched: back up `settings.withdraw_back_mm` along the stroke (up,
+    /// which slackens the hair it pulled down), then leave the hair, both
+    /// at `settings.withdraw_feed_mm_per_min` and in segments.
+    pub fn withdrawal(
+        command: &StrokeCommand,
+        settings: &MotionSettings,
+        from: &Position,
+    ) -> Result<MotionPlan, PlanError> {
+        let mut plan = MotionPlan::new(command, settings, from)?;
+        plan.withdrawal = true;
+        plan.start_from(from);
+        Ok(plan)
+    }
+
+    /// True for the withdrawal of a snagged brush.
+    pub fn is_withdrawal(&self) -> bool {
+        self.withdrawal
+    }
+
     /// Lays the jogs out again from where the arm stands, before any was
     /// sent: the motion begins where the arm came to rest.
     pub fn start_from(&mut self, from: &Position) {
         let mut at = point(from);
         self.jogs.clear();
-        for leg in legs(&self.command, &self.settings) {
+        let legs = if self.withdrawal {
+            withdrawal_legs(at, &self.settings)
+        } else {
+            legs(&self.command, &self.settings)
+        };
+        for leg in legs {
             let to: Point = std::array::from_fn(|i| leg.target[i].unwrap_or(at[i]));
             let axes = leg.target.map(|t| t.is_some());
             for target in segment_targets(at, to, self.settings.segment_mm) {
@@ -320,6 +354,23 @@ fn check(command: &StrokeCommand) -> Result<(), PlanError> {
     Ok(())
 }
 
+/// The straight parts of a withdrawal from `at`: up, then out of the hair.
+fn withdrawal_legs(at: Point, settings: &MotionSettings) -> Vec<Leg> {
+    let feed_mm_per_min = settings.withdraw_feed_mm_per_min;
+    vec![
+        Leg {
+            target: [None, None, Some(at[2] + settings.withdraw_back_mm)],
+            feed_mm_per_min,
+            phase: ArmPhase::Retracting,
+        },
+        Leg {
+            target: [Some(0.0), None, None],
+            feed_mm_per_min,
+            phase: ArmPhase::Retracting,
+        },
+    ]
+}
+
 /// The straight parts of a checked command, in order.
 fn legs(command: &StrokeCommand, settings: &MotionSettings) -> Vec<Leg> {
     let travel = settings.travel_feed_mm_per_min;
@@ -361,6 +412,8 @@ mod tests {
             travel_feed_mm_per_min: 15000.0,
             engage_x_mm: 30.0,
             segment_mm: 5.0,
+            withdraw_back_mm: 10.0,
+            withdraw_feed_mm_per_min: 300.0,
         }
     }
 
@@ -483,6 +536,27 @@ mod tests {
                 "$J=G90 Y0.000 Z150.000 F15000.000"
             ]
         );
+    }
+
+    #[test]
+    fn a_withdrawal_backs_up_slowly_then_leaves_the_hair() {
+        let command = command(MotionKind::Retract, 80.0, 80.0);
+        let plan = MotionPlan::withdrawal(&command, &settings(), &at(30.0, 0.0, 42.0)).unwrap();
+        assert!(plan.is_withdrawal());
+        assert_eq!(
+            lines(&plan),
+            [
+                "$J=G90 Z47.000 F300.000",
+                "$J=G90 Z52.000 F300.000",
+                "$J=G90 X25.000 F300.000",
+                "$J=G90 X20.000 F300.000",
+                "$J=G90 X15.000 F300.000",
+                "$J=G90 X10.000 F300.000",
+                "$J=G90 X5.000 F300.000",
+                "$J=G90 X0.000 F300.000"
+            ]
+        );
+        assert_eq!(plan.phase(), ArmPhase::Retracting);
     }
 
     #[test]

@@ -6,6 +6,10 @@
 //! periodic publication is its heartbeat). It may move again only once a
 //! fresh safety state says nothing is latched. The decision starts stopped,
 //! as if the watchdog were silent, because nothing has been heard from it.
+//!
+//! While latched, the watchdog may allow a withdrawal of a snagged brush.
+//! The end of that allowance, or silence during it, is a new STOP: the arm
+//! is moving then.
 
 use detangle_shared::config::StopAction;
 use detangle_shared::messages::{SafetyState, StopCause};
@@ -34,6 +38,9 @@ pub struct StopState {
     /// STOP after it was already released (a trip and a release between
     /// two of its reads); it must still halt the motion, for this cause.
     pub tripped: StopCause,
+    /// While stopped, the watchdog allows a withdrawal of the brush (and no
+    /// other motion).
+    pub withdraw: bool,
 }
 
 impl StopState {
@@ -43,6 +50,7 @@ impl StopState {
         count: 0,
         written: false,
         tripped: StopCause::None,
+        withdraw: false,
     };
 }
 
@@ -82,6 +90,8 @@ pub struct StopDecider {
     /// was late already does not stretch the bound.
     last_heard_ns: Option<u64>,
     cause: Option<StopCause>,
+    /// The watchdog allows a withdrawal while latched.
+    withdraw: bool,
 }
 
 impl StopDecider {
@@ -92,12 +102,18 @@ impl StopDecider {
             timeout_ns,
             last_heard_ns: None,
             cause: StopState::INITIAL.cause,
+            withdraw: false,
         }
     }
 
     /// Why the arm is stopped now; `None` while it may move.
     pub fn cause(&self) -> Option<StopCause> {
         self.cause
+    }
+
+    /// True while stopped with a withdrawal allowed.
+    pub fn withdraw(&self) -> bool {
+        self.withdraw
     }
 
     /// A safety state arrived at `now_ns`. It is fresh when it was published
@@ -113,22 +129,38 @@ impl StopDecider {
                     .map_or(published_ns, |t| t.max(published_ns)),
             );
         }
+        let trip = Trip {
+            cause: safety.cause,
+            trigger_ns: safety.sample_timestamp_ns,
+            latched_ns: safety.stamp.timestamp_ns,
+            received_ns: now_ns,
+        };
         match (safety.latched, self.cause) {
             (true, None) => {
                 self.cause = Some(safety.cause);
+                self.withdraw = false;
+                Change::Trip(trip)
+            }
+            (true, Some(_)) if self.withdraw && !safety.withdraw_allowed => {
+                // The withdrawal was ended while the arm moves: a new STOP,
+                // from the moment the watchdog said so.
+                self.cause = Some(safety.cause);
+                self.withdraw = false;
                 Change::Trip(Trip {
-                    cause: safety.cause,
-                    trigger_ns: safety.sample_timestamp_ns,
-                    latched_ns: safety.stamp.timestamp_ns,
-                    received_ns: now_ns,
+                    trigger_ns: safety.stamp.timestamp_ns,
+                    ..trip
                 })
             }
-            (true, Some(cause)) if fresh && cause != safety.cause => {
+            (true, Some(cause))
+                if fresh && (cause != safety.cause || self.withdraw != safety.withdraw_allowed) =>
+            {
                 self.cause = Some(safety.cause);
+                self.withdraw = safety.withdraw_allowed;
                 Change::Cause
             }
             (false, Some(_)) if fresh => {
                 self.cause = None;
+                self.withdraw = false;
                 Change::Cause
             }
             _ => Change::Same,
@@ -148,6 +180,16 @@ impl StopDecider {
         match self.cause {
             None => {
                 self.cause = Some(StopCause::WatchdogSilent);
+                Change::Trip(Trip {
+                    cause: StopCause::WatchdogSilent,
+                    trigger_ns: heard_ns + self.timeout_ns,
+                    latched_ns: now_ns,
+                    received_ns: now_ns,
+                })
+            }
+            Some(_) if self.withdraw => {
+                self.cause = Some(StopCause::WatchdogSilent);
+                self.withdraw = false;
                 Change::Trip(Trip {
                     cause: StopCause::WatchdogSilent,
                     trigger_ns: heard_ns + self.timeout_ns,
@@ -185,6 +227,7 @@ mod tests {
             sample_timestamp_ns: published_ns.saturating_sub(MS),
             clear_request: 0,
             clear_refusal: ClearRefusal::None,
+            withdraw_allowed: false,
         }
     }
 
@@ -327,6 +370,51 @@ mod tests {
             Change::Cause
         );
         assert_eq!(decider.cause(), None);
+    }
+
+    #[test]
+    fn a_withdrawal_allowed_while_latched_ends_with_a_stop() {
+        let mut decider = running();
+        let stop = latched(StopCause::ForceThreshold, 1010 * MS);
+        assert!(matches!(
+            decider.on_safety(&stop, 1010 * MS),
+            Change::Trip(_)
+        ));
+        let allowed = SafetyState {
+            withdraw_allowed: true,
+            ..latched(StopCause::ForceThreshold, 1020 * MS)
+        };
+        assert_eq!(decider.on_safety(&allowed, 1020 * MS), Change::Cause);
+        assert!(decider.withdraw());
+        assert_eq!(decider.cause(), Some(StopCause::ForceThreshold));
+        assert_eq!(decider.on_safety(&allowed, 1030 * MS), Change::Same);
+        // The pull rose: the watchdog takes the allowance back.
+        let ended = latched(StopCause::ForceThreshold, 1040 * MS);
+        assert_eq!(
+            decider.on_safety(&ended, 1040 * MS + 30_000),
+            Change::Trip(Trip {
+                cause: StopCause::ForceThreshold,
+                trigger_ns: 1040 * MS,
+                latched_ns: 1040 * MS,
+                received_ns: 1040 * MS + 30_000,
+            })
+        );
+        assert!(!decider.withdraw());
+        assert_eq!(decider.on_safety(&ended, 1050 * MS), Change::Same);
+        // Silence during a withdrawal is a STOP too, not just a new reason.
+        let allowed = SafetyState {
+            withdraw_allowed: true,
+            ..latched(StopCause::ForceThreshold, 1070 * MS)
+        };
+        assert_eq!(decider.on_safety(&allowed, 1070 * MS), Change::Cause);
+        assert!(matches!(
+            decider.on_time(1070 * MS + TIMEOUT + 1),
+            Change::Trip(Trip {
+                cause: StopCause::WatchdogSilent,
+                ..
+            })
+        ));
+        assert!(!decider.withdraw());
     }
 
     #[test]

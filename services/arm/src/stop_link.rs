@@ -24,7 +24,8 @@ use crate::stop::StopState;
 pub struct StopLink {
     /// A duplicate of the open line's descriptor; `None` while no line is open.
     port: Mutex<Option<File>>,
-    /// Closed (true) while the arm is stopped: no jog line may be written.
+    /// Closed (true) while the arm is stopped, unless for a withdrawal: no
+    /// jog line may be written.
     halted: AtomicBool,
     /// The stop thread's latest decision.
     state: Mutex<StopState>,
@@ -106,9 +107,11 @@ impl StopLink {
     }
 
     /// The stop thread's new decision: the gate is closed while it names a
-    /// cause and open once it names none.
+    /// cause, unless a withdrawal is allowed, and open once it names none.
+    /// (The bridge streams nothing but the withdrawal then.)
     pub fn publish(&self, state: StopState) {
-        self.halted.store(state.cause.is_some(), Ordering::SeqCst);
+        self.halted
+            .store(state.cause.is_some() && !state.withdraw, Ordering::SeqCst);
         *lock(&self.state) = state;
     }
 
@@ -134,6 +137,7 @@ mod tests {
             count: 1,
             written: true,
             tripped: StopCause::ForceThreshold,
+            withdraw: false,
         }
     }
 

@@ -98,9 +98,16 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
             Change::Trip(trip) => self.trip(trip),
             Change::Cause => {
                 self.state.cause = self.decider.cause();
+                self.state.withdraw = self.decider.withdraw();
                 self.link.publish(self.state);
                 match self.state.cause {
                     None => info!("STOP released: the watchdog is heard and not latched"),
+                    Some(cause) if self.state.withdraw => {
+                        info!(
+                            cause = cause.describe(),
+                            "still stopped; withdrawal allowed"
+                        )
+                    }
                     Some(cause) => info!(cause = cause.describe(), "still stopped"),
                 }
             }
@@ -115,6 +122,7 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
             count: self.state.count + 1,
             written: matches!(written, StopWrite::Written { .. }),
             tripped: trip.cause,
+            withdraw: false,
         };
         self.link.publish(self.state);
         let cause = trip.cause.describe();
@@ -283,6 +291,7 @@ mod tests {
             sample_timestamp_ns: published_ns - 300_000,
             clear_request: 0,
             clear_refusal: ClearRefusal::None,
+            withdraw_allowed: false,
         }
     }
 
@@ -314,6 +323,7 @@ mod tests {
                 count: 1,
                 written: true,
                 tripped: StopCause::ForceThreshold,
+                withdraw: false,
             }
         );
         stopper.on_safety(&safety(false, 1030 * MS), 1030 * MS);
@@ -329,6 +339,7 @@ mod tests {
                 count: 2,
                 written: true,
                 tripped: StopCause::WatchdogSilent,
+                withdraw: false,
             }
         );
         stopper.on_tick(2000 * MS);
@@ -375,6 +386,7 @@ mod tests {
                 count: 1,
                 written: false,
                 tripped: StopCause::ForceThreshold,
+                withdraw: false,
             }
         );
         assert!(reports.is_empty());

@@ -222,6 +222,7 @@ fn safety(stamper: &mut Stamper, latched: bool) -> SafetyState {
         sample_timestamp_ns: if latched { now - 200_000 } else { 0 },
         clear_request: 0,
         clear_refusal: ClearRefusal::None,
+        withdraw_allowed: false,
     }
 }
 

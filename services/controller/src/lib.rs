@@ -400,6 +400,7 @@ impl Session<'_> {
         let deadline = Instant::now() + timeout;
         let mut asked: Option<(u64, Instant)> = None;
         let mut refusal = ClearRefusal::None;
+        let mut withdrawn = false;
         loop {
             if self.idle_step() {
                 return Err(Halt::Interrupted);
@@ -407,6 +408,17 @@ impl Session<'_> {
             let latched = self.view.safety.is_some_and(|s| s.latched);
             if !latched && self.view.arm_ready() {
                 return Ok(());
+            }
+            let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
+            if latched && stopped && !withdrawn && refusal == ClearRefusal::ForceTooHigh {
+                // Still pulling after the STOP: the brush is snagged, and no
+                // clear comes while it pulls. Withdrawn once, with leave.
+                withdrawn = true;
+                if self.withdraw() == MotionEnd::Interrupted {
+                    return Err(Halt::Interrupted);
+                }
+                asked = None;
+                continue;
             }
             if let Some(safety) = self.view.safety
                 && asked.is_some_and(|(sequence, _)| safety.clear_request == sequence)
@@ -434,11 +446,58 @@ impl Session<'_> {
                 let request = ClearRequest {
                     stamp,
                     requester: Role::Controller,
+                    withdraw: false,
                 };
                 ipc::send(&self.ports.clears, request);
                 asked = Some((stamp.sequence, Instant::now()));
             }
         }
+    }
+
+    /// Asks the watchdog's leave to withdraw a snagged brush and, once
+    /// given, has the arm bridge back it out slowly while the STOP stays
+    /// latched. The watchdog ends the leave, with a STOP, if the pull rises.
+    fn withdraw(&mut self) -> MotionEnd {
+        let stamp = self.clears.stamp();
+        let request = ClearRequest {
+            stamp,
+            requester: Role::Controller,
+            withdraw: true,
+        };
+        ipc::send(&self.ports.clears, request);
+        let asked = Instant::now();
+        let answer = loop {
+            if self.idle_step() {
+                return MotionEnd::Interrupted;
+            }
+            match self.view.safety {
+                Some(s) if s.clear_request == stamp.sequence => break s,
+                _ if asked.elapsed() > CLEAR_RETRY * 10 => {
+                    tracing::warn!("the watchdog did not answer the withdrawal request");
+                    return MotionEnd::Fault;
+                }
+                _ => {}
+            }
+        };
+        if !answer.withdraw_allowed {
+            tracing::warn!(
+                reason = answer.clear_refusal.describe(),
+                "the watchdog refused to let the brush be withdrawn"
+            );
+            return MotionEnd::Stopped(answer.cause);
+        }
+        tracing::warn!("the brush is snagged: withdrawing it slowly while the STOP stays latched");
+        let z = self.view.arm.map_or(0.0, |a| a.z_mm);
+        let end = self.run_motion(MotionKind::Retract, z, z, true);
+        match end {
+            MotionEnd::Done => tracing::info!("the brush is withdrawn"),
+            MotionEnd::Stopped(cause) => tracing::warn!(
+                cause = cause.describe(),
+                "the withdrawal was stopped; the brush stays where it is"
+            ),
+            MotionEnd::Fault | MotionEnd::Interrupted => {}
+        }
+        end
     }
 
     /// Asks the sensor to tare, with the brush clear of the hair, and waits
@@ -492,6 +551,20 @@ impl Session<'_> {
     /// Sends one motion under a lease, renews the lease while it runs, and
     /// follows it to its end, measuring the peak force on the way.
     fn carry_out(&mut self, kind: MotionKind, start_z_mm: f64, end_z_mm: f64) -> MotionEnd {
+        self.run_motion(kind, start_z_mm, end_z_mm, false)
+    }
+
+    /// [`carry_out`](Self::carry_out), or with `withdrawal` the retract
+    /// that withdraws a snagged brush while the STOP stays latched: it runs
+    /// only while the watchdog allows it, and is done when the arm bridge
+    /// reports it stopped again after retracting.
+    fn run_motion(
+        &mut self,
+        kind: MotionKind,
+        start_z_mm: f64,
+        end_z_mm: f64,
+        withdrawal: bool,
+    ) -> MotionEnd {
         let lease_ns = (self.config().controller.lease_ms * 1e6) as u64;
         let renew_every = Duration::from_nanos(lease_ns / 4);
         let timeout = Duration::from_secs_f64(self.config().controller.motion_timeout_s);
@@ -520,18 +593,20 @@ impl Session<'_> {
                 self.renew_lease(stroke, lease_ns);
                 renewed = Instant::now();
             }
-            if let Some(cause) = self.view.latched() {
+            let allowed = self.view.safety.is_some_and(|s| s.withdraw_allowed);
+            if let Some(cause) = self.view.latched().filter(|_| !withdrawal || !allowed) {
                 return MotionEnd::Stopped(cause);
             }
             if let Some(arm) = self.view.arm {
                 if arm.stroke == stroke {
-                    acknowledged = true;
                     match arm.phase {
                         ArmPhase::Idle => return MotionEnd::Done,
+                        ArmPhase::Stopped if withdrawal && acknowledged => return MotionEnd::Done,
                         ArmPhase::Stopped => return MotionEnd::Stopped(arm.stop_cause),
                         ArmPhase::Fault | ArmPhase::Connecting => return MotionEnd::Fault,
                         ArmPhase::Approaching | ArmPhase::Stroking | ArmPhase::Retracting => {}
                     }
+                    acknowledged = true;
                 } else if acknowledged || arm.phase == ArmPhase::Connecting {
                     // The bridge took the motion and now speaks of another:
                     // it restarted and the motion is lost.

@@ -6,7 +6,18 @@
 //! keeps its first cause. Nothing clears itself: only
 //! [`Watchdog::on_clear_request`] does, and only once the samples have been
 //! calm for the dwell time. Every time is monotonic nanoseconds on the
-//! machine-wide clock the sensor stamps its samples with.
+//! machine-wide clock the sensor stamps its samples with; a sample is dated
+//! no later than the watchdog received it.
+//!
+//! The force is judged by its size: a push (a brush pressed into the head, or
+//! a calibration of the wrong sign) trips as a pull does.
+//!
+//! A brush snagged in the hair can keep pulling above the release level after
+//! a STOP, so no clear would ever come. While latched, the watchdog may allow
+//! a withdrawal ([`Watchdog::on_withdraw_request`]): the arm may back the brush
+//! out, and the allowance ends, with a STOP, the moment the pull rises above
+//! the lowest seen since (by more than the noise allowance) or any trip
+//! condition holds.
 
 use detangle_shared::config::Config;
 use detangle_shared::messages::{ClearRefusal, ForceSample, StopCause};
@@ -22,12 +33,17 @@ pub struct Limits {
     pub stale_after_ns: u64,
     /// Largest allowed step between consecutive sequence numbers.
     pub max_sequence_gap: u64,
-    /// Readings exactly unchanged this long mean a stuck sensor, nanoseconds.
+    /// Readings exactly unchanged this long while the brush strokes through
+    /// the hair mean a stuck sensor, nanoseconds…
     pub stuck_after_ns: u64,
+    /// …and over at least this many samples.
+    pub stuck_after_samples: u64,
     /// A STOP clears only while the force stays below this, newtons…
     pub release_n: f64,
     /// …and has done so for this long, nanoseconds.
     pub release_dwell_ns: u64,
+    /// How far the pull may rise above its lowest during a withdrawal, newtons.
+    pub withdraw_rise_n: f64,
 }
 
 impl Limits {
@@ -41,8 +57,10 @@ impl Limits {
             stale_after_ns: config.stale_after_ns(),
             max_sequence_gap: w.max_sequence_gap,
             stuck_after_ns: (w.stuck_after_ms * 1e6) as u64,
+            stuck_after_samples: w.stuck_after_samples,
             release_n: w.release_fraction * pain_threshold_n,
             release_dwell_ns: (w.release_dwell_ms * 1e6) as u64,
+            withdraw_rise_n: w.withdraw_rise_n,
         }
     }
 }
@@ -70,6 +88,14 @@ pub enum State {
     Latched(Trip),
 }
 
+/// A run of exactly equal readings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Run {
+    value: f64,
+    since_ns: u64,
+    samples: u64,
+}
+
 /// The decision logic.
 #[derive(Debug)]
 pub struct Watchdog {
@@ -86,8 +112,16 @@ pub struct Watchdog {
     /// Since when every sample was valid, in sequence, fresh and below the
     /// release level; `None` right after one that was not.
     calm_since_ns: Option<u64>,
-    /// The current run of exactly equal readings: its value and when it began.
-    run: Option<(f64, u64)>,
+    /// The brush is stroking through the hair, as the arm bridge last said:
+    /// only then must a live load cell's readings change.
+    stroking: bool,
+    /// The current run of exactly equal readings while stroking.
+    run: Option<Run>,
+    /// The reading a stuck sensor froze at, until a different one arrives.
+    frozen_at_n: Option<f64>,
+    /// While latched, a withdrawal is allowed: the largest pull allowed now
+    /// (the lowest since, plus the noise allowance), newtons.
+    withdrawal_ceiling_n: Option<f64>,
     /// When [`Watchdog::on_tick`] last ran.
     last_tick_ns: Option<u64>,
     longest_gap_ns: u64,
@@ -109,7 +143,10 @@ impl Watchdog {
             last_valid_ns: None,
             latest_force_n: None,
             calm_since_ns: None,
+            stroking: false,
             run: None,
+            frozen_at_n: None,
+            withdrawal_ceiling_n: None,
             last_tick_ns: None,
             longest_gap_ns: 0,
         }
@@ -130,6 +167,11 @@ impl Watchdog {
         matches!(self.state, State::Latched(_))
     }
 
+    /// True while latched with a withdrawal allowed.
+    pub fn is_withdrawing(&self) -> bool {
+        self.withdrawal_ceiling_n.is_some()
+    }
+
     /// Since when the samples have been calm (valid, in sequence, fresh and
     /// below the release level), or `None` if the last one was not.
     pub fn calm_since_ns(&self) -> Option<u64> {
@@ -142,14 +184,18 @@ impl Watchdog {
         self.longest_gap_ns
     }
 
-    /// Judges one sample; returns the trip if this sample latched a STOP.
+    /// Judges one sample, received at `received_ns`; returns the trip if
+    /// this sample latched a STOP or ended a withdrawal.
+    ///
+    /// The sample counts as read at its own stamp, but never later than it
+    /// was received: a sample dated in the future cannot keep the line fresh.
     ///
     /// While latched, samples are still judged, to know whether a clear may
     /// be granted; there a lower sequence number (a restarted sensor counts
     /// from 1 again) becomes the new baseline instead of an invalid sample.
-    pub fn on_sample(&mut self, sample: &ForceSample) -> Option<Trip> {
+    pub fn on_sample(&mut self, sample: &ForceSample, received_ns: u64) -> Option<Trip> {
         let force_n = sample.force_n;
-        let at_ns = sample.stamp.timestamp_ns;
+        let at_ns = sample.stamp.timestamp_ns.min(received_ns);
         let sequence = sample.stamp.sequence;
         let limits = self.limits;
 
@@ -176,7 +222,10 @@ impl Watchdog {
         }
 
         let stuck = self.stuck(force_n, at_ns);
-        let calm = valid && !stuck && force_n < limits.release_n;
+        if self.frozen_at_n.is_some_and(|frozen| frozen != force_n) {
+            self.frozen_at_n = None;
+        }
+        let calm = valid && force_n.abs() < limits.release_n;
         self.calm_since_ns = match self.calm_since_ns {
             _ if !calm => None,
             Some(since) if fresh && !restarted => Some(since),
@@ -185,18 +234,29 @@ impl Watchdog {
 
         let cause = if !valid {
             StopCause::InvalidSample
-        } else if force_n >= limits.pain_threshold_n {
+        } else if force_n.abs() >= limits.pain_threshold_n {
             StopCause::ForceThreshold
         } else if stuck {
+            self.frozen_at_n = Some(force_n);
             StopCause::StuckSensor
         } else {
-            return None;
+            return self.follow_withdrawal(force_n, at_ns);
         };
-        self.latch(Trip {
+        let trip = Trip {
             cause,
             force_n,
             at_ns,
-        })
+        };
+        self.latch(trip).or_else(|| self.end_withdrawal(trip))
+    }
+
+    /// The arm bridge says whether the brush is stroking through the hair.
+    /// A new stroke starts a new run of readings for the stuck test.
+    pub fn on_motion(&mut self, stroking: bool) {
+        if stroking && !self.stroking {
+            self.run = None;
+        }
+        self.stroking = stroking;
     }
 
     /// Checks the staleness bound at `now_ns`; returns the trip if it ran
@@ -208,7 +268,7 @@ impl Watchdog {
     pub fn on_tick(&mut self, now_ns: u64) -> Option<Trip> {
         let stale_after_ns = self.limits.stale_after_ns;
         let last_tick = self.last_tick_ns.replace(now_ns);
-        if self.is_latched() {
+        if self.is_latched() && !self.is_withdrawing() {
             return None;
         }
         let sample_deadline = self.last_valid_ns.unwrap_or(0) + stale_after_ns;
@@ -217,11 +277,12 @@ impl Watchdog {
         if now_ns <= deadline {
             return None;
         }
-        self.latch(Trip {
+        let trip = Trip {
             cause: StopCause::StaleSamples,
             force_n: 0.0,
             at_ns: deadline,
-        })
+        };
+        self.latch(trip).or_else(|| self.end_withdrawal(trip))
     }
 
     /// Takes the result of a look at the sensor process at `now_ns`; returns
@@ -233,31 +294,27 @@ impl Watchdog {
             return None;
         }
         self.calm_since_ns = None;
-        self.latch(Trip {
+        let trip = Trip {
             cause: StopCause::SensorGone,
             force_n: 0.0,
             at_ns: now_ns,
-        })
+        };
+        self.latch(trip).or_else(|| self.end_withdrawal(trip))
     }
 
     /// Answers a request, at `now_ns`, to clear the latched STOP. A refusal
     /// leaves everything as it was; a grant arms the watchdog.
     pub fn on_clear_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
+        self.judgeable(now_ns)?;
         let limits = &self.limits;
-        if !self.is_latched() {
-            return Err(ClearRefusal::NotLatched);
-        }
-        if !self.sensor_alive {
-            return Err(ClearRefusal::SensorGone);
-        }
         if self
-            .last_valid_ns
-            .is_none_or(|last| now_ns.saturating_sub(last) > limits.stale_after_ns)
+            .latest_force_n
+            .is_some_and(|f| f.abs() >= limits.release_n)
         {
-            return Err(ClearRefusal::NoSamples);
-        }
-        if self.latest_force_n.is_some_and(|f| f >= limits.release_n) {
             return Err(ClearRefusal::ForceTooHigh);
+        }
+        if self.frozen_at_n.is_some() {
+            return Err(ClearRefusal::SensorStuck);
         }
         if self
             .calm_since_ns
@@ -266,18 +323,90 @@ impl Watchdog {
             return Err(ClearRefusal::DwellNotMet);
         }
         self.state = State::Armed;
+        self.withdrawal_ceiling_n = None;
         Ok(())
     }
 
-    /// Follows the run of exactly equal readings; true once it has lasted
-    /// the stuck window.
+    /// Answers a request, at `now_ns`, to allow a withdrawal of the brush
+    /// while the STOP stays latched. It is allowed only on readings that can
+    /// be trusted (the sensor alive, a fresh valid sample, not stuck) and
+    /// below F_T.
+    pub fn on_withdraw_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
+        self.judgeable(now_ns)?;
+        if self.frozen_at_n.is_some() {
+            return Err(ClearRefusal::SensorStuck);
+        }
+        let Some(force_n) = self.latest_force_n.filter(|f| f.is_finite()) else {
+            return Err(ClearRefusal::NoSamples);
+        };
+        if force_n.abs() >= self.limits.pain_threshold_n {
+            return Err(ClearRefusal::ForceTooHigh);
+        }
+        let ceiling_n = force_n.abs() + self.limits.withdraw_rise_n;
+        if !self.is_withdrawing() {
+            self.withdrawal_ceiling_n = Some(ceiling_n);
+        }
+        Ok(())
+    }
+
+    /// What any answer to a request needs: a STOP to answer for, a live
+    /// sensor and fresh samples.
+    fn judgeable(&self, now_ns: u64) -> Result<(), ClearRefusal> {
+        if !self.is_latched() {
+            return Err(ClearRefusal::NotLatched);
+        }
+        if !self.sensor_alive {
+            return Err(ClearRefusal::SensorGone);
+        }
+        if self
+            .last_valid_ns
+            .is_none_or(|last| now_ns.saturating_sub(last) > self.limits.stale_after_ns)
+        {
+            return Err(ClearRefusal::NoSamples);
+        }
+        Ok(())
+    }
+
+    /// Follows a calm sample during a withdrawal: the allowance ends when the
+    /// pull rises above the lowest seen since by more than the allowance.
+    fn follow_withdrawal(&mut self, force_n: f64, at_ns: u64) -> Option<Trip> {
+        let ceiling_n = self.withdrawal_ceiling_n?;
+        let pull_n = force_n.abs();
+        if pull_n > ceiling_n {
+            return self.end_withdrawal(Trip {
+                cause: StopCause::PullRose,
+                force_n,
+                at_ns,
+            });
+        }
+        self.withdrawal_ceiling_n = Some(ceiling_n.min(pull_n + self.limits.withdraw_rise_n));
+        None
+    }
+
+    /// Ends a withdrawal under way, for `trip`: the arm must stop again.
+    fn end_withdrawal(&mut self, trip: Trip) -> Option<Trip> {
+        self.withdrawal_ceiling_n.take().map(|_| trip)
+    }
+
+    /// Follows the run of exactly equal readings while the brush strokes;
+    /// true once it has lasted the stuck window over enough samples.
     fn stuck(&mut self, force_n: f64, at_ns: u64) -> bool {
-        match self.run {
-            Some((value, since)) if value == force_n => {
-                at_ns.saturating_sub(since) >= self.limits.stuck_after_ns
+        if !self.stroking {
+            self.run = None;
+            return false;
+        }
+        match self.run.as_mut() {
+            Some(run) if run.value == force_n => {
+                run.samples += 1;
+                run.samples >= self.limits.stuck_after_samples
+                    && at_ns.saturating_sub(run.since_ns) >= self.limits.stuck_after_ns
             }
             _ => {
-                self.run = Some((force_n, at_ns));
+                self.run = Some(Run {
+                    value: force_n,
+                    since_ns: at_ns,
+                    samples: 1,
+                });
                 false
             }
         }
@@ -305,8 +434,10 @@ mod tests {
         stale_after_ns: 20 * MS,
         max_sequence_gap: 16,
         stuck_after_ns: 100 * MS,
+        stuck_after_samples: 5,
         release_n: 5.0,
         release_dwell_ns: 200 * MS,
+        withdraw_rise_n: 0.25,
     };
 
     fn sample(sequence: u64, timestamp_ns: u64, force_n: f64) -> ForceSample {
@@ -334,7 +465,7 @@ mod tests {
         fn send(&mut self, w: &mut Watchdog, force_n: f64) -> Option<Trip> {
             self.sequence += 1;
             self.t += MS;
-            w.on_sample(&sample(self.sequence, self.t, force_n))
+            w.on_sample(&sample(self.sequence, self.t, force_n), self.t)
         }
 
         /// `ms` calm samples with a little noise, none of which may trip.
@@ -383,6 +514,8 @@ mod tests {
         assert_eq!(limits.stuck_after_ns, 100 * MS);
         assert_eq!(limits.release_dwell_ns, 200 * MS);
         assert_eq!(limits.max_sequence_gap, 16);
+        assert_eq!(limits.stuck_after_samples, 5);
+        assert_eq!(limits.withdraw_rise_n, 0.25);
     }
 
     #[test]
@@ -465,7 +598,50 @@ mod tests {
             assert_eq!(trip.at_ns, line.t);
         }
         let (mut w, mut line) = armed();
-        assert_eq!(line.send(&mut w, -50.0), None, "the range's edge is valid");
+        let trip = line.send(&mut w, -50.0).unwrap();
+        assert_eq!(
+            trip.cause,
+            StopCause::ForceThreshold,
+            "the range's edge is valid, and a push is judged by its size"
+        );
+    }
+
+    #[test]
+    fn a_push_trips_as_a_pull_does_and_keeps_the_stop() {
+        let (mut w, mut line) = armed();
+        assert_eq!(line.send(&mut w, -9.99), None);
+        let trip = line.send(&mut w, -10.0).unwrap();
+        assert_eq!(
+            (trip.cause, trip.force_n),
+            (StopCause::ForceThreshold, -10.0)
+        );
+        // A push above the release level is no calm.
+        for _ in 0..300 {
+            assert_eq!(line.send(&mut w, -6.0), None);
+        }
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        for _ in 0..300 {
+            assert_eq!(line.send(&mut w, -4.0), None);
+        }
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+    }
+
+    #[test]
+    fn a_sample_dated_in_the_future_cannot_keep_the_line_fresh() {
+        let (mut w, line) = armed();
+        assert_eq!(w.on_tick(line.t), None);
+        // A sensor whose stamps run ten seconds ahead: received now, dated later.
+        let received = line.t + MS;
+        let ahead = sample(line.sequence + 1, received + 10_000 * MS, 1.0);
+        assert_eq!(w.on_sample(&ahead, received), None);
+        assert_eq!(w.on_tick(received), None);
+        let deadline = received + LIMITS.stale_after_ns;
+        assert_eq!(w.on_tick(deadline), None);
+        let trip = w.on_tick(deadline + MS).unwrap();
+        assert_eq!(
+            (trip.cause, trip.at_ns),
+            (StopCause::StaleSamples, deadline)
+        );
     }
 
     #[test]
@@ -473,7 +649,9 @@ mod tests {
         for step in [0i64, -1, -5] {
             let (mut w, line) = armed();
             let sequence = (line.sequence as i64 + step) as u64;
-            let trip = w.on_sample(&sample(sequence, line.t + MS, 1.0)).unwrap();
+            let trip = w
+                .on_sample(&sample(sequence, line.t + MS, 1.0), line.t + MS)
+                .unwrap();
             assert_eq!(trip.cause, StopCause::InvalidSample, "step {step}");
         }
     }
@@ -489,8 +667,9 @@ mod tests {
     }
 
     #[test]
-    fn identical_readings_for_the_window_latch_as_stuck() {
+    fn identical_readings_while_stroking_latch_as_stuck() {
         let (mut w, mut line) = armed();
+        w.on_motion(true);
         let start = line.t + MS;
         loop {
             if let Some(trip) = line.send(&mut w, 2.5) {
@@ -500,6 +679,72 @@ mod tests {
                 break;
             }
             assert!(line.t - start < LIMITS.stuck_after_ns, "never tripped");
+        }
+    }
+
+    #[test]
+    fn identical_readings_at_rest_are_a_quiet_cell_not_a_stuck_one() {
+        // 10 Hz, two decimals, 2 mN of noise: at rest every reading is 0.00.
+        let mut w = Watchdog::new(LIMITS, 0);
+        assert_eq!(w.on_sensor_check(true, 0), None);
+        let slow = Limits {
+            stale_after_ns: 300 * MS,
+            ..LIMITS
+        };
+        w.limits = slow;
+        for i in 1..=30 {
+            let t = i * 100 * MS;
+            assert_eq!(w.on_sample(&sample(i, t, 0.0), t), None, "sample {i}");
+            assert_eq!(w.on_tick(t), None);
+        }
+        assert_eq!(w.on_clear_request(3000 * MS), Ok(()));
+        for i in 31..=60 {
+            let t = i * 100 * MS;
+            assert_eq!(
+                w.on_sample(&sample(i, t, 0.0), t),
+                None,
+                "armed, sample {i}"
+            );
+        }
+        assert_eq!(w.state(), State::Armed);
+    }
+
+    #[test]
+    fn a_slow_line_is_stuck_only_after_enough_equal_samples() {
+        let (mut w, line) = armed();
+        w.limits.stale_after_ns = 300 * MS;
+        w.on_motion(true);
+        // 10 Hz while stroking: five equal readings span 400 ms.
+        let mut tripped = None;
+        for i in 0..10 {
+            let t = line.t + (i + 1) * 100 * MS;
+            if let Some(trip) = w.on_sample(&sample(line.sequence + i + 1, t, 0.53), t) {
+                tripped = Some((i, trip));
+                break;
+            }
+        }
+        let (i, trip) = tripped.expect("a value frozen while stroking trips");
+        assert_eq!((i, trip.cause), (4, StopCause::StuckSensor));
+    }
+
+    #[test]
+    fn a_new_stroke_starts_a_new_run() {
+        let (mut w, mut line) = armed();
+        for _ in 0..500 {
+            assert_eq!(line.send(&mut w, 0.0), None, "at rest");
+        }
+        w.on_motion(true);
+        for _ in 0..99 {
+            assert_eq!(
+                line.send(&mut w, 0.0),
+                None,
+                "the run began with the stroke"
+            );
+        }
+        w.on_motion(false);
+        w.on_motion(true);
+        for _ in 0..99 {
+            assert_eq!(line.send(&mut w, 0.0), None, "and again with the next");
         }
     }
 
@@ -668,14 +913,111 @@ mod tests {
     }
 
     #[test]
-    fn stuck_readings_while_latched_block_the_clear() {
-        let (mut w, mut line) = started();
+    fn after_a_stuck_trip_the_clear_names_the_stuck_sensor_until_the_reading_changes() {
+        let (mut w, mut line) = armed();
+        w.on_motion(true);
+        let trip = (0..200).find_map(|_| line.send(&mut w, 1.0)).unwrap();
+        assert_eq!(trip.cause, StopCause::StuckSensor);
+        w.on_motion(false);
         for _ in 0..400 {
             assert_eq!(line.send(&mut w, 1.0), None);
         }
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorStuck));
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::SensorStuck),
+            "no motion on a stuck sensor's word"
+        );
         line.calm(&mut w, 210);
         assert_eq!(w.on_clear_request(line.t), Ok(()));
+    }
+
+    /// Latched at F_T with the brush snagged: the pull stays at 6 N.
+    fn snagged() -> (Watchdog, Line) {
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 10.5).unwrap();
+        for _ in 0..300 {
+            assert_eq!(line.send(&mut w, 6.0), None);
+        }
+        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        (w, line)
+    }
+
+    #[test]
+    fn a_snagged_brush_may_be_withdrawn_while_the_pull_falls() {
+        let (mut w, mut line) = snagged();
+        assert!(!w.is_withdrawing());
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        assert!(w.is_withdrawing() && w.is_latched());
+        // Backing out: the pull falls, with noise below the allowance.
+        for i in 0..600 {
+            let pull = 6.0 - 0.01 * f64::from(i) + 0.1 * f64::from(i % 2);
+            assert_eq!(line.send(&mut w, pull.max(0.0)), None, "sample {i}");
+        }
+        assert!(w.is_withdrawing(), "still allowed");
+        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert!(!w.is_withdrawing(), "a clear ends the withdrawal");
+    }
+
+    #[test]
+    fn a_rising_pull_ends_the_withdrawal_with_a_stop() {
+        let (mut w, mut line) = snagged();
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        for _ in 0..50 {
+            assert_eq!(line.send(&mut w, 5.0), None);
+        }
+        assert_eq!(line.send(&mut w, 5.25), None, "within the allowance");
+        let trip = line.send(&mut w, 5.26).unwrap();
+        assert_eq!((trip.cause, trip.force_n), (StopCause::PullRose, 5.26));
+        assert!(!w.is_withdrawing());
+        assert_eq!(line.send(&mut w, 5.5), None, "once");
+        assert!(
+            matches!(
+                w.state(),
+                State::Latched(Trip {
+                    cause: StopCause::ForceThreshold,
+                    ..
+                })
+            ),
+            "the latch keeps its first cause"
+        );
+    }
+
+    #[test]
+    fn a_withdrawal_ends_on_any_fault_and_needs_a_trusted_reading() {
+        let (mut w, line) = snagged();
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        let trip = w.on_tick(line.t + LIMITS.stale_after_ns + 1).unwrap();
+        assert_eq!(trip.cause, StopCause::StaleSamples);
+        assert!(!w.is_withdrawing());
+
+        let (mut w, mut line) = snagged();
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        assert_eq!(
+            line.send(&mut w, f64::NAN).unwrap().cause,
+            StopCause::InvalidSample
+        );
+        assert_eq!(w.on_withdraw_request(line.t), Err(ClearRefusal::NoSamples));
+        assert_eq!(line.send(&mut w, 5.9), None);
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Ok(()),
+            "asked again on a valid reading"
+        );
+        assert_eq!(
+            w.on_sensor_check(false, line.t).unwrap().cause,
+            StopCause::SensorGone
+        );
+        assert_eq!(w.on_withdraw_request(line.t), Err(ClearRefusal::SensorGone));
+
+        let (mut w, mut line) = snagged();
+        assert_eq!(line.send(&mut w, 10.0), None);
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
+        let (mut w, line) = armed();
+        assert_eq!(w.on_withdraw_request(line.t), Err(ClearRefusal::NotLatched));
     }
 
     #[test]
@@ -705,7 +1047,9 @@ mod tests {
         assert_eq!(w.on_clear_request(line.t), Ok(()));
         line.calm(&mut w, 10);
         // The old sensor's numbering is now a jump far beyond the gap.
-        let trip = w.on_sample(&sample(old + 1, line.t + MS, 1.0)).unwrap();
+        let trip = w
+            .on_sample(&sample(old + 1, line.t + MS, 1.0), line.t + MS)
+            .unwrap();
         assert_eq!(trip.cause, StopCause::InvalidSample);
 
         let (mut w, mut line) = armed();

@@ -10,10 +10,17 @@
 //! The loop publishes the [`SafetyState`] on every change, on every answer
 //! to a clear request and at `watchdog.publish_hz` regardless (that steady
 //! publication is the heartbeat the arm bridge watches), and rings
-//! [`ipc::STOP_EVENT`] right after publishing a newly latched STOP.
+//! [`ipc::STOP_EVENT`] right after publishing a newly latched STOP. A state
+//! is published only once every sample that arrived before it was judged,
+//! and is stamped with the time of that judgement.
+//!
+//! Whether the sensor process is alive is looked at on a thread of its own
+//! ([`liveness`]): iceoryx2's cleanup of a dead node can block for seconds,
+//! and it must never delay a sample's judgement.
 #![deny(missing_docs)]
 
 pub mod decision;
+pub mod liveness;
 
 use std::error::Error;
 use std::time::Duration;
@@ -22,16 +29,17 @@ use detangle_shared::clock;
 use detangle_shared::config::WaitMode;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper, StopCause,
+    ArmPhase, ArmState, ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper,
+    StopCause,
 };
 use detangle_shared::process::Context;
-use iceoryx2::node::NodeView;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use decision::{Limits, State, Trip, Watchdog};
+use liveness::Liveness;
 
 /// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
 const MAX_WAIT: Duration = Duration::from_millis(50);
@@ -47,17 +55,15 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         wait_mode = ?ctx.config.ipc.wait_mode,
         "watching, latched until cleared"
     );
-    watch.step(
-        &ctx.node,
-        Due {
-            publish: true,
-            sensor_check: true,
-        },
-    );
+    watch.step(Due {
+        publish: true,
+        sensor_check: true,
+    });
     match ctx.config.ipc.wait_mode {
         WaitMode::Event => wait_for_events(ctx, &mut watch)?,
         WaitMode::Spin => spin(ctx, &mut watch),
     }
+    watch.liveness.stop();
     tracing::info!(
         longest_gap_ms = watch.watchdog.longest_gap_ns() as f64 / 1e6,
         stale_after_ms = limits.stale_after_ns as f64 / 1e6,
@@ -94,7 +100,7 @@ fn wait_for_events(ctx: &mut Context, watch: &mut Watch) -> Result<(), Box<dyn E
             },
             MAX_WAIT,
         )?;
-        watch.step(&ctx.node, due);
+        watch.step(due);
         ctx.heartbeat.tick();
     }
     Ok(())
@@ -119,7 +125,7 @@ fn spin(ctx: &mut Context, watch: &mut Watch) {
         if due.sensor_check {
             next_check = now + check_every;
         }
-        watch.step(&ctx.node, due);
+        watch.step(due);
         ctx.heartbeat.tick();
         std::hint::spin_loop();
         std::thread::yield_now();
@@ -144,60 +150,58 @@ struct Answer {
 struct Watch {
     watchdog: Watchdog,
     forces: Subscriber<Service, ForceSample, ()>,
+    arm: Subscriber<Service, ArmState, ()>,
     clears: Subscriber<Service, ClearRequest, ()>,
     safety: Publisher<Service, SafetyState, ()>,
     stop: Notifier<Service>,
     stamper: Stamper,
     answer: Answer,
-    sensor_name: String,
-    sensor_alive: Option<bool>,
+    liveness: Liveness,
+    /// When every sample received so far was last judged.
+    judged_ns: u64,
     publish_every: Duration,
     check_every: Duration,
 }
 
 impl Watch {
-    fn open(ctx: &Context) -> Result<Watch, ipc::IpcError> {
+    fn open(ctx: &Context) -> Result<Watch, Box<dyn Error>> {
         let config = &ctx.config;
+        let check_every = Duration::from_secs_f64(config.watchdog.sensor_check_ms / 1e3);
+        let now = clock::now_ns();
         Ok(Watch {
-            watchdog: Watchdog::new(Limits::from_config(config), clock::now_ns()),
+            watchdog: Watchdog::new(Limits::from_config(config), now),
             forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
+            arm: ipc::subscriber(&ctx.node, &ipc::ARM_STATE)?,
             clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
             safety: ipc::publisher(&ctx.node, &ipc::SAFETY)?,
             stop: ipc::notifier(&ctx.node, &ipc::STOP_EVENT)?,
             stamper: Stamper::default(),
             answer: Answer::default(),
-            sensor_name: format!("detangle-{}", Role::Sensor.name()),
-            sensor_alive: None,
+            liveness: liveness::spawn(
+                &config.ipc,
+                format!("detangle-{}", Role::Sensor.name()),
+                check_every,
+            )?,
+            judged_ns: now,
             publish_every: Duration::from_secs_f64(1.0 / config.watchdog.publish_hz),
-            check_every: Duration::from_secs_f64(config.watchdog.sensor_check_ms / 1e3),
+            check_every,
         })
     }
 
-    /// One look at everything: the samples that arrived, the staleness
-    /// bound, the sensor (when due), the clear requests, the periodic
+    /// One look at everything: the arm's motion, the samples that arrived,
+    /// the staleness bound, the sensor's liveness (when due, as the
+    /// liveness thread last saw it), the clear requests, the periodic
     /// publication (when due).
-    fn step(&mut self, node: &Node<Service>, due: Due) {
-        loop {
-            let sample = match self.forces.receive() {
-                Ok(Some(sample)) => *sample.payload(),
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::warn!(error = ?e, "receiving force samples failed");
-                    break;
-                }
-            };
-            if let Some(trip) = self.watchdog.on_sample(&sample) {
-                self.latched(trip);
-            }
-        }
-        if let Some(trip) = self.watchdog.on_tick(clock::now_ns()) {
+    fn step(&mut self, due: Due) {
+        ipc::drain(&self.arm, |state| {
+            self.watchdog.on_motion(state.phase == ArmPhase::Stroking);
+        });
+        self.judge_samples();
+        if due.sensor_check
+            && let Some(alive) = self.liveness.alive()
+            && let Some(trip) = self.watchdog.on_sensor_check(alive, self.judged_ns)
+        {
             self.latched(trip);
-        }
-        if due.sensor_check {
-            let alive = self.sensor_is_alive(node);
-            if let Some(trip) = self.watchdog.on_sensor_check(alive, clock::now_ns()) {
-                self.latched(trip);
-            }
         }
         loop {
             let request = match self.clears.receive() {
@@ -212,6 +216,31 @@ impl Watch {
         }
         if due.publish {
             self.publish();
+        }
+    }
+
+    /// Judges every sample received, then the staleness bound at the time
+    /// that ends; that time is the stamp of what is published next.
+    fn judge_samples(&mut self) {
+        loop {
+            let sample = match self.forces.receive() {
+                Ok(Some(sample)) => *sample.payload(),
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(error = ?e, "receiving force samples failed");
+                    break;
+                }
+            };
+            let now = clock::now_ns();
+            if let Some(trip) = self.watchdog.on_sample(&sample, now) {
+                // A STOP goes out at once, stamped when it was judged.
+                self.judged_ns = now;
+                self.latched(trip);
+            }
+        }
+        self.judged_ns = clock::now_ns();
+        if let Some(trip) = self.watchdog.on_tick(self.judged_ns) {
+            self.latched(trip);
         }
     }
 
@@ -231,7 +260,18 @@ impl Watch {
     }
 
     fn answer(&mut self, request: &ClearRequest) {
-        let result = self.watchdog.on_clear_request(clock::now_ns());
+        // Judged on every sample that arrived before the request was read.
+        self.judge_samples();
+        let result = if request.withdraw {
+            self.watchdog.on_withdraw_request(self.judged_ns)
+        } else {
+            self.watchdog.on_clear_request(self.judged_ns)
+        };
+        let asked = if request.withdraw {
+            "withdrawal"
+        } else {
+            "clear"
+        };
         self.answer = Answer {
             request: request.stamp.sequence,
             refusal: result.err(),
@@ -241,63 +281,34 @@ impl Watch {
             Ok(()) => tracing::info!(
                 request = request.stamp.sequence,
                 requester = request.requester.name(),
-                "STOP cleared"
+                asked,
+                "granted"
             ),
             Err(refusal) => tracing::info!(
                 request = request.stamp.sequence,
                 requester = request.requester.name(),
+                asked,
                 reason = refusal.describe(),
-                "clear refused"
+                "refused"
             ),
         }
     }
 
+    /// Publishes the state as judged at `judged_ns`.
     fn publish(&mut self) {
-        let state = safety_state(self.watchdog.state(), self.answer, self.stamper.stamp());
+        let state = safety_state(
+            self.watchdog.state(),
+            self.watchdog.is_withdrawing(),
+            self.answer,
+            self.stamper.stamp_at(self.judged_ns),
+        );
         ipc::send(&self.safety, state);
-    }
-
-    /// Whether a node named like the sensor's is alive in this instance. A
-    /// dead one is cleaned up, so that a restarted sensor starts clean.
-    fn sensor_is_alive(&mut self, node: &Node<Service>) -> bool {
-        let (mut alive, mut dead) = (false, false);
-        let named = |details: &Option<iceoryx2::node::NodeDetails>| {
-            details
-                .as_ref()
-                .is_some_and(|d| d.name().as_str() == self.sensor_name)
-        };
-        let listed = Node::<Service>::list(node.config(), |state| {
-            match &state {
-                NodeState::Alive(view) if named(view.details()) => alive = true,
-                NodeState::Dead(view) if named(view.details()) => dead = true,
-                _ => {}
-            }
-            CallbackProgression::Continue
-        });
-        if let Err(e) = listed {
-            tracing::warn!(error = ?e, "listing the nodes failed; counting the sensor as gone");
-        }
-        if dead {
-            let cleanup = node.try_cleanup_dead_nodes();
-            tracing::info!(
-                cleaned = cleanup.cleanups,
-                "removed a dead sensor's resources"
-            );
-        }
-        if self.sensor_alive != Some(alive) {
-            if alive {
-                tracing::info!("sensor process alive");
-            } else {
-                tracing::warn!(dead, "sensor process gone");
-            }
-            self.sensor_alive = Some(alive);
-        }
-        alive
     }
 }
 
-/// What the watchdog publishes for `state`, with the last clear answer.
-fn safety_state(state: State, answer: Answer, stamp: Stamp) -> SafetyState {
+/// What the watchdog publishes for `state`, with whether a withdrawal is
+/// allowed and the last answer to a request.
+fn safety_state(state: State, withdrawing: bool, answer: Answer, stamp: Stamp) -> SafetyState {
     let (latched, trip) = match state {
         State::Armed => (false, None),
         State::Latched(trip) => (true, Some(trip)),
@@ -310,6 +321,7 @@ fn safety_state(state: State, answer: Answer, stamp: Stamp) -> SafetyState {
         sample_timestamp_ns: trip.map_or(0, |t| t.at_ns),
         clear_request: answer.request,
         clear_refusal: answer.refusal.unwrap_or(ClearRefusal::None),
+        withdraw_allowed: latched && withdrawing,
     }
 }
 
@@ -324,7 +336,7 @@ mod tests {
 
     #[test]
     fn armed_maps_to_no_stop() {
-        let state = safety_state(State::Armed, Answer::default(), STAMP);
+        let state = safety_state(State::Armed, false, Answer::default(), STAMP);
         assert_eq!(
             state,
             SafetyState {
@@ -335,6 +347,7 @@ mod tests {
                 sample_timestamp_ns: 0,
                 clear_request: 0,
                 clear_refusal: ClearRefusal::None,
+                withdraw_allowed: false,
             }
         );
     }
@@ -350,7 +363,7 @@ mod tests {
             request: 9,
             refusal: Some(ClearRefusal::DwellNotMet),
         };
-        let state = safety_state(State::Latched(trip), answer, STAMP);
+        let state = safety_state(State::Latched(trip), false, answer, STAMP);
         assert_eq!(
             state,
             SafetyState {
@@ -361,6 +374,7 @@ mod tests {
                 sample_timestamp_ns: 1234,
                 clear_request: 9,
                 clear_refusal: ClearRefusal::DwellNotMet,
+                withdraw_allowed: false,
             }
         );
     }
@@ -371,7 +385,7 @@ mod tests {
             request: 4,
             refusal: None,
         };
-        let state = safety_state(State::Armed, answer, STAMP);
+        let state = safety_state(State::Armed, false, answer, STAMP);
         assert_eq!(
             (state.latched, state.clear_request, state.clear_refusal),
             (false, 4, ClearRefusal::None)

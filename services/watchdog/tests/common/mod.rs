@@ -136,6 +136,7 @@ impl Controller {
         let request = ClearRequest {
             stamp,
             requester: Role::Controller,
+            withdraw: false,
         };
         ipc::send(&self.clears, request);
         stamp.sequence
