@@ -535,3 +535,321 @@ fn line_faults_trip_the_right_stop_cause() {
     assert_every_overload_answered(&seen);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A sensor killed with SIGKILL while samples flow leaves a dead iceoryx2
+/// node whose cleanup takes seconds. The watchdog looks at the sensor's
+/// liveness on a thread of its own, so it never stops publishing, and a
+/// sample at F_T from the restarted sensor is judged at once, cleanup or not.
+#[test]
+fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = run_dir("sensor-cleanup");
+    let Some(config) = util::firmware_config("cleanup", &dir) else {
+        return;
+    };
+    let mut h = Harness::start(config.clone(), &dir);
+    let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+    let mut stamper = Stamper::default();
+    assert!(
+        h.pump_until(Duration::from_secs(120), |s| s.stroking()),
+        "no stroke; logs in {}",
+        dir.display()
+    );
+    let before = h.seen.safety.len();
+    let killed_ns = now_ns();
+    h.system.crash(Role::Sensor);
+    // Restarted at once, as systemd's Restart=always does: its samples flow
+    // while the watchdog cleans up after the dead one.
+    h.system.spawn(Role::Sensor, &bin_dir()).unwrap();
+    let pid = h.system.pid(Role::Sensor).unwrap();
+    assert!(
+        h.pump_until(Duration::from_secs(15), |s| s.heard_from(Role::Sensor, pid)),
+        "the restarted sensor did not rejoin; logs in {}",
+        dir.display()
+    );
+    let spikes_from = h.seen.over_threshold.len();
+    for _ in 0..20 {
+        ipc::send(
+            &rig,
+            RigCommand {
+                stamp: stamper.stamp(),
+                fault: LineFault::Spike,
+                force_n: config.session.pain_threshold_n * 1.5,
+                duration_ms: 0,
+                bad_input: BadInput::Empty,
+            },
+        );
+        h.pump_for(Duration::from_millis(100));
+    }
+    h.pump_for(Duration::from_millis(500));
+    let window_ns = now_ns() - killed_ns;
+    let published: Vec<u64> = h.seen.safety[before..]
+        .iter()
+        .map(|s| s.stamp.timestamp_ns)
+        .collect();
+    let longest_gap_ms = published
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .max()
+        .unwrap_or(u64::MAX) as f64
+        / 1e6;
+    let period_ms = 1000.0 / config.watchdog.publish_hz;
+    let spikes = &h.seen.over_threshold[spikes_from..];
+    assert!(!spikes.is_empty(), "no F_T sample reached the test");
+    let latencies_ms: Vec<f64> = spikes
+        .iter()
+        .map(|spike| {
+            let t = spike.stamp.timestamp_ns;
+            // Each state is stamped when every sample before it was judged.
+            let judged = h.seen.safety[before..]
+                .iter()
+                .map(|s| s.stamp.timestamp_ns)
+                .find(|&stamp| stamp >= t)
+                .unwrap_or(u64::MAX);
+            judged.saturating_sub(t) as f64 / 1e6
+        })
+        .collect();
+    let slowest_ms = latencies_ms.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "sensor killed: {} safety states in {:.1} s, longest gap {longest_gap_ms:.1} ms \
+         (period {period_ms} ms); {} F_T samples judged within {slowest_ms:.1} ms",
+        published.len(),
+        window_ns as f64 / 1e9,
+        spikes.len()
+    );
+    assert!(
+        longest_gap_ms <= period_ms + MARGIN_MS,
+        "the watchdog fell silent for {longest_gap_ms:.1} ms after the sensor was killed; logs in {}",
+        dir.display()
+    );
+    assert!(
+        slowest_ms <= period_ms + MARGIN_MS,
+        "an F_T sample waited {slowest_ms:.1} ms for its judgement; logs in {}",
+        dir.display()
+    );
+    drop(rig);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    assert_every_overload_answered(&seen);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A well-filtered HX711 board at rest: two decimals over 2 mN of noise, so
+/// that it prints the same number for ever. At the paper's 10 Hz and at the
+/// chip's fast 80 Hz, a session on the firmware runs with no false STOP;
+/// a value frozen while the brush strokes still trips within its bound.
+#[test]
+fn on_the_real_firmware_a_quiet_load_cell_is_not_called_stuck_but_a_frozen_one_is() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for rate_hz in [10.0, 80.0] {
+        let dir = run_dir(&format!("quiet-{rate_hz}"));
+        let Some(mut config) = util::firmware_config("quiet", &dir) else {
+            return;
+        };
+        config.sensor.rate_hz = rate_hz;
+        config.sensor.tare_samples = 10;
+        config.rig.decimals = 2;
+        config.rig.noise_n = 0.002;
+        config.watchdog.stale_after_ms = (3000.0 / rate_hz).max(config.watchdog.stale_after_ms);
+        let period_ms = 1000.0 / rate_hz;
+        let mut h = Harness::start(config.clone(), &dir);
+        let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+        // First a stroke and its clear, with nothing injected: no false STOP.
+        assert!(
+            h.pump_until(Duration::from_secs(180), |s| !s.reports.is_empty()),
+            "{rate_hz} Hz: no stroke was reported; logs in {}",
+            dir.display()
+        );
+        let false_stops: Vec<StopCause> = h.seen.stops.iter().map(|s| s.cause).collect();
+        assert!(
+            false_stops
+                .iter()
+                .all(|c| *c == StopCause::ForceThreshold),
+            "{rate_hz} Hz: {false_stops:?}; logs in {}",
+            dir.display()
+        );
+        // Then a value frozen while the brush strokes.
+        let mut frozen = false;
+        while !frozen {
+            assert!(
+                h.pump_until(Duration::from_secs(120), |s| s.stroking()
+                    && s.arm.is_some_and(
+                        |a| a.z_mm > config.session.free_end_z_mm + 2.0 * FIRMWARE_CLEARANCE_MM
+                    )) || h.seen.session_over(),
+                "{rate_hz} Hz: no stroke to freeze the reading in"
+            );
+            if h.seen.session_over() {
+                break;
+            }
+            let before = h.seen.safety.len();
+            let sent_ns = now_ns();
+            ipc::send(
+                &rig,
+                RigCommand {
+                    stamp: Stamper::default().stamp(),
+                    fault: LineFault::Stuck,
+                    force_n: 0.0,
+                    duration_ms: 2000,
+                    bad_input: BadInput::Empty,
+                },
+            );
+            assert!(
+                h.pump_until(Duration::from_secs(5), |s| s.safety[before..]
+                    .iter()
+                    .any(|s| s.latched)),
+                "{rate_hz} Hz: a frozen reading tripped no STOP"
+            );
+            let latch = h.seen.safety[before..].iter().find(|s| s.latched).unwrap();
+            if !h.seen.stroking() && latch.cause != StopCause::StuckSensor {
+                continue;
+            }
+            assert_eq!(latch.cause, StopCause::StuckSensor, "{rate_hz} Hz");
+            let after_ms = (latch.stamp.timestamp_ns - sent_ns) as f64 / 1e6;
+            let samples = config.watchdog.stuck_after_samples as f64;
+            let bound_ms = config
+                .watchdog
+                .stuck_after_ms
+                .max((samples - 1.0) * period_ms)
+                + 2.0 * period_ms
+                + 10.0
+                + MARGIN_MS;
+            eprintln!("{rate_hz} Hz: frozen reading stopped after {after_ms:.0} ms (bound {bound_ms:.0})");
+            assert!(
+                after_ms <= bound_ms,
+                "{rate_hz} Hz: STOP {after_ms:.0} ms after the reading froze, bound {bound_ms:.0} ms"
+            );
+            frozen = true;
+        }
+        drop(rig);
+        let (seen, leftovers) = h.finish_session(Duration::from_secs(900));
+        assert!(leftovers.is_clean(), "{rate_hz} Hz: {leftovers:?}");
+        let last = seen.reports.last().unwrap();
+        assert_eq!(
+            last.outcome,
+            SessionOutcome::Finished,
+            "{rate_hz} Hz: logs in {}",
+            dir.display()
+        );
+        let causes: Vec<StopCause> = seen.stops.iter().map(|s| s.cause).collect();
+        assert!(
+            causes
+                .iter()
+                .all(|c| matches!(c, StopCause::ForceThreshold | StopCause::StuckSensor)),
+            "{rate_hz} Hz: {causes:?}"
+        );
+        eprintln!(
+            "{rate_hz} Hz, 2 decimals, 2 mN: {} strokes, STOPs {causes:?}",
+            last.stroke
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+/// A brush snagged after a STOP keeps pulling above the release level, so
+/// the watchdog never clears. The controller asks leave to withdraw it; the
+/// arm backs it out slowly while the STOP stays latched; the pull never
+/// rises on the way; then the STOP clears and the session goes on.
+#[test]
+fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = run_dir("snag-grbl");
+    let Some(config) = util::firmware_config("snag", &dir) else {
+        return;
+    };
+    let release_n = config.watchdog.release_fraction * config.session.pain_threshold_n;
+    let snag_n = 6.0;
+    let mut h = Harness::start(config.clone(), &dir);
+    let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+    let mut stamper = Stamper::default();
+    assert!(
+        h.pump_until(Duration::from_secs(120), |s| s.stroking()
+            && s.arm.is_some_and(
+                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+            )),
+        "no stroke; logs in {}",
+        dir.display()
+    );
+    let before = h.seen.safety.len();
+    let samples_from = h.seen.forces.len();
+    for (fault, force_n) in [
+        (LineFault::Snag, snag_n),
+        (LineFault::Spike, config.session.pain_threshold_n * 1.5),
+    ] {
+        ipc::send(
+            &rig,
+            RigCommand {
+                stamp: stamper.stamp(),
+                fault,
+                force_n,
+                duration_ms: 0,
+                bad_input: BadInput::Empty,
+            },
+        );
+    }
+    // The STOP, the snag holding the pull, the leave to withdraw, the clear.
+    let cleared = h.pump_until(Duration::from_secs(120), |s| {
+        let states = &s.safety[before..];
+        states
+            .iter()
+            .position(|s| s.withdraw_allowed)
+            .is_some_and(|at| states[at..].iter().any(|s| !s.latched))
+    });
+    assert!(
+        cleared,
+        "the snagged brush was not withdrawn and cleared; logs in {}",
+        dir.display()
+    );
+    let states = &h.seen.safety[before..];
+    let allowed_at = states.iter().find(|s| s.withdraw_allowed).unwrap();
+    let withdrawn_from = allowed_at.stamp.timestamp_ns;
+    let cleared_at = states
+        .iter()
+        .find(|s| !s.latched && s.stamp.timestamp_ns > withdrawn_from)
+        .unwrap()
+        .stamp
+        .timestamp_ns;
+    assert!(
+        states
+            .iter()
+            .filter(|s| s.stamp.timestamp_ns >= withdrawn_from && s.latched)
+            .all(|s| s.withdraw_allowed),
+        "the withdrawal was stopped"
+    );
+    let pulls: Vec<f64> = h.seen.forces[samples_from..]
+        .iter()
+        .filter(|f| (withdrawn_from..cleared_at).contains(&f.stamp.timestamp_ns))
+        .map(|f| f.force_n.abs())
+        .collect();
+    assert!(
+        pulls.first().is_some_and(|&p| p >= release_n),
+        "the snag held no pull above the release level: {:?}",
+        &pulls[..pulls.len().min(5)]
+    );
+    let mut lowest = f64::INFINITY;
+    let mut rise = 0.0f64;
+    for &pull in &pulls {
+        lowest = lowest.min(pull);
+        rise = rise.max(pull - lowest);
+    }
+    eprintln!(
+        "snag: pull {:.2} N at the leave, {:.2} N at the end, largest rise {rise:.3} N over {} samples",
+        pulls[0],
+        pulls.last().unwrap(),
+        pulls.len()
+    );
+    assert!(
+        rise <= config.watchdog.withdraw_rise_n,
+        "the pull rose by {rise:.3} N during the withdrawal"
+    );
+    assert!(*pulls.last().unwrap() < release_n);
+    drop(rig);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    assert_eq!(
+        seen.reports.last().unwrap().outcome,
+        SessionOutcome::Finished,
+        "logs in {}",
+        dir.display()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

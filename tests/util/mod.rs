@@ -177,6 +177,8 @@ pub struct Observer {
     pub stops: Vec<StopReport>,
     /// Every force sample at or above the threshold.
     pub over_threshold: Vec<ForceSample>,
+    /// Every force sample.
+    pub forces: Vec<ForceSample>,
     /// The latest arm state.
     pub arm: Option<ArmState>,
     /// Every stroke report.
@@ -215,6 +217,7 @@ impl Observer {
             safety: vec![],
             stops: vec![],
             over_threshold: vec![],
+            forces: vec![],
             arm: None,
             reports: vec![],
             heartbeats: vec![],
@@ -232,9 +235,10 @@ impl Observer {
         ipc::drain(&ports.stops, |s| self.stops.push(*s));
         let threshold = self.pain_threshold_n;
         ipc::drain(&ports.forces, |f| {
-            if f.force_n >= threshold {
+            if f.force_n.abs() >= threshold {
                 self.over_threshold.push(*f);
             }
+            self.forces.push(*f);
         });
         ipc::drain(&ports.arm, |a| self.arm = Some(*a));
         ipc::drain(&ports.reports, |r| self.reports.push(*r));
