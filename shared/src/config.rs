@@ -660,6 +660,11 @@ pub struct RigConfig {
     pub removal: f64,
     /// Standard deviation of the load cell's noise, newtons.
     pub noise_n: f64,
+    /// Digits the simulated board prints after the decimal point in the
+    /// number, CSV and labelled-newton formats, 0 to 6: a real HX711 board
+    /// prints few, so that at rest its readings repeat exactly (labelled
+    /// grams and kilograms keep their boards' fixed 2 and 5).
+    pub decimals: u32,
     /// Seed of the noise, so a run is reproducible.
     pub seed: u64,
     /// Creep of the load cell's zero, newtons per second, as a bridge
@@ -690,6 +695,7 @@ impl Default for RigConfig {
             arm: RigArm::Model,
             removal: 0.5,
             noise_n: 0.03,
+            decimals: 4,
             seed: 1,
             drift_n_per_s: 0.0,
             accel_mm_per_s2: 2000.0,
@@ -1075,6 +1081,7 @@ impl Config {
         self.validate_sections()?;
         range("rig.removal", r.removal, 0.01, 1.0)?;
         range("rig.noise_n", r.noise_n, 0.0, 2.0)?;
+        range("rig.decimals", f64::from(r.decimals), 0.0, 6.0)?;
         range("rig.drift_n_per_s", r.drift_n_per_s, -1.0, 1.0)?;
         range(
             "rig.adc_counts_per_newton",
@@ -1505,6 +1512,14 @@ mod tests {
             err.to_string(),
             "arm.segment_mm = 0: must be between 0.5 and 50"
         );
+    }
+
+    #[test]
+    fn a_quiet_board_printing_few_decimals_is_accepted_and_too_many_refused() {
+        let config = Config::parse("[rig]\ndecimals = 2\nnoise_n = 0.002\n", "test").unwrap();
+        assert_eq!((config.rig.decimals, config.rig.noise_n), (2, 0.002));
+        let err = Config::parse("[rig]\ndecimals = 7\n", "test").unwrap_err();
+        assert_eq!(err.to_string(), "rig.decimals = 7: must be between 0 and 6");
     }
 
     #[test]

@@ -195,6 +195,9 @@ struct Printer {
     format: SensorFormat,
     unit: ForceUnit,
     ending: &'static str,
+    /// Digits after the decimal point of a number, a CSV value and a
+    /// labelled newton reading (`rig.decimals`).
+    decimals: usize,
     /// 0-based fields of a CSV line: the reading's, the counter's, how many.
     csv_field: usize,
     csv_counter: Option<usize>,
@@ -212,6 +215,7 @@ impl Printer {
             format: sensor.format,
             unit: sensor.unit,
             ending: config.rig.line_ending.as_str(),
+            decimals: config.rig.decimals as usize,
             csv_field,
             csv_counter,
             csv_fields: (csv_field + 1).max(csv_counter.map_or(0, |c| c + 1)).max(2),
@@ -227,19 +231,23 @@ impl Printer {
     }
 
     /// Appends the sample `counter` reading `force_n` at `t_ms` since boot.
+    /// A number, a CSV value and a labelled newton reading have
+    /// `rig.decimals` digits; labelled grams and kilograms keep the fixed
+    /// digits of the boards that print them.
     fn reading(&self, out: &mut Vec<u8>, counter: u64, t_ms: u64, force_n: f64) {
         let in_unit = force_n / self.unit.newtons_per_unit();
+        let digits = self.decimals;
         // Writing to a Vec cannot fail.
         let _ = match self.format {
-            SensorFormat::Number => write!(out, "{in_unit:.4}"),
+            SensorFormat::Number => write!(out, "{in_unit:.digits$}"),
             SensorFormat::Counts => write!(out, "{}", self.count(force_n)),
             SensorFormat::Labelled => match self.unit {
-                ForceUnit::Newtons => write!(out, "F: {in_unit:.4} N"),
+                ForceUnit::Newtons => write!(out, "F: {in_unit:.digits$} N"),
                 ForceUnit::Grams => write!(out, "Reading: {in_unit:.2} g"),
                 ForceUnit::Kilograms => write!(out, "w={in_unit:.5}kg"),
             },
             SensorFormat::Csv => {
-                self.csv(out, counter, t_ms, &format!("{in_unit:.4}"));
+                self.csv(out, counter, t_ms, &format!("{in_unit:.digits$}"));
                 Ok(())
             }
             SensorFormat::Binary => {
@@ -457,6 +465,7 @@ impl Firmware {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hair::Hair;
     use detangle_shared::config::LineEnding;
     use detangle_shared::messages::Stamp;
 
@@ -526,6 +535,80 @@ mod tests {
             text(&mut kilograms, 0, 9.80665).as_deref(),
             Some("1.0000\n")
         );
+    }
+
+    #[test]
+    fn by_default_the_number_csv_and_labelled_newtons_have_four_decimals() {
+        let mut board = lf();
+        assert_eq!(text(&mut board, 0, 0.5).as_deref(), Some("0.5000\n"));
+        let mut labelled = Firmware::new(&config(SensorFormat::Labelled, ForceUnit::Newtons), 0);
+        assert_eq!(
+            text(&mut labelled, 0, 0.5).as_deref(),
+            Some("F: 0.5000 N\n")
+        );
+        let mut csv = Firmware::new(&config(SensorFormat::Csv, ForceUnit::Newtons), 0);
+        assert_eq!(text(&mut csv, 0, 0.5).as_deref(), Some("0.5000,0\n"));
+    }
+
+    #[test]
+    fn fewer_decimals_set_every_decimal_format_but_labelled_grams_and_kilograms() {
+        let with = |format, unit, decimals| {
+            let mut config = config(format, unit);
+            config.rig.decimals = decimals;
+            Firmware::new(&config, 0)
+        };
+        let cases = [
+            (SensorFormat::Number, ForceUnit::Newtons, "1.2\n"),
+            (SensorFormat::Csv, ForceUnit::Newtons, "1.2,0\n"),
+            (SensorFormat::Labelled, ForceUnit::Newtons, "F: 1.2 N\n"),
+            (
+                SensorFormat::Labelled,
+                ForceUnit::Grams,
+                "Reading: 125.40 g\n",
+            ),
+            (
+                SensorFormat::Labelled,
+                ForceUnit::Kilograms,
+                "w=0.12540kg\n",
+            ),
+        ];
+        for (format, unit, expected) in cases {
+            let force_n = 0.1254 * ForceUnit::Kilograms.newtons_per_unit();
+            let line = text(&mut with(format, unit, 1), 0, force_n);
+            assert_eq!(line.as_deref(), Some(expected), "{format:?} {unit:?}");
+        }
+        let mut zero = with(SensorFormat::Number, ForceUnit::Newtons, 0);
+        assert_eq!(text(&mut zero, 0, 2.4).as_deref(), Some("2\n"));
+    }
+
+    #[test]
+    fn a_quiet_board_at_rest_printing_two_decimals_mostly_repeats_itself() {
+        let mut config = config(SensorFormat::Number, ForceUnit::Newtons);
+        config.rig.decimals = 2;
+        config.rig.noise_n = 0.002;
+        config.validate().unwrap();
+        let mut hair = Hair::new(config.wig(), &config);
+        let mut board = Firmware::new(&config, 0);
+        let lines: Vec<String> = (0..100)
+            .map(|i| text(&mut board, i * MS, hair.sample_n()).unwrap())
+            .collect();
+        // As on an Arduino board, a reading just below zero prints `-0.00`;
+        // the sensor reads it as 0, as does the watchdog's stuck test.
+        let values: Vec<f64> = lines
+            .iter()
+            .map(|l| l.trim_end().parse().unwrap())
+            .collect();
+        let repeats = values.windows(2).filter(|w| w[0] == w[1]).count();
+        assert!(repeats > 80, "{repeats} of 99 repeat: {lines:?}");
+        // With the default four decimals, the same noise hardly ever repeats.
+        config.rig.decimals = 4;
+        let mut hair = Hair::new(config.wig(), &config);
+        let mut board = Firmware::new(&config, 0);
+        let lines: Vec<String> = (0..100)
+            .map(|i| text(&mut board, i * MS, hair.sample_n()).unwrap())
+            .collect();
+        let repeats = lines.windows(2).filter(|w| w[0] == w[1]).count();
+        assert!(repeats < 20, "{repeats} of 99 repeat: {lines:?}");
     }
 
     #[test]
