@@ -27,6 +27,10 @@
 //! - Removal: each pass removes the share `removal` of the removable hair
 //!   link in every bin it crosses, and a smaller share of a knot's; a share
 //!   of the initial link is curl that no brushing removes.
+//! - Snag: a brush at rest pulls nothing, unless a snag was injected
+//!   (`LineFault::Snag`): then the next rest in the hair catches, and the
+//!   brush is held there, pulling harder the further down it goes, until it
+//!   backs up out of the tangle or leaves the hair in X.
 
 use detangle_shared::Config;
 use detangle_shared::config::Wig;
@@ -79,6 +83,10 @@ const SLIP_SPEED_MM_S: f64 = 100.0;
 const SLIP_SLOWEST_MM_S: f64 = 5.0;
 /// Correlation length of the stick-slip factor along the hair, as a fraction.
 const SLIP_LENGTH: f64 = 0.5;
+/// How much a caught snag's pull changes per millimetre the brush moves
+/// from where it caught, newtons per millimetre: backing up 6 mm frees a
+/// 6 N snag, and each millimetre further down pulls 1 N harder.
+pub const SNAG_STIFFNESS_N_PER_MM: f64 = 1.0;
 
 /// The wig's state: link along its length, the load ahead of the tine, the
 /// stick-slip factor and the load cell's noise.
@@ -109,6 +117,17 @@ pub struct Hair {
     slip: Slip,
     noise: Noise,
     noise_n: f64,
+    snag: Option<Snag>,
+}
+
+/// An injected snag (`LineFault::Snag`): a tangle that holds a brush that
+/// stops in it, which the entwined-helix model alone never does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Snag {
+    /// Waiting for the brush to come to rest in the hair.
+    Armed { force_n: f64 },
+    /// Caught with the brush at `z_mm`, pulling `force_n` there.
+    Caught { force_n: f64, z_mm: f64 },
 }
 
 /// The stick-slip factor: an Ornstein–Uhlenbeck process along the hair,
@@ -194,17 +213,38 @@ impl Hair {
             },
             noise: Noise::new(rig.seed),
             noise_n: rig.noise_n,
+            snag: None,
         }
+    }
+
+    /// Arms a snag pulling `force_n` (`LineFault::Snag`), in place of any
+    /// snag armed or caught before: the next time the brush comes to rest
+    /// in the hair it is caught there (see [`Hair::advance`]). A force of
+    /// 0 or less removes any snag, as it would let go at once anyway.
+    pub fn arm_snag(&mut self, force_n: f64) {
+        self.snag = (force_n > 0.0).then_some(Snag::Armed { force_n });
+    }
+
+    /// True while a snag holds the brush, so that whoever armed one on
+    /// several hairs can keep it on the one that caught.
+    pub fn snag_caught(&self) -> bool {
+        matches!(self.snag, Some(Snag::Caught { .. }))
     }
 
     /// Moves the brush to machine (`x_mm`, `z_mm`), `dt_s` seconds after it
     /// was where it was last: combing down through the hair gathers and
     /// removes link; moving up or clear of the hair releases the load and
     /// removes nothing.
+    ///
+    /// An armed snag catches when the brush is at rest in the hair: at the
+    /// same X and Z as at the last call, engaged, between the free end and
+    /// the root. A caught snag lets go for good once the brush leaves the
+    /// hair in X or has backed up far enough that its pull is 0.
     pub fn advance(&mut self, x_mm: f64, z_mm: f64, dt_s: f64) {
-        let Some((_, last_z)) = self.brush.replace((x_mm, z_mm)) else {
+        let Some((last_x, last_z)) = self.brush.replace((x_mm, z_mm)) else {
             return;
         };
+        self.follow_snag(x_mm == last_x && z_mm == last_z);
         if dt_s > 0.0 {
             self.speed_mm_s = (z_mm - last_z).abs() / dt_s;
         }
@@ -229,15 +269,46 @@ impl Hair {
         }
     }
 
-    /// The pull on the brush now, newtons, without noise.
+    /// The pull on the brush now, newtons, without noise: the hair's, and a
+    /// caught snag's on top of it.
     pub fn force_n(&self) -> f64 {
-        if self.stroking {
+        let hair = if self.stroking {
             let jam = (self.load / JAM_LOAD).powi(JAM_POWER);
             let link = self.gain_n * self.load * (1.0 + jam);
             FRICTION_N + link * self.slip.factor
         } else {
             0.0
+        };
+        hair + self.snag_pull_n()
+    }
+
+    /// A caught snag's pull: `force_n` where it caught, less
+    /// [`SNAG_STIFFNESS_N_PER_MM`] for each millimetre the brush has backed
+    /// up since (more for each it went down), never below 0.
+    fn snag_pull_n(&self) -> f64 {
+        match (self.snag, self.brush) {
+            (Some(Snag::Caught { force_n, z_mm }), Some((_, z))) => {
+                (force_n + SNAG_STIFFNESS_N_PER_MM * (z_mm - z)).max(0.0)
+            }
+            _ => 0.0,
         }
+    }
+
+    /// Catches an armed snag if the brush is `at_rest` in the hair; lets a
+    /// caught one go if the brush has left the hair in X or backed out of it.
+    fn follow_snag(&mut self, at_rest: bool) {
+        let Some((x, z)) = self.brush else {
+            return;
+        };
+        let engaged = x >= self.in_hair_x_mm;
+        let height = self.fraction(z);
+        self.snag = match self.snag {
+            Some(Snag::Armed { force_n }) if at_rest && engaged && 0.0 < height && height < 1.0 => {
+                Some(Snag::Caught { force_n, z_mm: z })
+            }
+            Some(Snag::Caught { .. }) if !engaged || self.snag_pull_n() == 0.0 => None,
+            snag => snag,
+        };
     }
 
     /// One load-cell reading: the pull plus the cell's noise, newtons.
@@ -543,6 +614,126 @@ mod tests {
         // Past the free end the link has escaped.
         hair.advance(engaged, config.session.free_end_z_mm - 1.0, dt);
         assert_eq!(hair.force_n(), 0.0);
+    }
+
+    /// The snag of the snag tests, newtons.
+    const SNAG_N: f64 = 6.0;
+
+    /// A quiet hair (hanging from 220 mm down to 20 mm) with the brush
+    /// engaged at 150 mm and a snag armed; its twin without the snag; the
+    /// engaged X.
+    fn snagged() -> (Hair, Hair, f64) {
+        let config = quiet();
+        let mut plain = Hair::new(config.wig(), &config);
+        let x = config.arm.engage_x_mm;
+        plain.advance(x, 150.0, 0.0);
+        let mut hair = plain.clone();
+        hair.arm_snag(SNAG_N);
+        (hair, plain, x)
+    }
+
+    /// Moves both hairs' brushes to (`x`, `z`), 10 ms on.
+    fn both(hairs: [&mut Hair; 2], x: f64, z: f64) {
+        for hair in hairs {
+            hair.advance(x, z, 0.01);
+        }
+    }
+
+    /// [`snagged`], stroked down to 120 mm and stopped there: caught.
+    fn caught() -> (Hair, Hair, f64) {
+        let (mut hair, mut plain, x) = snagged();
+        for z in (120..150).rev() {
+            both([&mut hair, &mut plain], x, f64::from(z));
+        }
+        both([&mut hair, &mut plain], x, 120.0);
+        assert!(hair.snag_caught());
+        (hair, plain, x)
+    }
+
+    #[test]
+    fn an_armed_snag_does_nothing_while_the_brush_moves() {
+        let (mut hair, mut plain, x) = snagged();
+        let mut path: Vec<(f64, f64)> = (120..150).rev().map(|z| (x, f64::from(z))).collect();
+        // Up again, out of the hair, and back in at one height: each call moves.
+        path.extend([(x, 140.0), (x, 160.0), (0.0, 160.0), (x, 160.0), (x, 150.0)]);
+        for (x, z) in path {
+            both([&mut hair, &mut plain], x, z);
+            assert_eq!(hair.force_n(), plain.force_n(), "at {x}, {z}");
+            assert!(!hair.snag_caught(), "at {x}, {z}");
+        }
+        // At rest clear of the hair, or past the free end: no catch either.
+        both([&mut hair, &mut plain], 0.0, 150.0);
+        both([&mut hair, &mut plain], 0.0, 150.0);
+        both([&mut hair, &mut plain], x, 10.0);
+        both([&mut hair, &mut plain], x, 10.0);
+        assert!(!hair.snag_caught());
+        assert_eq!(hair.force_n(), 0.0);
+    }
+
+    #[test]
+    fn a_snag_catches_where_the_brush_comes_to_rest_and_holds_there() {
+        let (mut hair, mut plain, x) = caught();
+        assert_eq!(plain.force_n(), 0.0);
+        for _ in 0..1000 {
+            both([&mut hair, &mut plain], x, 120.0);
+            assert_eq!(hair.sample_n(), SNAG_N);
+        }
+        assert!(hair.snag_caught());
+    }
+
+    #[test]
+    fn backing_up_eases_the_snag_until_it_lets_go_for_good() {
+        let (mut hair, mut plain, x) = caught();
+        let mut pulls = vec![hair.force_n()];
+        for up in 1..=6 {
+            both([&mut hair, &mut plain], x, 120.0 + f64::from(up));
+            pulls.push(hair.force_n());
+        }
+        for pair in pulls.windows(2) {
+            let eased = pair[0] - pair[1];
+            assert!((eased - SNAG_STIFFNESS_N_PER_MM).abs() < 1e-9, "{pulls:?}");
+        }
+        assert_eq!(pulls[6], 0.0);
+        assert!(!hair.snag_caught());
+        // Back down and at rest there: nothing holds the brush any more.
+        for z in (115..126).rev() {
+            both([&mut hair, &mut plain], x, f64::from(z));
+            assert_eq!(hair.force_n(), plain.force_n());
+        }
+        both([&mut hair, &mut plain], x, 115.0);
+        assert!(!hair.snag_caught());
+        assert_eq!(hair.force_n(), 0.0);
+    }
+
+    #[test]
+    fn leaving_the_hair_in_x_frees_the_snag_for_good() {
+        let (mut hair, _, x) = caught();
+        hair.advance(0.0, 120.0, 0.01);
+        assert!(!hair.snag_caught());
+        assert_eq!(hair.force_n(), 0.0);
+        hair.advance(x, 120.0, 0.01);
+        hair.advance(x, 120.0, 0.01);
+        assert!(!hair.snag_caught());
+        assert_eq!(hair.force_n(), 0.0);
+        // A snag of 0 N removes a caught one too.
+        let (mut hair, _, _) = caught();
+        hair.arm_snag(0.0);
+        assert_eq!(hair.force_n(), 0.0);
+    }
+
+    #[test]
+    fn going_further_down_a_snag_pulls_harder() {
+        let (mut hair, mut plain, x) = caught();
+        for down in 1..=5 {
+            let z = 120.0 - f64::from(down);
+            both([&mut hair, &mut plain], x, z);
+            let snag = hair.force_n() - plain.force_n();
+            let expected = SNAG_N + SNAG_STIFFNESS_N_PER_MM * f64::from(down);
+            assert!((snag - expected).abs() < 1e-9, "{snag} at {z}");
+            assert!(plain.force_n() > FRICTION_N);
+        }
+        both([&mut hair, &mut plain], x, 115.0);
+        assert_eq!(hair.force_n(), SNAG_N + 5.0 * SNAG_STIFFNESS_N_PER_MM);
     }
 
     #[test]
