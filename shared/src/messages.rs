@@ -542,6 +542,13 @@ pub enum LineFault {
     /// A mass rests on the brush from now on, pulling `force_n`; 0 lifts it
     /// (for `detangle calibrate`, which asks for a known mass).
     Load,
+    /// The next time the brush comes to rest in the hair, it stays caught
+    /// there pulling `force_n`; the pull falls as the brush backs up out of
+    /// the tangle and rises if it goes further down; leaving the hair in X
+    /// frees it. For the system tests that withdraw a brush stopped in a
+    /// tangle, which a hair model whose resting brush pulls nothing never
+    /// asks of them.
+    Snag,
 }
 
 /// A fault for the rig to inject now.
@@ -553,7 +560,7 @@ pub struct RigCommand {
     pub stamp: Stamp,
     /// Which fault.
     pub fault: LineFault,
-    /// The spike's or the load's force, newtons.
+    /// The spike's, the load's or the snag's force, newtons.
     pub force_n: f64,
     /// How long a stuck value, silence, garbage, unplug or malformed input
     /// lasts, milliseconds.

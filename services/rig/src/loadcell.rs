@@ -97,6 +97,14 @@ pub enum Fault {
         /// The mass's pull, newtons.
         force_n: f64,
     },
+    /// A snag in the hair, armed now: the next time the brush comes to
+    /// rest in the hair it is caught there, pulling `force_n`. It lives
+    /// with the hair (`Hair::arm_snag`), since its pull depends on where
+    /// the brush is; it arrives here the same way as the line's faults.
+    Snag {
+        /// The snag's pull where it catches, newtons.
+        force_n: f64,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -124,12 +132,16 @@ impl From<&RigCommand> for Fault {
             LineFault::Load => Fault::Load {
                 force_n: command.force_n,
             },
+            LineFault::Snag => Fault::Snag {
+                force_n: command.force_n,
+            },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
-/// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`.
+/// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
+/// `snag 6`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -142,6 +154,7 @@ impl fmt::Display for Fault {
                 write!(f, "malformed {} {duration_ms}", kind.name())
             }
             Fault::Load { force_n } => write!(f, "load {force_n}"),
+            Fault::Snag { force_n } => write!(f, "snag {force_n}"),
         }
     }
 }
@@ -348,11 +361,12 @@ impl Firmware {
     }
 
     /// Puts `fault` in force from `now_ns`, replacing any fault in force.
-    /// An unplug is the terminal's, not the line's: it changes nothing here.
+    /// An unplug is the terminal's, not the line's, and a snag the hair's:
+    /// they change nothing here.
     pub fn start(&mut self, fault: Fault, now_ns: u64) {
         let until = |ms: u32| now_ns + u64::from(ms) * 1_000_000;
         self.active = Some(match fault {
-            Fault::Unplug { .. } => return,
+            Fault::Unplug { .. } | Fault::Snag { .. } => return,
             Fault::Load { force_n } => {
                 self.load_n = force_n;
                 return;
@@ -885,5 +899,8 @@ mod tests {
         assert_eq!(malformed.to_string(), "malformed not-utf8 50");
         let load = Fault::from(&command(LineFault::Load, 4.9, 0));
         assert_eq!(load, Fault::Load { force_n: 4.9 });
+        let snag = Fault::from(&command(LineFault::Snag, 6.0, 0));
+        assert_eq!(snag, Fault::Snag { force_n: 6.0 });
+        assert_eq!(snag.to_string(), "snag 6");
     }
 }

@@ -76,6 +76,22 @@ impl Head {
             let engaged_x = if i == self.brushed { x } else { 0.0 };
             hair.advance(engaged_x, z, dt_s);
         }
+        // A snag catches once: the section that caught it keeps it.
+        if self.brushed().snag_caught() {
+            for (i, (_, hair)) in self.sections.iter_mut().enumerate() {
+                if i != self.brushed {
+                    hair.arm_snag(0.0);
+                }
+            }
+        }
+    }
+
+    /// Arms a snag of `force_n` on every section, since the brush may come
+    /// to rest in any of them; the first to catch it keeps it.
+    fn snag(&mut self, force_n: f64) {
+        for (_, hair) in &mut self.sections {
+            hair.arm_snag(force_n);
+        }
     }
 
     /// The section the brush is at.
@@ -379,14 +395,19 @@ impl Sim {
         }
     }
 
-    /// Starts every fault sent since the last pass, each recorded as it starts.
+    /// Starts every fault sent since the last pass, each recorded as it
+    /// starts: a snag on the hair, the others on the load-cell line.
     fn take_faults(&mut self) -> Result<(), RigError> {
         while let Ok(fault) = self.faults.try_recv() {
             let t = now_ns();
             self.board.start(fault, t);
             self.record(t, Row::Fault(fault));
-            if let Fault::Unplug { duration_ms } = fault {
-                self.unplug(t + u64::from(duration_ms) * 1_000_000)?;
+            match fault {
+                Fault::Unplug { duration_ms } => {
+                    self.unplug(t + u64::from(duration_ms) * 1_000_000)?
+                }
+                Fault::Snag { force_n } => self.head.snag(force_n),
+                _ => {}
             }
         }
         Ok(())
@@ -526,6 +547,26 @@ mod tests {
             text.push_str(&String::from_utf8_lossy(&buf[..n]));
         }
         text
+    }
+
+    #[test]
+    fn a_snag_is_kept_by_the_section_the_brush_rests_in() {
+        let text = "[[sections]]\nname = \"left\"\ny_mm = 0.0\nlength_mm = 200.0\nwig = \"wavy-200\"\n\
+                    [[sections]]\nname = \"right\"\ny_mm = 40.0\nlength_mm = 200.0\nwig = \"wavy-200\"\n";
+        let mut config = Config::parse(text, "test").unwrap();
+        config.rig.noise_n = 0.0;
+        let mut head = Head::new(&config);
+        let x = config.arm.engage_x_mm;
+        head.advance([x, 40.0, 150.0], 0.0);
+        head.snag(6.0);
+        head.advance([x, 40.0, 150.0], 0.001);
+        assert_eq!((head.brushed, head.brushed().force_n()), (1, 6.0));
+        // Out of the hair in X: free, and the other section was disarmed.
+        head.advance([0.0, 40.0, 150.0], 0.001);
+        head.advance([0.0, 0.0, 150.0], 0.001);
+        head.advance([x, 0.0, 150.0], 0.001);
+        head.advance([x, 0.0, 150.0], 0.001);
+        assert_eq!((head.brushed, head.brushed().force_n()), (0, 0.0));
     }
 
     #[test]

@@ -248,6 +248,38 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
         "crept {crept} N, expected {expected} N"
     );
 
+    // A snag of 6 N, armed while the brush is clear of the hair: it catches
+    // where the arm comes to rest in the hair, and lets go when the arm
+    // leaves it in X.
+    let mut readings = |count: usize| -> f64 {
+        let sum: f64 = (0..count)
+            .map(|_| cell.next().0.parse::<f64>().unwrap())
+            .sum();
+        sum / count as f64
+    };
+    let before = readings(50);
+    let before_at = Instant::now();
+    command(LineFault::Snag, 6.0, 0);
+    let engaged_x = config.arm.engage_x_mm;
+    arm.write_all(format!("$J=G90 X{engaged_x} Z120 F6000\n").as_bytes())
+        .unwrap();
+    let deadline = Instant::now() + TIMEOUT;
+    while readings(10) < before + 5.0 {
+        assert!(Instant::now() < deadline, "the snag never caught");
+    }
+    let held = readings(100) - before;
+    // Less what the zero crept meanwhile, from the middle of one run of
+    // readings to the middle of the other.
+    let crept = config.rig.drift_n_per_s * (before_at.elapsed().as_secs_f64() - 0.025);
+    assert!(
+        (held - crept - 6.0).abs() < 0.1,
+        "held {held} N, crept {crept} N"
+    );
+    arm.write_all(b"$J=G90 X0 F6000\n").unwrap();
+    while readings(10) > before + 1.0 {
+        assert!(Instant::now() < deadline, "the snag never let go");
+    }
+
     shutdown.request();
     rig.join().unwrap().unwrap();
     assert!(!Path::new(&config.sensor.port).exists());
@@ -266,6 +298,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     assert_eq!(rows(&record, "fault", "silence 100").len(), 1);
     assert_eq!(rows(&record, "fault", "garbage 50").len(), 1);
     assert_eq!(rows(&record, "fault", "unplug 200").len(), 1);
+    assert_eq!(rows(&record, "fault", "snag 6").len(), 1);
 
     drop((commands, node));
     // SAFETY: the rig's node is gone with its thread, and this test's with the drop.
