@@ -80,7 +80,7 @@ pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
 /// Every STOP the arm bridge carried out, with its timing.
 pub const STOP_REPORT: Topic<StopReport> = Topic::new("detangle/v1/stop-report", 256, 0, 2);
 /// Faults for the simulated rig to inject (tests and benchmarks only).
-pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v2/rig-command", 16, 0, 4);
+pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v3/rig-command", 16, 0, 4);
 
 /// The frame each curl estimate came from, camera → recorder: grey pixels
 /// row by row, a [`FrameHeader`] saying whose and how large; a late

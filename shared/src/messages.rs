@@ -538,7 +538,7 @@ pub struct StopReport {
 /// injection and the latency benchmark. Real hardware never listens to this.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.LineFault")]
+#[type_name("detangle.v2.LineFault")]
 pub enum LineFault {
     /// One sample of `force_n` (above F_T to trip a STOP).
     Spike,
@@ -570,7 +570,7 @@ pub enum LineFault {
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.RigCommand")]
+#[type_name("detangle.v3.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,
