@@ -769,23 +769,27 @@ fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising(
         "no stroke; logs in {}",
         dir.display()
     );
+    h.pump_for(Duration::from_millis(300));
     let before = h.seen.safety.len();
     let samples_from = h.seen.forces.len();
-    for (fault, force_n) in [
-        (LineFault::Snag, snag_n),
-        (LineFault::Spike, config.session.pain_threshold_n * 1.5),
-    ] {
-        ipc::send(
-            &rig,
-            RigCommand {
-                stamp: stamper.stamp(),
-                fault,
-                force_n,
-                duration_ms: 0,
-                bad_input: BadInput::Empty,
-            },
-        );
-    }
+    let stops = h.seen.stops.len();
+    // A pull at F_T stops the arm; the snag then catches where it comes to
+    // rest (armed only after the STOP, so that no pause of the stroke
+    // itself catches it).
+    let command = |fault, force_n, stamper: &mut Stamper| RigCommand {
+        stamp: stamper.stamp(),
+        fault,
+        force_n,
+        duration_ms: 0,
+        bad_input: BadInput::Empty,
+    };
+    let spike_n = config.session.pain_threshold_n * 1.5;
+    ipc::send(&rig, command(LineFault::Spike, spike_n, &mut stamper));
+    assert!(
+        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
+        "the spike brought no STOP"
+    );
+    ipc::send(&rig, command(LineFault::Snag, snag_n, &mut stamper));
     // The STOP, the snag holding the pull, the leave to withdraw, the clear.
     let cleared = h.pump_until(Duration::from_secs(120), |s| {
         let states = &s.safety[before..];

@@ -33,6 +33,14 @@ use algorithm::Brushing;
 const POLL: Duration = Duration::from_millis(1);
 /// How often a clear request is repeated while the watchdog refuses it.
 const CLEAR_RETRY: Duration = Duration::from_millis(100);
+/// How long the pull must have kept a clear away before the brush counts as
+/// snagged and is withdrawn: the arm has come to rest (braking takes well
+/// under a second) and the pull has settled, so that the withdrawal's
+/// "never rising" starts from a pull that is no longer changing.
+const SNAGGED_AFTER: Duration = Duration::from_secs(1);
+/// How often a withdrawal the arm bridge refused (its stop thread had not
+/// yet seen the watchdog's leave) is asked again.
+const WITHDRAW_TRIES: u32 = 5;
 /// Motions in a row that may fail (arm bridge restarted, lease lost) before
 /// the session gives up.
 const MAX_MOTION_FAULTS: u32 = 5;
@@ -397,10 +405,11 @@ impl Session<'_> {
     /// `controller.clear_timeout_s`, naming the last reason.
     fn settle(&mut self) -> Result<(), Halt> {
         let timeout = Duration::from_secs_f64(self.config().controller.clear_timeout_s);
-        let deadline = Instant::now() + timeout;
+        let mut deadline = Instant::now() + timeout;
         let mut asked: Option<(u64, Instant)> = None;
         let mut refusal = ClearRefusal::None;
         let mut withdrawn = false;
+        let mut too_high_since: Option<Instant> = None;
         loop {
             if self.idle_step() {
                 return Err(Halt::Interrupted);
@@ -409,14 +418,22 @@ impl Session<'_> {
             if !latched && self.view.arm_ready() {
                 return Ok(());
             }
+            if refusal != ClearRefusal::ForceTooHigh {
+                too_high_since = None;
+            } else if too_high_since.is_none() {
+                too_high_since = Some(Instant::now());
+            }
             let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
-            if latched && stopped && !withdrawn && refusal == ClearRefusal::ForceTooHigh {
+            let snagged = too_high_since.is_some_and(|t| t.elapsed() >= SNAGGED_AFTER);
+            if latched && stopped && !withdrawn && snagged {
                 // Still pulling after the STOP: the brush is snagged, and no
                 // clear comes while it pulls. Withdrawn once, with leave.
                 withdrawn = true;
                 if self.withdraw() == MotionEnd::Interrupted {
                     return Err(Halt::Interrupted);
                 }
+                // The withdrawal takes its time; the wait for a clear starts again.
+                deadline = Instant::now() + timeout;
                 asked = None;
                 continue;
             }
@@ -488,7 +505,16 @@ impl Session<'_> {
         }
         tracing::warn!("the brush is snagged: withdrawing it slowly while the STOP stays latched");
         let z = self.view.arm.map_or(0.0, |a| a.z_mm);
-        let end = self.run_motion(MotionKind::Retract, z, z, true);
+        let mut end = self.run_motion(MotionKind::Retract, z, z, true);
+        for _ in 1..WITHDRAW_TRIES {
+            // Refused before the bridge's stop thread saw the leave: asked again.
+            let still_allowed = self.view.safety.is_some_and(|s| s.withdraw_allowed);
+            if !matches!(end, MotionEnd::Stopped(_)) || !still_allowed {
+                break;
+            }
+            std::thread::sleep(CLEAR_RETRY / 5);
+            end = self.run_motion(MotionKind::Retract, z, z, true);
+        }
         match end {
             MotionEnd::Done => tracing::info!("the brush is withdrawn"),
             MotionEnd::Stopped(cause) => tracing::warn!(
