@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
 use detangle_shared::clock;
-use detangle_shared::config::{IpcConfig, WaitMode};
+use detangle_shared::config::{IpcConfig, MIN_RELEASE_DWELL_MS, WaitMode};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, BadInput, ClearRequest, ForceSample, LineFault, RigCommand, Role,
@@ -107,6 +107,10 @@ pub struct ModeFigures {
     pub missed_trips: usize,
 }
 
+/// Trips in a row whose release may fail (each is reported and skipped)
+/// before the bench gives up.
+pub(crate) const MAX_UNRELEASED: usize = 3;
+
 /// Why the bench could not run.
 #[derive(Debug)]
 pub enum BenchError {
@@ -114,10 +118,12 @@ pub enum BenchError {
     Launch(LaunchError),
     /// An iceoryx2 port could not be opened.
     Ipc(ipc::IpcError),
-    /// The watchdog would not clear between trips.
+    /// The arm was not released between trips, [`MAX_UNRELEASED`] times in a row.
     NoClear {
         /// Which trip.
         trip: usize,
+        /// Why, as the last safety state and arm state told.
+        why: String,
     },
     /// The rig's record could not be read.
     Record(std::io::Error),
@@ -133,7 +139,10 @@ impl std::fmt::Display for BenchError {
         match self {
             BenchError::Launch(e) => write!(f, "{e}"),
             BenchError::Ipc(e) => write!(f, "{e}"),
-            BenchError::NoClear { trip } => write!(f, "trip {trip}: the watchdog would not clear"),
+            BenchError::NoClear { trip, why } => write!(
+                f,
+                "trip {trip}: the arm was not released {MAX_UNRELEASED} times in a row: {why}"
+            ),
             BenchError::Record(e) => write!(f, "reading the rig's record: {e}"),
             BenchError::NoStroke { trip } => write!(
                 f,
@@ -173,7 +182,8 @@ pub fn run(
         let mut config = base.clone();
         launch::isolate(&mut config, &run_dir, &format!("dtb{name}{pid}_"));
         config.ipc.wait_mode = mode;
-        config.watchdog.release_dwell_ms = 0.0;
+        // The shortest dwell allowed: trips follow each other quickly.
+        config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
         config.rig.record = run_dir.join("rig-record.csv").display().to_string();
 
         progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
@@ -379,6 +389,7 @@ fn drive_trips(
     let mut reports = Vec::with_capacity(trips);
     let spike_n = 2.0 * config.session.pain_threshold_n;
     let mode = mode_name(config.ipc.wait_mode);
+    let (mut skipped, mut in_a_row) = (0, 0);
     for trip in 1..=trips {
         if shutdown.requested() {
             return Err(LaunchError::Interrupted.into());
@@ -386,10 +397,21 @@ fn drive_trips(
         // Clear the STOP left by the previous trip (or the watchdog's start),
         // and wait until the arm bridge has released too: a bridge still
         // stopped (say, for a watchdog it did not hear in time) has nothing
-        // to stop, and the trip would measure nothing.
-        if !released.wait() {
-            return Err(BenchError::NoClear { trip });
+        // to stop, and the trip would measure nothing. Such a trip is
+        // reported and skipped.
+        if let Err(why) = released.wait() {
+            skipped += 1;
+            in_a_row += 1;
+            eprintln!(
+                "bench: trip {trip} ({mode}) skipped: {why}; logs in {}",
+                run_dir.display()
+            );
+            if in_a_row >= MAX_UNRELEASED {
+                return Err(BenchError::NoClear { trip, why });
+            }
+            continue;
         }
+        in_a_row = 0;
         ipc::drain(&stops, |_| {});
         let command = RigCommand {
             stamp: rig_stamper.stamp(),
@@ -417,6 +439,11 @@ fn drive_trips(
         if trip % 500 == 0 {
             progress(&format!("{mode}: stop path, trip {trip}/{trips}"));
         }
+    }
+    if skipped > 0 {
+        progress(&format!(
+            "{mode}: {skipped} of {trips} trips skipped, the arm not released before them"
+        ));
     }
     Ok(reports)
 }
@@ -449,8 +476,9 @@ impl<'a> Released<'a> {
         }
     }
 
-    /// True once released and at rest, false after 10 s.
-    pub fn wait(&mut self) -> bool {
+    /// Returns once released and at rest; after 10 s, why not: the
+    /// watchdog's last refusal, or the arm bridge's phase.
+    pub fn wait(&mut self) -> Result<(), String> {
         let deadline = Instant::now() + Duration::from_secs(10);
         let mut asked = Instant::now() - Duration::from_secs(1);
         loop {
@@ -460,10 +488,21 @@ impl<'a> Released<'a> {
             // Idle, or a motion that ended in a fault (the firmware refused
             // a line garbled on its way): either way the arm is at rest.
             if released && matches!(self.phase, Some(ArmPhase::Idle | ArmPhase::Fault)) {
-                return true;
+                return Ok(());
             }
             if Instant::now() > deadline {
-                return false;
+                return Err(match self.latest {
+                    None => "no safety state from the watchdog".to_string(),
+                    Some(s) if s.latched => format!(
+                        "the watchdog kept its STOP ({}): {}",
+                        s.cause.describe(),
+                        s.clear_refusal.describe()
+                    ),
+                    Some(_) => format!(
+                        "the watchdog cleared, but the arm bridge stayed {:?}",
+                        self.phase
+                    ),
+                });
             }
             if !released && asked.elapsed() > Duration::from_millis(20) {
                 let request = ClearRequest {

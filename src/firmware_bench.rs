@@ -12,7 +12,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
-use detangle_shared::config::RigArm;
+use detangle_shared::config::{MIN_RELEASE_DWELL_MS, RigArm};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, Stamper, StrokeCommand,
@@ -88,7 +88,8 @@ pub fn run(
     let mut config = base.clone();
     config.rig.arm = RigArm::Grbl11h;
     config.watchdog.stale_after_ms = firmware.watchdog.stale_after_ms;
-    config.watchdog.release_dwell_ms = 0.0;
+    // The shortest dwell allowed: trips follow each other quickly.
+    config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
     let pid = std::process::id();
     let run_dir = std::env::temp_dir().join(format!("detangle-bench-grbl-{pid}"));
     launch::isolate(&mut config, &run_dir, &format!("dtbgrbl{pid}_"));
@@ -142,8 +143,8 @@ fn drive(
         if shutdown.requested() {
             return Err(LaunchError::Interrupted.into());
         }
-        if !released.wait() {
-            return Err(BenchError::NoClear { trip });
+        if let Err(why) = released.wait() {
+            return Err(BenchError::NoClear { trip, why });
         }
         let stroke = (trip + retries) as u32;
         let renew = |stamper: &mut Stamper| {

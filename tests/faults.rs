@@ -18,6 +18,7 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use detangle_shared::Config;
+use detangle_shared::config::SensorFormat;
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
@@ -466,16 +467,20 @@ fn line_faults_trip_the_right_stop_cause() {
     let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
+    let pull = threshold * 1.5;
     let faults = [
-        (LineFault::Spike, StopCause::ForceThreshold),
-        (LineFault::Stuck, StopCause::StuckSensor),
-        (LineFault::Silence, StopCause::StaleSamples),
+        (LineFault::Spike, pull, StopCause::ForceThreshold),
+        // A push (a brush pressed into the head, a calibration of the
+        // wrong sign) is judged by its size.
+        (LineFault::Spike, -pull, StopCause::ForceThreshold),
+        (LineFault::Stuck, pull, StopCause::StuckSensor),
+        (LineFault::Silence, pull, StopCause::StaleSamples),
         // Junk is rejected line by line: no valid sample arrives.
-        (LineFault::Garbage, StopCause::StaleSamples),
+        (LineFault::Garbage, pull, StopCause::StaleSamples),
         // A pulled cable: the sensor reopens the path once it is back.
-        (LineFault::Unplug, StopCause::StaleSamples),
+        (LineFault::Unplug, pull, StopCause::StaleSamples),
     ];
-    for (fault, expected) in faults {
+    for (fault, force_n, expected) in faults {
         assert!(
             h.pump_until(Duration::from_secs(60), |s| s.stroking()),
             "no stroke"
@@ -487,7 +492,7 @@ fn line_faults_trip_the_right_stop_cause() {
             RigCommand {
                 stamp: stamper.stamp(),
                 fault,
-                force_n: threshold * 1.5,
+                force_n,
                 duration_ms: 300,
                 bad_input: BadInput::Empty,
             },
@@ -495,13 +500,13 @@ fn line_faults_trip_the_right_stop_cause() {
         let tripped = h.pump_until(Duration::from_secs(5), |s| {
             s.safety[before..].iter().any(|s| s.latched)
         });
-        assert!(tripped, "{fault:?} tripped no STOP");
+        assert!(tripped, "{fault:?} of {force_n} N tripped no STOP");
         let cause = h.seen.safety[before..]
             .iter()
             .find(|s| s.latched)
             .unwrap()
             .cause;
-        assert_eq!(cause, expected, "{fault:?}");
+        assert_eq!(cause, expected, "{fault:?} of {force_n} N");
         if fault == LineFault::Unplug {
             // The rig takes a command within its 10 ms main period; then the
             // last sample is at most the staleness bound old.
@@ -634,115 +639,106 @@ fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A well-filtered HX711 board at rest: two decimals over 2 mN of noise, so
-/// that it prints the same number for ever. At the paper's 10 Hz and at the
-/// chip's fast 80 Hz, a session on the firmware runs with no false STOP;
-/// a value frozen while the brush strokes still trips within its bound.
+/// A well-filtered HX711 board: two decimals over 2 mN of noise, so that it
+/// prints the same number for ever at rest and for seconds while brushing
+/// detangled hair. At the paper's 10 Hz and the chip's fast 80 Hz, a
+/// session on the firmware with such a board printing a bare number runs
+/// with no false STOP. The same board printing its counter beside the
+/// number (CSV) is caught at once when it freezes while the brush strokes.
 #[test]
 fn on_the_real_firmware_a_quiet_load_cell_is_not_called_stuck_but_a_frozen_one_is() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for rate_hz in [10.0, 80.0] {
-        let dir = run_dir(&format!("quiet-{rate_hz}"));
-        let Some(mut config) = util::firmware_config("quiet", &dir) else {
-            return;
-        };
-        config.sensor.rate_hz = rate_hz;
-        config.sensor.tare_samples = 10;
-        config.rig.decimals = 2;
-        config.rig.noise_n = 0.002;
-        config.watchdog.stale_after_ms = (3000.0 / rate_hz).max(config.watchdog.stale_after_ms);
-        let period_ms = 1000.0 / rate_hz;
-        let mut h = Harness::start(config.clone(), &dir);
-        let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
-        // First a stroke and its clear, with nothing injected: no false STOP.
-        assert!(
-            h.pump_until(Duration::from_secs(180), |s| !s.reports.is_empty()),
-            "{rate_hz} Hz: no stroke was reported; logs in {}",
-            dir.display()
-        );
-        let false_stops: Vec<StopCause> = h.seen.stops.iter().map(|s| s.cause).collect();
-        assert!(
-            false_stops
-                .iter()
-                .all(|c| *c == StopCause::ForceThreshold),
-            "{rate_hz} Hz: {false_stops:?}; logs in {}",
-            dir.display()
-        );
-        // Then a value frozen while the brush strokes.
-        let mut frozen = false;
-        while !frozen {
-            assert!(
-                h.pump_until(Duration::from_secs(120), |s| s.stroking()
-                    && s.arm.is_some_and(
-                        |a| a.z_mm > config.session.free_end_z_mm + 2.0 * FIRMWARE_CLEARANCE_MM
-                    )) || h.seen.session_over(),
-                "{rate_hz} Hz: no stroke to freeze the reading in"
-            );
-            if h.seen.session_over() {
-                break;
-            }
-            let before = h.seen.safety.len();
-            let sent_ns = now_ns();
-            ipc::send(
-                &rig,
-                RigCommand {
-                    stamp: Stamper::default().stamp(),
-                    fault: LineFault::Stuck,
-                    force_n: 0.0,
-                    duration_ms: 2000,
-                    bad_input: BadInput::Empty,
-                },
-            );
-            assert!(
-                h.pump_until(Duration::from_secs(5), |s| s.safety[before..]
-                    .iter()
-                    .any(|s| s.latched)),
-                "{rate_hz} Hz: a frozen reading tripped no STOP"
-            );
-            let latch = h.seen.safety[before..].iter().find(|s| s.latched).unwrap();
-            if !h.seen.stroking() && latch.cause != StopCause::StuckSensor {
-                continue;
-            }
-            assert_eq!(latch.cause, StopCause::StuckSensor, "{rate_hz} Hz");
-            let after_ms = (latch.stamp.timestamp_ns - sent_ns) as f64 / 1e6;
-            let samples = config.watchdog.stuck_after_samples as f64;
-            let bound_ms = config
-                .watchdog
-                .stuck_after_ms
-                .max((samples - 1.0) * period_ms)
-                + 2.0 * period_ms
-                + 10.0
-                + MARGIN_MS;
-            eprintln!("{rate_hz} Hz: frozen reading stopped after {after_ms:.0} ms (bound {bound_ms:.0})");
-            assert!(
-                after_ms <= bound_ms,
-                "{rate_hz} Hz: STOP {after_ms:.0} ms after the reading froze, bound {bound_ms:.0} ms"
-            );
-            frozen = true;
+        for counted in [false, true] {
+            quiet_cell_session(rate_hz, counted);
         }
-        drop(rig);
-        let (seen, leftovers) = h.finish_session(Duration::from_secs(900));
-        assert!(leftovers.is_clean(), "{rate_hz} Hz: {leftovers:?}");
-        let last = seen.reports.last().unwrap();
-        assert_eq!(
-            last.outcome,
-            SessionOutcome::Finished,
-            "{rate_hz} Hz: logs in {}",
+    }
+}
+
+/// One session with a quiet board at `rate_hz`; with `counted`, the board
+/// prints `counter,value` and freezes once during a stroke.
+fn quiet_cell_session(rate_hz: f64, counted: bool) {
+    let name = format!("quiet-{rate_hz}-{}", if counted { "csv" } else { "number" });
+    let dir = run_dir(&name);
+    let Some(mut config) = util::firmware_config("quiet", &dir) else {
+        return;
+    };
+    config.sensor.rate_hz = rate_hz;
+    config.sensor.tare_samples = 10;
+    if counted {
+        config.sensor.format = SensorFormat::Csv;
+        config.sensor.csv_field = 2;
+        config.sensor.csv_counter_field = 1;
+    }
+    config.rig.decimals = 2;
+    config.rig.noise_n = 0.002;
+    config.watchdog.stale_after_ms = (3000.0 / rate_hz).max(config.watchdog.stale_after_ms);
+    let period_ms = 1000.0 / rate_hz;
+    let mut h = Harness::start(config.clone(), &dir);
+    let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
+    if counted {
+        assert!(
+            h.pump_until(Duration::from_secs(120), |s| s.stroking()
+                && s.arm.is_some_and(
+                    |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+                )),
+            "{name}: no stroke to freeze the reading in; logs in {}",
             dir.display()
         );
-        let causes: Vec<StopCause> = seen.stops.iter().map(|s| s.cause).collect();
+        let before = h.seen.safety.len();
+        let sent_ns = now_ns();
+        ipc::send(
+            &rig,
+            RigCommand {
+                stamp: Stamper::default().stamp(),
+                fault: LineFault::Stuck,
+                force_n: 0.0,
+                duration_ms: 1000,
+                bad_input: BadInput::Empty,
+            },
+        );
         assert!(
-            causes
+            h.pump_until(Duration::from_secs(5), |s| s.safety[before..]
                 .iter()
-                .all(|c| matches!(c, StopCause::ForceThreshold | StopCause::StuckSensor)),
-            "{rate_hz} Hz: {causes:?}"
+                .any(|s| s.latched)),
+            "{name}: a frozen board tripped no STOP"
         );
-        eprintln!(
-            "{rate_hz} Hz, 2 decimals, 2 mN: {} strokes, STOPs {causes:?}",
-            last.stroke
+        let latch = h.seen.safety[before..].iter().find(|s| s.latched).unwrap();
+        assert_eq!(latch.cause, StopCause::StuckSensor, "{name}");
+        // The rig takes the command within its 10 ms period; the next sample
+        // repeats the last line, counter and all.
+        let after_ms = (latch.stamp.timestamp_ns - sent_ns) as f64 / 1e6;
+        let bound_ms = period_ms + 10.0 + MARGIN_MS;
+        eprintln!("{name}: frozen board stopped after {after_ms:.0} ms (bound {bound_ms:.0})");
+        assert!(
+            after_ms <= bound_ms,
+            "{name}: STOP {after_ms:.0} ms after the board froze, bound {bound_ms:.0} ms"
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
+    drop(rig);
+    let (seen, leftovers) = h.finish_session(Duration::from_secs(900));
+    assert!(leftovers.is_clean(), "{name}: {leftovers:?}");
+    let last = seen.reports.last().unwrap();
+    assert_eq!(
+        last.outcome,
+        SessionOutcome::Finished,
+        "{name}: logs in {}",
+        dir.display()
+    );
+    let causes: Vec<StopCause> = seen.stops.iter().map(|s| s.cause).collect();
+    let stuck = causes
+        .iter()
+        .filter(|c| **c == StopCause::StuckSensor)
+        .count();
+    assert_eq!(stuck, usize::from(counted), "{name}: STOPs {causes:?}");
+    assert!(
+        causes
+            .iter()
+            .all(|c| matches!(c, StopCause::ForceThreshold | StopCause::StuckSensor)),
+        "{name}: STOPs {causes:?}"
+    );
+    eprintln!("{name}: {} strokes, STOPs {causes:?}", last.stroke);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A brush snagged after a STOP keeps pulling above the release level, so

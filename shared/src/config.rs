@@ -637,10 +637,11 @@ pub struct WatchdogConfig {
     pub max_sequence_gap: u64,
     /// How often the watchdog checks that the sensor process is alive, milliseconds.
     pub sensor_check_ms: f64,
-    /// Readings that stay exactly the same this long while the brush
-    /// strokes through the hair mean a stuck sensor, milliseconds…
-    /// (At rest they are not judged: a quiet load cell that prints few
-    /// digits repeats its reading for ever.)
+    /// A board whose counter stops advancing is frozen at once. Without a
+    /// counter, readings that stay exactly the same this long, on a line
+    /// noisy at its last printed digit, mean a stuck sensor, milliseconds…
+    /// (On a quiet line, one that repeats its readings, equal readings
+    /// prove nothing and are not judged: see the README's safety contract.)
     pub stuck_after_ms: f64,
     /// …and over at least this many samples, so that a slow line (10 Hz)
     /// is not called stuck for two equal readings.

@@ -377,9 +377,9 @@ pub enum StopCause {
     InvalidSample,
     /// The sensor process is gone (its iceoryx2 node is dead or missing).
     SensorGone,
-    /// The readings stopped changing while the brush stroked through the
-    /// hair, where a live load cell's must change: a frozen amplifier or
-    /// firmware. (At rest a quiet cell may repeat its reading for ever.)
+    /// The load cell's line froze: the board's counter stopped advancing,
+    /// or, on a line noisy at its last digit, the readings stopped changing
+    /// (a frozen amplifier or firmware).
     StuckSensor,
     /// The watchdog has just started: it begins latched and, like any STOP,
     /// clears only on request once the force has been calm for the dwell time.
@@ -405,7 +405,9 @@ impl StopCause {
             StopCause::StaleSamples => "force samples stopped arriving",
             StopCause::InvalidSample => "invalid force sample",
             StopCause::SensorGone => "the sensor process is gone",
-            StopCause::StuckSensor => "the force readings stopped changing",
+            StopCause::StuckSensor => {
+                "the load cell froze (its counter or reading stopped changing)"
+            }
             StopCause::Startup => "the watchdog has started and not yet been cleared",
             StopCause::WatchdogSilent => "the watchdog went silent",
             StopCause::LeaseExpired => "the controller's lease ran out",
@@ -456,7 +458,8 @@ pub enum ClearRefusal {
     NoSamples,
     /// The sensor process is gone.
     SensorGone,
-    /// The readings froze while the brush moved, and have not changed since.
+    /// The load cell's line froze and has shown no life since (its counter
+    /// or its reading unchanged).
     SensorStuck,
 }
 
@@ -472,9 +475,7 @@ impl ClearRefusal {
             }
             ClearRefusal::NoSamples => "valid force samples are not arriving",
             ClearRefusal::SensorGone => "the sensor process is gone",
-            ClearRefusal::SensorStuck => {
-                "the force readings froze while the brush moved and have not changed since"
-            }
+            ClearRefusal::SensorStuck => "the load cell froze and has not counted or changed since",
         }
     }
 }

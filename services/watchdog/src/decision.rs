@@ -22,6 +22,8 @@
 use detangle_shared::config::Config;
 use detangle_shared::messages::{ClearRefusal, ForceSample, StopCause};
 
+use crate::stuck::{LineKind, StuckTest};
+
 /// The limits the watchdog enforces.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
@@ -33,8 +35,8 @@ pub struct Limits {
     pub stale_after_ns: u64,
     /// Largest allowed step between consecutive sequence numbers.
     pub max_sequence_gap: u64,
-    /// Readings exactly unchanged this long while the brush strokes through
-    /// the hair mean a stuck sensor, nanoseconds…
+    /// Readings exactly unchanged this long, on a line noisy at its last
+    /// digit, mean a stuck sensor, nanoseconds…
     pub stuck_after_ns: u64,
     /// …and over at least this many samples.
     pub stuck_after_samples: u64,
@@ -88,14 +90,6 @@ pub enum State {
     Latched(Trip),
 }
 
-/// A run of exactly equal readings.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Run {
-    value: f64,
-    since_ns: u64,
-    samples: u64,
-}
-
 /// The decision logic.
 #[derive(Debug)]
 pub struct Watchdog {
@@ -112,13 +106,8 @@ pub struct Watchdog {
     /// Since when every sample was valid, in sequence, fresh and below the
     /// release level; `None` right after one that was not.
     calm_since_ns: Option<u64>,
-    /// The brush is stroking through the hair, as the arm bridge last said:
-    /// only then must a live load cell's readings change.
-    stroking: bool,
-    /// The current run of exactly equal readings while stroking.
-    run: Option<Run>,
-    /// The reading a stuck sensor froze at, until a different one arrives.
-    frozen_at_n: Option<f64>,
+    /// Whether the line is frozen (see [`crate::stuck`]).
+    stuck: StuckTest,
     /// While latched, a withdrawal is allowed: the largest pull allowed now
     /// (the lowest since, plus the noise allowance), newtons.
     withdrawal_ceiling_n: Option<f64>,
@@ -143,9 +132,7 @@ impl Watchdog {
             last_valid_ns: None,
             latest_force_n: None,
             calm_since_ns: None,
-            stroking: false,
-            run: None,
-            frozen_at_n: None,
+            stuck: StuckTest::new(limits.stuck_after_ns, limits.stuck_after_samples),
             withdrawal_ceiling_n: None,
             last_tick_ns: None,
             longest_gap_ns: 0,
@@ -165,6 +152,11 @@ impl Watchdog {
     /// True while a STOP is latched.
     pub fn is_latched(&self) -> bool {
         matches!(self.state, State::Latched(_))
+    }
+
+    /// What the load cell's line is known to be like, for the stuck test.
+    pub fn line_kind(&self) -> LineKind {
+        self.stuck.kind()
     }
 
     /// True while latched with a withdrawal allowed.
@@ -221,10 +213,7 @@ impl Watchdog {
             self.last_valid_ns = Some(at_ns);
         }
 
-        let stuck = self.stuck(force_n, at_ns);
-        if self.frozen_at_n.is_some_and(|frozen| frozen != force_n) {
-            self.frozen_at_n = None;
-        }
+        let stuck = valid && self.stuck.observe(sample, at_ns);
         let calm = valid && force_n.abs() < limits.release_n;
         self.calm_since_ns = match self.calm_since_ns {
             _ if !calm => None,
@@ -237,7 +226,6 @@ impl Watchdog {
         } else if force_n.abs() >= limits.pain_threshold_n {
             StopCause::ForceThreshold
         } else if stuck {
-            self.frozen_at_n = Some(force_n);
             StopCause::StuckSensor
         } else {
             return self.follow_withdrawal(force_n, at_ns);
@@ -248,15 +236,6 @@ impl Watchdog {
             at_ns,
         };
         self.latch(trip).or_else(|| self.end_withdrawal(trip))
-    }
-
-    /// The arm bridge says whether the brush is stroking through the hair.
-    /// A new stroke starts a new run of readings for the stuck test.
-    pub fn on_motion(&mut self, stroking: bool) {
-        if stroking && !self.stroking {
-            self.run = None;
-        }
-        self.stroking = stroking;
     }
 
     /// Checks the staleness bound at `now_ns`; returns the trip if it ran
@@ -313,7 +292,7 @@ impl Watchdog {
         {
             return Err(ClearRefusal::ForceTooHigh);
         }
-        if self.frozen_at_n.is_some() {
+        if self.stuck.frozen().is_some() {
             return Err(ClearRefusal::SensorStuck);
         }
         if self
@@ -333,7 +312,7 @@ impl Watchdog {
     /// below F_T.
     pub fn on_withdraw_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
         self.judgeable(now_ns)?;
-        if self.frozen_at_n.is_some() {
+        if self.stuck.frozen().is_some() {
             return Err(ClearRefusal::SensorStuck);
         }
         let Some(force_n) = self.latest_force_n.filter(|f| f.is_finite()) else {
@@ -386,30 +365,6 @@ impl Watchdog {
     /// Ends a withdrawal under way, for `trip`: the arm must stop again.
     fn end_withdrawal(&mut self, trip: Trip) -> Option<Trip> {
         self.withdrawal_ceiling_n.take().map(|_| trip)
-    }
-
-    /// Follows the run of exactly equal readings while the brush strokes;
-    /// true once it has lasted the stuck window over enough samples.
-    fn stuck(&mut self, force_n: f64, at_ns: u64) -> bool {
-        if !self.stroking {
-            self.run = None;
-            return false;
-        }
-        match self.run.as_mut() {
-            Some(run) if run.value == force_n => {
-                run.samples += 1;
-                run.samples >= self.limits.stuck_after_samples
-                    && at_ns.saturating_sub(run.since_ns) >= self.limits.stuck_after_ns
-            }
-            _ => {
-                self.run = Some(Run {
-                    value: force_n,
-                    since_ns: at_ns,
-                    samples: 1,
-                });
-                false
-            }
-        }
     }
 
     fn latch(&mut self, trip: Trip) -> Option<Trip> {
@@ -667,9 +622,8 @@ mod tests {
     }
 
     #[test]
-    fn identical_readings_while_stroking_latch_as_stuck() {
+    fn identical_readings_on_a_noisy_line_latch_as_stuck() {
         let (mut w, mut line) = armed();
-        w.on_motion(true);
         let start = line.t + MS;
         loop {
             if let Some(trip) = line.send(&mut w, 2.5) {
@@ -713,8 +667,7 @@ mod tests {
     fn a_slow_line_is_stuck_only_after_enough_equal_samples() {
         let (mut w, line) = armed();
         w.limits.stale_after_ns = 300 * MS;
-        w.on_motion(true);
-        // 10 Hz while stroking: five equal readings span 400 ms.
+        // 10 Hz on a line noisy at its last digit: five equal readings span 400 ms.
         let mut tripped = None;
         for i in 0..10 {
             let t = line.t + (i + 1) * 100 * MS;
@@ -723,29 +676,43 @@ mod tests {
                 break;
             }
         }
-        let (i, trip) = tripped.expect("a value frozen while stroking trips");
+        let (i, trip) = tripped.expect("a value frozen on a noisy line trips");
         assert_eq!((i, trip.cause), (4, StopCause::StuckSensor));
     }
 
     #[test]
-    fn a_new_stroke_starts_a_new_run() {
-        let (mut w, mut line) = armed();
-        for _ in 0..500 {
-            assert_eq!(line.send(&mut w, 0.0), None, "at rest");
+    fn a_quiet_board_with_a_counter_is_stuck_when_its_counter_stops() {
+        let mut w = Watchdog::new(LIMITS, 0);
+        assert_eq!(w.on_sensor_check(true, 0), None);
+        w.limits.stale_after_ns = 300 * MS;
+        let counted = |sequence: u64, counter: u64, t: u64| ForceSample {
+            device_counter: counter,
+            ..sample(sequence, t, 0.0)
+        };
+        // 10 Hz, 0.00 for ever, but counting.
+        for i in 1..=50 {
+            let t = i * 100 * MS;
+            assert_eq!(w.on_sample(&counted(i, 1000 + i, t), t), None);
         }
-        w.on_motion(true);
-        for _ in 0..99 {
-            assert_eq!(
-                line.send(&mut w, 0.0),
-                None,
-                "the run began with the stroke"
-            );
+        assert_eq!(w.on_clear_request(5000 * MS), Ok(()));
+        assert_eq!(w.line_kind(), LineKind::Counted);
+        // The board repeats its last line: the counter stands still.
+        let trip = w
+            .on_sample(&counted(51, 1050, 5100 * MS), 5100 * MS)
+            .unwrap();
+        assert_eq!(
+            (trip.cause, trip.at_ns),
+            (StopCause::StuckSensor, 5100 * MS)
+        );
+        assert_eq!(
+            w.on_clear_request(5100 * MS),
+            Err(ClearRefusal::SensorStuck)
+        );
+        for i in 52..=60 {
+            let t = i * 100 * MS;
+            assert_eq!(w.on_sample(&counted(i, 1000 + i, t), t), None);
         }
-        w.on_motion(false);
-        w.on_motion(true);
-        for _ in 0..99 {
-            assert_eq!(line.send(&mut w, 0.0), None, "and again with the next");
-        }
+        assert_eq!(w.on_clear_request(6000 * MS), Ok(()), "counting again");
     }
 
     #[test]
@@ -915,10 +882,8 @@ mod tests {
     #[test]
     fn after_a_stuck_trip_the_clear_names_the_stuck_sensor_until_the_reading_changes() {
         let (mut w, mut line) = armed();
-        w.on_motion(true);
         let trip = (0..200).find_map(|_| line.send(&mut w, 1.0)).unwrap();
         assert_eq!(trip.cause, StopCause::StuckSensor);
-        w.on_motion(false);
         for _ in 0..400 {
             assert_eq!(line.send(&mut w, 1.0), None);
         }
@@ -936,8 +901,8 @@ mod tests {
     fn snagged() -> (Watchdog, Line) {
         let (mut w, mut line) = armed();
         line.send(&mut w, 10.5).unwrap();
-        for _ in 0..300 {
-            assert_eq!(line.send(&mut w, 6.0), None);
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
         }
         assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
         (w, line)

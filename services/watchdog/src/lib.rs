@@ -21,6 +21,7 @@
 
 pub mod decision;
 pub mod liveness;
+pub mod stuck;
 
 use std::error::Error;
 use std::time::Duration;
@@ -29,8 +30,7 @@ use detangle_shared::clock;
 use detangle_shared::config::WaitMode;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    ArmPhase, ArmState, ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper,
-    StopCause,
+    ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper, StopCause,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::notifier::Notifier;
@@ -40,6 +40,7 @@ use iceoryx2::prelude::*;
 
 use decision::{Limits, State, Trip, Watchdog};
 use liveness::Liveness;
+use stuck::LineKind;
 
 /// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
 const MAX_WAIT: Duration = Duration::from_millis(50);
@@ -150,13 +151,14 @@ struct Answer {
 struct Watch {
     watchdog: Watchdog,
     forces: Subscriber<Service, ForceSample, ()>,
-    arm: Subscriber<Service, ArmState, ()>,
     clears: Subscriber<Service, ClearRequest, ()>,
     safety: Publisher<Service, SafetyState, ()>,
     stop: Notifier<Service>,
     stamper: Stamper,
     answer: Answer,
     liveness: Liveness,
+    /// What the load cell's line was last known to be like.
+    line: LineKind,
     /// When every sample received so far was last judged.
     judged_ns: u64,
     publish_every: Duration,
@@ -171,7 +173,6 @@ impl Watch {
         Ok(Watch {
             watchdog: Watchdog::new(Limits::from_config(config), now),
             forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
-            arm: ipc::subscriber(&ctx.node, &ipc::ARM_STATE)?,
             clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
             safety: ipc::publisher(&ctx.node, &ipc::SAFETY)?,
             stop: ipc::notifier(&ctx.node, &ipc::STOP_EVENT)?,
@@ -182,21 +183,29 @@ impl Watch {
                 format!("detangle-{}", Role::Sensor.name()),
                 check_every,
             )?,
+            line: LineKind::Unknown,
             judged_ns: now,
             publish_every: Duration::from_secs_f64(1.0 / config.watchdog.publish_hz),
             check_every,
         })
     }
 
-    /// One look at everything: the arm's motion, the samples that arrived,
-    /// the staleness bound, the sensor's liveness (when due, as the
-    /// liveness thread last saw it), the clear requests, the periodic
-    /// publication (when due).
+    /// One look at everything: the samples that arrived, the staleness
+    /// bound, the sensor's liveness (when due, as the liveness thread last
+    /// saw it), the clear requests, the periodic publication (when due).
     fn step(&mut self, due: Due) {
-        ipc::drain(&self.arm, |state| {
-            self.watchdog.on_motion(state.phase == ArmPhase::Stroking);
-        });
         self.judge_samples();
+        let line = self.watchdog.line_kind();
+        if line != self.line {
+            if line == LineKind::Quiet {
+                tracing::warn!(
+                    "the load cell repeats its readings and sends no counter: a frozen board cannot be told from a quiet one (a format with the board's counter can)"
+                );
+            } else {
+                tracing::info!(?line, "the load cell's line, for the stuck test");
+            }
+            self.line = line;
+        }
         if due.sensor_check
             && let Some(alive) = self.liveness.alive()
             && let Some(trip) = self.watchdog.on_sensor_check(alive, self.judged_ns)
