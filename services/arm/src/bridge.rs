@@ -520,17 +520,8 @@ impl Bridge {
             // motion left by an earlier bridge): cancel it.
             self.cancel_jogs();
         }
-        let held = status.state == (MachineState::Hold { complete: true })
-            && status.buffers.is_none_or(|b| b.blocks_queued() == 0);
-        if held && !self.streamer.all_answered() && !self.resetting {
-            // GRBL parses no line while it holds: what waits in its receive
-            // buffer (sent before a STOP, or left by an earlier bridge)
-            // would run the moment the hold ends. At rest a soft reset
-            // discards it, keeps the position and raises no alarm.
-            warn!("GRBL holds with lines in its receive buffer: soft reset to discard them");
-            self.output.push(SOFT_RESET);
-            self.resetting = true;
-        }
+        let may_start = self.latched.is_none() || self.withdrawing();
+        self.end_a_hold(status, may_start);
         if status.state == MachineState::Idle
             && !self.streamer.all_answered()
             && now_ns.saturating_sub(self.last_line_ns) > LOST_ANSWER_NS
@@ -549,12 +540,6 @@ impl Bridge {
         }
         if !self.connected {
             self.ask_for_settings(status, now_ns);
-        }
-        let may_start = self.latched.is_none() || self.withdrawing();
-        if self.waiting_for_rest && may_start && held && self.streamer.all_answered() {
-            // A feed-hold STOP that found the arm at rest left GRBL holding
-            // with nothing queued: resuming moves nothing and lets the motion start.
-            self.output.push(CYCLE_START);
         }
         self.track_motion(status, now_ns);
         self.publish(now_ns, true);
@@ -605,6 +590,36 @@ impl Bridge {
                 error!(reason, "GRBL settings do not fit the configuration");
                 self.refusal = Some(reason);
             }
+        }
+    }
+
+    /// GRBL holding at rest (a feed-hold STOP) parses no line, and resuming
+    /// it with `~` runs whatever it still holds: a line in its receive
+    /// buffer (sent before the STOP, or left by an earlier bridge), or a
+    /// block left in its planner (seen on the firmware: a stroke's queued
+    /// segment, run on resume, pulled a snagged brush down to F_T). So a
+    /// hold whose planner is not reported empty (`Bf:`), or with lines
+    /// unanswered, is ended at once by a soft reset, which at rest empties
+    /// both, keeps the position and raises no alarm. Only an empty hold is
+    /// resumed with `~`, when a motion may start.
+    fn end_a_hold(&mut self, status: &Status, may_start: bool) {
+        if status.state != (MachineState::Hold { complete: true }) || self.resetting {
+            return;
+        }
+        let lines_waiting = !self.streamer.all_answered();
+        let planner_empty = status.buffers.map(|b| b.blocks_queued() == 0);
+        if lines_waiting || planner_empty != Some(true) {
+            warn!(
+                lines_waiting,
+                ?planner_empty,
+                "GRBL holds at rest with what it may still run: soft reset to discard it"
+            );
+            self.output.push(SOFT_RESET);
+            self.resetting = true;
+        } else if self.waiting_for_rest && may_start {
+            // Nothing queued and nothing waiting: resuming moves nothing and
+            // lets the motion start.
+            self.output.push(CYCLE_START);
         }
     }
 
@@ -1216,23 +1231,26 @@ mod tests {
         bridge.on_line(held, 6);
         assert!(
             bridge.take_output().is_empty(),
-            "nothing ended while stopped"
+            "an empty hold is left while stopped"
         );
         bridge.on_stop(released(1), 7);
         bridge.on_line(held, 8);
         assert!(bridge.take_output().is_empty(), "no motion waits");
         start(&mut bridge, 2, MotionKind::Park, 9);
         bridge.take_output();
-        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|Bf:14,128|FS:0,0>", 10);
-        assert!(
-            bridge.take_output().is_empty(),
-            "a hold with motion queued is not resumed"
-        );
         bridge.on_line(held, 11);
         assert_eq!(bridge.take_output(), [CYCLE_START]);
         assert!(stream(&mut bridge, 11).is_empty());
         bridge.on_line(IDLE, 12);
         assert_eq!(stream(&mut bridge, 12).len(), 2);
+    }
+
+    #[test]
+    fn a_hold_with_a_block_in_the_planner_is_reset_not_resumed() {
+        let mut bridge = connected(StopAction::FeedHold);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,3.000|Bf:14,128|FS:0,0>", 6);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
     }
 
     #[test]
@@ -1668,20 +1686,26 @@ mod tests {
     }
 
     #[test]
-    fn a_feed_hold_left_at_rest_is_resumed_for_the_next_motion_without_buffer_reports() {
+    fn a_feed_hold_left_at_rest_without_buffer_reports_is_reset_not_resumed() {
+        // Without `Bf:` the bridge cannot know that the planner is empty: a
+        // stroke's queued segment left there would run on `~`.
         let mut bridge = connected(StopAction::FeedHold);
         bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
-        bridge.on_stop(released(1), 6);
-        start(&mut bridge, 2, MotionKind::Park, 7);
-        bridge.take_output();
-        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>", 8);
-        assert_eq!(bridge.take_output(), [CYCLE_START]);
-        assert!(
-            stream(&mut bridge, 8).is_empty(),
-            "nothing until GRBL is idle"
+        let held = "<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>";
+        bridge.on_line(held, 6);
+        assert_eq!(
+            bridge.take_output(),
+            [SOFT_RESET],
+            "at once, though stopped"
         );
-        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 9);
-        assert_eq!(stream(&mut bridge, 9).len(), 2);
+        bridge.on_line(held, 7);
+        assert!(bridge.take_output().is_empty(), "one reset");
+        bridge.on_line("Grbl 1.1h ['$' for help]", 8);
+        bridge.on_stop(released(1), 9);
+        start(&mut bridge, 2, MotionKind::Park, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert!(!bridge.take_output().contains(&CYCLE_START));
+        assert_eq!(stream(&mut bridge, 11).len(), 2);
     }
 
     #[test]

@@ -571,12 +571,12 @@ mod tests {
             (StopCause::ForceThreshold, -10.0)
         );
         // A push above the release level is no calm.
-        for _ in 0..300 {
-            assert_eq!(line.send(&mut w, -6.0), None);
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, -6.0 + 0.01 * f64::from(i % 3)), None);
         }
         assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
-        for _ in 0..300 {
-            assert_eq!(line.send(&mut w, -4.0), None);
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, -4.0 + 0.01 * f64::from(i % 3)), None);
         }
         assert_eq!(w.on_clear_request(line.t), Ok(()));
     }

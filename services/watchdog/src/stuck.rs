@@ -12,20 +12,18 @@
 //!   repeats its reading for ever at rest, and for seconds while a brush
 //!   slides through detangled hair, where the pull is friction and barely
 //!   changes; there, equal readings prove nothing, and the test by value is
-//!   off. Whether the line is noisy is learnt from its past runs of equal
-//!   readings, never from the run being judged.
+//!   off. A line is quiet once it has shown a run of equal readings longer
+//!   than the stuck window that ended in a change without having tripped
+//!   (a quiet board shows one at rest, before the first stroke), and it
+//!   stays quiet: brushing makes any line look noisy for a while.
 //!
 //! So a quiet line without a counter has no stuck test: the watchdog says so
 //! once, and the remedy is a board format with a counter.
 
 use detangle_shared::messages::ForceSample;
 
-/// Runs of equal readings remembered, about: older ones fade by this factor per run.
-const FADE: f64 = 0.99;
 /// Samples in completed runs before the line's noise is judged.
 const HISTORY_SAMPLES: u64 = 100;
-/// Share of samples equal to their predecessor above which a line is quiet.
-const QUIET_SHARE: f64 = 0.5;
 
 /// A run of exactly equal readings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,11 +62,11 @@ pub struct StuckTest {
     after_samples: u64,
     last_counter: Option<u64>,
     run: Option<Run>,
-    /// Faded counts over completed runs: samples equal to their predecessor, and changes.
-    repeats: f64,
-    changes: f64,
     /// Samples in completed runs, up to [`HISTORY_SAMPLES`].
     history: u64,
+    /// A run longer than the stuck window ended in a change without
+    /// tripping: the line is quiet.
+    quiet: bool,
     /// What froze, until a sign of life.
     frozen: Option<Frozen>,
 }
@@ -82,9 +80,8 @@ impl StuckTest {
             after_samples,
             last_counter: None,
             run: None,
-            repeats: 0.0,
-            changes: 0.0,
             history: 0,
+            quiet: false,
             frozen: None,
         }
     }
@@ -99,13 +96,18 @@ impl StuckTest {
     pub fn kind(&self) -> LineKind {
         if self.last_counter.is_some() {
             LineKind::Counted
+        } else if self.quiet {
+            LineKind::Quiet
         } else if self.history < HISTORY_SAMPLES {
             LineKind::Unknown
-        } else if self.repeats / (self.repeats + self.changes) < QUIET_SHARE {
-            LineKind::Noisy
         } else {
-            LineKind::Quiet
+            LineKind::Noisy
         }
+    }
+
+    /// True when `run`, still the same at `at_ns`, has lasted the stuck window.
+    fn outlasts_the_window(&self, run: &Run, at_ns: u64) -> bool {
+        run.samples >= self.after_samples && at_ns.saturating_sub(run.since_ns) >= self.after_ns
     }
 
     /// Takes one valid sample read at `at_ns`; true if it shows the line frozen.
@@ -123,14 +125,14 @@ impl StuckTest {
         let value_stuck = match self.run.as_mut() {
             Some(run) if run.value == force_n => {
                 run.samples += 1;
-                run.samples >= self.after_samples
-                    && at_ns.saturating_sub(run.since_ns) >= self.after_ns
+                let run = *run;
+                self.outlasts_the_window(&run, at_ns)
             }
             _ => {
                 if let Some(run) = self.run {
-                    self.repeats = self.repeats * FADE + (run.samples - 1) as f64;
-                    self.changes = self.changes * FADE + 1.0;
                     self.history = (self.history + run.samples).min(HISTORY_SAMPLES);
+                    let tripped = matches!(self.frozen, Some(Frozen::Value(_)));
+                    self.quiet |= !tripped && self.outlasts_the_window(&run, at_ns);
                 }
                 if counter.is_none() {
                     self.frozen = None;
@@ -202,6 +204,12 @@ mod tests {
         assert_eq!(test.frozen(), Some(Frozen::Value(1.234)));
         assert_eq!(feed(&mut test, &mut t, 1, |_| (1.235, NONE)), None);
         assert_eq!(test.frozen(), None, "a change is a sign of life");
+        assert_eq!(
+            test.kind(),
+            LineKind::Noisy,
+            "a frozen run is no sign of a quiet line"
+        );
+        assert_eq!(feed(&mut test, &mut t, 200, |_| (2.0, NONE)), Some(100));
     }
 
     #[test]
