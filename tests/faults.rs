@@ -749,9 +749,13 @@ fn quiet_cell_session(rate_hz: f64, counted: bool) {
 fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = run_dir("snag-grbl");
-    let Some(config) = util::firmware_config("snag", &dir) else {
+    let Some(mut config) = util::firmware_config("snag", &dir) else {
         return;
     };
+    // The firmware brakes for a quarter of a second of real time, and the
+    // hair pulls little meanwhile: with the default dwell the STOP would be
+    // cleared, and the brush moved on, before it came to rest in the snag.
+    config.watchdog.release_dwell_ms = 2000.0;
     let release_n = config.watchdog.release_fraction * config.session.pain_threshold_n;
     let snag_n = 6.0;
     let mut h = Harness::start(config.clone(), &dir);

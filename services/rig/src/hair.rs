@@ -83,6 +83,9 @@ const SLIP_SPEED_MM_S: f64 = 100.0;
 const SLIP_SLOWEST_MM_S: f64 = 5.0;
 /// Correlation length of the stick-slip factor along the hair, as a fraction.
 const SLIP_LENGTH: f64 = 0.5;
+/// How long the brush must stand still in the hair for an armed snag to
+/// catch it, seconds.
+pub const SNAG_CATCH_S: f64 = 0.05;
 /// How much a caught snag's pull changes per millimetre the brush moves
 /// from where it caught, newtons per millimetre: backing up 6 mm frees a
 /// 6 N snag, and each millimetre further down pulls 1 N harder.
@@ -124,8 +127,9 @@ pub struct Hair {
 /// stops in it, which the entwined-helix model alone never does.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Snag {
-    /// Waiting for the brush to come to rest in the hair.
-    Armed { force_n: f64 },
+    /// Waiting for the brush to come to rest in the hair; it has stood
+    /// still there for `still_s` seconds.
+    Armed { force_n: f64, still_s: f64 },
     /// Caught with the brush at `z_mm`, pulling `force_n` there.
     Caught { force_n: f64, z_mm: f64 },
 }
@@ -222,7 +226,10 @@ impl Hair {
     /// in the hair it is caught there (see [`Hair::advance`]). A force of
     /// 0 or less removes any snag, as it would let go at once anyway.
     pub fn arm_snag(&mut self, force_n: f64) {
-        self.snag = (force_n > 0.0).then_some(Snag::Armed { force_n });
+        self.snag = (force_n > 0.0).then_some(Snag::Armed {
+            force_n,
+            still_s: 0.0,
+        });
     }
 
     /// True while a snag holds the brush, so that whoever armed one on
@@ -236,15 +243,17 @@ impl Hair {
     /// removes link; moving up or clear of the hair releases the load and
     /// removes nothing.
     ///
-    /// An armed snag catches when the brush is at rest in the hair: at the
-    /// same X and Z as at the last call, engaged, between the free end and
-    /// the root. A caught snag lets go for good once the brush leaves the
+    /// An armed snag catches when the brush has come to rest in the hair:
+    /// at the same X and Z for [`SNAG_CATCH_S`], engaged, between the free
+    /// end and the root. (A brush only pausing does not catch: the real
+    /// firmware's reported position can stand for a few milliseconds while
+    /// the arm still moves.) A caught snag lets go for good once the brush leaves the
     /// hair in X or has backed up far enough that its pull is 0.
     pub fn advance(&mut self, x_mm: f64, z_mm: f64, dt_s: f64) {
         let Some((last_x, last_z)) = self.brush.replace((x_mm, z_mm)) else {
             return;
         };
-        self.follow_snag(x_mm == last_x && z_mm == last_z);
+        self.follow_snag(x_mm == last_x && z_mm == last_z, dt_s);
         if dt_s > 0.0 {
             self.speed_mm_s = (z_mm - last_z).abs() / dt_s;
         }
@@ -294,18 +303,30 @@ impl Hair {
         }
     }
 
-    /// Catches an armed snag if the brush is `at_rest` in the hair; lets a
-    /// caught one go if the brush has left the hair in X or backed out of it.
-    fn follow_snag(&mut self, at_rest: bool) {
+    /// Catches an armed snag once the brush has been at rest in the hair for
+    /// [`SNAG_CATCH_S`] (`at_rest` for the last `dt_s`); lets a caught one go
+    /// if the brush has left the hair in X or backed out of it.
+    fn follow_snag(&mut self, at_rest: bool, dt_s: f64) {
         let Some((x, z)) = self.brush else {
             return;
         };
         let engaged = x >= self.in_hair_x_mm;
         let height = self.fraction(z);
         self.snag = match self.snag {
-            Some(Snag::Armed { force_n }) if at_rest && engaged && 0.0 < height && height < 1.0 => {
-                Some(Snag::Caught { force_n, z_mm: z })
+            Some(Snag::Armed { force_n, still_s })
+                if at_rest && engaged && 0.0 < height && height < 1.0 =>
+            {
+                let still_s = still_s + dt_s;
+                Some(if still_s >= SNAG_CATCH_S {
+                    Snag::Caught { force_n, z_mm: z }
+                } else {
+                    Snag::Armed { force_n, still_s }
+                })
             }
+            Some(Snag::Armed { force_n, .. }) => Some(Snag::Armed {
+                force_n,
+                still_s: 0.0,
+            }),
             Some(Snag::Caught { .. }) if !engaged || self.snag_pull_n() == 0.0 => None,
             snag => snag,
         };
@@ -645,6 +666,11 @@ mod tests {
         for z in (120..150).rev() {
             both([&mut hair, &mut plain], x, f64::from(z));
         }
+        // A pause shorter than the catch does not catch it.
+        for _ in 0..4 {
+            both([&mut hair, &mut plain], x, 120.0);
+        }
+        assert!(!hair.snag_caught());
         both([&mut hair, &mut plain], x, 120.0);
         assert!(hair.snag_caught());
         (hair, plain, x)

@@ -559,7 +559,7 @@ mod tests {
         let x = config.arm.engage_x_mm;
         head.advance([x, 40.0, 150.0], 0.0);
         head.snag(6.0);
-        head.advance([x, 40.0, 150.0], 0.001);
+        head.advance([x, 40.0, 150.0], crate::hair::SNAG_CATCH_S);
         assert_eq!((head.brushed, head.brushed().force_n()), (1, 6.0));
         // Out of the hair in X: free, and the other section was disarmed.
         head.advance([0.0, 40.0, 150.0], 0.001);
