@@ -105,6 +105,9 @@ pub struct ModeFigures {
     pub p50_ratio_loaded: f64,
     /// Trips whose spike brought no stop report within two seconds.
     pub missed_trips: usize,
+    /// Trips skipped because the arm was not released before them (each
+    /// is printed with the reason as it happens).
+    pub skipped_trips: usize,
 }
 
 /// Trips in a row whose release may fail (each is reported and skipped)
@@ -190,10 +193,11 @@ pub fn run(
         let raw = raw_one_hop(&config, bin_dir, &run_dir, trips)?;
         let Trips {
             reports,
+            skipped,
             rig_to_rig,
             raw_loaded,
         } = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
-        let missed_trips = trips - reports.len();
+        let missed_trips = trips - skipped - reports.len();
         let span = |from: fn(&StopReport) -> u64, to: fn(&StopReport) -> u64| {
             let ns: Vec<u64> = reports
                 .iter()
@@ -223,6 +227,7 @@ pub fn run(
             p50_ratio,
             p50_ratio_loaded,
             missed_trips,
+            skipped_trips: skipped,
         });
         let _ = std::fs::remove_dir_all(&run_dir);
         progress("");
@@ -330,6 +335,8 @@ pub fn hop_receiver(ipc_config: &IpcConfig, samples: usize, out: &Path) -> Resul
 struct Trips {
     /// The arm bridge's stop report of each trip.
     reports: Vec<StopReport>,
+    /// Trips skipped, the arm not released before them.
+    skipped: usize,
     /// Rig line written → stop byte read, from the rig's record, nanoseconds.
     rig_to_rig: Vec<u64>,
     /// The one-hop baseline measured while the processes ran, nanoseconds.
@@ -362,10 +369,11 @@ fn stop_trips(
     if !leftovers.is_clean() {
         eprintln!("bench: processes left something behind: {leftovers:?}");
     }
-    let (reports, raw_loaded) = result?;
+    let ((reports, skipped), raw_loaded) = result?;
     let record = std::fs::read_to_string(&config.rig.record).map_err(BenchError::Record)?;
     Ok(Trips {
         reports,
+        skipped,
         rig_to_rig: rig_to_rig(&record),
         raw_loaded,
     })
@@ -377,7 +385,7 @@ fn drive_trips(
     run_dir: &Path,
     trips: usize,
     shutdown: &Shutdown,
-) -> Result<Vec<StopReport>, BenchError> {
+) -> Result<(Vec<StopReport>, usize), BenchError> {
     let node = system.node();
     let rig = ipc::publisher(node, &ipc::RIG_COMMAND)?;
     let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
@@ -440,12 +448,7 @@ fn drive_trips(
             progress(&format!("{mode}: stop path, trip {trip}/{trips}"));
         }
     }
-    if skipped > 0 {
-        progress(&format!(
-            "{mode}: {skipped} of {trips} trips skipped, the arm not released before them"
-        ));
-    }
-    Ok(reports)
+    Ok((reports, skipped))
 }
 
 /// Asks the watchdog to clear until it has, and waits until the arm bridge
@@ -579,13 +582,14 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
         }
         let verdict = |ratio: f64| if ratio <= 3.0 { "met" } else { "NOT met" };
         out += &format!(
-            "{:<6} force-to-stop p50 / one-hop p50: {:.2} quiet ({}), {:.2} processes running ({}); target <= 3; trips without a stop report: {}\n",
+            "{:<6} force-to-stop p50 / one-hop p50: {:.2} quiet ({}), {:.2} processes running ({}); target <= 3; trips without a stop report: {}; skipped, the arm not released: {}\n",
             f.wait_mode,
             f.p50_ratio,
             verdict(f.p50_ratio),
             f.p50_ratio_loaded,
             verdict(f.p50_ratio_loaded),
-            f.missed_trips
+            f.missed_trips,
+            f.skipped_trips
         );
     }
     out
