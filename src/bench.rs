@@ -112,7 +112,7 @@ pub struct ModeFigures {
 
 /// Trips in a row whose release may fail (each is reported and skipped)
 /// before the bench gives up.
-pub(crate) const MAX_UNRELEASED: usize = 3;
+pub(crate) const MAX_UNRELEASED: usize = 10;
 
 /// Why the bench could not run.
 #[derive(Debug)]
