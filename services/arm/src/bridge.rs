@@ -367,7 +367,7 @@ impl Bridge {
                 if !self.board.is_read() {
                     self.board = Board::default();
                 }
-                self.abandon(StopCause::None, now_ns);
+                self.forget(StopCause::None, now_ns);
             }
             Ok(Response::Feedback(message)) => info!(message, "GRBL message"),
             Ok(Response::Setting { number, value }) => self.board.record(number, value),
@@ -680,10 +680,19 @@ impl Bridge {
     /// Gives up the running motion: cancel what GRBL has, forget what was
     /// not sent, report Fault with `cause`.
     fn abandon(&mut self, cause: StopCause, now_ns: u64) {
+        if self.plan.is_some() {
+            self.cancel_jogs();
+        }
+        self.forget(cause, now_ns);
+    }
+
+    /// Gives up the running motion without a word to GRBL (which has just
+    /// restarted, so holds nothing: a stop byte now would only leave it
+    /// holding, and be reset again); report Fault with `cause`.
+    fn forget(&mut self, cause: StopCause, now_ns: u64) {
         let Some(plan) = self.plan.take() else {
             return;
         };
-        self.cancel_jogs();
         self.streamer.abandon();
         self.waiting_for_rest = false;
         self.fault = Some(cause);
@@ -1741,9 +1750,14 @@ mod tests {
 
     #[test]
     fn a_grbl_reset_abandons_the_motion() {
-        let (mut bridge, _arm) = mid_stroke(StopAction::JogCancel);
+        let (mut bridge, _arm) = mid_stroke(StopAction::FeedHold);
+        bridge.take_output();
         bridge.on_line("Grbl 1.1h ['$' for help]", 100);
         assert_eq!(bridge.phase(), ArmPhase::Fault);
+        assert!(
+            bridge.take_output().is_empty(),
+            "a restarted GRBL holds nothing: no stop byte, which would leave it holding"
+        );
     }
 
     #[test]
