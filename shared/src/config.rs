@@ -652,7 +652,9 @@ pub struct WatchdogConfig {
     pub release_dwell_ms: f64,
     /// During a withdrawal of a snagged brush, how far the pull may rise
     /// above the lowest seen since before the withdrawal is stopped, newtons:
-    /// the load cell's noise, not a pull.
+    /// the load cell's noise and the friction of a brush that starts to
+    /// move (0.3 N in the rig's hair, for a twitch of a few micrometres),
+    /// not a pull.
     pub withdraw_rise_n: f64,
 }
 
@@ -671,7 +673,7 @@ impl Default for WatchdogConfig {
             stuck_after_samples: 5,
             release_fraction: 0.5,
             release_dwell_ms: 200.0,
-            withdraw_rise_n: 0.25,
+            withdraw_rise_n: 0.5,
         }
     }
 }

@@ -470,7 +470,7 @@ mod tests {
         assert_eq!(limits.release_dwell_ns, 200 * MS);
         assert_eq!(limits.max_sequence_gap, 16);
         assert_eq!(limits.stuck_after_samples, 5);
-        assert_eq!(limits.withdraw_rise_n, 0.25);
+        assert_eq!(limits.withdraw_rise_n, 0.5);
     }
 
     #[test]
