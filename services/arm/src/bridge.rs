@@ -596,19 +596,18 @@ impl Bridge {
     /// GRBL holding at rest (a feed-hold STOP) parses no line, and resuming
     /// it with `~` runs whatever it still holds: a line in its receive
     /// buffer (sent before the STOP, or left by an earlier bridge), or a
-    /// block left in its planner (seen on the firmware: a stroke's queued
-    /// segment, run on resume, pulled a snagged brush down to F_T). So a
-    /// hold whose planner is not reported empty (`Bf:`), or with lines
-    /// unanswered, is ended at once by a soft reset, which at rest empties
-    /// both, keeps the position and raises no alarm. Only an empty hold is
-    /// resumed with `~`, when a motion may start.
+    /// block its `Bf:` report shows in the planner. Such a hold is ended by
+    /// a soft reset, which at rest empties both, keeps the position and
+    /// raises no alarm; any other is resumed with `~` when a motion may
+    /// start. (Without `Bf:`, `$10=1`, a block left in the planner cannot be
+    /// seen: see the README on the firmware.)
     fn end_a_hold(&mut self, status: &Status, may_start: bool) {
         if status.state != (MachineState::Hold { complete: true }) || self.resetting {
             return;
         }
         let lines_waiting = !self.streamer.all_answered();
         let planner_empty = status.buffers.map(|b| b.blocks_queued() == 0);
-        if lines_waiting || planner_empty != Some(true) {
+        if lines_waiting || planner_empty == Some(false) {
             warn!(
                 lines_waiting,
                 ?planner_empty,
@@ -1695,26 +1694,20 @@ mod tests {
     }
 
     #[test]
-    fn a_feed_hold_left_at_rest_without_buffer_reports_is_reset_not_resumed() {
-        // Without `Bf:` the bridge cannot know that the planner is empty: a
-        // stroke's queued segment left there would run on `~`.
+    fn a_feed_hold_left_at_rest_is_resumed_for_the_next_motion_without_buffer_reports() {
         let mut bridge = connected(StopAction::FeedHold);
         bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
-        let held = "<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>";
-        bridge.on_line(held, 6);
-        assert_eq!(
-            bridge.take_output(),
-            [SOFT_RESET],
-            "at once, though stopped"
+        bridge.on_stop(released(1), 6);
+        start(&mut bridge, 2, MotionKind::Park, 7);
+        bridge.take_output();
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>", 8);
+        assert_eq!(bridge.take_output(), [CYCLE_START]);
+        assert!(
+            stream(&mut bridge, 8).is_empty(),
+            "nothing until GRBL is idle"
         );
-        bridge.on_line(held, 7);
-        assert!(bridge.take_output().is_empty(), "one reset");
-        bridge.on_line("Grbl 1.1h ['$' for help]", 8);
-        bridge.on_stop(released(1), 9);
-        start(&mut bridge, 2, MotionKind::Park, 10);
-        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
-        assert!(!bridge.take_output().contains(&CYCLE_START));
-        assert_eq!(stream(&mut bridge, 11).len(), 2);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 9);
+        assert_eq!(stream(&mut bridge, 9).len(), 2);
     }
 
     #[test]
