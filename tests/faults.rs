@@ -66,6 +66,22 @@ struct Moment {
     recovered_ns: u64,
 }
 
+/// A fault for the rig to inject now: `fault` of `force_n` for `duration_ms`.
+fn rig_command(
+    stamper: &mut Stamper,
+    fault: LineFault,
+    force_n: f64,
+    duration_ms: u32,
+) -> RigCommand {
+    RigCommand {
+        stamp: stamper.stamp(),
+        fault,
+        force_n,
+        duration_ms,
+        bad_input: BadInput::Empty,
+    }
+}
+
 /// Milliseconds the arm takes from a stop byte to rest from brushing
 /// speed: GRBL's segment buffer at full speed, then braking.
 fn braking_ms(config: &Config) -> f64 {
@@ -404,13 +420,12 @@ fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_br
         let reports = h.seen.stops.len();
         ipc::send(
             &rig,
-            RigCommand {
-                stamp: stamper.stamp(),
-                fault: LineFault::Spike,
-                force_n: config.session.pain_threshold_n * 1.5,
-                duration_ms: 0,
-                bad_input: BadInput::Empty,
-            },
+            rig_command(
+                &mut stamper,
+                LineFault::Spike,
+                config.session.pain_threshold_n * 1.5,
+                0,
+            ),
         );
         assert!(
             h.pump_until(Duration::from_secs(5), |s| s.stops.len() > reports),
@@ -487,16 +502,7 @@ fn line_faults_trip_the_right_stop_cause() {
         );
         let before = h.seen.safety.len();
         let sent_ns = now_ns();
-        ipc::send(
-            &rig,
-            RigCommand {
-                stamp: stamper.stamp(),
-                fault,
-                force_n,
-                duration_ms: 300,
-                bad_input: BadInput::Empty,
-            },
-        );
+        ipc::send(&rig, rig_command(&mut stamper, fault, force_n, 300));
         let tripped = h.pump_until(Duration::from_secs(5), |s| {
             s.safety[before..].iter().any(|s| s.latched)
         });
@@ -576,13 +582,12 @@ fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
     for _ in 0..20 {
         ipc::send(
             &rig,
-            RigCommand {
-                stamp: stamper.stamp(),
-                fault: LineFault::Spike,
-                force_n: config.session.pain_threshold_n * 1.5,
-                duration_ms: 0,
-                bad_input: BadInput::Empty,
-            },
+            rig_command(
+                &mut stamper,
+                LineFault::Spike,
+                config.session.pain_threshold_n * 1.5,
+                0,
+            ),
         );
         h.pump_for(Duration::from_millis(100));
     }
@@ -689,13 +694,7 @@ fn quiet_cell_session(rate_hz: f64, counted: bool) {
         let sent_ns = now_ns();
         ipc::send(
             &rig,
-            RigCommand {
-                stamp: Stamper::default().stamp(),
-                fault: LineFault::Stuck,
-                force_n: 0.0,
-                duration_ms: 1000,
-                bad_input: BadInput::Empty,
-            },
+            rig_command(&mut Stamper::default(), LineFault::Stuck, 0.0, 1000),
         );
         assert!(
             h.pump_until(Duration::from_secs(5), |s| s.safety[before..]
@@ -777,20 +776,16 @@ fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising(
     // A pull at F_T stops the arm; the snag then catches where it comes to
     // rest (armed only after the STOP, so that no pause of the stroke
     // itself catches it).
-    let command = |fault, force_n, stamper: &mut Stamper| RigCommand {
-        stamp: stamper.stamp(),
-        fault,
-        force_n,
-        duration_ms: 0,
-        bad_input: BadInput::Empty,
-    };
     let spike_n = config.session.pain_threshold_n * 1.5;
-    ipc::send(&rig, command(LineFault::Spike, spike_n, &mut stamper));
+    ipc::send(
+        &rig,
+        rig_command(&mut stamper, LineFault::Spike, spike_n, 0),
+    );
     assert!(
         h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
         "the spike brought no STOP"
     );
-    ipc::send(&rig, command(LineFault::Snag, snag_n, &mut stamper));
+    ipc::send(&rig, rig_command(&mut stamper, LineFault::Snag, snag_n, 0));
     // The STOP, the snag holding the pull, the leave to withdraw, the clear.
     let cleared = h.pump_until(Duration::from_secs(120), |s| {
         let states = &s.safety[before..];
