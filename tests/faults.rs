@@ -745,7 +745,6 @@ fn quiet_cell_session(rate_hz: f64, counted: bool) {
 /// arm backs it out slowly while the STOP stays latched; the pull never
 /// rises on the way; then the STOP clears and the session goes on.
 #[test]
-#[ignore = "not yet reliable on the firmware: in two of four runs the arm moved down at the withdrawal's start (a firmware leftover not yet explained); run with --ignored"]
 fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = run_dir("snag-grbl");

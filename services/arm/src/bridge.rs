@@ -66,6 +66,14 @@ pub struct Bridge {
     cancelling: bool,
     /// A soft reset was written and GRBL's banner has not come back yet.
     resetting: bool,
+    /// GRBL may hold a planned block no report has shown: one left by an
+    /// earlier client, or a jog sent before a STOP and accepted after it
+    /// (a feed hold met while GRBL is idle between two jogs, inside the
+    /// parse of the next, holds before that jog is planned, and it is
+    /// planned all the same). Cleared when GRBL is seen idle with every
+    /// line answered, or restarts. (An earlier client's leftovers need no
+    /// flag: a holding GRBL leaves the lines that wake it unanswered.)
+    planner_may_hold: bool,
     plan: Option<MotionPlan>,
     /// The lease standing for the motion in `plan`.
     permit: Option<Permit>,
@@ -109,6 +117,7 @@ impl Bridge {
             stops_seen: StopState::INITIAL.count,
             cancelling: false,
             resetting: false,
+            planner_may_hold: false,
             plan: None,
             permit: None,
             last_lease: None,
@@ -363,11 +372,17 @@ impl Bridge {
                 warn!(version, "GRBL (re)started: its buffers are empty");
                 self.streamer.reset();
                 self.cancelling = false;
-                self.resetting = false;
+                self.planner_may_hold = false;
                 if !self.board.is_read() {
                     self.board = Board::default();
                 }
-                self.forget(StopCause::None, now_ns);
+                // The bridge's own reset, which ended a hold: a motion still
+                // waiting for rest has sent nothing, and starts once GRBL
+                // reports it idle. Any other restart loses what it ran.
+                let ours = std::mem::take(&mut self.resetting);
+                if !(ours && self.waiting_for_rest) {
+                    self.forget(StopCause::None, now_ns);
+                }
             }
             Ok(Response::Feedback(message)) => info!(message, "GRBL message"),
             Ok(Response::Setting { number, value }) => self.board.record(number, value),
@@ -384,11 +399,13 @@ impl Bridge {
         } else if answered.abandoned {
             // Sent before the STOP and perhaps still in GRBL's receive
             // buffer when the stop byte came: then it entered the planner
-            // after the cancel, and moves unless cancelled.
+            // after the cancel, and moves unless cancelled, or waits there
+            // behind a hold.
             warn!(
                 line = answered.line,
                 "a jog sent before the stop entered the planner: stopping it"
             );
+            self.planner_may_hold = true;
             self.cancel_jogs();
         } else if let Some(plan) = self.plan.as_mut() {
             plan.mark_accepted();
@@ -522,6 +539,10 @@ impl Bridge {
         }
         let may_start = self.latched.is_none() || self.withdrawing();
         self.end_a_hold(status, may_start);
+        if status.state == MachineState::Idle && self.streamer.all_answered() {
+            // Idle, GRBL runs any block it plans at once: none waits.
+            self.planner_may_hold = false;
+        }
         if status.state == MachineState::Idle
             && !self.streamer.all_answered()
             && now_ns.saturating_sub(self.last_line_ns) > LOST_ANSWER_NS
@@ -596,21 +617,26 @@ impl Bridge {
     /// GRBL holding at rest (a feed-hold STOP) parses no line, and resuming
     /// it with `~` runs whatever it still holds: a line in its receive
     /// buffer (sent before the STOP, or left by an earlier bridge), or a
-    /// block its `Bf:` report shows in the planner. Such a hold is ended by
-    /// a soft reset, which at rest empties both, keeps the position and
-    /// raises no alarm; any other is resumed with `~` when a motion may
-    /// start. (Without `Bf:`, `$10=1`, a block left in the planner cannot be
-    /// seen: see the README on the firmware.)
+    /// block in its planner, which its `Bf:` report shows and which
+    /// without `Bf:` (`$10=1`) may be there whenever a jog was accepted
+    /// after the STOP or nobody has seen GRBL idle since connecting. Such a
+    /// hold is ended by a soft reset, which at rest empties both, keeps the
+    /// position and raises no alarm; any other is resumed with `~` when a
+    /// motion may start.
     fn end_a_hold(&mut self, status: &Status, may_start: bool) {
         if status.state != (MachineState::Hold { complete: true }) || self.resetting {
             return;
         }
         let lines_waiting = !self.streamer.all_answered();
-        let planner_empty = status.buffers.map(|b| b.blocks_queued() == 0);
-        if lines_waiting || planner_empty == Some(false) {
+        let blocks_may_wait = match status.buffers {
+            Some(buffers) => buffers.blocks_queued() > 0,
+            None => self.planner_may_hold,
+        };
+        if lines_waiting || blocks_may_wait {
             warn!(
                 lines_waiting,
-                ?planner_empty,
+                blocks_may_wait,
+                blocks_reported = status.buffers.is_some(),
                 "GRBL holds at rest with what it may still run: soft reset to discard it"
             );
             self.output.push(SOFT_RESET);
@@ -1691,6 +1717,48 @@ mod tests {
         start(&mut bridge, 3, MotionKind::Park, 18);
         bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 19);
         assert_eq!(pump(&mut bridge, 19).len(), 2, "the next motion runs");
+    }
+
+    #[test]
+    fn a_jog_accepted_after_the_stop_is_reset_out_of_the_hold_and_the_next_motion_still_runs() {
+        // No `Bf:`. The STOP met GRBL idle between two jogs, inside the
+        // parse of the first: it held, then planned that jog all the same
+        // and answered `ok`; the second it refused. `~` would run the first.
+        let mut bridge = connected(StopAction::FeedHold);
+        start(&mut bridge, 2, MotionKind::Park, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 12);
+        bridge.on_line("ok", 13);
+        bridge.on_line("error:8", 13);
+        bridge.on_stop(released(1), 14);
+        start(&mut bridge, 3, MotionKind::Park, 15);
+        bridge.take_output();
+        let held = "<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>";
+        bridge.on_line(held, 16);
+        assert_eq!(bridge.take_output(), [SOFT_RESET], "reset, not resumed");
+        bridge.on_line("Grbl 1.1h ['$' for help]", 17);
+        assert_ne!(
+            bridge.phase(),
+            ArmPhase::Fault,
+            "the waiting motion is kept"
+        );
+        assert!(
+            stream(&mut bridge, 17).is_empty(),
+            "nothing until GRBL is idle"
+        );
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 18);
+        assert_eq!(stream(&mut bridge, 18).len(), 2, "the next motion runs");
+        // Seen idle with every line answered: a later hold is resumed.
+        bridge.on_line("ok", 19);
+        bridge.on_line("ok", 19);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 20);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 2, true), 21);
+        bridge.on_stop(released(2), 22);
+        start(&mut bridge, 4, MotionKind::Park, 23);
+        bridge.take_output();
+        bridge.on_line(held, 24);
+        assert_eq!(bridge.take_output(), [CYCLE_START]);
     }
 
     #[test]

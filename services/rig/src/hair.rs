@@ -232,6 +232,18 @@ impl Hair {
         });
     }
 
+    /// The arm's controller reports it still moving (`Jog`, a hold still
+    /// braking): an armed snag's time at rest starts again, whatever the
+    /// positions showed. The real firmware's step trace can stand still for
+    /// a second while its simulator is starved of the CPU and then jump on,
+    /// and a snag caught in such a pause would be pulled the rest of the
+    /// way down by the arm braking on.
+    pub fn arm_moving(&mut self) {
+        if let Some(Snag::Armed { still_s, .. }) = &mut self.snag {
+            *still_s = 0.0;
+        }
+    }
+
     /// True while a snag holds the brush, so that whoever armed one on
     /// several hairs can keep it on the one that caught.
     pub fn snag_caught(&self) -> bool {
@@ -674,6 +686,25 @@ mod tests {
         both([&mut hair, &mut plain], x, 120.0);
         assert!(hair.snag_caught());
         (hair, plain, x)
+    }
+
+    #[test]
+    fn a_snag_waits_for_the_arm_to_report_its_motion_ended() {
+        let (mut hair, _, x) = snagged();
+        hair.advance(x, 130.0, 0.01);
+        // The firmware starved of the CPU: its position stands, its state is `Jog`.
+        for _ in 0..20 {
+            hair.advance(x, 130.0, 0.01);
+            hair.arm_moving();
+        }
+        assert!(!hair.snag_caught());
+        // It brakes on to where it really stops, and says so.
+        hair.advance(x, 128.0, 0.01);
+        for _ in 0..5 {
+            hair.advance(x, 128.0, 0.01);
+        }
+        assert!(hair.snag_caught());
+        assert_eq!(hair.force_n(), SNAG_N);
     }
 
     #[test]

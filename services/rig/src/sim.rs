@@ -64,8 +64,10 @@ impl Head {
         }
     }
 
-    /// Moves the brush to `[x, y, z]` over `dt_s` seconds.
-    fn advance(&mut self, [x, y, z]: [f64; 3], dt_s: f64) {
+    /// Moves the brush to `[x, y, z]` over `dt_s` seconds; `arm_at_rest`
+    /// is the arm's own word that its motion has ended, without which no
+    /// snag catches.
+    fn advance(&mut self, [x, y, z]: [f64; 3], dt_s: f64, arm_at_rest: bool) {
         self.brushed = (0..self.sections.len())
             .min_by(|&a, &b| {
                 let distance = |i: usize| (self.sections[i].0 - y).abs();
@@ -75,6 +77,9 @@ impl Head {
         for (i, (_, hair)) in self.sections.iter_mut().enumerate() {
             let engaged_x = if i == self.brushed { x } else { 0.0 };
             hair.advance(engaged_x, z, dt_s);
+            if !arm_at_rest {
+                hair.arm_moving();
+            }
         }
         // A snag catches once: the section that caught it keeps it.
         if self.brushed().snag_caught() {
@@ -203,7 +208,8 @@ pub fn spawn(
 
 impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
-        self.head.advance(self.controller.position(), 0.0);
+        self.head
+            .advance(self.controller.position(), 0.0, self.arm_at_rest());
         let start = self.start_ns;
         self.record_position(start);
         self.send_to_arm()?;
@@ -237,13 +243,23 @@ impl Sim {
             self.steps += 1;
             let t = self.step_time(self.steps);
             self.controller.step(STEP_NS as f64 * 1e-9);
-            self.head
-                .advance(self.controller.position(), STEP_NS as f64 * 1e-9);
+            let arm_at_rest = self.arm_at_rest();
+            self.head.advance(
+                self.controller.position(),
+                STEP_NS as f64 * 1e-9,
+                arm_at_rest,
+            );
             self.record_events(t);
             self.record_step(t);
             self.send_samples(t)?;
         }
         self.send_samples(now)
+    }
+
+    /// The arm's newest status says its motion has ended (`Idle`, or a
+    /// hold that has come to rest).
+    fn arm_at_rest(&self) -> bool {
+        matches!(self.controller.state_name(), "Idle" | "Hold:0")
     }
 
     fn record_step(&mut self, t: u64) {
@@ -557,15 +573,15 @@ mod tests {
         config.rig.noise_n = 0.0;
         let mut head = Head::new(&config);
         let x = config.arm.engage_x_mm;
-        head.advance([x, 40.0, 150.0], 0.0);
+        head.advance([x, 40.0, 150.0], 0.0, true);
         head.snag(6.0);
-        head.advance([x, 40.0, 150.0], crate::hair::SNAG_CATCH_S);
+        head.advance([x, 40.0, 150.0], crate::hair::SNAG_CATCH_S, true);
         assert_eq!((head.brushed, head.brushed().force_n()), (1, 6.0));
         // Out of the hair in X: free, and the other section was disarmed.
-        head.advance([0.0, 40.0, 150.0], 0.001);
-        head.advance([0.0, 0.0, 150.0], 0.001);
-        head.advance([x, 0.0, 150.0], 0.001);
-        head.advance([x, 0.0, 150.0], 0.001);
+        head.advance([0.0, 40.0, 150.0], 0.001, true);
+        head.advance([0.0, 0.0, 150.0], 0.001, true);
+        head.advance([x, 0.0, 150.0], 0.001, true);
+        head.advance([x, 0.0, 150.0], 0.001, true);
         assert_eq!((head.brushed, head.brushed().force_n()), (0, 0.0));
     }
 
