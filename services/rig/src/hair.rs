@@ -256,7 +256,8 @@ impl Hair {
     /// removes nothing.
     ///
     /// An armed snag catches when the brush has come to rest in the hair:
-    /// at the same X and Z for [`SNAG_CATCH_S`], engaged, between the free
+    /// at the same X and Z for [`SNAG_CATCH_S`] (and the arm not reporting
+    /// motion, see [`Hair::arm_moving`]), engaged, between the free
     /// end and the root. (A brush only pausing does not catch: the real
     /// firmware's reported position can stand for a few milliseconds while
     /// the arm still moves.) A caught snag lets go for good once the brush leaves the
