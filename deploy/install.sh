@@ -70,6 +70,8 @@ chmod 0644 "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
 install -m 0644 deploy/systemd/detangle.target deploy/systemd/detangle-*.service \
   "$DESTDIR/etc/systemd/system/"
 install -m 0644 README.md "$DESTDIR/usr/local/share/doc/detangle/README.md"
+install -d -m 0755 "$DESTDIR/usr/local/share/doc/detangle/docs"
+install -m 0644 docs/*.md "$DESTDIR/usr/local/share/doc/detangle/docs/"
 
 if [ -z "$DESTDIR" ]; then
   if [ -d /run/systemd/system ]; then
