@@ -5,7 +5,6 @@
 //! settings differ from its creator's: whichever process starts first creates
 //! each service, and every other process must ask for exactly the same.
 
-use std::fmt;
 use std::marker::PhantomData;
 
 use iceoryx2::port::listener::Listener;
@@ -96,7 +95,7 @@ pub type FramePublisher = Publisher<Service, [u8], FrameHeader>;
 pub type FrameSubscriber = Subscriber<Service, [u8], FrameHeader>;
 
 fn open_frames(node: &Node<Service>) -> Result<PortFactory<Service, [u8], FrameHeader>, IpcError> {
-    let name = ServiceName::new(CURL_FRAME).map_err(|e| failed(CURL_FRAME)(&e))?;
+    let name = ServiceName::new(CURL_FRAME).map_err(failed(CURL_FRAME))?;
     node.service_builder(&name)
         .publish_subscribe::<[u8]>()
         .user_header::<FrameHeader>()
@@ -108,7 +107,7 @@ fn open_frames(node: &Node<Service>) -> Result<PortFactory<Service, [u8], FrameH
         // each subscriber reserves its buffer of frames of up to 2 MB.
         .max_subscribers(4)
         .open_or_create()
-        .map_err(|e| failed(format!("service {CURL_FRAME}"))(&e))
+        .map_err(failed(format!("service {CURL_FRAME}")))
 }
 
 /// A publisher of frames on [`CURL_FRAME`].
@@ -118,7 +117,7 @@ pub fn frame_publisher(node: &Node<Service>) -> Result<FramePublisher, IpcError>
         .initial_max_slice_len(FRAME_BYTES)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
-        .map_err(|e| failed(format!("publisher of {CURL_FRAME}"))(&e))
+        .map_err(failed(format!("publisher of {CURL_FRAME}")))
 }
 
 /// A subscriber of frames on [`CURL_FRAME`].
@@ -127,7 +126,7 @@ pub fn frame_subscriber(node: &Node<Service>) -> Result<FrameSubscriber, IpcErro
         .subscriber_builder()
         .buffer_size(2)
         .create()
-        .map_err(|e| failed(format!("subscriber of {CURL_FRAME}"))(&e))
+        .map_err(failed(format!("subscriber of {CURL_FRAME}")))
 }
 
 /// Publishes `pixels` (`header.width · header.height` grey bytes), logging
@@ -169,28 +168,28 @@ pub const STOP_EVENT: Event = Event {
 const MAX_SUBSCRIBERS: usize = 8;
 const MAX_EVENT_PORTS: usize = 8;
 
-/// Why an iceoryx2 node, service or port could not be made.
-#[derive(Debug)]
+/// Why an iceoryx2 node, service or port could not be made: what was
+/// being opened, with iceoryx2's own error kept as the source, so that a
+/// caller can tell one failure from another.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot open the {what}: {source}")]
 pub struct IpcError {
     /// What was being opened, e.g. `publisher of detangle/v1/force`.
     pub what: String,
     /// What iceoryx2 said.
-    pub reason: String,
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync>,
 }
 
-impl fmt::Display for IpcError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "cannot open the {}: {}", self.what, self.reason)
-    }
-}
-
-impl std::error::Error for IpcError {}
-
-fn failed(what: impl Into<String>) -> impl FnOnce(&dyn fmt::Debug) -> IpcError {
+/// Turns iceoryx2's error on opening `what` into an [`IpcError`].
+fn failed<E>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
     let what = what.into();
-    move |reason| IpcError {
+    move |source| IpcError {
         what,
-        reason: format!("{reason:?}"),
+        source: Box::new(source),
     }
 }
 
@@ -200,8 +199,8 @@ fn failed(what: impl Into<String>) -> impl FnOnce(&dyn fmt::Debug) -> IpcError {
 pub fn iceoryx_config(ipc: &IpcConfig) -> Result<iceoryx2::config::Config, IpcError> {
     let mut config = iceoryx2::config::Config::default();
     config.global.prefix =
-        FileName::new(ipc.prefix.as_bytes()).map_err(|e| failed("ipc.prefix")(&e))?;
-    let root = Path::new(ipc.root_path.as_bytes()).map_err(|e| failed("ipc.root_path")(&e))?;
+        FileName::new(ipc.prefix.as_bytes()).map_err(failed("ipc.prefix"))?;
+    let root = Path::new(ipc.root_path.as_bytes()).map_err(failed("ipc.root_path"))?;
     config.global.set_root_path(&root);
     Ok(config)
 }
@@ -213,13 +212,13 @@ pub fn iceoryx_config(ipc: &IpcConfig) -> Result<iceoryx2::config::Config, IpcEr
 pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<Service>, IpcError> {
     set_log_level(LogLevel::Warn);
     let config = iceoryx_config(ipc)?;
-    let node_name = NodeName::new(name).map_err(|e| failed("node name")(&e))?;
+    let node_name = NodeName::new(name).map_err(failed("node name"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Service>()
-        .map_err(|e| failed(format!("node {name}"))(&e))?;
+        .map_err(failed(format!("node {name}")))?;
     node.try_cleanup_dead_nodes();
     Ok(node)
 }
@@ -238,7 +237,7 @@ pub unsafe fn remove_instance(ipc: &IpcConfig) -> Result<(), IpcError> {
     let config = iceoryx_config(ipc)?;
     // SAFETY: the caller guarantees that no process uses the instance.
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Service>(&config) }
-        .map_err(|e| failed("instance's node counter")(&e))?;
+        .map_err(failed("instance's node counter"))?;
     remove_empty_dirs(std::path::Path::new(&ipc.root_path));
     Ok(())
 }
@@ -265,7 +264,7 @@ pub fn open<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    let name = ServiceName::new(topic.name).map_err(|e| failed(topic.name)(&e))?;
+    let name = ServiceName::new(topic.name).map_err(failed(topic.name))?;
     node.service_builder(&name)
         .publish_subscribe::<T>()
         .enable_safe_overflow(true)
@@ -274,14 +273,14 @@ where
         .max_publishers(topic.max_publishers)
         .max_subscribers(MAX_SUBSCRIBERS)
         .open_or_create()
-        .map_err(|e| failed(format!("service {}", topic.name))(&e))
+        .map_err(failed(format!("service {}", topic.name)))
 }
 
 fn open_event(
     node: &Node<Service>,
     event: &Event,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>, IpcError> {
-    let name = ServiceName::new(event.name).map_err(|e| failed(event.name)(&e))?;
+    let name = ServiceName::new(event.name).map_err(failed(event.name))?;
     node.service_builder(&name)
         .event()
         .max_notifiers(MAX_EVENT_PORTS)
@@ -290,7 +289,7 @@ fn open_event(
         .disable_notifier_dropped_event()
         .disable_notifier_dead_event()
         .open_or_create()
-        .map_err(|e| failed(format!("event {}", event.name))(&e))
+        .map_err(failed(format!("event {}", event.name)))
 }
 
 /// A notifier on `event`.
@@ -298,7 +297,7 @@ pub fn notifier(node: &Node<Service>, event: &Event) -> Result<Notifier<Service>
     open_event(node, event)?
         .notifier_builder()
         .create()
-        .map_err(|e| failed(format!("notifier of {}", event.name))(&e))
+        .map_err(failed(format!("notifier of {}", event.name)))
 }
 
 /// A listener on `event`.
@@ -306,7 +305,7 @@ pub fn listener(node: &Node<Service>, event: &Event) -> Result<Listener<Service>
     open_event(node, event)?
         .listener_builder()
         .create()
-        .map_err(|e| failed(format!("listener of {}", event.name))(&e))
+        .map_err(failed(format!("listener of {}", event.name)))
 }
 
 /// Rings `notifier`, logging instead of failing, as [`send`] does.
@@ -327,7 +326,7 @@ where
     open(node, topic)?
         .publisher_builder()
         .create()
-        .map_err(|e| failed(format!("publisher of {}", topic.name))(&e))
+        .map_err(failed(format!("publisher of {}", topic.name)))
 }
 
 /// A subscriber on `topic` with the topic's full buffer.
@@ -342,7 +341,7 @@ where
         .subscriber_builder()
         .buffer_size(topic.buffer)
         .create()
-        .map_err(|e| failed(format!("subscriber of {}", topic.name))(&e))
+        .map_err(failed(format!("subscriber of {}", topic.name)))
 }
 
 /// Sends one message, logging instead of failing: a message that cannot be
