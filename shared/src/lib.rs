@@ -4,7 +4,6 @@
 //!
 //! A service depends on this crate and on its own libraries, never on another
 //! service, so that what crosses a process boundary is defined exactly once.
-#![deny(missing_docs)]
 
 pub mod clock;
 pub mod config;

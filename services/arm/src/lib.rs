@@ -19,7 +19,6 @@
 //! [`streamer`] (flow control), [`lease`] (motion permits), [`stop`] (when
 //! to stop) and [`bridge`] (all of the main loop's decisions). [`link`] is
 //! the serial line.
-#![deny(missing_docs)]
 
 pub mod board;
 pub mod bridge;

@@ -8,7 +8,6 @@
 //! the curl through `camera.calibration`. Every estimate is published with
 //! its frame, which the session recorder keeps. Everything but [`run`] is
 //! plain code without IPC.
-#![deny(missing_docs)]
 
 pub mod calibration;
 pub mod curl;

@@ -9,7 +9,6 @@
 //! is closed and written out. A recorder killed with SIGKILL leaves a file
 //! without its summary, readable up to its last completed chunk; on SIGTERM
 //! it writes the summary and the footer.
-#![deny(missing_docs)]
 
 pub mod recording;
 

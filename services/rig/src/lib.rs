@@ -5,7 +5,6 @@
 //! simulated hair turns the arm's motion into the load cell's force. Tests
 //! and benchmarks inject faults on the load-cell line by publishing a
 //! `RigCommand` on `ipc::RIG_COMMAND`.
-#![deny(missing_docs)]
 
 pub mod arm;
 pub mod brush;

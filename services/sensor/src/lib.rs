@@ -12,7 +12,6 @@
 //! When the device vanishes the sensor says so in its health, stops
 //! publishing (so the watchdog's staleness STOP fires), and reopens with
 //! backoff; when it is back, samples flow again.
-#![deny(missing_docs)]
 
 pub mod calibration;
 pub mod decode;

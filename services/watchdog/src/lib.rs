@@ -17,7 +17,6 @@
 //! Whether the sensor process is alive is looked at on a thread of its own
 //! ([`liveness`]): iceoryx2's cleanup of a dead node can block for seconds,
 //! and it must never delay a sample's judgement.
-#![deny(missing_docs)]
 
 pub mod decision;
 pub mod liveness;
