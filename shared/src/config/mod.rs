@@ -1536,7 +1536,7 @@ mod tests {
 
     #[test]
     fn the_shipped_configuration_is_the_defaults() {
-        let text = include_str!("../../deploy/detangle.toml");
+        let text = include_str!("../../../deploy/detangle.toml");
         assert_eq!(
             Config::parse(text, "deploy/detangle.toml").unwrap(),
             Config::default()
