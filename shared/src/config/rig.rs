@@ -1,0 +1,151 @@
+//! `[rig]`: the simulated wig and hardware that stand in for the robot.
+
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+use super::check::range;
+use super::wigs::DEFAULT_WIG;
+
+/// The simulated wig and hardware.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigConfig {
+    /// Name of the wig in the library that hangs in the live rig.
+    pub wig: String,
+    /// What plays the arm's controller: the rig's model or the real firmware.
+    pub arm: RigArm,
+    /// Share of the removable link a stroke removes from the hair it passes.
+    pub removal: f64,
+    /// Standard deviation of the load cell's noise, newtons.
+    pub noise_n: f64,
+    /// Digits the simulated board prints after the decimal point in the
+    /// number, CSV and labelled-newton formats, 0 to 6: a real HX711 board
+    /// prints few, so that at rest its readings repeat exactly (labelled
+    /// grams and kilograms keep their boards' fixed 2 and 5).
+    pub decimals: u32,
+    /// Seed of the noise, so a run is reproducible.
+    pub seed: u64,
+    /// Creep of the load cell's zero, newtons per second, as a bridge
+    /// amplifier warming up shows; 0 for none.
+    pub drift_n_per_s: f64,
+    /// Acceleration of each arm axis, millimetres per second squared (GRBL `$120`…).
+    pub accel_mm_per_s2: f64,
+    /// Fastest feed the arm accepts, millimetres per minute (GRBL `$110`…).
+    pub max_feed_mm_per_min: f64,
+    /// Where the rig writes its record of arm positions and realtime bytes. Empty: none.
+    pub record: String,
+    /// How the simulated board ends its text lines.
+    pub line_ending: LineEnding,
+    /// The simulated board resets when its port is opened (DTR), as most
+    /// Arduino-style boards do: the line in progress is cut, and its banner
+    /// comes before the readings.
+    pub reset_on_open: bool,
+    /// The simulated ADC's count at no load.
+    pub adc_zero_counts: f64,
+    /// The simulated ADC's counts per newton.
+    pub adc_counts_per_newton: f64,
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self {
+            wig: DEFAULT_WIG.to_string(),
+            arm: RigArm::Model,
+            removal: 0.5,
+            noise_n: 0.03,
+            decimals: 4,
+            seed: 1,
+            drift_n_per_s: 0.0,
+            accel_mm_per_s2: 2000.0,
+            max_feed_mm_per_min: 20_000.0,
+            record: String::new(),
+            line_ending: LineEnding::Crlf,
+            reset_on_open: true,
+            adc_zero_counts: 8_000.0,
+            adc_counts_per_newton: 42_000.0,
+        }
+    }
+}
+
+/// What plays the arm's GRBL controller in the rig.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RigArm {
+    /// The rig's own model of GRBL 1.1, stepped in simulated time: fast,
+    /// and checked against the firmware by the rig's differential test.
+    #[serde(rename = "model")]
+    Model,
+    /// The real GRBL 1.1h firmware (grbl-sim, built from
+    /// `../shared/peers/grbl-1.1h`), which the rig relays the line to and
+    /// whose step trace moves the brush.
+    #[serde(rename = "grbl-1.1h")]
+    Grbl11h,
+}
+
+/// How the simulated board ends each text line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LineEnding {
+    /// `\n`.
+    Lf,
+    /// `\r\n`, as Arduino's `println` sends.
+    Crlf,
+    /// A lone `\r`.
+    Cr,
+}
+
+impl LineEnding {
+    /// The bytes that end a line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LineEnding::Lf => "\n",
+            LineEnding::Crlf => "\r\n",
+            LineEnding::Cr => "\r",
+        }
+    }
+}
+
+impl RigConfig {
+    /// Checks the section's keys against their ranges (the wig against the
+    /// library, and the ADC's span against the sensor's range, are checked
+    /// with those sections, in `Config::validate`).
+    pub(super) fn check(&self) -> Result<(), ConfigError> {
+        range("rig.removal", self.removal, 0.01, 1.0)?;
+        range("rig.noise_n", self.noise_n, 0.0, 2.0)?;
+        range("rig.decimals", f64::from(self.decimals), 0.0, 6.0)?;
+        range("rig.drift_n_per_s", self.drift_n_per_s, -1.0, 1.0)?;
+        range(
+            "rig.adc_counts_per_newton",
+            self.adc_counts_per_newton,
+            1.0,
+            1e6,
+        )?;
+        range("rig.accel_mm_per_s2", self.accel_mm_per_s2, 10.0, 50_000.0)?;
+        range(
+            "rig.max_feed_mm_per_min",
+            self.max_feed_mm_per_min,
+            60.0,
+            60_000.0,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Config, refused};
+
+    #[test]
+    fn a_quiet_board_printing_few_decimals_is_accepted_and_too_many_refused() {
+        let config = Config::parse("[rig]\ndecimals = 2\nnoise_n = 0.002\n", "test").unwrap();
+        assert_eq!((config.rig.decimals, config.rig.noise_n), (2, 0.002));
+        let err = Config::parse("[rig]\ndecimals = 7\n", "test").unwrap_err();
+        assert_eq!(err.to_string(), "rig.decimals = 7: must be between 0 and 6");
+    }
+
+    #[test]
+    fn an_adc_span_beyond_24_bits_is_refused() {
+        assert_eq!(
+            refused("[rig]\nadc_zero_counts = 1e8\n"),
+            "rig.adc_zero_counts = 100000000: with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's 8388607 counts"
+        );
+    }
+}
