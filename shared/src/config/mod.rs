@@ -1,0 +1,334 @@
+//! The one TOML configuration file, a section per service.
+//!
+//! Every value has a default for the simulated rig, so an empty file (or no
+//! file) runs the demo. Every value is checked when it is loaded, and an error
+//! names the key, the value and what was allowed, for example
+//! `arm.segment_mm = 0: must be between 0.5 and 50`.
+//!
+//! Each section has a file of its own with its defaults and the check of its
+//! own keys; this one holds [`Config`], its loading, and the rules that tie
+//! one section to another.
+
+mod arm;
+mod camera;
+mod check;
+mod controller;
+mod error;
+mod ipc;
+mod recorder;
+mod rig;
+mod sections;
+mod sensor;
+mod session;
+mod watchdog;
+mod wigs;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+pub use arm::{ArmConfig, StopAction};
+pub use camera::{CameraConfig, DEFAULT_CALIBRATION, FrameSourceKind, Roi};
+pub use controller::{ControllerConfig, Strategy};
+pub use error::ConfigError;
+pub use ipc::{IpcConfig, MAX_IPC_PATH_BYTES, WaitMode};
+pub use recorder::RecorderConfig;
+pub use rig::{LineEnding, RigArm, RigConfig};
+pub use sections::{SECTION_SPACING_MM, Section};
+pub use sensor::{ForceUnit, SensorConfig, SensorFormat};
+pub use session::SessionConfig;
+pub use watchdog::{MIN_AUTO_STALE_MS, MIN_RELEASE_DWELL_MS, WatchdogConfig};
+pub use wigs::{DEFAULT_WIG, Knot, Wig, WigLibrary};
+
+use check::{invalid, range};
+
+/// Everything a detangle process can be told, one section per service,
+/// and the simulated rig's library of wigs.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Where the shared memory lives.
+    pub ipc: IpcConfig,
+    /// The person and the hair: pain threshold and geometry.
+    pub session: SessionConfig,
+    /// The load cell.
+    pub sensor: SensorConfig,
+    /// The curl estimator.
+    pub camera: CameraConfig,
+    /// Algorithm 1.
+    pub controller: ControllerConfig,
+    /// The arm bridge.
+    pub arm: ArmConfig,
+    /// The independent stop.
+    pub watchdog: WatchdogConfig,
+    /// The simulated rig.
+    pub rig: RigConfig,
+    /// The wigs the simulated rig and the experiments can brush.
+    pub wigs: WigLibrary,
+    /// The session recorder.
+    pub recorder: RecorderConfig,
+    /// The sections of the head, brushed in turn; empty for one section
+    /// of `session.hair_length_mm` at Y 0 with the wig `rig.wig`.
+    pub sections: Vec<Section>,
+}
+
+impl Config {
+    /// Reads and checks a configuration file; `None` gives the built-in defaults.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        let Some(path) = path else {
+            return Ok(Config::default());
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Config::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks configuration text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|error| ConfigError::Parse {
+            origin: origin.to_string(),
+            error,
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML, as a process started with it would read it.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("every configuration value has a TOML form")
+    }
+
+    /// The staleness bound the watchdog enforces, nanoseconds.
+    pub fn stale_after_ns(&self) -> u64 {
+        let ms = if self.watchdog.stale_after_ms > 0.0 {
+            self.watchdog.stale_after_ms
+        } else {
+            (3000.0 / self.sensor.rate_hz).max(MIN_AUTO_STALE_MS)
+        };
+        (ms * 1e6) as u64
+    }
+
+    /// The wig hanging in the live rig (`rig.wig`), which validation
+    /// guarantees is in the library.
+    pub fn wig(&self) -> &Wig {
+        self.wigs
+            .get(&self.rig.wig)
+            .expect("validation checks that rig.wig names a wig of the library")
+    }
+
+    /// The sections the controller brushes, in order: those configured, or
+    /// the one that `session.hair_length_mm` and `rig.wig` describe.
+    pub fn sections(&self) -> Vec<Section> {
+        if !self.sections.is_empty() {
+            return self.sections.clone();
+        }
+        vec![Section {
+            name: "hair".into(),
+            y_mm: 0.0,
+            length_mm: self.session.hair_length_mm,
+            curl_ratio: None,
+            wig: self.rig.wig.clone(),
+        }]
+    }
+
+    /// Checks every value against its allowed range: each section's own
+    /// keys first, then the rules that tie one section to another.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.ipc.check()?;
+        self.session.check()?;
+        self.recorder.check()?;
+        self.sensor.check()?;
+        self.camera.check()?;
+        self.controller.check()?;
+        self.arm.check()?;
+        self.watchdog.check()?;
+        self.wigs.check()?;
+        sections::check(&self.sections)?;
+        self.rig.check()?;
+
+        let (session, sensor, rig) = (&self.session, &self.sensor, &self.rig);
+        range(
+            "sensor.tare_limit_n",
+            sensor.tare_limit_n,
+            0.0,
+            session.pain_threshold_n / 2.0,
+        )?;
+        if sensor.range_n <= session.pain_threshold_n {
+            return invalid(
+                "sensor.range_n".into(),
+                sensor.range_n.to_string(),
+                format!(
+                    "must exceed session.pain_threshold_n ({}), or a painful pull could not be measured",
+                    session.pain_threshold_n
+                ),
+            );
+        }
+        if self.controller.overshoot_mm > session.free_end_z_mm {
+            return invalid(
+                "controller.overshoot_mm".into(),
+                self.controller.overshoot_mm.to_string(),
+                format!(
+                    "must not exceed session.free_end_z_mm ({}), or strokes would end below machine zero",
+                    session.free_end_z_mm
+                ),
+            );
+        }
+        let period_ms = 1000.0 / self.watchdog.publish_hz;
+        if self.arm.watchdog_timeout_ms < 2.0 * period_ms {
+            return invalid(
+                "arm.watchdog_timeout_ms".into(),
+                self.arm.watchdog_timeout_ms.to_string(),
+                format!(
+                    "must be at least two periods of watchdog.publish_hz ({} ms), or a live watchdog would look dead",
+                    2.0 * period_ms
+                ),
+            );
+        }
+
+        let in_library = |key: String, name: &str| {
+            self.wigs.get(name).ok_or_else(|| ConfigError::Invalid {
+                key,
+                value: format!("{name:?}"),
+                allowed: format!(
+                    "must name a wig of the library: {}",
+                    self.wigs.names().join(", ")
+                ),
+            })
+        };
+        let wig = in_library("rig.wig".into(), &rig.wig)?;
+        if (wig.length_mm - session.hair_length_mm).abs() > 1e-9 {
+            return invalid(
+                "session.hair_length_mm".into(),
+                session.hair_length_mm.to_string(),
+                format!(
+                    "must be the length of the wig in the rig (rig.wig = {:?} is {} mm long)",
+                    wig.name, wig.length_mm
+                ),
+            );
+        }
+        for (i, section) in self.sections.iter().enumerate() {
+            let wig = in_library(format!("sections[{i}].wig"), &section.wig)?;
+            if (wig.length_mm - section.length_mm).abs() > 1e-9 {
+                return invalid(
+                    format!("sections[{i}].length_mm"),
+                    section.length_mm.to_string(),
+                    format!(
+                        "must be the length of its wig ({:?} is {} mm long)",
+                        wig.name, wig.length_mm
+                    ),
+                );
+            }
+        }
+
+        let full_scale = crate::wire::ADC_FULL_SCALE as f64;
+        let widest = rig.adc_zero_counts.abs() + rig.adc_counts_per_newton * sensor.range_n;
+        if !rig.adc_zero_counts.is_finite() || widest >= full_scale {
+            return invalid(
+                "rig.adc_zero_counts".into(),
+                rig.adc_zero_counts.to_string(),
+                format!(
+                    "with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's {full_scale} counts"
+                ),
+            );
+        }
+        for (key, feed) in [
+            (
+                "controller.feed_mm_per_min",
+                self.controller.feed_mm_per_min,
+            ),
+            (
+                "arm.travel_feed_mm_per_min",
+                self.arm.travel_feed_mm_per_min,
+            ),
+        ] {
+            if feed > rig.max_feed_mm_per_min {
+                return invalid(
+                    key.into(),
+                    feed.to_string(),
+                    format!(
+                        "must not exceed rig.max_feed_mm_per_min ({})",
+                        rig.max_feed_mm_per_min
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What `text` is refused with, for the tests of each section's messages.
+#[cfg(test)]
+fn refused(text: &str) -> String {
+    Config::parse(text, "test").unwrap_err().to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_the_defaults() {
+        let config = Config::parse("", "test").unwrap();
+        assert_eq!(config, Config::default());
+    }
+
+    #[test]
+    fn the_shipped_configuration_is_the_defaults() {
+        let text = include_str!("../../../deploy/detangle.toml");
+        assert_eq!(
+            Config::parse(text, "deploy/detangle.toml").unwrap(),
+            Config::default()
+        );
+    }
+
+    #[test]
+    fn defaults_survive_a_round_trip() {
+        let text = Config::default().to_toml();
+        assert_eq!(Config::parse(&text, "test").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Config::parse("[arm]\nsegmnt_mm = 3\n", "test").unwrap_err();
+        assert!(err.to_string().contains("segmnt_mm"), "{err}");
+    }
+
+    #[test]
+    fn staleness_defaults_to_three_periods_but_at_least_the_floor() {
+        let mut config = Config::default();
+        config.sensor.rate_hz = 10.0;
+        assert_eq!(config.stale_after_ns(), 300_000_000);
+        config.sensor.rate_hz = 2000.0;
+        assert_eq!(config.stale_after_ns(), 20_000_000);
+        config.watchdog.stale_after_ms = 50.0;
+        assert_eq!(config.stale_after_ns(), 50_000_000);
+    }
+
+    #[test]
+    fn missing_file_is_named() {
+        let err = Config::load(Some(Path::new("/nonexistent/detangle.toml"))).unwrap_err();
+        assert!(
+            err.to_string().contains("/nonexistent/detangle.toml"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_file_that_cannot_be_read_or_parsed_is_named_with_the_reason() {
+        let err = Config::load(Some(Path::new("/nonexistent/detangle.toml"))).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "cannot read configuration /nonexistent/detangle.toml: No such file or directory (os error 2)"
+        );
+        assert!(std::error::Error::source(&err).is_some());
+        let err = Config::parse("[arm]\nsegment_mm = \"far\"\n", "test").unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.starts_with("configuration test: TOML parse error at line 2"),
+            "{text}"
+        );
+        assert_eq!(text.trim_end(), text);
+    }
+}
