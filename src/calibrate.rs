@@ -7,11 +7,12 @@
 
 use std::fmt;
 use std::io::{ErrorKind, Read};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use detangle_sensor::decode::{Decoded, Decoder};
-use detangle_shared::config::SensorConfig;
+use detangle_shared::Config;
+use detangle_shared::config::{ConfigError, SensorConfig};
 use detangle_shared::messages::BadInput;
 
 /// Standard gravity, metres per second squared: a mass of `m` kilograms
@@ -22,18 +23,45 @@ pub const G: f64 = 9.806_65;
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
     /// The port could not be opened.
-    #[error("cannot open the load cell at {port}: {reason}{hint}")]
+    #[error("cannot open the load cell at {port}{hint}")]
     Open {
         /// `sensor.port`.
         port: String,
-        /// What the system said.
-        reason: String,
         /// What to do about it.
         hint: &'static str,
+        /// What the system said.
+        source: serialport::Error,
     },
-    /// Reading failed, or too few readings came in time.
-    #[error("{0}")]
-    Read(String),
+    /// Too few readings came in time.
+    #[error(
+        "only {got} of {wanted} readings from {port} in {seconds:.1} s; rejected: {rejected} (check sensor.format, sensor.baud and sensor.rate_hz)"
+    )]
+    TooFew {
+        /// `sensor.port`.
+        port: String,
+        /// Readings decoded.
+        got: usize,
+        /// Readings asked for.
+        wanted: usize,
+        /// How long it waited, seconds.
+        seconds: f64,
+        /// What the decoder rejected meanwhile, by kind.
+        rejected: String,
+    },
+    /// The port closed while reading.
+    #[error("{port} closed")]
+    Closed {
+        /// `sensor.port`.
+        port: String,
+    },
+    /// Reading the port failed.
+    #[error("reading {port}")]
+    Read {
+        /// `sensor.port`.
+        port: String,
+        /// What the system said.
+        source: std::io::Error,
+    },
     /// The readings with the mass did not differ from those without.
     #[error(
         "the reading changed by {change} with {mass_g} g on the brush: is the mass hanging from it, and is sensor.format right?"
@@ -44,14 +72,60 @@ pub enum CalibrateError {
         /// The mass, grams.
         mass_g: f64,
     },
-    /// The configuration file could not be read, edited or written.
-    #[error("{path}: {reason}")]
+    /// The readings of one measurement spread more than
+    /// `sensor.tare_limit_n`: a swinging mass or a touched brush.
+    #[error(
+        "the readings {what} spread {spread_n:.2} N, more than sensor.tare_limit_n ({limit_n} N): let the brush settle and calibrate again; nothing was written"
+    )]
+    Unsettled {
+        /// Which measurement: with nothing on the brush, or with the mass.
+        what: &'static str,
+        /// Their spread, newtons.
+        spread_n: f64,
+        /// `sensor.tare_limit_n`.
+        limit_n: f64,
+    },
+    /// The operator's input closed before the calibration was done.
+    #[error("the input closed before Enter was pressed; nothing was written")]
+    InputClosed,
+    /// The operator's terminal could not be written or read.
+    #[error("waiting for Enter")]
+    Prompt(#[source] std::io::Error),
+    /// The configuration file could not be read, replaced or written.
+    #[error("{}", .path.display())]
     File {
         /// The file.
-        path: String,
-        /// What went wrong.
-        reason: String,
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
     },
+    /// The configuration file's text could not take the calibration.
+    #[error("{}", .path.display())]
+    Edit {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with its text.
+        source: EditError,
+    },
+    /// The calibrated file would not load, so it was not written.
+    #[error("{}: the calibrated file would not load", .path.display())]
+    WouldNotLoad {
+        /// The file.
+        path: PathBuf,
+        /// Why it would not load.
+        source: ConfigError,
+    },
+}
+
+/// Why a configuration's text could not take `sensor.zero` and `sensor.scale`.
+#[derive(Debug, thiserror::Error)]
+pub enum EditError {
+    /// The text is not TOML.
+    #[error(transparent)]
+    Toml(#[from] toml_edit::TomlError),
+    /// `sensor` is there but is not a table.
+    #[error("[sensor] is not a table")]
+    SensorNotATable,
 }
 
 /// The mean of a run of readings and how far they spread.
@@ -88,14 +162,15 @@ impl Port {
         let port = serialport::new(&config.port, config.baud)
             .timeout(Duration::from_millis(50))
             .open_native()
-            .map_err(|e| CalibrateError::Open {
+            .map_err(|source| CalibrateError::Open {
                 port: config.port.clone(),
-                hint: if e.to_string().contains("busy") || e.to_string().contains("EBUSY") {
+                hint: if source.to_string().contains("busy") || source.to_string().contains("EBUSY")
+                {
                     " (stop the sensor service first: systemctl stop detangle-sensor)"
                 } else {
                     ""
                 },
-                reason: e.to_string(),
+                source,
             })?;
         let mut decoder = Decoder::new(config);
         decoder.reset();
@@ -118,23 +193,27 @@ impl Port {
         let mut buffer = [0u8; 512];
         while readings.len() < count {
             if Instant::now() > deadline {
-                return Err(CalibrateError::Read(format!(
-                    "only {} of {count} readings from {} in {:.1} s; rejected: {} (check sensor.format, sensor.baud and sensor.rate_hz)",
-                    readings.len(),
-                    self.config.port,
-                    timeout.as_secs_f64(),
-                    describe_rejected(&rejected)
-                )));
+                return Err(CalibrateError::TooFew {
+                    port: self.config.port.clone(),
+                    got: readings.len(),
+                    wanted: count,
+                    seconds: timeout.as_secs_f64(),
+                    rejected: describe_rejected(&rejected),
+                });
             }
             let n = match self.port.read(&mut buffer) {
-                Ok(0) => return Err(CalibrateError::Read(format!("{} closed", self.config.port))),
+                Ok(0) => {
+                    return Err(CalibrateError::Closed {
+                        port: self.config.port.clone(),
+                    });
+                }
                 Ok(n) => n,
                 Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::Interrupted) => 0,
-                Err(e) => {
-                    return Err(CalibrateError::Read(format!(
-                        "reading {}: {e}",
-                        self.config.port
-                    )));
+                Err(source) => {
+                    return Err(CalibrateError::Read {
+                        port: self.config.port.clone(),
+                        source,
+                    });
                 }
             };
             self.decoder.feed(&buffer[..n], |decoded| match decoded {
@@ -186,13 +265,13 @@ pub fn calibration(empty: f64, loaded: f64, mass_g: f64) -> Result<(f64, f64), C
 
 /// `text` (a configuration file) with `sensor.zero` and `sensor.scale` set,
 /// and every other line, comment and blank as it was.
-pub fn with_calibration(text: &str, zero: f64, scale: f64) -> Result<String, String> {
-    let mut document: toml_edit::DocumentMut = text.parse().map_err(|e| format!("{e}"))?;
+pub fn with_calibration(text: &str, zero: f64, scale: f64) -> Result<String, EditError> {
+    let mut document: toml_edit::DocumentMut = text.parse()?;
     let sensor = document
         .entry("sensor")
         .or_insert_with(|| toml_edit::Item::Table(toml_edit::Table::new()))
         .as_table_like_mut()
-        .ok_or("[sensor] is not a table")?;
+        .ok_or(EditError::SensorNotATable)?;
     for (key, value) in [("zero", zero), ("scale", scale)] {
         match sensor.get_mut(key).and_then(|item| item.as_value_mut()) {
             // Keeps the comments around the old value.
@@ -213,17 +292,96 @@ pub fn with_calibration(text: &str, zero: f64, scale: f64) -> Result<String, Str
 /// text goes to a temporary file beside it, which then replaces the file,
 /// so a crash leaves the old file or the new one, never half of either.
 pub fn write_calibration(path: &Path, zero: f64, scale: f64) -> Result<(), CalibrateError> {
-    let fail = |reason: String| CalibrateError::File {
-        path: path.display().to_string(),
-        reason,
+    let file = |source| CalibrateError::File {
+        path: path.to_path_buf(),
+        source,
     };
-    let text = std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
-    let edited = with_calibration(&text, zero, scale).map_err(fail)?;
-    detangle_shared::Config::parse(&edited, &path.display().to_string())
-        .map_err(|e| fail(format!("the calibrated file would not load: {e}")))?;
+    let text = std::fs::read_to_string(path).map_err(file)?;
+    let edited = with_calibration(&text, zero, scale).map_err(|source| CalibrateError::Edit {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Config::parse(&edited, &path.display().to_string()).map_err(|source| {
+        CalibrateError::WouldNotLoad {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
     let temporary = path.with_extension("toml.calibrating");
-    std::fs::write(&temporary, edited).map_err(|e| fail(e.to_string()))?;
-    std::fs::rename(&temporary, path).map_err(|e| fail(e.to_string()))
+    std::fs::write(&temporary, edited).map_err(file)?;
+    std::fs::rename(&temporary, path).map_err(file)
+}
+
+/// Refuses a calibration whose measurements spread more than
+/// `sensor.tare_limit_n` once in newtons: a swinging mass or a touched
+/// brush spreads the readings, and a calibration taken that way is off.
+pub fn check_settled(
+    empty: &Measured,
+    loaded: &Measured,
+    scale: f64,
+    limit_n: f64,
+) -> Result<(), CalibrateError> {
+    for (what, measured) in [
+        ("with nothing on the brush", empty),
+        ("with the mass", loaded),
+    ] {
+        let spread_n = (scale * measured.spread).abs();
+        if spread_n > limit_n {
+            return Err(CalibrateError::Unsettled {
+                what,
+                spread_n,
+                limit_n,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// `detangle calibrate`: asks the operator to empty the brush, then to hang
+/// `mass_g` grams from it, averaging `samples` readings each time, and
+/// writes the calibration into the configuration file `path` (which
+/// `config` was loaded from) only if both measurements were settled.
+pub fn run(
+    config: &Config,
+    path: &Path,
+    mass_g: f64,
+    samples: usize,
+) -> Result<(), CalibrateError> {
+    let mut port = Port::open(&config.sensor)?;
+    println!(
+        "calibrating the load cell at {} ({:?} format)",
+        config.sensor.port, config.sensor.format
+    );
+    prompt("Take everything off the brush, then press Enter.")?;
+    let empty = port.measure(samples)?;
+    println!("  no load: {empty}");
+    prompt(&format!(
+        "Hang {mass_g} g from the brush, then press Enter."
+    ))?;
+    let loaded = port.measure(samples)?;
+    println!("  {mass_g} g: {loaded}");
+    let (zero, scale) = calibration(empty.mean, loaded.mean, mass_g)?;
+    check_settled(&empty, &loaded, scale, config.sensor.tare_limit_n)?;
+    write_calibration(path, zero, scale)?;
+    println!(
+        "wrote sensor.zero = {zero} and sensor.scale = {scale} to {}",
+        path.display()
+    );
+    Ok(())
+}
+
+/// Shows `text` and waits for Enter; an input that closes first ends the
+/// calibration before anything is written.
+fn prompt(text: &str) -> Result<(), CalibrateError> {
+    use std::io::Write as _;
+    println!("{text}");
+    std::io::stdout().flush().map_err(CalibrateError::Prompt)?;
+    let mut line = String::new();
+    match std::io::stdin().read_line(&mut line) {
+        Ok(0) => Err(CalibrateError::InputClosed),
+        Ok(_) => Ok(()),
+        Err(e) => Err(CalibrateError::Prompt(e)),
+    }
 }
 
 #[cfg(test)]
@@ -257,7 +415,7 @@ mod tests {
             ]
         );
         assert_eq!(SHIPPED.lines().count(), edited.lines().count());
-        let config = detangle_shared::Config::parse(&edited, "edited").unwrap();
+        let config = Config::parse(&edited, "edited").unwrap();
         assert_eq!((config.sensor.zero, config.sensor.scale), (8123.5, 2.5e-5));
     }
 
@@ -269,8 +427,59 @@ mod tests {
             edited.starts_with("# mine\n[session]\npain_threshold_n = 8.0\n"),
             "{edited}"
         );
-        let config = detangle_shared::Config::parse(&edited, "edited").unwrap();
+        let config = Config::parse(&edited, "edited").unwrap();
         assert_eq!((config.sensor.zero, config.sensor.scale), (1.0, 2.0));
         assert_eq!(config.session.pain_threshold_n, 8.0);
+    }
+
+    #[test]
+    fn a_spread_above_the_tare_limit_in_newtons_refuses_the_calibration() {
+        let measured = |spread: f64| Measured {
+            mean: 0.0,
+            spread,
+            count: 500,
+        };
+        // At 1e-3 N per reading unit, 0.2 N is 200 units.
+        assert!(check_settled(&measured(150.0), &measured(190.0), 1e-3, 0.2).is_ok());
+        let err = check_settled(&measured(100.0), &measured(201.0), 1e-3, 0.2).unwrap_err();
+        assert!(
+            err.to_string().starts_with(
+                "the readings with the mass spread 0.20 N, more than sensor.tare_limit_n (0.2 N)"
+            ),
+            "{err}"
+        );
+        // A negative scale (the cell mounted the other way) spreads the same.
+        let err = check_settled(&measured(300.0), &measured(0.0), -1e-3, 0.2).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                CalibrateError::Unsettled {
+                    what: "with nothing on the brush",
+                    ..
+                }
+            ),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_file_that_is_not_toml_is_named_and_left_alone() {
+        let path =
+            std::env::temp_dir().join(format!("detangle-calibrate-{}.toml", std::process::id()));
+        std::fs::write(&path, "[sensor\n").unwrap();
+        let err = write_calibration(&path, 1.0, 2.0).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                CalibrateError::Edit {
+                    source: EditError::Toml(_),
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert_eq!(err.to_string(), path.display().to_string());
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "[sensor\n");
+        let _ = std::fs::remove_file(&path);
     }
 }

@@ -9,11 +9,12 @@
 //! (see [`session_point`]): a point the sigmoid already meets, which keeps
 //! a fit from growing longer than what was safe.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use detangle_experiments::fit;
 use detangle_experiments::plot;
-use detangle_experiments::table::Table;
+use detangle_experiments::table::{Table, TableError};
+use detangle_shared::Config;
 use detangle_shared::model::{self, SafeLength};
 
 use crate::report;
@@ -21,13 +22,28 @@ use crate::report;
 /// Why `k` could not be fitted.
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
-    /// An input could not be read.
-    #[error("{path}: {reason}")]
+    /// An input's rows are not points.
+    #[error("{}: {reason}", .path.display())]
     Input {
         /// The file.
-        path: String,
+        path: PathBuf,
         /// What is wrong with it.
         reason: String,
+    },
+    /// A CSV input could not be read.
+    #[error(transparent)]
+    Table(#[from] TableError),
+    /// A recording could not be read.
+    #[error(transparent)]
+    Recording(#[from] report::ReportError),
+    /// A recording gives no point.
+    #[error(
+        "{}: no configuration, no curl estimate, or a first stroke that was stopped or reached the pain threshold, in the recording",
+        .path.display()
+    )]
+    NoSessionPoint {
+        /// The recording.
+        path: PathBuf,
     },
     /// No `k` keeps the sigmoid below every point.
     #[error("no steepness k keeps the sigmoid below every point: {0}")]
@@ -37,19 +53,39 @@ pub enum FitError {
     Plot(#[from] plot::PlotError),
 }
 
+/// `detangle fit-k`: fits `k` below the points of every input (with the
+/// sigmoid's centre from `config`), draws the fit to `png` and prints `k`
+/// beside the paper's.
+pub fn run(inputs: &[PathBuf], png: &Path, config: &Config) -> Result<(), FitError> {
+    let c = config.controller.c;
+    let mut all = vec![];
+    for input in inputs {
+        all.extend(points(input)?);
+    }
+    let k = fit_and_plot(&all, c, png)?;
+    println!(
+        "k = {k:.3} from {} points (c = {c}); the paper's k = 8.5\n{}",
+        all.len(),
+        png.display()
+    );
+    Ok(())
+}
+
 /// The points of one input file: a CSV or a recorded session (`.mcap`).
 pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
     let fail = |reason: String| FitError::Input {
-        path: path.display().to_string(),
+        path: path.to_path_buf(),
         reason,
     };
     if path.extension().is_some_and(|e| e == "mcap") {
-        let session = report::read(path).map_err(|e| fail(e.to_string()))?;
-        return session_point(&session).map(|p| vec![p]).ok_or_else(|| {
-            fail("no configuration, no curl estimate, or a first stroke that was stopped or reached the pain threshold, in the recording".into())
-        });
+        let session = report::read(path)?;
+        return session_point(&session)
+            .map(|p| vec![p])
+            .ok_or_else(|| FitError::NoSessionPoint {
+                path: path.to_path_buf(),
+            });
     }
-    let table = Table::read(path).map_err(|e| fail(e.to_string()))?;
+    let table = Table::read(path)?;
     let points: Vec<SafeLength> = table
         .rows()
         .map(|row| SafeLength {

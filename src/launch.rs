@@ -3,16 +3,15 @@
 //! so that no process and no shared-memory file of the instance is left.
 
 use std::collections::HashSet;
-use std::fmt;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
 use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc::{self, Service};
-use detangle_shared::messages::{Heartbeat, Role, StrokeReport};
+use detangle_shared::messages::{Heartbeat, Role, SessionOutcome, StrokeReport};
 use detangle_shared::process::Shutdown;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
@@ -23,9 +22,10 @@ use nix::unistd::Pid;
 const TERM_GRACE: Duration = Duration::from_secs(5);
 
 /// Why a session could not be run.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     /// A file of the run directory could not be written or read.
+    #[error("{}", .path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -33,6 +33,7 @@ pub enum LaunchError {
         source: std::io::Error,
     },
     /// A process binary could not be started.
+    #[error("cannot start {} (build it with cargo build --release)", .binary.display())]
     Spawn {
         /// The binary.
         binary: PathBuf,
@@ -40,6 +41,7 @@ pub enum LaunchError {
         source: std::io::Error,
     },
     /// A child exited while the session needed it.
+    #[error("detangle-{} exited ({status}); its log ends:\n{log_tail}", .role.name())]
     ChildExited {
         /// Which process.
         role: Role,
@@ -49,63 +51,84 @@ pub enum LaunchError {
         log_tail: String,
     },
     /// Not every process said it was ready in time.
+    #[error("not ready in time: {}", binary_names(.missing))]
     NotReady {
         /// The processes still silent.
         missing: Vec<Role>,
     },
     /// Nothing was heard from the controller for too long.
+    #[error("no stroke report for {seconds} s")]
     Silent {
         /// How long, seconds.
         seconds: u64,
     },
     /// The operator asked to stop.
+    #[error("interrupted")]
     Interrupted,
     /// The session's own iceoryx2 ports could not be opened.
-    Ipc(ipc::IpcError),
+    #[error(transparent)]
+    Ipc(#[from] ipc::IpcError),
+    /// Ctrl-C could not be caught, so a session could not be shut down
+    /// cleanly on it.
+    #[error("installing the Ctrl-C handler")]
+    Interrupts(#[source] ctrlc::Error),
+    /// This executable's folder, where the process binaries are, is unknown.
+    #[error("locating the detangle binaries")]
+    BinDir(#[source] std::io::Error),
+    /// Under `cargo run`, cargo could not be started to build the process binaries.
+    #[error("building the process binaries")]
+    BuildSpawn(#[source] std::io::Error),
+    /// Under `cargo run`, building the process binaries failed.
+    #[error("building the process binaries failed ({0})")]
+    BuildFailed(ExitStatus),
 }
 
-impl fmt::Display for LaunchError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            LaunchError::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            LaunchError::Spawn { binary, source } => {
-                write!(
-                    f,
-                    "cannot start {}: {source} (build it with cargo build --release)",
-                    binary.display()
-                )
-            }
-            LaunchError::ChildExited {
-                role,
-                status,
-                log_tail,
-            } => {
-                write!(
-                    f,
-                    "detangle-{} exited ({status}); its log ends:\n{log_tail}",
-                    role.name()
-                )
-            }
-            LaunchError::NotReady { missing } => {
-                let names: Vec<_> = missing
-                    .iter()
-                    .map(|r| format!("detangle-{}", r.name()))
-                    .collect();
-                write!(f, "not ready in time: {}", names.join(", "))
-            }
-            LaunchError::Silent { seconds } => write!(f, "no stroke report for {seconds} s"),
-            LaunchError::Interrupted => write!(f, "interrupted"),
-            LaunchError::Ipc(e) => write!(f, "{e}"),
+fn binary_names(roles: &[Role]) -> String {
+    let names: Vec<_> = roles
+        .iter()
+        .map(|r| format!("detangle-{}", r.name()))
+        .collect();
+    names.join(", ")
+}
+
+/// Installs the Ctrl-C (and SIGTERM) handler a command that runs processes
+/// needs, so that an interrupt shuts them down instead of leaving them.
+pub fn install_shutdown() -> Result<Shutdown, LaunchError> {
+    Shutdown::install().map_err(LaunchError::Interrupts)
+}
+
+/// The folder of the process binaries: beside the running executable.
+/// Under `cargo run`, which builds only `detangle`, the process binaries
+/// are built first (a no-op when they are up to date), so `cargo run
+/// --release -- demo` works on a fresh checkout.
+pub fn bin_dir() -> Result<PathBuf, LaunchError> {
+    let exe = std::env::current_exe().map_err(LaunchError::BinDir)?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| {
+            LaunchError::BinDir(std::io::Error::other(format!(
+                "{} names no folder",
+                exe.display()
+            )))
+        })?
+        .to_path_buf();
+    if let (Some(cargo), Some(manifest)) = (
+        std::env::var_os("CARGO"),
+        std::env::var_os("CARGO_MANIFEST_DIR"),
+    ) {
+        let mut build = Command::new(cargo);
+        build
+            .current_dir(manifest)
+            .args(["build", "--quiet", "--bins"]);
+        if dir.ends_with("release") {
+            build.arg("--release");
+        }
+        let status = build.status().map_err(LaunchError::BuildSpawn)?;
+        if !status.success() {
+            return Err(LaunchError::BuildFailed(status));
         }
     }
-}
-
-impl std::error::Error for LaunchError {}
-
-impl From<ipc::IpcError> for LaunchError {
-    fn from(e: ipc::IpcError) -> Self {
-        LaunchError::Ipc(e)
-    }
+    Ok(dir)
 }
 
 /// Points a configuration at a run directory: its own iceoryx2 instance
@@ -313,6 +336,26 @@ impl System {
                 });
             }
             std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Every stroke report of the session, up to the one that ends it, each
+    /// shown to `each` as it comes; a controller silent for twice its
+    /// motion timeout (and ten seconds more) ends the wait with an error.
+    pub fn reports_until_the_end(
+        &mut self,
+        shutdown: &Shutdown,
+        mut each: impl FnMut(&StrokeReport),
+    ) -> Result<Vec<StrokeReport>, LaunchError> {
+        let silence = Duration::from_secs_f64(self.config.controller.motion_timeout_s * 2.0 + 10.0);
+        let mut reports = vec![];
+        loop {
+            let report = self.next_report(silence, shutdown)?;
+            each(&report);
+            reports.push(report);
+            if report.outcome != SessionOutcome::Brushing {
+                return Ok(reports);
+            }
         }
     }
 

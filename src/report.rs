@@ -39,25 +39,49 @@ pub struct Session {
 /// Why a report could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    /// The file could not be read or is no MCAP file.
-    #[error("{path}: {reason}")]
+    /// The file could not be read.
+    #[error("{}", .path.display())]
     Read {
         /// The file.
-        path: String,
-        /// What went wrong.
-        reason: String,
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is no MCAP file.
+    #[error("{}", .path.display())]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// What the MCAP reader said.
+        source: mcap::McapError,
     },
     /// A plot could not be drawn.
     #[error(transparent)]
     Plot(#[from] plot::PlotError),
     /// The output folder could not be made.
-    #[error("{path}: {source}")]
+    #[error("{}", .path.display())]
     Folder {
         /// The folder.
-        path: String,
+        path: PathBuf,
         /// What the OS said.
         source: std::io::Error,
     },
+}
+
+/// `detangle report`: draws the plots of the session recorded in `file`
+/// into `out` and prints their paths; says so when the file was cut short.
+pub fn run(file: &Path, out: &Path) -> Result<(), ReportError> {
+    let session = read(file)?;
+    for path in write(&session, out)? {
+        println!("{}", path.display());
+    }
+    if let Some(why) = &session.cut_short {
+        eprintln!(
+            "{}: read up to its last completed chunk ({why})",
+            file.display()
+        );
+    }
+    Ok(())
 }
 
 fn stamp_ns(message: &Value) -> u64 {
@@ -66,13 +90,16 @@ fn stamp_ns(message: &Value) -> u64 {
 
 /// Reads the session recorded in `path`, up to its last completed chunk.
 pub fn read(path: &Path) -> Result<Session, ReportError> {
-    let fail = |reason: String| ReportError::Read {
-        path: path.display().to_string(),
-        reason,
+    let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let not_mcap = |source| ReportError::Mcap {
+        path: path.to_path_buf(),
+        source,
     };
-    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
     let mut session = Session::default();
-    for record in mcap::read::LinearReader::new(&bytes).map_err(|e| fail(e.to_string()))? {
+    for record in mcap::read::LinearReader::new(&bytes).map_err(not_mcap)? {
         match record {
             Ok(mcap::records::Record::Metadata(m))
                 if m.name == detangle_recorder::recording::CONFIG_NAME =>
@@ -93,7 +120,7 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
             Err(_) => break,
         }
     }
-    for message in mcap::MessageStream::new(&bytes).map_err(|e| fail(e.to_string()))? {
+    for message in mcap::MessageStream::new(&bytes).map_err(not_mcap)? {
         let message = match message {
             Ok(message) => message,
             Err(e) => {
@@ -126,7 +153,7 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
 /// peak per stroke) and `summary.png` into `out`; returns their paths.
 pub fn write(session: &Session, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
     std::fs::create_dir_all(out).map_err(|source| ReportError::Folder {
-        path: out.display().to_string(),
+        path: out.to_path_buf(),
         source,
     })?;
     let f_t = session

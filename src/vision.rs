@@ -10,14 +10,66 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context as _, Result};
 use detangle_camera::curl::{gradient_sums, gradient_sums_baseline};
 use detangle_camera::synthetic::{HairColour, Lighting};
-use detangle_camera::{Calibration, Estimator, WigImage};
-use detangle_experiments::plot::{self, Panel, Series, Style};
+use detangle_camera::{Calibration, CameraError, Estimator, WigImage};
+use detangle_experiments::plot::{self, Panel, PlotError, Series, Style};
+use detangle_shared::Config;
 use detangle_shared::config::CameraConfig;
 use detangle_shared::messages::PixelRect;
 use serde::Serialize;
+
+use crate::output::{self, OutputError};
+
+/// Why a vision command could not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum VisionError {
+    /// The output folder could not be made.
+    #[error("cannot create {}", .path.display())]
+    Folder {
+        /// The folder.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// An image could not be written.
+    #[error("cannot write {}", .path.display())]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// What the encoder or the OS said.
+        source: image::ImageError,
+    },
+    /// `truth.csv` could not be written.
+    #[error("cannot write {}", .path.display())]
+    Truth {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The estimator could not measure a case.
+    #[error("measuring {file}")]
+    Measure {
+        /// The case's file name.
+        file: String,
+        /// Why not.
+        source: CameraError,
+    },
+    /// The measured ratios do not span enough to fit a calibration.
+    #[error("the set has too few distinct ratios to fit a calibration")]
+    TooFewRatios,
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// A requested output file could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    /// The bench's fast path disagreed with the baseline, so its timings
+    /// mean nothing.
+    #[error("the fast path's sums differ from imageproc's")]
+    SumsDiffer,
+}
 
 /// The file name `wig-image` gives `wig`: its curl, colour, lighting and seed.
 pub fn file_name(wig: &WigImage) -> String {
@@ -60,15 +112,18 @@ pub fn eval_set(curls: usize, width: u32, height: u32) -> Vec<WigImage> {
 /// Writes every case's PNG (in colour, as a camera would give it) and a
 /// `truth.csv` of file, `R/P`, colour, lighting and seed into `out`;
 /// returns the CSV's path.
-pub fn write_set(cases: &[WigImage], out: &Path) -> Result<PathBuf> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+pub fn write_set(cases: &[WigImage], out: &Path) -> Result<PathBuf, VisionError> {
+    create_folder(out)?;
     let mut csv = String::from("file,r_over_p,colour,lighting,seed\n");
     for (i, wig) in cases.iter().enumerate() {
         let name = file_name(wig);
         let path = out.join(&name);
         wig.render_rgb()
             .save(&path)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+            .map_err(|source| VisionError::Image {
+                path: path.clone(),
+                source,
+            })?;
         csv += &format!(
             "{name},{},{},{},{}\n",
             wig.curl,
@@ -79,8 +134,81 @@ pub fn write_set(cases: &[WigImage], out: &Path) -> Result<PathBuf> {
         progress("wig-image", i + 1, cases.len());
     }
     let truth = out.join("truth.csv");
-    std::fs::write(&truth, csv).with_context(|| format!("cannot write {}", truth.display()))?;
+    std::fs::write(&truth, csv).map_err(|source| VisionError::Truth {
+        path: truth.clone(),
+        source,
+    })?;
     Ok(truth)
+}
+
+fn create_folder(path: &Path) -> Result<(), VisionError> {
+    std::fs::create_dir_all(path).map_err(|source| VisionError::Folder {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// `detangle wig-image`: writes the set of `curls` values of `R/P` in
+/// frames of `width`×`height` into `out` and prints how many and where the
+/// truth is, for looking at or replaying through the camera.
+pub fn write_wig_images(
+    out: &Path,
+    curls: usize,
+    width: u32,
+    height: u32,
+) -> Result<(), VisionError> {
+    let cases = eval_set(curls, width, height);
+    let truth = write_set(&cases, out)?;
+    println!("{} images\n{}", cases.len(), truth.display());
+    Ok(())
+}
+
+/// `detangle vision-eval`: measures the 640×480 set of `curls` values with
+/// the camera `config` sets up, prints the table, and writes the scatter
+/// and the fitted calibration into `out` (and everything to `json`).
+pub fn run_eval(
+    config: &Config,
+    out: &Path,
+    json: Option<&Path>,
+    curls: usize,
+) -> Result<(), VisionError> {
+    let cases = eval_set(curls, 640, 480);
+    let evaluation = evaluate(&cases, &config.camera)?;
+    print!("{}", evaluation.table());
+    create_folder(out)?;
+    let png = out.join("vision-eval.png");
+    evaluation.plot(&png)?;
+    let calibration = out.join("calibration.toml");
+    output::write_text(
+        &calibration,
+        &format!("[camera]\n{}", evaluation.calibration_toml()),
+    )?;
+    println!(
+        "fitted: {}{}\n{}",
+        evaluation.calibration_toml(),
+        png.display(),
+        calibration.display()
+    );
+    if let Some(path) = json {
+        output::write_json(path, &evaluation)?;
+    }
+    Ok(())
+}
+
+/// `detangle bench vision`: times both paths `runs` times on 640×480,
+/// 1280×720 and 1920×1080 frames, prints the table (and writes it to
+/// `json`), and fails if the paths disagree.
+pub fn run_bench(runs: usize, json: Option<&Path>) -> Result<(), VisionError> {
+    let sizes = [(640, 480), (1280, 720), (1920, 1080)];
+    let timings = bench(&sizes, runs);
+    print!("{}", bench_table(&timings));
+    if let Some(path) = json {
+        output::write_json(path, &timings)?;
+    }
+    if timings.iter().any(|t| !t.same_result) {
+        return Err(VisionError::SumsDiffer);
+    }
+    Ok(())
 }
 
 /// One measured case.
@@ -121,14 +249,17 @@ pub struct Evaluation {
 
 /// Measures every case with the estimator `camera` configures (automatic
 /// crop and its calibration) and fits a calibration over them.
-pub fn evaluate(cases: &[WigImage], camera: &CameraConfig) -> Result<Evaluation> {
+pub fn evaluate(cases: &[WigImage], camera: &CameraConfig) -> Result<Evaluation, VisionError> {
     let estimator = Estimator::new(camera);
     let mut measured = vec![];
     for (i, wig) in cases.iter().enumerate() {
         let image = wig.render();
         let estimate = estimator
             .estimate(&image)
-            .with_context(|| format!("measuring {}", file_name(wig)))?;
+            .map_err(|source| VisionError::Measure {
+                file: file_name(wig),
+                source,
+            })?;
         let raw = estimate.sum_abs_gy / estimate.sum_abs_gx;
         let c = estimate.crop;
         measured.push(Measured {
@@ -150,7 +281,7 @@ pub fn evaluate(cases: &[WigImage], camera: &CameraConfig) -> Result<Evaluation>
             .map(|m| (m.raw_ratio, m.r_over_p))
             .collect::<Vec<_>>(),
     )
-    .context("the set has too few distinct ratios to fit a calibration")?;
+    .ok_or(VisionError::TooFewRatios)?;
     Ok(Evaluation {
         spearman_raw: spearman(&column(|m| m.raw_ratio), &truth),
         spearman_paper: spearman(&column(|m| m.paper_rc), &truth),
@@ -212,7 +343,7 @@ impl Evaluation {
 
     /// The scatter of R_C against `R/P` (as the paper's Fig. 4, bottom): the
     /// paper's saturating ratio and the calibrated curl, with the identity.
-    pub fn plot(&self, path: &Path) -> Result<()> {
+    pub fn plot(&self, path: &Path) -> Result<(), PlotError> {
         let points = |f: fn(&Measured) -> f64| -> Vec<(f64, f64)> {
             self.cases.iter().map(|m| (m.r_over_p, f(m))).collect()
         };
@@ -250,8 +381,7 @@ impl Evaluation {
             ],
             threshold: None,
         };
-        plot::save_png(path, &[panel])?;
-        Ok(())
+        plot::save_png(path, &[panel])
     }
 }
 

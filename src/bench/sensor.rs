@@ -1,6 +1,7 @@
-//! `detangle bench sensor`: how fast the sensor's one parser takes each
-//! format, and how long a sample takes from the board writing it to the
-//! sensor publishing it, beside baselines measured in the same run.
+//! The measurements of `detangle bench sensor`: how fast the sensor's one
+//! parser takes each format, and how long a sample takes from the board
+//! writing it to the sensor publishing it, beside baselines measured in
+//! the same run.
 //!
 //! Throughput runs the parser alone on a stream the rig's firmware printed,
 //! fed in reads of 512 bytes as the serial port hands them over; its
@@ -11,26 +12,83 @@
 
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::thread;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context as _, Result, bail};
+use detangle_rig::error::RigError;
 use detangle_rig::loadcell::Firmware;
 use detangle_rig::pty::{Link, Pty};
 use detangle_sensor::decode::{Decoded, Decoder};
 use detangle_sensor::lines::LineSplitter;
 use detangle_shared::Config;
 use detangle_shared::clock::now_ns;
-use detangle_shared::config::SensorFormat;
+use detangle_shared::config::{ConfigError, SensorFormat};
 use detangle_shared::ipc;
 use detangle_shared::messages::{ForceSample, Role};
 use detangle_shared::process::Shutdown;
 use serde::Serialize;
 
-use crate::bench::Percentiles;
-use crate::launch::{self, System};
+use super::Percentiles;
+use crate::launch::{self, LaunchError, Leftovers, System};
+use crate::output::OutputError;
+
+/// Why the sensor bench could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SensorBenchError {
+    /// The bench's configuration of the sensor is not valid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The run directory could not be made.
+    #[error("{}", .path.display())]
+    RunDir {
+        /// The folder.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The board's pseudo-terminal or its link could not be made.
+    #[error(transparent)]
+    Pty(#[from] RigError),
+    /// The baseline's reading end of the terminal could not be opened.
+    #[error("opening the terminal")]
+    OpenTerminal(#[source] serialport::Error),
+    /// The baseline could not read the terminal.
+    #[error("reading the terminal")]
+    ReadTerminal(#[source] std::io::Error),
+    /// The board's end of the terminal failed.
+    #[error("{what} the terminal")]
+    Terminal {
+        /// What was being done.
+        what: &'static str,
+        /// What the OS said.
+        source: nix::Error,
+    },
+    /// The sensor process did not take the port in time.
+    #[error("the sensor never opened {port}")]
+    NeverOpened {
+        /// `sensor.port`.
+        port: String,
+    },
+    /// The sensor process could not be run.
+    #[error(transparent)]
+    Launch(#[from] LaunchError),
+    /// The bench's own iceoryx2 ports could not be opened.
+    #[error(transparent)]
+    Ipc(#[from] ipc::IpcError),
+    /// The sensor left a process or a file behind.
+    #[error("the sensor left {0:?}")]
+    Leftovers(Leftovers),
+    /// The `--json` file could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+}
+
+/// The error for a failure of the board's end of the terminal, for `map_err`.
+fn terminal(what: &'static str) -> impl FnOnce(nix::Error) -> SensorBenchError {
+    move |source| SensorBenchError::Terminal { what, source }
+}
 
 /// Every format, in the order the tables list them.
 pub const FORMATS: [SensorFormat; 5] = [
@@ -178,7 +236,7 @@ fn write_paced(
     rate_hz: f64,
     count: usize,
     written: &mpsc::Sender<u64>,
-) -> Result<()> {
+) -> Result<(), SensorBenchError> {
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let start = Instant::now();
     for i in 0..count {
@@ -189,25 +247,25 @@ fn write_paced(
         let t = now_ns();
         let line = board.sample(t, 1.0).expect("no fault");
         let _ = written.send(t);
-        pty.send(line.bytes).context("writing to the terminal")?;
+        pty.send(line.bytes).map_err(terminal("writing to"))?;
     }
     Ok(())
 }
 
 /// The baseline: a bare write and read through a terminal at `rate_hz`.
-fn raw_pty(config: &Config, rate_hz: f64, count: usize) -> Result<Delay> {
+fn raw_pty(config: &Config, rate_hz: f64, count: usize) -> Result<Delay, SensorBenchError> {
     let pty = Pty::open("sensor.port")?;
     let mut reader = serialport::new(pty.path().to_string_lossy(), 115_200)
         .timeout(Duration::from_millis(20))
         .open_native()
-        .context("opening the terminal")?;
+        .map_err(SensorBenchError::OpenTerminal)?;
     let (sender, stamps) = mpsc::channel();
     // Lines, whatever the configured format: the baseline splits at line ends.
     let mut lines = config.clone();
     lines.sensor.format = SensorFormat::Number;
     let mut board = Firmware::new(&lines, 0);
     let mut delays = Vec::with_capacity(count);
-    thread::scope(|scope| -> Result<()> {
+    thread::scope(|scope| -> Result<(), SensorBenchError> {
         let writer = scope.spawn(|| write_paced(&pty, &mut board, rate_hz, count, &sender));
         let mut buffer = [0u8; 512];
         let mut splitter = LineSplitter::default();
@@ -223,7 +281,7 @@ fn raw_pty(config: &Config, rate_hz: f64, count: usize) -> Result<Delay> {
                     });
                 }
                 Err(e) if e.kind() == ErrorKind::TimedOut => {}
-                Err(e) => bail!("reading the terminal: {e}"),
+                Err(e) => return Err(SensorBenchError::ReadTerminal(e)),
             }
         }
         writer.join().expect("the writer does not panic")
@@ -249,7 +307,7 @@ fn sensor_delay(
     rate_hz: f64,
     seconds: f64,
     shutdown: &Shutdown,
-) -> Result<Delay> {
+) -> Result<Delay, SensorBenchError> {
     let pid = std::process::id();
     let name = format_name(format);
     let run_dir = std::env::temp_dir().join(format!("detangle-bench-sensor-{name}-{pid}"));
@@ -265,7 +323,10 @@ fn sensor_delay(
         config.sensor.scale = 1.0 / config.rig.adc_counts_per_newton;
     }
     config.validate()?;
-    std::fs::create_dir_all(&run_dir)?;
+    std::fs::create_dir_all(&run_dir).map_err(|source| SensorBenchError::RunDir {
+        path: run_dir.clone(),
+        source,
+    })?;
     let pty = Pty::open("sensor.port")?;
     let _link = Link::create("sensor.port", &config.sensor.port, pty.path())?;
     let mut system = System::start_some(config.clone(), bin_dir, &run_dir, &[Role::Sensor])?;
@@ -273,14 +334,16 @@ fn sensor_delay(
     let woken = ipc::listener(system.node(), &ipc::FORCE_EVENT)?;
     system.wait_ready(Duration::from_secs(30), shutdown)?;
     let opened = Instant::now() + Duration::from_secs(10);
-    while !pty.exclusive()? {
+    while !pty.exclusive().map_err(terminal("checking who holds"))? {
         if Instant::now() > opened {
-            bail!("the sensor never opened {}", config.sensor.port);
+            return Err(SensorBenchError::NeverOpened {
+                port: config.sensor.port.clone(),
+            });
         }
         thread::sleep(Duration::from_millis(1));
     }
     // The sensor drops everything up to the first line end after it opens.
-    pty.send(b"\n")?;
+    pty.send(b"\n").map_err(terminal("writing to"))?;
     thread::sleep(Duration::from_millis(20));
 
     let count = (rate_hz * seconds) as usize;
@@ -289,7 +352,7 @@ fn sensor_delay(
     let mut pending: VecDeque<u64> = VecDeque::new();
     let (mut to_received, mut to_read, mut read_to) = (vec![], vec![], vec![]);
     let mut received = 0usize;
-    thread::scope(|scope| -> Result<()> {
+    thread::scope(|scope| -> Result<(), SensorBenchError> {
         let writer = scope.spawn(|| write_paced(&pty, &mut board, rate_hz, count, &sender));
         let deadline = Instant::now() + Duration::from_secs_f64(seconds + 5.0);
         while received < count && Instant::now() < deadline && !shutdown.requested() {
@@ -310,7 +373,7 @@ fn sensor_delay(
     drop((forces, woken));
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
-        bail!("the sensor left {leftovers:?}");
+        return Err(SensorBenchError::Leftovers(leftovers));
     }
     let _ = std::fs::remove_dir_all(&run_dir);
     Ok(Delay {
@@ -332,7 +395,7 @@ pub fn run(
     runs: &[(SensorFormat, f64)],
     seconds: f64,
     shutdown: &Shutdown,
-) -> Result<Figures> {
+) -> Result<Figures, SensorBenchError> {
     let throughput = throughput(config);
     let mut delay = vec![];
     for &(format, rate_hz) in runs {

@@ -20,11 +20,12 @@ use detangle_shared::messages::{
 use detangle_shared::process::Shutdown;
 use serde::Serialize;
 
-use crate::bench::{BenchError, Released, progress};
+use super::stop::{Released, STOP_PATH};
+use super::{BenchError, progress};
 use crate::launch::{self, LaunchError, System};
 
 /// The firmware's configuration beside the checkout's defaults.
-const FIRMWARE_CONFIG: &str = include_str!("../deploy/rig-grbl-1.1h.toml");
+const FIRMWARE_CONFIG: &str = include_str!("../../deploy/rig-grbl-1.1h.toml");
 /// The stroke each trip makes, machine Z millimetres: long enough to reach
 /// the stroke's feed before the spike at [`SPIKE_BELOW_MM`].
 const STROKE_FROM_MM: f64 = 130.0;
@@ -94,8 +95,7 @@ pub fn run(
     let run_dir = std::env::temp_dir().join(format!("detangle-bench-grbl-{pid}"));
     launch::isolate(&mut config, &run_dir, &format!("dtbgrbl{pid}_"));
     config.rig.record = run_dir.join("rig-record.csv").display().to_string();
-    let mut system =
-        System::start_some(config.clone(), bin_dir, &run_dir, &super::bench::STOP_PATH)?;
+    let mut system = System::start_some(config.clone(), bin_dir, &run_dir, &STOP_PATH)?;
     let result = system
         .wait_ready(Duration::from_secs(60), shutdown)
         .map_err(BenchError::from)
@@ -106,7 +106,7 @@ pub fn run(
     }
     result?;
     progress("");
-    let record = std::fs::read_to_string(&config.rig.record).map_err(BenchError::Record)?;
+    let record = super::read_record(&config)?;
     let (time_ms, distance_mm) = stops_in(&record);
     let speed = config.controller.feed_mm_per_min / 60.0;
     let _ = std::fs::remove_dir_all(&run_dir);

@@ -1,0 +1,485 @@
+//! The `detangle` command line as plain records, one per command: each
+//! flag, its default and its allowed range, so that a value out of range is
+//! refused by clap, naming the flag, before anything runs. The few methods
+//! turn a record into what the library's functions take.
+
+use std::ops::RangeInclusive;
+use std::path::PathBuf;
+
+use clap::builder::RangedU64ValueParser;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use detangle_shared::config::{IpcConfig, WaitMode};
+
+/// Robotic hair brushing that never pulls harder than the pain threshold.
+#[derive(Parser)]
+#[command(version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Every command, with the help line `detangle --help` lists it by.
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run one brushing session on the simulated rig: start every process,
+    /// print a table of the strokes, shut everything down.
+    Demo(DemoArgs),
+    /// Run one of the paper's experiments on the simulated wig library in
+    /// simulated time; writes NAME.csv and NAME.png.
+    Experiment(ExperimentArgs),
+    /// Calibrate the load cell: its zero with nothing on the brush, its
+    /// scale from a known mass; writes sensor.zero and sensor.scale into the
+    /// configuration file, leaving the rest of it as it was. Stop the sensor
+    /// service first: this reads the port itself.
+    Calibrate(CalibrateArgs),
+    /// Fit the sigmoid's steepness k below measured (curl ratio, longest
+    /// safe stroke) points, from CSV files (such as the fit experiment's
+    /// fit.csv) or recorded sessions (.mcap); prints k and draws Fig. 9.
+    FitK(FitKArgs),
+    /// Plot a recorded session: the force trace of each stroke, the start
+    /// height and peak force of each, and a one-page summary.
+    Report(ReportArgs),
+    /// Write synthetic wig images (helices of known curl R/P, in several
+    /// hair colours and lightings) and a truth.csv, for looking at or for
+    /// replaying through the camera (camera.source = "directory").
+    WigImage(WigImageArgs),
+    /// Check the camera's curl estimate against ground truth: measures a
+    /// generated set spanning R/P from 0 to 1 in every hair colour and
+    /// lighting, prints the table and Spearman's rank correlation, fits a
+    /// monotone calibration from the raw ratio to R/P, and draws the scatter
+    /// (as the paper's Fig. 4).
+    VisionEval(VisionEvalArgs),
+    /// Measure latencies on the real processes.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// `detangle demo`.
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Configuration file (TOML); the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Keep the run directory (configuration, logs) afterwards.
+    #[arg(long)]
+    pub keep: bool,
+}
+
+/// `detangle experiment`.
+#[derive(Args)]
+pub struct ExperimentArgs {
+    /// Which: repeat (Fig. 6), length (Fig. 7), speed (Fig. 8), fit
+    /// (Fig. 9), compare (Fig. 11), or all.
+    pub name: String,
+    /// Folder for the CSV and the plot.
+    #[arg(long, default_value = "experiments-out")]
+    pub out: PathBuf,
+    /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// The wigs to brush, by name, comma-separated, or all.
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    pub wigs: Vec<String>,
+    /// Seeds (fresh wigs with their own noise) per wig; each experiment has its default.
+    #[arg(long)]
+    pub seeds: Option<u64>,
+    /// compare: also write its summary per strategy to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// compare: also brush this wig with each strategy through the real
+    /// processes, in real time, for comparison.
+    #[arg(long)]
+    pub live: Option<String>,
+}
+
+impl ExperimentArgs {
+    /// The wigs and seeds as the experiments take them: `all` is no
+    /// restriction.
+    pub fn options(&self) -> detangle_experiments::Options {
+        let wigs = if self.wigs == ["all"] {
+            vec![]
+        } else {
+            self.wigs.clone()
+        };
+        detangle_experiments::Options {
+            wigs,
+            seeds: self.seeds,
+        }
+    }
+}
+
+/// `detangle calibrate`.
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// The configuration file to read the port from and write the calibration to.
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// The known mass to hang from the brush, grams.
+    #[arg(long, value_parser = f64_in(1.0..=100_000.0))]
+    pub mass_g: f64,
+    /// Readings averaged with and without the mass.
+    #[arg(long, default_value_t = 500, value_parser = RangedU64ValueParser::<usize>::new().range(10..=100_000))]
+    pub samples: usize,
+}
+
+/// `detangle fit-k`.
+#[derive(Args)]
+pub struct FitKArgs {
+    /// CSV files with columns curl_ratio and longest_safe_fraction, or MCAP recordings.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The plot to write.
+    #[arg(long, default_value = "fit-k.png")]
+    pub png: PathBuf,
+    /// Configuration file (TOML) for the sigmoid's centre c; the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+}
+
+/// `detangle report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// The recorder's MCAP file.
+    pub file: PathBuf,
+    /// Folder for the PNG files.
+    #[arg(long, default_value = "report")]
+    pub out: PathBuf,
+}
+
+/// `detangle wig-image`.
+#[derive(Args)]
+pub struct WigImageArgs {
+    /// Folder for the PNG files and truth.csv.
+    #[arg(long, default_value = "wig-images")]
+    pub out: PathBuf,
+    /// How many values of R/P, evenly from 0 to 1.
+    #[arg(long, default_value_t = 11)]
+    pub curls: usize,
+    /// Frame width, pixels.
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// Frame height, pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+}
+
+/// `detangle vision-eval`.
+#[derive(Args)]
+pub struct VisionEvalArgs {
+    /// Configuration file (TOML) for the crop and the calibration in use; the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Folder for vision-eval.png and calibration.toml.
+    #[arg(long, default_value = "vision-eval")]
+    pub out: PathBuf,
+    /// Also write every case and the figures to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// How many values of R/P, evenly from 0 to 1.
+    #[arg(long, default_value_t = 11)]
+    pub curls: usize,
+}
+
+/// The benchmarks of `detangle bench`.
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// The force-to-stop path (sensor → watchdog → arm bridge), beside a raw
+    /// iceoryx2 one-hop baseline measured in the same run.
+    Stop(BenchStopArgs),
+    /// The sensor: its parser's throughput on every format, and the delay
+    /// from the board writing a sample to the sensor publishing it (number
+    /// lines at 1 kHz, binary frames at 2 kHz), beside baselines measured in
+    /// the same run.
+    Sensor(BenchSensorArgs),
+    /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
+    /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
+    /// images then sums (the baseline) in the same run.
+    Vision(BenchVisionArgs),
+    /// The receiving process of the one-hop baseline (started by `bench stop`).
+    #[command(hide = true)]
+    HopReceiver(HopReceiverArgs),
+}
+
+/// `detangle bench stop`.
+#[derive(Args)]
+pub struct BenchStopArgs {
+    /// Configuration file (TOML); the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Trips (and baseline samples) per wait mode.
+    #[arg(long, default_value_t = 10_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
+    pub trips: usize,
+    /// Wait modes to measure.
+    #[arg(long, value_enum, default_values_t = [Mode::Event, Mode::Spin])]
+    pub mode: Vec<Mode>,
+    /// Also measure the firmware's side of the stop on the real GRBL
+    /// 1.1h firmware: how long and how far the arm runs after the stop byte.
+    #[arg(long, value_enum)]
+    pub arm: Option<ArmKind>,
+    /// Stops measured on the firmware, with `--arm grbl-1.1h`.
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
+    pub firmware_trips: u32,
+    /// Also write the figures to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+impl BenchStopArgs {
+    /// The wait modes to measure, in the order given.
+    pub fn wait_modes(&self) -> Vec<WaitMode> {
+        self.mode.iter().map(|&m| m.into()).collect()
+    }
+
+    /// Stops to measure on the firmware: none without `--arm`.
+    pub fn firmware_trips(&self) -> Option<usize> {
+        self.arm.map(|_| self.firmware_trips as usize)
+    }
+}
+
+/// `detangle bench sensor`.
+#[derive(Args)]
+pub struct BenchSensorArgs {
+    /// Configuration file (TOML); the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Seconds of samples per delay run.
+    #[arg(long, default_value_t = 10.0, value_parser = f64_in(1.0..=600.0))]
+    pub seconds: f64,
+    /// Also write the figures to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `detangle bench vision`.
+#[derive(Args)]
+pub struct BenchVisionArgs {
+    /// Runs per size and path.
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
+    pub runs: u32,
+    /// Also write the figures to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `detangle bench hop-receiver`: the other process of `bench stop`'s
+/// one-hop baseline, told by it where to listen.
+#[derive(Args)]
+pub struct HopReceiverArgs {
+    #[arg(long)]
+    pub prefix: String,
+    #[arg(long)]
+    pub root_path: String,
+    #[arg(long, value_enum)]
+    pub mode: Mode,
+    #[arg(long)]
+    pub samples: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl HopReceiverArgs {
+    /// The baseline's private iceoryx2 instance, as `bench stop` made it.
+    pub fn ipc(&self) -> IpcConfig {
+        IpcConfig {
+            prefix: self.prefix.clone(),
+            root_path: self.root_path.clone(),
+            wait_mode: self.mode.into(),
+        }
+    }
+}
+
+/// What plays the arm, on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ArmKind {
+    /// The real GRBL 1.1h firmware.
+    #[value(name = "grbl-1.1h")]
+    Grbl11h,
+}
+
+/// A wait mode on the command line.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    Event,
+    Spin,
+}
+
+impl From<Mode> for WaitMode {
+    fn from(mode: Mode) -> WaitMode {
+        match mode {
+            Mode::Event => WaitMode::Event,
+            Mode::Spin => WaitMode::Spin,
+        }
+    }
+}
+
+/// A parser for a decimal flag that must lie in `range`, giving clap's own
+/// message for integers out of range (`0 is not in 1..=600`); clap has no
+/// ranged parser for floats.
+fn f64_in(
+    range: RangeInclusive<f64>,
+) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |text: &str| {
+        let value: f64 = text.parse().map_err(|e| format!("{e}"))?;
+        if range.contains(&value) {
+            Ok(value)
+        } else {
+            Err(format!(
+                "{value} is not in {}..={}",
+                range.start(),
+                range.end()
+            ))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::error::ErrorKind;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("detangle").chain(args.iter().copied()))
+    }
+
+    /// The message clap gives for `args`, which must be refused as out of range.
+    fn refused(args: &[&str]) -> String {
+        match parse(args) {
+            Ok(_) => panic!("{args:?} was accepted"),
+            Err(e) => {
+                assert_eq!(e.kind(), ErrorKind::ValueValidation, "{args:?}: {e}");
+                e.to_string()
+            }
+        }
+    }
+
+    fn calibrate(mass_g: &str, samples: &str) -> Result<Cli, clap::Error> {
+        parse(&[
+            "calibrate",
+            "-c",
+            "d.toml",
+            "--mass-g",
+            mass_g,
+            "--samples",
+            samples,
+        ])
+    }
+
+    #[test]
+    fn calibrate_takes_a_mass_and_a_sample_count_within_their_ranges() {
+        for (mass_g, samples) in [("1", "10"), ("100000", "100000"), ("500", "500")] {
+            let Command::Calibrate(args) = calibrate(mass_g, samples).unwrap().command else {
+                panic!("not calibrate");
+            };
+            assert_eq!(args.mass_g, mass_g.parse::<f64>().unwrap());
+            assert_eq!(args.samples, samples.parse::<usize>().unwrap());
+        }
+        let message = refused(&["calibrate", "-c", "d.toml", "--mass-g", "0.5"]);
+        assert!(message.contains("'--mass-g <MASS_G>'"), "{message}");
+        assert!(message.contains("0.5 is not in 1..=100000"), "{message}");
+        let message = refused(&["calibrate", "-c", "d.toml", "--mass-g", "NaN"]);
+        assert!(message.contains("NaN is not in 1..=100000"), "{message}");
+        let message = refused(&[
+            "calibrate",
+            "-c",
+            "d.toml",
+            "--mass-g",
+            "5",
+            "--samples",
+            "9",
+        ]);
+        assert!(message.contains("'--samples <SAMPLES>'"), "{message}");
+        assert!(message.contains("9 is not in 10..=100000"), "{message}");
+        assert!(calibrate("5", "100001").is_err());
+        assert!(calibrate("100000.5", "500").is_err());
+    }
+
+    #[test]
+    fn bench_stop_needs_a_trip_and_keeps_its_defaults() {
+        let Command::Bench(BenchCommand::Stop(args)) = parse(&["bench", "stop"]).unwrap().command
+        else {
+            panic!("not bench stop");
+        };
+        assert_eq!(args.trips, 10_000);
+        assert_eq!(args.wait_modes(), [WaitMode::Event, WaitMode::Spin]);
+        assert_eq!(args.firmware_trips(), None);
+        let message = refused(&["bench", "stop", "--trips", "0"]);
+        assert!(message.contains("'--trips <TRIPS>'"), "{message}");
+        assert!(message.contains("0 is not in 1.."), "{message}");
+        let message = refused(&["bench", "stop", "--firmware-trips", "0"]);
+        assert!(
+            message.contains("'--firmware-trips <FIRMWARE_TRIPS>'"),
+            "{message}"
+        );
+        let Command::Bench(BenchCommand::Stop(args)) =
+            parse(&["bench", "stop", "--trips", "1", "--arm", "grbl-1.1h"])
+                .unwrap()
+                .command
+        else {
+            panic!("not bench stop");
+        };
+        assert_eq!((args.trips, args.firmware_trips()), (1, Some(200)));
+    }
+
+    #[test]
+    fn bench_sensor_runs_between_one_second_and_ten_minutes() {
+        for seconds in ["1", "600", "2.5"] {
+            assert!(
+                parse(&["bench", "sensor", "--seconds", seconds]).is_ok(),
+                "{seconds}"
+            );
+        }
+        let message = refused(&["bench", "sensor", "--seconds", "0.5"]);
+        assert!(message.contains("'--seconds <SECONDS>'"), "{message}");
+        assert!(message.contains("0.5 is not in 1..=600"), "{message}");
+        assert!(
+            refused(&["bench", "sensor", "--seconds", "601"]).contains("601 is not in 1..=600")
+        );
+        assert!(refused(&["bench", "sensor", "--seconds", "inf"]).contains("inf is not in"));
+        let message = refused(&["bench", "vision", "--runs", "0"]);
+        assert!(message.contains("'--runs <RUNS>'"), "{message}");
+    }
+
+    #[test]
+    fn experiment_options_read_all_as_every_wig() {
+        let options = |args: &[&str]| match parse(args).unwrap().command {
+            Command::Experiment(args) => args.options(),
+            _ => panic!("not experiment"),
+        };
+        let every = options(&["experiment", "compare"]);
+        assert!(every.wigs.is_empty() && every.seeds.is_none(), "{every:?}");
+        let some = options(&["experiment", "fit", "--wigs", "a,b", "--seeds", "3"]);
+        assert_eq!(
+            (some.wigs, some.seeds),
+            (vec!["a".into(), "b".into()], Some(3))
+        );
+    }
+
+    #[test]
+    fn the_hop_receiver_listens_where_bench_stop_says() {
+        let Command::Bench(BenchCommand::HopReceiver(args)) = parse(&[
+            "bench",
+            "hop-receiver",
+            "--prefix",
+            "dtbevent1_hop_",
+            "--root-path",
+            "/tmp/x",
+            "--mode",
+            "spin",
+            "--samples",
+            "5",
+            "--out",
+            "o.txt",
+        ])
+        .unwrap()
+        .command
+        else {
+            panic!("not hop-receiver");
+        };
+        let ipc = args.ipc();
+        assert_eq!(
+            (ipc.prefix.as_str(), ipc.root_path.as_str(), ipc.wait_mode),
+            ("dtbevent1_hop_", "/tmp/x", WaitMode::Spin)
+        );
+        assert_eq!(args.samples, 5);
+    }
+}

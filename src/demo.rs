@@ -1,0 +1,112 @@
+//! `detangle demo`: one brushing session on the simulated rig, from
+//! starting every process to a clean shutdown, with a row printed per
+//! stroke as it happens.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use detangle_shared::Config;
+use detangle_shared::messages::SessionOutcome;
+use detangle_shared::process::Shutdown;
+
+use crate::launch::{self, LaunchError, System};
+use crate::table::{self, Summary};
+
+/// Runs the session `config` describes in a run directory of its own,
+/// kept afterwards with `keep` (or when something was left behind), and
+/// says where it was recorded. True when the session finished and every
+/// process shut down cleanly: the demo's exit status.
+pub fn run(mut config: Config, keep: bool) -> Result<bool, LaunchError> {
+    let shutdown = launch::install_shutdown()?;
+    let pid = std::process::id();
+    let run_dir = std::env::temp_dir().join(format!("detangle-demo-{pid}"));
+    launch::isolate(&mut config, &run_dir, &format!("dtdemo{pid}_"));
+    // The recording outlives the run directory.
+    config.recorder.dir = std::env::temp_dir()
+        .join("detangle-sessions")
+        .display()
+        .to_string();
+    let recordings = config.recorder.dir.clone();
+    let bin_dir = launch::bin_dir()?;
+    let pain_threshold_n = config.session.pain_threshold_n;
+
+    println!("detangle demo: run directory {}", run_dir.display());
+    let mut system = System::start(config, &bin_dir, &run_dir)?;
+    let session = follow(&mut system, &shutdown);
+    let leftovers = system.shutdown();
+
+    let mut clean = leftovers.is_clean();
+    for role in &leftovers.killed {
+        eprintln!("detangle-{} ignored SIGTERM and was killed", role.name());
+    }
+    for (role, status) in &leftovers.failed {
+        eprintln!(
+            "detangle-{} exited with {status}; see its log in {}",
+            role.name(),
+            run_dir.display()
+        );
+    }
+    for file in &leftovers.shm_files {
+        eprintln!("shared memory left behind: {}", file.display());
+    }
+    if !keep && clean {
+        let _ = std::fs::remove_dir_all(&run_dir);
+    } else if !keep {
+        println!("logs kept in {}", run_dir.display());
+    }
+    let summary = session?;
+    println!("{}", summary.line(pain_threshold_n));
+    if let Some(recording) = newest_recording(Path::new(&recordings)) {
+        println!(
+            "recorded to {0}; `detangle report {0} --out report` plots it",
+            recording.display()
+        );
+    }
+    clean &= summary.outcome == SessionOutcome::Finished;
+    Ok(clean)
+}
+
+/// Waits until every process is ready, then prints the table of strokes
+/// until the session ends.
+fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, LaunchError> {
+    system.wait_ready(Duration::from_secs(30), shutdown)?;
+    println!("all seven processes ready; brushing");
+    println!("{}", table::HEADER);
+    let reports =
+        system.reports_until_the_end(shutdown, |report| println!("{}", table::row(report)))?;
+    Ok(Summary::from_reports(&reports).expect("at least one report"))
+}
+
+/// The most recent `.mcap` file in `dir`: the session just recorded.
+fn newest_recording(dir: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_newest_recording_is_the_last_mcap_file_written() {
+        let dir = std::env::temp_dir().join(format!("detangle-demo-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(newest_recording(&dir), None);
+        let written_at = |name: &str, seconds: u64| {
+            let path = dir.join(name);
+            let file = std::fs::File::create(&path).unwrap();
+            let at = std::time::SystemTime::UNIX_EPOCH + Duration::from_secs(seconds);
+            file.set_modified(at).unwrap();
+            path
+        };
+        written_at("session-2.mcap", 2_000);
+        let newest = written_at("session-1.mcap", 3_000);
+        written_at("notes.txt", 4_000);
+        assert_eq!(newest_recording(&dir), Some(newest));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

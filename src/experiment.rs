@@ -1,0 +1,185 @@
+//! `detangle experiment`: runs the paper's experiments (from
+//! `detangle-experiments`) in simulated time and, with `compare --live
+//! WIG`, brushes one wig with each strategy through the real processes for
+//! comparison.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use detangle_experiments::table::{Table, TableError};
+use detangle_experiments::{Experiment, ExperimentError, Options};
+use detangle_shared::Config;
+use detangle_shared::config::{ConfigError, Strategy};
+use detangle_shared::messages::StopCause;
+
+use crate::launch::{self, LaunchError, System};
+use crate::output::{self, OutputError};
+use crate::table::Summary;
+
+/// Why `detangle experiment` could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentRunError {
+    /// The name is no experiment; the message lists those there are.
+    #[error("{0}, or all")]
+    UnknownName(String),
+    /// `--json` or `--live` was given without the compare experiment.
+    #[error("--json and --live are for the compare experiment only")]
+    CompareOnly,
+    /// An experiment failed.
+    #[error(transparent)]
+    Experiment(#[from] ExperimentError),
+    /// The compare experiment's CSV could not be read back for `--json`.
+    #[error(transparent)]
+    Table(#[from] TableError),
+    /// The `--json` file could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    /// `--live` names no wig of the library.
+    #[error("--live {wig}: no such wig; the library has {library}")]
+    UnknownWig {
+        /// The name given.
+        wig: String,
+        /// The library's wigs, comma-separated.
+        library: String,
+    },
+    /// The configuration of a live session is not valid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A live session could not be run.
+    #[error(transparent)]
+    Launch(#[from] LaunchError),
+}
+
+/// Runs the experiment called `name` (or all of them) into `out`, printing
+/// each one's summary and files; for compare, also writes its summary per
+/// strategy to `json` and brushes the wig `live` through the real processes.
+pub fn run(
+    name: &str,
+    out: &Path,
+    config: &Config,
+    options: &Options,
+    json: Option<&Path>,
+    live: Option<&str>,
+) -> Result<(), ExperimentRunError> {
+    let experiments = if name == "all" {
+        Experiment::ALL.to_vec()
+    } else {
+        vec![Experiment::from_name(name).map_err(ExperimentRunError::UnknownName)?]
+    };
+    if (json.is_some() || live.is_some()) && !experiments.contains(&Experiment::Compare) {
+        return Err(ExperimentRunError::CompareOnly);
+    }
+    for experiment in experiments {
+        let started = Instant::now();
+        let outcome = detangle_experiments::run(experiment, config, options, out)?;
+        if let (Experiment::Compare, Some(path)) = (experiment, json) {
+            let table = Table::read(&outcome.csv)?;
+            let summary = detangle_experiments::compare::Summary::of(&table);
+            output::write_json(path, &summary)?;
+        }
+        println!(
+            "{} ({:.1} s)\n  {}\n  {}",
+            outcome.summary.trim_end(),
+            started.elapsed().as_secs_f64(),
+            outcome.csv.display(),
+            outcome.png.display()
+        );
+    }
+    if let Some(wig) = live {
+        live_compare(config, wig)?;
+    }
+    Ok(())
+}
+
+/// `experiment compare --live WIG`: one session per strategy on `wig`
+/// through the real processes, in real time, as a table beside the
+/// simulated one.
+fn live_compare(config: &Config, wig: &str) -> Result<(), ExperimentRunError> {
+    let Some(wig) = config.wigs.get(wig) else {
+        return Err(ExperimentRunError::UnknownWig {
+            wig: wig.to_string(),
+            library: config.wigs.names().join(", "),
+        });
+    };
+    let shutdown = launch::install_shutdown()?;
+    let bin_dir = launch::bin_dir()?;
+    let pid = std::process::id();
+    println!(
+        "live: {} (R_C {:.2}, {} mm) through the real processes, one session per strategy",
+        wig.name,
+        wig.curl_ratio(),
+        wig.length_mm
+    );
+    println!(
+        "live:    {:<10}{:>9}{:>10}{:>11}{:>10}  outcome",
+        "strategy", "strokes", "time (s)", "peak (N)", ">= F_T"
+    );
+    for strategy in Strategy::ALL {
+        let mut live = config.clone();
+        live.rig.wig = wig.name.clone();
+        live.session.hair_length_mm = wig.length_mm;
+        live.camera.synthetic_curl = wig.curl_ratio();
+        live.controller.strategy = strategy;
+        // One wig, as the table says: not the head's sections.
+        live.sections.clear();
+        let run_dir = std::env::temp_dir().join(format!("detangle-live-{}-{pid}", strategy.name()));
+        launch::isolate(
+            &mut live,
+            &run_dir,
+            &format!("dtlive{}{pid}_", &strategy.name()[..3]),
+        );
+        live.validate()?;
+        let mut system = System::start(live, &bin_dir, &run_dir)?;
+        let reports = system
+            .wait_ready(Duration::from_secs(30), &shutdown)
+            .and_then(|()| system.reports_until_the_end(&shutdown, |_| {}));
+        let leftovers = system.shutdown();
+        let reports = reports?;
+        if leftovers.is_clean() {
+            let _ = std::fs::remove_dir_all(&run_dir);
+        }
+        let summary = Summary::from_reports(&reports).expect("at least one report");
+        let at_threshold = reports
+            .iter()
+            .filter(|r| r.stopped && r.stop_cause == StopCause::ForceThreshold)
+            .count();
+        println!(
+            "live:    {:<10}{:>9}{:>10.1}{:>11.1}{:>10}  {}",
+            strategy.name(),
+            summary.strokes,
+            summary.session_s,
+            summary.peak_force_n,
+            at_threshold,
+            summary.outcome.describe()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_and_live_need_the_compare_experiment() {
+        let out = std::env::temp_dir().join(format!("detangle-experiment-{}", std::process::id()));
+        let config = Config::default();
+        let options = Options::default();
+        let json = Some(Path::new("compare.json"));
+        let err = run("repeat", &out, &config, &options, json, None).unwrap_err();
+        assert!(matches!(err, ExperimentRunError::CompareOnly), "{err}");
+        let err = run("fit", &out, &config, &options, None, Some("wavy-200")).unwrap_err();
+        assert!(matches!(err, ExperimentRunError::CompareOnly), "{err}");
+        let err = run("nope", &out, &config, &options, json, None).unwrap_err();
+        assert!(err.to_string().ends_with(", or all"), "{err}");
+        assert!(!out.exists(), "nothing ran");
+    }
+
+    #[test]
+    fn a_live_wig_must_be_in_the_library() {
+        let err = live_compare(&Config::default(), "bald").unwrap_err();
+        let message = err.to_string();
+        assert!(message.starts_with("--live bald: no such wig"), "{message}");
+        assert!(message.contains("wavy-200"), "{message}");
+    }
+}
