@@ -112,8 +112,8 @@ pub enum CalibrateError {
     WouldNotLoad {
         /// The file.
         path: PathBuf,
-        /// Why it would not load.
-        source: ConfigError,
+        /// Why it would not load (boxed: it is large, and rare).
+        source: Box<ConfigError>,
     },
 }
 
@@ -304,7 +304,7 @@ pub fn write_calibration(path: &Path, zero: f64, scale: f64) -> Result<(), Calib
     Config::parse(&edited, &path.display().to_string()).map_err(|source| {
         CalibrateError::WouldNotLoad {
             path: path.to_path_buf(),
-            source,
+            source: Box::new(source),
         }
     })?;
     let temporary = path.with_extension("toml.calibrating");

@@ -169,16 +169,18 @@ const MAX_SUBSCRIBERS: usize = 8;
 const MAX_EVENT_PORTS: usize = 8;
 
 /// Why an iceoryx2 node, service or port could not be made: what was
-/// being opened, with iceoryx2's own error kept as the source, so that a
+/// being opened, with iceoryx2's own error kept as it came, so that a
 /// caller can tell one failure from another.
 #[derive(Debug, thiserror::Error)]
-#[error("cannot open the {what}: {source}")]
+#[error("cannot open the {what}: {error}")]
 pub struct IpcError {
     /// What was being opened, e.g. `publisher of detangle/v1/force`.
     pub what: String,
-    /// What iceoryx2 said.
-    #[source]
-    pub source: Box<dyn std::error::Error + Send + Sync>,
+    /// What iceoryx2 said. The message above already quotes it, so it is
+    /// kept here rather than returned as the `source()`: a caller that
+    /// prints the whole chain (the operator CLI's `{:#}`) would print it
+    /// twice, and a service's log line (`%e`) would lose it otherwise.
+    pub error: Box<dyn std::error::Error + Send + Sync>,
 }
 
 /// Turns iceoryx2's error on opening `what` into an [`IpcError`].
@@ -187,9 +189,9 @@ where
     E: std::error::Error + Send + Sync + 'static,
 {
     let what = what.into();
-    move |source| IpcError {
+    move |error| IpcError {
         what,
-        source: Box::new(source),
+        error: Box::new(error),
     }
 }
 
@@ -198,8 +200,7 @@ where
 /// each other's files.
 pub fn iceoryx_config(ipc: &IpcConfig) -> Result<iceoryx2::config::Config, IpcError> {
     let mut config = iceoryx2::config::Config::default();
-    config.global.prefix =
-        FileName::new(ipc.prefix.as_bytes()).map_err(failed("ipc.prefix"))?;
+    config.global.prefix = FileName::new(ipc.prefix.as_bytes()).map_err(failed("ipc.prefix"))?;
     let root = Path::new(ipc.root_path.as_bytes()).map_err(failed("ipc.root_path"))?;
     config.global.set_root_path(&root);
     Ok(config)
