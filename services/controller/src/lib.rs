@@ -3,14 +3,18 @@
 //! force samples, and stops when the finish test of eq. (4) holds.
 //!
 //! It is not on the stop path: the watchdog stops the arm without it. It
-//! notices a STOP, asks the watchdog to clear it once the force is calm,
-//! retracts, and goes on with the length Algorithm 1 gives (`b_l · F_T /
-//! f_max` after a stroke that reached F_T). Every motion runs under a lease
-//! it renews, so that if the controller dies the arm stops within one lease.
+//! notices a STOP, asks the watchdog to clear it once the force is calm
+//! (`clear.rs`), and carries out what the session's policy
+//! ([`policy`]) decides after each stroke: the next length, retract or
+//! settle, park. This file is the IPC side only. Every motion runs under a
+//! lease it renews, so that if the controller dies the arm stops within one
+//! lease.
 #![deny(missing_docs)]
 
 pub mod adaptive;
 pub mod algorithm;
+mod clear;
+pub mod policy;
 
 use std::error::Error;
 use std::time::{Duration, Instant};
@@ -19,31 +23,18 @@ use detangle_shared::clock;
 use detangle_shared::config::{Config, Section, SessionConfig};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    ArmPhase, ArmState, ClearRefusal, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind,
-    Role, SafetyState, SensorHealth, SessionOutcome, Stamper, StopCause, StrokeCommand,
-    StrokeReport, TareOutcome, TareRequest,
+    ArmPhase, ArmState, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind, SafetyState,
+    SensorHealth, SessionOutcome, Stamper, StopCause, StrokeCommand, StrokeReport, TareOutcome,
+    TareRequest,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::port_factory::PortFactory as _;
 
-use algorithm::Brushing;
+use policy::{Recovery, SectionPolicy, SessionPolicy, StrokeEnd};
 
 const POLL: Duration = Duration::from_millis(1);
-/// How often a clear request is repeated while the watchdog refuses it.
-const CLEAR_RETRY: Duration = Duration::from_millis(100);
-/// How long the pull must have kept a clear away before the brush counts as
-/// snagged and is withdrawn: the arm has come to rest (braking takes well
-/// under a second) and the pull has settled, so that the withdrawal's
-/// "never rising" starts from a pull that is no longer changing.
-const SNAGGED_AFTER: Duration = Duration::from_secs(1);
-/// How often a withdrawal the arm bridge refused (its stop thread had not
-/// yet seen the watchdog's leave) is asked again.
-const WITHDRAW_TRIES: u32 = 5;
-/// Motions in a row that may fail (arm bridge restarted, lease lost) before
-/// the session gives up.
-const MAX_MOTION_FAULTS: u32 = 5;
 
 /// The controller's ports.
 struct Ports {
@@ -182,8 +173,7 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 struct SessionRun {
     start_ns: u64,
     attempts: u32,
-    /// No section so far ended at the stroke limit.
-    all_finished: bool,
+    policy: SessionPolicy,
 }
 
 /// One brushing session and everything it talks to.
@@ -222,7 +212,7 @@ impl Session<'_> {
         let mut run = SessionRun {
             start_ns: clock::now_ns(),
             attempts: 0,
-            all_finished: true,
+            policy: SessionPolicy::default(),
         };
         self.settle()?;
         if self.config().sensor.tare_at_session_start {
@@ -234,11 +224,7 @@ impl Session<'_> {
             self.y_mm = section.y_mm;
             let curl_ratio = section.curl_ratio.unwrap_or(camera_curl);
             let outcome = self.brush_section(index as u32, section, curl_ratio, last, &mut run)?;
-            if !matches!(
-                outcome,
-                SessionOutcome::Finished | SessionOutcome::StrokeLimit
-            ) || last
-            {
+            if !SessionPolicy::next_section(outcome, last) {
                 tracing::info!(outcome = outcome.describe(), "session over");
                 return Ok(());
             }
@@ -261,63 +247,41 @@ impl Session<'_> {
             hair_length_mm: section.length_mm,
             ..self.config().session.clone()
         };
-        let mut brushing = Brushing::new(curl_ratio, &self.config().controller, &geometry);
-        let mut faults_in_a_row = 0;
+        let mut policy = SectionPolicy::new(curl_ratio, &self.config().controller, &geometry);
         tracing::info!(
             section = section.name,
             curl_ratio,
             strategy = self.config().controller.strategy.name(),
-            first_fraction = brushing.next_stroke().fraction,
+            first_fraction = policy.brushing().next_stroke().fraction,
             "section starts"
         );
         loop {
-            let planned = brushing.next_stroke();
-            let predicted_n = brushing.predicted_peak_n();
-            let end = self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm);
+            let planned = policy.brushing().next_stroke();
+            let predicted_n = policy.brushing().predicted_peak_n();
+            let end = match self.carry_out(MotionKind::Stroke, planned.start_z_mm, planned.end_z_mm)
+            {
+                MotionEnd::Interrupted => return Err(Halt::Interrupted),
+                MotionEnd::Done => StrokeEnd::Completed,
+                MotionEnd::Stopped(cause) => StrokeEnd::Stopped(cause),
+                MotionEnd::Fault => StrokeEnd::Fault,
+            };
             // A stopped stroke pulls on while the arm brakes: its peak is
             // read once the STOP has settled (the arm still, the watchdog
             // cleared), the samples of the braking counted.
-            let settled = matches!(end, MotionEnd::Stopped(_)).then(|| self.settle());
+            let settled = match end {
+                StrokeEnd::Stopped(_) => self.settle(),
+                _ => Ok(()),
+            };
             let peak_n = self.view.peak_n;
             run.attempts += 1;
-            let (next_fraction, mut outcome, stop_cause) = match end {
-                MotionEnd::Interrupted => return Err(Halt::Interrupted),
-                // No force sample came during the stroke: nothing to learn
-                // from it, so it is tried again.
-                MotionEnd::Done if !peak_n.is_finite() => {
-                    tracing::warn!("no force sample during the stroke; trying it again");
-                    (planned.fraction, SessionOutcome::Brushing, StopCause::None)
-                }
-                MotionEnd::Done => {
-                    faults_in_a_row = 0;
-                    let decision = brushing.complete(peak_n);
-                    (decision.next_fraction, decision.outcome, StopCause::None)
-                }
-                // A stroke cut short at F_T counts: the strategy shortens the next one.
-                MotionEnd::Stopped(StopCause::ForceThreshold) => {
-                    // The sample that tripped the STOP was at least F_T.
-                    let pain_threshold_n = self.config().session.pain_threshold_n;
-                    let decision = brushing.complete(peak_n.max(pain_threshold_n));
-                    (
-                        decision.next_fraction,
-                        decision.outcome,
-                        StopCause::ForceThreshold,
-                    )
-                }
-                // Any other STOP (a sensor or watchdog fault) says nothing about
-                // the hair: the same stroke is tried again.
-                MotionEnd::Stopped(cause) => (planned.fraction, SessionOutcome::Brushing, cause),
-                MotionEnd::Fault => {
-                    faults_in_a_row += 1;
-                    let outcome = if faults_in_a_row >= MAX_MOTION_FAULTS {
-                        SessionOutcome::ArmFault
-                    } else {
-                        SessionOutcome::Brushing
-                    };
-                    (planned.fraction, outcome, StopCause::None)
-                }
+            if end == StrokeEnd::Completed && !peak_n.is_finite() {
+                tracing::warn!("no force sample during the stroke; trying it again");
+            }
+            let step = policy.after(end, peak_n);
+            let (stopped, stop_cause) = match end {
+                StrokeEnd::Stopped(cause) => (true, cause),
+                _ => (false, StopCause::None),
             };
-            let stopped = matches!(end, MotionEnd::Stopped(_));
             let elapsed = clock::since_ns(run.start_ns);
             tracing::info!(
                 section = section.name,
@@ -327,44 +291,24 @@ impl Session<'_> {
                 peak_n,
                 stopped,
                 cause = stop_cause.describe(),
-                next_fraction,
-                outcome = outcome.describe(),
+                next_fraction = step.next_fraction,
+                outcome = step.outcome.describe(),
                 "stroke done"
             );
             // After a STOP the brush is cleared from the hair before anything
             // else, the section's last stroke too (the park or the next
             // section's stroke would be refused while it is latched).
-            let recovered = match (end, settled) {
-                (MotionEnd::Stopped(_), Some(settled))
-                    if matches!(
-                        outcome,
-                        SessionOutcome::Brushing | SessionOutcome::StrokeLimit
-                    ) =>
-                {
-                    settled.and_then(|()| self.retract())
+            let recovered = settled.and_then(|()| self.recover(step.recovery));
+            let outcome = match &recovered {
+                Err(Halt::Outcome(halted, why)) => {
+                    tracing::warn!(why, "cannot go on");
+                    *halted
                 }
-                (MotionEnd::Fault, _) if outcome == SessionOutcome::Brushing => self.settle(),
-                (_, settled) => settled.unwrap_or(Ok(())),
+                _ => step.outcome,
             };
-            if let Err(Halt::Outcome(halted, why)) = &recovered {
-                tracing::warn!(why, "cannot go on");
-                outcome = *halted;
-            }
-            let section_done = matches!(
-                outcome,
-                SessionOutcome::Finished | SessionOutcome::StrokeLimit
-            );
-            run.all_finished &= outcome != SessionOutcome::StrokeLimit;
-            let reported = match outcome {
-                // Not the last section: the session goes on with the next.
-                _ if section_done && !last => SessionOutcome::Brushing,
-                SessionOutcome::Finished | SessionOutcome::StrokeLimit if !run.all_finished => {
-                    SessionOutcome::StrokeLimit
-                }
-                outcome => outcome,
-            };
-            if section_done && last {
-                let park_z = brushing.park_z_mm();
+            let close = run.policy.close(outcome, last);
+            if close.park {
+                let park_z = policy.brushing().park_z_mm();
                 if self.carry_out(MotionKind::Park, park_z, park_z) == MotionEnd::Interrupted {
                     return Err(Halt::Interrupted);
                 }
@@ -373,13 +317,13 @@ impl Session<'_> {
                 stamp: self.reports.stamp(),
                 stroke: run.attempts,
                 section: index,
-                section_done,
+                section_done: close.section_done,
                 start_fraction: planned.fraction,
                 peak_force_n: peak_n,
                 stopped,
-                next_fraction,
+                next_fraction: step.next_fraction,
                 session_elapsed_ns: elapsed,
-                outcome: reported,
+                outcome: close.reported,
                 stop_cause,
             };
             ipc::send(&self.ports.reports, report);
@@ -397,133 +341,13 @@ impl Session<'_> {
         }
     }
 
-    /// Waits until no STOP is latched and the arm bridge is idle, asking the
-    /// watchdog to clear its STOP meanwhile and repeating the request while
-    /// it refuses (the force must first stay calm for the dwell time). A
-    /// restarted watchdog starts latched and a dead one leaves the arm
-    /// stopped, so both are waited out here. Gives up after
-    /// `controller.clear_timeout_s`, naming the last reason.
-    fn settle(&mut self) -> Result<(), Halt> {
-        let timeout = Duration::from_secs_f64(self.config().controller.clear_timeout_s);
-        let mut deadline = Instant::now() + timeout;
-        let mut asked: Option<(u64, Instant)> = None;
-        let mut refusal = ClearRefusal::None;
-        let mut withdrawn = false;
-        let mut too_high_since: Option<Instant> = None;
-        loop {
-            if self.idle_step() {
-                return Err(Halt::Interrupted);
-            }
-            let latched = self.view.safety.is_some_and(|s| s.latched);
-            if !latched && self.view.arm_ready() {
-                return Ok(());
-            }
-            if refusal != ClearRefusal::ForceTooHigh {
-                too_high_since = None;
-            } else if too_high_since.is_none() {
-                too_high_since = Some(Instant::now());
-            }
-            let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
-            let snagged = too_high_since.is_some_and(|t| t.elapsed() >= SNAGGED_AFTER);
-            if latched && stopped && !withdrawn && snagged {
-                // Still pulling after the STOP: the brush is snagged, and no
-                // clear comes while it pulls. Withdrawn once, with leave.
-                withdrawn = true;
-                if self.withdraw() == MotionEnd::Interrupted {
-                    return Err(Halt::Interrupted);
-                }
-                // The withdrawal takes its time; the wait for a clear starts again.
-                deadline = Instant::now() + timeout;
-                asked = None;
-                continue;
-            }
-            if let Some(safety) = self.view.safety
-                && asked.is_some_and(|(sequence, _)| safety.clear_request == sequence)
-                && safety.clear_refusal != refusal
-                && safety.clear_refusal != ClearRefusal::None
-            {
-                refusal = safety.clear_refusal;
-                tracing::info!(reason = refusal.describe(), "clear refused; asking again");
-            }
-            if Instant::now() > deadline {
-                let why = if latched {
-                    format!(
-                        "the watchdog would not clear the STOP: {}",
-                        refusal.describe()
-                    )
-                } else if let Some(arm) = self.view.arm.filter(|a| a.phase == ArmPhase::Stopped) {
-                    format!("the arm stays stopped: {}", arm.stop_cause.describe())
-                } else {
-                    "the arm bridge did not become idle".to_string()
-                };
-                return Err(Halt::Outcome(SessionOutcome::Stopped, why));
-            }
-            if latched && asked.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY) {
-                let stamp = self.clears.stamp();
-                let request = ClearRequest {
-                    stamp,
-                    requester: Role::Controller,
-                    withdraw: false,
-                };
-                ipc::send(&self.ports.clears, request);
-                asked = Some((stamp.sequence, Instant::now()));
-            }
+    /// Clears the way for the next motion as the policy says.
+    fn recover(&mut self, recovery: Recovery) -> Result<(), Halt> {
+        match recovery {
+            Recovery::None => Ok(()),
+            Recovery::Settle => self.settle(),
+            Recovery::Retract => self.retract(),
         }
-    }
-
-    /// Asks the watchdog's leave to withdraw a snagged brush and, once
-    /// given, has the arm bridge back it out slowly while the STOP stays
-    /// latched. The watchdog ends the leave, with a STOP, if the pull rises.
-    fn withdraw(&mut self) -> MotionEnd {
-        let stamp = self.clears.stamp();
-        let request = ClearRequest {
-            stamp,
-            requester: Role::Controller,
-            withdraw: true,
-        };
-        ipc::send(&self.ports.clears, request);
-        let asked = Instant::now();
-        let answer = loop {
-            if self.idle_step() {
-                return MotionEnd::Interrupted;
-            }
-            match self.view.safety {
-                Some(s) if s.clear_request == stamp.sequence => break s,
-                _ if asked.elapsed() > CLEAR_RETRY * 10 => {
-                    tracing::warn!("the watchdog did not answer the withdrawal request");
-                    return MotionEnd::Fault;
-                }
-                _ => {}
-            }
-        };
-        if !answer.withdraw_allowed {
-            tracing::warn!(
-                reason = answer.clear_refusal.describe(),
-                "the watchdog refused to let the brush be withdrawn"
-            );
-            return MotionEnd::Stopped(answer.cause);
-        }
-        tracing::warn!("the brush is snagged: withdrawing it slowly while the STOP stays latched");
-        let z = self.view.arm.map_or(0.0, |a| a.z_mm);
-        let mut end = self.run_motion(MotionKind::Retract, z, z, true);
-        for _ in 1..WITHDRAW_TRIES {
-            // Refused before the bridge's stop thread saw the leave: asked again.
-            let still_allowed = self.view.safety.is_some_and(|s| s.withdraw_allowed);
-            if !matches!(end, MotionEnd::Stopped(_)) || !still_allowed {
-                break;
-            }
-            std::thread::sleep(CLEAR_RETRY / 5);
-            end = self.run_motion(MotionKind::Retract, z, z, true);
-        }
-        match end {
-            MotionEnd::Done => tracing::info!("the brush is withdrawn"),
-            MotionEnd::Stopped(cause) => tracing::warn!(
-                cause = cause.describe(),
-                "the withdrawal was stopped; the brush stays where it is"
-            ),
-            MotionEnd::Fault | MotionEnd::Interrupted => {}
-        }
-        end
     }
 
     /// Asks the sensor to tare, with the brush clear of the hair, and waits
