@@ -1,7 +1,7 @@
 //! Fig. 11, and beyond it: every strategy (`paper`, `naive`, `adaptive`) on
 //! every wig of the library with several seeds, as the controller's own
-//! [`Brushing`] runs them, each stroke stopped at the first reading at F_T
-//! as the watchdog stops it, the arm then braking as the simulated GRBL
+//! [`SectionPolicy`] runs them, each stroke stopped at the first reading at
+//! F_T as the watchdog stops it, the arm then braking as the simulated GRBL
 //! brakes. The paper's naive baseline had no such stop; it is run once more
 //! without it (`naive-unguarded`) to show what it would pull: the naive
 //! brush is quicker, and it hurts on curly hair.
@@ -14,10 +14,12 @@
 //! how the hair's force grows with the link a stroke gathers and aims well
 //! below F_T: it never meets it, at the cost of some time.
 
-use detangle_controller::algorithm::Brushing;
-use detangle_rig::brush::{Stops, Stroke};
+use detangle_controller::policy::{SectionPolicy, SessionPolicy, StrokeEnd};
+use detangle_rig::brush::{Brush, Stops, Stroke};
+use detangle_rig::hair::Hair;
+use detangle_shared::Config;
 use detangle_shared::config::{Strategy, Wig};
-use detangle_shared::messages::SessionOutcome;
+use detangle_shared::messages::{SessionOutcome, StopCause};
 
 use crate::plot::{Panel, Series};
 use crate::table::Table;
@@ -97,26 +99,67 @@ impl Session {
 pub fn session(lab: &Lab, wig: &Wig, run: Run, seed: u64) -> Session {
     let mut config = lab.config().clone();
     config.controller.strategy = run.strategy;
-    let f_t = lab.pain_threshold_n();
-    let (mut hair, brush) = lab.fresh(wig, seed);
-    let mut result = Session::default();
-    let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
     let stops = if run.guarded {
-        Stops::hard(f_t)
+        Stops::hard(lab.pain_threshold_n())
     } else {
         Stops::NONE
     };
+    brush_session(lab, &config, wig, seed, |_, _, _| stops).session
+}
+
+/// One session as [`brush_session`] brushed it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Brushed {
+    /// What the session did.
+    pub session: Session,
+    /// Each stroke's predicted peak (when its strategy predicted one) and
+    /// the peak it pulled, newtons.
+    pub peaks: Vec<(Option<f64>, f64)>,
+}
+
+/// A session on a fresh `wig` with the strategy of `config`, the whole wig
+/// one section, decided stroke by stroke by the live controller's own
+/// policy; `before` chooses each stroke's stops (and, if it likes, its
+/// length) on the hair as it is. The policy's recovery takes no time here:
+/// every simulated stroke already ends with the brush travelling out of
+/// the hair.
+pub fn brush_session(
+    lab: &Lab,
+    config: &Config,
+    wig: &Wig,
+    seed: u64,
+    mut before: impl FnMut(&Hair, &Brush, &mut SectionPolicy) -> Stops,
+) -> Brushed {
+    let f_t = lab.pain_threshold_n();
+    let (mut hair, brush) = lab.fresh(wig, seed);
+    let mut policy = SectionPolicy::new(wig.curl_ratio(), &config.controller, &config.session);
+    let mut tally = SessionPolicy::default();
+    let mut result = Brushed::default();
     loop {
-        let fraction = brushing.next_stroke().fraction;
+        let stops = before(&hair, &brush, &mut policy);
+        let fraction = policy.brushing().next_stroke().fraction;
+        let predicted_n = policy.brushing().predicted_peak_n();
         let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stops, |_, _, _| {});
-        result.add(&stroke, f_t);
-        match brushing.complete(stroke.peak_n).outcome {
-            SessionOutcome::Brushing => {}
-            outcome => {
-                result.finished = outcome == SessionOutcome::Finished;
-                return result;
-            }
+        result.session.add(&stroke, f_t);
+        result.peaks.push((predicted_n, stroke.peak_n));
+        let outcome = policy.after(stroke_end(&stroke), stroke.peak_n).outcome;
+        let close = tally.close(outcome, true);
+        if outcome != SessionOutcome::Brushing {
+            result.session.finished = close.reported == SessionOutcome::Finished;
+            return result;
         }
+    }
+}
+
+/// How the policy sees a simulated stroke's end: stopped by the watchdog
+/// at F_T, cut by the controller's own limit, or run to the free end.
+fn stroke_end(stroke: &Stroke) -> StrokeEnd {
+    if stroke.stopped {
+        StrokeEnd::Stopped(StopCause::ForceThreshold)
+    } else if stroke.soft_stopped {
+        StrokeEnd::Cut
+    } else {
+        StrokeEnd::Completed
     }
 }
 

@@ -17,8 +17,9 @@
 //!   arm is told to stop `D` ms later (the controller noticing, the arm
 //!   bridge acting), while the brush goes on pulling, and then brakes as
 //!   after the watchdog's STOP, which still applies at F_T. A stroke so
-//!   ended is [`Brushing::complete_cut`]: its peak is the least it would
-//!   have pulled, and it never counts for the finish test.
+//!   ended is [`StrokeEnd::Cut`](detangle_controller::policy::StrokeEnd::Cut)
+//!   to the controller's policy: its peak is the least it would have
+//!   pulled, and it never counts for the finish test.
 //!
 //! Times are compared over the sessions every policy finished, since a
 //! session cut off at the stroke limit is quicker the shorter its strokes.
@@ -31,14 +32,11 @@
 
 use std::collections::HashSet;
 
-use detangle_controller::algorithm::Brushing;
 use detangle_rig::brush::{Brush, SoftLimit, Stops};
 use detangle_rig::hair::Hair;
-use detangle_shared::Config;
 use detangle_shared::config::{Strategy, Wig};
-use detangle_shared::messages::SessionOutcome;
 
-use crate::compare::{self, Session, Summary};
+use crate::compare::{self, Brushed, Session, Summary, brush_session};
 use crate::plot::{Panel, Series, Style};
 use crate::table::Table;
 use crate::{ExperimentError, Lab, Results, mean_sd};
@@ -97,15 +95,6 @@ impl Policy {
     }
 }
 
-/// One session as [`session`] brushed it.
-#[derive(Debug, Clone, PartialEq, Default)]
-struct Brushed {
-    session: Session,
-    /// Each stroke's predicted peak (when its strategy predicted one) and
-    /// the peak it pulled, newtons.
-    peaks: Vec<(Option<f64>, f64)>,
-}
-
 /// Brushes a fresh `wig` as `policy` says.
 fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
     let f_t = lab.pain_threshold_n();
@@ -116,8 +105,8 @@ fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
             brush_session(lab, &config, wig, seed, |_, _, _| Stops::hard(f_t))
         }
         Policy::Foresight { share } => {
-            brush_session(lab, &config, wig, seed, |hair, brush, brushing| {
-                brushing.choose_next(longest_below(lab, hair, brush, share * f_t));
+            brush_session(lab, &config, wig, seed, |hair, brush, section| {
+                section.choose_next(longest_below(lab, hair, brush, share * f_t));
                 Stops::hard(f_t)
             })
         }
@@ -132,39 +121,6 @@ fn session(lab: &Lab, wig: &Wig, policy: Policy, seed: u64) -> Brushed {
                 }),
             };
             brush_session(lab, &config, wig, seed, |_, _, _| stops)
-        }
-    }
-}
-
-/// A session on a fresh `wig` with the strategy of `config`, `before`
-/// choosing each stroke's stops (and, if it likes, its length) on the hair
-/// as it is.
-fn brush_session(
-    lab: &Lab,
-    config: &Config,
-    wig: &Wig,
-    seed: u64,
-    mut before: impl FnMut(&Hair, &Brush, &mut Brushing) -> Stops,
-) -> Brushed {
-    let f_t = lab.pain_threshold_n();
-    let (mut hair, brush) = lab.fresh(wig, seed);
-    let mut brushing = Brushing::new(wig.curl_ratio(), &config.controller, &config.session);
-    let mut result = Brushed::default();
-    loop {
-        let stops = before(&hair, &brush, &mut brushing);
-        let fraction = brushing.next_stroke().fraction;
-        let predicted_n = brushing.predicted_peak_n();
-        let stroke = brush.stroke(&mut hair, fraction, lab.speed_mm_s(), stops, |_, _, _| {});
-        result.session.add(&stroke, f_t);
-        result.peaks.push((predicted_n, stroke.peak_n));
-        let decision = if stroke.soft_stopped {
-            brushing.complete_cut(stroke.peak_n)
-        } else {
-            brushing.complete(stroke.peak_n)
-        };
-        if decision.outcome != SessionOutcome::Brushing {
-            result.session.finished = decision.outcome == SessionOutcome::Finished;
-            return result;
         }
     }
 }

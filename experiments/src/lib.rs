@@ -1,9 +1,11 @@
 //! `detangle-experiments`: the paper's experiments (Figs. 6 to 9 and 11) run
 //! on the simulated wig library in simulated time. The hair is the rig's
-//! own [`Hair`], the arm's motion its [`Brush`], Algorithm 1 the
-//! controller's own [`Brushing`](detangle_controller::algorithm::Brushing):
-//! the same plain structs the live processes run, so the whole library
-//! takes seconds rather than hours of rig time.
+//! own [`Hair`], the arm's motion its [`Brush`], what follows each stroke
+//! the controller's own policy
+//! ([`SectionPolicy`](detangle_controller::policy::SectionPolicy), Algorithm
+//! 1 and the other strategies inside it): the same plain structs the live
+//! processes run, so the whole library takes seconds rather than hours of
+//! rig time.
 //!
 //! Each experiment writes `NAME.csv` and `NAME.png` to its output folder and
 //! returns a summary; its module's tests check the paper's claim on the CSV
