@@ -29,7 +29,8 @@ pub enum StrokeEnd {
     /// A STOP latched during it (or the arm reported one), for this cause.
     Stopped(StopCause),
     /// A limit of the controller's own, below F_T, ended it before the free
-    /// end. The live controller has no such limit; the experiments try one.
+    /// end. The live controller has no such limit; the experiments try one
+    /// (`headroom`). The arm did as told, so it counts as no fault.
     Cut,
     /// The arm abandoned the stroke, lost it (a restarted bridge), or did
     /// not finish it in time.
@@ -46,6 +47,9 @@ pub enum Recovery {
     Settle,
     /// Pull the brush out of the hair where it stands: it stopped inside
     /// the hair, and the next stroke or the park must not drag it through.
+    /// After a STOP the live controller has already waited for the clear
+    /// (it reads the peak only once the arm stands still), so a retract is
+    /// all that is left.
     Retract,
 }
 
