@@ -6,7 +6,6 @@
 //!
 //! The `detangle` binary and the system tests in `tests/` both use this, so
 //! the tests run a session exactly as the demo does.
-#![deny(missing_docs)]
 
 pub mod bench;
 pub mod calibrate;

@@ -1,18 +1,18 @@
 //! How fast can brushing be with no stroke at F_T? `adaptive` is slower
 //! than `paper`, which reaches F_T now and then. This experiment measures
 //! where the time goes, over the same wigs and seeds as
-//! [`compare`](crate::compare):
+//! [`compare`]:
 //!
 //! - `foresight-S`: the longest stroke whose peak stays under `S · F_T`,
 //!   knowing every peak in advance: before each stroke it brushes exact
 //!   copies of the hair, its noise included, so each copy pulls exactly as
-//!   the real stroke will ([`longest_below`] says how it searches, and that
+//!   the real stroke will (`longest_below` says how it searches, and that
 //!   it falls back to the shortest stroke when none stays under). That is
 //!   `adaptive`'s rule (its margin is 0.4) with exact predictions, without
 //!   its reach or its caution. It shares the finish test. It bounds that
 //!   rule, not every strategy: the quickest session is not always made of
 //!   the longest strokes.
-//! - `soft-S-Dms`: `adaptive` aiming at [`SOFT_MARGIN`] of F_T, its
+//! - `soft-S-Dms`: `adaptive` aiming at `SOFT_MARGIN` of F_T, its
 //!   controller also ending a stroke at its first reading at `S · F_T`; the
 //!   arm is told to stop `D` ms later (the controller noticing, the arm
 //!   bridge acting), while the brush goes on pulling, and then brakes as

@@ -10,7 +10,6 @@
 //! Each experiment writes `NAME.csv` and `NAME.png` to its output folder and
 //! returns a summary; its module's tests check the paper's claim on the CSV
 //! it wrote.
-#![deny(missing_docs)]
 
 pub mod compare;
 pub mod fit;

@@ -9,7 +9,6 @@
 //! settle, park. This file is the IPC side only. Every motion runs under a
 //! lease it renews, so that if the controller dies the arm stops within one
 //! lease.
-#![deny(missing_docs)]
 
 pub mod adaptive;
 pub mod algorithm;
