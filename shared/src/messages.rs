@@ -8,6 +8,11 @@
 //! monotonic clock) and its place in its publisher's sequence. Each also
 //! serialises to JSON with a JSON Schema, which is how the session recorder
 //! writes it into MCAP files any reader can open.
+//!
+//! Every type that crosses a process boundary is in this one file (about
+//! 700 lines before its tests), on purpose: a field added to one message
+//! changes the shared-memory layout of every process, so the types and
+//! their versions are reviewed together.
 
 use iceoryx2::prelude::*;
 use schemars::JsonSchema;

@@ -47,6 +47,10 @@
 //! `$C`, sleep `$SLP`, `$RST=`, stored startup lines and build info
 //! (`$Nx=`, `$I=`), homing cycles, the safety door and the override bytes
 //! (`0x84`, `0x90`–`0xA1`), which are dropped.
+//!
+//! It is one file of about 650 lines before its tests: one state machine,
+//! kept whole so that it reads beside GRBL's `protocol.c`, `serial.c` and
+//! `jog.c`, which it follows transition by transition.
 
 use std::collections::VecDeque;
 
