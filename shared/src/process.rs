@@ -31,10 +31,17 @@ impl Shutdown {
     /// Installs the SIGINT/SIGTERM handler. iceoryx2's own handling is
     /// disabled on every node (see [`ipc::node`]), so this one is not replaced.
     pub fn install() -> Result<Shutdown, ctrlc::Error> {
-        let flag = Arc::new(AtomicBool::new(false));
-        let handler_flag = flag.clone();
+        let shutdown = Shutdown::unhandled();
+        let handler_flag = shutdown.0.clone();
         ctrlc::set_handler(move || handler_flag.store(true, Ordering::SeqCst))?;
-        Ok(Shutdown(flag))
+        Ok(shutdown)
+    }
+
+    /// A flag that only [`Shutdown::request`] sets, no signal: for a
+    /// service run on a thread of another process (a test), which must be
+    /// stopped on its own, and where a process has one signal handler at most.
+    pub fn unhandled() -> Shutdown {
+        Shutdown(Arc::new(AtomicBool::new(false)))
     }
 
     /// True once a shutdown was asked for.
@@ -143,6 +150,22 @@ pub struct Context {
     pub heartbeat: HeartbeatSender,
 }
 
+impl Context {
+    /// Opens `role`'s node on `config`'s instance and its heartbeat: how
+    /// every service starts, in its own process ([`main`]) or on a test's
+    /// thread, so that both run on the same node name and ports.
+    pub fn open(config: Config, role: Role, shutdown: Shutdown) -> Result<Context, ipc::IpcError> {
+        let node = ipc::node(&config.ipc, &format!("detangle-{}", role.name()))?;
+        let heartbeat = HeartbeatSender::new(&node, role)?;
+        Ok(Context {
+            config,
+            node,
+            shutdown,
+            heartbeat,
+        })
+    }
+}
+
 /// Runs a service: reads `--config FILE`, starts logging, installs the
 /// signal handler, creates the node and hands all of it to `run`. Any error
 /// is logged and turned into exit code 1.
@@ -179,15 +202,7 @@ fn start(role: Role) -> Result<Context, Box<dyn Error>> {
         })?;
         tracing::info!("memory locked");
     }
-    let shutdown = Shutdown::install()?;
-    let node = ipc::node(&config.ipc, &format!("detangle-{}", role.name()))?;
-    let heartbeat = HeartbeatSender::new(&node, role)?;
-    Ok(Context {
-        config,
-        node,
-        shutdown,
-        heartbeat,
-    })
+    Ok(Context::open(config, role, Shutdown::install()?)?)
 }
 
 /// Starts `tracing` on stderr, one line per event; `DETANGLE_LOG` (or
