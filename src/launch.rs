@@ -415,7 +415,7 @@ impl System {
         // own nodes are dropped: nothing uses the private instance any more.
         // Should the removal fail, the file shows up in `shm_files` below.
         let _ = unsafe { ipc::remove_instance(ipc) };
-        leftovers.shm_files = shm_files(&ipc.prefix);
+        leftovers.shm_files = ipc::shm_files(ipc);
         leftovers
     }
 }
@@ -429,18 +429,6 @@ impl Drop for System {
             let _ = child.wait();
         }
     }
-}
-
-/// The instance's files in `/dev/shm`.
-pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
-        return vec![];
-    };
-    entries
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
-        .map(|e| e.path())
-        .collect()
 }
 
 fn tail(path: &Path, lines: usize) -> String {

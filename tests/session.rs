@@ -33,7 +33,7 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = util::run_dir("session");
     let config = judging_the_brushing(util::config("session", &dir));
-    let prefix = config.ipc.prefix.clone();
+    let instance = config.ipc.clone();
     let pain_threshold_n = config.session.pain_threshold_n;
     let h = Harness::start(config, &dir);
     let pids: Vec<u32> = Role::ALL
@@ -73,7 +73,7 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
             "process {pid} still runs"
         );
     }
-    assert!(detangle::launch::shm_files(&prefix).is_empty());
+    assert!(detangle_shared::ipc::shm_files(&instance).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

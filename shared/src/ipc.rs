@@ -373,6 +373,20 @@ where
     }
 }
 
+/// The instance's files in `/dev/shm`: what a process that ended without
+/// cleaning up left, for the launcher's report of leftovers and for tests
+/// that check their instance left nothing; none if `/dev/shm` cannot be read.
+pub fn shm_files(ipc: &IpcConfig) -> Vec<std::path::PathBuf> {
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return vec![];
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&ipc.prefix))
+        .map(|e| e.path())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -383,21 +397,12 @@ mod tests {
         IpcConfig::private(&format!("dtu{}{tag}_", std::process::id()))
     }
 
-    fn files_of(ipc: &IpcConfig) -> Vec<String> {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|name| name.starts_with(&ipc.prefix))
-            .collect()
-    }
-
     /// Drops the node and checks that the instance leaves no file.
     fn close(ipc: &IpcConfig, node: Node<Service>) {
         drop(node);
         // SAFETY: this test's instance has no other process.
         unsafe { remove_instance(ipc) }.unwrap();
-        assert_eq!(files_of(ipc), Vec::<String>::new());
+        assert_eq!(shm_files(ipc), Vec::<std::path::PathBuf>::new());
         let root = std::path::Path::new(&ipc.root_path);
         assert!(!root.exists(), "{} is left behind", root.display());
     }
