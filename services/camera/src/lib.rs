@@ -213,9 +213,10 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use detangle_shared::config::{Config, FrameSourceKind, IpcConfig};
+    use detangle_shared::config::{Config, FrameSourceKind};
     use detangle_shared::messages::Role;
-    use detangle_shared::process::{HeartbeatSender, Shutdown};
+    use detangle_shared::process::Shutdown;
+    use detangle_testkit::{Instance, wait_until};
 
     /// The first estimate of the source `camera` configures, with its
     /// frame, as the camera process makes it.
@@ -288,22 +289,15 @@ mod tests {
 
     #[test]
     fn run_publishes_then_heartbeats_until_shutdown() {
-        let ipc = IpcConfig::private(&format!("dtcam{}_", std::process::id()));
-        let instance = ipc.clone();
-        let node = ipc::node(&ipc, "camera-under-test").unwrap();
-        let heartbeat = HeartbeatSender::new(&node, Role::Camera).unwrap();
+        let instance = Instance::new("camera");
+        let ipc = instance.ipc().clone();
         let mut config = Config {
             ipc: ipc.clone(),
             ..Config::default()
         };
         config.camera.source = FrameSourceKind::File;
         config.camera.path = "/nonexistent/wig.png".into();
-        let mut ctx = Context {
-            config,
-            node,
-            shutdown: Shutdown::install().unwrap(),
-            heartbeat,
-        };
+        let mut ctx = Context::open(config, Role::Camera, Shutdown::unhandled()).unwrap();
 
         let err = run(&mut ctx).unwrap_err();
         assert!(err.to_string().contains("/nonexistent/wig.png"), "{err}");
@@ -322,10 +316,7 @@ mod tests {
             let beats = ipc::subscriber(&node, &ipc::HEARTBEAT).unwrap();
             let frames = ipc::frame_subscriber(&node).unwrap();
             let (mut estimates, mut camera_beats, mut frame) = (Vec::new(), 0, None);
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while (estimates.len() < 2 || camera_beats == 0 || frame.is_none())
-                && Instant::now() < deadline
-            {
+            wait_until(Duration::from_secs(30), || {
                 ipc::drain(&curl, |e: &CurlEstimate| estimates.push(*e));
                 if let Ok(Some(sample)) = frames.receive() {
                     frame = Some((*sample.user_header(), sample.payload().to_vec()));
@@ -333,8 +324,8 @@ mod tests {
                 ipc::drain(&beats, |b| {
                     camera_beats += usize::from(b.role == Role::Camera)
                 });
-                std::thread::sleep(Duration::from_millis(5));
-            }
+                estimates.len() >= 2 && camera_beats > 0 && frame.is_some()
+            });
             shutdown.request();
             (estimates, camera_beats, frame)
         });
@@ -361,6 +352,6 @@ mod tests {
         assert!(second.stamp.timestamp_ns > first.stamp.timestamp_ns);
         drop(ctx);
         // SAFETY: both nodes of this test's private instance are gone.
-        unsafe { ipc::remove_instance(&instance) }.unwrap();
+        unsafe { instance.remove() };
     }
 }

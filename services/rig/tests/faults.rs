@@ -9,10 +9,9 @@ use std::time::{Duration, Instant};
 
 use detangle_rig::loadcell::BANNER;
 use detangle_shared::Config;
-use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc;
 use detangle_shared::messages::{BadInput, LineFault, RigCommand, Role, Stamper};
-use detangle_shared::process::{Context, HeartbeatSender, Shutdown};
+use detangle_testkit::{Instance, ServiceThread, wait_until};
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 
@@ -69,15 +68,11 @@ impl Lines {
 }
 
 fn wait_for(path: &Path) {
-    let deadline = Instant::now() + TIMEOUT;
-    while !path.exists() {
-        assert!(
-            Instant::now() < deadline,
-            "{} never appeared",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    assert!(
+        wait_until(TIMEOUT, || path.exists()),
+        "{} never appeared",
+        path.display()
+    );
 }
 
 /// The `t_ns` of every record row of `event` whose detail is `detail`.
@@ -94,8 +89,9 @@ fn rows(record: &str, event: &str, detail: &str) -> Vec<u64> {
 #[test]
 fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     let dir = std::env::temp_dir().join(format!("detangle-rig-faults-{}", std::process::id()));
+    let instance = Instance::new("rigflt");
     let mut config = Config {
-        ipc: IpcConfig::private(&format!("dtrf{}_", std::process::id())),
+        ipc: instance.ipc().clone(),
         ..Config::default()
     };
     config.sensor.port = dir.join("loadcell").display().to_string();
@@ -106,21 +102,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
     config.validate().unwrap();
 
     // The rig, on its own thread as its own process would run it.
-    let shutdown = Shutdown::install().unwrap();
-    let rig = {
-        let (config, shutdown) = (config.clone(), shutdown.clone());
-        std::thread::spawn(move || -> Result<(), String> {
-            let node = ipc::node(&config.ipc, "detangle-rig").map_err(|e| e.to_string())?;
-            let heartbeat = HeartbeatSender::new(&node, Role::Rig).map_err(|e| e.to_string())?;
-            let mut ctx = Context {
-                config,
-                node,
-                shutdown,
-                heartbeat,
-            };
-            detangle_rig::run(&mut ctx).map_err(|e| e.to_string())
-        })
-    };
+    let rig = ServiceThread::spawn(Role::Rig, config.clone(), detangle_rig::run);
     wait_for(Path::new(&config.sensor.port));
     wait_for(Path::new(&config.arm.port));
     let mut cell = Lines::open(Path::new(&config.sensor.port));
@@ -280,8 +262,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
         assert!(Instant::now() < deadline, "the snag never let go");
     }
 
-    shutdown.request();
-    rig.join().unwrap().unwrap();
+    rig.stop().unwrap();
     assert!(!Path::new(&config.sensor.port).exists());
     let record = std::fs::read_to_string(&config.rig.record).unwrap();
     let faults = rows(&record, "fault", "spike 25");
@@ -302,6 +283,6 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
 
     drop((commands, node));
     // SAFETY: the rig's node is gone with its thread, and this test's with the drop.
-    unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
+    unsafe { instance.remove() };
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -4,8 +4,7 @@
 //!
 //! Every wait here is bounded by seconds; nothing asserts a latency.
 
-use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::thread;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
@@ -14,7 +13,7 @@ use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamper, StopCause,
 };
-use detangle_shared::process::{Context, HeartbeatSender, Shutdown};
+use detangle_testkit::{Instance, ServiceThread, wait_until};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -23,13 +22,12 @@ use iceoryx2::prelude::*;
 
 const PATIENCE: Duration = Duration::from_secs(5);
 
-/// Runs the whole scenario against a watchdog in `mode`. Call it once per
-/// test binary: it installs the process's signal handler.
+/// Runs the whole scenario against a watchdog in `mode`.
 pub fn watchdog_latches_clears_and_sees_the_sensor_go(mode: WaitMode, tag: &str) {
-    let pid = std::process::id();
+    let instance = Instance::new(&format!("wd{tag}"));
     let ipc = IpcConfig {
         wait_mode: mode,
-        ..IpcConfig::private(&format!("dtwd{pid}{tag}_"))
+        ..instance.ipc().clone()
     };
     let mut config = Config {
         ipc: ipc.clone(),
@@ -41,38 +39,12 @@ pub fn watchdog_latches_clears_and_sees_the_sensor_go(mode: WaitMode, tag: &str)
     config.watchdog.release_dwell_ms = 100.0;
     config.validate().unwrap();
 
-    let shutdown = Shutdown::install().unwrap();
-    let watchdog = {
-        let (config, shutdown) = (config.clone(), shutdown.clone());
-        thread::spawn(move || {
-            let node = ipc::node(&config.ipc, "detangle-watchdog").unwrap();
-            let heartbeat = HeartbeatSender::new(&node, Role::Watchdog).unwrap();
-            let mut ctx = Context {
-                config,
-                node,
-                shutdown,
-                heartbeat,
-            };
-            detangle_watchdog::run(&mut ctx).map_err(|e| e.to_string())
-        })
-    };
-
-    let outcome = catch_unwind(AssertUnwindSafe(|| scenario(&ipc)));
-    shutdown.request();
-    let stopped = watchdog.join();
-    // SAFETY: the watchdog thread has ended and the scenario's nodes are dropped.
-    unsafe { ipc::remove_instance(&ipc) }.unwrap();
-    if let Err(panic) = outcome {
-        resume_unwind(panic);
-    }
-    assert_eq!(stopped.unwrap(), Ok(()));
-    let left: Vec<_> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|name| name.starts_with(&ipc.prefix))
-        .collect();
-    assert_eq!(left, Vec::<String>::new());
+    let watchdog = ServiceThread::spawn(Role::Watchdog, config, detangle_watchdog::run);
+    scenario(&ipc);
+    assert_eq!(watchdog.stop(), Ok(()));
+    // SAFETY: the watchdog's thread has ended and the scenario's nodes are dropped.
+    let left = unsafe { instance.remove() };
+    assert_eq!(left, Vec::<PathBuf>::new());
 }
 
 /// The sensor's side: its node and ports.
@@ -158,19 +130,16 @@ impl Controller {
         mut meanwhile: impl FnMut(),
         want: impl Fn(&SafetyState) -> bool,
     ) -> SafetyState {
-        let start = Instant::now();
-        loop {
-            if let Some(state) = self.states().into_iter().find(|s| want(s)) {
-                return state;
+        let mut found = None;
+        let arrived = wait_until(PATIENCE, || {
+            found = self.states().into_iter().find(|s| want(s));
+            if found.is_none() {
+                meanwhile();
             }
-            assert!(
-                start.elapsed() < PATIENCE,
-                "no safety state {what}; last {:?}",
-                self.last
-            );
-            meanwhile();
-            thread::sleep(Duration::from_millis(1));
-        }
+            found.is_some()
+        });
+        assert!(arrived, "no safety state {what}; last {:?}", self.last);
+        found.unwrap()
     }
 
     /// Asks every 20 ms while `sensor` sends calm samples every millisecond,
@@ -179,25 +148,26 @@ impl Controller {
         let mut refusals = vec![];
         let start = Instant::now();
         let mut asked = None;
-        loop {
+        let cleared = wait_until(PATIENCE, || {
             for state in self.states() {
                 if Some(state.clear_request) != asked {
                     continue;
                 }
                 if state.clear_refusal == ClearRefusal::None {
                     assert!(!state.latched, "{state:?}");
-                    return refusals;
+                    return true;
                 }
                 refusals.push(state.clear_refusal);
                 asked = None;
             }
-            assert!(start.elapsed() < PATIENCE, "never cleared: {refusals:?}");
             sensor.calm();
             if asked.is_none() && start.elapsed().as_millis() % 20 < 2 {
                 asked = Some(self.ask_to_clear());
             }
-            thread::sleep(Duration::from_millis(1));
-        }
+            false
+        });
+        assert!(cleared, "never cleared: {refusals:?}");
+        refusals
     }
 
     /// Waits for the stop event; true if it rang.
