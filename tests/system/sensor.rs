@@ -3,10 +3,7 @@
 //! the tests compare what the board sent (its counter, the rig's record of
 //! every bad input) with what the sensor published.
 
-mod util;
-
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use detangle::launch::System;
 use detangle_shared::Config;
@@ -15,12 +12,11 @@ use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     BadInput, ForceSample, LineFault, RigCommand, Role, SensorHealth, SensorLink, Stamper,
 };
+use detangle_testkit::wait_until;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use util::{Row, bin_dir, read_record, run_dir};
 
-/// One line at a time: the rates under test need the machine's attention.
-static SERIAL: Mutex<()> = Mutex::new(());
+use crate::util::{self, Row, bin_dir, read_record, run_dir};
 
 /// The rig and the sensor, and everything the sensor published.
 struct LoadCellLine {
@@ -81,15 +77,10 @@ impl LoadCellLine {
     }
 
     fn pump_until(&mut self, timeout: Duration, done: impl Fn(&Self) -> bool) -> bool {
-        let until = Instant::now() + timeout;
-        while Instant::now() < until {
+        wait_until(timeout, || {
             self.pump();
-            if done(self) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        false
+            done(self)
+        })
     }
 
     /// The latest health, published after `after_ns`.
@@ -166,7 +157,7 @@ fn assert_no_gap(samples: &[ForceSample], modulus: u64) -> usize {
 /// Runs a line for `seconds` and checks that every sample the board
 /// counted arrived, none lost, at the configured rate.
 fn every_sample_arrives(name: &str, seconds: u64, tweak: impl FnOnce(&mut Config)) {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let mut line = LoadCellLine::start(name, tweak);
     let rate = line.system.config().sensor.rate_hz;
     let binary = line.system.config().sensor.format == SensorFormat::Binary;
@@ -230,7 +221,7 @@ fn every_binary_frame_arrives_at_2_khz_for_30_seconds() {
 /// Injects every kind in `kinds` and checks that each was counted once per
 /// input the rig wrote, and (with a counter) that none became a sample.
 fn bad_inputs_are_counted(name: &str, kinds: &[BadInput], tweak: impl FnOnce(&mut Config)) {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let mut line = LoadCellLine::start(name, tweak);
     let sensor = &line.system.config().sensor;
     let counted = match sensor.format {
@@ -325,7 +316,7 @@ fn each_bad_frame_is_counted_by_kind_and_gives_no_sample() {
 
 #[test]
 fn a_board_that_resets_on_open_and_a_pulled_cable_give_no_false_sample() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let mut line = LoadCellLine::start("replug", |config| {
         config.rig.reset_on_open = true;
     });
@@ -369,7 +360,7 @@ fn calibrate_finds_the_boards_zero_and_scale_and_keeps_the_rest_of_the_file() {
     use std::io::{BufRead, BufReader, Write};
     use std::process::{Command, Stdio};
 
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = run_dir("sensor-calibrate");
     let mut config = util::config("calib", &dir);
     config.sensor.format = SensorFormat::Counts;

@@ -2,20 +2,14 @@
 //! real processes, real shared memory and real pseudo-terminals, exactly as
 //! `detangle demo` runs it.
 
-mod util;
-
-use std::sync::Mutex;
 use std::time::Duration;
 
+use detangle_shared::ipc;
 use detangle_shared::messages::{Role, SessionOutcome};
 use nix::sys::signal::kill;
 use nix::unistd::Pid;
-use util::Harness;
 
-/// Sessions run one at a time: the firmware keeps a core busy, and two
-/// sessions beside it on a two-core machine starve the sensor (a 280 ms gap
-/// was seen).
-static SERIAL: Mutex<()> = Mutex::new(());
+use crate::util::{self, Harness};
 
 /// `config` with the stop bounds raised: these tests judge the brushing,
 /// so a STOP for host noise would fail them for the wrong reason. On a
@@ -30,7 +24,7 @@ fn judging_the_brushing(mut config: detangle_shared::Config) -> detangle_shared:
 
 #[test]
 fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = util::run_dir("session");
     let config = judging_the_brushing(util::config("session", &dir));
     let instance = config.ipc.clone();
@@ -73,13 +67,13 @@ fn a_session_finishes_below_the_pain_threshold_and_leaves_nothing_behind() {
             "process {pid} still runs"
         );
     }
-    assert!(detangle_shared::ipc::shm_files(&instance).is_empty());
+    assert!(ipc::shm_files(&instance).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn the_sections_of_a_head_are_brushed_in_turn() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     use detangle_shared::config::Section;
     let dir = util::run_dir("sections");
     let mut config = judging_the_brushing(util::config("sections", &dir));
@@ -135,7 +129,7 @@ fn the_sections_of_a_head_are_brushed_in_turn() {
 
 #[test]
 fn a_session_on_the_real_grbl_firmware_finishes_as_on_the_model() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = util::run_dir("session-grbl");
     let Some(config) = util::firmware_config("sgrbl", &dir) else {
         return;

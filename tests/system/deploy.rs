@@ -3,8 +3,6 @@
 //! watchdog (a fake `NOTIFY_SOCKET`, as systemd would give it), and
 //! `install.sh` is idempotent and `uninstall.sh` undoes it.
 
-mod util;
-
 use std::collections::BTreeMap;
 use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::CommandExt;
@@ -18,9 +16,11 @@ use detangle_shared::Config;
 use detangle_shared::config::FrameSourceKind;
 use detangle_shared::ipc;
 use detangle_shared::messages::Role;
+use detangle_testkit::wait_until;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use util::{bin_dir, run_dir};
+
+use crate::util::{self, bin_dir, run_dir};
 
 /// The services systemd runs (the rig is the simulator, not a service).
 const SERVICES: [Role; 6] = [
@@ -121,6 +121,7 @@ impl Drop for Reaped {
 
 #[test]
 fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_watchdog() {
+    let _turn = util::one_at_a_time();
     let name = "deploy-notify";
     let dir = run_dir(name);
     let config = util::config(name, &dir);
@@ -136,8 +137,7 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
         .map(|&role| Notified::start(role, &dir))
         .collect();
     let mut ready_at: BTreeMap<&str, Instant> = BTreeMap::new();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while ready_at.len() < services.len() && Instant::now() < deadline {
+    wait_until(Duration::from_secs(60), || {
         for service in &services {
             for (at, line) in service.receive_for(Duration::from_millis(20)) {
                 let ready = ready_at.contains_key(service.role.name());
@@ -155,7 +155,8 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
                 }
             }
         }
-    }
+        ready_at.len() == services.len()
+    });
     assert_eq!(
         ready_at.len(),
         services.len(),
@@ -164,15 +165,14 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
     );
     // Ready means its channels are open: its heartbeat is on the bus.
     let mut beating = std::collections::BTreeSet::new();
-    let until = Instant::now() + Duration::from_secs(5);
-    while beating.len() < services.len() && Instant::now() < until {
+    wait_until(Duration::from_secs(5), || {
         ipc::drain(&heartbeats, |beat| {
             if let Some(service) = services.iter().find(|s| s.child.0.id() == beat.pid) {
                 beating.insert(service.role.name());
             }
         });
-        std::thread::sleep(Duration::from_millis(10));
-    }
+        beating.len() == services.len()
+    });
     assert_eq!(beating.len(), services.len(), "heartbeats from {beating:?}");
 
     // Then WATCHDOG=1 at about half the timeout, from every one.
@@ -250,6 +250,7 @@ fn listing(root: &Path) -> BTreeMap<PathBuf, (u64, std::time::SystemTime, u32)> 
 
 #[test]
 fn install_twice_is_install_once_and_uninstall_removes_it() {
+    let _turn = util::one_at_a_time();
     let dir = run_dir("deploy-install");
     let root = dir.join("root");
     std::fs::create_dir_all(&root).unwrap();
@@ -343,6 +344,8 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
 
 /// Where [`probe_opening_the_clear_request_channel`] finds the configuration.
 const PROBE_ENV: &str = "DETANGLE_PROBE_CONFIG";
+/// The probe's full name in the test binary, for `--exact`.
+const PROBE_TEST: &str = "deploy::probe_opening_the_clear_request_channel";
 
 /// Run by [`a_process_of_another_user_cannot_open_the_channels`] as another
 /// user, from this very test binary: opens the watchdog's clear-request
@@ -362,6 +365,7 @@ fn probe_opening_the_clear_request_channel() {
 
 #[test]
 fn a_process_of_another_user_cannot_open_the_channels() {
+    let _turn = util::one_at_a_time();
     if !nix::unistd::Uid::effective().is_root() {
         eprintln!("skipped: only root can start processes as two other users here");
         return;
@@ -397,23 +401,16 @@ fn a_process_of_another_user_cannot_open_the_channels() {
     let mut watchdog = Reaped(watchdog);
     // Its channels are up once its shared memory is.
     let owned_segments = || {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .filter(|e| {
-                e.file_name()
-                    .to_string_lossy()
-                    .starts_with(&config.ipc.prefix)
+        ipc::shm_files(&config.ipc)
+            .iter()
+            .filter(|file| {
+                std::fs::metadata(file)
+                    .is_ok_and(|m| std::os::unix::fs::MetadataExt::uid(&m) == SERVICE_USER)
             })
-            .filter(|e| std::os::unix::fs::MetadataExt::uid(&e.metadata().unwrap()) == SERVICE_USER)
             .count()
     };
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while owned_segments() < 3 && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
     assert!(
-        owned_segments() >= 3,
+        wait_until(Duration::from_secs(30), || owned_segments() >= 3),
         "the watchdog did not start; {}",
         dir.display()
     );
@@ -421,12 +418,7 @@ fn a_process_of_another_user_cannot_open_the_channels() {
 
     let probe = |uid: u32| -> String {
         let output = Command::new(std::env::current_exe().unwrap())
-            .args([
-                "probe_opening_the_clear_request_channel",
-                "--exact",
-                "--ignored",
-                "--nocapture",
-            ])
+            .args([PROBE_TEST, "--exact", "--ignored", "--nocapture"])
             .env(PROBE_ENV, &config_path)
             .uid(uid)
             .gid(uid)

@@ -12,9 +12,6 @@
 //! bounds are distances: how far the arm may go, at the stroke's feed,
 //! before the fault is noticed, plus the firmware's braking.
 
-mod util;
-
-use std::sync::Mutex;
 use std::time::Duration;
 
 use detangle_shared::Config;
@@ -24,13 +21,10 @@ use detangle_shared::messages::{
     BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
 };
 use nix::sys::signal::Signal;
-use util::{
-    Harness, Observer, Rng, Row, bin_dir, last_motion, now_ns, read_record, run_dir, travel,
-};
 
-/// Sessions run one at a time: two at once on a two-core machine would
-/// measure the machine, not detangle.
-static SERIAL: Mutex<()> = Mutex::new(());
+use crate::util::{
+    self, Harness, Observer, Rng, Row, bin_dir, last_motion, now_ns, read_record, run_dir, travel,
+};
 
 /// Fault moments per process, on the model and on the firmware (whose
 /// sessions take about 2.5 times as long).
@@ -134,7 +128,7 @@ enum Arm {
 }
 
 fn inject(role: Role, seed: u64, arm: Arm) {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let name = match arm {
         Arm::Model => format!("fault-{}", role.name()),
         Arm::Firmware => format!("fault-grbl-{}", role.name()),
@@ -398,7 +392,7 @@ fn on_the_real_firmware_killing_or_freezing_the_arm_bridge_leaves_at_most_its_qu
 
 #[test]
 fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_braking() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = run_dir("spike-grbl");
     let Some(config) = util::firmware_config("spike", &dir) else {
         return;
@@ -471,7 +465,7 @@ fn on_the_real_firmware_a_pull_at_the_pain_threshold_stops_the_arm_within_its_br
 
 #[test]
 fn line_faults_trip_the_right_stop_cause() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = run_dir("line-faults");
     let mut config = util::config("line", &dir);
     // The causes are judged here, so a staleness STOP for host noise before
@@ -553,7 +547,7 @@ fn line_faults_trip_the_right_stop_cause() {
 /// sample at F_T from the restarted sensor is judged at once, cleanup or not.
 #[test]
 fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = run_dir("sensor-cleanup");
     let Some(config) = util::firmware_config("cleanup", &dir) else {
         return;
@@ -652,7 +646,7 @@ fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
 /// number (CSV) is caught at once when it freezes while the brush strokes.
 #[test]
 fn on_the_real_firmware_a_quiet_load_cell_is_not_called_stuck_but_a_frozen_one_is() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     for rate_hz in [10.0, 80.0] {
         for counted in [false, true] {
             quiet_cell_session(rate_hz, counted);
@@ -746,7 +740,7 @@ fn quiet_cell_session(rate_hz: f64, counted: bool) {
 /// rises on the way; then the STOP clears and the session goes on.
 #[test]
 fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = util::one_at_a_time();
     let dir = run_dir("snag-grbl");
     let Some(mut config) = util::firmware_config("snag", &dir) else {
         return;

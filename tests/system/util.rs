@@ -2,11 +2,9 @@
 //! instance and pseudo-terminals, an observer that records every message
 //! the tests judge, and a reader for the rig's record of the arm.
 
-#![allow(dead_code)] // Each test binary uses a different part of the harness.
-
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::Duration;
 
 use detangle::launch::{self, Leftovers, System};
 use detangle_shared::Config;
@@ -17,7 +15,18 @@ use detangle_shared::messages::{
     StopReport, StrokeReport,
 };
 use detangle_shared::process::Shutdown;
+use detangle_testkit::{unique_prefix, wait_until};
 use iceoryx2::port::subscriber::Subscriber;
+
+/// Holds the machine for one test: the system tests take turns. A session
+/// beside another on a two-core machine would measure the machine, not
+/// detangle (the firmware keeps a core busy, and two sessions beside it
+/// starved the sensor for 280 ms), and the load-cell line's rates need the
+/// machine's attention. A test that failed still passes the turn on.
+pub fn one_at_a_time() -> MutexGuard<'static, ()> {
+    static TURN: Mutex<()> = Mutex::new(());
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// The directory of the process binaries cargo built for these tests.
 pub fn bin_dir() -> PathBuf {
@@ -42,8 +51,7 @@ pub fn config(name: &str, dir: &Path) -> Config {
 
 /// `config` on its own iceoryx2 instance and paths in `dir`, with the rig recording the arm.
 fn isolated(mut config: Config, name: &str, dir: &Path) -> Config {
-    let prefix = format!("dt{}{}_", &name[..name.len().min(6)], std::process::id());
-    launch::isolate(&mut config, dir, &prefix);
+    launch::isolate(&mut config, dir, &unique_prefix(name));
     config.rig.record = dir.join("rig-record.csv").display().to_string();
     config
 }
@@ -79,46 +87,34 @@ pub struct Harness {
     pub seen: Observer,
     /// The run directory.
     pub dir: PathBuf,
-    shutdown: Shutdown,
 }
 
 impl Harness {
     /// Starts every process with `config` in `dir` and waits until all are ready.
     pub fn start(config: Config, dir: &Path) -> Harness {
-        let shutdown = shutdown();
         let mut system = System::start(config, &bin_dir(), dir).unwrap();
         let seen = Observer::new(&system);
         system
-            .wait_ready(Duration::from_secs(60), &shutdown)
+            .wait_ready(Duration::from_secs(60), &shutdown())
             .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
         Harness {
             system,
             seen,
             dir: dir.to_path_buf(),
-            shutdown,
         }
     }
 
     /// Collects messages for `duration`.
     pub fn pump_for(&mut self, duration: Duration) {
-        let until = Instant::now() + duration;
-        while Instant::now() < until {
-            self.seen.pump();
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        self.pump_until(duration, |_| false);
     }
 
     /// Collects messages until `done` holds; false if `timeout` passed first.
     pub fn pump_until(&mut self, timeout: Duration, done: impl Fn(&Observer) -> bool) -> bool {
-        let until = Instant::now() + timeout;
-        while Instant::now() < until {
+        wait_until(timeout, || {
             self.seen.pump();
-            if done(&self.seen) {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        false
+            done(&self.seen)
+        })
     }
 
     /// Waits until the session's last report ends it.

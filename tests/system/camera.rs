@@ -2,18 +2,18 @@
 //! of synthetic wig images of known curl, the real recorder keeps each
 //! estimate and the very frame it came from.
 
-mod util;
-
 use std::time::Duration;
 
 use detangle::launch::System;
 use detangle::vision;
 use detangle_shared::config::FrameSourceKind;
 use detangle_shared::messages::Role;
-use util::{bin_dir, run_dir};
+
+use crate::util::{self, bin_dir, run_dir};
 
 #[test]
 fn a_replayed_directory_gives_each_images_curl_in_order_and_the_recording_keeps_every_frame() {
+    let _turn = util::one_at_a_time();
     let name = "camera-dir";
     let dir = run_dir(name);
     let images = dir.join("images");

@@ -2,19 +2,19 @@
 //! what the real rig and sensor publish; its file opens with any MCAP
 //! reader, closed cleanly or killed with SIGKILL.
 
-mod util;
-
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use detangle::launch::System;
 use detangle::report;
 use detangle_shared::messages::Role;
-use util::{bin_dir, run_dir};
+
+use crate::util::{self, bin_dir, run_dir};
 
 /// Starts the recorder, the rig and the sensor, lets them run for
 /// `seconds`, then ends the recorder with `stop`; returns the recording.
 fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf, PathBuf) {
+    let _turn = util::one_at_a_time();
     let dir = run_dir(name);
     let config = util::config(name, &dir);
     let roles = [Role::Recorder, Role::Rig, Role::Sensor];

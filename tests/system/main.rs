@@ -1,0 +1,21 @@
+//! The system tests: the real processes, real shared memory and real
+//! pseudo-terminals, with the simulated rig (or the real GRBL firmware) at
+//! the hardware's boundary. One binary, as ripgrep keeps its own: the
+//! harness builds once, each module uses the part of it it needs, and the
+//! tests take turns on the machine ([`util::one_at_a_time`]).
+
+// The harness: the processes, an observer of their messages, the rig's record.
+mod util;
+
+// The camera replaying a directory of wig images.
+mod camera;
+// Deployment: systemd notifications, install and uninstall, permissions.
+mod deploy;
+// Processes killed or frozen while a session runs, and the load-cell faults.
+mod faults;
+// The session recorder, stopped cleanly or killed.
+mod recorder;
+// The load-cell line in each format, its bad inputs, replug and calibration.
+mod sensor;
+// Whole sessions, on the rig's GRBL model and on the real firmware.
+mod session;
