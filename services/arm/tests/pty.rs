@@ -1,13 +1,15 @@
-//! The bridge over a real pseudo-terminal, with a minimal GRBL played by a
-//! thread on the other end and a stand-in watchdog publishing on a private
-//! iceoryx2 instance: connection, streaming under a lease with flow control,
-//! a STOP mid-stroke that the STOP thread writes on its own (and no line
-//! after it), refusal while latched, release, the watchdog falling silent
-//! and coming back, and the line hanging up.
+//! The bridge over a real pseudo-terminal to the rig's GRBL model, the
+//! rig running on a thread of the test as its own process would run it,
+//! with a stand-in watchdog publishing on a private iceoryx2 instance:
+//! connection, streaming under a lease with flow control, a STOP
+//! mid-stroke that the STOP thread writes on its own (and no line after
+//! it), refusal while latched, release, the watchdog falling silent and
+//! coming back, and the line hanging up. What the arm received is read
+//! from the rig's record.
 
-use std::collections::VecDeque;
-use std::io::{Read, Write};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -17,120 +19,136 @@ use detangle_arm::bridge::Bridge;
 use detangle_arm::cycle;
 use detangle_arm::grbl::{JOG_CANCEL, Position};
 use detangle_arm::link::{Link, LinkError};
-use detangle_arm::plan::{MotionPlan, MotionSettings};
+use detangle_arm::plan::{Jog, MotionPlan, MotionSettings};
 use detangle_arm::stop_link::StopLink;
 use detangle_arm::stop_thread::{self, StopSettings};
 use detangle_shared::clock;
 use detangle_shared::config::{ArmConfig, Config, IpcConfig, StopAction};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, SafetyState, Stamper, StopCause,
+    ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, Role, SafetyState, Stamper, StopCause,
     StopReport, StrokeCommand,
 };
-use serialport::{SerialPort, TTYPort};
+use detangle_testkit::{Instance, ServiceThread, wait_until};
 
-/// What `$$` prints: GRBL 1.1h's status mask and limits, with feed,
-/// acceleration and travel set up for the rig.
-const SETTINGS: &str = "$10=1\r\n$20=0\r\n$110=20000.000\r\n$111=20000.000\r\n$112=20000.000\r\n\
-    $120=2000.000\r\n$121=2000.000\r\n$122=2000.000\r\n$130=200.000\r\n$131=1000.000\r\n$132=1000.000\r\n";
+/// How long any wait of this test may take.
+const PATIENCE: Duration = Duration::from_secs(20);
 
-/// What the fake GRBL received, in order.
+/// What the arm received, in order, from the rig's record.
 #[derive(Debug, Clone, PartialEq)]
 enum Received {
+    /// A jog line, when the arm's controller executed it.
     Line(String),
+    /// A realtime byte other than a status query, when it arrived.
     Realtime(u8),
 }
 
-#[derive(Default)]
+/// One row of the rig's record, as far as this test reads it.
+#[derive(Debug, Clone)]
+struct Row {
+    event: String,
+    /// Where the arm was at the row's time: X and Z (Y stays 0 here).
+    x_mm: f64,
+    z_mm: f64,
+    detail: String,
+}
+
+/// The rows of the rig's record, read as they reach its file.
 struct Record {
-    received: Vec<Received>,
-    deepest_planner: usize,
+    file: Option<File>,
+    path: PathBuf,
+    read: u64,
+    partial: String,
+    rows: Vec<Row>,
 }
 
-/// GRBL reduced to what the bridge relies on: `ok` per line (a jog enters the
-/// planner at once), its settings for `$$`, one planner block finished per
-/// status query, `0x85` empties the planner.
-struct FakeGrbl {
-    record: Arc<Mutex<Record>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
-}
-
-impl FakeGrbl {
-    fn spawn(mut port: TTYPort) -> FakeGrbl {
-        port.set_timeout(Duration::from_millis(1)).unwrap();
-        let record = Arc::new(Mutex::new(Record::default()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (thread_record, thread_stop) = (record.clone(), stop.clone());
-        let thread = std::thread::spawn(move || {
-            let mut planner: VecDeque<[Option<f64>; 3]> = VecDeque::new();
-            let mut position = [0.0f64; 3];
-            let mut line = String::new();
-            let mut buffer = [0u8; 256];
-            while !thread_stop.load(Ordering::SeqCst) {
-                let n = match port.read(&mut buffer) {
-                    Ok(n) => n,
-                    Err(_) => continue,
-                };
-                let mut reply = String::new();
-                let mut record = thread_record.lock().unwrap();
-                for &byte in &buffer[..n] {
-                    match byte {
-                        b'?' => {
-                            if let Some(target) = planner.pop_front() {
-                                for (axis, value) in position.iter_mut().zip(target) {
-                                    *axis = value.unwrap_or(*axis);
-                                }
-                            }
-                            let state = if planner.is_empty() { "Idle" } else { "Jog" };
-                            let [x, y, z] = position;
-                            reply += &format!(
-                                "<{state}|MPos:{x:.3},{y:.3},{z:.3}|Bf:{},128|FS:0,0>\r\n",
-                                15 - planner.len()
-                            );
-                        }
-                        JOG_CANCEL | b'!' | b'~' | 0x18 => {
-                            record.received.push(Received::Realtime(byte));
-                            if byte == JOG_CANCEL {
-                                planner.clear();
-                            }
-                        }
-                        b'\r' | b'\n' => {
-                            let text = std::mem::take(&mut line);
-                            if text == "$$" {
-                                reply += SETTINGS;
-                            }
-                            if let Some(jog) = text.strip_prefix("$J=G90 ") {
-                                let mut target = [None; 3];
-                                for word in jog.split(' ') {
-                                    if let Some(axis) = "XYZ".find(&word[..1]) {
-                                        target[axis] = Some(word[1..].parse().unwrap());
-                                    }
-                                }
-                                planner.push_back(target);
-                                record.deepest_planner = record.deepest_planner.max(planner.len());
-                                record.received.push(Received::Line(text));
-                            }
-                            reply += "ok\r\n";
-                        }
-                        other => line.push(other as char),
-                    }
+impl Record {
+    /// Reads what reached the file since the last call; a row is taken
+    /// once its line is whole.
+    fn update(&mut self) -> &[Row] {
+        if self.file.is_none() {
+            self.file = File::open(&self.path).ok();
+        }
+        if let Some(file) = &mut self.file {
+            let mut text = String::new();
+            file.seek(SeekFrom::Start(self.read)).unwrap();
+            let n = file.read_to_string(&mut text).unwrap();
+            self.read += n as u64;
+            self.partial.push_str(&text);
+            while let Some(end) = self.partial.find('\n') {
+                let line: String = self.partial.drain(..=end).collect();
+                let fields: Vec<&str> = line.trim_end().splitn(5, ',').collect();
+                if let [_, event, x, z, detail] = fields[..]
+                    && let (Ok(x_mm), Ok(z_mm)) = (x.parse(), z.parse())
+                {
+                    self.rows.push(Row {
+                        event: event.to_string(),
+                        x_mm,
+                        z_mm,
+                        detail: detail.to_string(),
+                    });
                 }
-                drop(record);
-                port.write_all(reply.as_bytes()).unwrap();
             }
-        });
-        FakeGrbl {
-            record,
-            stop,
-            thread: Some(thread),
+        }
+        &self.rows
+    }
+}
+
+/// The rig, its arm at `arm.port`, and its record of what the arm received.
+struct Rig {
+    service: ServiceThread,
+    record: Mutex<Record>,
+}
+
+impl Rig {
+    /// Starts the rig with `config` and waits for its arm's terminal.
+    fn start(config: &Config) -> Rig {
+        let service = ServiceThread::spawn(Role::Rig, config.clone(), detangle_rig::run);
+        let port = Path::new(&config.arm.port);
+        assert!(
+            wait_until(PATIENCE, || port.exists()),
+            "the rig's arm never appeared at {}",
+            port.display()
+        );
+        Rig {
+            service,
+            record: Mutex::new(Record {
+                file: None,
+                path: PathBuf::from(&config.rig.record),
+                read: 0,
+                partial: String::new(),
+                rows: Vec::new(),
+            }),
         }
     }
 
-    fn received(&self) -> Vec<Received> {
-        self.record.lock().unwrap().received.clone()
+    /// Every row of the record that has reached its file.
+    fn rows(&self) -> Vec<Row> {
+        self.record.lock().unwrap().update().to_vec()
     }
 
+    /// Waits until every row so far has reached the file: the rig writes
+    /// its record out every [`detangle_rig::record::FLUSH_PERIOD_NS`].
+    fn catch_up(&self) {
+        let flush = Duration::from_nanos(detangle_rig::record::FLUSH_PERIOD_NS);
+        std::thread::sleep(2 * flush);
+    }
+
+    /// The jog lines and realtime bytes the arm received so far.
+    fn received(&self) -> Vec<Received> {
+        let record = &mut *self.record.lock().unwrap();
+        record
+            .update()
+            .iter()
+            .filter_map(|row| match row.event.as_str() {
+                "line" if row.detail.starts_with("$J=") => Some(Received::Line(row.detail.clone())),
+                "rt" => Some(Received::Realtime(realtime_byte(&row.detail))),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The jog lines the arm received so far.
     fn lines(&self) -> Vec<String> {
         self.received()
             .into_iter()
@@ -141,11 +159,40 @@ impl FakeGrbl {
             .collect()
     }
 
-    /// Stops the thread and closes its end of the line.
-    fn hang_up(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        self.thread.take().unwrap().join().unwrap();
+    /// Stops the rig, which closes its end of the line.
+    fn hang_up(self) {
+        self.service.stop().unwrap();
     }
+}
+
+/// The byte a record's `rt` row names (`!`, `~`, `0x85`, `0x18`).
+fn realtime_byte(detail: &str) -> u8 {
+    match detail.strip_prefix("0x") {
+        Some(hex) => u8::from_str_radix(hex, 16).unwrap(),
+        None => detail.as_bytes()[0],
+    }
+}
+
+/// The most of `jogs` the arm's controller held at once: a jog counts from
+/// its line's row (when it entered the planner) until the arm's position,
+/// as the record has it, has reached its target.
+fn deepest_planner(rows: &[Row], jogs: &[Jog]) -> usize {
+    let (mut planned, mut finished, mut deepest) = (0, 0, 0);
+    for row in rows {
+        let at = Position {
+            x: row.x_mm,
+            y: 0.0,
+            z: row.z_mm,
+        };
+        while finished < planned && jogs[finished].reached(&at) {
+            finished += 1;
+        }
+        if row.event == "line" && row.detail.starts_with("$J=") && planned < jogs.len() {
+            planned += 1;
+            deepest = deepest.max(planned - finished);
+        }
+    }
+    deepest
 }
 
 /// What the stand-in watchdog publishes.
@@ -247,15 +294,18 @@ impl Harness {
     }
 
     fn until(&mut self, what: &str, done: impl Fn(&Harness) -> bool) {
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while !done(self) {
-            assert!(
-                Instant::now() < deadline,
-                "timed out waiting for {what}; states: {:?}",
-                self.states.last()
-            );
+        let reached = wait_until(PATIENCE, || {
+            if done(self) {
+                return true;
+            }
             self.pass(&[], &[]).unwrap();
-        }
+            false
+        });
+        assert!(
+            reached,
+            "timed out waiting for {what}; states: {:?}",
+            self.states.last()
+        );
     }
 
     fn last(&self) -> (ArmPhase, u32, StopCause) {
@@ -285,42 +335,8 @@ fn lease(stroke: u32) -> Lease {
     }
 }
 
-/// Waits for something to become true, checking every millisecond.
-fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !done() {
-        assert!(Instant::now() < deadline, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-/// The files of an iceoryx2 instance in `/dev/shm`.
-fn shared_memory_of(ipc_config: &IpcConfig) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|name| name.starts_with(&ipc_config.prefix))
-        .collect()
-}
-
-/// Removes a failed test's instance, which its threads may still hold, so
-/// that nothing stays in `/dev/shm`; a passing test removes it properly.
-struct RemoveOnFailure(IpcConfig);
-
-impl Drop for RemoveOnFailure {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            for name in shared_memory_of(&self.0) {
-                let _ = std::fs::remove_file(format!("/dev/shm/{name}"));
-            }
-            let _ = std::fs::remove_dir_all(&self.0.root_path);
-        }
-    }
-}
-
-fn jog_cancels(grbl: &FakeGrbl) -> usize {
-    grbl.received()
+fn jog_cancels(rig: &Rig) -> usize {
+    rig.received()
         .iter()
         .filter(|r| **r == Received::Realtime(JOG_CANCEL))
         .count()
@@ -328,32 +344,35 @@ fn jog_cancels(grbl: &FakeGrbl) -> usize {
 
 #[test]
 fn the_stop_thread_stops_a_stroke_before_any_further_line() {
-    let pid = std::process::id();
-    let ipc_config = IpcConfig::private(&format!("dtarm{pid}_"));
-    let _cleanup = RemoveOnFailure(ipc_config.clone());
-    let (master, slave) = TTYPort::pair().unwrap();
-    let path = slave.name().unwrap();
-    let mut grbl = FakeGrbl::spawn(master);
-    let config = Config {
+    let instance = Instance::new("arm");
+    let ipc_config = instance.ipc().clone();
+    let dir = std::env::temp_dir().join(format!("detangle-arm-pty-{}", std::process::id()));
+    let mut config = Config {
         ipc: ipc_config.clone(),
         arm: ArmConfig {
-            port: path.clone(),
+            port: dir.join("arm").display().to_string(),
             status_hz: 200.0,
             watchdog_timeout_ms: 1000.0,
-            // The jog cancel, which this GRBL stand-in knows.
+            // The jog cancel, whose every byte the rig's record shows.
             stop_action: StopAction::JogCancel,
             ..ArmConfig::default()
         },
         ..Config::default()
     };
+    config.sensor.port = dir.join("loadcell").display().to_string();
+    config.rig.record = dir.join("record.csv").display().to_string();
+    config.validate().unwrap();
+    let path = config.arm.port.clone();
+    let grbl = Rig::start(&config);
     let node = ipc::node(&ipc_config, "pty-test").unwrap();
     let reports = ipc::subscriber(&node, &ipc::STOP_REPORT).unwrap();
     let next_report = || {
         let mut got: Vec<StopReport> = Vec::new();
-        wait_for("a stop report", || {
+        let reported = wait_until(PATIENCE, || {
             ipc::drain(&reports, |r| got.push(*r));
             !got.is_empty()
         });
+        assert!(reported, "timed out waiting for a stop report");
         got[0]
     };
     let stop_link = Arc::new(StopLink::default());
@@ -367,7 +386,6 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         stop: stop_link,
         states: Vec::new(),
     };
-    drop(slave);
     harness.bridge.link_opened(clock::now_ns());
     harness.link.write(&harness.bridge.take_output()).unwrap();
     harness.until("the arm to answer", |h| {
@@ -397,8 +415,13 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     harness.until("stroke 1 to finish", |h| {
         h.last() == (ArmPhase::Idle, 1, StopCause::None)
     });
+    grbl.catch_up();
     assert_eq!(grbl.lines(), expected);
-    assert_eq!(grbl.record.lock().unwrap().deepest_planner, 2);
+    let jogs = MotionPlan::new(&command(1), &settings, &Position::default())
+        .unwrap()
+        .jogs()
+        .to_vec();
+    assert_eq!(deepest_planner(&grbl.rows(), &jogs), 2);
     // The phases of stroke 1, after the status reports that came before it.
     let phases: Vec<ArmPhase> = harness.states[from..]
         .iter()
@@ -428,9 +451,10 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         h.bridge.phase() == ArmPhase::Stroking && grbl.lines().len() >= before + 6
     });
     watchdog.set(Verdict::Latched);
-    wait_for("the jog cancel to reach the arm", || {
-        jog_cancels(&grbl) == 1
-    });
+    assert!(
+        wait_until(PATIENCE, || jog_cancels(&grbl) == 1),
+        "timed out waiting for the jog cancel to reach the arm"
+    );
     let report = next_report();
     assert_eq!(
         (report.cause, report.stop_byte),
@@ -447,6 +471,7 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     while stop_seen.elapsed() < Duration::from_millis(200) {
         harness.pass(&[], &[]).unwrap();
     }
+    grbl.catch_up();
     let received = grbl.received();
     let stop_at = received
         .iter()
@@ -499,6 +524,7 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     for _ in 0..50 {
         harness.pass(&[], &[]).unwrap();
     }
+    grbl.catch_up();
     assert_eq!(grbl.lines().len(), sent);
 
     // Released: Idle again, still reporting stroke 1 as the last one completed.
@@ -515,9 +541,10 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         harness.last(),
         (ArmPhase::Stopped, 1, StopCause::WatchdogSilent)
     );
-    wait_for("the silence's jog cancel", || {
-        jog_cancels(&grbl) == cancels + 1
-    });
+    assert!(
+        wait_until(PATIENCE, || jog_cancels(&grbl) == cancels + 1),
+        "timed out waiting for the silence's jog cancel"
+    );
     let report = next_report();
     assert_eq!(report.cause, StopCause::WatchdogSilent);
     assert!(
@@ -539,13 +566,13 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
 
     // The other end goes away: the pass fails, and the bridge reports Connecting.
     grbl.hang_up();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let err = loop {
-        if let Err(e) = harness.pass(&[], &[]) {
-            break e;
-        }
-        assert!(Instant::now() < deadline, "the hang-up was not noticed");
-    };
+    let mut failed = None;
+    let noticed = wait_until(Duration::from_secs(10), || {
+        failed = harness.pass(&[], &[]).err();
+        failed.is_some()
+    });
+    assert!(noticed, "the hang-up was not noticed");
+    let err = failed.unwrap();
     assert!(
         err.to_string().starts_with(&format!("arm.port {path}: ")),
         "{err}"
@@ -560,10 +587,7 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     drop(reports);
     drop(node);
     // SAFETY: every node of this test's instance is gone.
-    unsafe { ipc::remove_instance(&ipc_config) }.unwrap();
-    assert_eq!(
-        shared_memory_of(&ipc_config),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    let left = unsafe { instance.remove() };
+    assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
+    let _ = std::fs::remove_dir_all(&dir);
 }
