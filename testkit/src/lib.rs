@@ -6,7 +6,6 @@
 //! starts on ([`ServiceThread`]).
 //!
 //! A dev-dependency only: no service links it.
-#![deny(missing_docs)]
 
 mod instance;
 mod service;
