@@ -59,7 +59,7 @@ impl Arm {
     pub fn position(&self) -> Vec3 {
         match self {
             Arm::Model(grbl) => grbl.position(),
-            Arm::Firmware(relay) => relay.firmware.position(),
+            Arm::Firmware(relay) => relay.rest_position.unwrap_or(relay.firmware.position()),
         }
     }
 
@@ -67,6 +67,7 @@ impl Arm {
     pub fn speed_mm_per_min(&self) -> f64 {
         match self {
             Arm::Model(grbl) => grbl.speed_mm_per_min(),
+            Arm::Firmware(relay) if relay.rest_position.is_some() => 0.0,
             Arm::Firmware(relay) => relay.firmware.speed_mm_per_s() * 60.0,
         }
     }
@@ -97,6 +98,11 @@ pub struct Relay {
     /// Replies being read from the firmware, up to the end of a line, for its state.
     reply: Vec<u8>,
     state: String,
+    /// Where the newest status report puts the arm, while that report says
+    /// it is at rest and no trace row has come since: the firmware's own
+    /// word, which the step trace can lag at rest (see
+    /// [`Firmware::follow_trace`]).
+    rest_position: Option<Vec3>,
     output: Vec<u8>,
     events: Vec<Event>,
 }
@@ -109,6 +115,7 @@ impl Relay {
             line: Vec::new(),
             reply: Vec::new(),
             state: "Idle".into(),
+            rest_position: None,
             output: Vec::new(),
             events: Vec::new(),
         }
@@ -141,10 +148,12 @@ impl Relay {
         self.firmware.write(bytes);
     }
 
-    /// Reads the firmware's replies (noting the state of each status
-    /// report) and its step trace.
+    /// Reads the firmware's replies (noting the state and, at rest, the
+    /// position of each status report) and its step trace.
     fn poll(&mut self) {
-        self.firmware.follow_trace();
+        if self.firmware.follow_trace() {
+            self.rest_position = None;
+        }
         let mut buf = [0u8; 1024];
         while let Ok(n) = self.firmware.read(&mut buf) {
             if n == 0 {
@@ -164,8 +173,39 @@ impl Relay {
                     .next()
                     .unwrap_or_default();
                 self.state = String::from_utf8_lossy(state).into_owned();
+                self.rest_position = matches!(self.state.as_str(), "Idle" | "Hold:0")
+                    .then(|| machine_position(report))
+                    .flatten();
             }
             self.reply.drain(..=end);
         }
+    }
+}
+
+/// The `MPos:` field of a status report's body (after its `<`), if it has
+/// one (`$10` may ask for `WPos:` instead).
+fn machine_position(report: &[u8]) -> Option<Vec3> {
+    let text = std::str::from_utf8(report).ok()?;
+    let field = text
+        .trim_end_matches('>')
+        .split('|')
+        .find_map(|field| field.strip_prefix("MPos:"))?;
+    let mut axes = field.split(',').map(|axis| axis.parse::<f64>().ok());
+    Some([axes.next()??, axes.next()??, axes.next()??])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::machine_position;
+
+    #[test]
+    fn a_status_report_gives_its_machine_position() {
+        let report = b"Idle|MPos:30.000,0.000,198.320|FS:0,0>";
+        assert_eq!(machine_position(report), Some([30.0, 0.0, 198.32]));
+        assert_eq!(
+            machine_position(b"Idle|WPos:1.000,2.000,3.000|FS:0,0>"),
+            None
+        );
+        assert_eq!(machine_position(b"Idle|MPos:1.000,2.000|FS:0,0>"), None);
     }
 }

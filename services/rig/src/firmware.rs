@@ -460,8 +460,14 @@ impl Firmware {
 
     /// Takes in the step trace written since the last call: the newest
     /// row is where the arm is, the one before it gives its speed. Older
-    /// rows are passed over unparsed, so a backlog costs one scan.
-    pub fn follow_trace(&mut self) {
+    /// rows are passed over unparsed, so a backlog costs one scan. True
+    /// when a new row came.
+    ///
+    /// grbl-sim flushes a row only while a block runs: the row of a
+    /// motion's very end waits in its stdio buffer until the next motion
+    /// (`grbl_interface.c`), so at rest the trace can lag the arm by the
+    /// last millimetres of braking (see [`crate::arm::Relay`]).
+    pub fn follow_trace(&mut self) -> bool {
         let mut buf = [0u8; 8192];
         while let Ok(n) = self.trace.read(&mut buf) {
             if n == 0 {
@@ -470,13 +476,16 @@ impl Firmware {
             self.trace_text.extend_from_slice(&buf[..n]);
         }
         let Some(end) = self.trace_text.iter().rposition(|&b| b == b'\n') else {
-            return self.note_quiet();
+            self.note_quiet();
+            return false;
         };
         let complete = &self.trace_text[..end];
         let mut rows = complete
             .rsplit(|&b| b == b'\n')
             .filter_map(|row| parse_trace_row(&String::from_utf8_lossy(row)));
-        if let Some((time_s, steps)) = rows.next() {
+        let new_row = rows.next();
+        let came = new_row.is_some();
+        if let Some((time_s, steps)) = new_row {
             let position: Vec3 = std::array::from_fn(|i| steps[i] / self.steps_per_mm[i]);
             let (before_s, before) = rows
                 .next()
@@ -496,6 +505,7 @@ impl Firmware {
         }
         self.trace_text.drain(..=end);
         self.note_quiet();
+        came
     }
 
     /// With no new row for a while, the arm stands still.
