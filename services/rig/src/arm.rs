@@ -72,6 +72,12 @@ impl Arm {
         }
     }
 
+    /// The arm's newest status says its motion has ended: the arm's own
+    /// word, which its position alone does not give (see [`Relay`]).
+    pub fn reports_rest(&self) -> bool {
+        is_rest(self.state_name())
+    }
+
     /// The machine state as a status report names it (`Idle`, `Jog`, `Hold:0`…).
     pub fn state_name(&self) -> &str {
         match self {
@@ -173,13 +179,19 @@ impl Relay {
                     .next()
                     .unwrap_or_default();
                 self.state = String::from_utf8_lossy(state).into_owned();
-                self.rest_position = matches!(self.state.as_str(), "Idle" | "Hold:0")
+                self.rest_position = is_rest(&self.state)
                     .then(|| machine_position(report))
                     .flatten();
             }
             self.reply.drain(..=end);
         }
     }
+}
+
+/// A status report's state that says the motion has ended: `Idle`, or a
+/// hold that has come to rest.
+fn is_rest(state: &str) -> bool {
+    matches!(state, "Idle" | "Hold:0")
 }
 
 /// The `MPos:` field of a status report's body (after its `<`), if it has

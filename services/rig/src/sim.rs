@@ -208,8 +208,11 @@ pub fn spawn(
 
 impl Sim {
     fn run(mut self, stop: &AtomicBool) -> Result<(), RigError> {
-        self.head
-            .advance(self.controller.position(), 0.0, self.arm_at_rest());
+        self.head.advance(
+            self.controller.position(),
+            0.0,
+            self.controller.reports_rest(),
+        );
         let start = self.start_ns;
         self.record_position(start);
         self.send_to_arm()?;
@@ -243,7 +246,7 @@ impl Sim {
             self.steps += 1;
             let t = self.step_time(self.steps);
             self.controller.step(STEP_NS as f64 * 1e-9);
-            let arm_at_rest = self.arm_at_rest();
+            let arm_at_rest = self.controller.reports_rest();
             self.head.advance(
                 self.controller.position(),
                 STEP_NS as f64 * 1e-9,
@@ -254,12 +257,6 @@ impl Sim {
             self.send_samples(t)?;
         }
         self.send_samples(now)
-    }
-
-    /// The arm's newest status says its motion has ended (`Idle`, or a
-    /// hold that has come to rest).
-    fn arm_at_rest(&self) -> bool {
-        matches!(self.controller.state_name(), "Idle" | "Hold:0")
     }
 
     fn record_step(&mut self, t: u64) {
