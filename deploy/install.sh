@@ -15,7 +15,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DESTDIR=${DESTDIR:-}
 bin_dir=${DETANGLE_BIN_DIR:-}
-services=(sensor camera controller arm watchdog recorder)
+services=(sensor camera controller arm watchdog recorder live)
 
 if [ -z "$bin_dir" ]; then
   bin_dir=target/release

@@ -9,7 +9,7 @@ set -euo pipefail
 DESTDIR=${DESTDIR:-}
 purge=no
 [ "${1:-}" = "--purge" ] && purge=yes
-services=(sensor camera controller arm watchdog recorder)
+services=(sensor camera controller arm watchdog recorder live)
 units=(detangle.target "${services[@]/#/detangle-}")
 
 if [ -z "$DESTDIR" ] && [ -d /run/systemd/system ]; then

@@ -610,6 +610,9 @@ pub enum Role {
     Rig,
     /// The session recorder.
     Recorder,
+    /// The live view for Foxglove; not on the stop path, and not started
+    /// by the demo unless asked (see [`Role::ALL`]).
+    Live,
 }
 
 impl Role {
@@ -635,6 +638,7 @@ impl Role {
             Role::Watchdog => "watchdog",
             Role::Rig => "rig",
             Role::Recorder => "recorder",
+            Role::Live => "live",
         }
     }
 }

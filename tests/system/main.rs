@@ -13,6 +13,8 @@ mod camera;
 mod deploy;
 // Processes killed or frozen while a session runs, and the load-cell faults.
 mod faults;
+// The live view, as a Foxglove client sees it, beside the recording.
+mod live;
 // The session recorder, stopped cleanly or killed.
 mod recorder;
 // The load-cell line in each format, its bad inputs, replug and calibration.

@@ -34,19 +34,45 @@ fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf,
     (files[0].clone(), dir)
 }
 
-/// Every message has a JSON Schema embedded and is JSON.
+/// Every message has its schema embedded and decodes by it: JSON with a
+/// JSON Schema, or one of Foxglove's well-known types in protobuf.
 fn assert_self_describing(path: &Path) {
     let bytes = std::fs::read(path).unwrap();
-    let mut seen = 0;
+    let mut json = 0;
     for message in mcap::MessageStream::new(&bytes).unwrap() {
         let Ok(message) = message else { break };
         let schema = message.channel.schema.as_ref().expect("a schema");
-        assert_eq!(schema.encoding, "jsonschema");
-        assert_eq!(message.channel.message_encoding, "json");
-        serde_json::from_slice::<serde_json::Value>(&message.data).unwrap();
-        seen += 1;
+        match message.channel.message_encoding.as_str() {
+            "json" => {
+                assert_eq!(schema.encoding, "jsonschema");
+                serde_json::from_slice::<serde_json::Value>(&message.data).unwrap();
+                json += 1;
+            }
+            "protobuf" => {
+                assert_eq!(schema.encoding, "protobuf");
+                util::decode_well_known(&schema.name, &message.data);
+            }
+            other => panic!("{}: a message encoded as {other}", message.channel.topic),
+        }
     }
-    assert!(seen > 0);
+    assert!(json > 0);
+    // The rig and the sensor alone: the watchdog's and the arm's lines
+    // are not there, but the file still has its Foxglove channels.
+    let summary = mcap::Summary::read(&bytes).ok().flatten();
+    if let Some(summary) = summary {
+        let topics: Vec<&str> = summary
+            .channels
+            .values()
+            .map(|c| c.topic.as_str())
+            .collect();
+        for topic in [
+            detangle_view::CAMERA,
+            detangle_view::BRUSH,
+            detangle_view::LOG,
+        ] {
+            assert!(topics.contains(&topic), "no channel {topic} in {topics:?}");
+        }
+    }
 }
 
 #[test]

@@ -365,3 +365,41 @@ impl Rng {
 pub fn now_ns() -> u64 {
     clock::now_ns()
 }
+
+/// Decodes `data` as the Foxglove well-known type `schema` names, failing
+/// the test if it does not decode or the schema is not one detangle sends.
+pub fn decode_well_known(schema: &str, data: &[u8]) {
+    use foxglove::Decode;
+    use foxglove::messages::{CompressedImage, FrameTransform, Log};
+    let decoded = match schema {
+        "foxglove.CompressedImage" => CompressedImage::decode(data).map(|_| ()),
+        "foxglove.FrameTransform" => FrameTransform::decode(data).map(|_| ()),
+        "foxglove.Log" => Log::decode(data).map(|_| ()),
+        other => panic!("detangle sends no {other}"),
+    };
+    decoded.unwrap_or_else(|e| panic!("a {schema} does not decode: {e}"));
+}
+
+/// The topics a Foxglove layout shows: every string in it naming a
+/// detangle topic, or a message path on one (`topic.field…`).
+pub fn layout_topics(layout: &str) -> std::collections::BTreeSet<String> {
+    fn walk(value: &serde_json::Value, topics: &mut std::collections::BTreeSet<String>) {
+        match value {
+            serde_json::Value::String(s) if s.starts_with("detangle/") => {
+                topics.insert(s.split('.').next().unwrap().to_string());
+            }
+            serde_json::Value::Array(items) => items.iter().for_each(|v| walk(v, topics)),
+            serde_json::Value::Object(fields) => fields.iter().for_each(|(key, v)| {
+                walk(&serde_json::Value::String(key.clone()), topics);
+                walk(v, topics);
+            }),
+            _ => {}
+        }
+    }
+    let mut topics = std::collections::BTreeSet::new();
+    walk(
+        &serde_json::from_str(layout).expect("the layout is JSON"),
+        &mut topics,
+    );
+    topics
+}

@@ -1,9 +1,13 @@
 //! The session recorder: subscribes to every service and writes each
 //! session to an MCAP file, every message as JSON on a channel named after
 //! its service, with its JSON Schema embedded, so that any MCAP reader
-//! (Foxglove among them) opens it. The configuration used is the file's
-//! metadata and an attachment; the frame each curl estimate came from is an
-//! attachment (PNG) beside it.
+//! (Foxglove among them) opens it. Beside them go the channels in
+//! Foxglove's well-known schemas that the live view serves too (see
+//! `detangle_view`): the camera frame, the brush's position, a log line per
+//! STOP and stroke, and the pain threshold. The configuration used is the
+//! file's metadata and an attachment; the frame each curl estimate came
+//! from is an attachment (PNG) beside it, and a message on the camera
+//! channel.
 //!
 //! Messages wait in memory for at most `recorder.flush_ms`; then the chunk
 //! is closed and written out. A recorder killed with SIGKILL leaves a file
@@ -22,6 +26,8 @@ use detangle_shared::messages::{
     CurlEstimate, FrameHeader, SessionOutcome, StrokeCommand, StrokeReport,
 };
 use detangle_shared::process::Context;
+use detangle_view::{Limits, SafetyLog};
+use foxglove::messages::{CompressedImage, FrameTransform, Log};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ZeroCopySend;
 use schemars::JsonSchema;
@@ -92,7 +98,26 @@ struct Taps {
     last_frame: Option<(FrameHeader, Vec<u8>)>,
     /// The curl of the frame attached last, and when.
     attached: Option<(f64, Instant)>,
+    /// The current file's channels in Foxglove's own schemas.
+    view: ViewChannels,
+    /// Turns the safety states into log lines for their changes.
+    safety_log: SafetyLog,
+    /// When [`Limits`] was last written.
+    limits_written: Instant,
 }
+
+/// The channels of one file that carry Foxglove's well-known schemas (and
+/// the limits), as the live view serves them.
+#[derive(Default)]
+struct ViewChannels {
+    camera: u16,
+    brush: u16,
+    log: u16,
+    limits: u16,
+}
+
+/// How often [`Limits`] is written, as the live view sends it.
+const LIMITS_EVERY: Duration = Duration::from_secs(1);
 
 /// A frame is attached when its curl differs by this much from the one
 /// attached last, or [`FRAME_EVERY`] after it: a webcam's frame a second
@@ -118,6 +143,9 @@ impl Taps {
             frames: ipc::frame_subscriber(&ctx.node)?,
             last_frame: None,
             attached: None,
+            view: ViewChannels::default(),
+            safety_log: SafetyLog::default(),
+            limits_written: Instant::now(),
         })
     }
 
@@ -135,8 +163,15 @@ impl Taps {
         self.tares.add_to(&mut recording)?;
         self.stops.add_to(&mut recording)?;
         self.reports.add_to(&mut recording)?;
+        self.view = ViewChannels {
+            camera: recording.well_known_channel::<CompressedImage>(detangle_view::CAMERA)?,
+            brush: recording.well_known_channel::<FrameTransform>(detangle_view::BRUSH)?,
+            log: recording.well_known_channel::<Log>(detangle_view::LOG)?,
+            limits: recording.channel::<Limits>(detangle_view::LIMITS)?,
+        };
+        self.write_limits(&mut recording, config)?;
         if let Some((header, pixels)) = &self.last_frame {
-            recording.attach_frame(header, pixels)?;
+            recording.write_frame(self.view.camera, header, pixels)?;
             self.attached = Some((header.curl_ratio, Instant::now()));
         }
         tracing::info!(path = %recording.path().display(), "recording");
@@ -145,6 +180,50 @@ impl Taps {
 }
 
 impl Taps {
+    /// Writes the configured limits, for a plot's F_T line.
+    fn write_limits(
+        &mut self,
+        recording: &mut Recording,
+        config: &Config,
+    ) -> Result<(), RecordingError> {
+        let limits = Limits {
+            pain_threshold_n: config.session.pain_threshold_n,
+        };
+        self.limits_written = Instant::now();
+        recording.write(self.view.limits, &limits)
+    }
+
+    /// Writes what the arm, the watchdog and the controller said in
+    /// Foxglove's own schemas too: the brush's position, and a log line for
+    /// each change of the safety state, each stop the arm carried out and
+    /// each stroke. True when a stroke's report ended the session.
+    fn drain_viewed(&mut self, recording: &mut Recording) -> Result<bool, RecordingError> {
+        let view = &self.view;
+        let mut transforms = vec![];
+        self.arm.drain(recording, |arm| {
+            transforms.push(detangle_view::brush_transform(arm))
+        })?;
+        for transform in &transforms {
+            recording.write_well_known(view.brush, transform)?;
+        }
+        let mut lines = vec![];
+        let safety_log = &mut self.safety_log;
+        self.safety
+            .drain(recording, |state| lines.extend(safety_log.next(state)))?;
+        self.stops.drain(recording, |report| {
+            lines.push(detangle_view::stop_report_log(report))
+        })?;
+        let mut session_over = false;
+        self.reports.drain(recording, |report| {
+            session_over |= report.outcome != SessionOutcome::Brushing;
+            lines.push(detangle_view::stroke_log(report));
+        })?;
+        for line in &lines {
+            recording.write_well_known(view.log, line)?;
+        }
+        Ok(session_over)
+    }
+
     /// Attaches the frames that arrived whose curl changed or whose time
     /// came ([`FRAME_CHANGE`], [`FRAME_EVERY`]), and keeps the latest.
     fn attach_frames(&mut self, recording: &mut Recording) -> Result<(), RecordingError> {
@@ -162,7 +241,7 @@ impl Taps {
                 (header.curl_ratio - curl).abs() >= FRAME_CHANGE || at.elapsed() >= FRAME_EVERY
             });
             if due {
-                recording.attach_frame(&header, sample.payload())?;
+                recording.write_frame(self.view.camera, &header, sample.payload())?;
                 self.attached = Some((header.curl_ratio, Instant::now()));
             }
             self.last_frame = Some((header, sample.payload().to_vec()));
@@ -196,14 +275,12 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         taps.force.drain(&mut recording, |_| {})?;
         taps.sensor.drain(&mut recording, |_| {})?;
         taps.leases.drain(&mut recording, |_| {})?;
-        taps.arm.drain(&mut recording, |_| {})?;
-        taps.safety.drain(&mut recording, |_| {})?;
         taps.clears.drain(&mut recording, |_| {})?;
         taps.tares.drain(&mut recording, |_| {})?;
-        taps.stops.drain(&mut recording, |_| {})?;
-        taps.reports.drain(&mut recording, |report| {
-            session_over |= report.outcome != SessionOutcome::Brushing;
-        })?;
+        session_over |= taps.drain_viewed(&mut recording)?;
+        if taps.limits_written.elapsed() >= LIMITS_EVERY {
+            taps.write_limits(&mut recording, &ctx.config)?;
+        }
         if next_session {
             tracing::info!("a new session began");
         }

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use detangle_shared::Config;
 use detangle_shared::clock;
 use detangle_shared::messages::FrameHeader;
+use foxglove::Encode;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Writer};
 use schemars::JsonSchema;
@@ -37,15 +38,14 @@ pub enum RecordingError {
     /// A message or a schema would not serialise.
     #[error("encoding a message: {0}")]
     Encode(#[from] serde_json::Error),
+    /// A message would not take Foxglove's form.
+    #[error("encoding a message: {0}")]
+    View(#[from] detangle_view::ViewError),
 }
 
 /// The name of the attachment holding the configuration, and of the
 /// metadata record with it.
 pub const CONFIG_NAME: &str = "detangle.toml";
-/// Messages' encoding and their schemas' encoding, as MCAP names them.
-pub const MESSAGE_ENCODING: &str = "json";
-/// See [`MESSAGE_ENCODING`].
-pub const SCHEMA_ENCODING: &str = "jsonschema";
 
 /// A session's MCAP file being written.
 pub struct Recording {
@@ -123,20 +123,50 @@ impl Recording {
         &self.path
     }
 
-    /// A channel for the service `topic` carrying `T`, with `T`'s JSON
-    /// Schema embedded; returns its id.
+    /// A channel for the service `topic` carrying `T` as JSON, with `T`'s
+    /// JSON Schema embedded, as the live view serves it; returns its id.
     pub fn channel<T: JsonSchema>(&mut self, topic: &str) -> Result<u16, RecordingError> {
-        let schema = schemars::schema_for!(T);
-        let name = T::schema_name();
-        let data = serde_json::to_vec(&schema)?;
-        let schema_id = self.mcap(|w| w.add_schema(&name, SCHEMA_ENCODING, &data))?;
-        self.mcap(|w| w.add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new()))
+        let schema = detangle_view::json_schema::<T>()?;
+        self.add_channel(&schema, topic, detangle_view::JSON_ENCODING)
     }
 
-    /// Writes `message` on `channel`, logged now (wall clock) and published
-    /// at the monotonic time now.
+    /// A channel carrying one of Foxglove's well-known types `T`
+    /// (protobuf), as the live view serves it; returns its id.
+    pub fn well_known_channel<T: Encode>(&mut self, topic: &str) -> Result<u16, RecordingError> {
+        let (schema, encoding) = detangle_view::well_known_schema::<T>();
+        self.add_channel(&schema, topic, &encoding)
+    }
+
+    fn add_channel(
+        &mut self,
+        schema: &foxglove::Schema,
+        topic: &str,
+        encoding: &str,
+    ) -> Result<u16, RecordingError> {
+        let schema_id =
+            self.mcap(|w| w.add_schema(&schema.name, &schema.encoding, &schema.data))?;
+        self.mcap(|w| w.add_channel(schema_id, topic, encoding, &BTreeMap::new()))
+    }
+
+    /// Writes `message` on `channel` as JSON.
     pub fn write<T: Serialize>(&mut self, channel: u16, message: &T) -> Result<(), RecordingError> {
         let data = serde_json::to_vec(message)?;
+        self.write_data(channel, &data)
+    }
+
+    /// Writes `message`, one of Foxglove's well-known types, on `channel`.
+    pub fn write_well_known<T: Encode>(
+        &mut self,
+        channel: u16,
+        message: &T,
+    ) -> Result<(), RecordingError> {
+        let data = detangle_view::encode(message)?;
+        self.write_data(channel, &data)
+    }
+
+    /// Writes `data` on `channel`, logged now (wall clock) and published at
+    /// the monotonic time now.
+    fn write_data(&mut self, channel: u16, data: &[u8]) -> Result<(), RecordingError> {
         self.sequence += 1;
         let header = MessageHeader {
             channel_id: channel,
@@ -144,33 +174,26 @@ impl Recording {
             log_time: wall_ns(),
             publish_time: clock::now_ns(),
         };
-        self.mcap(|w| w.write_to_known_channel(&header, &data))
+        self.mcap(|w| w.write_to_known_channel(&header, data))
     }
 
-    /// Attaches, as a PNG, the frame an estimate came from: `pixels`, grey,
-    /// of the size `header` gives, named with the estimate's sequence and
-    /// curl. A frame whose size does not match its pixels is logged and
-    /// left out, never written half.
-    pub fn attach_frame(
+    /// Attaches, as a PNG, the frame an estimate came from, named with the
+    /// estimate's sequence and curl, and writes it on `camera` (a
+    /// `foxglove.CompressedImage` channel) too. A frame whose size does not
+    /// match its pixels is logged and left out, never written half.
+    pub fn write_frame(
         &mut self,
+        camera: u16,
         header: &FrameHeader,
         pixels: &[u8],
     ) -> Result<(), RecordingError> {
-        let Some(frame) = image::GrayImage::from_raw(header.width, header.height, pixels.to_vec())
-        else {
-            tracing::warn!(
-                width = header.width,
-                height = header.height,
-                bytes = pixels.len(),
-                "a frame's pixels do not fill its size; it is not kept"
-            );
-            return Ok(());
+        let png = match detangle_view::frame_png(header, pixels) {
+            Ok(png) => png,
+            Err(e) => {
+                tracing::warn!(error = %e, "the curl estimate's frame is not kept");
+                return Ok(());
+            }
         };
-        let mut png = std::io::Cursor::new(Vec::new());
-        if let Err(e) = frame.write_to(&mut png, image::ImageFormat::Png) {
-            tracing::warn!(error = %e, "the curl estimate's frame cannot be encoded");
-            return Ok(());
-        }
         let now = wall_ns();
         let attachment = Attachment {
             log_time: now,
@@ -180,9 +203,10 @@ impl Recording {
                 header.estimate.sequence, header.curl_ratio
             ),
             media_type: "image/png".into(),
-            data: Cow::Owned(png.into_inner()),
+            data: Cow::Borrowed(&png),
         };
-        self.mcap(|w| w.attach(&attachment))
+        self.mcap(|w| w.attach(&attachment))?;
+        self.write_well_known(camera, &detangle_view::camera_image(png, header))
     }
 
     /// Closes the chunk and writes it out if `recorder.flush_ms` has passed.

@@ -15,6 +15,7 @@ mod check;
 mod controller;
 mod error;
 mod ipc;
+mod live;
 mod recorder;
 mod rig;
 mod sections;
@@ -32,6 +33,7 @@ pub use camera::{CameraConfig, DEFAULT_CALIBRATION, FrameSourceKind, Roi};
 pub use controller::{ControllerConfig, Strategy};
 pub use error::ConfigError;
 pub use ipc::{IpcConfig, MAX_IPC_PATH_BYTES, WaitMode};
+pub use live::LiveConfig;
 pub use recorder::RecorderConfig;
 pub use rig::{LineEnding, RigArm, RigConfig};
 pub use sections::{SECTION_SPACING_MM, Section};
@@ -67,6 +69,8 @@ pub struct Config {
     pub wigs: WigLibrary,
     /// The session recorder.
     pub recorder: RecorderConfig,
+    /// The live view for Foxglove.
+    pub live: LiveConfig,
     /// The sections of the head, brushed in turn; empty for one section
     /// of `session.hair_length_mm` at Y 0 with the wig `rig.wig`.
     pub sections: Vec<Section>,
@@ -139,6 +143,7 @@ impl Config {
         self.ipc.check()?;
         self.session.check()?;
         self.recorder.check()?;
+        self.live.check()?;
         self.sensor.check()?;
         self.camera.check()?;
         self.controller.check()?;

@@ -1,0 +1,392 @@
+//! System test of the live view: a WebSocket client, speaking the Foxglove
+//! WebSocket protocol from its specification (not the SDK's own client),
+//! connects to the real `detangle-live` during a real session, and the
+//! recorder's file of the same session is compared with what it was served.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::{Duration, Instant};
+
+use detangle_shared::messages::{ClearRequest, ForceSample, Role};
+use detangle_shared::{Config, ipc};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::{Bytes, Message};
+
+use crate::util::{self, Harness, bin_dir};
+
+/// The subprotocol the SDK's server speaks (`foxglove.sdk.v1`, the
+/// protocol once named `foxglove.websocket.v1`).
+const SUBPROTOCOL: &str = "foxglove.sdk.v1";
+
+/// What the test was told by the server, op by op.
+#[derive(Default)]
+struct Served {
+    info: Option<Value>,
+    /// Advertised channels by id: topic, message encoding, schema name,
+    /// schema encoding.
+    channels: BTreeMap<u64, (String, String, String, String)>,
+    /// Status messages (errors among them).
+    statuses: Vec<Value>,
+    /// Binary message data by subscription (= channel) id.
+    data: BTreeMap<u64, Vec<Vec<u8>>>,
+}
+
+impl Served {
+    fn take(&mut self, message: Message) {
+        match message {
+            Message::Text(text) => {
+                let value: Value = serde_json::from_str(&text).unwrap();
+                match value["op"].as_str().unwrap() {
+                    "serverInfo" => self.info = Some(value),
+                    "advertise" => {
+                        for c in value["channels"].as_array().unwrap() {
+                            let text = |key: &str| c[key].as_str().unwrap_or_default().to_string();
+                            self.channels.insert(
+                                c["id"].as_u64().unwrap(),
+                                (
+                                    text("topic"),
+                                    text("encoding"),
+                                    text("schemaName"),
+                                    text("schemaEncoding"),
+                                ),
+                            );
+                        }
+                    }
+                    "status" => self.statuses.push(value),
+                    _ => {}
+                }
+            }
+            // Opcode 1, "message data": subscription id (u32), log time (u64), payload.
+            Message::Binary(bytes) if bytes.first() == Some(&1) => {
+                let id = u32::from_le_bytes(bytes[1..5].try_into().unwrap());
+                self.data
+                    .entry(u64::from(id))
+                    .or_default()
+                    .push(bytes[13..].to_vec());
+            }
+            _ => {}
+        }
+    }
+
+    fn channel(&self, topic: &str) -> u64 {
+        *self
+            .channels
+            .iter()
+            .find(|(_, c)| c.0 == topic)
+            .unwrap_or_else(|| panic!("{topic} is not advertised: {:?}", self.channels))
+            .0
+    }
+
+    fn on(&self, topic: &str) -> &[Vec<u8>] {
+        self.data
+            .get(&self.channel(topic))
+            .map_or(&[], |d| d.as_slice())
+    }
+
+    /// Topic → (message encoding, schema name, schema encoding).
+    fn described(&self) -> BTreeMap<String, (String, String, String)> {
+        self.channels
+            .values()
+            .map(|(t, e, n, s)| (t.clone(), (e.clone(), n.clone(), s.clone())))
+            .collect()
+    }
+}
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Takes in what the server sends, and what the bus carries, for
+/// `duration` or until `done` holds.
+async fn read_for(
+    socket: &mut Socket,
+    served: &mut Served,
+    bus: &mut util::Observer,
+    duration: Duration,
+    done: &dyn Fn(&Served) -> bool,
+) {
+    let until = Instant::now() + duration;
+    while Instant::now() < until && !done(served) {
+        bus.pump();
+        if let Ok(Some(message)) =
+            tokio::time::timeout(Duration::from_millis(10), socket.next()).await
+        {
+            served.take(message.unwrap());
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Every JSON topic the live view and the recorder carry, and the
+/// channels in Foxglove's own schemas.
+fn expected() -> BTreeMap<String, (String, String, String)> {
+    let json = |name: &str| {
+        (
+            "json".to_string(),
+            name.to_string(),
+            "jsonschema".to_string(),
+        )
+    };
+    let protobuf = |name: &str| {
+        (
+            "protobuf".to_string(),
+            name.to_string(),
+            "protobuf".to_string(),
+        )
+    };
+    BTreeMap::from([
+        (ipc::FORCE.name.into(), json("ForceSample")),
+        (ipc::SENSOR_HEALTH.name.into(), json("SensorHealth")),
+        (ipc::CURL.name.into(), json("CurlEstimate")),
+        (ipc::STROKE_COMMAND.name.into(), json("StrokeCommand")),
+        (ipc::LEASE.name.into(), json("Lease")),
+        (ipc::ARM_STATE.name.into(), json("ArmState")),
+        (ipc::SAFETY.name.into(), json("SafetyState")),
+        (ipc::CLEAR_REQUEST.name.into(), json("ClearRequest")),
+        (ipc::TARE_REQUEST.name.into(), json("TareRequest")),
+        (ipc::STOP_REPORT.name.into(), json("StopReport")),
+        (ipc::STROKE_REPORT.name.into(), json("StrokeReport")),
+        (detangle_view::LIMITS.into(), json("Limits")),
+        (
+            detangle_view::CAMERA.into(),
+            protobuf("foxglove.CompressedImage"),
+        ),
+        (
+            detangle_view::BRUSH.into(),
+            protobuf("foxglove.FrameTransform"),
+        ),
+        (detangle_view::LOG.into(), protobuf("foxglove.Log")),
+    ])
+}
+
+fn judged(mut config: Config, port: u16) -> Config {
+    // This test judges the view, not the stop bounds (see session.rs).
+    config.watchdog.stale_after_ms = 250.0;
+    config.arm.watchdog_timeout_ms = 250.0;
+    config.live.bind = format!("127.0.0.1:{port}");
+    config
+}
+
+#[test]
+fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
+    let _turn = util::one_at_a_time();
+    let dir = util::run_dir("live");
+    let port = free_port();
+    let config = judged(util::config("live", &dir), port);
+    let recordings = config.recorder.dir.clone();
+    let mut h = Harness::start(config.clone(), &dir);
+    h.system.spawn(Role::Live, &bin_dir()).unwrap();
+    let clears = ipc::subscriber(h.system.node(), &ipc::CLEAR_REQUEST).unwrap();
+
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let served = runtime.block_on(async {
+        let mut request = format!("ws://127.0.0.1:{port}")
+            .into_client_request()
+            .unwrap();
+        request
+            .headers_mut()
+            .insert("sec-websocket-protocol", SUBPROTOCOL.parse().unwrap());
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let mut socket = loop {
+            match tokio_tungstenite::connect_async(request.clone()).await {
+                Ok((socket, _)) => break socket,
+                Err(_) if Instant::now() < deadline => {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+                Err(e) => panic!("the live view never answered on port {port}: {e}; logs in {}", dir.display()),
+            }
+        };
+        let mut served = Served::default();
+        let every_topic = expected();
+        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(20), &|s| {
+            every_topic.keys().all(|t| s.channels.values().any(|c| &c.0 == t))
+        })
+        .await;
+
+        // Subscribe to everything, as the app's layout would.
+        let subscriptions: Vec<Value> = served
+            .channels
+            .keys()
+            .map(|id| json!({ "id": id, "channelId": id }))
+            .collect();
+        socket
+            .send(Message::text(
+                json!({ "op": "subscribe", "subscriptions": subscriptions }).to_string(),
+            ))
+            .await
+            .unwrap();
+        // Until a stroke report, a camera frame, a log line and plenty of force came.
+        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(90), &|s| {
+            s.on(ipc::FORCE.name).len() > 2000
+                && !s.on(detangle_view::CAMERA).is_empty()
+                && !s.on(ipc::STROKE_REPORT.name).is_empty()
+                && !s.on(detangle_view::LOG).is_empty()
+                && !s.on(detangle_view::BRUSH).is_empty()
+        })
+        .await;
+
+        // A client that tries to publish a clear request is refused.
+        socket
+            .send(Message::text(
+                json!({ "op": "advertise", "channels": [{
+                    "id": 7, "topic": ipc::CLEAR_REQUEST.name, "encoding": "json",
+                    "schemaName": "ClearRequest", "schema": "{}", "schemaEncoding": "jsonschema"
+                }]})
+                .to_string(),
+            ))
+            .await
+            .unwrap();
+        let mut attempt = vec![1u8];
+        attempt.extend_from_slice(&7u32.to_le_bytes());
+        attempt.extend_from_slice(
+            br#"{"stamp":{"sequence":424242,"timestamp_ns":1},"requester":"Controller","withdraw":false}"#,
+        );
+        socket
+            .send(Message::Binary(Bytes::from(attempt)))
+            .await
+            .unwrap();
+        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(2), &|s| {
+            !s.statuses.is_empty()
+        })
+        .await;
+        served
+    });
+
+    // The server says who it is, and offers nothing a client could act on.
+    let info = served.info.as_ref().expect("no serverInfo");
+    assert_eq!(info["name"], detangle_live::SERVER_NAME);
+    assert_eq!(
+        info["capabilities"].as_array().map(Vec::len),
+        Some(0),
+        "{info}"
+    );
+    assert_eq!(
+        info["metadata"]["instance"],
+        config.ipc.prefix.as_str(),
+        "{info}"
+    );
+    // Every channel, with its schema.
+    let described = served.described();
+    assert_eq!(described, expected());
+
+    // Force: value for value what an iceoryx2 subscriber of the same test got.
+    let on_bus: BTreeMap<u64, ForceSample> = h
+        .seen
+        .forces
+        .iter()
+        .map(|f| (f.stamp.sequence, *f))
+        .collect();
+    let served_forces: Vec<Value> = served
+        .on(ipc::FORCE.name)
+        .iter()
+        .map(|d| serde_json::from_slice(d).unwrap())
+        .collect();
+    let mut last_sequence = None;
+    for value in &served_forces {
+        let sequence = value["stamp"]["sequence"].as_u64().unwrap();
+        let bus = on_bus
+            .get(&sequence)
+            .unwrap_or_else(|| panic!("served sample {sequence} never was on the bus"));
+        assert_eq!(value["force_n"].as_f64().unwrap(), bus.force_n);
+        assert_eq!(
+            value["stamp"]["timestamp_ns"].as_u64().unwrap(),
+            bus.stamp.timestamp_ns
+        );
+        if let Some(last) = last_sequence {
+            assert_eq!(sequence, last + 1, "a served sample was skipped");
+        }
+        last_sequence = Some(sequence);
+    }
+
+    // The camera's frame decodes as an image of the size the camera measured.
+    use foxglove::Decode;
+    let frame =
+        foxglove::messages::CompressedImage::decode(served.on(detangle_view::CAMERA)[0].as_slice())
+            .unwrap();
+    assert_eq!(frame.format, "png");
+    let image = image::load_from_memory(&frame.data).unwrap();
+    let curl: Value =
+        serde_json::from_slice(served.on(ipc::CURL.name).last().expect("a curl estimate")).unwrap();
+    assert_eq!(
+        (image.width(), image.height()),
+        (
+            curl["image_width"].as_u64().unwrap() as u32,
+            curl["image_height"].as_u64().unwrap() as u32
+        )
+    );
+    for data in served.on(detangle_view::BRUSH) {
+        util::decode_well_known("foxglove.FrameTransform", data);
+    }
+
+    // The publish attempt was answered with an error, and never reached the bus.
+    assert!(
+        served
+            .statuses
+            .iter()
+            .any(|s| s["level"] == 2 && s["message"].as_str().unwrap().contains("clientPublish")),
+        "{:?}",
+        served.statuses
+    );
+    let mut forged = vec![];
+    ipc::drain(&clears, |c: &ClearRequest| forged.push(c.stamp.sequence));
+    assert!(
+        !forged.contains(&424242),
+        "a client's clear request reached the bus"
+    );
+
+    drop(clears);
+    let (_, leftovers) = h.shutdown();
+    assert!(
+        leftovers.is_clean(),
+        "{leftovers:?}; logs in {}",
+        dir.display()
+    );
+
+    // The recording of the same session has the same channels, described alike.
+    let file = std::fs::read_dir(&recordings)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a recording");
+    let bytes = std::fs::read(&file).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let recorded: BTreeMap<String, (String, String, String)> = summary
+        .channels
+        .values()
+        .map(|c| {
+            let schema = c.schema.as_ref().unwrap();
+            (
+                c.topic.clone(),
+                (
+                    c.message_encoding.clone(),
+                    schema.name.clone(),
+                    schema.encoding.clone(),
+                ),
+            )
+        })
+        .collect();
+    let live_topics: BTreeSet<_> = described.keys().collect();
+    let recorded_topics: BTreeSet<_> = recorded.keys().collect();
+    assert_eq!(recorded_topics, live_topics);
+    assert_eq!(recorded, described);
+
+    // The layout in deploy/foxglove shows only what is served.
+    let layout = include_str!("../../deploy/foxglove/detangle-layout.json");
+    for topic in util::layout_topics(layout) {
+        assert!(
+            described.contains_key(&topic),
+            "the layout shows {topic}, which nobody serves"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
