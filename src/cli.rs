@@ -63,6 +63,10 @@ pub struct DemoArgs {
     /// Keep the run directory (configuration, logs) afterwards.
     #[arg(long)]
     pub keep: bool,
+    /// Hang this wig of the library in the rig: sets `rig.wig` and
+    /// `session.hair_length_mm` to its length.
+    #[arg(long)]
+    pub wig: Option<String>,
 }
 
 /// `detangle experiment`.

@@ -118,7 +118,8 @@ fn live_compare(config: &Config, wig: &str) -> Result<(), ExperimentRunError> {
         let mut live = config.clone();
         live.rig.wig = wig.name.clone();
         live.session.hair_length_mm = wig.length_mm;
-        live.camera.synthetic_curl = wig.curl_ratio();
+        // The camera renders the wig in the rig.
+        live.camera.synthetic_curl = None;
         live.controller.strategy = strategy;
         // One wig, as the table says: not the head's sections.
         live.sections.clear();

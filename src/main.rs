@@ -39,7 +39,11 @@ fn with_causes(error: &anyhow::Error) -> String {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo(args) => {
-            let clean = demo::run(Config::load(args.config.as_deref())?, args.keep)?;
+            let mut config = Config::load(args.config.as_deref())?;
+            if let Some(wig) = &args.wig {
+                demo::hang_wig(&mut config, wig)?;
+            }
+            let clean = demo::run(config, args.keep)?;
             return Ok(if clean {
                 ExitCode::SUCCESS
             } else {

@@ -26,6 +26,9 @@ pub struct Session {
     pub stops: Vec<Value>,
     /// Messages read.
     pub messages: usize,
+    /// Log times (wall clock, ns) of the first and the last message read:
+    /// for a cut file, how far into the session the reading got.
+    pub log_span_ns: Option<(u64, u64)>,
     /// Why reading stopped early, for a file cut short by a killed recorder.
     pub cut_short: Option<String>,
     /// The configuration the session ran with, from the file's metadata.
@@ -34,6 +37,17 @@ pub struct Session {
     pub config_error: Option<String>,
     /// The first curl ratio the camera published.
     pub curl_ratio: Option<f64>,
+}
+
+impl Session {
+    /// How much was read: the messages and the time they span, as a cut
+    /// file's note says it.
+    pub fn read_so_far(&self) -> String {
+        let span_s = self
+            .log_span_ns
+            .map_or(0.0, |(first, last)| (last - first) as f64 / 1e9);
+        format!("{} messages over the first {span_s:.1} s", self.messages)
+    }
 }
 
 /// Why a report could not be made.
@@ -77,8 +91,9 @@ pub fn run(file: &Path, out: &Path) -> Result<(), ReportError> {
     }
     if let Some(why) = &session.cut_short {
         eprintln!(
-            "{}: read up to its last completed chunk ({why})",
-            file.display()
+            "{}: read up to its last completed chunk, {} ({why}); its recorder repairs it when it starts again",
+            file.display(),
+            session.read_so_far()
         );
     }
     Ok(())
@@ -129,6 +144,10 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
             }
         };
         session.messages += 1;
+        let (first, last) = session
+            .log_span_ns
+            .unwrap_or((message.log_time, message.log_time));
+        session.log_span_ns = Some((first.min(message.log_time), last.max(message.log_time)));
         let Ok(value) = serde_json::from_slice::<Value>(&message.data) else {
             continue;
         };
@@ -294,7 +313,8 @@ pub fn summary_lines(session: &Session, f_t: f64) -> Vec<String> {
     }
     if let Some(why) = &session.cut_short {
         lines.push(format!(
-            "the file ends early (its recorder was stopped hard): {why}"
+            "the file ends early (its recorder was stopped hard): read {} ({why})",
+            session.read_so_far()
         ));
     }
     lines

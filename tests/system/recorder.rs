@@ -9,6 +9,8 @@ use detangle::launch::System;
 use detangle::report;
 use detangle_shared::messages::Role;
 
+use detangle_testkit::wait_until;
+
 use crate::util::{self, bin_dir, run_dir};
 
 /// Starts the recorder, the rig and the sensor, lets them run for
@@ -87,9 +89,84 @@ fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
         times.windows(2).all(|w| w[0] <= w[1]),
         "samples out of order"
     );
-    // And the report is still drawn, saying the file ended early.
+    // And the report is still drawn, saying the file ended early and how
+    // much of it could be read.
+    let note = report::summary_lines(&session, 10.0).join("\n");
+    assert!(
+        note.contains(&format!(
+            "the file ends early (its recorder was stopped hard): read {} messages over the first ",
+            session.messages
+        )),
+        "{note}"
+    );
     let out = dir.join("report");
     let pngs = report::write(&session, &out).unwrap();
     assert_eq!(pngs.len(), 3);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
+    let _turn = util::one_at_a_time();
+    let name = "rec-repair";
+    let dir = run_dir(name);
+    let config = util::config(name, &dir);
+    let roles = [Role::Recorder, Role::Rig, Role::Sensor];
+    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &roles).unwrap();
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    std::thread::sleep(Duration::from_secs(2));
+    system.crash(Role::Recorder);
+    let recordings = Path::new(&config.recorder.dir);
+    let files = |dir: &Path| -> Vec<PathBuf> {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        files
+    };
+    let cut_path = files(recordings).pop().expect("the cut recording");
+    let cut = std::fs::read(&cut_path).unwrap();
+    assert!(mcap::Summary::read(&cut).map_or(true, |s| s.is_none()));
+    let streamed = mcap::MessageStream::new(&cut)
+        .unwrap()
+        .take_while(Result::is_ok)
+        .count() as u64;
+    assert!(streamed > 1000, "{streamed} messages before the cut");
+
+    system.spawn(Role::Recorder, &bin_dir()).unwrap();
+    let repaired = wait_until(Duration::from_secs(30), || {
+        std::fs::read(&cut_path)
+            .ok()
+            .and_then(|bytes| mcap::Summary::read(&bytes).ok().flatten())
+            .is_some()
+    });
+    let log = std::fs::read_to_string(system.log_path(Role::Recorder)).unwrap();
+    assert!(repaired, "not repaired; the recorder's log:\n{log}");
+    let bytes = std::fs::read(&cut_path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let stats = summary.stats.expect("statistics");
+    assert_eq!(stats.message_count, streamed);
+    assert!(!summary.chunk_indexes.is_empty());
+    assert_eq!(summary.metadata_indexes.len(), 1, "the configuration");
+    assert!(mcap::MessageStream::new(&bytes).unwrap().all(|m| m.is_ok()));
+    assert!(
+        log.contains("cut recording repaired") && log.contains(&format!("messages={streamed}")),
+        "{log}"
+    );
+    assert_self_describing(&cut_path);
+    let session = report::read(&cut_path).unwrap();
+    assert!(session.cut_short.is_none(), "{:?}", session.cut_short);
+    let leftovers = system.shutdown();
+    assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
+    // The old file, repaired, and the new recorder's own, closed cleanly.
+    let after = files(recordings);
+    assert_eq!(after.len(), 2, "{after:?}");
+    for file in &after {
+        let bytes = std::fs::read(file).unwrap();
+        assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "{file:?}");
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

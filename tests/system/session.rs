@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use detangle_shared::ipc;
 use detangle_shared::messages::{Role, SessionOutcome};
+use detangle_shared::model::start_fraction;
 use nix::sys::signal::kill;
 use nix::unistd::Pid;
 
@@ -168,4 +169,71 @@ fn a_session_on_the_real_grbl_firmware_finishes_as_on_the_model() {
     );
     assert_eq!(positions.last().map(|r| r.x_mm), Some(0.0));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The largest error of the camera's calibrated curl over the 165 wigs of
+/// `detangle vision-eval` (docs/vision.md).
+const CALIBRATION_ERROR: f64 = 0.151;
+
+#[test]
+fn the_camera_sees_the_wig_in_the_rig_and_the_first_stroke_starts_where_eq_3_puts_it() {
+    let _turn = util::one_at_a_time();
+    let dir = util::run_dir("curly-wig");
+    let mut config = judging_the_brushing(util::config("curly-wig", &dir));
+    // What `detangle demo --wig curly-knotted-300` does.
+    detangle::demo::hang_wig(&mut config, "curly-knotted-300").unwrap();
+    config.validate().unwrap();
+    let (k, c) = (config.controller.k, config.controller.c);
+    let pain_threshold_n = config.session.pain_threshold_n;
+    let curl = config.wig().curl_ratio();
+    assert_eq!(curl, 0.5);
+    let mut h = Harness::start(config, &dir);
+    let three = h.pump_until(Duration::from_secs(180), |seen| {
+        seen.reports.len() >= 3 || seen.session_over()
+    });
+    let (seen, leftovers) = h.shutdown();
+    assert!(three, "{:#?}; logs in {}", seen.reports, dir.display());
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    let first = seen.reports[0].start_fraction;
+    // Eq. (3) falls with the curl: the camera's error either way bounds it.
+    let (low, high) = (
+        start_fraction(curl + CALIBRATION_ERROR, k, c),
+        start_fraction(curl - CALIBRATION_ERROR, k, c),
+    );
+    assert!(
+        (low..=high).contains(&first),
+        "first stroke from {first}, eq. (3) for R/P {curl} gives {} ({low}..{high})",
+        start_fraction(curl, k, c)
+    );
+    let first_three = &seen.reports[..seen.reports.len().min(3)];
+    let at_threshold = |r: &&detangle_shared::messages::StrokeReport| {
+        r.stopped || r.peak_force_n >= pain_threshold_n
+    };
+    assert!(
+        !first_three.iter().all(|r| at_threshold(&r)),
+        "every one of the first strokes reached F_T: {first_three:#?}"
+    );
+    for r in first_three {
+        println!(
+            "stroke {} from {:.3} peaked at {:.2} N (stopped: {})",
+            r.stroke, r.start_fraction, r.peak_force_n, r.stopped
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn demo_with_an_unknown_wig_names_it_and_the_library() {
+    let output = std::process::Command::new(util::bin_dir().join("detangle"))
+        .args(["demo", "--wig", "bald"])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let names = detangle_shared::Config::default().wigs.names().join(", ");
+    assert_eq!(
+        stderr.trim_end(),
+        format!("detangle: --wig bald: no such wig; the library has {names}")
+    );
+    assert!(output.stdout.is_empty(), "nothing was started");
 }

@@ -139,7 +139,7 @@ pub const FIRST_FRAME_TRIES: usize = 100;
 /// is published.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let camera = ctx.config.camera.clone();
-    let mut source = source::open(&camera)?;
+    let mut source = source::open(&ctx.config)?;
     let estimator = Estimator::new(&camera);
     let first = first_frame(&mut *source)?;
     let mut latest = estimator.estimate_frame(&first)?;
@@ -221,7 +221,11 @@ mod tests {
     /// The first estimate of the source `camera` configures, with its
     /// frame, as the camera process makes it.
     fn estimate(camera: &CameraConfig) -> Result<(CurlEstimate, Frame), CameraError> {
-        let frame = first_frame(&mut *source::open(camera)?)?;
+        let config = Config {
+            camera: camera.clone(),
+            ..Config::default()
+        };
+        let frame = first_frame(&mut *source::open(&config)?)?;
         Ok((Estimator::new(camera).estimate_frame(&frame)?, frame))
     }
 
@@ -308,7 +312,7 @@ mod tests {
         drop(probe);
 
         ctx.config.camera.source = FrameSourceKind::Synthetic;
-        ctx.config.camera.synthetic_curl = 0.1;
+        ctx.config.camera.synthetic_curl = Some(0.1);
         let shutdown = ctx.shutdown.clone();
         let listener = std::thread::spawn(move || {
             let node = ipc::node(&ipc, "controller-stand-in").unwrap();

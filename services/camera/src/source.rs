@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use detangle_shared::config::{CameraConfig, FrameSourceKind};
+use detangle_shared::Config;
+use detangle_shared::config::FrameSourceKind;
 use image::GrayImage;
 
 use crate::error::CameraError;
@@ -28,13 +29,16 @@ pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, CameraError>;
 }
 
-/// The source `camera.source` names, opened: the webcam is started, the
-/// directory listed; a missing device or an empty directory fails here, by name.
-pub fn open(camera: &CameraConfig) -> Result<Box<dyn FrameSource>, CameraError> {
+/// The source `camera.source` of `config` names, opened: the webcam is
+/// started, the directory listed; a missing device or an empty directory
+/// fails here, by name. The synthetic source renders the wig of curl
+/// [`Config::synthetic_curl`]: the rig's, unless `camera.synthetic_curl` says another.
+pub fn open(config: &Config) -> Result<Box<dyn FrameSource>, CameraError> {
+    let camera = &config.camera;
     let path = PathBuf::from(&camera.path);
     Ok(match camera.source {
         FrameSourceKind::Synthetic => Box::new(Once(Some(Synthetic(WigImage {
-            curl: camera.synthetic_curl,
+            curl: config.synthetic_curl(),
             ..WigImage::default()
         })))),
         FrameSourceKind::File => Box::new(Once(Some(ImageFile(path)))),
@@ -158,6 +162,15 @@ impl FrameSource for WebcamSource {
 mod tests {
     use super::*;
     use crate::testing::TempDir;
+    use detangle_shared::config::CameraConfig;
+
+    /// The default configuration with the camera `camera`.
+    fn with(camera: CameraConfig) -> Config {
+        Config {
+            camera,
+            ..Config::default()
+        }
+    }
 
     #[test]
     fn a_directory_is_replayed_in_name_order_past_a_bad_file_then_runs_dry() {
@@ -178,7 +191,7 @@ mod tests {
             path: d.display().to_string(),
             ..CameraConfig::default()
         };
-        let mut source = open(&camera).unwrap();
+        let mut source = open(&with(camera)).unwrap();
         let first = source.next_frame().unwrap().unwrap();
         assert_eq!(first.image.get_pixel(0, 0)[0], 10);
         assert!(first.input.ends_with("a.png"), "{}", first.input);
@@ -200,7 +213,7 @@ mod tests {
             path: path.display().to_string(),
             ..CameraConfig::default()
         };
-        let err = open(&camera(&d)).err().unwrap().to_string();
+        let err = open(&with(camera(&d))).err().unwrap().to_string();
         assert_eq!(
             err,
             format!(
@@ -209,17 +222,40 @@ mod tests {
             )
         );
         drop(temp);
-        let err = open(&camera(&d)).err().unwrap().to_string();
+        let err = open(&with(camera(&d))).err().unwrap().to_string();
         assert!(err.contains("cannot list it"), "{err}");
     }
 
     #[test]
     fn a_still_gives_one_frame() {
-        let mut source = open(&CameraConfig::default()).unwrap();
+        let mut source = open(&Config::default()).unwrap();
         let frame = source.next_frame().unwrap().unwrap();
         assert_eq!(frame.image.dimensions(), (640, 480));
         assert!(frame.input.starts_with("synthetic wig of curl"));
         assert_eq!(source.next_frame().unwrap(), None);
+    }
+
+    #[test]
+    fn the_synthetic_source_renders_the_rig_wig_unless_told_another_curl() {
+        let frame = |config: &Config| open(config).unwrap().next_frame().unwrap().unwrap();
+        let rendered = |curl: f64| {
+            WigImage {
+                curl,
+                ..WigImage::default()
+            }
+            .render()
+        };
+        let mut config = Config::default();
+        config.rig.wig = "curly-knotted-300".into();
+        config.session.hair_length_mm = 300.0;
+        config.validate().unwrap();
+        let curly = frame(&config);
+        assert_eq!(curly.input, "synthetic wig of curl 0.5");
+        assert_eq!(curly.image, rendered(0.5), "the rig wig's R/P = 7/14");
+        config.camera.synthetic_curl = Some(0.12);
+        let told = frame(&config);
+        assert_eq!(told.input, "synthetic wig of curl 0.12");
+        assert_eq!(told.image, rendered(0.12), "the explicit curl wins");
     }
 
     #[test]
@@ -229,6 +265,9 @@ mod tests {
             path: "/dev/video-detangle-none".into(),
             ..CameraConfig::default()
         };
-        assert!(matches!(open(&camera), Err(CameraError::NoWebcam { .. })));
+        assert!(matches!(
+            open(&with(camera)),
+            Err(CameraError::NoWebcam { .. })
+        ));
     }
 }

@@ -11,6 +11,7 @@
 //! it writes the summary and the footer.
 
 pub mod recording;
+pub mod repair;
 
 use std::error::Error;
 use std::fmt::Debug;
@@ -174,6 +175,7 @@ impl Taps {
 /// the controller starts a session after the last one ended.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let mut taps = Taps::open(ctx)?;
+    let repairs = repair::repair_in_background(std::path::Path::new(&ctx.config.recorder.dir));
     let mut recording = taps.start(&ctx.config)?;
     let mut session_over = false;
     while !ctx.shutdown.requested() {
@@ -213,5 +215,6 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let path = recording.path().to_path_buf();
     let messages = recording.finish()?;
     tracing::info!(path = %path.display(), messages, "recording closed");
+    let _ = repairs.join();
     Ok(())
 }

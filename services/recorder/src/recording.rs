@@ -73,10 +73,12 @@ impl Recording {
         })?;
         let now = wall_ns();
         let path = dir.join(format!("session-{}.mcap", now / 1_000_000));
-        let file = File::create(&path).map_err(|source| RecordingError::File {
-            path: path.clone(),
-            source,
-        })?;
+        let file = File::create(&path)
+            .and_then(|file| crate::repair::hold(&file).map(|()| file))
+            .map_err(|source| RecordingError::File {
+                path: path.clone(),
+                source,
+            })?;
         let writer = mcap::WriteOptions::new()
             .chunk_size(Some(1 << 20))
             .create(BufWriter::new(file))

@@ -7,14 +7,13 @@ use serde::{Deserialize, Serialize};
 
 use super::ConfigError;
 use super::check::{invalid, range};
-use super::wigs::{DEFAULT_WIG, Wig, WigLibrary};
 
 /// Where the camera's frames come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FrameSourceKind {
-    /// A synthetic wig of curl `camera.synthetic_curl` (no build or CI
-    /// machine has a webcam).
+    /// A synthetic wig (no build or CI machine has a webcam): the wig that
+    /// hangs in the simulated rig, or of curl `camera.synthetic_curl`.
     Synthetic,
     /// One image file, `camera.path`, measured once.
     File,
@@ -107,8 +106,13 @@ pub struct CameraConfig {
     pub source: FrameSourceKind,
     /// The image file, the directory or the V4L2 device, as `source` says.
     pub path: String,
-    /// Curl `R/P` of the synthetic wig rendered when `source` is `synthetic`.
-    pub synthetic_curl: f64,
+    /// Curl `R/P` of the synthetic wig rendered when `source` is
+    /// `synthetic`, to show the camera another wig than the rig's; unset
+    /// (the default), the camera renders the wig that hangs in the rig
+    /// ([`crate::Config::synthetic_curl`]), so that what it sees and what
+    /// the brush meets agree.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_curl: Option<f64>,
     /// Frame size asked of a webcam, pixels (it may give the nearest it has).
     pub width: u32,
     /// Frame height asked of a webcam, pixels.
@@ -150,9 +154,7 @@ impl Default for CameraConfig {
         Self {
             source: FrameSourceKind::Synthetic,
             path: String::new(),
-            synthetic_curl: WigLibrary::default()
-                .get(DEFAULT_WIG)
-                .map_or(0.0, Wig::curl_ratio),
+            synthetic_curl: None,
             width: 640,
             height: 480,
             period_s: 1.0,
@@ -167,7 +169,9 @@ impl CameraConfig {
     /// size and period a webcam can give, a non-empty fixed crop, and a
     /// calibration that rises.
     pub(super) fn check(&self) -> Result<(), ConfigError> {
-        range("camera.synthetic_curl", self.synthetic_curl, 0.0, 1.0)?;
+        if let Some(curl) = self.synthetic_curl {
+            range("camera.synthetic_curl", curl, 0.0, 1.0)?;
+        }
         if self.source != FrameSourceKind::Synthetic && self.path.is_empty() {
             return invalid(
                 "camera.path".into(),

@@ -118,6 +118,21 @@ impl Config {
             .expect("validation checks that rig.wig names a wig of the library")
     }
 
+    /// The curl `R/P` the synthetic camera renders: `camera.synthetic_curl`
+    /// when set, else that of the wig brushed first (the first section's,
+    /// which without sections is `rig.wig`), so the first stroke is judged
+    /// on the hair the brush will meet. One frame shows one wig: the other
+    /// sections take the same estimate unless their `curl_ratio` is set.
+    pub fn synthetic_curl(&self) -> f64 {
+        self.camera.synthetic_curl.unwrap_or_else(|| {
+            let first = self.sections().swap_remove(0);
+            self.wigs
+                .get(&first.wig)
+                .expect("validation checks that every section's wig is in the library")
+                .curl_ratio()
+        })
+    }
+
     /// The sections the controller brushes, in order: those configured, or
     /// the one that `session.hair_length_mm` and `rig.wig` describe.
     pub fn sections(&self) -> Vec<Section> {
@@ -287,6 +302,35 @@ mod tests {
     fn defaults_survive_a_round_trip() {
         let text = Config::default().to_toml();
         assert_eq!(Config::parse(&text, "test").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn the_synthetic_camera_sees_the_rig_wig_unless_told_another_curl() {
+        let mut config = Config::default();
+        assert_eq!(config.synthetic_curl(), 3.0 / 25.0, "wavy-200");
+        config.rig.wig = "curly-knotted-300".into();
+        config.session.hair_length_mm = 300.0;
+        assert_eq!(config.synthetic_curl(), 0.5);
+        config.sections = vec![Section {
+            name: "left".into(),
+            y_mm: 0.0,
+            length_mm: 250.0,
+            curl_ratio: None,
+            wig: "tight-curl-250".into(),
+        }];
+        let first = config.synthetic_curl();
+        assert!(
+            (first - 0.7).abs() < 1e-12,
+            "the first section's wig: {first}"
+        );
+        // An older file that sets the curl keeps it.
+        let config = Config::parse("[camera]\nsynthetic_curl = 0.12\n", "test").unwrap();
+        assert_eq!(config.camera.synthetic_curl, Some(0.12));
+        assert_eq!(config.synthetic_curl(), 0.12);
+        assert!(
+            refused("[camera]\nsynthetic_curl = 1.5\n")
+                .starts_with("camera.synthetic_curl = 1.5: must be between 0 and 1")
+        );
     }
 
     #[test]
