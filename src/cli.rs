@@ -52,6 +52,28 @@ pub enum Command {
     /// Measure latencies on the real processes.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Judge photos of a wig as the camera would, without running any
+    /// process: per image the crop found, both Sobel sums, the raw ratio,
+    /// the calibrated R/P and the first stroke's start height by eq. (3).
+    /// A bad image is named with what is wrong, the rest still judged, and
+    /// the exit is non-zero.
+    Curl(CurlArgs),
+}
+
+/// `detangle curl`.
+#[derive(Args)]
+pub struct CurlArgs {
+    /// The photos (PNG or JPEG, told by their contents).
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    /// Configuration file (TOML) for the crop, the calibration, the
+    /// sigmoid and the hair length; the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// One JSON object per line, per image in the order given, instead of
+    /// the table; a failed image's object holds `image` and `error`.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `detangle demo`.

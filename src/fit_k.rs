@@ -15,6 +15,7 @@ use detangle_experiments::fit;
 use detangle_experiments::plot;
 use detangle_experiments::table::{Table, TableError};
 use detangle_shared::Config;
+use detangle_shared::file_start;
 use detangle_shared::model::{self, SafeLength};
 
 use crate::report;
@@ -29,6 +30,14 @@ pub enum FitError {
         path: PathBuf,
         /// What is wrong with it.
         reason: String,
+    },
+    /// An input could not be read at all.
+    #[error("{}", .path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
     },
     /// A CSV input could not be read.
     #[error(transparent)]
@@ -71,21 +80,44 @@ pub fn run(inputs: &[PathBuf], png: &Path, config: &Config) -> Result<(), FitErr
     Ok(())
 }
 
-/// The points of one input file: a CSV or a recorded session (`.mcap`).
+/// The columns a CSV of points has, as its errors name them.
+const COLUMNS: &str = "curl_ratio and longest_safe_fraction";
+
+/// The points of one input file: a recorded session (told by its contents,
+/// MCAP's magic, whatever its name) or a CSV. A file named `.mcap` that is
+/// not one, and a file that is neither text nor MCAP or lacks the two
+/// columns, is an error that says what it starts with.
 pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
     let fail = |reason: String| FitError::Input {
         path: path.to_path_buf(),
         reason,
     };
-    if path.extension().is_some_and(|e| e == "mcap") {
-        let session = report::read(path)?;
+    let bytes = std::fs::read(path).map_err(|source| FitError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if report::is_mcap(&bytes) || path.extension().is_some_and(|e| e == "mcap") {
+        let session = report::parse(path, &bytes)?;
         return session_point(&session)
             .map(|p| vec![p])
             .ok_or_else(|| FitError::NoSessionPoint {
                 path: path.to_path_buf(),
             });
     }
-    let table = Table::read(path)?;
+    let not_points = || {
+        fail(format!(
+            "neither an MCAP recording nor a CSV file with columns {COLUMNS} ({})",
+            file_start::describe(&bytes)
+        ))
+    };
+    // The header first: a text file of another kind (a configuration)
+    // would otherwise fail on its second line's field count.
+    let text = std::str::from_utf8(&bytes).map_err(|_| not_points())?;
+    let header: Vec<&str> = text.lines().next().unwrap_or("").split(',').collect();
+    if !(header.contains(&"curl_ratio") && header.contains(&"longest_safe_fraction")) {
+        return Err(not_points());
+    }
+    let table = Table::parse(text, &path.display().to_string())?;
     let points: Vec<SafeLength> = table
         .rows()
         .map(|row| SafeLength {
@@ -98,7 +130,7 @@ pub fn points(path: &Path) -> Result<Vec<SafeLength>, FitError> {
         .position(|p| p.curl_ratio.is_nan() || p.fraction.is_nan())
     {
         return Err(fail(format!(
-            "row {}: needs numbers in the columns curl_ratio and longest_safe_fraction",
+            "row {}: needs numbers in the columns {COLUMNS}",
             row + 1
         )));
     }

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser as _;
 use cli::{BenchCommand, Cli, Command};
-use detangle::{bench, calibrate, demo, experiment, fit_k, report, vision};
+use detangle::{bench, calibrate, curl, demo, experiment, fit_k, report, vision};
 use detangle_shared::Config;
 
 fn main() -> ExitCode {
@@ -93,6 +93,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Bench(BenchCommand::HopReceiver(args)) => {
             bench::stop::hop_receiver(&args.ipc(), args.samples, &args.out)?
         }
+        Command::Curl(args) => curl::run(
+            &args.images,
+            &Config::load(args.config.as_deref())?,
+            args.json,
+        )?,
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,12 +4,15 @@
 //! stroke (as Fig. 10), and a one-page summary.
 //!
 //! A file whose recorder was killed has no summary section; it is read up
-//! to its last completed chunk, and the summary page says so.
+//! to its last completed chunk, and the summary page says so. Only a file
+//! that starts with MCAP's magic is a recording, whole or cut short; any
+//! other file is an error that says what it starts with.
 
 use std::path::{Path, PathBuf};
 
 use detangle_experiments::plot::{self, Panel, Series, Style};
 use detangle_shared::Config;
+use detangle_shared::file_start;
 use detangle_shared::ipc;
 use serde_json::Value;
 
@@ -47,7 +50,17 @@ pub enum ReportError {
         /// What the OS said.
         source: std::io::Error,
     },
-    /// The file is no MCAP file.
+    /// The file does not start with MCAP's magic: not a recording at all
+    /// (a photo, a configuration, random bytes), as opposed to a recording
+    /// cut short, which starts with it and is read as far as it goes.
+    #[error("{} is not an MCAP recording ({found})", .path.display())]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+        /// What the file starts with instead.
+        found: String,
+    },
+    /// The MCAP reader refused the file outright.
     #[error("{}", .path.display())]
     Mcap {
         /// The file.
@@ -94,12 +107,31 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse(path, &bytes)
+}
+
+/// Whether `bytes` start as an MCAP file does (its magic), the one test
+/// that tells a recording, whole or cut short, from any other file.
+pub fn is_mcap(bytes: &[u8]) -> bool {
+    bytes.starts_with(mcap::MAGIC)
+}
+
+/// The session recorded in `bytes`, read from `path` (which errors name),
+/// up to its last completed chunk; a file that does not start with MCAP's
+/// magic is an error that says what it starts with instead.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<Session, ReportError> {
+    if !is_mcap(bytes) {
+        return Err(ReportError::NotMcap {
+            path: path.to_path_buf(),
+            found: file_start::describe(bytes),
+        });
+    }
     let not_mcap = |source| ReportError::Mcap {
         path: path.to_path_buf(),
         source,
     };
     let mut session = Session::default();
-    for record in mcap::read::LinearReader::new(&bytes).map_err(not_mcap)? {
+    for record in mcap::read::LinearReader::new(bytes).map_err(not_mcap)? {
         match record {
             Ok(mcap::records::Record::Metadata(m))
                 if m.name == detangle_recorder::recording::CONFIG_NAME =>
@@ -120,7 +152,7 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
             Err(_) => break,
         }
     }
-    for message in mcap::MessageStream::new(&bytes).map_err(not_mcap)? {
+    for message in mcap::MessageStream::new(bytes).map_err(not_mcap)? {
         let message = match message {
             Ok(message) => message,
             Err(e) => {

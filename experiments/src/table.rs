@@ -97,6 +97,14 @@ impl Table {
             path: name.clone(),
             source,
         })?;
+        Table::parse(&text, &name)
+    }
+
+    /// Parses CSV text already read (a caller that had to look at the
+    /// file's bytes first to tell what kind of file it is); `name` names it
+    /// in errors.
+    pub fn parse(text: &str, name: &str) -> Result<Table, TableError> {
+        let name = name.to_string();
         let mut lines = text.lines();
         let malformed = |line, reason: String| TableError::Malformed {
             path: name.clone(),
@@ -206,5 +214,13 @@ mod tests {
         let err = Table::read(&path).unwrap_err().to_string();
         assert!(err.ends_with("line 2: 1 fields for 2 columns"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn parsed_text_names_its_origin() {
+        let table = Table::parse("a,b\n1,2\n", "points.csv").unwrap();
+        assert_eq!(table.rows().next().unwrap().number("b"), 2.0);
+        let err = Table::parse("a,b\n1\n", "points.csv").unwrap_err();
+        assert_eq!(err.to_string(), "points.csv line 2: 1 fields for 2 columns");
     }
 }

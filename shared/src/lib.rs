@@ -7,6 +7,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod file_start;
 pub mod ipc;
 pub mod messages;
 pub mod model;

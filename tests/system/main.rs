@@ -13,6 +13,9 @@ mod camera;
 mod deploy;
 // Processes killed or frozen while a session runs, and the load-cell faults.
 mod faults;
+// The operator's commands on files: `curl` on wigs of known curl, and
+// every command given a file of the wrong kind.
+mod operator;
 // The session recorder, stopped cleanly or killed.
 mod recorder;
 // The load-cell line in each format, its bad inputs, replug and calibration.

@@ -4,6 +4,7 @@
 use std::io::Cursor;
 use std::path::Path;
 
+use detangle_shared::file_start;
 use image::{GrayImage, ImageError, ImageReader};
 
 use crate::error::CameraError;
@@ -28,7 +29,7 @@ pub fn load(path: &Path) -> Result<GrayImage, CameraError> {
     if reader.format().is_none() {
         return Err(CameraError::UnknownFormat {
             path: path.to_path_buf(),
-            found: describe_start(&bytes),
+            found: file_start::describe(&bytes),
         });
     }
     match reader.decode() {
@@ -41,26 +42,6 @@ pub fn load(path: &Path) -> Result<GrayImage, CameraError> {
             path: path.to_path_buf(),
             reason: e.to_string(),
         }),
-    }
-}
-
-/// A short description of what a file that is not an image starts with.
-fn describe_start(bytes: &[u8]) -> String {
-    if bytes.is_empty() {
-        return "the file is empty".into();
-    }
-    let head = &bytes[..bytes.len().min(8)];
-    if head
-        .iter()
-        .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
-    {
-        format!(
-            "it starts with the text {:?}",
-            String::from_utf8_lossy(head)
-        )
-    } else {
-        let hex: Vec<String> = head.iter().map(|b| format!("{b:02x}")).collect();
-        format!("it starts with the bytes {}", hex.join(" "))
     }
 }
 

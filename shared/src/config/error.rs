@@ -17,6 +17,15 @@ pub enum ConfigError {
         /// What the OS said.
         source: std::io::Error,
     },
+    /// The file is not text at all (a photo, a recording, random bytes),
+    /// so it cannot be TOML: most often the wrong file given to `--config`.
+    #[error("configuration {} is not a TOML text file ({found})", .path.display())]
+    NotText {
+        /// The file.
+        path: PathBuf,
+        /// What the file starts with instead.
+        found: String,
+    },
     /// The file is not valid TOML for this configuration (unknown key, wrong type…).
     #[error("configuration {origin}: {}", .error.to_string().trim_end())]
     Parse {

@@ -78,9 +78,13 @@ impl Config {
         let Some(path) = path else {
             return Ok(Config::default());
         };
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let bytes = std::fs::read(path).map_err(|source| ConfigError::Read {
             path: path.to_path_buf(),
             source,
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| ConfigError::NotText {
+            path: path.to_path_buf(),
+            found: crate::file_start::describe(e.as_bytes()),
         })?;
         Config::parse(&text, &path.display().to_string())
     }
@@ -330,5 +334,22 @@ mod tests {
             "{text}"
         );
         assert_eq!(text.trim_end(), text);
+    }
+
+    #[test]
+    fn a_file_that_is_not_text_is_named_with_what_it_starts_with() {
+        let path =
+            std::env::temp_dir().join(format!("detangle-not-text-{}.toml", std::process::id()));
+        std::fs::write(&path, b"\x89MCAP0\r\n\x01\x02").unwrap();
+        let err = Config::load(Some(&path)).unwrap_err();
+        let _ = std::fs::remove_file(&path);
+        assert!(matches!(err, ConfigError::NotText { .. }), "{err:?}");
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "configuration {} is not a TOML text file (it starts with the bytes 89 4d 43 41 50 30 0d 0a)",
+                path.display()
+            )
+        );
     }
 }
