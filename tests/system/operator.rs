@@ -143,12 +143,19 @@ fn curl_rises_with_the_true_curl_and_starts_where_eq_3_puts_the_printed_r_over_p
             number(line, "start_height_mm")
         );
         let raw = number(line, "sum_abs_gy") / number(line, "sum_abs_gx");
-        assert_eq!(number(line, "raw_ratio"), raw);
+        // JSON keeps a float to within a unit in the last place.
+        let close = |key: &str, value: f64| {
+            assert!(
+                (number(line, key) - value).abs() < 1e-12,
+                "{key} {value}: {line}"
+            )
+        };
+        close("raw_ratio", raw);
         let r_over_p = number(line, "r_over_p");
         let sigmoid = model::start_fraction(r_over_p, c.k, c.c);
-        assert_eq!(number(line, "sigmoid"), sigmoid);
+        close("sigmoid", sigmoid);
         let start = sigmoid.clamp(c.min_fraction, 1.0);
-        assert_eq!(number(line, "start_fraction"), start);
+        close("start_fraction", start);
         let mm = number(line, "start_height_mm");
         assert!(
             (mm - start * config.session.hair_length_mm).abs() < 1e-9,
