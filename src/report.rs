@@ -331,3 +331,27 @@ pub fn summary_lines(session: &Session, f_t: f64) -> Vec<String> {
     }
     lines
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_file_with_mcaps_magic_is_a_recording_even_when_cut_short() {
+        let path = Path::new("notes.mcap");
+        let err = parse(path, b"[camera]\nroi = \"auto\"\n").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "notes.mcap is not an MCAP recording (it starts with the text \"[camera]\")"
+        );
+        assert!(matches!(
+            parse(path, b"").unwrap_err(),
+            ReportError::NotMcap { found, .. } if found == "the file is empty"
+        ));
+        // The magic and then nothing more: a recording whose recorder died
+        // at once, read as far as it goes.
+        let session = parse(path, mcap::MAGIC).unwrap();
+        assert_eq!(session.messages, 0);
+        assert!(session.cut_short.is_some(), "{session:?}");
+    }
+}
