@@ -15,6 +15,9 @@ mod deploy;
 mod faults;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
+// The operator's commands on files: `curl` on wigs of known curl, and
+// every command given a file of the wrong kind.
+mod operator;
 // The session recorder, stopped cleanly or killed.
 mod recorder;
 // The load-cell line in each format, its bad inputs, replug and calibration.
