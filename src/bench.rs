@@ -5,6 +5,7 @@
 //! checks, in [`crate::vision`].
 
 pub mod firmware;
+pub mod live_client;
 pub mod sensor;
 pub mod stop;
 
@@ -40,6 +41,9 @@ pub enum BenchError {
         /// Why, as the last safety state and arm state told.
         why: String,
     },
+    /// The live view or its client failed (`--live`).
+    #[error("the live view: {0}")]
+    Live(String),
     /// The rig's record could not be read.
     #[error("reading the rig's record {}", .path.display())]
     Record {
@@ -133,17 +137,18 @@ pub(crate) fn progress(line: &str) {
 }
 
 /// `detangle bench stop`: `trips` trips of the stop path in each of
-/// `modes`, then, given `firmware_trips`, that many stops on the real GRBL
-/// firmware; prints the tables and writes the figures to `json`.
+/// `modes` (beside the live view and a client of it, with `live`), then,
+/// given `firmware_trips`, that many stops on the real GRBL firmware; prints the tables and writes the figures to `json`.
 pub fn run_stop(
     config: &Config,
     trips: usize,
     modes: &[WaitMode],
     firmware_trips: Option<usize>,
+    live: bool,
     json: Option<&Path>,
 ) -> Result<(), BenchError> {
     let shutdown = launch::install_shutdown()?;
-    let figures = stop::run(config, &launch::bin_dir()?, modes, trips, &shutdown)?;
+    let figures = stop::run(config, &launch::bin_dir()?, modes, trips, live, &shutdown)?;
     print!("{}", stop::table(&figures, trips));
     let firmware = match firmware_trips {
         Some(n) => {

@@ -245,6 +245,10 @@ pub struct BenchStopArgs {
     /// Stops measured on the firmware, with `--arm grbl-1.1h`.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
     pub firmware_trips: u32,
+    /// Run the live view beside the stop path, with one Foxglove client
+    /// subscribed to everything it serves: what watching costs the stop.
+    #[arg(long)]
+    pub live: bool,
     /// Also write the figures to this JSON file.
     #[arg(long)]
     pub json: Option<PathBuf>,

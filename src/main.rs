@@ -84,6 +84,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             args.trips,
             &args.wait_modes(),
             args.firmware_trips(),
+            args.live,
             args.json.as_deref(),
         )?,
         Command::Bench(BenchCommand::Sensor(args)) => bench::run_sensor(

@@ -28,6 +28,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::port_factory::PortFactory as _;
 use serde::Serialize;
 
+use super::live_client::{LiveClient, Received};
 use super::{BenchError, Percentiles, progress};
 use crate::launch::{self, LaunchError, System};
 
@@ -70,18 +71,24 @@ pub struct ModeFigures {
     /// Trips skipped because the arm was not released before them (each
     /// is printed with the reason as it happens).
     pub skipped_trips: usize,
+    /// With `--live`: what the Foxglove client subscribed to everything
+    /// took in from the live view while the trips ran.
+    pub live_client: Option<Received>,
 }
 
 /// Trips in a row whose release may fail (each is reported and skipped)
 /// before the bench gives up.
 pub const MAX_UNRELEASED: usize = 10;
 
-/// Runs the whole bench for each of `modes`: the baseline, then the trips.
+/// Runs the whole bench for each of `modes`: the baseline, then the trips;
+/// with `live`, the live view runs beside the stop path with one client
+/// subscribed to everything it serves.
 pub fn run(
     base: &Config,
     bin_dir: &Path,
     modes: &[WaitMode],
     trips: usize,
+    live: bool,
     shutdown: &Shutdown,
 ) -> Result<Vec<ModeFigures>, BenchError> {
     let mut figures = vec![];
@@ -95,6 +102,10 @@ pub fn run(
         // The shortest dwell allowed: trips follow each other quickly.
         config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
         config.rig.record = run_dir.join("rig-record.csv").display().to_string();
+        let live_port = live.then(free_port).transpose()?;
+        if let Some(port) = live_port {
+            config.live.bind = format!("127.0.0.1:{port}");
+        }
 
         progress(&format!("{name}: raw iceoryx2 one hop, {trips} samples"));
         let raw = raw_one_hop(&config, bin_dir, &run_dir, trips)?;
@@ -103,7 +114,8 @@ pub fn run(
             skipped,
             rig_to_rig,
             raw_loaded,
-        } = stop_trips(&config, bin_dir, &run_dir, trips, shutdown)?;
+            live_client,
+        } = stop_trips(&config, bin_dir, &run_dir, trips, live_port, shutdown)?;
         let missed_trips = trips - skipped - reports.len();
         let span = |from: fn(&StopReport) -> u64, to: fn(&StopReport) -> u64| {
             let ns: Vec<u64> = reports
@@ -135,6 +147,7 @@ pub fn run(
             p50_ratio_loaded,
             missed_trips,
             skipped_trips: skipped,
+            live_client,
         });
         let _ = std::fs::remove_dir_all(&run_dir);
         progress("");
@@ -249,18 +262,33 @@ struct Trips {
     rig_to_rig: Vec<u64>,
     /// The one-hop baseline measured while the processes ran, nanoseconds.
     raw_loaded: Vec<u64>,
+    /// What the live view's client took in, when it ran.
+    live_client: Option<Received>,
+}
+
+/// A loopback port nobody listens on now, for the live view.
+fn free_port() -> Result<u16, BenchError> {
+    let io = |e| BenchError::Live(format!("no free port on loopback: {e}"));
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").map_err(io)?;
+    Ok(listener.local_addr().map_err(io)?.port())
 }
 
 /// The real stop path, `trips` times, and the one-hop baseline measured
-/// beside its running processes before the first trip.
+/// beside its running processes before the first trip; with `live_port`,
+/// the live view beside them, serving one client everything.
 fn stop_trips(
     config: &Config,
     bin_dir: &Path,
     run_dir: &Path,
     trips: usize,
+    live_port: Option<u16>,
     shutdown: &Shutdown,
 ) -> Result<Trips, BenchError> {
-    let mut system = System::start_some(config.clone(), bin_dir, run_dir, &STOP_PATH)?;
+    let mut roles = STOP_PATH.to_vec();
+    if live_port.is_some() {
+        roles.push(Role::Live);
+    }
+    let mut system = System::start_some(config.clone(), bin_dir, run_dir, &roles)?;
     let loaded = system
         .wait_ready(Duration::from_secs(30), shutdown)
         .map_err(BenchError::from)
@@ -270,20 +298,33 @@ fn stop_trips(
             ));
             raw_one_hop(config, bin_dir, run_dir, trips)
         });
-    let result = loaded.and_then(|loaded| {
-        drive_trips(&mut system, config, run_dir, trips, shutdown).map(|r| (r, loaded))
+    let client = loaded.and_then(|loaded| {
+        let client = live_port
+            .map(|port| LiveClient::subscribe_all(port, Duration::from_secs(30)))
+            .transpose()
+            .map_err(BenchError::Live)?;
+        Ok((loaded, client))
+    });
+    let result = client.and_then(|(loaded, client)| {
+        let trips = drive_trips(&mut system, config, run_dir, trips, shutdown)?;
+        let received = client
+            .map(LiveClient::finish)
+            .transpose()
+            .map_err(BenchError::Live)?;
+        Ok((trips, loaded, received))
     });
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
         eprintln!("bench: processes left something behind: {leftovers:?}");
     }
-    let ((reports, skipped), raw_loaded) = result?;
+    let ((reports, skipped), raw_loaded, live_client) = result?;
     let record = super::read_record(config)?;
     Ok(Trips {
         reports,
         skipped,
         rig_to_rig: rig_to_rig(&record),
         raw_loaded,
+        live_client,
     })
 }
 
@@ -491,6 +532,15 @@ pub fn table(figures: &[ModeFigures], trips: usize) -> String {
             f.missed_trips,
             f.skipped_trips
         );
+        if let Some(live) = &f.live_client {
+            out += &format!(
+                "{:<6} live view running: its client subscribed to {} channels and read {} messages ({:.1} MB) during the trips\n",
+                f.wait_mode,
+                live.channels,
+                live.messages,
+                live.bytes as f64 / 1e6
+            );
+        }
     }
     out
 }
