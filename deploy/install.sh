@@ -67,6 +67,14 @@ sed -e "s/@LOADCELL_VENDOR@/$LOADCELL_VENDOR/" -e "s/@LOADCELL_PRODUCT@/$LOADCEL
     deploy/udev/99-detangle.rules.in > "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
 chmod 0644 "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
 
+# Members of group detangle may run `detangle status` as the services' user
+# (the channels are that user's alone; see deploy/detangle.sudoers).
+install -d "$DESTDIR/etc/sudoers.d"
+install -m 0440 deploy/detangle.sudoers "$DESTDIR/etc/sudoers.d/detangle"
+if [ -z "$DESTDIR" ] && command -v visudo >/dev/null; then
+  visudo -cqf /etc/sudoers.d/detangle
+fi
+
 install -m 0644 deploy/systemd/detangle.target deploy/systemd/detangle-*.service \
   "$DESTDIR/etc/systemd/system/"
 install -m 0644 README.md "$DESTDIR/usr/local/share/doc/detangle/README.md"

@@ -19,7 +19,8 @@ for unit in detangle.target "${services[@]/#/detangle-}"; do
   case $unit in *.target) ;; *) unit=$unit.service ;; esac
   rm -f "$DESTDIR/etc/systemd/system/$unit"
 done
-rm -f "$DESTDIR/etc/udev/rules.d/99-detangle.rules" "$DESTDIR/usr/local/bin/detangle"
+rm -f "$DESTDIR/etc/udev/rules.d/99-detangle.rules" "$DESTDIR/usr/local/bin/detangle" \
+  "$DESTDIR/etc/sudoers.d/detangle"
 for name in "${services[@]}"; do rm -f "$DESTDIR/usr/local/bin/detangle-$name"; done
 rm -rf "$DESTDIR/usr/local/share/doc/detangle"
 if [ "$purge" = yes ]; then

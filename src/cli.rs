@@ -52,6 +52,50 @@ pub enum Command {
     /// Measure latencies on the real processes.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Show the running instance once, read from its channels: each
+    /// process alive (heartbeat age) or missing, the safety state, the last
+    /// force sample and the sensor's counters, the arm, the session's
+    /// section and stroke.
+    #[command(after_help = STATUS_HELP)]
+    Status(StatusArgs),
+}
+
+/// `detangle status --help`, after the flags.
+const STATUS_HELP: &str = "\
+Heartbeats (every 100 ms) and force samples are not kept for a late reader,
+so status listens for --window-ms (300 ms by default: three heartbeat
+periods) and then prints; the safety state, sensor health, arm state and
+last stroke report are the latest published.
+
+Configuration: --config, else /etc/detangle/detangle.toml if it exists (the
+file the systemd units read), else the built-in defaults; the first line
+says which.
+
+Exit codes:
+  0  every process of a session (sensor, camera, controller, arm, watchdog,
+     recorder) is alive
+  1  another error (the configuration, iceoryx2)
+  2  bad arguments
+  3  the instance answered, but a process is missing (the screen says which)
+  4  no instance runs: no heartbeat within the window, or no channels under
+     ipc.prefix / ipc.root_path (both named)
+  5  permission denied on the configuration or the channels: the services'
+     channels belong to user detangle; members of group detangle run
+     `sudo -u detangle detangle status`";
+
+/// `detangle status`.
+#[derive(Args)]
+pub struct StatusArgs {
+    /// Configuration file (TOML); /etc/detangle/detangle.toml if it
+    /// exists, else the built-in defaults.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object (fields in docs/robot-pc.md) instead of the screen.
+    #[arg(long)]
+    pub json: bool,
+    /// How long to listen for heartbeats and force samples, milliseconds.
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(120..=10_000))]
+    pub window_ms: u64,
 }
 
 /// `detangle demo`.

@@ -15,5 +15,6 @@ pub mod fit_k;
 pub mod launch;
 pub mod output;
 pub mod report;
+pub mod status;
 pub mod table;
 pub mod vision;

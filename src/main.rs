@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser as _;
 use cli::{BenchCommand, Cli, Command};
-use detangle::{bench, calibrate, demo, experiment, fit_k, report, vision};
+use detangle::{bench, calibrate, demo, experiment, fit_k, report, status, vision};
 use detangle_shared::Config;
 
 fn main() -> ExitCode {
@@ -92,6 +92,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Bench(BenchCommand::HopReceiver(args)) => {
             bench::stop::hop_receiver(&args.ipc(), args.samples, &args.out)?
+        }
+        Command::Status(args) => {
+            let window = std::time::Duration::from_millis(args.window_ms);
+            return Ok(
+                match status::run(args.config.as_deref(), args.json, window) {
+                    Ok(code) => code,
+                    Err(e) => {
+                        let code = e.exit_code();
+                        eprintln!("detangle status: {}", with_causes(&e.into()));
+                        ExitCode::from(code)
+                    }
+                },
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -13,6 +13,10 @@ use detangle_shared::Config;
 use detangle_shared::ipc;
 use serde_json::Value;
 
+/// The stroke reports' topic in recordings made before it kept a history
+/// (v3); the payload is the same, so those recordings still plot.
+const STROKE_REPORT_V2: &str = "detangle/v2/stroke-report";
+
 /// What the report needs of a recorded session.
 #[derive(Debug, Default)]
 pub struct Session {
@@ -138,7 +142,7 @@ pub fn read(path: &Path) -> Result<Session, ReportError> {
             session.forces.push((stamp_ns(&value), force));
         } else if topic == ipc::STROKE_COMMAND.name && value["kind"] == "Stroke" {
             session.strokes_commanded.push(stamp_ns(&value));
-        } else if topic == ipc::STROKE_REPORT.name {
+        } else if topic == ipc::STROKE_REPORT.name || topic == STROKE_REPORT_V2 {
             session.reports.push(value);
         } else if topic == ipc::STOP_REPORT.name {
             session.stops.push(value);

@@ -69,8 +69,10 @@ pub const ARM_STATE: Topic<ArmState> = Topic::new("detangle/v1/arm-state", 64, 1
 pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v2/safety", 64, 1, 2);
 /// Liveness of every process, for the demo, the tests and (later) the recorder.
 pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256, 0, 16);
-/// One line per stroke, controller → whoever shows the session.
-pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v2/stroke-report", 256, 0, 2);
+/// One line per stroke, controller → whoever shows the session; a late
+/// subscriber (`detangle status`) gets the latest, which says the session's
+/// section and stroke. v3: history 1, where v2 had none; the payload is v2's.
+pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v3/stroke-report", 256, 1, 2);
 
 /// Requests to clear a latched STOP, controller (or operator) → watchdog.
 pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v2/clear-request", 16, 0, 4);

@@ -282,6 +282,7 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
         "etc/systemd/system/detangle.target",
         "etc/systemd/system/detangle-arm.service",
         "etc/udev/rules.d/99-detangle.rules",
+        "etc/sudoers.d/detangle",
     ] {
         assert!(
             first.contains_key(Path::new(expected)),

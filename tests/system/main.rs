@@ -19,3 +19,5 @@ mod recorder;
 mod sensor;
 // Whole sessions, on the rig's GRBL model and on the real firmware.
 mod session;
+// `detangle status` against a session, no instance, and another user.
+mod status;

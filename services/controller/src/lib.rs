@@ -28,6 +28,7 @@ use detangle_shared::messages::{
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::port_factory::PortFactory as _;
 
@@ -199,6 +200,12 @@ impl Session<'_> {
     fn idle_step(&mut self) -> bool {
         self.ctx.heartbeat.tick();
         self.view.update(&self.ports);
+        // A subscriber that came late (`detangle status`) gets the last
+        // stroke report only when the publisher connects to it, which
+        // `send` alone does once per stroke.
+        if let Err(e) = self.ports.reports.update_connections() {
+            tracing::warn!(error = ?e, "updating the stroke reports' connections failed");
+        }
         std::thread::sleep(POLL);
         self.ctx.shutdown.requested()
     }
