@@ -19,6 +19,7 @@ use detangle_shared::messages::{
     ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
     SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
 };
+use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
@@ -190,7 +191,11 @@ type Port<T> = Option<Subscriber<Service, T, ()>>;
 
 /// Subscribes to `topic` if it exists, taking its settings as they are:
 /// `status` never creates a topic.
-fn subscribe<T>(node: &Node<Service>, topic: &Topic<T>, prefix: &str) -> Result<Port<T>, StatusError>
+fn subscribe<T>(
+    node: &Node<Service>,
+    topic: &Topic<T>,
+    prefix: &str,
+) -> Result<Port<T>, StatusError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
@@ -213,7 +218,9 @@ where
             });
         }
     };
-    let buffer = topic.buffer.min(service.static_config().subscriber_max_buffer_size());
+    let buffer = topic
+        .buffer
+        .min(service.static_config().subscriber_max_buffer_size());
     service
         .subscriber_builder()
         .buffer_size(buffer)
@@ -578,7 +585,11 @@ impl Status {
 
 /// The session's section and stroke from its latest report: a report that
 /// finished its section while the session goes on means the next section.
-pub fn session_status(report: Option<&StrokeReport>, config: &Config, now_ns: u64) -> SessionStatus {
+pub fn session_status(
+    report: Option<&StrokeReport>,
+    config: &Config,
+    now_ns: u64,
+) -> SessionStatus {
     let Some(r) = report else {
         return SessionStatus {
             section: None,
@@ -664,11 +675,7 @@ pub fn render(status: &Status, source: &ConfigSource) -> String {
                 line += &format!(", {:.2} N", s.force_n);
             }
             if let (Some(age), Some(unix)) = (s.latched_age_s, s.latched_unix_ms) {
-                line += &format!(
-                    ", at {} ({} ago)",
-                    format_utc(unix),
-                    format_age(age * 1e3)
-                );
+                line += &format!(", at {} ({} ago)", format_utc(unix), format_age(age * 1e3));
             }
             if s.withdraw_allowed {
                 line += "; withdrawing the brush allowed";
@@ -697,7 +704,7 @@ pub fn render(status: &Status, source: &ConfigSource) -> String {
                 .map(|(k, n)| format!("{k} {n}"))
                 .collect();
             format!(
-                "sensor      link {:?} (opened {}), {} samples, {} lost, rejected: {}; zero {}, tare {:?}\n",
+                "sensor      link {:?} (opened {}), {} samples, {} lost, rejected: {}; zero {:.6}, tare {:?}\n",
                 h.link,
                 h.opened,
                 h.samples,
@@ -859,14 +866,23 @@ mod tests {
             ("sensor", Some(11), Some(20.0))
         );
         let camera = &status.processes[1];
-        assert_eq!((camera.name, camera.alive, camera.pid), ("camera", false, None));
+        assert_eq!(
+            (camera.name, camera.alive, camera.pid),
+            ("camera", false, None)
+        );
         assert!(!status.all_alive);
         assert_eq!(status.exit_code(), EXIT_MISSING);
         // The rig is not expected, so it is listed only when heard.
         assert!(status.processes.iter().all(|p| p.name != "rig"));
         let screen = render(&status, &ConfigSource::Defaults);
-        assert!(screen.contains("  camera      MISSING  no heartbeat in 300 ms"), "{screen}");
-        assert!(screen.contains("  sensor      alive    heartbeat 20 ms ago, pid 11"), "{screen}");
+        assert!(
+            screen.contains("  camera      MISSING  no heartbeat in 300 ms"),
+            "{screen}"
+        );
+        assert!(
+            screen.contains("  sensor      alive    heartbeat 20 ms ago, pid 11"),
+            "{screen}"
+        );
 
         heard.heartbeat(beat(Role::Camera, 1, 12));
         heard.heartbeat(beat(Role::Rig, 1, 13));
@@ -930,7 +946,11 @@ mod tests {
             NOW,
         );
         assert_eq!(
-            (going_on.section, going_on.section_name.as_deref(), going_on.stroke),
+            (
+                going_on.section,
+                going_on.section_name.as_deref(),
+                going_on.stroke
+            ),
             (Some(1), Some("right"), Some(6))
         );
         assert_eq!(going_on.last_report.unwrap().age_s, 2.0);

@@ -64,7 +64,13 @@ fn status_shows_every_process_the_safety_state_the_force_and_the_arm_of_a_sessio
         assert!(stdout.contains(&line), "{line:?} missing: {stdout}");
     }
     assert!(stdout.contains("  rig         alive"), "{stdout}");
-    for start in ["safety      ", "force       ", "sensor      link Open", "arm         ", "session     section 0 (hair), "] {
+    for start in [
+        "safety      ",
+        "force       ",
+        "sensor      link Open",
+        "arm         ",
+        "session     section 0 (hair), ",
+    ] {
         assert!(
             stdout.lines().any(|l| l.starts_with(start)),
             "no line starting {start:?}: {stdout}"
@@ -110,7 +116,11 @@ fn status_shows_every_process_the_safety_state_the_force_and_the_arm_of_a_sessio
     assert_eq!(value["session"]["section"], 0, "{value:#}");
 
     let (_, leftovers) = h.shutdown();
-    assert!(leftovers.is_clean(), "{leftovers:?}; logs in {}", dir.display());
+    assert!(
+        leftovers.is_clean(),
+        "{leftovers:?}; logs in {}",
+        dir.display()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -127,10 +137,17 @@ fn status_without_an_instance_says_where_it_looked_and_exits_4() {
     // No root path: nothing ever started there.
     let output = status(&path, &[]).output().unwrap();
     let (stdout, stderr) = text(&output);
-    assert_eq!(output.status.code(), Some(i32::from(EXIT_NO_INSTANCE)), "{stdout}{stderr}");
+    assert_eq!(
+        output.status.code(),
+        Some(i32::from(EXIT_NO_INSTANCE)),
+        "{stdout}{stderr}"
+    );
     assert!(stdout.is_empty(), "{stdout}");
     for named in [&config.ipc.prefix, &config.ipc.root_path] {
-        assert!(stderr.contains(named.as_str()), "{named} not named: {stderr}");
+        assert!(
+            stderr.contains(named.as_str()),
+            "{named} not named: {stderr}"
+        );
     }
     assert!(stderr.contains("no detangle instance runs"), "{stderr}");
     assert!(!Path::new(&config.ipc.root_path).exists());
@@ -139,7 +156,11 @@ fn status_without_an_instance_says_where_it_looked_and_exits_4() {
     std::fs::create_dir_all(&config.ipc.root_path).unwrap();
     let output = status(&path, &["--json"]).output().unwrap();
     let (stdout, stderr) = text(&output);
-    assert_eq!(output.status.code(), Some(i32::from(EXIT_NO_INSTANCE)), "{stdout}{stderr}");
+    assert_eq!(
+        output.status.code(),
+        Some(i32::from(EXIT_NO_INSTANCE)),
+        "{stdout}{stderr}"
+    );
     assert!(stderr.contains(ipc::HEARTBEAT.name), "{stderr}");
     // SAFETY: status has exited; nothing else uses this instance.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
@@ -180,7 +201,9 @@ fn status_as_another_user_than_the_services_is_refused_with_exit_5() {
         .spawn()
         .unwrap();
     assert!(
-        wait_until(Duration::from_secs(30), || ipc::shm_files(&config.ipc).len() >= 3),
+        wait_until(Duration::from_secs(30), || ipc::shm_files(&config.ipc)
+            .len()
+            >= 3),
         "the watchdog did not start; {}",
         dir.display()
     );
@@ -193,7 +216,11 @@ fn status_as_another_user_than_the_services_is_refused_with_exit_5() {
         .output()
         .unwrap();
     let (stdout, stderr) = text(&own);
-    assert_eq!(own.status.code(), Some(i32::from(EXIT_MISSING)), "{stdout}{stderr}");
+    assert_eq!(
+        own.status.code(),
+        Some(i32::from(EXIT_MISSING)),
+        "{stdout}{stderr}"
+    );
     let value: Value = serde_json::from_str(&stdout).unwrap();
     let alive: Vec<&str> = value["processes"]
         .as_array()
@@ -211,7 +238,11 @@ fn status_as_another_user_than_the_services_is_refused_with_exit_5() {
         .output()
         .unwrap();
     let (stdout, stderr) = text(&other);
-    assert_eq!(other.status.code(), Some(i32::from(EXIT_PERMISSION)), "{stdout}{stderr}");
+    assert_eq!(
+        other.status.code(),
+        Some(i32::from(EXIT_PERMISSION)),
+        "{stdout}{stderr}"
+    );
     assert!(stderr.contains("permission denied on "), "{stderr}");
     assert!(stderr.contains(&config.ipc.root_path), "{stderr}");
     assert!(stderr.contains("group `detangle`"), "{stderr}");

@@ -28,8 +28,8 @@ use detangle_shared::messages::{
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::service::port_factory::PortFactory as _;
 
 use policy::{Recovery, SectionPolicy, SessionPolicy, StrokeEnd};
