@@ -133,6 +133,10 @@ pub struct DemoArgs {
     /// `session.hair_length_mm` to its length.
     #[arg(long)]
     pub wig: Option<String>,
+    /// Serve the session to Foxglove while it runs (`detangle-live` on
+    /// `live.bind`, 127.0.0.1:8765 by default).
+    #[arg(long)]
+    pub live: bool,
 }
 
 /// `detangle experiment`.

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use detangle_shared::Config;
-use detangle_shared::messages::SessionOutcome;
+use detangle_shared::messages::{Role, SessionOutcome};
 use detangle_shared::process::Shutdown;
 
 use crate::launch::{self, LaunchError, System};
@@ -60,9 +60,10 @@ pub fn hang_wig(config: &mut Config, name: &str) -> Result<(), WigError> {
 
 /// Runs the session `config` describes in a run directory of its own,
 /// kept afterwards with `keep` (or when something was left behind), and
-/// says where it was recorded. True when the session finished and every
+/// says where it was recorded; with `live`, the live view serves it to
+/// Foxglove on `live.bind`. True when the session finished and every
 /// process shut down cleanly: the demo's exit status.
-pub fn run(mut config: Config, keep: bool) -> Result<bool, LaunchError> {
+pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchError> {
     let shutdown = launch::install_shutdown()?;
     let pid = std::process::id();
     let run_dir = std::env::temp_dir().join(format!("detangle-demo-{pid}"));
@@ -75,9 +76,16 @@ pub fn run(mut config: Config, keep: bool) -> Result<bool, LaunchError> {
     let recordings = config.recorder.dir.clone();
     let bin_dir = launch::bin_dir()?;
     let pain_threshold_n = config.session.pain_threshold_n;
+    let live_bind = config.live.bind.clone();
 
     println!("detangle demo: run directory {}", run_dir.display());
     let mut system = System::start(config, &bin_dir, &run_dir)?;
+    if live {
+        system.spawn(Role::Live, &bin_dir)?;
+        println!(
+            "live view: ws://{live_bind} (Foxglove: Open connection; layout in deploy/foxglove/)"
+        );
+    }
     let session = follow(&mut system, &shutdown);
     let leftovers = system.shutdown();
 

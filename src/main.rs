@@ -43,7 +43,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if let Some(wig) = &args.wig {
                 demo::hang_wig(&mut config, wig)?;
             }
-            let clean = demo::run(config, args.keep)?;
+            let clean = demo::run(config, args.keep, args.live)?;
             return Ok(if clean {
                 ExitCode::SUCCESS
             } else {

@@ -52,7 +52,9 @@ impl LiveClient {
     pub fn finish(mut self) -> Result<Received, String> {
         self.stop.store(true, Ordering::SeqCst);
         let thread = self.thread.take().expect("finished once");
-        thread.join().map_err(|_| "the live client panicked".to_string())?
+        thread
+            .join()
+            .map_err(|_| "the live client panicked".to_string())?
     }
 }
 

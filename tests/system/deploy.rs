@@ -23,13 +23,14 @@ use nix::unistd::Pid;
 use crate::util::{self, bin_dir, run_dir};
 
 /// The services systemd runs (the rig is the simulator, not a service).
-const SERVICES: [Role; 6] = [
+const SERVICES: [Role; 7] = [
     Role::Recorder,
     Role::Sensor,
     Role::Watchdog,
     Role::Arm,
     Role::Camera,
     Role::Controller,
+    Role::Live,
 ];
 
 /// systemd's watchdog timeout handed to each process: it must ping every 150 ms.
@@ -124,7 +125,8 @@ fn every_service_says_ready_once_its_channels_are_open_and_keeps_pinging_the_wat
     let _turn = util::one_at_a_time();
     let name = "deploy-notify";
     let dir = run_dir(name);
-    let config = util::config(name, &dir);
+    let mut config = util::config(name, &dir);
+    config.live.bind = format!("127.0.0.1:{}", util::free_port());
     // The simulated rig gives the sensor and the arm their lines.
     let mut rig = System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Rig]).unwrap();
     rig.wait_ready(Duration::from_secs(60), &util::shutdown())
@@ -277,10 +279,12 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
         "usr/local/bin/detangle",
         "usr/local/bin/detangle-watchdog",
         "usr/local/bin/detangle-arm",
+        "usr/local/bin/detangle-live",
         "etc/detangle/detangle.toml",
         "etc/detangle/devices.conf",
         "etc/systemd/system/detangle.target",
         "etc/systemd/system/detangle-arm.service",
+        "etc/systemd/system/detangle-live.service",
         "etc/udev/rules.d/99-detangle.rules",
         "etc/sudoers.d/detangle",
     ] {

@@ -116,14 +116,6 @@ async fn read_for(
     }
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Every JSON topic the live view and the recorder carry, and the
 /// channels in Foxglove's own schemas.
 fn expected() -> BTreeMap<String, (String, String, String)> {
@@ -178,7 +170,7 @@ fn judged(mut config: Config, port: u16) -> Config {
 fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
     let _turn = util::one_at_a_time();
     let dir = util::run_dir("live");
-    let port = free_port();
+    let port = util::free_port();
     let config = judged(util::config("live", &dir), port);
     let recordings = config.recorder.dir.clone();
     let mut h = Harness::start(config.clone(), &dir);

@@ -403,3 +403,12 @@ pub fn layout_topics(layout: &str) -> std::collections::BTreeSet<String> {
     );
     topics
 }
+
+/// A loopback port nobody listens on now, for a live view.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}

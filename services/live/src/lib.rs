@@ -9,7 +9,8 @@
 //!
 //! It is off the stop path. Its subscribers are one more reader of topics
 //! whose publishers overwrite the oldest sample when a reader falls behind
-//! (safe overflow), so a stalled or dead live view slows nobody. A client
+//! (safe overflow), so a stalled or dead live view slows nobody, and it
+//! runs in the idle scheduling class, on CPU time nobody else wants. A client
 //! that cannot keep up loses its oldest queued messages once
 //! `live.client_backlog` wait for it.
 
@@ -34,8 +35,9 @@ use schemars::JsonSchema;
 use serde::Serialize;
 
 /// How long the loop sleeps between looks at the services: a force sample
-/// reaches a viewer at most this much later than it could.
-const POLL: Duration = Duration::from_millis(5);
+/// reaches a viewer at most this much later than it could, and the fewer
+/// wake-ups the less the live view competes with the stop path.
+const POLL: Duration = Duration::from_millis(10);
 /// How often [`Limits`] goes out.
 const LIMITS_EVERY: Duration = Duration::from_secs(1);
 /// How often the newest camera frame goes out again while watched.
@@ -272,8 +274,28 @@ fn host(address: &SocketAddr) -> String {
     }
 }
 
+/// Puts this process (and every thread it starts afterwards, the server's
+/// among them) in the idle scheduling class: it runs only on CPU time
+/// nothing else wants, so on a two-core robot PC the sensor, the watchdog
+/// and the arm bridge never wait for it, whatever their own priority. A
+/// failure (a sandbox that forbids it) is logged, not fatal: the unit asks
+/// for the same class itself.
+fn yield_the_cpu() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `param` is a valid `sched_param` that outlives the call; pid 0
+    // is this thread, and the call changes nothing but its scheduling class.
+    let result = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    if result != 0 {
+        tracing::warn!(
+            error = %std::io::Error::last_os_error(),
+            "the live view could not lower itself to the idle scheduling class"
+        );
+    }
+}
+
 /// Runs the live view until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
+    yield_the_cpu();
     let address = ctx.config.live.address()?;
     let fox = foxglove::Context::new();
     let taps = Taps::open(ctx, &fox)?;
