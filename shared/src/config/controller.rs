@@ -119,6 +119,18 @@ impl ControllerConfig {
             self.motion_timeout_s,
             1.0,
             600.0,
+        )?;
+        // The lease bounds how long a dead controller leaves the arm
+        // moving (at the fastest feed, 500 mm/s): a second at most. A lease
+        // under 20 ms would run out whenever a busy machine holds the
+        // controller off the CPU for a few milliseconds, stopping strokes
+        // for nothing.
+        range("controller.lease_ms", self.lease_ms, 20.0, 1000.0)?;
+        range(
+            "controller.clear_timeout_s",
+            self.clear_timeout_s,
+            1.0,
+            600.0,
         )
     }
 }
@@ -126,6 +138,22 @@ impl ControllerConfig {
 #[cfg(test)]
 mod tests {
     use super::super::refused;
+
+    #[test]
+    fn a_lease_bounds_a_dead_controller_and_a_clear_wait_is_finite() {
+        assert_eq!(
+            refused("[controller]\nlease_ms = 5000\n"),
+            "controller.lease_ms = 5000: must be between 20 and 1000"
+        );
+        assert_eq!(
+            refused("[controller]\nlease_ms = 0\n"),
+            "controller.lease_ms = 0: must be between 20 and 1000"
+        );
+        assert_eq!(
+            refused("[controller]\nclear_timeout_s = -1\n"),
+            "controller.clear_timeout_s = -1: must be between 1 and 600"
+        );
+    }
 
     #[test]
     fn controller_errors_name_the_key_and_what_is_allowed() {
