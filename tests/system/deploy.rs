@@ -378,47 +378,8 @@ fn a_process_of_another_user_cannot_open_the_channels() {
     // Two users with no account: the services' user, and anyone else.
     const SERVICE_USER: u32 = 61_001;
     const OTHER_USER: u32 = 61_002;
-    let name = "deploy-users";
-    let dir = run_dir(name);
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut config = util::config(name, &dir);
-    // Not under /tmp/detangle/, which the tests' other instances made root's own.
-    config.ipc.root_path = format!("/tmp/dtusers{}/", std::process::id());
-    let config_path = dir.join("detangle.toml");
-    std::fs::write(&config_path, config.to_toml()).unwrap();
-    // As systemd's RuntimeDirectory= makes it: the services' own, group-only.
-    let root = Path::new(&config.ipc.root_path);
-    std::fs::create_dir_all(root).unwrap();
-    nix::unistd::chown(root, Some(SERVICE_USER.into()), Some(SERVICE_USER.into())).unwrap();
-    std::fs::set_permissions(root, std::os::unix::fs::PermissionsExt::from_mode(0o750)).unwrap();
-
-    let log = std::fs::File::create(dir.join("watchdog.log")).unwrap();
-    let watchdog = Command::new(bin_dir().join("detangle-watchdog"))
-        .arg("--config")
-        .arg(&config_path)
-        .uid(SERVICE_USER)
-        .gid(SERVICE_USER)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap();
-    let mut watchdog = Reaped(watchdog);
-    // Its channels are up once its shared memory is.
-    let owned_segments = || {
-        ipc::shm_files(&config.ipc)
-            .iter()
-            .filter(|file| {
-                std::fs::metadata(file)
-                    .is_ok_and(|m| std::os::unix::fs::MetadataExt::uid(&m) == SERVICE_USER)
-            })
-            .count()
-    };
-    assert!(
-        wait_until(Duration::from_secs(30), || owned_segments() >= 3),
-        "the watchdog did not start; {}",
-        dir.display()
-    );
+    let mut watchdog = util::WatchdogAs::start("deploy-users", SERVICE_USER);
+    let (config, config_path) = (watchdog.config.clone(), watchdog.config_path.clone());
     std::thread::sleep(Duration::from_millis(500));
 
     let probe = |uid: u32| -> String {
@@ -447,10 +408,9 @@ fn a_process_of_another_user_cannot_open_the_channels() {
     let other = probe(OTHER_USER);
     assert!(other.starts_with("PROBE refused: "), "{other}");
 
-    kill(Pid::from_raw(watchdog.0.id() as i32), Signal::SIGTERM).unwrap();
-    assert!(watchdog.0.wait().unwrap().success());
+    watchdog.stop();
     // SAFETY: the watchdog and both probes have exited.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
-    assert_eq!(owned_segments(), 0);
-    let _ = std::fs::remove_dir_all(dir);
+    assert!(ipc::shm_files(&config.ipc).is_empty());
+    let _ = std::fs::remove_dir_all(&watchdog.dir);
 }

@@ -7,16 +7,16 @@ use std::time::Duration;
 
 use detangle::launch::System;
 use detangle::report;
+use detangle_shared::Config;
 use detangle_shared::messages::Role;
 
 use detangle_testkit::wait_until;
 
 use crate::util::{self, bin_dir, run_dir};
 
-/// Starts the recorder, the rig and the sensor, lets them run for
-/// `seconds`, then ends the recorder with `stop`; returns the recording.
-fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf, PathBuf) {
-    let _turn = util::one_at_a_time();
+/// Starts the recorder, the rig and the sensor in a run directory of
+/// `name`, and waits until they are ready.
+fn start_recording(name: &str) -> (System, Config, PathBuf) {
     let dir = run_dir(name);
     let config = util::config(name, &dir);
     let roles = [Role::Recorder, Role::Rig, Role::Sensor];
@@ -24,6 +24,14 @@ fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf,
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    (system, config, dir)
+}
+
+/// Records for `seconds`, then ends the recorder with `stop`; returns the
+/// recording.
+fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf, PathBuf) {
+    let _turn = util::one_at_a_time();
+    let (mut system, config, dir) = start_recording(name);
     std::thread::sleep(Duration::from_secs_f64(seconds));
     stop(&mut system);
     let leftovers = system.shutdown();
@@ -134,14 +142,7 @@ fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
 #[test]
 fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     let _turn = util::one_at_a_time();
-    let name = "rec-repair";
-    let dir = run_dir(name);
-    let config = util::config(name, &dir);
-    let roles = [Role::Recorder, Role::Rig, Role::Sensor];
-    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &roles).unwrap();
-    system
-        .wait_ready(Duration::from_secs(60), &util::shutdown())
-        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    let (mut system, config, dir) = start_recording("rec-repair");
     std::thread::sleep(Duration::from_secs(2));
     system.crash(Role::Recorder);
     let recordings = Path::new(&config.recorder.dir);

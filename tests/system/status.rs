@@ -9,10 +9,10 @@ use std::time::Duration;
 
 use detangle::status::{EXIT_MISSING, EXIT_NO_INSTANCE, EXIT_PERMISSION, EXPECTED};
 use detangle_shared::ipc;
-use detangle_testkit::{unique_prefix, wait_until};
+use detangle_testkit::unique_prefix;
 use serde_json::Value;
 
-use crate::util::{self, Harness, bin_dir, run_dir};
+use crate::util::{self, Harness, run_dir};
 
 /// Long enough for a heartbeat of each process (every 100 ms) on a busy
 /// machine running debug builds.
@@ -177,35 +177,11 @@ fn status_as_another_user_than_the_services_is_refused_with_exit_5() {
     }
     const SERVICE_USER: u32 = 61_011;
     const OTHER_USER: u32 = 61_012;
-    let name = "status-users";
-    let dir = run_dir(name);
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut config = util::config(name, &dir);
-    config.ipc.root_path = format!("/tmp/dtstusers{}/", std::process::id());
-    let path = dir.join("detangle.toml");
-    std::fs::write(&path, config.to_toml()).unwrap();
-    // As systemd's RuntimeDirectory= makes it: the services' own, group-only.
-    let root = Path::new(&config.ipc.root_path);
-    std::fs::create_dir_all(root).unwrap();
-    nix::unistd::chown(root, Some(SERVICE_USER.into()), Some(SERVICE_USER.into())).unwrap();
-    std::fs::set_permissions(root, std::os::unix::fs::PermissionsExt::from_mode(0o750)).unwrap();
-    let log = std::fs::File::create(dir.join("watchdog.log")).unwrap();
-    let mut watchdog = Command::new(bin_dir().join("detangle-watchdog"))
-        .arg("--config")
-        .arg(&path)
-        .uid(SERVICE_USER)
-        .gid(SERVICE_USER)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap();
-    assert!(
-        wait_until(Duration::from_secs(30), || ipc::shm_files(&config.ipc)
-            .len()
-            >= 3),
-        "the watchdog did not start; {}",
-        dir.display()
+    let mut watchdog = util::WatchdogAs::start("status-users", SERVICE_USER);
+    let (config, path, dir) = (
+        watchdog.config.clone(),
+        watchdog.config_path.clone(),
+        watchdog.dir.clone(),
     );
 
     // The services' own user reads it: the watchdog alone, so the others
@@ -247,12 +223,7 @@ fn status_as_another_user_than_the_services_is_refused_with_exit_5() {
     assert!(stderr.contains(&config.ipc.root_path), "{stderr}");
     assert!(stderr.contains("group `detangle`"), "{stderr}");
 
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(watchdog.id() as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    )
-    .unwrap();
-    assert!(watchdog.wait().unwrap().success());
+    watchdog.stop();
     // SAFETY: the watchdog and both runs of status have exited.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
     assert!(ipc::shm_files(&config.ipc).is_empty());

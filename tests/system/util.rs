@@ -412,3 +412,86 @@ pub fn free_port() -> u16 {
         .unwrap()
         .port()
 }
+
+/// A watchdog run as `user` (an id with no account), on an instance whose
+/// root path that user owns, group-only, as systemd's `RuntimeDirectory=`
+/// makes it: the services' channels as a robot PC has them, for the tests
+/// of who may open them. Killed when dropped.
+pub struct WatchdogAs {
+    /// The instance, on its own root path.
+    pub config: Config,
+    /// Where that configuration is written.
+    pub config_path: PathBuf,
+    /// The run directory.
+    pub dir: PathBuf,
+    /// The watchdog.
+    pub child: std::process::Child,
+}
+
+impl WatchdogAs {
+    /// Starts it and waits until its channels (three segments of `user`'s)
+    /// are up.
+    pub fn start(name: &str, user: u32) -> WatchdogAs {
+        use std::os::unix::process::CommandExt;
+        let dir = run_dir(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut config = self::config(name, &dir);
+        // Not under /tmp/detangle/, which the tests' other instances made root's own.
+        config.ipc.root_path = format!("/tmp/dt{}{}/", name.replace('-', ""), std::process::id());
+        let config_path = dir.join("detangle.toml");
+        std::fs::write(&config_path, config.to_toml()).unwrap();
+        let root = Path::new(&config.ipc.root_path);
+        std::fs::create_dir_all(root).unwrap();
+        nix::unistd::chown(root, Some(user.into()), Some(user.into())).unwrap();
+        std::fs::set_permissions(root, std::os::unix::fs::PermissionsExt::from_mode(0o750))
+            .unwrap();
+        let log = std::fs::File::create(dir.join("watchdog.log")).unwrap();
+        let child = std::process::Command::new(bin_dir().join("detangle-watchdog"))
+            .arg("--config")
+            .arg(&config_path)
+            .uid(user)
+            .gid(user)
+            .stdin(std::process::Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        let watchdog = WatchdogAs {
+            config,
+            config_path,
+            dir,
+            child,
+        };
+        let owned_segments = || {
+            ipc::shm_files(&watchdog.config.ipc)
+                .iter()
+                .filter(|file| {
+                    std::fs::metadata(file)
+                        .is_ok_and(|m| std::os::unix::fs::MetadataExt::uid(&m) == user)
+                })
+                .count()
+        };
+        assert!(
+            wait_until(Duration::from_secs(30), || owned_segments() >= 3),
+            "the watchdog did not start; {}",
+            watchdog.dir.display()
+        );
+        watchdog
+    }
+
+    /// Stops it with SIGTERM and checks it exited cleanly.
+    pub fn stop(&mut self) {
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM).unwrap();
+        assert!(self.child.wait().unwrap().success());
+    }
+}
+
+impl Drop for WatchdogAs {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
