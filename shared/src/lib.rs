@@ -8,6 +8,7 @@
 pub mod clock;
 pub mod config;
 pub mod file_start;
+pub mod grbl;
 pub mod ipc;
 pub mod messages;
 pub mod model;

@@ -343,14 +343,15 @@ pub enum ArmPhase {
     /// Halted by a STOP; `stop_cause` says why. Motion is refused.
     Stopped,
     /// The arm refused or lost `stroke` (a GRBL `error:`/`ALARM:`, or the
-    /// serial line went away); the motion was abandoned.
+    /// serial line went away); the motion was abandoned. With `alarm` set,
+    /// the board is locked in that alarm and every motion is refused.
     Fault,
 }
 
 /// What the arm bridge reports about the arm.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.ArmState")]
+#[type_name("detangle.v2.ArmState")]
 pub struct ArmState {
     /// Stamped when the arm's status was read.
     pub stamp: Stamp,
@@ -364,6 +365,10 @@ pub struct ArmState {
     pub x_mm: f64,
     /// Why the arm is stopped, when it is.
     pub stop_cause: StopCause,
+    /// The GRBL alarm the board is locked in (`ALARM:n`, with the phase
+    /// Fault), 0 for none: what ends a session with the alarm's meaning
+    /// ([`crate::grbl::alarm_meaning`]), until someone unlocks the board by hand.
+    pub alarm: u16,
 }
 
 /// Why a STOP was latched.

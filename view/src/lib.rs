@@ -355,6 +355,7 @@ mod tests {
             z_mm: 212.5,
             x_mm: 40.0,
             stop_cause: StopCause::None,
+            alarm: 0,
         };
         let transform = brush_transform(&arm);
         let decoded = FrameTransform::decode(encode(&transform).unwrap().as_slice()).unwrap();

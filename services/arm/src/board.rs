@@ -104,6 +104,11 @@ impl Board {
         self.values.insert(number, value);
     }
 
+    /// The value of setting `$number`, if the report gave it.
+    pub fn value(&self, number: u16) -> Option<f64> {
+        self.values.get(&number).copied()
+    }
+
     fn get(&self, number: u16) -> Result<f64, String> {
         self.values
             .get(&number)

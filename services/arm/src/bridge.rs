@@ -26,10 +26,13 @@ use crate::board::{Board, Needs};
 use crate::grbl::{
     CYCLE_START, MachineState, Position, Response, SOFT_RESET, STATUS_QUERY, Status, parse_line,
 };
+use crate::homing::{self, Stage};
 use crate::lease::Permit;
 use crate::plan::{MotionPlan, MotionSettings};
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::{Streamer, Unanswered};
+
+mod lock;
 
 /// How long the arm may leave `?` unanswered before the line counts as failed, nanoseconds.
 pub const ANSWER_TIMEOUT_NS: u64 = 2_000_000_000;
@@ -51,6 +54,19 @@ pub struct Bridge {
     board: Board,
     /// Why the bridge cannot work with this board; set once, fatal.
     refusal: Option<String>,
+    /// `arm.home`: the board is homed when the line opens.
+    home: bool,
+    /// `arm.home_timeout_s` (0: derived from the board's settings).
+    home_timeout_s: f64,
+    /// How far homing has got on this line.
+    stage: Stage,
+    /// The board's last report (or its lock message) showed it in Alarm.
+    in_alarm: bool,
+    /// The `ALARM:n` code the board is locked in, 0 for none: set by the
+    /// alarm, cleared only when the board is seen out of Alarm (unlocked by hand).
+    alarm: u16,
+    /// An alarm not yet taken by [`Bridge::take_alarm`].
+    alarm_untaken: Option<u16>,
     status_period_ns: u64,
     /// How long a motion may wait for its first lease, nanoseconds.
     lease_ns: u64,
@@ -96,7 +112,7 @@ pub struct Bridge {
     position: Position,
     streamer: Streamer,
     stamper: Stamper,
-    published: Option<(ArmPhase, u32, StopCause)>,
+    published: Option<(ArmPhase, u32, StopCause, u16)>,
     output: Vec<u8>,
     states: Vec<ArmState>,
 }
@@ -111,6 +127,12 @@ impl Bridge {
             needs: Needs::from(config),
             board: Board::default(),
             refusal: None,
+            home: arm.home,
+            home_timeout_s: arm.home_timeout_s,
+            stage: Stage::Settings,
+            in_alarm: false,
+            alarm: 0,
+            alarm_untaken: None,
             status_period_ns: (1e9 / arm.status_hz) as u64,
             lease_ns: (config.controller.lease_ms * 1e6) as u64,
             online: false,
@@ -159,6 +181,7 @@ impl Bridge {
     pub fn link_opened(&mut self, now_ns: u64) {
         self.online = true;
         self.connected = false;
+        self.stage = Stage::Settings;
         self.board = Board::default();
         self.streamer.reset();
         self.cancelling = false;
@@ -204,8 +227,25 @@ impl Bridge {
     }
 
     /// True when the arm has not answered a status query for [`ANSWER_TIMEOUT_NS`].
+    /// GRBL answers no status query during a homing cycle, which
+    /// [`Bridge::poll`] bounds instead.
     pub fn is_silent(&self, now_ns: u64) -> bool {
-        self.online && now_ns.saturating_sub(self.last_heard_ns) > ANSWER_TIMEOUT_NS
+        self.online
+            && !matches!(self.stage, Stage::Cycle { .. })
+            && now_ns.saturating_sub(self.last_heard_ns) > ANSWER_TIMEOUT_NS
+    }
+
+    /// True once the board has answered on this line and its settings fit,
+    /// homing or connected: the bridge is alive and ready even while a
+    /// homing cycle of tens of seconds runs.
+    pub fn board_answered(&self) -> bool {
+        self.connected || !matches!(self.stage, Stage::Settings)
+    }
+
+    /// An `ALARM:n` the board raised during service, once: what the watchdog
+    /// is asked to latch a STOP for.
+    pub fn take_alarm(&mut self) -> Option<u16> {
+        self.alarm_untaken.take()
     }
 
     /// The stop thread's decision, taken in before anything else each pass.
@@ -274,6 +314,16 @@ impl Bridge {
             && self.withdraw_allowed
             && command.kind == MotionKind::Retract
             && self.plan.is_none();
+        if self.in_alarm {
+            error!(
+                stroke,
+                alarm = self.alarm,
+                "the board is in Alarm until someone unlocks it by hand: refusing the motion"
+            );
+            self.subject = stroke;
+            self.publish(now_ns, true);
+            return;
+        }
         if let Some(cause) = self.latched.filter(|_| !withdrawal) {
             warn!(
                 stroke,
@@ -348,6 +398,11 @@ impl Bridge {
                 Some(answered) if answered.line.is_empty() => {
                     debug!(code, "GRBL refused what an earlier client left unfinished")
                 }
+                Some(answered)
+                    if answered.line == homing::HOME || answered.line == homing::BUILD_INFO =>
+                {
+                    self.refuse(homing::refused(&answered.line, code));
+                }
                 Some(answered) if !answered.abandoned => {
                     error!(
                         line = answered.line,
@@ -360,19 +415,7 @@ impl Bridge {
                 }
                 None => warn!(code, "GRBL reported an error with no line outstanding"),
             },
-            Ok(Response::Alarm(code)) => {
-                let running = self
-                    .plan
-                    .as_ref()
-                    .and_then(|p| p.first_unreached())
-                    .map(|j| j.line());
-                error!(
-                    code,
-                    running = running.as_deref().unwrap_or("none"),
-                    "GRBL alarm"
-                );
-                self.abandon(StopCause::None, now_ns);
-            }
+            Ok(Response::Alarm(code)) => self.on_alarm(code, now_ns),
             Ok(Response::Status(status)) => self.on_status(&status, now_ns),
             Ok(Response::Welcome(version)) => {
                 warn!(version, "GRBL (re)started: its buffers are empty");
@@ -390,7 +433,7 @@ impl Bridge {
                     self.forget(StopCause::None, now_ns);
                 }
             }
-            Ok(Response::Feedback(message)) => info!(message, "GRBL message"),
+            Ok(Response::Feedback(message)) => self.on_message(&message),
             Ok(Response::Setting { number, value }) => self.board.record(number, value),
             Err(e) => warn!(error = %e, "ignoring a line from the arm"),
         }
@@ -400,6 +443,14 @@ impl Bridge {
     fn accepted(&mut self, answered: &Unanswered, now_ns: u64) {
         if answered.line == Board::QUERY {
             self.settings_read(now_ns);
+        } else if answered.line == homing::BUILD_INFO {
+            self.build_read(now_ns);
+        } else if answered.line == homing::HOME {
+            if let Stage::Cycle { expected, .. } = self.stage {
+                info!("homing done; checking the home position");
+                self.stage = Stage::Check { expected };
+                self.next_poll_ns = now_ns;
+            }
         } else if answered.line.is_empty() {
             // The wake-up line.
         } else if answered.abandoned {
@@ -427,6 +478,18 @@ impl Bridge {
         if now_ns >= self.next_poll_ns {
             self.output.push(STATUS_QUERY);
             self.next_poll_ns = now_ns + self.status_period_ns;
+        }
+        if let Stage::Cycle {
+            since_ns,
+            timeout_ns,
+            ..
+        } = self.stage
+            && now_ns.saturating_sub(since_ns) > timeout_ns
+        {
+            self.refuse(format!(
+                "$H was not answered within {} s (arm.home_timeout_s, or twice the longest cycle $24-$27 and $13x allow when 0): the homing cycle hung or the line failed",
+                timeout_ns as f64 / 1e9
+            ));
         }
         let (Some(plan), Some(permit)) = (&self.plan, &self.permit) else {
             return;
@@ -485,7 +548,7 @@ impl Bridge {
     /// The next jog line that may be written now, without its line ending.
     fn next_line(&self, now_ns: u64) -> Option<String> {
         let stopped = self.latched.is_some() && !self.withdrawing();
-        if !self.connected || stopped || self.waiting_for_rest {
+        if !self.connected || stopped || self.waiting_for_rest || self.in_alarm {
             return None;
         }
         let plan = self.plan.as_ref()?;
@@ -511,6 +574,11 @@ impl Bridge {
                 self.output.insert(0, self.stop_byte);
             }
             self.cancelling = true;
+            if matches!(self.stage, Stage::Cycle { .. }) {
+                // The homing cycle ignores a feed hold and a jog cancel: only a reset ends it.
+                warn!("STOP during the homing cycle: soft reset");
+                self.output.push(SOFT_RESET);
+            }
         }
         self.latched = Some(cause);
         let cancelled = self.plan.take();
@@ -535,6 +603,14 @@ impl Bridge {
     fn on_status(&mut self, status: &Status, now_ns: u64) {
         self.last_heard_ns = now_ns;
         self.position = status.position;
+        self.in_alarm = status.state == MachineState::Alarm;
+        if !self.in_alarm && self.alarm != 0 && status.state != MachineState::Home {
+            warn!(
+                alarm = self.alarm,
+                "the board is out of Alarm: someone unlocked it by hand"
+            );
+            self.alarm = 0;
+        }
         self.streamer.on_report(status.buffers);
         if status.state != MachineState::Jog {
             self.cancelling = false;
@@ -567,6 +643,7 @@ impl Bridge {
         }
         if !self.connected {
             self.ask_for_settings(status, now_ns);
+            self.home_when_ready(status, now_ns);
         }
         self.track_motion(status, now_ns);
         self.publish(now_ns, true);
@@ -608,10 +685,9 @@ impl Bridge {
                     accel_mm_per_s2 = ?summary.accel_mm_per_s2,
                     travel_mm = ?summary.travel_mm,
                     braking_at_stroke_feed_mm = summary.braking_mm,
-                    "GRBL settings fit the configuration; the arm is connected"
+                    "GRBL settings fit the configuration"
                 );
-                self.connected = true;
-                self.publish(now_ns, false);
+                self.settings_fit(now_ns);
             }
             Err(reason) => {
                 error!(reason, "GRBL settings do not fit the configuration");
@@ -751,6 +827,8 @@ impl Bridge {
             }
         } else if let Some(plan) = &self.plan {
             (plan.phase(), plan.stroke(), StopCause::None)
+        } else if self.in_alarm {
+            (ArmPhase::Fault, self.subject, StopCause::None)
         } else if let Some(cause) = self.fault {
             (ArmPhase::Fault, self.subject, cause)
         } else {
@@ -761,11 +839,12 @@ impl Bridge {
     /// Queues the current state if it changed, or in any case when `always`.
     fn publish(&mut self, now_ns: u64, always: bool) {
         let current = self.current();
-        if !always && self.published == Some(current) {
+        let (phase, stroke, cause) = current;
+        if !always && self.published == Some((phase, stroke, cause, self.alarm)) {
             return;
         }
-        self.published = Some(current);
         let (phase, stroke, stop_cause) = current;
+        self.published = Some((phase, stroke, stop_cause, self.alarm));
         self.states.push(ArmState {
             stamp: self.stamper.stamp_at(now_ns),
             stroke,
@@ -773,6 +852,7 @@ impl Bridge {
             z_mm: self.position.z,
             x_mm: self.position.x,
             stop_cause,
+            alarm: self.alarm,
         });
     }
 }
@@ -1568,6 +1648,211 @@ mod tests {
         assert_eq!(bridge.take_output(), [JOG_CANCEL]);
         assert_eq!(bridge.phase(), ArmPhase::Fault);
         assert_eq!(bridge.take_states().last().unwrap().stroke, 7);
+    }
+
+    #[test]
+    fn a_limit_alarm_in_service_is_published_reset_to_be_heard_and_refuses_motion() {
+        let (mut bridge, _arm) = mid_stroke(StopAction::FeedHold);
+        bridge.on_line("ALARM:1", 100);
+        assert_eq!(bridge.take_output(), [FEED_HOLD]);
+        let state = *bridge.take_states().last().unwrap();
+        assert_eq!(
+            (state.phase, state.stroke, state.alarm),
+            (ArmPhase::Fault, 7, 1)
+        );
+        assert_eq!(bridge.take_alarm(), Some(1));
+        assert_eq!(bridge.take_alarm(), None, "taken once");
+        // GRBL answers nothing after a limit until it is reset; the reset
+        // leaves it in Alarm, and the bridge never unlocks it.
+        bridge.on_line("[MSG:Reset to continue]", 101);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
+        bridge.on_line("Grbl 1.1h ['$' for help]", 102);
+        bridge.on_line("[MSG:'$H'|'$X' to unlock]", 102);
+        bridge.on_line("<Alarm|MPos:30.000,0.000,18.000|Bf:15,128|FS:0,0>", 103);
+        start(&mut bridge, 8, MotionKind::Retract, 104);
+        assert!(pump(&mut bridge, 105).is_empty(), "no motion in Alarm");
+        let output = bridge.take_output();
+        assert!(!output.windows(2).any(|w| w == b"$X"), "never unlocks");
+        let state = *bridge.take_states().last().unwrap();
+        assert_eq!(
+            (state.phase, state.stroke, state.alarm),
+            (ArmPhase::Fault, 8, 1)
+        );
+        // Unlocked by hand (the bridge restarted or the board power-cycled): motion again.
+        bridge.on_line("<Idle|MPos:30.000,0.000,18.000|Bf:15,128|FS:0,0>", 106);
+        assert_eq!(bridge.take_states().last().unwrap().alarm, 0);
+        start(&mut bridge, 9, MotionKind::Retract, 107);
+        assert_eq!(bridge.phase(), ArmPhase::Retracting);
+    }
+
+    /// A line just opened to a board in Alarm, its settings read.
+    fn opened_in_alarm(config: Config, settings: &[&str]) -> Bridge {
+        let mut bridge = Bridge::new(&config);
+        bridge.link_opened(0);
+        bridge.take_output();
+        bridge.on_line("ok", 1);
+        bridge.on_line("ok", 1);
+        bridge.on_line("<Alarm|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>", 1);
+        assert_eq!(bridge.take_output(), b"$$\n");
+        bridge.on_stop(stopped(StopCause::Startup, 0, true), 1);
+        for line in settings {
+            bridge.on_line(line, 2);
+        }
+        bridge
+    }
+
+    #[test]
+    fn a_board_in_alarm_at_connect_is_refused_without_homing() {
+        let mut bridge = opened_in_alarm(config(StopAction::FeedHold), &SETTINGS);
+        let reason = bridge.refusal().expect("refused");
+        for named in ["$22", "$H", "$X", "arm.home"] {
+            assert!(reason.contains(named), "{named}: {reason}");
+        }
+        assert_eq!(bridge.phase(), ArmPhase::Connecting);
+        assert!(
+            bridge.take_output().is_empty(),
+            "neither homed nor unlocked"
+        );
+    }
+
+    /// `$$` of a board set up for homing as detangle needs it.
+    fn homing_settings() -> Vec<&'static str> {
+        let mut lines: Vec<&str> = SETTINGS.iter().copied().filter(|l| *l != "ok").collect();
+        lines.retain(|l| !l.starts_with("$22="));
+        lines.extend([
+            "$22=1",
+            "$23=7",
+            "$24=25.000",
+            "$25=500.000",
+            "$26=250",
+            "$27=1.000",
+            "ok",
+        ]);
+        lines
+    }
+
+    fn homing_config(timeout_s: f64) -> Config {
+        let mut config = config(StopAction::FeedHold);
+        config.arm.home = true;
+        config.arm.home_timeout_s = timeout_s;
+        config
+    }
+
+    /// Homing set up, `$I` answered with `options`.
+    fn built(options: &str) -> Bridge {
+        let mut bridge = opened_in_alarm(homing_config(0.0), &homing_settings());
+        assert_eq!(bridge.take_output(), b"$I\n");
+        bridge.on_line("[VER:1.1h.20190830:]", 3);
+        bridge.on_line(&format!("[{options}]"), 3);
+        bridge.on_line("ok", 3);
+        bridge
+    }
+
+    #[test]
+    fn homing_runs_at_connect_and_the_home_position_is_checked() {
+        let mut bridge = built("OPT:VZ,15,128");
+        assert!(bridge.refusal().is_none(), "{:?}", bridge.refusal());
+        assert!(bridge.board_answered() && bridge.phase() == ArmPhase::Connecting);
+        bridge.on_line("<Alarm|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>", 4);
+        assert_eq!(bridge.take_output(), b"$H\n");
+        // Tens of seconds without a status report during the cycle are no silence.
+        bridge.poll(30_000_000_000);
+        assert!(!bridge.is_silent(30_000_000_000) && bridge.refusal().is_none());
+        bridge.on_line(
+            "<Home|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>",
+            30_000_000_001,
+        );
+        bridge.on_line("ok", 30_000_000_001);
+        bridge.on_line(IDLE, 30_000_000_002);
+        assert!(bridge.refusal().is_none(), "{:?}", bridge.refusal());
+        assert_eq!(
+            bridge.phase(),
+            ArmPhase::Stopped,
+            "connected, the watchdog's latch held"
+        );
+        bridge.on_stop(released(0), 30_000_000_003);
+        assert_eq!(bridge.phase(), ArmPhase::Idle);
+    }
+
+    #[test]
+    fn homing_waits_for_the_watchdog_and_a_stop_during_the_cycle_resets_it() {
+        let mut bridge = built("OPT:VZ,15,128");
+        bridge.on_stop(stopped(StopCause::WatchdogSilent, 0, true), 4);
+        bridge.on_line("<Alarm|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>", 4);
+        assert!(
+            bridge.take_output().is_empty(),
+            "no homing without the watchdog"
+        );
+        bridge.on_stop(released(0), 5);
+        bridge.on_line("<Alarm|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>", 5);
+        assert_eq!(bridge.take_output(), b"$H\n");
+        // The stop thread wrote the feed hold, which homing ignores.
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 6);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
+        bridge.on_line("ALARM:6", 7);
+        let reason = bridge.refusal().expect("refused");
+        assert!(
+            reason.contains("ALARM:6 (homing fail: the homing cycle was reset)"),
+            "{reason}"
+        );
+    }
+
+    #[test]
+    fn homing_that_fails_or_hangs_or_lands_elsewhere_is_refused() {
+        let mut failed = built("OPT:VZ,15,128");
+        failed.on_line("<Alarm|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>", 4);
+        failed.on_line("ALARM:9", 5);
+        assert!(
+            failed
+                .refusal()
+                .unwrap()
+                .contains("ALARM:9 (homing fail: no limit switch")
+        );
+
+        let mut hung = opened_in_alarm(homing_config(90.0), &homing_settings());
+        for line in ["[OPT:VZ,15,128]", "ok", "<Alarm|MPos:0,0,0|Bf:15,128>"] {
+            hung.on_line(line, 3);
+        }
+        hung.poll(90_000_000_003);
+        assert!(hung.refusal().is_none());
+        hung.poll(90_000_000_004);
+        assert!(
+            hung.refusal()
+                .unwrap()
+                .starts_with("$H was not answered within 90 s")
+        );
+
+        let mut elsewhere = built("OPT:VZ,15,128");
+        for line in [
+            "<Alarm|MPos:0,0,0|Bf:15,128>",
+            "ok",
+            "<Idle|MPos:-1.000,0.000,0.000|Bf:15,128>",
+        ] {
+            elsewhere.on_line(line, 4);
+        }
+        assert!(
+            elsewhere
+                .refusal()
+                .unwrap()
+                .starts_with("after $H GRBL reports MPos -1.000")
+        );
+
+        let stock = built("OPT:V,15,128");
+        assert!(stock.refusal().unwrap().contains("HOMING_FORCE_SET_ORIGIN"));
+
+        let mut disabled = opened_in_alarm(homing_config(0.0), &homing_settings());
+        disabled.take_output();
+        disabled.on_line("[OPT:VZ,15,128]", 3);
+        disabled.on_line("ok", 3);
+        disabled.on_line("<Alarm|MPos:0,0,0|Bf:15,128>", 4);
+        disabled.take_output();
+        disabled.on_line("error:5", 5);
+        assert!(
+            disabled
+                .refusal()
+                .unwrap()
+                .contains("refused $H with error:5")
+        );
     }
 
     #[test]

@@ -15,7 +15,7 @@
 //!
 //! The logic lives in plain structs with no IPC, each unit-tested on its own:
 //! [`grbl`] (the protocol), [`board`] (the board's `$$` settings against
-//! the configuration), [`plan`] (commands into jogs, and phases),
+//! the configuration), [`homing`] (homing and the alarm lock at connect), [`plan`] (commands into jogs, and phases),
 //! [`streamer`] (flow control), [`lease`] (motion permits), [`stop`] (when
 //! to stop) and [`bridge`] (all of the main loop's decisions). [`link`] is
 //! the serial line.
@@ -23,6 +23,7 @@
 pub mod board;
 pub mod bridge;
 pub mod grbl;
+pub mod homing;
 pub mod lease;
 pub mod link;
 pub mod plan;
@@ -37,7 +38,7 @@ use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
 use detangle_shared::ipc;
-use detangle_shared::messages::{ArmPhase, Lease, StrokeCommand};
+use detangle_shared::messages::{Lease, StrokeCommand};
 use detangle_shared::process::Context;
 use tracing::{error, info, warn};
 
@@ -165,7 +166,18 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             stop_thread.stop();
             return Err(format!("arm.port {}: {reason}", arm.port).into());
         }
-        if bridge.phase() != ArmPhase::Connecting {
+        if let Some(code) = bridge.take_alarm() {
+            // GAP (issue 23, part 5): ask the watchdog to latch a STOP with
+            // StopCause::ArmAlarm on ipc::STOP_REQUEST once main has it.
+            // Until then the bridge's own refusal holds the arm: it refuses
+            // every motion while the board stays in Alarm.
+            error!(
+                code,
+                meaning = detangle_shared::grbl::alarm_meaning(code),
+                "GRBL alarm: every motion refused until the board is unlocked by hand"
+            );
+        }
+        if bridge.board_answered() {
             retry.succeeded();
             if !answered {
                 answered = true;

@@ -32,6 +32,15 @@ pub struct ArmConfig {
     /// How long the watchdog's safety state may be missing before the arm
     /// bridge treats the watchdog as dead and stops, milliseconds.
     pub watchdog_timeout_ms: f64,
+    /// The bridge homes the board (`$H`) when it connects: the arm moves
+    /// at the bridge's start, with no session asked for. Off, a board in
+    /// Alarm (as one with homing enabled, `$22=1`, powers up) is refused,
+    /// and the bridge jogs from wherever the arm powered up.
+    pub home: bool,
+    /// Longest wait for `$H` to be answered, seconds; 0 derives it from
+    /// the board's homing settings (`$24`–`$27`, `$13x`): twice the
+    /// firmware's longest cycle.
+    pub home_timeout_s: f64,
 }
 
 impl Default for ArmConfig {
@@ -47,6 +56,8 @@ impl Default for ArmConfig {
             withdraw_feed_mm_per_min: 300.0,
             status_hz: 50.0,
             watchdog_timeout_ms: 50.0,
+            home: false,
+            home_timeout_s: 0.0,
         }
     }
 }
@@ -91,7 +102,11 @@ impl ArmConfig {
             self.watchdog_timeout_ms,
             5.0,
             5000.0,
-        )
+        )?;
+        if self.home_timeout_s != 0.0 {
+            range("arm.home_timeout_s", self.home_timeout_s, 1.0, 3600.0)?;
+        }
+        Ok(())
     }
 }
 
@@ -105,6 +120,16 @@ mod tests {
         assert_eq!(
             err.to_string(),
             "arm.segment_mm = 0: must be between 0.5 and 50"
+        );
+    }
+
+    #[test]
+    fn a_homing_timeout_is_derived_or_within_an_hour() {
+        assert!(Config::parse("[arm]\nhome = true\nhome_timeout_s = 90\n", "test").is_ok());
+        let err = Config::parse("[arm]\nhome_timeout_s = 0.5\n", "test").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "arm.home_timeout_s = 0.5: must be between 1 and 3600"
         );
     }
 
