@@ -37,16 +37,26 @@
 //!   `FS:` with the feed the step preparation has reached, `WCO:` and
 //!   `Ov:` on the firmware's refresh counts. The simulator's `Pn:` field
 //!   (its pins all read as triggered) is not modelled.
-//! - `$`, `$$`, `$#`, `$G`, `$I`, `$N`, `$X`, `$H` (error:5 with homing
-//!   off) and `$N=value` with the firmware's checks and codes, and soft
-//!   limits (`$20`, which needs homing `$22`) over GRBL's negative machine
-//!   space.
+//! - `$`, `$$`, `$#`, `$G`, `$I`, `$N`, `$X` and `$N=value` with the
+//!   firmware's checks and codes, and soft limits (`$20`, which needs
+//!   homing `$22`) over GRBL's machine space (negative, or positive on an
+//!   axis homed to its low end by a build with `HOMING_FORCE_SET_ORIGIN`).
+//! - Homing on (`$22=1`): the board powers up in `Alarm` with
+//!   `[MSG:'$H'|'$X' to unlock]`, where g-code is `error:9` and a jog
+//!   `error:8`; `$H` (error:5 with homing off) runs the homing cycle over
+//!   the model's limit switches (see [`crate::homing`]) in the state
+//!   `Home`, parsing no line and answering no query until it ends: then
+//!   a query that came meanwhile is answered, `$H` is answered `ok`, and
+//!   the machine stands at its home. A failed cycle (or a reset during
+//!   it) reports `ALARM:n`, then, as the firmware's reset does, `ok`, the
+//!   banner and the lock message, in `Alarm`.
 //!
 //! Not modelled: g-code other than jogs (its words are checked as GRBL
 //! checks them, then it is answered `error:20` instead of run), check mode
 //! `$C`, sleep `$SLP`, `$RST=`, stored startup lines and build info
-//! (`$Nx=`, `$I=`), homing cycles, the safety door and the override bytes
-//! (`0x84`, `0x90`–`0xA1`), which are dropped.
+//! (`$Nx=`, `$I=`), hard limits, a feed hold or jog cancel during the
+//! homing cycle (dropped), the safety door and the override bytes (`0x84`,
+//! `0x90`–`0xA1`), which are dropped.
 //!
 //! It is one file of about 650 lines before its tests: one state machine,
 //! kept whole so that it reads beside GRBL's `protocol.c`, `serial.c` and
@@ -55,6 +65,7 @@
 use std::collections::VecDeque;
 
 use crate::gcode::{self, Jog};
+use crate::homing::{Homing, Progress};
 use crate::motion::{self, Motion, Vec3};
 use crate::settings::{Settings, print_float};
 use crate::status::GrblError;
@@ -75,6 +86,8 @@ const HELP: &str = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ 
 const GCODE_MODES: &str = "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\n";
 /// `$I`: the build info.
 const BUILD_INFO: &str = "[VER:1.1h.20190830:]\r\n[OPT:V,15,128]\r\n";
+/// `$I` of a build with `HOMING_FORCE_SET_ORIGIN`.
+const BUILD_INFO_FORCE_ORIGIN: &str = "[VER:1.1h.20190830:]\r\n[OPT:VZ,15,128]\r\n";
 /// `$N`: the startup lines, none stored.
 const STARTUP_LINES: &str = "$N0=\r\n$N1=\r\n";
 /// What a reset prints after the banner while in alarm.
@@ -83,6 +96,8 @@ const ALARM_LOCK: &str = "[MSG:'$H'|'$X' to unlock]\r\n";
 const ALARM_UNLOCK: &str = "[MSG:Caution: Unlocked]\r\n";
 /// A reset while moving: the position may be lost (`EXEC_ALARM_ABORT_CYCLE`).
 const ALARM_ABORT_CYCLE: &str = "ALARM:3\r\n";
+/// `EXEC_ALARM_HOMING_FAIL_RESET`: a reset during the homing cycle.
+const ALARM_HOMING_RESET: u8 = 6;
 /// `report_alarm_message` waits this long before the reset goes on, seconds.
 const ALARM_DELAY_S: f64 = 0.5;
 /// Status reports between two `WCO:` fields, busy and idle (`config.h`).
@@ -121,6 +136,8 @@ pub enum State {
     Hold,
     /// Locked after a reset while moving (or at power-up with homing on), until `$X`.
     Alarm,
+    /// Running the homing cycle `$H`.
+    Home,
 }
 
 impl State {
@@ -131,6 +148,7 @@ impl State {
             State::Jog => "Jog",
             State::Hold => "Hold:0",
             State::Alarm => "Alarm",
+            State::Home => "Home",
         }
     }
 }
@@ -194,6 +212,12 @@ pub struct Grbl {
     parser_position: Vec3,
     /// A reset while moving: seconds until it completes.
     resetting: Option<f64>,
+    /// The reset ends a failed `$H`, whose line is answered `ok` before the banner.
+    homing_failed: bool,
+    /// The homing cycle `$H` runs.
+    homing: Option<Homing>,
+    /// A status query came during the homing cycle, which answers it at its end.
+    report_pending: bool,
     wco_counter: u8,
     ovr_counter: u8,
     out: Vec<u8>,
@@ -222,6 +246,9 @@ impl Grbl {
             waiting: None,
             parser_position: [0.0; 3],
             resetting: None,
+            homing_failed: false,
+            homing: None,
+            report_pending: false,
             wco_counter: 0,
             ovr_counter: 0,
             out: out.into_bytes(),
@@ -275,7 +302,19 @@ impl Grbl {
                 self.resetting = Some(left - dt_s);
             } else {
                 self.resetting = None;
+                if std::mem::take(&mut self.homing_failed) {
+                    // system_execute_line returns STATUS_OK after the aborted cycle.
+                    self.out.extend_from_slice(b"ok\r\n");
+                }
                 self.reinitialise();
+            }
+            return;
+        }
+        if let Some(homing) = self.homing.as_mut() {
+            match homing.step(dt_s) {
+                Progress::Running => {}
+                Progress::Homed(position) => self.homed(position),
+                Progress::Failed(code) => self.homing_alarm(code),
             }
             return;
         }
@@ -312,7 +351,10 @@ impl Grbl {
 
     /// Machine position, millimetres.
     pub fn position(&self) -> Vec3 {
-        self.motion.position()
+        match &self.homing {
+            Some(homing) => homing.position(),
+            None => self.motion.position(),
+        }
     }
 
     /// Current speed along the path, millimetres per minute.
@@ -333,7 +375,7 @@ impl Grbl {
 
     /// The report and the refresh counters after it (`report_realtime_status`).
     fn report_fields(&self) -> (String, u8, u8) {
-        let busy = matches!(self.state, State::Jog | State::Hold);
+        let busy = matches!(self.state, State::Jog | State::Hold | State::Home);
         let pick = |(busy_count, idle_count): (u8, u8)| {
             let count = if busy { busy_count } else { idle_count };
             count - 1
@@ -410,17 +452,23 @@ impl Grbl {
     }
 
     fn realtime(&mut self, byte: u8) {
-        match byte {
-            STATUS_QUERY => {
-                let (report, wco, ovr) = self.report_fields();
-                (self.wco_counter, self.ovr_counter) = (wco, ovr);
-                self.out.extend_from_slice(report.as_bytes());
+        if self.state == State::Home {
+            // limits_go_home runs no realtime command: a query waits for the
+            // cycle's end, a reset aborts it, the rest are not modelled.
+            match byte {
+                STATUS_QUERY => self.report_pending = true,
+                SOFT_RESET => self.homing_alarm(ALARM_HOMING_RESET),
+                _ => {}
             }
+            return;
+        }
+        match byte {
+            STATUS_QUERY => self.report(),
             FEED_HOLD => match self.state {
                 // GRBL turns a feed hold during a jog into a jog cancel.
                 State::Jog => self.jog_cancel(),
                 State::Idle => self.state = State::Hold,
-                State::Hold | State::Alarm => {}
+                State::Hold | State::Alarm | State::Home => {}
             },
             CYCLE_START => {
                 if self.state == State::Hold {
@@ -435,6 +483,13 @@ impl Grbl {
             }
             _ => self.soft_reset(),
         }
+    }
+
+    /// Answers a status query, moving on the refresh counters.
+    fn report(&mut self) {
+        let (report, wco, ovr) = self.report_fields();
+        (self.wco_counter, self.ovr_counter) = (wco, ovr);
+        self.out.extend_from_slice(report.as_bytes());
     }
 
     fn jog_cancel(&mut self) {
@@ -482,7 +537,10 @@ impl Grbl {
     /// unless a suspend (jog cancel, hold) is active or a jog waits for
     /// planner space.
     fn process(&mut self) {
-        while self.waiting.is_none() && !self.cancelling && self.state != State::Hold {
+        while self.waiting.is_none()
+            && !self.cancelling
+            && !matches!(self.state, State::Hold | State::Home)
+        {
             let Some(byte) = self.rx.pop_front() else {
                 return;
             };
@@ -566,7 +624,16 @@ impl Grbl {
                 if !self.settings.homing() {
                     return Err(GrblError::SettingDisabled);
                 }
-                return Err(GrblError::UnsupportedCommand);
+                if rest.len() > 1 {
+                    // HOMING_SINGLE_AXIS_COMMANDS is off.
+                    return Err(GrblError::InvalidStatement);
+                }
+                self.state = State::Home;
+                self.homing = Some(Homing::start(
+                    self.settings.homing_setup(),
+                    self.motion.position(),
+                ));
+                return Ok(Reply::Waiting);
             }
             b'S' => {
                 if rest != "SLP" {
@@ -574,7 +641,14 @@ impl Grbl {
                 }
                 return Err(GrblError::UnsupportedCommand);
             }
-            b'I' if rest.len() == 1 => self.out.extend_from_slice(BUILD_INFO.as_bytes()),
+            b'I' if rest.len() == 1 => {
+                let info = if self.settings.forces_origin() {
+                    BUILD_INFO_FORCE_ORIGIN
+                } else {
+                    BUILD_INFO
+                };
+                self.out.extend_from_slice(info.as_bytes());
+            }
             b'I' => {
                 if !rest.starts_with("I=") {
                     return Err(GrblError::InvalidStatement);
@@ -624,6 +698,36 @@ impl Grbl {
         .collect();
         out.push_str(&format!("[TLO:{zero}]\r\n[PRB:{axes}:0]\r\n"));
         out
+    }
+
+    /// The cycle ended at the home `position`: the parser and planner are
+    /// synced to it, a query that came meanwhile is answered (still in
+    /// `Home`), then `$H`'s `ok`, and GRBL is idle.
+    fn homed(&mut self, position: Vec3) {
+        self.homing = None;
+        self.motion = Motion::new(position);
+        self.parser_position = position;
+        if std::mem::take(&mut self.report_pending) {
+            self.report();
+        }
+        self.state = State::Idle;
+        self.out.extend_from_slice(b"ok\r\n");
+        self.process();
+    }
+
+    /// The cycle failed with `ALARM:code` (or was reset): the arm stops
+    /// where it is, GRBL reports the alarm and resets into Alarm, answering
+    /// `$H` with `ok` first.
+    fn homing_alarm(&mut self, code: u8) {
+        let position = self.position();
+        self.homing = None;
+        self.report_pending = false;
+        self.motion = Motion::new(position);
+        self.state = State::Alarm;
+        self.out
+            .extend_from_slice(format!("ALARM:{code}\r\n").as_bytes());
+        self.resetting = Some(ALARM_DELAY_S);
+        self.homing_failed = true;
     }
 
     fn jog(&mut self, line: &str) -> Result<Reply, GrblError> {
@@ -1066,6 +1170,68 @@ mod tests {
         settings.set("22=1").unwrap();
         let mut g = Grbl::new(settings);
         assert_eq!(text(&mut g), format!("{BANNER}{ALARM_LOCK}"));
+        assert_eq!(g.state(), State::Alarm);
+    }
+
+    /// A board set up for homing as `rig.homing` sets it: in Alarm at power-up.
+    fn homing_board() -> Grbl {
+        let rig = RigConfig {
+            homing: true,
+            ..RigConfig::default()
+        };
+        let mut g = Grbl::new(Settings::new(&rig));
+        assert_eq!(text(&mut g), format!("{BANNER}{ALARM_LOCK}"));
+        g
+    }
+
+    #[test]
+    fn in_alarm_gcode_is_locked_and_jogs_refused_until_homed() {
+        let mut g = homing_board();
+        assert_eq!(send(&mut g, b"G1X1F100\n"), "error:9\r\n");
+        assert_eq!(send(&mut g, b"$J=X1F600\n"), "error:8\r\n");
+        assert_eq!(send(&mut g, b"$HX\n"), "error:3\r\n");
+        assert!(send(&mut g, b"$I\n").contains("[OPT:VZ,15,128]"));
+        assert_eq!(send(&mut g, b"$H\n"), "");
+        assert_eq!(g.state(), State::Home);
+        // No query is answered and no line parsed during the cycle.
+        assert_eq!(send(&mut g, b"?$J=X1F600\n"), "");
+        let mut said = String::new();
+        while g.state() == State::Home {
+            g.step(DT);
+            said.push_str(&text(&mut g));
+        }
+        assert_eq!(
+            said,
+            "<Home|MPos:0.000,0.000,0.000|FS:0,0|WCO:0.000,0.000,0.000>\r\nok\r\nok\r\n"
+        );
+        assert_eq!(g.position(), [0.0, 0.0, 1.0 - 1.0]);
+        // The jog sent during the cycle ran after it; soft limits are positive now.
+        run_until_idle(&mut g);
+        assert_eq!(g.position(), [1.0, 0.0, 0.0]);
+        assert_eq!(send(&mut g, b"$20=1\n$J=X-1F600\n"), "ok\r\nerror:15\r\n");
+        assert_eq!(send(&mut g, b"$J=X200F600\n"), "ok\r\n");
+        assert_eq!(send(&mut g, b"$J=X201F600\n"), "error:15\r\n");
+    }
+
+    #[test]
+    fn a_failed_or_reset_homing_cycle_alarms_and_stays_locked() {
+        let mut g = homing_board();
+        assert_eq!(send(&mut g, b"$23=0\n$H\n"), "ok\r\n");
+        let mut said = String::new();
+        while g.state() != State::Alarm || g.resetting.is_some() {
+            g.step(DT);
+            said.push_str(&text(&mut g));
+        }
+        assert_eq!(said, format!("ALARM:9\r\nok\r\n{BANNER}{ALARM_LOCK}"));
+        // Z searched 1.5 × its 1000 mm of travel upwards for a switch at the bottom.
+        assert!((g.position()[2] - 1500.0).abs() < 1e-6);
+
+        let mut g = homing_board();
+        send(&mut g, b"$H\n");
+        run(&mut g, 0.5);
+        assert_eq!(send(&mut g, &[SOFT_RESET]), "ALARM:6\r\n");
+        run(&mut g, 0.6);
+        assert_eq!(text(&mut g), format!("ok\r\n{BANNER}{ALARM_LOCK}"));
         assert_eq!(g.state(), State::Alarm);
     }
 

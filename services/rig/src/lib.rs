@@ -13,6 +13,7 @@ pub mod firmware;
 pub mod gcode;
 pub mod grbl;
 pub mod hair;
+pub mod homing;
 pub mod loadcell;
 pub mod motion;
 pub mod noise;

@@ -8,11 +8,14 @@
 use detangle_shared::config::RigConfig;
 
 use crate::gcode::read_float;
+use crate::homing::HomingSetup;
 use crate::motion::{Machine, Vec3};
 use crate::status::GrblError;
 
 /// Machine travel of X, Y and Z the rig sets, millimetres (`$130`–`$132`).
 const TRAVEL_MM: [f32; 3] = [200.0, 1000.0, 1000.0];
+/// `$23` homing every axis towards its low end.
+const HOMING_LOW_END: u8 = 0b111;
 /// `$10` bit 0: positions as `MPos` (else `WPos`).
 const REPORT_MACHINE_POSITION: u8 = 1 << 0;
 /// `$10` bit 1: the buffer state `Bf:`.
@@ -52,13 +55,18 @@ pub struct Settings {
     acceleration: [f32; 3],
     /// Negative, as GRBL stores `$130`–`$132`.
     max_travel: [f32; 3],
+    /// A build option, not a setting: the firmware was built with
+    /// `HOMING_FORCE_SET_ORIGIN`, so homing sets machine 0 where it ends.
+    force_origin: bool,
 }
 
 impl Settings {
     /// GRBL 1.1h's defaults (`defaults.h`, generic machine), as `$$` prints
     /// them on a fresh EEPROM, except what an operator sets for the rig:
     /// its maximum feed (`$110`–`$112`) and acceleration (`$120`–`$122`)
-    /// on every axis, and the travel of X, Y, Z (`$130`–`$132`).
+    /// on every axis, and the travel of X, Y, Z (`$130`–`$132`); with
+    /// `rig.homing`, homing on (`$22=1`) towards the low end of every axis
+    /// (`$23=7`), on a build with `HOMING_FORCE_SET_ORIGIN`.
     pub fn new(rig: &RigConfig) -> Settings {
         let feed = rig.max_feed_mm_per_min as f32;
         let accel = rig.accel_mm_per_s2 as f32 * 60.0 * 60.0;
@@ -67,11 +75,11 @@ impl Settings {
             stepper_idle_lock_time: 25,
             step_invert_mask: 0,
             dir_invert_mask: 0,
-            flags: 0,
+            flags: if rig.homing { FLAG_HOMING_ENABLE } else { 0 },
             status_report_mask: REPORT_MACHINE_POSITION,
             junction_deviation: 0.01,
             arc_tolerance: 0.002,
-            homing_dir_mask: 0,
+            homing_dir_mask: if rig.homing { HOMING_LOW_END } else { 0 },
             homing_feed_rate: 25.0,
             homing_seek_rate: 500.0,
             homing_debounce_delay: 250,
@@ -82,7 +90,27 @@ impl Settings {
             max_rate: [feed; 3],
             acceleration: [accel; 3],
             max_travel: TRAVEL_MM.map(|t| -t),
+            force_origin: rig.homing,
         }
+    }
+
+    /// What a homing cycle reads: `$23`–`$27`, the travel, and the build's
+    /// `HOMING_FORCE_SET_ORIGIN`.
+    pub fn homing_setup(&self) -> HomingSetup {
+        HomingSetup {
+            direction_invert: self.homing_dir_mask,
+            feed_mm_per_min: f64::from(self.homing_feed_rate),
+            seek_mm_per_min: f64::from(self.homing_seek_rate),
+            debounce_s: f64::from(self.homing_debounce_delay) / 1000.0,
+            pulloff_mm: f64::from(self.homing_pulloff),
+            travel_mm: self.travel_mm(),
+            force_origin: self.force_origin,
+        }
+    }
+
+    /// Whether the build sets the origin at home (`$I` lists `Z`).
+    pub fn forces_origin(&self) -> bool {
+        self.force_origin
     }
 
     /// What the planner needs: per-axis steps per millimetre (`$100`–`$102`),
@@ -107,11 +135,19 @@ impl Settings {
         self.flags & FLAG_SOFT_LIMIT_ENABLE != 0
     }
 
-    /// Whether `target` is outside the travel soft limits allow: GRBL's
-    /// machine space runs from `-$13x` to 0 on each axis (homing sets the
-    /// origin at the top).
+    /// Whether `target` is outside the travel soft limits allow
+    /// (`system_check_travel_limits`): GRBL's machine space runs from
+    /// `-$13x` to 0 on each axis, or with `HOMING_FORCE_SET_ORIGIN` from 0
+    /// to `$13x` on an axis homed towards its low end (`$23` bit set).
     pub fn exceeds_travel(&self, target: Vec3) -> bool {
-        (0..3).any(|i| target[i] > 0.0 || target[i] < f64::from(self.max_travel[i]))
+        (0..3).any(|i| {
+            let travel = f64::from(self.max_travel[i]);
+            if self.force_origin && self.homing_dir_mask & (1 << i) != 0 {
+                target[i] < 0.0 || target[i] > -travel
+            } else {
+                target[i] > 0.0 || target[i] < travel
+            }
+        })
     }
 
     /// Whether homing is enabled (`$22`).
