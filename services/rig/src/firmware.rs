@@ -272,6 +272,7 @@ pub struct Firmware {
     child: Child,
     pty: Pty,
     feeder: Feeder,
+    exe: PathBuf,
     dir: PathBuf,
     trace: File,
     trace_text: Vec<u8>,
@@ -308,46 +309,12 @@ impl Firmware {
             .open(&fifo)
             .map_err(io_error("open", &fifo))?;
         let pty = Pty::open("rig.arm")?;
-        let terminal = |what| {
-            let path = pty.path().to_path_buf();
-            move |source| FirmwareError::Io { what, path, source }
-        };
-        let (stdin, input) = nix::unistd::pipe2(nix::fcntl::OFlag::O_CLOEXEC)
-            .map_err(|errno| io_error("make the input pipe for", exe)(errno.into()))?;
-        let stdout = pty
-            .slave()
-            .try_clone_to_owned()
-            .map_err(terminal("share"))?;
-        let log = dir.join("stderr.log");
-        let stderr = File::create(&log).map_err(io_error("create", &log))?;
-        let mut command = Command::new(exe);
-        command
-            .args(["-n", "-r", TRACE_PERIOD_S, "-b", "/dev/null", "-s"])
-            .arg(&fifo)
-            .current_dir(dir)
-            .stdin(Stdio::from(stdin))
-            .stdout(Stdio::from(stdout))
-            .stderr(stderr);
-        let one_cpu = one_cpu().map_err(|errno| io_error("choose a CPU for", exe)(errno.into()))?;
-        // SAFETY: the closure makes only async-signal-safe system calls
-        // (prctl, sched_setaffinity, setpriority) and allocates nothing.
-        unsafe {
-            command.pre_exec(move || {
-                nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)?;
-                nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &one_cpu)?;
-                if nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, LOWEST_PRIORITY) != 0 {
-                    return Err(io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
-        let child = command.spawn().map_err(io_error("start", exe))?;
-        let feeder =
-            Feeder::spawn(File::from(input)).map_err(io_error("start the feeder for", exe))?;
+        let (child, feeder) = launch(exe, dir, &fifo, &pty)?;
         let mut firmware = Firmware {
             child,
             pty,
             feeder,
+            exe: exe.to_path_buf(),
             dir: dir.to_path_buf(),
             trace,
             trace_text: Vec::new(),
@@ -378,6 +345,73 @@ impl Firmware {
         Ok(firmware)
     }
 
+    /// Turns the board off and on again: the firmware restarts from its
+    /// EEPROM (the settings stored so far), at machine zero, as a board
+    /// does at power-up (with homing on, `$22=1`, it comes up in Alarm).
+    /// Returns what it said up to its banner.
+    pub fn power_cycle(&mut self) -> Result<String, FirmwareError> {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let fifo = self.dir.join("steps");
+        let (child, feeder) = launch(&self.exe, &self.dir, &fifo, &self.pty)?;
+        self.child = child;
+        self.feeder = feeder;
+        self.read_until(
+            |text| text.contains("['$' for help]\r\n"),
+            "its banner after the power cycle",
+            true,
+        )
+    }
+}
+
+/// Starts the firmware `exe` in `dir`, its step trace into `fifo`, its
+/// replies on `pty`, its input fed by a new feeder, on one CPU at the
+/// lowest priority.
+fn launch(
+    exe: &Path,
+    dir: &Path,
+    fifo: &Path,
+    pty: &Pty,
+) -> Result<(Child, Feeder), FirmwareError> {
+    let terminal = |what| {
+        let path = pty.path().to_path_buf();
+        move |source| FirmwareError::Io { what, path, source }
+    };
+    let (stdin, input) = nix::unistd::pipe2(nix::fcntl::OFlag::O_CLOEXEC)
+        .map_err(|errno| io_error("make the input pipe for", exe)(errno.into()))?;
+    let stdout = pty
+        .slave()
+        .try_clone_to_owned()
+        .map_err(terminal("share"))?;
+    let log = dir.join("stderr.log");
+    let stderr = File::create(&log).map_err(io_error("create", &log))?;
+    let mut command = Command::new(exe);
+    command
+        .args(["-n", "-r", TRACE_PERIOD_S, "-b", "/dev/null", "-s"])
+        .arg(fifo)
+        .current_dir(dir)
+        .stdin(Stdio::from(stdin))
+        .stdout(Stdio::from(stdout))
+        .stderr(stderr);
+    let one_cpu = one_cpu().map_err(|errno| io_error("choose a CPU for", exe)(errno.into()))?;
+    // SAFETY: the closure makes only async-signal-safe system calls
+    // (prctl, sched_setaffinity, setpriority) and allocates nothing.
+    unsafe {
+        command.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)?;
+            nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &one_cpu)?;
+            if nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, LOWEST_PRIORITY) != 0 {
+                return Err(io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let child = command.spawn().map_err(io_error("start", exe))?;
+    let feeder = Feeder::spawn(File::from(input)).map_err(io_error("start the feeder for", exe))?;
+    Ok((child, feeder))
+}
+
+impl Firmware {
     /// Sends one line and returns what came back up to its `ok`; an `error:N` is an error.
     pub fn command(&mut self, line: &str) -> Result<String, FirmwareError> {
         self.write(format!("{line}\n").as_bytes());

@@ -256,6 +256,12 @@ impl Grbl {
         }
     }
 
+    /// Turns the board off and on again: it keeps its settings (its
+    /// EEPROM) and comes up at machine zero, in Alarm if homing is on.
+    pub fn power_cycle(&mut self) {
+        *self = Grbl::new(self.settings.clone());
+    }
+
     /// Takes bytes from the serial line. Realtime commands act at once,
     /// wherever they fall; other bytes go through the 128-byte receive
     /// buffer (bytes that find it full are lost, as on GRBL) into lines.

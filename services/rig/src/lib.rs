@@ -133,8 +133,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 /// The arm's controller `rig.arm` names. The firmware is built if need be,
 /// started in a directory of its own, and set up as an operator sets up a
 /// board: the rig's feed, acceleration and travel on every axis
-/// (`$110`–`$132`), as the model has them; the rest keeps the firmware's
-/// defaults.
+/// (`$110`–`$132`), as the model has them, and with `rig.homing` homing
+/// on (`$22=1`, `$23=7`) and the board power-cycled, so that it comes up
+/// in Alarm; the rest keeps the firmware's defaults.
 fn controller(config: &Config) -> Result<Arm, RigError> {
     let rig = &config.rig;
     match rig.arm {
@@ -149,7 +150,14 @@ fn controller(config: &Config) -> Result<Arm, RigError> {
                 settings.push((120 + axis, rig.accel_mm_per_s2));
                 settings.push((130 + axis, travel_mm));
             }
-            let firmware = Firmware::start(&exe, &dir, &settings).map_err(Box::new)?;
+            if rig.homing {
+                settings.extend([(22, 1.0), (23, 7.0)]);
+            }
+            let mut firmware = Firmware::start(&exe, &dir, &settings).map_err(Box::new)?;
+            if rig.homing {
+                // Homing takes effect at power-up, which comes up in Alarm.
+                firmware.power_cycle().map_err(Box::new)?;
+            }
             tracing::info!(exe = %exe.display(), dir = %dir.display(), "GRBL 1.1h firmware ready");
             Ok(Arm::Firmware(Relay::new(firmware)))
         }

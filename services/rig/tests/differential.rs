@@ -151,6 +151,8 @@ trait Side {
     fn poll_due(&self, last: &Clock) -> bool;
     fn clock(&self) -> Clock;
     fn log(&mut self) -> &mut Log;
+    /// Turns the board off and on again, keeping its settings.
+    fn power_cycle(&mut self);
 }
 
 /// A moment on a side's own clock.
@@ -210,6 +212,12 @@ impl Side for Model {
 
     fn log(&mut self) -> &mut Log {
         &mut self.log
+    }
+
+    fn power_cycle(&mut self) {
+        self.grbl.power_cycle();
+        let out = self.grbl.take_output();
+        self.log.take_in(&out);
     }
 }
 
@@ -272,6 +280,17 @@ impl Side for Board {
 
     fn log(&mut self) -> &mut Log {
         &mut self.log
+    }
+
+    fn power_cycle(&mut self) {
+        let said = self
+            .firmware
+            .power_cycle()
+            .expect("power-cycle the firmware");
+        // Status reports the restart was nudged with are not outstanding.
+        self.log.take_in(said.as_bytes());
+        self.log.outstanding = 0;
+        self.last_output = Instant::now();
     }
 }
 
@@ -706,6 +725,29 @@ fn soft_resets(side: &mut dyn Side) -> Outcome {
     out
 }
 
+/// With homing on (`$22=1`, stored as an operator stores it), a board
+/// comes up in `Alarm` after a power cycle and says so; g-code is locked
+/// (`error:9`), a jog refused (`error:8`) and `$H` allowed, until `$X`
+/// unlocks it. (`$H` itself is not compared: grbl-sim reads every limit
+/// pin as triggered, so its cycle fails where the model's switches let it
+/// home; see `the_firmwares_homing_fails_on_its_pins`.)
+fn homing_lock_at_power_up(side: &mut dyn Side) -> Outcome {
+    let mut out = Outcome::default();
+    commands(side, &[b"$22=1\n"]);
+    let from = side.log().lines.len();
+    side.power_cycle();
+    line(side, from, "[MSG:'$H'|'$X' to unlock]");
+    out.states.push(report_now(side).state);
+    commands(
+        side,
+        &[b"G1X1F100\n", b"$J=G91X1F100\n", b"$20=1\n", b"$X\n"],
+    );
+    out.states.push(report_now(side).state);
+    commands(side, &[b"$22=0\n"]);
+    out.lines = side.log().lines[from..].to_vec();
+    out
+}
+
 type Script = fn(&mut dyn Side) -> Outcome;
 
 fn compare(name: &str, model: &Outcome, board: &Outcome, failures: &mut Vec<String>) {
@@ -780,7 +822,7 @@ fn the_model_behaves_as_the_firmware() {
         last_output: Instant::now(),
     };
     let mut model = Model::new();
-    let scripts: [(&str, Script); 7] = [
+    let scripts: [(&str, Script); 8] = [
         ("replies and reports", replies_and_reports),
         ("streamed jogs blend", streamed_jogs_blend),
         ("jog cancel while jogging at 100 mm/s", |s| {
@@ -795,6 +837,7 @@ fn the_model_behaves_as_the_firmware() {
             waiting_jog_survives_a_cancel,
         ),
         ("soft resets", soft_resets),
+        ("homing lock at power-up", homing_lock_at_power_up),
     ];
     let mut failures = Vec::new();
     for (name, script) in scripts {
@@ -813,4 +856,53 @@ fn the_model_behaves_as_the_firmware() {
         "the model and the firmware disagree:\n{}",
         failures.join("\n")
     );
+}
+
+/// grbl-sim reads every input pin as active, so its `$H` finds every limit
+/// switch closed: what the real firmware does then, the bridge's homing
+/// refusal is built on (a failed cycle's `ALARM:n`, then `ok`, the banner
+/// and the lock).
+#[test]
+fn the_firmwares_homing_fails_on_its_pins() {
+    let Ok(exe) = firmware::build() else {
+        eprintln!("SKIPPED: no firmware here");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("detangle-homing-{}", std::process::id()));
+    let mut firmware =
+        Firmware::start(&exe, &dir, &[(22, 1.0), (23, 7.0)]).expect("start the firmware");
+    let said = firmware.power_cycle().expect("power-cycle");
+    let mut board = Board {
+        firmware,
+        log: Log::default(),
+        last_output: Instant::now(),
+    };
+    board.log.take_in(said.as_bytes());
+    board.log.outstanding = 0;
+    let from = 0;
+    line(&mut board, from, "[MSG:'$H'|'$X' to unlock]");
+    let from = board.log.lines.len();
+    board.write(b"$H\n");
+    wait(&mut board, "the cycle's end", |log| {
+        log.lines[from..]
+            .iter()
+            .any(|l| l == "[MSG:'$H'|'$X' to unlock]")
+    });
+    let lines = board.log.lines[from..].to_vec();
+    // A status query sent during the reset is lost with it.
+    board.log.outstanding = 0;
+    let state = report_now(&mut board).state;
+    drop(board);
+    eprintln!("grbl-sim's $H: {lines:?}, then {state}");
+    assert_eq!(
+        lines,
+        [
+            "ALARM:8",
+            "ok",
+            "",
+            "Grbl 1.1h ['$' for help]",
+            "[MSG:'$H'|'$X' to unlock]"
+        ]
+    );
+    assert_eq!(state, "Alarm");
 }
