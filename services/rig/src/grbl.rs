@@ -50,11 +50,16 @@
 //!   the machine stands at its home. A failed cycle (or a reset during
 //!   it) reports `ALARM:n`, then, as the firmware's reset does, `ok`, the
 //!   banner and the lock message, in `Alarm`.
+//! - Hard limits (`$21=1`): a limit switch closing or opening outside the
+//!   homing cycle kills the steppers where they are and reports `ALARM:1`,
+//!   then `[MSG:Reset to continue]`, and GRBL answers nothing, not even
+//!   `?`, until a soft reset, after which it stays in `Alarm` (with
+//!   `[MSG:Check Limits]` first while a switch is still closed).
 //!
 //! Not modelled: g-code other than jogs (its words are checked as GRBL
 //! checks them, then it is answered `error:20` instead of run), check mode
 //! `$C`, sleep `$SLP`, `$RST=`, stored startup lines and build info
-//! (`$Nx=`, `$I=`), hard limits, a feed hold or jog cancel during the
+//! (`$Nx=`, `$I=`), a feed hold or jog cancel during the
 //! homing cycle (dropped), the safety door and the override bytes (`0x84`,
 //! `0x90`–`0xA1`), which are dropped.
 //!
@@ -65,7 +70,7 @@
 use std::collections::VecDeque;
 
 use crate::gcode::{self, Jog};
-use crate::homing::{Homing, Progress};
+use crate::homing::{self, Homing, Progress};
 use crate::motion::{self, Motion, Vec3};
 use crate::settings::{Settings, print_float};
 use crate::status::GrblError;
@@ -96,6 +101,12 @@ const ALARM_LOCK: &str = "[MSG:'$H'|'$X' to unlock]\r\n";
 const ALARM_UNLOCK: &str = "[MSG:Caution: Unlocked]\r\n";
 /// A reset while moving: the position may be lost (`EXEC_ALARM_ABORT_CYCLE`).
 const ALARM_ABORT_CYCLE: &str = "ALARM:3\r\n";
+/// `EXEC_ALARM_HARD_LIMIT`: a limit switch changed while hard limits are on.
+const ALARM_HARD_LIMIT: &str = "ALARM:1\r\n";
+/// After a hard limit's alarm: GRBL answers nothing until reset.
+const RESET_TO_CONTINUE: &str = "[MSG:Reset to continue]\r\n";
+/// At start with hard limits on and a switch closed (`CHECK_LIMITS_AT_INIT`).
+const CHECK_LIMITS: &str = "[MSG:Check Limits]\r\n";
 /// `EXEC_ALARM_HOMING_FAIL_RESET`: a reset during the homing cycle.
 const ALARM_HOMING_RESET: u8 = 6;
 /// `report_alarm_message` waits this long before the reset goes on, seconds.
@@ -218,6 +229,11 @@ pub struct Grbl {
     homing: Option<Homing>,
     /// A status query came during the homing cycle, which answers it at its end.
     report_pending: bool,
+    /// Some limit switch was closed at the last step: the limit pin's level.
+    switches_closed: bool,
+    /// A hard limit's alarm: seconds until it asks for a reset, then
+    /// `Some(0.0)` while it waits for one, answering nothing.
+    hard_limit: Option<f64>,
     wco_counter: u8,
     ovr_counter: u8,
     out: Vec<u8>,
@@ -249,6 +265,8 @@ impl Grbl {
             homing_failed: false,
             homing: None,
             report_pending: false,
+            switches_closed: false,
+            hard_limit: None,
             wco_counter: 0,
             ovr_counter: 0,
             out: out.into_bytes(),
@@ -268,6 +286,18 @@ impl Grbl {
     pub fn receive(&mut self, bytes: &[u8]) {
         for &byte in bytes {
             match byte {
+                STATUS_QUERY | FEED_HOLD | CYCLE_START | JOG_CANCEL | SOFT_RESET
+                    if self.hard_limit.is_some() =>
+                {
+                    // protocol_exec_rt_system spins until a reset, which
+                    // counts only once the alarm has asked for it.
+                    self.events.push(Event::Realtime(byte));
+                    if byte == SOFT_RESET && self.hard_limit == Some(0.0) {
+                        self.hard_limit = None;
+                        self.reinitialise();
+                    }
+                }
+                _ if self.hard_limit.is_some() => {}
                 STATUS_QUERY | FEED_HOLD | CYCLE_START | JOG_CANCEL | SOFT_RESET => {
                     self.events.push(Event::Realtime(byte));
                     // During a reset's alarm report, realtime requests are
@@ -316,15 +346,34 @@ impl Grbl {
             }
             return;
         }
+        if let Some(left) = self.hard_limit {
+            if left > dt_s {
+                self.hard_limit = Some(left - dt_s);
+            } else if left > 0.0 {
+                self.hard_limit = Some(0.0);
+                self.out.extend_from_slice(RESET_TO_CONTINUE.as_bytes());
+            }
+            return;
+        }
         if let Some(homing) = self.homing.as_mut() {
             match homing.step(dt_s) {
                 Progress::Running => {}
                 Progress::Homed(position) => self.homed(position),
                 Progress::Failed(code) => self.homing_alarm(code),
             }
+            // The limit pins are disabled during the cycle.
+            self.switches_closed = self.any_switch_closed();
             return;
         }
         self.motion.step(dt_s);
+        let closed = self.any_switch_closed();
+        if closed != std::mem::replace(&mut self.switches_closed, closed)
+            && self.settings.hard_limits()
+            && self.state != State::Alarm
+        {
+            self.hit_hard_limit();
+            return;
+        }
         if self.cancelling && self.motion.held() {
             // plan_reset, st_reset, gc_sync_position, plan_sync_position.
             self.motion.stop(&self.settings.machine());
@@ -532,11 +581,33 @@ impl Grbl {
         self.wco_counter = 0;
         self.ovr_counter = 0;
         self.out.extend_from_slice(BANNER.as_bytes());
+        if self.settings.hard_limits() && self.any_switch_closed() {
+            self.state = State::Alarm;
+            self.out.extend_from_slice(CHECK_LIMITS.as_bytes());
+        }
         if self.state == State::Alarm {
             self.out.extend_from_slice(ALARM_LOCK.as_bytes());
         } else {
             self.state = State::Idle;
         }
+    }
+
+    /// True when some axis stands on its limit switch.
+    fn any_switch_closed(&self) -> bool {
+        self.position().iter().any(|&mm| mm <= homing::SWITCH_MM)
+    }
+
+    /// The limit pin changed with hard limits on (`LIMIT_INT_vect`):
+    /// `mc_reset` kills the steppers where they are, `ALARM:1`, and half a
+    /// second later GRBL asks for a reset and answers nothing until then.
+    fn hit_hard_limit(&mut self) {
+        self.motion.stop(&self.settings.machine());
+        self.parser_position = self.motion.position();
+        self.cancelling = false;
+        self.waiting = None;
+        self.state = State::Alarm;
+        self.out.extend_from_slice(ALARM_HARD_LIMIT.as_bytes());
+        self.hard_limit = Some(ALARM_DELAY_S);
     }
 
     /// The main loop: turns buffered bytes into lines and executes them,
@@ -1217,6 +1288,36 @@ mod tests {
         assert_eq!(send(&mut g, b"$20=1\n$J=X-1F600\n"), "ok\r\nerror:15\r\n");
         assert_eq!(send(&mut g, b"$J=X200F600\n"), "ok\r\n");
         assert_eq!(send(&mut g, b"$J=X201F600\n"), "error:15\r\n");
+    }
+
+    #[test]
+    fn a_hard_limit_alarms_and_answers_nothing_until_reset() {
+        let mut g = homing_board();
+        assert_eq!(
+            send(&mut g, b"$X\n$J=Z-5F600\n"),
+            format!("{ALARM_UNLOCK}ok\r\nok\r\n")
+        );
+        let mut said = String::new();
+        while g.hard_limit != Some(0.0) {
+            g.step(DT);
+            said.push_str(&text(&mut g));
+        }
+        assert_eq!(said, format!("ALARM:1\r\n{RESET_TO_CONTINUE}"));
+        // Stopped dead on the switch, 1 mm below the origin.
+        assert!(
+            (g.position()[2] - homing::SWITCH_MM).abs() < 0.02,
+            "{:?}",
+            g.position()
+        );
+        assert_eq!(send(&mut g, b"?$X\n"), "");
+        run(&mut g, 1.0);
+        assert_eq!(text(&mut g), "");
+        assert_eq!(
+            send(&mut g, &[SOFT_RESET]),
+            format!("{BANNER}{CHECK_LIMITS}{ALARM_LOCK}")
+        );
+        assert_eq!(g.state(), State::Alarm);
+        assert_eq!(send(&mut g, b"$J=Z1F600\n"), "error:8\r\n");
     }
 
     #[test]

@@ -133,9 +133,10 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 /// The arm's controller `rig.arm` names. The firmware is built if need be,
 /// started in a directory of its own, and set up as an operator sets up a
 /// board: the rig's feed, acceleration and travel on every axis
-/// (`$110`–`$132`), as the model has them, and with `rig.homing` homing
-/// on (`$22=1`, `$23=7`) and the board power-cycled, so that it comes up
-/// in Alarm; the rest keeps the firmware's defaults.
+/// (`$110`–`$132`), as the model has them, and with `rig.homing` hard
+/// limits and homing on (`$21=1`, `$22=1`, `$23=7`) and the board
+/// power-cycled, so that it comes up in Alarm; the rest keeps the
+/// firmware's defaults.
 fn controller(config: &Config) -> Result<Arm, RigError> {
     let rig = &config.rig;
     match rig.arm {
@@ -151,7 +152,7 @@ fn controller(config: &Config) -> Result<Arm, RigError> {
                 settings.push((130 + axis, travel_mm));
             }
             if rig.homing {
-                settings.extend([(22, 1.0), (23, 7.0)]);
+                settings.extend([(21, 1.0), (22, 1.0), (23, 7.0)]);
             }
             let mut firmware = Firmware::start(&exe, &dir, &settings).map_err(Box::new)?;
             if rig.homing {

@@ -2,8 +2,9 @@
 //! prints and `$N=value` changes, stored and checked as the firmware
 //! stores them (single precision; `$N` flags and integers truncated to a
 //! byte). The motion settings (`$100`–`$132`, `$11`), the status report
-//! mask (`$10`), inch reports (`$13`), soft limits (`$20`) and homing
-//! (`$22`) drive the model; the rest are stored and reported only.
+//! mask (`$10`), inch reports (`$13`), soft limits (`$20`), hard limits
+//! (`$21`) and homing (`$22`–`$27`) drive the model; the rest are stored
+//! and reported only.
 
 use detangle_shared::config::RigConfig;
 
@@ -65,8 +66,9 @@ impl Settings {
     /// them on a fresh EEPROM, except what an operator sets for the rig:
     /// its maximum feed (`$110`–`$112`) and acceleration (`$120`–`$122`)
     /// on every axis, and the travel of X, Y, Z (`$130`–`$132`); with
-    /// `rig.homing`, homing on (`$22=1`) towards the low end of every axis
-    /// (`$23=7`), on a build with `HOMING_FORCE_SET_ORIGIN`.
+    /// `rig.homing`, hard limits (`$21=1`) and homing on (`$22=1`) towards
+    /// the low end of every axis (`$23=7`), on a build with
+    /// `HOMING_FORCE_SET_ORIGIN`.
     pub fn new(rig: &RigConfig) -> Settings {
         let feed = rig.max_feed_mm_per_min as f32;
         let accel = rig.accel_mm_per_s2 as f32 * 60.0 * 60.0;
@@ -75,7 +77,11 @@ impl Settings {
             stepper_idle_lock_time: 25,
             step_invert_mask: 0,
             dir_invert_mask: 0,
-            flags: if rig.homing { FLAG_HOMING_ENABLE } else { 0 },
+            flags: if rig.homing {
+                FLAG_HOMING_ENABLE | FLAG_HARD_LIMIT_ENABLE
+            } else {
+                0
+            },
             status_report_mask: REPORT_MACHINE_POSITION,
             junction_deviation: 0.01,
             arc_tolerance: 0.002,
@@ -148,6 +154,11 @@ impl Settings {
                 target[i] > 0.0 || target[i] < travel
             }
         })
+    }
+
+    /// Whether a limit switch's change raises an alarm (`$21`).
+    pub fn hard_limits(&self) -> bool {
+        self.flags & FLAG_HARD_LIMIT_ENABLE != 0
     }
 
     /// Whether homing is enabled (`$22`).

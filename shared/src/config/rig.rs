@@ -44,10 +44,11 @@ pub struct RigConfig {
     pub adc_zero_counts: f64,
     /// The simulated ADC's counts per newton.
     pub adc_counts_per_newton: f64,
-    /// The arm's board is set up for homing as detangle needs it: `$22=1`
-    /// and `$23=7` stored in its EEPROM, so that it powers up in Alarm;
-    /// the model then plays a build with `HOMING_FORCE_SET_ORIGIN` and has
-    /// a limit switch at the low end of each axis (grbl-sim has none).
+    /// The arm's board has limit switches and is set up for homing as
+    /// detangle needs it: hard limits `$21=1`, homing `$22=1` and `$23=7`
+    /// stored in its EEPROM, so that it powers up in Alarm; the model then
+    /// plays a build with `HOMING_FORCE_SET_ORIGIN`, its switches at the
+    /// low end of each axis (grbl-sim has none).
     pub homing: bool,
 }
 
