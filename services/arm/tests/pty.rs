@@ -591,3 +591,144 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The lines other than jogs the arm received so far, in order.
+fn other_lines(rig: &Rig) -> Vec<String> {
+    rig.rows()
+        .into_iter()
+        .filter(|row| row.event == "line" && !row.detail.starts_with("$J="))
+        .map(|row| row.detail)
+        .collect()
+}
+
+/// A bridge on a new line to `port`, with its own stop thread.
+fn connect(config: &Config) -> (Harness, stop_thread::StopThread) {
+    let stop_link = Arc::new(StopLink::default());
+    let stop_thread = stop_thread::spawn(StopSettings::from(config), stop_link.clone()).unwrap();
+    let link = Link::open(&config.arm.port, config.arm.baud).unwrap();
+    stop_link.attach(link.duplicate().unwrap());
+    let mut harness = Harness {
+        bridge: Bridge::new(config),
+        link,
+        stop: stop_link,
+        states: Vec::new(),
+    };
+    harness.bridge.link_opened(clock::now_ns());
+    harness.link.write(&harness.bridge.take_output()).unwrap();
+    (harness, stop_thread)
+}
+
+/// The rig's board with limit switches and homing on (`rig.homing`), as
+/// it powers up, in Alarm: refused by a bridge that does not home, homed
+/// by one that does; then a stroke driven into the Z switch trips the
+/// hard limit, and the bridge publishes the alarm, resets the board to be
+/// heard, refuses every motion and never unlocks it.
+#[test]
+fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
+    let instance = Instance::new("arm-homing");
+    let ipc_config = instance.ipc().clone();
+    let dir = std::env::temp_dir().join(format!("detangle-arm-homing-{}", std::process::id()));
+    let mut config = Config {
+        ipc: ipc_config.clone(),
+        arm: ArmConfig {
+            port: dir.join("arm").display().to_string(),
+            status_hz: 200.0,
+            watchdog_timeout_ms: 1000.0,
+            ..ArmConfig::default()
+        },
+        ..Config::default()
+    };
+    config.sensor.port = dir.join("loadcell").display().to_string();
+    config.rig.record = dir.join("record.csv").display().to_string();
+    config.rig.homing = true;
+    config.validate().unwrap();
+    let rig = Rig::start(&config);
+    let watchdog = FakeWatchdog::spawn(ipc_config.clone());
+    watchdog.set(Verdict::Clear);
+
+    // arm.home = false: refused with the settings named, nothing moved or unlocked.
+    let (mut refused, stop_thread) = connect(&config);
+    refused.until("the refusal", |h| h.bridge.refusal().is_some());
+    let reason = refused.bridge.refusal().unwrap().to_string();
+    for named in ["$22", "$H", "$X"] {
+        assert!(reason.contains(named), "{named}: {reason}");
+    }
+    assert_eq!(refused.last().0, ArmPhase::Connecting);
+    stop_thread.stop();
+    drop(refused);
+    rig.catch_up();
+    assert!(rig.lines().is_empty(), "no jog: {:?}", rig.lines());
+    assert!(
+        other_lines(&rig).iter().all(|l| l.is_empty() || l == "$$"),
+        "neither homed nor unlocked: {:?}",
+        other_lines(&rig)
+    );
+
+    // arm.home = true: $I, $H, the home checked, then in service.
+    config.arm.home = true;
+    let (mut harness, stop_thread) = connect(&config);
+    harness.until("homing to start", |h| h.bridge.board_answered());
+    harness.until("the arm to be homed", |h| {
+        h.bridge.phase() == ArmPhase::Idle || h.bridge.refusal().is_some()
+    });
+    assert_eq!(harness.bridge.refusal(), None);
+    let homed = *harness.states.last().unwrap();
+    assert_eq!((homed.x_mm, homed.z_mm, homed.alarm), (0.0, 0.0, 0));
+    rig.catch_up();
+    let said = other_lines(&rig);
+    assert!(
+        said.ends_with(&["$$".into(), "$I".into(), "$H".into()]),
+        "{said:?}"
+    );
+
+    // A stroke whose end lies below the Z switch (1 mm under the origin).
+    let into_the_switch = StrokeCommand {
+        start_z_mm: 20.0,
+        end_z_mm: -5.0,
+        ..command(1)
+    };
+    harness.pass(&[lease(1)], &[into_the_switch]).unwrap();
+    harness.until("the hard limit", |h| {
+        h.states.last().is_some_and(|s| s.alarm != 0)
+    });
+    let alarmed = *harness.states.last().unwrap();
+    assert_eq!(
+        (alarmed.phase, alarmed.stroke, alarmed.alarm),
+        (ArmPhase::Fault, 1, 1)
+    );
+    assert_eq!(harness.bridge.take_alarm(), Some(1));
+    // GRBL asks for a reset and answers nothing until then: the bridge
+    // resets it, and hears it again, still in Alarm.
+    harness.until("the board to be heard after its reset", |h| {
+        rig.received().contains(&Received::Realtime(0x18)) && h.bridge.phase() == ArmPhase::Fault
+    });
+    let jogs = rig.lines().len();
+    harness.pass(&[lease(2)], &[command(2)]).unwrap();
+    for _ in 0..100 {
+        harness.pass(&[], &[]).unwrap();
+    }
+    let refused = *harness.states.last().unwrap();
+    assert_eq!(
+        (refused.phase, refused.stroke, refused.alarm),
+        (ArmPhase::Fault, 2, 1)
+    );
+    rig.catch_up();
+    assert_eq!(
+        rig.lines().len(),
+        jogs,
+        "no jog while the board is in Alarm"
+    );
+    assert!(
+        !other_lines(&rig).iter().any(|l| l.starts_with("$X")),
+        "never unlocked"
+    );
+
+    stop_thread.stop();
+    watchdog.stop();
+    drop(harness);
+    rig.hang_up();
+    // SAFETY: every node of this test's instance is gone.
+    let left = unsafe { instance.remove() };
+    assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
+    let _ = std::fs::remove_dir_all(&dir);
+}
