@@ -23,7 +23,7 @@ use detangle_arm::plan::{Jog, MotionPlan, MotionSettings};
 use detangle_arm::stop_link::StopLink;
 use detangle_arm::stop_thread::{self, StopSettings};
 use detangle_shared::clock;
-use detangle_shared::config::{ArmConfig, Config, IpcConfig, StopAction};
+use detangle_shared::config::{ArmConfig, Config, IpcConfig, RigArm, StopAction};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRefusal, Lease, MotionKind, Role, SafetyState, Stamper, StopCause,
@@ -702,6 +702,7 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
     harness.until("the board to be heard after its reset", |h| {
         rig.received().contains(&Received::Realtime(0x18)) && h.bridge.phase() == ArmPhase::Fault
     });
+    rig.catch_up();
     let jogs = rig.lines().len();
     harness.pass(&[lease(2)], &[command(2)]).unwrap();
     for _ in 0..100 {
@@ -711,6 +712,91 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
     assert_eq!(
         (refused.phase, refused.stroke, refused.alarm),
         (ArmPhase::Fault, 2, 1)
+    );
+    rig.catch_up();
+    assert_eq!(
+        rig.lines().len(),
+        jogs,
+        "no jog while the board is in Alarm"
+    );
+    assert!(
+        !other_lines(&rig).iter().any(|l| l.starts_with("$X")),
+        "never unlocked"
+    );
+
+    stop_thread.stop();
+    watchdog.stop();
+    drop(harness);
+    rig.hang_up();
+    // SAFETY: every node of this test's instance is gone.
+    let left = unsafe { instance.remove() };
+    assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The real firmware (grbl-sim) reset in the middle of a stroke, as a
+/// machine's e-stop wired to GRBL's reset pin does it: `ALARM:3`, then its
+/// banner and lock. The bridge publishes the alarm with its code, refuses
+/// every motion while the board stays in Alarm, and never unlocks it.
+#[test]
+fn an_alarm_from_the_firmware_mid_stroke_locks_the_bridge() {
+    match detangle_rig::firmware::build() {
+        Ok(_) => {}
+        Err(e @ detangle_rig::firmware::FirmwareError::NoSource(_)) => {
+            assert!(std::env::var("CI").as_deref() != Ok("true"), "{e}");
+            eprintln!("SKIPPED: no test on the real GRBL firmware here: {e}");
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    }
+    let instance = Instance::new("arm-alarm");
+    let ipc_config = instance.ipc().clone();
+    let dir = std::env::temp_dir().join(format!("detangle-arm-alarm-{}", std::process::id()));
+    let mut config = Config {
+        ipc: ipc_config.clone(),
+        arm: ArmConfig {
+            port: dir.join("arm").display().to_string(),
+            status_hz: 200.0,
+            watchdog_timeout_ms: 1000.0,
+            ..ArmConfig::default()
+        },
+        ..Config::default()
+    };
+    config.sensor.port = dir.join("loadcell").display().to_string();
+    config.rig.record = dir.join("record.csv").display().to_string();
+    config.rig.arm = RigArm::Grbl11h;
+    config.validate().unwrap();
+    let rig = Rig::start(&config);
+    let watchdog = FakeWatchdog::spawn(ipc_config.clone());
+    watchdog.set(Verdict::Clear);
+    let (mut harness, stop_thread) = connect(&config);
+    harness.until("the arm to be idle", |h| h.bridge.phase() == ArmPhase::Idle);
+
+    harness.pass(&[lease(1)], &[command(1)]).unwrap();
+    harness.until("stroke 1 to be brushing", |h| {
+        h.bridge.phase() == ArmPhase::Stroking
+    });
+    harness.link.write(&[0x18]).unwrap();
+    harness.until("the alarm", |h| {
+        h.states.last().is_some_and(|s| s.alarm != 0)
+    });
+    let alarmed = *harness.states.last().unwrap();
+    assert_eq!(
+        (alarmed.phase, alarmed.stroke, alarmed.alarm),
+        (ArmPhase::Fault, 1, 3)
+    );
+    assert_eq!(harness.bridge.take_alarm(), Some(3));
+    rig.catch_up();
+    let jogs = rig.lines().len();
+    harness.pass(&[lease(2)], &[command(2)]).unwrap();
+    let quiet = Instant::now();
+    while quiet.elapsed() < Duration::from_secs(1) {
+        harness.pass(&[], &[]).unwrap();
+    }
+    let refused = *harness.states.last().unwrap();
+    assert_eq!(
+        (refused.phase, refused.stroke, refused.alarm),
+        (ArmPhase::Fault, 2, 3)
     );
     rig.catch_up();
     assert_eq!(
