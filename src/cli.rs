@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use clap::builder::RangedU64ValueParser;
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use detangle_shared::config::{IpcConfig, WaitMode};
+use detangle_shared::config::{IpcConfig, Strategy, WaitMode};
 
 /// Robotic hair brushing that never pulls harder than the pain threshold.
 #[derive(Parser)]
@@ -64,7 +64,125 @@ pub enum Command {
     /// section and stroke.
     #[command(after_help = STATUS_HELP)]
     Status(StatusArgs),
+    /// Start or end a brushing session on the running robot: nothing moves
+    /// until an operator starts one.
+    #[command(subcommand)]
+    Session(SessionCommand),
+    /// The operator's emergency stop: the watchdog latches a STOP and the
+    /// arm bridge sends its stop byte at once; the running session ends.
+    /// Only `detangle clear` clears it.
+    #[command(after_help = OPERATOR_HELP)]
+    Stop(OperatorArgs),
+    /// Ask the watchdog to clear its latched STOP, of any cause: it does
+    /// once the force has stayed below the release level for the dwell,
+    /// with samples flowing; a refusal says why.
+    #[command(after_help = OPERATOR_HELP)]
+    Clear(OperatorArgs),
 }
+
+/// `detangle session`.
+#[derive(Subcommand)]
+pub enum SessionCommand {
+    /// Start a session: refused (saying why) while a process is not ready,
+    /// while a STOP is latched, or while a session runs.
+    #[command(after_help = OPERATOR_HELP)]
+    Start(SessionStartArgs),
+    /// End the running session after its current stroke, and park.
+    #[command(after_help = OPERATOR_HELP)]
+    Stop(OperatorArgs),
+}
+
+/// `detangle session start`.
+#[derive(Args)]
+pub struct SessionStartArgs {
+    /// Configuration file (TOML); /etc/detangle/detangle.toml if it
+    /// exists, else the built-in defaults.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// The hair's length for this session, millimetres (20-1500);
+    /// `session.hair_length_mm` otherwise.
+    #[arg(long, value_parser = hair_length)]
+    pub hair_length: Option<f64>,
+    /// Hang this wig of the library in the simulated rig first (the rig
+    /// only), with its length as the hair's.
+    #[arg(long)]
+    pub wig: Option<String>,
+    /// The strategy for this session; `controller.strategy` otherwise.
+    #[arg(long, value_enum)]
+    pub strategy: Option<StrategyArg>,
+    /// Follow the session to its end, a row per stroke; the exit code then
+    /// says whether it finished.
+    #[arg(long)]
+    pub wait: bool,
+    /// Print the answer (and with --wait each stroke) as JSON lines.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A strategy's name, as `controller.strategy` spells it.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum StrategyArg {
+    /// Algorithm 1 as the paper states it.
+    Paper,
+    /// The paper's baseline: a third, two thirds, then full length.
+    Naive,
+    /// detangle's own: the longest stroke predicted to stay under F_T.
+    Adaptive,
+}
+
+impl StrategyArg {
+    /// The configuration's strategy of this name.
+    pub fn strategy(self) -> Strategy {
+        match self {
+            StrategyArg::Paper => Strategy::Paper,
+            StrategyArg::Naive => Strategy::Naive,
+            StrategyArg::Adaptive => Strategy::Adaptive,
+        }
+    }
+}
+
+/// A hair length in millimetres, as `session.hair_length_mm` allows it.
+fn hair_length(text: &str) -> Result<f64, String> {
+    let mm: f64 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of millimetres"))?;
+    if (20.0..=1500.0).contains(&mm) {
+        Ok(mm)
+    } else {
+        Err(format!("{mm} mm: must be between 20 and 1500"))
+    }
+}
+
+/// `detangle stop`, `detangle clear`, `detangle session stop`.
+#[derive(Args)]
+pub struct OperatorArgs {
+    /// Configuration file (TOML); /etc/detangle/detangle.toml if it
+    /// exists, else the built-in defaults.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Print the answer as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The operator's commands' `--help`, after the flags.
+const OPERATOR_HELP: &str = "\
+Run them as the services' user: `sudo -u detangle detangle …` (group
+detangle may, without a password). Configuration: --config, else
+/etc/detangle/detangle.toml if it exists, else the built-in defaults.
+
+Exit codes:
+  0  done: the session started (or with --wait, finished), the session ends
+     after its stroke, the STOP latched, the STOP cleared (or none was)
+  1  another error (the configuration, a bad value, iceoryx2)
+  2  bad arguments
+  3  a process is missing or not ready (named), or did not answer
+  4  no instance runs under ipc.prefix / ipc.root_path
+  5  permission denied on the configuration or the channels
+  6  refused: a STOP is latched (its cause is given), or the watchdog
+     would not clear it (the reason is given)
+  7  refused: a session is already running, or none is running
+  8  (session start --wait) the session ended unfinished";
 
 /// `detangle curl`.
 #[derive(Args)]

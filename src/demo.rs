@@ -10,6 +10,7 @@ use detangle_shared::messages::{Role, SessionOutcome};
 use detangle_shared::process::Shutdown;
 
 use crate::launch::{self, LaunchError, System};
+use crate::operate::Start;
 use crate::table::{self, Summary};
 
 /// Why `detangle demo --wig NAME` was refused.
@@ -124,7 +125,11 @@ pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchErr
 /// until the session ends.
 fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, LaunchError> {
     system.wait_ready(Duration::from_secs(30), shutdown)?;
-    println!("all seven processes ready; brushing");
+    let started = system.start_session(&Start::default(), Duration::from_secs(30), shutdown)?;
+    println!(
+        "all seven processes ready; session {} started (as `detangle session start` does); brushing",
+        started.session_id
+    );
     println!("{}", table::HEADER);
     let reports =
         system.reports_until_the_end(shutdown, |report| println!("{}", table::row(report)))?;

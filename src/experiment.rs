@@ -13,6 +13,7 @@ use detangle_shared::config::{ConfigError, Strategy};
 use detangle_shared::messages::StopCause;
 
 use crate::launch::{self, LaunchError, System};
+use crate::operate::Start;
 use crate::output::{self, OutputError};
 use crate::table::Summary;
 
@@ -133,7 +134,11 @@ fn live_compare(config: &Config, wig: &str) -> Result<(), ExperimentRunError> {
         let mut system = System::start(live, &bin_dir, &run_dir)?;
         let reports = system
             .wait_ready(Duration::from_secs(30), &shutdown)
-            .and_then(|()| system.reports_until_the_end(&shutdown, |_| {}));
+            .and_then(|()| {
+                let start = Start::default();
+                system.start_session(&start, Duration::from_secs(30), &shutdown)
+            })
+            .and_then(|_| system.reports_until_the_end(&shutdown, |_| {}));
         let leftovers = system.shutdown();
         let reports = reports?;
         if leftovers.is_clean() {

@@ -11,11 +11,16 @@ use std::time::{Duration, Instant};
 use detangle_shared::Config;
 use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc::{self, Service};
-use detangle_shared::messages::{Heartbeat, Role, SessionOutcome, StrokeReport};
+use detangle_shared::messages::{
+    Heartbeat, Role, SessionOutcome, SessionRefusal, SessionState, StrokeReport,
+};
 use detangle_shared::process::Shutdown;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
 use nix::sys::signal::{Signal, kill};
+
+use crate::bus::BusError;
+use crate::operate::{self, Bus};
 use nix::unistd::Pid;
 
 /// How long a child gets to exit after SIGTERM before it is killed.
@@ -65,6 +70,15 @@ pub enum LaunchError {
     /// The operator asked to stop.
     #[error("interrupted")]
     Interrupted,
+    /// The controller refused the session.
+    #[error("the session was refused: {why}")]
+    Refused {
+        /// The controller's reason, as the operator's command says it.
+        why: String,
+    },
+    /// The launcher could not ask the controller for a session.
+    #[error(transparent)]
+    Bus(#[from] BusError),
     /// The session's own iceoryx2 ports could not be opened.
     #[error(transparent)]
     Ipc(#[from] ipc::IpcError),
@@ -314,6 +328,40 @@ impl System {
             std::thread::sleep(Duration::from_millis(10));
         }
         Ok(())
+    }
+
+    /// Asks the controller for the session `start` describes, as an
+    /// operator's `detangle session start` does, asking again while a
+    /// process is still getting ready (the arm bridge connecting to its
+    /// board, say), for up to `timeout`.
+    pub fn start_session(
+        &mut self,
+        start: &operate::Start,
+        timeout: Duration,
+        shutdown: &Shutdown,
+    ) -> Result<SessionState, LaunchError> {
+        let deadline = Instant::now() + timeout;
+        let bus = Bus::on(
+            self.config.clone(),
+            "the launcher's configuration",
+            "launcher",
+        )?;
+        loop {
+            self.check_children(shutdown)?;
+            let waiting = Instant::now() < deadline;
+            match operate::request_start(&bus, start) {
+                Ok(state) if state.refusal == SessionRefusal::None => return Ok(state),
+                Ok(state) if state.refusal == SessionRefusal::NotReady && waiting => {}
+                Ok(state) => {
+                    return Err(LaunchError::Refused {
+                        why: operate::refusal_message(&state),
+                    });
+                }
+                Err(BusError::NotRunning { .. }) if waiting => {}
+                Err(e) => return Err(e.into()),
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
 
     /// Waits for the controller's next stroke report; `silence` bounds the

@@ -8,12 +8,14 @@
 //! the tests run a session exactly as the demo does.
 
 pub mod bench;
+pub mod bus;
 pub mod calibrate;
 pub mod curl;
 pub mod demo;
 pub mod experiment;
 pub mod fit_k;
 pub mod launch;
+pub mod operate;
 pub mod output;
 pub mod report;
 pub mod status;

@@ -7,7 +7,9 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Parser as _;
-use cli::{BenchCommand, Cli, Command};
+use cli::{BenchCommand, Cli, Command, SessionCommand};
+use detangle::bus::BusError;
+use detangle::operate::{self, Bus};
 use detangle::{bench, calibrate, curl, demo, experiment, fit_k, report, status, vision};
 use detangle_shared::Config;
 
@@ -105,19 +107,49 @@ fn run(cli: Cli) -> Result<ExitCode> {
         )?,
         Command::Status(args) => {
             let window = std::time::Duration::from_millis(args.window_ms);
-            return Ok(
-                match status::run(args.config.as_deref(), args.json, window) {
-                    Ok(code) => code,
-                    Err(e) => {
-                        let code = e.exit_code();
-                        eprintln!("detangle status: {}", with_causes(&e.into()));
-                        ExitCode::from(code)
-                    }
-                },
-            );
+            let status = status::run(args.config.as_deref(), args.json, window);
+            return Ok(exit_code("status", status));
+        }
+        Command::Session(SessionCommand::Start(args)) => {
+            let start = operate::Start {
+                hair_length_mm: args.hair_length,
+                strategy: args.strategy.map(|s| s.strategy()),
+                wig: args.wig.clone(),
+                wait: args.wait,
+            };
+            let result = Bus::open(args.config.as_deref(), "session")
+                .and_then(|bus| operate::session_start(&bus, &start, args.json));
+            return Ok(exit_code("session start", result));
+        }
+        Command::Session(SessionCommand::Stop(args)) => {
+            let result = Bus::open(args.config.as_deref(), "session")
+                .and_then(|bus| operate::session_stop(&bus, args.json));
+            return Ok(exit_code("session stop", result));
+        }
+        Command::Stop(args) => {
+            let result = Bus::open(args.config.as_deref(), "stop")
+                .and_then(|bus| operate::emergency_stop(&bus, args.json));
+            return Ok(exit_code("stop", result));
+        }
+        Command::Clear(args) => {
+            let result = Bus::open(args.config.as_deref(), "clear")
+                .and_then(|bus| operate::clear(&bus, args.json));
+            return Ok(exit_code("clear", result));
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// An operator's command's exit code: its own, or its error's, printed.
+fn exit_code(command: &str, result: Result<ExitCode, BusError>) -> ExitCode {
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            let code = e.exit_code();
+            eprintln!("detangle {command}: {}", with_causes(&e.into()));
+            ExitCode::from(code)
+        }
+    }
 }
 
 #[cfg(test)]

@@ -11,23 +11,16 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use crate::bus::{self, BusError, ConfigSource, INSTALLED_CONFIG, subscribe, take};
 use detangle_shared::Config;
 use detangle_shared::clock;
-use detangle_shared::config::{ConfigError, IpcConfig};
-use detangle_shared::ipc::{self, Service, Topic};
+use detangle_shared::config::IpcConfig;
+use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
     SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
 };
-use iceoryx2::node::NodeCreationFailure;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use serde::Serialize;
-
-/// The configuration `deploy/install.sh` installs and the systemd units
-/// read: what `status` reads when no `--config` is given and it exists.
-pub const INSTALLED_CONFIG: &str = "/etc/detangle/detangle.toml";
 
 /// The processes of every session: each is reported, alive or missing.
 /// Any other role (the simulated rig, a live view) is reported when its
@@ -43,118 +36,7 @@ pub const EXPECTED: [Role; 6] = [
 
 /// Exit code: every expected process is alive.
 pub const EXIT_ALL_ALIVE: u8 = 0;
-/// Exit code: the instance answered, but an expected process is missing.
-pub const EXIT_MISSING: u8 = 3;
-/// Exit code: no instance runs (no heartbeat within the window).
-pub const EXIT_NO_INSTANCE: u8 = 4;
-/// Exit code: the channels (or the configuration) may not be opened.
-pub const EXIT_PERMISSION: u8 = 5;
-
-/// Why the status could not be read.
-#[derive(Debug, thiserror::Error)]
-pub enum StatusError {
-    /// The configuration could not be read or is invalid.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// This user may not open the configuration or the channels.
-    #[error(
-        "permission denied on {what}: iceoryx2 keeps the channels to their owner, the services' \
-         user `detangle`, whatever the umask; a member of group `detangle` reads them with \
-         `sudo -u detangle detangle status` (allowed without a password by \
-         /etc/sudoers.d/detangle); ask to join group `detangle` if you are not a member"
-    )]
-    PermissionDenied {
-        /// The file, directory or channel refused.
-        what: String,
-    },
-    /// Nothing runs on the instance the configuration names.
-    #[error(
-        "no detangle instance runs with ipc.prefix {prefix:?} and ipc.root_path {root_path:?} \
-         ({config}): {why}"
-    )]
-    NoInstance {
-        /// `ipc.prefix` looked at (`/dev/shm/<prefix>…`).
-        prefix: String,
-        /// `ipc.root_path` looked at.
-        root_path: String,
-        /// Which configuration named them.
-        config: String,
-        /// What was missing.
-        why: String,
-    },
-    /// iceoryx2 refused for another reason.
-    #[error("cannot open {what}: {error}")]
-    Open {
-        /// The node or channel.
-        what: String,
-        /// What iceoryx2 said.
-        error: String,
-    },
-}
-
-impl StatusError {
-    /// The exit code the help documents for this error.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            StatusError::PermissionDenied { .. } => EXIT_PERMISSION,
-            StatusError::NoInstance { .. } => EXIT_NO_INSTANCE,
-            StatusError::Config(_) | StatusError::Open { .. } => 1,
-        }
-    }
-}
-
-/// Which configuration was used.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ConfigSource {
-    /// The file given with `--config`.
-    Given(PathBuf),
-    /// The installed file, found without `--config`.
-    Installed(PathBuf),
-    /// No file: the built-in defaults.
-    Defaults,
-}
-
-impl ConfigSource {
-    /// `given` if there is one, else `installed` if it exists, else the defaults.
-    pub fn choose(given: Option<&Path>, installed: &Path) -> ConfigSource {
-        match given {
-            Some(path) => ConfigSource::Given(path.to_path_buf()),
-            None if installed.exists() => ConfigSource::Installed(installed.to_path_buf()),
-            None => ConfigSource::Defaults,
-        }
-    }
-
-    /// The file, if any.
-    pub fn path(&self) -> Option<&Path> {
-        match self {
-            ConfigSource::Given(p) | ConfigSource::Installed(p) => Some(p),
-            ConfigSource::Defaults => None,
-        }
-    }
-
-    /// How the screen names it.
-    pub fn describe(&self) -> String {
-        match self {
-            ConfigSource::Given(p) => format!("configuration {}", p.display()),
-            ConfigSource::Installed(p) => format!("configuration {} (installed)", p.display()),
-            ConfigSource::Defaults => format!("built-in defaults ({INSTALLED_CONFIG} not found)"),
-        }
-    }
-
-    /// Loads it; a file this user may not read is a permission error.
-    pub fn load(&self) -> Result<Config, StatusError> {
-        Config::load(self.path()).map_err(|e| match &e {
-            ConfigError::Read { path, source }
-                if source.kind() == std::io::ErrorKind::PermissionDenied =>
-            {
-                StatusError::PermissionDenied {
-                    what: format!("the configuration {}", path.display()),
-                }
-            }
-            _ => StatusError::Config(e),
-        })
-    }
-}
+pub use crate::bus::{EXIT_MISSING, EXIT_NO_INSTANCE, EXIT_PERMISSION};
 
 /// The latest of everything heard in the window.
 #[derive(Debug, Default, Clone)]
@@ -186,114 +68,16 @@ impl Heard {
     }
 }
 
-/// A subscriber of `T` on the instance, if its topic exists.
-type Port<T> = Option<Subscriber<Service, T, ()>>;
-
-/// Subscribes to `topic` if it exists, taking its settings as they are:
-/// `status` never creates a topic.
-fn subscribe<T>(
-    node: &Node<Service>,
-    topic: &Topic<T>,
-    prefix: &str,
-) -> Result<Port<T>, StatusError>
-where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
-{
-    let name = ServiceName::new(topic.name).map_err(|e| StatusError::Open {
-        what: topic.name.into(),
-        error: format!("{e:?}"),
-    })?;
-    let service = match node.service_builder(&name).publish_subscribe::<T>().open() {
-        Ok(service) => service,
-        Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
-        Err(PublishSubscribeOpenError::InsufficientPermissions) => {
-            return Err(StatusError::PermissionDenied {
-                what: format!("the channel {} (/dev/shm/{prefix}…)", topic.name),
-            });
-        }
-        Err(e) => {
-            return Err(StatusError::Open {
-                what: format!("the channel {}", topic.name),
-                error: format!("{e:?}"),
-            });
-        }
-    };
-    let buffer = topic
-        .buffer
-        .min(service.static_config().subscriber_max_buffer_size());
-    service
-        .subscriber_builder()
-        .buffer_size(buffer)
-        .create()
-        .map(Some)
-        .map_err(|e| StatusError::Open {
-            what: format!("a subscriber of {}", topic.name),
-            error: format!("{e:?}"),
-        })
-}
-
-/// Takes what waits on `port`.
-fn take<T>(port: &Port<T>, each: impl FnMut(&T))
-where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
-{
-    if let Some(port) = port {
-        ipc::drain(port, each);
-    }
-}
-
-/// True when this process may create its node's files under `root`.
-fn writable(root: &Path) -> bool {
-    use nix::unistd::{AccessFlags, access};
-    access(root, AccessFlags::W_OK | AccessFlags::X_OK).is_ok()
-}
-
 /// Listens to the instance `ipc` names for `window`, without creating
 /// anything there but this process's own node.
-pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<Heard, StatusError> {
-    let no_instance = |why: String| StatusError::NoInstance {
+pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<Heard, BusError> {
+    let no_instance = |why: String| BusError::NoInstance {
         prefix: ipc.prefix.clone(),
         root_path: ipc.root_path.clone(),
         config: config_name.into(),
         why,
     };
-    let root = Path::new(&ipc.root_path);
-    match std::fs::metadata(root) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(no_instance(format!(
-                "{} does not exist, so no process has started there",
-                root.display()
-            )));
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
-            return Err(StatusError::PermissionDenied {
-                what: format!("the iceoryx2 root path {}", root.display()),
-            });
-        }
-        _ => {}
-    }
-    set_log_level(LogLevel::Fatal);
-    let config = ipc::iceoryx_config(ipc).map_err(|e| StatusError::Open {
-        what: "the iceoryx2 configuration".into(),
-        error: e.to_string(),
-    })?;
-    let node = NodeBuilder::new()
-        .name(&NodeName::new("detangle-status").expect("a valid node name"))
-        .config(&config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Service>()
-        .map_err(|e| match e {
-            // iceoryx2 may call a directory it cannot write an internal error.
-            _ if e == NodeCreationFailure::InsufficientPermissions || !writable(root) => {
-                StatusError::PermissionDenied {
-                    what: format!("the iceoryx2 root path {}", root.display()),
-                }
-            }
-            other => StatusError::Open {
-                what: format!("a node in {}", root.display()),
-                error: format!("{other:?}"),
-            },
-        })?;
+    let node = bus::node(ipc, "detangle-status", config_name)?;
     let prefix = &ipc.prefix;
     let Some(heartbeats) = subscribe(&node, &ipc::HEARTBEAT, prefix)? else {
         return Err(no_instance(format!(
@@ -763,7 +547,7 @@ pub fn render(status: &Status, source: &ConfigSource) -> String {
 
 /// Reads the status once and prints it (as JSON with `json`); the exit
 /// code says whether every expected process is alive.
-pub fn run(given: Option<&Path>, json: bool, window: Duration) -> Result<ExitCode, StatusError> {
+pub fn run(given: Option<&Path>, json: bool, window: Duration) -> Result<ExitCode, BusError> {
     let source = ConfigSource::choose(given, Path::new(INSTALLED_CONFIG));
     let config = source.load()?;
     let heard = listen(&config.ipc, &source.describe(), window)?;

@@ -17,7 +17,8 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use crate::config::IpcConfig;
 use crate::messages::{
     ArmState, ClearRequest, CurlEstimate, ForceSample, FrameHeader, Heartbeat, Lease, RigCommand,
-    SafetyState, SensorHealth, StopReport, StrokeCommand, StrokeReport, TareRequest,
+    SafetyState, SensorHealth, SessionRequest, SessionState, StopReport, StopRequest,
+    StrokeCommand, StrokeReport, TareRequest,
 };
 
 /// The iceoryx2 service flavour detangle uses: shared memory between processes.
@@ -76,6 +77,15 @@ pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v3/stroke-re
 
 /// Requests to clear a latched STOP, controller (or operator) → watchdog.
 pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v2/clear-request", 16, 0, 4);
+/// Requests to latch a STOP, operator (`detangle stop`) or arm bridge (a
+/// firmware alarm) → watchdog; the sender rings [`REQUEST_EVENT`] after.
+pub const STOP_REQUEST: Topic<StopRequest> = Topic::new("detangle/v1/stop-request", 16, 0, 4);
+/// Requests to start or end a session, operator → controller.
+pub const SESSION_REQUEST: Topic<SessionRequest> =
+    Topic::new("detangle/v1/session-request", 16, 0, 4);
+/// The sessions' state and the answer to the last request, controller →
+/// operator and recorder; a late subscriber gets the latest.
+pub const SESSION: Topic<SessionState> = Topic::new("detangle/v1/session", 64, 1, 2);
 /// Leases on the running motion, controller → arm bridge.
 pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
 /// Every STOP the arm bridge carried out, with its timing.
@@ -165,6 +175,12 @@ pub const FORCE_EVENT: Event = Event {
 /// Rung by the watchdog the instant it latches a STOP; the arm bridge's stop thread sleeps on it.
 pub const STOP_EVENT: Event = Event {
     name: "detangle/v1/stop-event",
+};
+/// Rung after a request to the watchdog ([`STOP_REQUEST`], [`CLEAR_REQUEST`]),
+/// so that it answers at once and not only at its next sample (a 10 Hz
+/// load cell would leave an operator's stop waiting up to 100 ms).
+pub const REQUEST_EVENT: Event = Event {
+    name: "detangle/v1/watchdog-request-event",
 };
 
 const MAX_SUBSCRIBERS: usize = 8;

@@ -19,6 +19,7 @@ use schemars::JsonSchema;
 use serde::Serialize;
 
 use crate::clock;
+use crate::config::Strategy;
 
 /// When a message was made and where it stands in its publisher's sequence.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, JsonSchema)]
@@ -350,7 +351,7 @@ pub enum ArmPhase {
 /// What the arm bridge reports about the arm.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.ArmState")]
+#[type_name("detangle.v2.ArmState")]
 pub struct ArmState {
     /// Stamped when the arm's status was read.
     pub stamp: Stamp,
@@ -369,7 +370,7 @@ pub struct ArmState {
 /// Why a STOP was latched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.StopCause")]
+#[type_name("detangle.v3.StopCause")]
 pub enum StopCause {
     /// No STOP.
     None,
@@ -399,6 +400,13 @@ pub enum StopCause {
     /// A withdrawal of the brush, allowed while latched, was ended: the pull
     /// rose while the brush was backed out of a snag.
     PullRose,
+    /// The operator's emergency stop (`detangle stop`); only the operator's
+    /// `detangle clear` clears it.
+    OperatorStop,
+    /// The arm's firmware raised an alarm (GRBL `ALARM:n`) and locked
+    /// itself; it is unlocked by hand, and only the operator's `detangle
+    /// clear` clears the STOP.
+    ArmAlarm,
 }
 
 impl StopCause {
@@ -417,7 +425,15 @@ impl StopCause {
             StopCause::WatchdogSilent => "the watchdog went silent",
             StopCause::LeaseExpired => "the controller's lease ran out",
             StopCause::PullRose => "the pull rose while the brush was withdrawn",
+            StopCause::OperatorStop => "the operator's emergency stop",
+            StopCause::ArmAlarm => "the arm's firmware raised an alarm",
         }
+    }
+
+    /// True for the causes a person must clear: the controller's clear
+    /// requests are refused for them, and no session starts over them.
+    pub fn operator_clears(self) -> bool {
+        matches!(self, StopCause::OperatorStop | StopCause::ArmAlarm)
     }
 }
 
@@ -425,7 +441,7 @@ impl StopCause {
 /// that its absence is noticed.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.SafetyState")]
+#[type_name("detangle.v3.SafetyState")]
 pub struct SafetyState {
     /// Stamped when the watchdog published it.
     pub stamp: Stamp,
@@ -449,7 +465,7 @@ pub struct SafetyState {
 /// Why the watchdog refused to clear a STOP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.ClearRefusal")]
+#[type_name("detangle.v3.ClearRefusal")]
 pub enum ClearRefusal {
     /// Not refused: the STOP was cleared (or there was nothing to answer).
     None,
@@ -466,6 +482,9 @@ pub enum ClearRefusal {
     /// The load cell's line froze and has shown no life since (its counter
     /// or its reading unchanged).
     SensorStuck,
+    /// The STOP's cause is one a person clears ([`StopCause::operator_clears`])
+    /// and the request did not come from the operator.
+    OperatorClears,
 }
 
 impl ClearRefusal {
@@ -481,6 +500,9 @@ impl ClearRefusal {
             ClearRefusal::NoSamples => "valid force samples are not arriving",
             ClearRefusal::SensorGone => "the sensor process is gone",
             ClearRefusal::SensorStuck => "the load cell froze and has not counted or changed since",
+            ClearRefusal::OperatorClears => {
+                "this STOP is cleared only by the operator (`detangle clear`)"
+            }
         }
     }
 }
@@ -489,7 +511,7 @@ impl ClearRefusal {
 /// the next [`SafetyState`], which names this request's sequence number.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.ClearRequest")]
+#[type_name("detangle.v3.ClearRequest")]
 pub struct ClearRequest {
     /// Stamped when sent; the sequence number identifies the request.
     pub stamp: Stamp,
@@ -498,6 +520,24 @@ pub struct ClearRequest {
     /// Asks leave to withdraw a snagged brush while the STOP stays latched,
     /// instead of a clear; the answer is [`SafetyState::withdraw_allowed`].
     pub withdraw: bool,
+}
+
+/// A request to the watchdog to latch a STOP: the operator's emergency
+/// stop, or the arm bridge's report that its firmware raised an alarm.
+/// Whoever sends one rings [`crate::ipc::REQUEST_EVENT`] after it, so that
+/// the watchdog acts on it at once rather than at its next sample.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.StopRequest")]
+pub struct StopRequest {
+    /// Stamped when sent: the stop latency is measured from here.
+    pub stamp: Stamp,
+    /// Who asks.
+    pub requester: Role,
+    /// The cause to latch: [`StopCause::OperatorStop`] or
+    /// [`StopCause::ArmAlarm`]; the watchdog latches any other as the
+    /// operator's stop.
+    pub cause: StopCause,
 }
 
 /// The controller's permission for the arm to go on with `stroke` until
@@ -519,7 +559,7 @@ pub struct Lease {
 /// along the stop path so that its latency can be measured and recorded.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.StopReport")]
+#[type_name("detangle.v2.StopReport")]
 pub struct StopReport {
     /// Stamped when published.
     pub stamp: Stamp,
@@ -544,7 +584,7 @@ pub struct StopReport {
 /// injection and the latency benchmark. Real hardware never listens to this.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.LineFault")]
+#[type_name("detangle.v3.LineFault")]
 pub enum LineFault {
     /// One sample of `force_n` (above F_T to trip a STOP).
     Spike,
@@ -571,12 +611,16 @@ pub enum LineFault {
     /// tangle, which a hair model whose resting brush pulls nothing never
     /// asks of them.
     Snag,
+    /// Not a fault: the rig takes its wig down and hangs the library's
+    /// `wig`-th, freshly tangled (`detangle session start --wig NAME`, as a
+    /// person would hang a wig on the real rig's mount).
+    HangWig,
 }
 
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v3.RigCommand")]
+#[type_name("detangle.v4.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,
@@ -589,12 +633,14 @@ pub struct RigCommand {
     pub duration_ms: u32,
     /// The kind of input a `Malformed` fault sends.
     pub bad_input: BadInput,
+    /// The wig a `HangWig` hangs: its place in the configuration's library.
+    pub wig: u32,
 }
 
 /// Which process a heartbeat comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.Role")]
+#[type_name("detangle.v2.Role")]
 pub enum Role {
     /// The load-cell reader.
     Sensor,
@@ -613,6 +659,9 @@ pub enum Role {
     /// The live view for Foxglove; not on the stop path, and not started
     /// by the demo unless asked (see [`Role::ALL`]).
     Live,
+    /// A person, through the operator's commands (`detangle session`,
+    /// `detangle stop`, `detangle clear`); no process has this role.
+    Operator,
 }
 
 impl Role {
@@ -639,6 +688,7 @@ impl Role {
             Role::Rig => "rig",
             Role::Recorder => "recorder",
             Role::Live => "live",
+            Role::Operator => "operator",
         }
     }
 }
@@ -646,7 +696,7 @@ impl Role {
 /// "I am alive and my channels are open", sent by every process at a fixed rate.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.Heartbeat")]
+#[type_name("detangle.v2.Heartbeat")]
 pub struct Heartbeat {
     /// Stamped when sent.
     pub stamp: Stamp,
@@ -659,7 +709,7 @@ pub struct Heartbeat {
 /// How a brushing session stands after a stroke.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.SessionOutcome")]
+#[type_name("detangle.v2.SessionOutcome")]
 pub enum SessionOutcome {
     /// More strokes follow.
     Brushing,
@@ -671,6 +721,8 @@ pub enum SessionOutcome {
     Stopped,
     /// The arm stopped answering or refused a motion.
     ArmFault,
+    /// The operator ended it (`detangle session stop`) after a stroke.
+    OperatorStopped,
 }
 
 impl SessionOutcome {
@@ -684,6 +736,7 @@ impl SessionOutcome {
             SessionOutcome::StrokeLimit => "not finished: the stroke limit was reached",
             SessionOutcome::Stopped => "not finished: the watchdog latched a STOP",
             SessionOutcome::ArmFault => "not finished: the arm did not complete a motion",
+            SessionOutcome::OperatorStopped => "not finished: stopped by the operator",
         }
     }
 }
@@ -691,7 +744,7 @@ impl SessionOutcome {
 /// The controller's account of one completed stroke.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.StrokeReport")]
+#[type_name("detangle.v3.StrokeReport")]
 pub struct StrokeReport {
     /// Stamped when the stroke ended.
     pub stamp: Stamp,
@@ -716,6 +769,117 @@ pub struct StrokeReport {
     pub outcome: SessionOutcome,
     /// The STOP cause when `stopped`.
     pub stop_cause: StopCause,
+}
+
+/// What the operator asks of the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionAction")]
+pub enum SessionAction {
+    /// Start a session (refused while one runs, a process is not ready or
+    /// a STOP is latched).
+    Start,
+    /// End the running session after its current stroke, and park.
+    Stop,
+}
+
+/// The operator's request to start or end a session (`detangle session
+/// start`, `detangle session stop`). Nothing moves but on one: every
+/// process starts at rest. The answer is the next [`SessionState`] that
+/// names this request's sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionRequest")]
+pub struct SessionRequest {
+    /// Stamped when sent; the sequence number identifies the request.
+    pub stamp: Stamp,
+    /// Start or stop.
+    pub action: SessionAction,
+    /// The hair's length for this session, millimetres (a start's only).
+    pub hair_length_mm: f64,
+    /// The strategy for this session (a start's only).
+    pub strategy: Strategy,
+}
+
+/// Where the controller stands between sessions and in one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionPhase")]
+pub enum SessionPhase {
+    /// No session runs; the arm is at rest and waits for a start.
+    Idle,
+    /// A session is brushing.
+    Running,
+    /// The operator asked the session to stop: it ends after the current
+    /// stroke and parks.
+    Stopping,
+}
+
+/// Why the controller refused a session request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionRefusal")]
+pub enum SessionRefusal {
+    /// Not refused (or nothing to answer).
+    None,
+    /// A process is not ready: [`SessionState::not_ready`] names it.
+    NotReady,
+    /// A STOP is latched: [`SessionState::latched_cause`] gives its cause.
+    Latched,
+    /// A session is already running.
+    AlreadyRunning,
+    /// A stop was asked with no session running.
+    NotRunning,
+    /// The hair length is outside what the controller takes.
+    BadHairLength,
+}
+
+impl SessionRefusal {
+    /// A sentence for the operator.
+    pub fn describe(self) -> &'static str {
+        match self {
+            SessionRefusal::None => "accepted",
+            SessionRefusal::NotReady => "a process is not ready",
+            SessionRefusal::Latched => "a STOP is latched",
+            SessionRefusal::AlreadyRunning => "a session is already running",
+            SessionRefusal::NotRunning => "no session is running",
+            SessionRefusal::BadHairLength => "the hair length is out of range",
+        }
+    }
+}
+
+/// The controller's account of the sessions: the running one, or the last
+/// one and how it ended; and its answer to the last request. Published on
+/// every change and once a second, with history 1 so a late reader (the
+/// operator's commands, the recorder) gets the current state.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
+#[repr(C)]
+#[type_name("detangle.v1.SessionState")]
+pub struct SessionState {
+    /// Stamped when published.
+    pub stamp: Stamp,
+    /// The running or last session's id (0 before the first): its start in
+    /// milliseconds since the Unix epoch, which names its recording.
+    pub session_id: u64,
+    /// Idle, running or stopping.
+    pub phase: SessionPhase,
+    /// How the session stands: [`SessionOutcome::Brushing`] while it runs,
+    /// then how it ended.
+    pub outcome: SessionOutcome,
+    /// The running or last session's hair length, millimetres.
+    pub hair_length_mm: f64,
+    /// The running or last session's strategy.
+    pub strategy: Strategy,
+    /// Strokes so far in the running or last session.
+    pub strokes: u32,
+    /// Sequence number of the last request answered (0 for none).
+    pub request: u64,
+    /// Why that request was refused; [`SessionRefusal::None`] when accepted.
+    pub refusal: SessionRefusal,
+    /// With [`SessionRefusal::NotReady`]: which process.
+    pub not_ready: Role,
+    /// With [`SessionRefusal::Latched`]: the STOP's cause.
+    pub latched_cause: StopCause,
 }
 
 #[cfg(test)]

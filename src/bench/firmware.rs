@@ -208,6 +208,7 @@ fn drive(
                 force_n: 2.0 * config.session.pain_threshold_n,
                 duration_ms: 0,
                 bad_input: BadInput::Empty,
+                wig: 0,
             },
         );
         // The arm brakes: wait until the record can show its last motion.

@@ -376,6 +376,7 @@ fn drive_trips(
             force_n: spike_n,
             duration_ms: 0,
             bad_input: BadInput::Empty,
+            wig: 0,
         };
         ipc::send(&rig, command);
         let deadline = Instant::now() + TRIP_TIMEOUT;

@@ -73,6 +73,7 @@ fn rig_command(
         force_n,
         duration_ms,
         bad_input: BadInput::Empty,
+        wig: 0,
     }
 }
 
@@ -115,7 +116,7 @@ fn stop_bound_ms(role: Role, config: &Config) -> Option<f64> {
         Role::Controller => config.controller.lease_ms,
         // The running segment and the one queued behind it.
         Role::Arm => 1000.0 * 2.0 * config.arm.segment_mm / speed,
-        Role::Camera | Role::Rig | Role::Recorder | Role::Live => return None,
+        Role::Camera | Role::Rig | Role::Recorder | Role::Live | Role::Operator => return None,
     };
     Some(noticed + braking_ms(config))
 }

@@ -101,6 +101,7 @@ impl LoadCellLine {
             force_n: 0.0,
             duration_ms,
             bad_input,
+            wig: 0,
         };
         ipc::send(&self.ports.as_ref().unwrap().rig, command);
     }
@@ -408,6 +409,7 @@ fn calibrate_finds_the_boards_zero_and_scale_and_keeps_the_rest_of_the_file() {
         force_n: 0.5 * detangle::calibrate::G,
         duration_ms: 0,
         bad_input: BadInput::Empty,
+        wig: 0,
     };
     ipc::send(&rig, load);
     std::thread::sleep(Duration::from_millis(100));

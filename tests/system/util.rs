@@ -7,12 +7,13 @@ use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
 use detangle::launch::{self, Leftovers, System};
+use detangle::operate::Start;
 use detangle_shared::Config;
 use detangle_shared::clock;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ArmPhase, ArmState, ForceSample, Heartbeat, Role, SafetyState, SensorHealth, SessionOutcome,
-    StopReport, StrokeReport,
+    SessionState, StopReport, StrokeReport,
 };
 use detangle_shared::process::Shutdown;
 use detangle_testkit::{unique_prefix, wait_until};
@@ -90,8 +91,17 @@ pub struct Harness {
 }
 
 impl Harness {
-    /// Starts every process with `config` in `dir` and waits until all are ready.
+    /// Starts every process with `config` in `dir`, waits until all are
+    /// ready, and starts a session as an operator would.
     pub fn start(config: Config, dir: &Path) -> Harness {
+        let mut h = Harness::start_idle(config, dir);
+        h.start_session(&Start::default());
+        h
+    }
+
+    /// Starts every process with `config` in `dir` and waits until all are
+    /// ready, starting no session: everything stays at rest.
+    pub fn start_idle(config: Config, dir: &Path) -> Harness {
         let mut system = System::start(config, &bin_dir(), dir).unwrap();
         let seen = Observer::new(&system);
         system
@@ -102,6 +112,14 @@ impl Harness {
             seen,
             dir: dir.to_path_buf(),
         }
+    }
+
+    /// Starts the session `start` describes, as `detangle session start`
+    /// does, once every process is ready for it; returns its state.
+    pub fn start_session(&mut self, start: &Start) -> SessionState {
+        self.system
+            .start_session(start, Duration::from_secs(60), &shutdown())
+            .unwrap_or_else(|e| panic!("{e}; logs in {}", self.dir.display()))
     }
 
     /// Collects messages for `duration`.
@@ -183,6 +201,8 @@ pub struct Observer {
     pub heartbeats: Vec<Heartbeat>,
     /// Every health report of the sensor.
     pub sensor: Vec<SensorHealth>,
+    /// Every state of the sessions the controller published.
+    pub sessions: Vec<SessionState>,
     pain_threshold_n: f64,
 }
 
@@ -195,6 +215,7 @@ struct Ports {
     reports: Subscriber<Service, StrokeReport, ()>,
     heartbeats: Subscriber<Service, Heartbeat, ()>,
     sensor: Subscriber<Service, SensorHealth, ()>,
+    sessions: Subscriber<Service, SessionState, ()>,
 }
 
 impl Observer {
@@ -209,6 +230,7 @@ impl Observer {
                 reports: ipc::subscriber(node, &ipc::STROKE_REPORT).unwrap(),
                 heartbeats: ipc::subscriber(node, &ipc::HEARTBEAT).unwrap(),
                 sensor: ipc::subscriber(node, &ipc::SENSOR_HEALTH).unwrap(),
+                sessions: ipc::subscriber(node, &ipc::SESSION).unwrap(),
             }),
             safety: vec![],
             stops: vec![],
@@ -218,6 +240,7 @@ impl Observer {
             reports: vec![],
             heartbeats: vec![],
             sensor: vec![],
+            sessions: vec![],
             pain_threshold_n: system.config().session.pain_threshold_n,
         }
     }
@@ -240,6 +263,7 @@ impl Observer {
         ipc::drain(&ports.reports, |r| self.reports.push(*r));
         ipc::drain(&ports.heartbeats, |h| self.heartbeats.push(*h));
         ipc::drain(&ports.sensor, |h| self.sensor.push(*h));
+        ipc::drain(&ports.sessions, |s| self.sessions.push(*s));
     }
 
     /// True while the arm reports that it is brushing down through the hair.

@@ -45,6 +45,14 @@ impl Session<'_> {
             if !latched && self.view.arm_ready() {
                 return Ok(());
             }
+            if let Some(cause) = self.view.latched().filter(|c| c.operator_clears()) {
+                // The operator's stop or an arm alarm: a person clears it.
+                let why = format!(
+                    "{}: only the operator's `detangle clear` clears it",
+                    cause.describe()
+                );
+                return Err(Halt::Outcome(SessionOutcome::Stopped, why));
+            }
             if refusal != ClearRefusal::ForceTooHigh {
                 too_high_since = None;
             } else if too_high_since.is_none() {
@@ -151,6 +159,7 @@ impl Session<'_> {
             withdraw,
         };
         ipc::send(&self.ports.clears, request);
+        ipc::notify(&self.ports.requests_rung);
         stamp.sequence
     }
 }

@@ -2,6 +2,11 @@
 //! stroke through the arm bridge, reads each stroke's peak force from the
 //! force samples, and stops when the finish test of eq. (4) holds.
 //!
+//! It starts at rest and moves nothing until an operator asks: each
+//! session begins on a start request and ends on its own, on a STOP that
+//! will not clear, or after the stroke under way when the operator asks it
+//! to stop; any number run one after another ([`operator`]).
+//!
 //! It is not on the stop path: the watchdog stops the arm without it. It
 //! notices a STOP, asks the watchdog to clear it once the force is calm
 //! (`clear.rs`), and carries out what the session's policy
@@ -13,6 +18,7 @@
 pub mod adaptive;
 pub mod algorithm;
 mod clear;
+mod operator;
 pub mod policy;
 
 use std::error::Error;
@@ -23,14 +29,15 @@ use detangle_shared::config::{Config, Section, SessionConfig};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ArmPhase, ArmState, ClearRequest, CurlEstimate, ForceSample, Lease, MotionKind, SafetyState,
-    SensorHealth, SessionOutcome, Stamper, StopCause, StrokeCommand, StrokeReport, TareOutcome,
-    TareRequest,
+    SensorHealth, SessionOutcome, SessionRequest, SessionState, Stamper, StopCause, StrokeCommand,
+    StrokeReport, TareOutcome, TareRequest,
 };
 use detangle_shared::process::Context;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use policy::{Recovery, SectionPolicy, SessionPolicy, StrokeEnd};
 
@@ -47,7 +54,11 @@ struct Ports {
     tares: Publisher<Service, TareRequest, ()>,
     leases: Publisher<Service, Lease, ()>,
     clears: Publisher<Service, ClearRequest, ()>,
+    /// Rung after each clear request, for the watchdog to answer at once.
+    requests_rung: Notifier<Service>,
     reports: Publisher<Service, StrokeReport, ()>,
+    session_requests: Subscriber<Service, SessionRequest, ()>,
+    sessions: Publisher<Service, SessionState, ()>,
 }
 
 /// The latest of everything the controller listens to.
@@ -59,16 +70,24 @@ struct View {
     sensor: Option<SensorHealth>,
     peak_n: f64,
     samples: u64,
+    /// When the last force sample and the last safety state arrived.
+    last_sample: Option<Instant>,
+    last_safety: Option<Instant>,
 }
 
 impl View {
     fn update(&mut self, ports: &Ports) {
         ipc::drain(&ports.curl, |c| self.curl = Some(*c));
-        ipc::drain(&ports.safety, |s| self.safety = Some(*s));
+        let now = Instant::now();
+        ipc::drain(&ports.safety, |s| {
+            self.safety = Some(*s);
+            self.last_safety = Some(now);
+        });
         ipc::drain(&ports.arm, |a| self.arm = Some(*a));
         ipc::drain(&ports.sensor, |h| self.sensor = Some(*h));
         ipc::drain(&ports.forces, |f| {
             self.samples += 1;
+            self.last_sample = Some(now);
             self.peak_n = self.peak_n.max(f.force_n);
         });
     }
@@ -105,9 +124,9 @@ enum Halt {
     Outcome(SessionOutcome, String),
 }
 
-/// Runs one brushing session, then idles until shutdown.
+/// Waits at rest for an operator's start, runs that session, and waits
+/// again, until shutdown.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
-    let command_service = ipc::open(&ctx.node, &ipc::STROKE_COMMAND)?;
     let ports = Ports {
         curl: ipc::subscriber(&ctx.node, &ipc::CURL)?,
         forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
@@ -118,12 +137,19 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         tares: ipc::publisher(&ctx.node, &ipc::TARE_REQUEST)?,
         leases: ipc::publisher(&ctx.node, &ipc::LEASE)?,
         clears: ipc::publisher(&ctx.node, &ipc::CLEAR_REQUEST)?,
+        requests_rung: ipc::notifier(&ctx.node, &ipc::REQUEST_EVENT)?,
         reports: ipc::publisher(&ctx.node, &ipc::STROKE_REPORT)?,
+        session_requests: ipc::subscriber(&ctx.node, &ipc::SESSION_REQUEST)?,
+        sessions: ipc::publisher(&ctx.node, &ipc::SESSION)?,
     };
+    let operator = operator::Operator::new(&ctx.config);
     let mut session = Session {
+        command_service: ipc::open(&ctx.node, &ipc::STROKE_COMMAND)?,
+        config: ctx.config.clone(),
         ctx,
         ports,
         view: View::default(),
+        operator,
         motions: Stamper::default(),
         commands: Stamper::default(),
         leases: Stamper::default(),
@@ -131,42 +157,25 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         reports: Stamper::default(),
         y_mm: 0.0,
     };
-
-    // Ready: the curl ratio is known, the arm bridge is connected and
-    // listens, force samples flow. The watchdog starts latched, so the arm
-    // reports itself stopped until the session's first clear.
-    let mut waiting_since = Instant::now();
+    session.publish_state();
+    tracing::info!("at rest: nothing moves until an operator starts a session");
     loop {
         if session.idle_step() {
             return Ok(());
         }
-        let view = &session.view;
-        let listening = command_service.dynamic_config().number_of_subscribers() > 0;
-        let arm_connected = view.arm.is_some_and(|a| a.phase != ArmPhase::Connecting);
-        if view.curl.is_some() && arm_connected && listening && view.samples > 0 {
-            break;
+        if !session.operator.take_start() {
+            continue;
         }
-        if waiting_since.elapsed() > Duration::from_secs(5) {
-            tracing::info!(
-                curl = view.curl.is_some(),
-                arm_connected,
-                force_samples = view.samples,
-                "waiting to start"
-            );
-            waiting_since = Instant::now();
-        }
+        let outcome = match session.brush() {
+            Ok(outcome) => outcome,
+            Err(Halt::Interrupted) => return Ok(()),
+            Err(Halt::Outcome(outcome, why)) => {
+                tracing::warn!(outcome = outcome.describe(), why, "session over");
+                outcome
+            }
+        };
+        session.end(outcome);
     }
-
-    match session.brush() {
-        Ok(()) | Err(Halt::Interrupted) => {}
-        Err(Halt::Outcome(outcome, why)) => {
-            tracing::warn!(outcome = outcome.describe(), why, "session over");
-        }
-    }
-    while !session.idle_step() {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    Ok(())
 }
 
 /// What a session counts across its sections.
@@ -176,11 +185,18 @@ struct SessionRun {
     policy: SessionPolicy,
 }
 
-/// One brushing session and everything it talks to.
+/// The controller: the session it runs, and everything it talks to.
 struct Session<'a> {
     ctx: &'a mut Context,
+    /// The configuration with the running session's hair length and
+    /// strategy, as its start request asked.
+    config: Config,
     ports: Ports,
+    /// The arm bridge's commands: whether it listens.
+    command_service: PortFactory<Service, StrokeCommand, ()>,
     view: View,
+    /// The operator's requests and the sessions' state.
+    operator: operator::Operator,
     motions: Stamper,
     commands: Stamper,
     leases: Stamper,
@@ -192,7 +208,7 @@ struct Session<'a> {
 
 impl Session<'_> {
     fn config(&self) -> &Config {
-        &self.ctx.config
+        &self.config
     }
 
     /// One look around while waiting: heartbeat, fresh messages, a short
@@ -200,11 +216,17 @@ impl Session<'_> {
     fn idle_step(&mut self) -> bool {
         self.ctx.heartbeat.tick();
         self.view.update(&self.ports);
-        // A subscriber that came late (`detangle status`) gets the last
-        // stroke report only when the publisher connects to it, which
-        // `send` alone does once per stroke.
-        if let Err(e) = self.ports.reports.update_connections() {
-            tracing::warn!(error = ?e, "updating the stroke reports' connections failed");
+        self.answer_requests();
+        // A subscriber that came late (`detangle status`, an operator's
+        // command) gets the last report or state only when the publisher
+        // connects to it, which `send` alone does once per message.
+        for port in [
+            &self.ports.reports as &dyn UpdateConnections,
+            &self.ports.sessions,
+        ] {
+            if let Err(e) = port.update_connections() {
+                tracing::warn!(error = ?e, "updating connections failed");
+            }
         }
         std::thread::sleep(POLL);
         self.ctx.shutdown.requested()
@@ -212,7 +234,8 @@ impl Session<'_> {
 
     /// Every section of the head in turn, each from its first stroke to its
     /// finish test (or the stroke limit).
-    fn brush(&mut self) -> Result<(), Halt> {
+    /// Returns how the session ended, as its last report says.
+    fn brush(&mut self) -> Result<SessionOutcome, Halt> {
         let camera_curl = self.view.curl.map(|c| c.curl_ratio).unwrap_or_default();
         let sections = self.config().sections();
         let mut run = SessionRun {
@@ -231,11 +254,10 @@ impl Session<'_> {
             let curl_ratio = section.curl_ratio.unwrap_or(camera_curl);
             let outcome = self.brush_section(index as u32, section, curl_ratio, last, &mut run)?;
             if !SessionPolicy::next_section(outcome, last) {
-                tracing::info!(outcome = outcome.describe(), "session over");
-                return Ok(());
+                break;
             }
         }
-        Ok(())
+        Ok(self.operator.outcome())
     }
 
     /// One section, from its first stroke to the end of its brushing;
@@ -310,6 +332,10 @@ impl Session<'_> {
                     tracing::warn!(why, "cannot go on");
                     *halted
                 }
+                // The operator asked the session to end after this stroke.
+                _ if step.outcome == SessionOutcome::Brushing && self.operator.stopping() => {
+                    SessionOutcome::OperatorStopped
+                }
                 _ => step.outcome,
             };
             let close = run.policy.close(outcome, last);
@@ -333,6 +359,8 @@ impl Session<'_> {
                 stop_cause,
             };
             ipc::send(&self.ports.reports, report);
+            self.operator.stroke_done(&report);
+            self.publish_state();
             if let Err(Halt::Interrupted) = recovered {
                 return Err(Halt::Interrupted);
             }

@@ -156,7 +156,8 @@ impl SectionPolicy {
 pub struct Close {
     /// The stroke ended its section: finished, or at the stroke limit.
     pub section_done: bool,
-    /// The brush is parked now, clear of the hair: the last section is done.
+    /// The brush is parked now, clear of the hair: the last section is
+    /// done, or the operator ended the session.
     pub park: bool,
     /// The session's outcome, as the stroke's report gives it.
     pub reported: SessionOutcome,
@@ -191,9 +192,12 @@ impl SessionPolicy {
             }
             outcome => outcome,
         };
+        // The operator's stop parks the brush as a finished session does;
+        // a STOP or a fault leaves the arm where it stands.
+        let operator_stopped = outcome == SessionOutcome::OperatorStopped;
         Close {
             section_done,
-            park: section_done && last,
+            park: (section_done && last) || operator_stopped,
             reported,
         }
     }
@@ -455,6 +459,20 @@ mod tests {
                 );
                 assert!(!SessionPolicy::next_section(outcome, last));
             }
+        }
+    }
+
+    #[test]
+    fn the_operators_stop_parks_and_ends_the_session_in_any_section() {
+        for last in [false, true] {
+            let mut session = SessionPolicy::default();
+            let close = session.close(SessionOutcome::OperatorStopped, last);
+            assert!(close.park && !close.section_done, "last {last}");
+            assert_eq!(close.reported, SessionOutcome::OperatorStopped);
+            assert!(!SessionPolicy::next_section(
+                SessionOutcome::OperatorStopped,
+                last
+            ));
         }
     }
 }

@@ -1,5 +1,8 @@
 //! The session recorder: subscribes to every service and writes each
-//! session to an MCAP file, every message as JSON on a channel named after
+//! session to an MCAP file of its own, named by the session's id and start
+//! time, from the controller's word that it started to its word that it
+//! ended ([`ipc::SESSION`]); between sessions it records nothing. Every
+//! message goes in as JSON on a channel named after
 //! its service, with its JSON Schema embedded, so that any MCAP reader
 //! (Foxglove among them) opens it. Beside them go the channels in
 //! Foxglove's well-known schemas that the live view serves too (see
@@ -24,7 +27,7 @@ use std::time::{Duration, Instant};
 use detangle_shared::Config;
 use detangle_shared::ipc::{self, Service, Topic};
 use detangle_shared::messages::{
-    CurlEstimate, FrameHeader, SessionOutcome, StrokeCommand, StrokeReport,
+    CurlEstimate, FrameHeader, SessionPhase, SessionState, StrokeCommand, StrokeReport,
 };
 use detangle_shared::process::Context;
 use detangle_view::{Limits, SafetyLog};
@@ -93,7 +96,9 @@ struct Taps {
     clears: Tap<detangle_shared::messages::ClearRequest>,
     tares: Tap<detangle_shared::messages::TareRequest>,
     stops: Tap<detangle_shared::messages::StopReport>,
+    stop_requests: Tap<detangle_shared::messages::StopRequest>,
     reports: Tap<StrokeReport>,
+    sessions: Tap<SessionState>,
     frames: ipc::FrameSubscriber,
     /// The latest frame, kept to attach to the next session's file too.
     last_frame: Option<(FrameHeader, Vec<u8>)>,
@@ -140,7 +145,9 @@ impl Taps {
             clears: Tap::open(ctx, &ipc::CLEAR_REQUEST)?,
             tares: Tap::open(ctx, &ipc::TARE_REQUEST)?,
             stops: Tap::open(ctx, &ipc::STOP_REPORT)?,
+            stop_requests: Tap::open(ctx, &ipc::STOP_REQUEST)?,
             reports: Tap::open(ctx, &ipc::STROKE_REPORT)?,
+            sessions: Tap::open(ctx, &ipc::SESSION)?,
             frames: ipc::frame_subscriber(&ctx.node)?,
             last_frame: None,
             attached: None,
@@ -150,9 +157,9 @@ impl Taps {
         })
     }
 
-    /// A new file for a session, with a channel for every service.
-    fn start(&mut self, config: &Config) -> Result<Recording, RecordingError> {
-        let mut recording = Recording::create(config)?;
+    /// A new file for the session `session_id`, with a channel for every service.
+    fn start(&mut self, config: &Config, session_id: u64) -> Result<Recording, RecordingError> {
+        let mut recording = Recording::create(config, session_id)?;
         self.force.add_to(&mut recording)?;
         self.sensor.add_to(&mut recording)?;
         self.curl.add_to(&mut recording)?;
@@ -163,7 +170,9 @@ impl Taps {
         self.clears.add_to(&mut recording)?;
         self.tares.add_to(&mut recording)?;
         self.stops.add_to(&mut recording)?;
+        self.stop_requests.add_to(&mut recording)?;
         self.reports.add_to(&mut recording)?;
+        self.sessions.add_to(&mut recording)?;
         self.view = ViewChannels {
             camera: recording.well_known_channel::<CompressedImage>(detangle_view::CAMERA)?,
             brush: recording.well_known_channel::<FrameTransform>(detangle_view::BRUSH)?,
@@ -197,8 +206,8 @@ impl Taps {
     /// Writes what the arm, the watchdog and the controller said in
     /// Foxglove's own schemas too: the brush's position, and a log line for
     /// each change of the safety state, each stop the arm carried out and
-    /// each stroke. True when a stroke's report ended the session.
-    fn drain_viewed(&mut self, recording: &mut Recording) -> Result<bool, RecordingError> {
+    /// each stroke.
+    fn drain_viewed(&mut self, recording: &mut Recording) -> Result<(), RecordingError> {
         let view = &self.view;
         let mut transforms = vec![];
         self.arm.drain(recording, |arm| {
@@ -214,15 +223,64 @@ impl Taps {
         self.stops.drain(recording, |report| {
             lines.push(detangle_view::stop_report_log(report))
         })?;
-        let mut session_over = false;
         self.reports.drain(recording, |report| {
-            session_over |= report.outcome != SessionOutcome::Brushing;
             lines.push(detangle_view::stroke_log(report));
         })?;
         for line in &lines {
             recording.write_well_known(view.log, line)?;
         }
-        Ok(session_over)
+        Ok(())
+    }
+
+    /// Writes everything waiting on every service into `recording`.
+    fn drain_all(
+        &mut self,
+        recording: &mut Recording,
+        config: &Config,
+    ) -> Result<(), RecordingError> {
+        self.commands.drain(recording, |_| {})?;
+        self.curl.drain(recording, |_| {})?;
+        self.attach_frames(recording)?;
+        self.force.drain(recording, |_| {})?;
+        self.sensor.drain(recording, |_| {})?;
+        self.leases.drain(recording, |_| {})?;
+        self.clears.drain(recording, |_| {})?;
+        self.stop_requests.drain(recording, |_| {})?;
+        self.tares.drain(recording, |_| {})?;
+        self.drain_viewed(recording)?;
+        if self.limits_written.elapsed() >= LIMITS_EVERY {
+            self.write_limits(recording, config)?;
+        }
+        Ok(())
+    }
+
+    /// Between sessions: lets everything waiting go, but for the latest
+    /// frame, which the next session's file starts with, and the safety
+    /// states, which the log lines of the next file follow on from.
+    fn discard_all(&mut self) {
+        let (mut frame, mut safety) = (None, None);
+        while let Ok(Some(sample)) = self.frames.receive() {
+            frame = Some((*sample.user_header(), sample.payload().to_vec()));
+        }
+        if frame.is_some() {
+            self.last_frame = frame;
+        }
+        ipc::drain(&self.safety.subscriber, |state| safety = Some(*state));
+        if let Some(state) = safety {
+            // Only the change to it is logged when the next file starts.
+            let _ = self.safety_log.next(&state);
+        }
+        ipc::drain(&self.force.subscriber, |_| {});
+        ipc::drain(&self.sensor.subscriber, |_| {});
+        ipc::drain(&self.curl.subscriber, |_| {});
+        ipc::drain(&self.commands.subscriber, |_| {});
+        ipc::drain(&self.leases.subscriber, |_| {});
+        ipc::drain(&self.arm.subscriber, |_| {});
+        ipc::drain(&self.clears.subscriber, |_| {});
+        ipc::drain(&self.stop_requests.subscriber, |_| {});
+        ipc::drain(&self.tares.subscriber, |_| {});
+        ipc::drain(&self.stops.subscriber, |_| {});
+        ipc::drain(&self.reports.subscriber, |_| {});
     }
 
     /// Attaches the frames that arrived whose curl changed or whose time
@@ -250,48 +308,59 @@ impl Taps {
     }
 }
 
-/// Runs the recorder until shutdown: a file per session, a new one when
-/// the controller starts a session after the last one ended.
+/// Runs the recorder until shutdown: a file per session, from the
+/// controller's word that the session started to its word that it ended.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let mut taps = Taps::open(ctx)?;
     let repairs = repair::repair_in_background(std::path::Path::new(&ctx.config.recorder.dir));
-    let mut recording = taps.start(&ctx.config)?;
-    let mut session_over = false;
+    let mut recording: Option<(u64, Recording)> = None;
     while !ctx.shutdown.requested() {
         ctx.heartbeat.tick();
-        // A command after a finished session begins the next one.
-        let mut next_session = false;
-        let mut commands = vec![];
-        ipc::drain(&taps.commands.subscriber, |c| commands.push(*c));
-        if session_over && !commands.is_empty() {
-            recording.finish()?;
-            recording = taps.start(&ctx.config)?;
-            session_over = false;
-            next_session = true;
+        let mut states = vec![];
+        ipc::drain(&taps.sessions.subscriber, |s| states.push(*s));
+        for state in &states {
+            let current = recording.as_ref().map(|(id, _)| *id);
+            let running = state.phase != SessionPhase::Idle;
+            if running && current != Some(state.session_id) {
+                if let Some((_, mut old)) = recording.take() {
+                    taps.drain_all(&mut old, &ctx.config)?;
+                    finish(old)?;
+                }
+                let mut new = taps.start(&ctx.config, state.session_id)?;
+                tracing::info!(session = state.session_id, "a session began");
+                new.write(taps.sessions.channel, state)?;
+                recording = Some((state.session_id, new));
+            } else if let Some((id, file)) = &mut recording {
+                file.write(taps.sessions.channel, state)?;
+                if !running && *id == state.session_id {
+                    // The session's last messages went out before its end.
+                    taps.drain_all(file, &ctx.config)?;
+                    let (_, file) = recording.take().expect("a recording is open");
+                    finish(file)?;
+                }
+            }
         }
-        for command in &commands {
-            recording.write(taps.commands.channel, command)?;
+        match &mut recording {
+            Some((_, file)) => {
+                taps.drain_all(file, &ctx.config)?;
+                file.flush_if_due()?;
+            }
+            None => taps.discard_all(),
         }
-        taps.curl.drain(&mut recording, |_| {})?;
-        taps.attach_frames(&mut recording)?;
-        taps.force.drain(&mut recording, |_| {})?;
-        taps.sensor.drain(&mut recording, |_| {})?;
-        taps.leases.drain(&mut recording, |_| {})?;
-        taps.clears.drain(&mut recording, |_| {})?;
-        taps.tares.drain(&mut recording, |_| {})?;
-        session_over |= taps.drain_viewed(&mut recording)?;
-        if taps.limits_written.elapsed() >= LIMITS_EVERY {
-            taps.write_limits(&mut recording, &ctx.config)?;
-        }
-        if next_session {
-            tracing::info!("a new session began");
-        }
-        recording.flush_if_due()?;
         std::thread::sleep(POLL);
     }
+    if let Some((_, mut file)) = recording.take() {
+        taps.drain_all(&mut file, &ctx.config)?;
+        finish(file)?;
+    }
+    let _ = repairs.join();
+    Ok(())
+}
+
+/// Closes a session's file with its summary and footer.
+fn finish(recording: Recording) -> Result<(), RecordingError> {
     let path = recording.path().to_path_buf();
     let messages = recording.finish()?;
     tracing::info!(path = %path.display(), messages, "recording closed");
-    let _ = repairs.join();
     Ok(())
 }

@@ -63,16 +63,20 @@ fn wall_ns() -> u64 {
 }
 
 impl Recording {
-    /// A new file `session-<unix ms>.mcap` in `recorder.dir`, with the
+    /// A new file `session-<id>-<UTC start>.mcap` in `recorder.dir` (for
+    /// example `session-1798057962999-20261223T203242Z.mcap`), with the
     /// configuration as metadata and as an attachment.
-    pub fn create(config: &Config) -> Result<Recording, RecordingError> {
+    pub fn create(config: &Config, session_id: u64) -> Result<Recording, RecordingError> {
         let dir = Path::new(&config.recorder.dir);
         std::fs::create_dir_all(dir).map_err(|source| RecordingError::File {
             path: dir.to_path_buf(),
             source,
         })?;
         let now = wall_ns();
-        let path = dir.join(format!("session-{}.mcap", now / 1_000_000));
+        let path = dir.join(format!(
+            "session-{session_id}-{}.mcap",
+            clock::utc_compact(now / 1_000_000)
+        ));
         let file = File::create(&path)
             .and_then(|file| crate::repair::hold(&file).map(|()| file))
             .map_err(|source| RecordingError::File {

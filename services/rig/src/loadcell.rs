@@ -105,6 +105,12 @@ pub enum Fault {
         /// The snag's pull where it catches, newtons.
         force_n: f64,
     },
+    /// A fresh wig hung in the rig: the library's `wig`-th. Not a fault
+    /// either; the hair model takes it.
+    HangWig {
+        /// Its place in the configuration's library.
+        wig: u32,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -135,13 +141,14 @@ impl From<&RigCommand> for Fault {
             LineFault::Snag => Fault::Snag {
                 force_n: command.force_n,
             },
+            LineFault::HangWig => Fault::HangWig { wig: command.wig },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
 /// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
-/// `snag 6`.
+/// `snag 6`, `hang-wig 3`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -155,6 +162,7 @@ impl fmt::Display for Fault {
             }
             Fault::Load { force_n } => write!(f, "load {force_n}"),
             Fault::Snag { force_n } => write!(f, "snag {force_n}"),
+            Fault::HangWig { wig } => write!(f, "hang-wig {wig}"),
         }
     }
 }
@@ -366,7 +374,7 @@ impl Firmware {
     pub fn start(&mut self, fault: Fault, now_ns: u64) {
         let until = |ms: u32| now_ns + u64::from(ms) * 1_000_000;
         self.active = Some(match fault {
-            Fault::Unplug { .. } | Fault::Snag { .. } => return,
+            Fault::Unplug { .. } | Fault::Snag { .. } | Fault::HangWig { .. } => return,
             Fault::Load { force_n } => {
                 self.load_n = force_n;
                 return;
@@ -885,6 +893,7 @@ mod tests {
             force_n,
             duration_ms,
             bad_input: BadInput::NotUtf8,
+            wig: 0,
         };
         let spike = Fault::from(&command(LineFault::Spike, 25.0, 7));
         assert_eq!(spike, Fault::Spike { force_n: 25.0 });

@@ -64,6 +64,17 @@ impl Head {
         }
     }
 
+    /// The library's `wig`-th, freshly tangled, hung alone at Y 0 in
+    /// place of the head `config` describes; `None` for a wig the library
+    /// does not have.
+    fn hanging(config: &Config, wig: u32) -> Option<Head> {
+        let wig = config.wigs.iter().nth(wig as usize)?;
+        Some(Head {
+            sections: vec![(0.0, Hair::new(wig, config))],
+            brushed: 0,
+        })
+    }
+
     /// Moves the brush to `[x, y, z]` over `dt_s` seconds; `arm_at_rest`
     /// is the arm's own word that its motion has ended, without which no
     /// snag catches.
@@ -111,6 +122,8 @@ impl Head {
 
 /// The simulation and its two devices.
 struct Sim {
+    /// The rig's configuration, for the wig library a new wig comes from.
+    config: Config,
     controller: Arm,
     /// The head: each section's hair at its Y.
     head: Head,
@@ -177,6 +190,7 @@ pub fn spawn(
     } = channels;
     let start_ns = now_ns();
     let sim = Sim {
+        config: config.clone(),
         controller,
         head: Head::new(config),
         cell: LoadCell::new(&config.sensor, start_ns),
@@ -420,6 +434,10 @@ impl Sim {
                     self.unplug(t + u64::from(duration_ms) * 1_000_000)?
                 }
                 Fault::Snag { force_n } => self.head.snag(force_n),
+                Fault::HangWig { wig } => match Head::hanging(&self.config, wig) {
+                    Some(head) => self.head = head,
+                    None => tracing::warn!(wig, "no such wig in the library; the old one stays"),
+                },
                 _ => {}
             }
         }

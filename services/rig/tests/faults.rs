@@ -128,6 +128,7 @@ fn commanded_faults_reach_the_load_cell_line_and_the_record() {
             force_n,
             duration_ms,
             bad_input: BadInput::Empty,
+            wig: 0,
         };
         // Delivered to one subscriber: the rig, listening since it started.
         assert_eq!(commands.send_copy(command).unwrap(), 1);

@@ -20,7 +20,7 @@
 //! condition holds.
 
 use detangle_shared::config::Config;
-use detangle_shared::messages::{ClearRefusal, ForceSample, StopCause};
+use detangle_shared::messages::{ClearRefusal, ForceSample, Role, StopCause};
 
 use crate::stuck::{LineKind, StuckTest};
 
@@ -281,9 +281,42 @@ impl Watchdog {
         self.latch(trip).or_else(|| self.end_withdrawal(trip))
     }
 
-    /// Answers a request, at `now_ns`, to clear the latched STOP. A refusal
-    /// leaves everything as it was; a grant arms the watchdog.
-    pub fn on_clear_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
+    /// Latches the STOP a person (`detangle stop`) or the arm bridge (a
+    /// firmware alarm) asked for at `at_ns`, with `cause` if it is one a
+    /// person clears ([`StopCause::operator_clears`]) and as the operator's
+    /// stop otherwise. It takes the place of a latch of another cause, so
+    /// that only the operator clears it; a latch a person must clear keeps
+    /// its first cause. A withdrawal under way ends. Returns the trip when
+    /// the latch is new or changed, for the arm to be stopped again.
+    pub fn on_stop_request(&mut self, cause: StopCause, at_ns: u64) -> Option<Trip> {
+        let cause = if cause.operator_clears() {
+            cause
+        } else {
+            StopCause::OperatorStop
+        };
+        self.withdrawal_ceiling_n = None;
+        if let State::Latched(held) = self.state
+            && held.cause.operator_clears()
+        {
+            return None;
+        }
+        let trip = Trip {
+            cause,
+            force_n: 0.0,
+            at_ns,
+        };
+        self.state = State::Latched(trip);
+        Some(trip)
+    }
+
+    /// Answers `requester`'s request, at `now_ns`, to clear the latched
+    /// STOP. A refusal leaves everything as it was; a grant arms the
+    /// watchdog. A STOP a person must clear is cleared for the operator
+    /// only, and by the same rules as any other.
+    pub fn on_clear_request(&mut self, requester: Role, now_ns: u64) -> Result<(), ClearRefusal> {
+        if self.needs_operator() && requester != Role::Operator {
+            return Err(ClearRefusal::OperatorClears);
+        }
         self.judgeable(now_ns)?;
         let limits = &self.limits;
         if self
@@ -310,7 +343,11 @@ impl Watchdog {
     /// while the STOP stays latched. It is allowed only on readings that can
     /// be trusted (the sensor alive, a fresh valid sample, not stuck) and
     /// below F_T.
+    /// Never under a STOP a person must clear.
     pub fn on_withdraw_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
+        if self.needs_operator() {
+            return Err(ClearRefusal::OperatorClears);
+        }
         self.judgeable(now_ns)?;
         if self.stuck.frozen().is_some() {
             return Err(ClearRefusal::SensorStuck);
@@ -326,6 +363,11 @@ impl Watchdog {
             self.withdrawal_ceiling_n = Some(ceiling_n);
         }
         Ok(())
+    }
+
+    /// True while latched with a cause only a person clears.
+    fn needs_operator(&self) -> bool {
+        matches!(self.state, State::Latched(trip) if trip.cause.operator_clears())
     }
 
     /// What any answer to a request needs: a STOP to answer for, a live
@@ -448,7 +490,7 @@ mod tests {
     fn armed() -> (Watchdog, Line) {
         let (mut w, mut line) = started();
         line.calm(&mut w, 250);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         assert_eq!(w.state(), State::Armed);
         (w, line)
     }
@@ -487,7 +529,7 @@ mod tests {
         line.calm(&mut w, 1000);
         assert_eq!(w.on_tick(line.t + 1), None);
         assert_eq!(w.state(), State::Latched(startup));
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         assert_eq!(w.state(), State::Armed);
     }
 
@@ -574,11 +616,14 @@ mod tests {
         for i in 0..300 {
             assert_eq!(line.send(&mut w, -6.0 + 0.01 * f64::from(i % 3)), None);
         }
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
         for i in 0..300 {
             assert_eq!(line.send(&mut w, -4.0 + 0.01 * f64::from(i % 3)), None);
         }
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
     }
 
     #[test]
@@ -651,7 +696,7 @@ mod tests {
             assert_eq!(w.on_sample(&sample(i, t, 0.0), t), None, "sample {i}");
             assert_eq!(w.on_tick(t), None);
         }
-        assert_eq!(w.on_clear_request(3000 * MS), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, 3000 * MS), Ok(()));
         for i in 31..=60 {
             let t = i * 100 * MS;
             assert_eq!(
@@ -694,7 +739,7 @@ mod tests {
             let t = i * 100 * MS;
             assert_eq!(w.on_sample(&counted(i, 1000 + i, t), t), None);
         }
-        assert_eq!(w.on_clear_request(5000 * MS), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, 5000 * MS), Ok(()));
         assert_eq!(w.line_kind(), LineKind::Counted);
         // The board repeats its last line: the counter stands still.
         let trip = w
@@ -705,14 +750,18 @@ mod tests {
             (StopCause::StuckSensor, 5100 * MS)
         );
         assert_eq!(
-            w.on_clear_request(5100 * MS),
+            w.on_clear_request(Role::Controller, 5100 * MS),
             Err(ClearRefusal::SensorStuck)
         );
         for i in 52..=60 {
             let t = i * 100 * MS;
             assert_eq!(w.on_sample(&counted(i, 1000 + i, t), t), None);
         }
-        assert_eq!(w.on_clear_request(6000 * MS), Ok(()), "counting again");
+        assert_eq!(
+            w.on_clear_request(Role::Controller, 6000 * MS),
+            Ok(()),
+            "counting again"
+        );
     }
 
     #[test]
@@ -752,7 +801,10 @@ mod tests {
         assert_eq!(cause(&w), Some(StopCause::Startup));
         let mut line = Line::new();
         line.calm(&mut w, 300);
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorGone));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::SensorGone)
+        );
     }
 
     #[test]
@@ -770,7 +822,10 @@ mod tests {
     #[test]
     fn a_clear_is_refused_when_not_latched() {
         let (mut w, line) = armed();
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::NotLatched));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::NotLatched)
+        );
         assert_eq!(w.state(), State::Armed);
     }
 
@@ -780,17 +835,26 @@ mod tests {
         line.calm(&mut w, 250);
         assert_eq!(w.on_sensor_check(false, line.t), None);
         line.calm(&mut w, 250);
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorGone));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::SensorGone)
+        );
         assert_eq!(cause(&w), Some(StopCause::Startup));
     }
 
     #[test]
     fn a_clear_is_refused_without_fresh_samples() {
         let (mut w, mut line) = started();
-        assert_eq!(w.on_clear_request(0), Err(ClearRefusal::NoSamples));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, 0),
+            Err(ClearRefusal::NoSamples)
+        );
         line.calm(&mut w, 250);
         let late = line.t + LIMITS.stale_after_ns + 1;
-        assert_eq!(w.on_clear_request(late), Err(ClearRefusal::NoSamples));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, late),
+            Err(ClearRefusal::NoSamples)
+        );
         assert_eq!(cause(&w), Some(StopCause::Startup));
     }
 
@@ -799,11 +863,17 @@ mod tests {
         let (mut w, mut line) = started();
         line.calm(&mut w, 250);
         assert_eq!(line.send(&mut w, 5.0), None);
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
         let (mut w, mut line) = started();
         line.calm(&mut w, 250);
         assert_eq!(line.send(&mut w, 60.0), None, "already latched");
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
         assert_eq!(cause(&w), Some(StopCause::Startup));
     }
 
@@ -811,7 +881,10 @@ mod tests {
     fn a_clear_is_refused_before_the_dwell() {
         let (mut w, mut line) = started();
         line.calm(&mut w, 150);
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::DwellNotMet)
+        );
         assert!(w.is_latched());
     }
 
@@ -823,8 +896,11 @@ mod tests {
         assert_eq!(w.calm_since_ns(), Some(since));
         line.calm(&mut w, 200);
         let due = since + LIMITS.release_dwell_ns;
-        assert_eq!(w.on_clear_request(due - 1), Err(ClearRefusal::DwellNotMet));
-        assert_eq!(w.on_clear_request(due), Ok(()));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, due - 1),
+            Err(ClearRefusal::DwellNotMet)
+        );
+        assert_eq!(w.on_clear_request(Role::Controller, due), Ok(()));
         assert_eq!(w.state(), State::Armed);
     }
 
@@ -860,12 +936,16 @@ mod tests {
             upset(&mut w, &mut line);
             line.calm(&mut w, 150);
             assert_eq!(
-                w.on_clear_request(line.t),
+                w.on_clear_request(Role::Controller, line.t),
                 Err(ClearRefusal::DwellNotMet),
                 "{name}"
             );
             line.calm(&mut w, 60);
-            assert_eq!(w.on_clear_request(line.t), Ok(()), "{name}");
+            assert_eq!(
+                w.on_clear_request(Role::Controller, line.t),
+                Ok(()),
+                "{name}"
+            );
         }
     }
 
@@ -874,9 +954,15 @@ mod tests {
         let (mut w, mut line) = started();
         line.calm(&mut w, 150);
         line.t += 500 * MS;
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::NoSamples));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::NoSamples)
+        );
         line.calm(&mut w, 150);
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::DwellNotMet));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::DwellNotMet)
+        );
     }
 
     #[test]
@@ -887,14 +973,17 @@ mod tests {
         for _ in 0..400 {
             assert_eq!(line.send(&mut w, 1.0), None);
         }
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::SensorStuck));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::SensorStuck)
+        );
         assert_eq!(
             w.on_withdraw_request(line.t),
             Err(ClearRefusal::SensorStuck),
             "no motion on a stuck sensor's word"
         );
         line.calm(&mut w, 210);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
     }
 
     /// Latched at F_T with the brush snagged: the pull stays at 6 N.
@@ -904,7 +993,10 @@ mod tests {
         for i in 0..300 {
             assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
         }
-        assert_eq!(w.on_clear_request(line.t), Err(ClearRefusal::ForceTooHigh));
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
         (w, line)
     }
 
@@ -920,7 +1012,7 @@ mod tests {
             assert_eq!(line.send(&mut w, pull.max(0.0)), None, "sample {i}");
         }
         assert!(w.is_withdrawing(), "still allowed");
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         assert!(!w.is_withdrawing(), "a clear ends the withdrawal");
     }
 
@@ -993,12 +1085,12 @@ mod tests {
         line.restart();
         line.calm(&mut w, 150);
         assert_eq!(
-            w.on_clear_request(line.t),
+            w.on_clear_request(Role::Controller, line.t),
             Err(ClearRefusal::DwellNotMet),
             "the calm starts again with the restarted sensor"
         );
         line.calm(&mut w, 60);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         assert_eq!(line.sequence, 210);
     }
 
@@ -1009,7 +1101,7 @@ mod tests {
         let old = line.sequence;
         line.restart();
         line.calm(&mut w, 250);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         line.calm(&mut w, 10);
         // The old sensor's numbering is now a jump far beyond the gap.
         let trip = w
@@ -1021,7 +1113,7 @@ mod tests {
         line.send(&mut w, 11.0).unwrap();
         line.restart();
         line.calm(&mut w, 250);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         // Once armed, a second restart is invalid again.
         line.restart();
         let trip = line.send(&mut w, 1.0).unwrap();
@@ -1035,7 +1127,7 @@ mod tests {
         let trip = line.send(&mut w, 1.0).unwrap();
         assert_eq!(trip.cause, StopCause::InvalidSample);
         line.calm(&mut w, 250);
-        assert_eq!(w.on_clear_request(line.t), Ok(()));
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
     }
 
     #[test]
@@ -1046,5 +1138,67 @@ mod tests {
         line.t += 3 * MS;
         line.calm(&mut w, 1);
         assert_eq!(w.longest_gap_ns(), 8 * MS);
+    }
+
+    #[test]
+    fn the_operators_stop_latches_at_once_and_only_the_operator_clears_it() {
+        let (mut w, mut line) = armed();
+        let trip = w.on_stop_request(StopCause::OperatorStop, line.t).unwrap();
+        assert_eq!((trip.cause, trip.at_ns), (StopCause::OperatorStop, line.t));
+        line.calm(&mut w, 250);
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::OperatorClears)
+        );
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::OperatorClears)
+        );
+        assert_eq!(cause(&w), Some(StopCause::OperatorStop));
+        // The operator's clear follows the usual rules: the pull must be calm.
+        line.send(&mut w, 6.0);
+        assert_eq!(
+            w.on_clear_request(Role::Operator, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
+        line.calm(&mut w, 250);
+        assert_eq!(w.on_clear_request(Role::Operator, line.t), Ok(()));
+        assert_eq!(w.state(), State::Armed);
+    }
+
+    #[test]
+    fn a_stop_a_person_must_clear_takes_the_place_of_another_latch() {
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 11.0).unwrap();
+        let trip = w.on_stop_request(StopCause::ArmAlarm, line.t).unwrap();
+        assert_eq!(trip.cause, StopCause::ArmAlarm);
+        // The first cause a person must clear stays.
+        assert_eq!(w.on_stop_request(StopCause::OperatorStop, line.t), None);
+        assert_eq!(cause(&w), Some(StopCause::ArmAlarm));
+        line.calm(&mut w, 250);
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::OperatorClears)
+        );
+    }
+
+    #[test]
+    fn a_stop_request_naming_another_cause_latches_as_the_operators() {
+        let (mut w, line) = armed();
+        let trip = w
+            .on_stop_request(StopCause::ForceThreshold, line.t)
+            .unwrap();
+        assert_eq!(trip.cause, StopCause::OperatorStop);
+    }
+
+    #[test]
+    fn the_operators_stop_ends_a_withdrawal() {
+        let (mut w, mut line) = armed();
+        line.send(&mut w, 11.0).unwrap();
+        line.send(&mut w, 4.0);
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        assert!(w.is_withdrawing());
+        w.on_stop_request(StopCause::OperatorStop, line.t).unwrap();
+        assert!(!w.is_withdrawing());
     }
 }

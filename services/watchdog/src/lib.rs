@@ -30,6 +30,7 @@ use detangle_shared::config::WaitMode;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper, StopCause,
+    StopRequest,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::notifier::Notifier;
@@ -74,24 +75,29 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
 }
 
 /// Event mode: sleep in a WaitSet until the sensor rings [`ipc::FORCE_EVENT`],
-/// the ring stays away for the staleness bound, or a timer is due.
+/// a requester rings [`ipc::REQUEST_EVENT`], the samples' ring stays away
+/// for the staleness bound, or a timer is due.
 fn wait_for_events(ctx: &mut Context, watch: &mut Watch) -> Result<(), Box<dyn Error>> {
     let listener = ipc::listener(&ctx.node, &ipc::FORCE_EVENT)?;
+    let requests = ipc::listener(&ctx.node, &ipc::REQUEST_EVENT)?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Service>()?;
     let stale_after = Duration::from_nanos(watch.watchdog.limits().stale_after_ns);
     let samples = waitset.attach_deadline(&listener, stale_after)?;
+    let requested = waitset.attach_notification(&requests)?;
     let publish_timer = waitset.attach_interval(watch.publish_every)?;
     let check_timer = waitset.attach_interval(watch.check_every)?;
     while !ctx.shutdown.requested() {
         let mut due = Due::default();
         waitset.wait_and_process_once_with_timeout(
             |id| {
-                if id.has_event_from(&samples) {
-                    // Consume the rings, or the WaitSet wakes again at once.
-                    if let Err(e) = listener.try_wait(|_| {}) {
-                        tracing::warn!(error = ?e, "draining the force event failed");
+                // Consume the rings, or the WaitSet wakes again at once.
+                for (attachment, events) in [(&samples, &listener), (&requested, &requests)] {
+                    if id.has_event_from(attachment)
+                        && let Err(e) = events.try_wait(|_| {})
+                    {
+                        tracing::warn!(error = ?e, "draining an event failed");
                     }
                 }
                 due.publish |= id.has_event_from(&publish_timer);
@@ -151,6 +157,7 @@ struct Watch {
     watchdog: Watchdog,
     forces: Subscriber<Service, ForceSample, ()>,
     clears: Subscriber<Service, ClearRequest, ()>,
+    stop_requests: Subscriber<Service, StopRequest, ()>,
     safety: Publisher<Service, SafetyState, ()>,
     stop: Notifier<Service>,
     stamper: Stamper,
@@ -173,6 +180,7 @@ impl Watch {
             watchdog: Watchdog::new(Limits::from_config(config), now),
             forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
             clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
+            stop_requests: ipc::subscriber(&ctx.node, &ipc::STOP_REQUEST)?,
             safety: ipc::publisher(&ctx.node, &ipc::SAFETY)?,
             stop: ipc::notifier(&ctx.node, &ipc::STOP_EVENT)?,
             stamper: Stamper::default(),
@@ -189,10 +197,26 @@ impl Watch {
         })
     }
 
-    /// One look at everything: the samples that arrived, the staleness
-    /// bound, the sensor's liveness (when due, as the liveness thread last
-    /// saw it), the clear requests, the periodic publication (when due).
+    /// One look at everything: the stop requests, the samples that
+    /// arrived, the staleness bound, the sensor's liveness (when due, as the
+    /// liveness thread last saw it), the clear requests, the periodic
+    /// publication (when due).
     fn step(&mut self, due: Due) {
+        while let Ok(Some(request)) = self.stop_requests.receive() {
+            let request = *request.payload();
+            self.judged_ns = clock::now_ns();
+            let trip = self
+                .watchdog
+                .on_stop_request(request.cause, request.stamp.timestamp_ns);
+            if let Some(trip) = trip {
+                self.latched(trip);
+            }
+            tracing::warn!(
+                requester = request.requester.name(),
+                cause = request.cause.describe(),
+                "STOP requested"
+            );
+        }
         self.judge_samples();
         let line = self.watchdog.line_kind();
         if line != self.line {
@@ -273,7 +297,8 @@ impl Watch {
         let result = if request.withdraw {
             self.watchdog.on_withdraw_request(self.judged_ns)
         } else {
-            self.watchdog.on_clear_request(self.judged_ns)
+            self.watchdog
+                .on_clear_request(request.requester, self.judged_ns)
         };
         let asked = if request.withdraw {
             "withdrawal"

@@ -1,6 +1,7 @@
 //! `[controller]`: Algorithm 1's parameters and the strategy that picks
 //! each stroke's length.
 
+use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::ConfigError;
@@ -44,8 +45,15 @@ pub struct ControllerConfig {
 
 /// How the controller chooses each stroke's length; all three share the
 /// finish test (eq. 4) and the STOP handling.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+///
+/// It crosses processes too, in a session's start request, so it is plain
+/// `#[repr(C)]` data.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
+#[repr(C)]
+#[type_name("detangle.v1.Strategy")]
 pub enum Strategy {
     /// Algorithm 1 as the paper states it: the sigmoid's start, then the
     /// stroke update from each peak.
@@ -61,6 +69,11 @@ pub enum Strategy {
 impl Strategy {
     /// Every strategy, in the order tables list them.
     pub const ALL: [Strategy; 3] = [Strategy::Paper, Strategy::Naive, Strategy::Adaptive];
+
+    /// The strategy of this name in the configuration, if any.
+    pub fn named(name: &str) -> Option<Strategy> {
+        Strategy::ALL.into_iter().find(|s| s.name() == name)
+    }
 
     /// Its name in the configuration and in tables.
     pub fn name(self) -> &'static str {
