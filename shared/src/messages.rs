@@ -352,7 +352,7 @@ pub enum ArmPhase {
 /// What the arm bridge reports about the arm.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v2.ArmState")]
+#[type_name("detangle.v3.ArmState")]
 pub struct ArmState {
     /// Stamped when the arm's status was read.
     pub stamp: Stamp,
@@ -589,7 +589,7 @@ pub struct StopReport {
 /// injection and the latency benchmark. Real hardware never listens to this.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v3.LineFault")]
+#[type_name("detangle.v4.LineFault")]
 pub enum LineFault {
     /// One sample of `force_n` (above F_T to trip a STOP).
     Spike,
@@ -620,12 +620,17 @@ pub enum LineFault {
     /// `wig`-th, freshly tangled (`detangle session start --wig NAME`, as a
     /// person would hang a wig on the real rig's mount).
     HangWig,
+    /// Not the load cell's: the arm's limit pin changes once, as noise on a
+    /// limit line or a switch knocked does; with hard limits on (`$21=1`)
+    /// the rig's model of GRBL raises `ALARM:1`. grbl-sim has no switches
+    /// and ignores it.
+    LimitSwitch,
 }
 
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v4.RigCommand")]
+#[type_name("detangle.v5.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,

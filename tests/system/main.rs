@@ -7,6 +7,8 @@
 // The harness: the processes, an observer of their messages, the rig's record.
 mod util;
 
+// GRBL's alarm lock at connect (on the firmware) and homing and a hard limit (on the model).
+mod alarm;
 // The camera replaying a directory of wig images.
 mod camera;
 // Deployment: systemd notifications, install and uninstall, permissions.

@@ -11,7 +11,10 @@
 //! and nothing else to do: it waits on the watchdog and writes the stop byte
 //! through a duplicate of the serial line ([`stop_link`]). The main loop
 //! ([`run`]) owns the serial line and everything else, and follows the stop
-//! thread's decision for the bookkeeping.
+//! thread's decision for the bookkeeping. An `ALARM:n` from the board in
+//! service is published in the arm's state with its code, and asked of
+//! the watchdog as a STOP with [`StopCause::ArmAlarm`], which only the
+//! operator's `detangle clear` clears.
 //!
 //! The logic lives in plain structs with no IPC, each unit-tested on its own:
 //! [`grbl`] (the protocol), [`board`] (the board's `$$` settings against
@@ -38,7 +41,7 @@ use std::time::{Duration, Instant};
 
 use detangle_shared::clock;
 use detangle_shared::ipc;
-use detangle_shared::messages::{Lease, StrokeCommand};
+use detangle_shared::messages::{Lease, Role, Stamper, StopCause, StopRequest, StrokeCommand};
 use detangle_shared::process::Context;
 use tracing::{error, info, warn};
 
@@ -108,6 +111,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let leases = ipc::subscriber(&ctx.node, &ipc::LEASE)?;
     let commands = ipc::subscriber(&ctx.node, &ipc::STROKE_COMMAND)?;
     let states = ipc::publisher(&ctx.node, &ipc::ARM_STATE)?;
+    let stop_requests = ipc::publisher(&ctx.node, &ipc::STOP_REQUEST)?;
+    let watchdog_request = ipc::notifier(&ctx.node, &ipc::REQUEST_EVENT)?;
+    let mut stop_requests_stamper = Stamper::default();
     let mut bridge = Bridge::new(&ctx.config);
     let mut link: Option<Link> = None;
     let mut retry = Retry::default();
@@ -167,15 +173,20 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             return Err(format!("arm.port {}: {reason}", arm.port).into());
         }
         if let Some(code) = bridge.take_alarm() {
-            // GAP (issue 23, part 5): ask the watchdog to latch a STOP with
-            // StopCause::ArmAlarm on ipc::STOP_REQUEST once main has it.
-            // Until then the bridge's own refusal holds the arm: it refuses
-            // every motion while the board stays in Alarm.
+            // The bridge refuses motion while the board stays in Alarm; the
+            // watchdog's latch holds the whole system until the operator clears it.
             error!(
                 code,
                 meaning = detangle_shared::grbl::alarm_meaning(code),
-                "GRBL alarm: every motion refused until the board is unlocked by hand"
+                "GRBL alarm: asking the watchdog to latch a STOP"
             );
+            let request = StopRequest {
+                stamp: stop_requests_stamper.stamp(),
+                requester: Role::Arm,
+                cause: StopCause::ArmAlarm,
+            };
+            ipc::send(&stop_requests, request);
+            ipc::notify(&watchdog_request);
         }
         if bridge.board_answered() {
             retry.succeeded();

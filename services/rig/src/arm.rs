@@ -22,6 +22,15 @@ pub enum Arm {
 }
 
 impl Arm {
+    /// The limit pin changed (noise, a switch knocked): the model acts as
+    /// GRBL does; grbl-sim has no switches to change.
+    pub fn limit_pin_changed(&mut self) {
+        match self {
+            Arm::Model(grbl) => grbl.limit_pin_changed(),
+            Arm::Firmware(_) => tracing::warn!("grbl-sim has no limit switches: ignored"),
+        }
+    }
+
     /// Takes the bytes the client wrote.
     pub fn receive(&mut self, bytes: &[u8]) {
         match self {

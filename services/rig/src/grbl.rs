@@ -280,6 +280,19 @@ impl Grbl {
         *self = Grbl::new(self.settings.clone());
     }
 
+    /// The limit pin changed without the axes moving (noise on the line, a
+    /// switch knocked): with hard limits on, outside the homing cycle and
+    /// the alarm state, a hard limit (`LIMIT_INT_vect`).
+    pub fn limit_pin_changed(&mut self) {
+        if self.settings.hard_limits()
+            && self.homing.is_none()
+            && self.state != State::Alarm
+            && self.resetting.is_none()
+        {
+            self.hit_hard_limit();
+        }
+    }
+
     /// Takes bytes from the serial line. Realtime commands act at once,
     /// wherever they fall; other bytes go through the 128-byte receive
     /// buffer (bytes that find it full are lost, as on GRBL) into lines.

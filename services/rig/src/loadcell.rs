@@ -111,6 +111,8 @@ pub enum Fault {
         /// Its place in the configuration's library.
         wig: u32,
     },
+    /// A change of the arm's limit pin: the arm's controller takes it.
+    LimitSwitch,
 }
 
 impl From<&RigCommand> for Fault {
@@ -142,13 +144,14 @@ impl From<&RigCommand> for Fault {
                 force_n: command.force_n,
             },
             LineFault::HangWig => Fault::HangWig { wig: command.wig },
+            LineFault::LimitSwitch => Fault::LimitSwitch,
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
 /// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
-/// `snag 6`, `hang-wig 3`.
+/// `snag 6`, `hang-wig 3`, `limit-switch`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -163,6 +166,7 @@ impl fmt::Display for Fault {
             Fault::Load { force_n } => write!(f, "load {force_n}"),
             Fault::Snag { force_n } => write!(f, "snag {force_n}"),
             Fault::HangWig { wig } => write!(f, "hang-wig {wig}"),
+            Fault::LimitSwitch => write!(f, "limit-switch"),
         }
     }
 }
@@ -374,7 +378,10 @@ impl Firmware {
     pub fn start(&mut self, fault: Fault, now_ns: u64) {
         let until = |ms: u32| now_ns + u64::from(ms) * 1_000_000;
         self.active = Some(match fault {
-            Fault::Unplug { .. } | Fault::Snag { .. } | Fault::HangWig { .. } => return,
+            Fault::Unplug { .. }
+            | Fault::Snag { .. }
+            | Fault::HangWig { .. }
+            | Fault::LimitSwitch => return,
             Fault::Load { force_n } => {
                 self.load_n = force_n;
                 return;

@@ -434,6 +434,7 @@ impl Sim {
                     self.unplug(t + u64::from(duration_ms) * 1_000_000)?
                 }
                 Fault::Snag { force_n } => self.head.snag(force_n),
+                Fault::LimitSwitch => self.controller.limit_pin_changed(),
                 Fault::HangWig { wig } => match Head::hanging(&self.config, wig) {
                     Some(head) => self.head = head,
                     None => tracing::warn!(wig, "no such wig in the library; the old one stays"),
