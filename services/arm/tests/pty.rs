@@ -618,6 +618,94 @@ fn connect(config: &Config) -> (Harness, stop_thread::StopThread) {
     (harness, stop_thread)
 }
 
+/// A test of the alarm lock: its own instance and directory, the rig with
+/// `arm` and `homing`, and a watchdog that has released the arm.
+struct AlarmTest {
+    instance: Instance,
+    dir: PathBuf,
+    config: Config,
+    rig: Rig,
+    watchdog: FakeWatchdog,
+}
+
+impl AlarmTest {
+    fn start(tag: &str, arm: RigArm, homing: bool) -> AlarmTest {
+        let instance = Instance::new(tag);
+        let dir = std::env::temp_dir().join(format!("detangle-{tag}-{}", std::process::id()));
+        let mut config = Config {
+            ipc: instance.ipc().clone(),
+            arm: ArmConfig {
+                port: dir.join("arm").display().to_string(),
+                status_hz: 200.0,
+                watchdog_timeout_ms: 1000.0,
+                ..ArmConfig::default()
+            },
+            ..Config::default()
+        };
+        config.sensor.port = dir.join("loadcell").display().to_string();
+        config.rig.record = dir.join("record.csv").display().to_string();
+        config.rig.arm = arm;
+        config.rig.homing = homing;
+        config.validate().unwrap();
+        let rig = Rig::start(&config);
+        let watchdog = FakeWatchdog::spawn(config.ipc.clone());
+        watchdog.set(Verdict::Clear);
+        AlarmTest {
+            instance,
+            dir,
+            config,
+            rig,
+            watchdog,
+        }
+    }
+
+    /// The board raised `ALARM:alarm` during stroke 1: the bridge published
+    /// it once, then refuses stroke 2 with the alarm, sends no jog, and
+    /// never unlocks the board.
+    fn check_locked(&self, harness: &mut Harness, alarm: u16) {
+        let alarmed = *harness.states.last().unwrap();
+        assert_eq!(
+            (alarmed.phase, alarmed.stroke, alarmed.alarm),
+            (ArmPhase::Fault, 1, alarm)
+        );
+        assert_eq!(harness.bridge.take_alarm(), Some(alarm));
+        assert_eq!(harness.bridge.take_alarm(), None, "published once");
+        self.rig.catch_up();
+        let jogs = self.rig.lines().len();
+        harness.pass(&[lease(2)], &[command(2)]).unwrap();
+        let quiet = Instant::now();
+        while quiet.elapsed() < Duration::from_secs(1) {
+            harness.pass(&[], &[]).unwrap();
+        }
+        let refused = *harness.states.last().unwrap();
+        assert_eq!(
+            (refused.phase, refused.stroke, refused.alarm),
+            (ArmPhase::Fault, 2, alarm)
+        );
+        self.rig.catch_up();
+        assert_eq!(
+            self.rig.lines().len(),
+            jogs,
+            "no jog while the board is in Alarm"
+        );
+        assert!(
+            !other_lines(&self.rig).iter().any(|l| l.starts_with("$X")),
+            "never unlocked"
+        );
+    }
+
+    fn finish(self, harness: Harness, stop_thread: stop_thread::StopThread) {
+        stop_thread.stop();
+        self.watchdog.stop();
+        drop(harness);
+        self.rig.hang_up();
+        // SAFETY: every node of this test's instance is gone.
+        let left = unsafe { self.instance.remove() };
+        assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 /// The rig's board with limit switches and homing on (`rig.homing`), as
 /// it powers up, in Alarm: refused by a bridge that does not home, homed
 /// by one that does; then a stroke driven into the Z switch trips the
@@ -625,29 +713,11 @@ fn connect(config: &Config) -> (Harness, stop_thread::StopThread) {
 /// heard, refuses every motion and never unlocks it.
 #[test]
 fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
-    let instance = Instance::new("arm-homing");
-    let ipc_config = instance.ipc().clone();
-    let dir = std::env::temp_dir().join(format!("detangle-arm-homing-{}", std::process::id()));
-    let mut config = Config {
-        ipc: ipc_config.clone(),
-        arm: ArmConfig {
-            port: dir.join("arm").display().to_string(),
-            status_hz: 200.0,
-            watchdog_timeout_ms: 1000.0,
-            ..ArmConfig::default()
-        },
-        ..Config::default()
-    };
-    config.sensor.port = dir.join("loadcell").display().to_string();
-    config.rig.record = dir.join("record.csv").display().to_string();
-    config.rig.homing = true;
-    config.validate().unwrap();
-    let rig = Rig::start(&config);
-    let watchdog = FakeWatchdog::spawn(ipc_config.clone());
-    watchdog.set(Verdict::Clear);
+    let mut test = AlarmTest::start("arm-homing", RigArm::Model, true);
+    let rig = &test.rig;
 
     // arm.home = false: refused with the settings named, nothing moved or unlocked.
-    let (mut refused, stop_thread) = connect(&config);
+    let (mut refused, stop_thread) = connect(&test.config);
     refused.until("the refusal", |h| h.bridge.refusal().is_some());
     let reason = refused.bridge.refusal().unwrap().to_string();
     for named in ["$22", "$H", "$X"] {
@@ -659,15 +729,15 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
     rig.catch_up();
     assert!(rig.lines().is_empty(), "no jog: {:?}", rig.lines());
     assert!(
-        other_lines(&rig).iter().all(|l| l.is_empty() || l == "$$"),
+        other_lines(rig).iter().all(|l| l.is_empty() || l == "$$"),
         "neither homed nor unlocked: {:?}",
-        other_lines(&rig)
+        other_lines(rig)
     );
 
     // arm.home = true: $I, $H, the home checked, then in service.
-    config.arm.home = true;
-    let (mut harness, stop_thread) = connect(&config);
-    harness.until("homing to start", |h| h.bridge.board_answered());
+    test.config.arm.home = true;
+    let (mut harness, stop_thread) = connect(&test.config);
+    let rig = &test.rig;
     harness.until("the arm to be homed", |h| {
         h.bridge.phase() == ArmPhase::Idle || h.bridge.refusal().is_some()
     });
@@ -675,7 +745,7 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
     let homed = *harness.states.last().unwrap();
     assert_eq!((homed.x_mm, homed.z_mm, homed.alarm), (0.0, 0.0, 0));
     rig.catch_up();
-    let said = other_lines(&rig);
+    let said = other_lines(rig);
     assert!(
         said.ends_with(&["$$".into(), "$I".into(), "$H".into()]),
         "{said:?}"
@@ -691,47 +761,13 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
     harness.until("the hard limit", |h| {
         h.states.last().is_some_and(|s| s.alarm != 0)
     });
-    let alarmed = *harness.states.last().unwrap();
-    assert_eq!(
-        (alarmed.phase, alarmed.stroke, alarmed.alarm),
-        (ArmPhase::Fault, 1, 1)
-    );
-    assert_eq!(harness.bridge.take_alarm(), Some(1));
     // GRBL asks for a reset and answers nothing until then: the bridge
     // resets it, and hears it again, still in Alarm.
     harness.until("the board to be heard after its reset", |h| {
         rig.received().contains(&Received::Realtime(0x18)) && h.bridge.phase() == ArmPhase::Fault
     });
-    rig.catch_up();
-    let jogs = rig.lines().len();
-    harness.pass(&[lease(2)], &[command(2)]).unwrap();
-    for _ in 0..100 {
-        harness.pass(&[], &[]).unwrap();
-    }
-    let refused = *harness.states.last().unwrap();
-    assert_eq!(
-        (refused.phase, refused.stroke, refused.alarm),
-        (ArmPhase::Fault, 2, 1)
-    );
-    rig.catch_up();
-    assert_eq!(
-        rig.lines().len(),
-        jogs,
-        "no jog while the board is in Alarm"
-    );
-    assert!(
-        !other_lines(&rig).iter().any(|l| l.starts_with("$X")),
-        "never unlocked"
-    );
-
-    stop_thread.stop();
-    watchdog.stop();
-    drop(harness);
-    rig.hang_up();
-    // SAFETY: every node of this test's instance is gone.
-    let left = unsafe { instance.remove() };
-    assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
-    let _ = std::fs::remove_dir_all(&dir);
+    test.check_locked(&mut harness, 1);
+    test.finish(harness, stop_thread);
 }
 
 /// The real firmware (grbl-sim) reset in the middle of a stroke, as a
@@ -749,29 +785,9 @@ fn an_alarm_from_the_firmware_mid_stroke_locks_the_bridge() {
         }
         Err(e) => panic!("{e}"),
     }
-    let instance = Instance::new("arm-alarm");
-    let ipc_config = instance.ipc().clone();
-    let dir = std::env::temp_dir().join(format!("detangle-arm-alarm-{}", std::process::id()));
-    let mut config = Config {
-        ipc: ipc_config.clone(),
-        arm: ArmConfig {
-            port: dir.join("arm").display().to_string(),
-            status_hz: 200.0,
-            watchdog_timeout_ms: 1000.0,
-            ..ArmConfig::default()
-        },
-        ..Config::default()
-    };
-    config.sensor.port = dir.join("loadcell").display().to_string();
-    config.rig.record = dir.join("record.csv").display().to_string();
-    config.rig.arm = RigArm::Grbl11h;
-    config.validate().unwrap();
-    let rig = Rig::start(&config);
-    let watchdog = FakeWatchdog::spawn(ipc_config.clone());
-    watchdog.set(Verdict::Clear);
-    let (mut harness, stop_thread) = connect(&config);
+    let test = AlarmTest::start("arm-alarm", RigArm::Grbl11h, false);
+    let (mut harness, stop_thread) = connect(&test.config);
     harness.until("the arm to be idle", |h| h.bridge.phase() == ArmPhase::Idle);
-
     harness.pass(&[lease(1)], &[command(1)]).unwrap();
     harness.until("stroke 1 to be brushing", |h| {
         h.bridge.phase() == ArmPhase::Stroking
@@ -780,41 +796,6 @@ fn an_alarm_from_the_firmware_mid_stroke_locks_the_bridge() {
     harness.until("the alarm", |h| {
         h.states.last().is_some_and(|s| s.alarm != 0)
     });
-    let alarmed = *harness.states.last().unwrap();
-    assert_eq!(
-        (alarmed.phase, alarmed.stroke, alarmed.alarm),
-        (ArmPhase::Fault, 1, 3)
-    );
-    assert_eq!(harness.bridge.take_alarm(), Some(3));
-    rig.catch_up();
-    let jogs = rig.lines().len();
-    harness.pass(&[lease(2)], &[command(2)]).unwrap();
-    let quiet = Instant::now();
-    while quiet.elapsed() < Duration::from_secs(1) {
-        harness.pass(&[], &[]).unwrap();
-    }
-    let refused = *harness.states.last().unwrap();
-    assert_eq!(
-        (refused.phase, refused.stroke, refused.alarm),
-        (ArmPhase::Fault, 2, 3)
-    );
-    rig.catch_up();
-    assert_eq!(
-        rig.lines().len(),
-        jogs,
-        "no jog while the board is in Alarm"
-    );
-    assert!(
-        !other_lines(&rig).iter().any(|l| l.starts_with("$X")),
-        "never unlocked"
-    );
-
-    stop_thread.stop();
-    watchdog.stop();
-    drop(harness);
-    rig.hang_up();
-    // SAFETY: every node of this test's instance is gone.
-    let left = unsafe { instance.remove() };
-    assert_eq!(left, Vec::<PathBuf>::new(), "shared memory left behind");
-    let _ = std::fs::remove_dir_all(&dir);
+    test.check_locked(&mut harness, 3);
+    test.finish(harness, stop_thread);
 }
