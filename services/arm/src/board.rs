@@ -129,6 +129,11 @@ impl Board {
                 "$10={mask}: status reports give WPos, and the bridge reads MPos: set $10=1 (or 3, which adds the buffer state)"
             ));
         }
+        if let Some(inches) = self.value(13).filter(|&v| v != 0.0) {
+            return Err(format!(
+                "$13={inches}: status reports give inches, and the bridge reads millimetres: set $13=0"
+            ));
+        }
         let soft_limits = self.get(20)?;
         if soft_limits != 0.0 {
             return Err(format!(
@@ -211,6 +216,7 @@ mod tests {
     fn a_board_that_does_not_fit_is_refused_with_the_setting_named() {
         assert!(refusal(|b| b.record(10, 2.0)).starts_with("$10=2: status reports give WPos"));
         assert!(refusal(|b| b.record(20, 1.0)).starts_with("$20=1: GRBL's soft limits"));
+        assert!(refusal(|b| b.record(13, 1.0)).starts_with("$13=1: status reports give inches"));
         // GRBL's default rate, 500 mm/min.
         let slow = refusal(|b| b.record(112, 500.0));
         assert!(
