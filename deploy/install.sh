@@ -58,12 +58,27 @@ chmod 0640 "$config"
 devices="$DESTDIR/etc/detangle/devices.conf"
 [ -e "$devices" ] || install -m 0644 deploy/devices.conf "$devices"
 
-# The udev rules, with the ids from devices.conf.
+# The udev rules, with the ids from devices.conf, and each device's serial
+# number where it is set (two devices with the same ids).
 # shellcheck source=devices.conf
 . "$devices"
+serial_match() { # NAME VALUE: the rule's serial-number match, or nothing
+  case "$2" in
+    "") ;;
+    *[!A-Za-z0-9._-]*)
+      echo "install.sh: $1=\"$2\" in $devices: a serial number is letters, digits, '.', '_' and '-'" >&2
+      exit 1 ;;
+    *) printf ', ATTRS{serial}=="%s"' "$2" ;;
+  esac
+}
+loadcell_serial=$(serial_match LOADCELL_SERIAL "${LOADCELL_SERIAL:-}")
+arm_serial=$(serial_match ARM_SERIAL "${ARM_SERIAL:-}")
+camera_serial=$(serial_match CAMERA_SERIAL "${CAMERA_SERIAL:-}")
 sed -e "s/@LOADCELL_VENDOR@/$LOADCELL_VENDOR/" -e "s/@LOADCELL_PRODUCT@/$LOADCELL_PRODUCT/" \
     -e "s/@ARM_VENDOR@/$ARM_VENDOR/" -e "s/@ARM_PRODUCT@/$ARM_PRODUCT/" \
     -e "s/@CAMERA_VENDOR@/$CAMERA_VENDOR/" -e "s/@CAMERA_PRODUCT@/$CAMERA_PRODUCT/" \
+    -e "s/@LOADCELL_SERIAL@/$loadcell_serial/" -e "s/@ARM_SERIAL@/$arm_serial/" \
+    -e "s/@CAMERA_SERIAL@/$camera_serial/" \
     deploy/udev/99-detangle.rules.in > "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
 chmod 0644 "$DESTDIR/etc/udev/rules.d/99-detangle.rules"
 

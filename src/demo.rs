@@ -37,7 +37,7 @@ pub enum WigError {
 }
 
 /// Hangs the library's wig `name` in the rig: `rig.wig` and the hair's
-/// length `session.hair_length_mm` in one step, since the configuration
+/// length `session.hair_length_mm` in one step, since the rig
 /// refuses one without the other (the camera renders that wig too, unless
 /// `camera.synthetic_curl` is set).
 pub fn hang_wig(config: &mut Config, name: &str) -> Result<(), WigError> {
@@ -153,7 +153,7 @@ mod tests {
             (config.rig.wig.as_str(), config.session.hair_length_mm),
             ("curly-knotted-300", 300.0)
         );
-        config.validate().unwrap();
+        config.check_rig().unwrap();
         assert_eq!(config.synthetic_curl(), 0.5);
         let err = hang_wig(&mut config, "bald").unwrap_err().to_string();
         assert!(

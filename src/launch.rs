@@ -9,7 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
-use detangle_shared::config::IpcConfig;
+use detangle_shared::config::{ConfigError, IpcConfig};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{Heartbeat, Role, SessionOutcome, StrokeReport};
 use detangle_shared::process::Shutdown;
@@ -68,6 +68,10 @@ pub enum LaunchError {
     /// The session's own iceoryx2 ports could not be opened.
     #[error(transparent)]
     Ipc(#[from] ipc::IpcError),
+    /// The configuration breaks a rule of the simulated rig it starts
+    /// ([`Config::check_rig`]).
+    #[error(transparent)]
+    Rig(#[from] ConfigError),
     /// Ctrl-C could not be caught, so a session could not be shut down
     /// cleanly on it.
     #[error("installing the Ctrl-C handler")]
@@ -184,13 +188,18 @@ impl System {
         System::start_some(config, bin_dir, run_dir, &Role::ALL)
     }
 
-    /// Like [`System::start`], but only the processes in `roles`, in that order.
+    /// Like [`System::start`], but only the processes in `roles`, in that
+    /// order; with the rig among them, the configuration must pass
+    /// [`Config::check_rig`] first.
     pub fn start_some(
         config: Config,
         bin_dir: &Path,
         run_dir: &Path,
         roles: &[Role],
     ) -> Result<System, LaunchError> {
+        if roles.contains(&Role::Rig) {
+            config.check_rig()?;
+        }
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| LaunchError::Io { path, source }

@@ -930,14 +930,14 @@ mod tests {
                 y_mm: 0.0,
                 length_mm: 200.0,
                 curl_ratio: None,
-                wig: "wavy-200".into(),
+                wig: None,
             },
             detangle_shared::config::Section {
                 name: "right".into(),
                 y_mm: 80.0,
                 length_mm: 200.0,
                 curl_ratio: None,
-                wig: "wavy-200".into(),
+                wig: None,
             },
         ];
         let going_on = session_status(

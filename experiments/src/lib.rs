@@ -118,6 +118,10 @@ pub enum ExperimentError {
     /// The configuration lacks what it needs.
     #[error("{0}")]
     Setup(String),
+    /// The configuration breaks a rule of the simulated rig, whose hair
+    /// and arm the experiments brush with ([`Config::check_rig`]).
+    #[error(transparent)]
+    Rig(#[from] detangle_shared::config::ConfigError),
 }
 
 /// What an experiment computes: its data, its plot and its summary.
@@ -139,13 +143,15 @@ pub struct Options {
     pub seeds: Option<u64>,
 }
 
-/// Runs `experiment` on the wigs of `config` and writes its CSV and PNG into `out`.
+/// Runs `experiment` on the wigs of `config` and writes its CSV and PNG
+/// into `out`; `config` must be one the simulated rig accepts.
 pub fn run(
     experiment: Experiment,
     config: &Config,
     options: &Options,
     out: &Path,
 ) -> Result<Outcome, ExperimentError> {
+    config.check_rig()?;
     std::fs::create_dir_all(out).map_err(|source| ExperimentError::Folder {
         path: out.display().to_string(),
         source,

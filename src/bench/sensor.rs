@@ -323,6 +323,8 @@ fn sensor_delay(
         config.sensor.scale = 1.0 / config.rig.adc_counts_per_newton;
     }
     config.validate()?;
+    // This process plays the rig's load-cell board.
+    config.check_rig()?;
     std::fs::create_dir_all(&run_dir).map_err(|source| SensorBenchError::RunDir {
         path: run_dir.clone(),
         source,

@@ -301,6 +301,11 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
     assert_eq!(config.recorder.dir, "/var/lib/detangle/sessions");
     assert_eq!(config.camera.source, FrameSourceKind::Webcam);
     assert_eq!(config.camera.path, "/dev/detangle-camera");
+    let text = std::fs::read_to_string(root.join("etc/detangle/detangle.toml")).unwrap();
+    assert!(
+        !text.contains("[rig]") && !text.contains("[[wigs]]"),
+        "a robot's configuration has nothing of the simulated rig"
+    );
     let rules = std::fs::read_to_string(root.join("etc/udev/rules.d/99-detangle.rules")).unwrap();
     assert!(
         rules.contains(
@@ -344,6 +349,52 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
     );
     script("uninstall.sh", &["--purge"]);
     assert!(listing(&root).is_empty());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn two_devices_with_the_same_usb_ids_are_told_apart_by_serial_number() {
+    let _turn = util::one_at_a_time();
+    let dir = run_dir("deploy-serial");
+    let root = dir.join("root");
+    let devices = root.join("etc/detangle/devices.conf");
+    std::fs::create_dir_all(devices.parent().unwrap()).unwrap();
+    let install = |conf: &str| {
+        std::fs::write(&devices, conf).unwrap();
+        Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/install.sh"))
+            .env("DESTDIR", &root)
+            .env("DETANGLE_BIN_DIR", bin_dir())
+            .output()
+            .unwrap()
+    };
+    // Two FTDI adapters: the load cell's and the arm's.
+    let shipped = include_str!("../../deploy/devices.conf");
+    let two_ftdi = shipped
+        .replace("LOADCELL_VENDOR=1a86", "LOADCELL_VENDOR=0403")
+        .replace("LOADCELL_PRODUCT=7523", "LOADCELL_PRODUCT=6001")
+        .replace("LOADCELL_SERIAL=\n", "LOADCELL_SERIAL=A10K3ZQ1\n")
+        .replace("ARM_SERIAL=\n", "ARM_SERIAL=AB0LX2_9.b\n");
+    let output = install(&two_ftdi);
+    assert!(output.status.success(), "{output:?}");
+    let rules = std::fs::read_to_string(root.join("etc/udev/rules.d/99-detangle.rules")).unwrap();
+    for (serial, name) in [("A10K3ZQ1", "loadcell"), ("AB0LX2_9.b", "arm")] {
+        let rule = format!(
+            r#"ATTRS{{idVendor}}=="0403", ATTRS{{idProduct}}=="6001", ATTRS{{serial}}=="{serial}", SYMLINK+="detangle-{name}""#
+        );
+        assert!(rules.contains(&rule), "{rule} in {rules}");
+    }
+    assert!(
+        rules.contains(r#"ATTRS{idProduct}=="082d", ATTR{index}"#),
+        "no serial, no match on it: {rules}"
+    );
+    // A serial number that is not one is refused by name.
+    let output = install(&shipped.replace("CAMERA_SERIAL=\n", "CAMERA_SERIAL=\"a/b\"\n"));
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains(r#"CAMERA_SERIAL="a/b""#) && stderr.contains("a serial number is"),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 

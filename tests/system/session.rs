@@ -85,14 +85,14 @@ fn the_sections_of_a_head_are_brushed_in_turn() {
             y_mm: 0.0,
             length_mm: 300.0,
             curl_ratio: Some(0.1),
-            wig: "straight-300".into(),
+            wig: Some("straight-300".into()),
         },
         Section {
             name: "right".into(),
             y_mm: 80.0,
             length_mm: 200.0,
             curl_ratio: None,
-            wig: "wavy-200".into(),
+            wig: Some("wavy-200".into()),
         },
     ];
     config.validate().unwrap();

@@ -51,13 +51,16 @@ const MAIN_PERIOD: Duration = Duration::from_millis(10);
 /// How often the terminals are checked for an exclusive flag left by a dead client.
 const RECLAIM_PERIOD: Duration = Duration::from_millis(250);
 
-/// Runs the rig until shutdown: opens the two terminals, links them at
-/// `sensor.port` and `arm.port`, starts the real-time loop, hands it every
-/// fault commanded on `ipc::RIG_COMMAND`, and sends the heartbeat (which
-/// tells the demo the devices are ready). The links are removed on the way
-/// out, whatever the outcome.
+/// Runs the rig until shutdown: checks the rig's own rules
+/// ([`Config::check_rig`]: a robot's configuration need not follow them),
+/// opens the two terminals, links them at `sensor.port` and `arm.port`,
+/// starts the real-time loop, hands it every fault commanded on
+/// `ipc::RIG_COMMAND`, and sends the heartbeat (which tells the demo the
+/// devices are ready). The links are removed on the way out, whatever the
+/// outcome.
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let config = ctx.config.clone();
+    config.check_rig()?;
     // Listening before the devices appear, so no command sent once they
     // exist is missed.
     let commands = ipc::subscriber(&ctx.node, &ipc::RIG_COMMAND)?;

@@ -51,10 +51,11 @@ impl Head {
             .sections()
             .iter()
             .map(|section| {
-                let wig = config
-                    .wigs
-                    .get(&section.wig)
-                    .expect("a checked configuration names wigs of its library");
+                let wig = section
+                    .wig
+                    .as_deref()
+                    .and_then(|name| config.wigs.get(name))
+                    .expect("check_rig checks that every section names a wig of its library");
                 (section.y_mm, Hair::new(wig, config))
             })
             .collect();

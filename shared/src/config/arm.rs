@@ -129,7 +129,7 @@ mod tests {
     #[test]
     fn a_travel_feed_beyond_the_rig_is_refused() {
         assert_eq!(
-            refused("[rig]\nmax_feed_mm_per_min = 10000\n"),
+            super::super::rig_refused("[rig]\nmax_feed_mm_per_min = 10000\n"),
             "arm.travel_feed_mm_per_min = 15000: must not exceed rig.max_feed_mm_per_min (10000)"
         );
     }

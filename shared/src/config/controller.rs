@@ -166,7 +166,7 @@ mod tests {
             "controller.overshoot_mm = 25: must not exceed session.free_end_z_mm (20), or strokes would end below machine zero"
         );
         assert_eq!(
-            refused("[rig]\nmax_feed_mm_per_min = 5000\n"),
+            super::super::rig_refused("[rig]\nmax_feed_mm_per_min = 5000\n"),
             "controller.feed_mm_per_min = 6000: must not exceed rig.max_feed_mm_per_min (5000)"
         );
     }

@@ -118,12 +118,13 @@ impl Config {
         (ms * 1e6) as u64
     }
 
-    /// The wig hanging in the live rig (`rig.wig`), which validation
-    /// guarantees is in the library.
+    /// The wig hanging in the live rig (`rig.wig`), which
+    /// [`Config::check_rig`] guarantees is in the library: for the rig and
+    /// the experiments only.
     pub fn wig(&self) -> &Wig {
         self.wigs
             .get(&self.rig.wig)
-            .expect("validation checks that rig.wig names a wig of the library")
+            .expect("check_rig checks that rig.wig names a wig of the library")
     }
 
     /// The curl `R/P` the synthetic camera renders: `camera.synthetic_curl`
@@ -133,16 +134,39 @@ impl Config {
     /// sections take the same estimate unless their `curl_ratio` is set.
     pub fn synthetic_curl(&self) -> f64 {
         self.camera.synthetic_curl.unwrap_or_else(|| {
-            let first = self.sections().swap_remove(0);
-            self.wigs
-                .get(&first.wig)
-                .expect("validation checks that every section's wig is in the library")
+            let (_, name) = self.rendered_wig();
+            name.and_then(|name| self.wigs.get(name))
+                .expect("validation checks the synthetic camera's wig is in the library")
                 .curl_ratio()
         })
     }
 
+    /// The key and the name of the wig the synthetic camera renders without
+    /// `camera.synthetic_curl`: the first section's, else `rig.wig`.
+    fn rendered_wig(&self) -> (String, Option<&str>) {
+        match self.sections.first() {
+            Some(first) => ("sections[0].wig".into(), first.wig.as_deref()),
+            None => ("rig.wig".into(), Some(&self.rig.wig)),
+        }
+    }
+
+    /// The library's wig `name`, which `key` names; an error that lists the
+    /// library's names if it is not there or not given.
+    fn library_wig(&self, key: String, name: Option<&str>) -> Result<&Wig, ConfigError> {
+        name.and_then(|name| self.wigs.get(name))
+            .ok_or_else(|| ConfigError::Invalid {
+                key,
+                value: name.map_or("unset".into(), |name| format!("{name:?}")),
+                allowed: format!(
+                    "must name a wig of the library: {}",
+                    self.wigs.names().join(", ")
+                ),
+            })
+    }
+
     /// The sections the controller brushes, in order: those configured, or
-    /// the one that `session.hair_length_mm` and `rig.wig` describe.
+    /// the one that `session.hair_length_mm` (and, in the rig, `rig.wig`)
+    /// describes.
     pub fn sections(&self) -> Vec<Section> {
         if !self.sections.is_empty() {
             return self.sections.clone();
@@ -152,12 +176,16 @@ impl Config {
             y_mm: 0.0,
             length_mm: self.session.hair_length_mm,
             curl_ratio: None,
-            wig: self.rig.wig.clone(),
+            wig: Some(self.rig.wig.clone()),
         }]
     }
 
-    /// Checks every value against its allowed range: each section's own
-    /// keys first, then the rules that tie one section to another.
+    /// Checks every value a robot's processes use against its allowed
+    /// range: each section's own keys first, then the rules that tie one
+    /// section to another. The simulated rig's own rules (its wig, its ADC,
+    /// its arm's fastest feed) are [`Config::check_rig`]'s, checked only
+    /// where the rig runs; the wig library is checked here only when the
+    /// synthetic camera renders one of its wigs.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.ipc.check()?;
         self.session.check()?;
@@ -168,11 +196,9 @@ impl Config {
         self.controller.check()?;
         self.arm.check()?;
         self.watchdog.check()?;
-        self.wigs.check()?;
         sections::check(&self.sections)?;
-        self.rig.check()?;
 
-        let (session, sensor, rig) = (&self.session, &self.sensor, &self.rig);
+        let (session, sensor) = (&self.session, &self.sensor);
         range(
             "sensor.tare_limit_n",
             sensor.tare_limit_n,
@@ -211,72 +237,11 @@ impl Config {
             );
         }
 
-        let in_library = |key: String, name: &str| {
-            self.wigs.get(name).ok_or_else(|| ConfigError::Invalid {
-                key,
-                value: format!("{name:?}"),
-                allowed: format!(
-                    "must name a wig of the library: {}",
-                    self.wigs.names().join(", ")
-                ),
-            })
-        };
-        let wig = in_library("rig.wig".into(), &rig.wig)?;
-        if (wig.length_mm - session.hair_length_mm).abs() > 1e-9 {
-            return invalid(
-                "session.hair_length_mm".into(),
-                session.hair_length_mm.to_string(),
-                format!(
-                    "must be the length of the wig in the rig (rig.wig = {:?} is {} mm long)",
-                    wig.name, wig.length_mm
-                ),
-            );
-        }
-        for (i, section) in self.sections.iter().enumerate() {
-            let wig = in_library(format!("sections[{i}].wig"), &section.wig)?;
-            if (wig.length_mm - section.length_mm).abs() > 1e-9 {
-                return invalid(
-                    format!("sections[{i}].length_mm"),
-                    section.length_mm.to_string(),
-                    format!(
-                        "must be the length of its wig ({:?} is {} mm long)",
-                        wig.name, wig.length_mm
-                    ),
-                );
-            }
-        }
-
-        let full_scale = crate::wire::ADC_FULL_SCALE as f64;
-        let widest = rig.adc_zero_counts.abs() + rig.adc_counts_per_newton * sensor.range_n;
-        if !rig.adc_zero_counts.is_finite() || widest >= full_scale {
-            return invalid(
-                "rig.adc_zero_counts".into(),
-                rig.adc_zero_counts.to_string(),
-                format!(
-                    "with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's {full_scale} counts"
-                ),
-            );
-        }
-        for (key, feed) in [
-            (
-                "controller.feed_mm_per_min",
-                self.controller.feed_mm_per_min,
-            ),
-            (
-                "arm.travel_feed_mm_per_min",
-                self.arm.travel_feed_mm_per_min,
-            ),
-        ] {
-            if feed > rig.max_feed_mm_per_min {
-                return invalid(
-                    key.into(),
-                    feed.to_string(),
-                    format!(
-                        "must not exceed rig.max_feed_mm_per_min ({})",
-                        rig.max_feed_mm_per_min
-                    ),
-                );
-            }
+        if self.camera.source == FrameSourceKind::Synthetic && self.camera.synthetic_curl.is_none()
+        {
+            self.wigs.check()?;
+            let (key, name) = self.rendered_wig();
+            self.library_wig(key, name)?;
         }
         Ok(())
     }
@@ -288,9 +253,17 @@ fn refused(text: &str) -> String {
     Config::parse(text, "test").unwrap_err().to_string()
 }
 
+/// What the rig refuses `text` with, a configuration a robot accepts.
+#[cfg(test)]
+fn rig_refused(text: &str) -> String {
+    let config = Config::parse(text, "test").expect("a robot accepts it");
+    config.check_rig().unwrap_err().to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeSet;
 
     #[test]
     fn empty_file_gives_the_defaults() {
@@ -298,13 +271,90 @@ mod tests {
         assert_eq!(config, Config::default());
     }
 
+    /// Every key a TOML text sets, dotted (`session.hair_length_mm`), with
+    /// an array of tables (`wigs`, `sections`) as one key and an empty one
+    /// (no sections) as none.
+    fn keys(text: &str) -> BTreeSet<String> {
+        fn walk(prefix: &str, table: &toml::Table, keys: &mut BTreeSet<String>) {
+            for (name, value) in table {
+                let key = format!("{prefix}{name}");
+                match value {
+                    toml::Value::Table(inner) => walk(&format!("{key}."), inner, keys),
+                    toml::Value::Array(items) if items.is_empty() => {}
+                    _ => {
+                        keys.insert(key);
+                    }
+                }
+            }
+        }
+        let mut keys = BTreeSet::new();
+        walk("", &text.parse().unwrap(), &mut keys);
+        keys
+    }
+
+    /// The keys only the simulated rig reads.
+    fn is_the_rigs(key: &str) -> bool {
+        key.starts_with("rig.") || key == "wigs"
+    }
+
     #[test]
-    fn the_shipped_configuration_is_the_defaults() {
+    fn the_robots_file_is_the_defaults_without_the_rig() {
         let text = include_str!("../../../deploy/detangle.toml");
+        let robot = Config::parse(text, "deploy/detangle.toml").unwrap();
         assert_eq!(
-            Config::parse(text, "deploy/detangle.toml").unwrap(),
-            Config::default()
+            robot,
+            Config::default(),
+            "a robot's values are the defaults"
         );
+        let every = keys(&Config::default().to_toml());
+        let robots: BTreeSet<_> = every.iter().filter(|k| !is_the_rigs(k)).cloned().collect();
+        assert_eq!(keys(text), robots, "every key but the rig's, and no other");
+    }
+
+    #[test]
+    fn the_rigs_file_sets_every_key_of_the_rig_to_its_default() {
+        let text = include_str!("../../../deploy/rig-model.toml");
+        let rig = Config::parse(text, "deploy/rig-model.toml").unwrap();
+        rig.check_rig().unwrap();
+        assert_eq!(rig, Config::default());
+        let rigs: BTreeSet<_> = keys(&Config::default().to_toml())
+            .into_iter()
+            .filter(|k| is_the_rigs(k))
+            .collect();
+        assert_eq!(keys(text), rigs, "every key of [rig] and the whole library");
+    }
+
+    #[test]
+    fn a_robot_brushes_hair_of_any_valid_length_and_the_rig_only_its_wigs() {
+        let text = "[session]\nhair_length_mm = 230\n";
+        let robot = Config::parse(text, "test").unwrap();
+        assert_eq!(robot.sections()[0].length_mm, 230.0);
+        assert_eq!(
+            rig_refused(text),
+            "session.hair_length_mm = 230: must be the length of the wig in the rig (rig.wig = \"wavy-200\" is 200 mm long)"
+        );
+        assert_eq!(
+            refused("[session]\nhair_length_mm = 10\n"),
+            "session.hair_length_mm = 10: must be between 20 and 1500"
+        );
+        // A robot's sections have no wig, and a webcam renders none.
+        let head = "[camera]\nsource = \"webcam\"\npath = \"/dev/video0\"\n\
+                    [[sections]]\nname = \"left\"\ny_mm = 0.0\nlength_mm = 230.0\n";
+        assert_eq!(Config::parse(head, "test").unwrap().sections[0].wig, None);
+        assert_eq!(
+            rig_refused(head),
+            format!(
+                "sections[0].wig = unset: must name a wig of the library: {}",
+                WigLibrary::default().names().join(", ")
+            )
+        );
+        // The synthetic camera, on a robot as in the rig, needs the wig it renders.
+        assert!(
+            refused(&head.replace("webcam", "synthetic"))
+                .starts_with("sections[0].wig = unset: must name a wig of the library: "),
+        );
+        let told = head.replace("source = \"webcam\"", "synthetic_curl = 0.3");
+        assert_eq!(Config::parse(&told, "test").unwrap().synthetic_curl(), 0.3);
     }
 
     #[test]
@@ -325,7 +375,7 @@ mod tests {
             y_mm: 0.0,
             length_mm: 250.0,
             curl_ratio: None,
-            wig: "tight-curl-250".into(),
+            wig: Some("tight-curl-250".into()),
         }];
         let first = config.synthetic_curl();
         assert!(

@@ -1,10 +1,11 @@
-//! `[rig]`: the simulated wig and hardware that stand in for the robot.
+//! `[rig]`: the simulated wig and hardware that stand in for the robot,
+//! and [`Config::check_rig`], the rules that hold only where the rig runs.
 
 use serde::{Deserialize, Serialize};
 
-use super::ConfigError;
-use super::check::range;
+use super::check::{invalid, range};
 use super::wigs::DEFAULT_WIG;
+use super::{Config, ConfigError};
 
 /// The simulated wig and hardware.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -107,8 +108,8 @@ impl LineEnding {
 impl RigConfig {
     /// Checks the section's keys against their ranges (the wig against the
     /// library, and the ADC's span against the sensor's range, are checked
-    /// with those sections, in `Config::validate`).
-    pub(super) fn check(&self) -> Result<(), ConfigError> {
+    /// with those sections, in [`Config::check_rig`]).
+    fn check(&self) -> Result<(), ConfigError> {
         range("rig.removal", self.removal, 0.01, 1.0)?;
         range("rig.noise_n", self.noise_n, 0.0, 2.0)?;
         range("rig.decimals", f64::from(self.decimals), 0.0, 6.0)?;
@@ -129,22 +130,116 @@ impl RigConfig {
     }
 }
 
+impl Config {
+    /// Checks what only the simulated rig needs, on top of
+    /// [`Config::validate`]: the `[rig]` section's keys, the wig library,
+    /// `rig.wig` and each section's wig in it and as long as its hair
+    /// (`session.hair_length_mm`, `sections[i].length_mm`), the simulated
+    /// ADC's span, and the rig arm's fastest feed against the feeds asked.
+    /// Whatever runs the rig calls it (the rig process, the launcher of the
+    /// demo, the benches and the tests, the experiments); a robot's
+    /// processes never do, so a robot's hair may be any valid length.
+    pub fn check_rig(&self) -> Result<(), ConfigError> {
+        let (session, sensor, rig) = (&self.session, &self.sensor, &self.rig);
+        rig.check()?;
+        self.wigs.check()?;
+        let wig = self.library_wig("rig.wig".into(), Some(&rig.wig))?;
+        if (wig.length_mm - session.hair_length_mm).abs() > 1e-9 {
+            return invalid(
+                "session.hair_length_mm".into(),
+                session.hair_length_mm.to_string(),
+                format!(
+                    "must be the length of the wig in the rig (rig.wig = {:?} is {} mm long)",
+                    wig.name, wig.length_mm
+                ),
+            );
+        }
+        for (i, section) in self.sections.iter().enumerate() {
+            let wig = self.library_wig(format!("sections[{i}].wig"), section.wig.as_deref())?;
+            if (wig.length_mm - section.length_mm).abs() > 1e-9 {
+                return invalid(
+                    format!("sections[{i}].length_mm"),
+                    section.length_mm.to_string(),
+                    format!(
+                        "must be the length of its wig ({:?} is {} mm long)",
+                        wig.name, wig.length_mm
+                    ),
+                );
+            }
+        }
+
+        let full_scale = crate::wire::ADC_FULL_SCALE as f64;
+        let widest = rig.adc_zero_counts.abs() + rig.adc_counts_per_newton * sensor.range_n;
+        if !rig.adc_zero_counts.is_finite() || widest >= full_scale {
+            return invalid(
+                "rig.adc_zero_counts".into(),
+                rig.adc_zero_counts.to_string(),
+                format!(
+                    "with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's {full_scale} counts"
+                ),
+            );
+        }
+        for (key, feed) in [
+            (
+                "controller.feed_mm_per_min",
+                self.controller.feed_mm_per_min,
+            ),
+            (
+                "arm.travel_feed_mm_per_min",
+                self.arm.travel_feed_mm_per_min,
+            ),
+        ] {
+            if feed > rig.max_feed_mm_per_min {
+                return invalid(
+                    key.into(),
+                    feed.to_string(),
+                    format!(
+                        "must not exceed rig.max_feed_mm_per_min ({})",
+                        rig.max_feed_mm_per_min
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::super::{Config, refused};
+    use super::super::{Config, rig_refused};
 
     #[test]
     fn a_quiet_board_printing_few_decimals_is_accepted_and_too_many_refused() {
         let config = Config::parse("[rig]\ndecimals = 2\nnoise_n = 0.002\n", "test").unwrap();
+        config.check_rig().unwrap();
         assert_eq!((config.rig.decimals, config.rig.noise_n), (2, 0.002));
-        let err = Config::parse("[rig]\ndecimals = 7\n", "test").unwrap_err();
-        assert_eq!(err.to_string(), "rig.decimals = 7: must be between 0 and 6");
+        assert_eq!(
+            rig_refused("[rig]\ndecimals = 7\n"),
+            "rig.decimals = 7: must be between 0 and 6"
+        );
+    }
+
+    #[test]
+    fn every_rig_file_passes_the_rigs_check() {
+        for (name, text) in [
+            (
+                "rig-model.toml",
+                include_str!("../../../deploy/rig-model.toml"),
+            ),
+            (
+                "rig-grbl-1.1h.toml",
+                include_str!("../../../deploy/rig-grbl-1.1h.toml"),
+            ),
+        ] {
+            let config = Config::parse(text, name).unwrap();
+            config.check_rig().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
     }
 
     #[test]
     fn an_adc_span_beyond_24_bits_is_refused() {
         assert_eq!(
-            refused("[rig]\nadc_zero_counts = 1e8\n"),
+            rig_refused("[rig]\nadc_zero_counts = 1e8\n"),
             "rig.adc_zero_counts = 100000000: with rig.adc_counts_per_newton over sensor.range_n, must stay within the 24-bit ADC's 8388607 counts"
         );
     }

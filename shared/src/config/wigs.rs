@@ -100,7 +100,8 @@ impl Default for WigLibrary {
 }
 
 impl WigLibrary {
-    /// Checks the library: at least one wig, each with a unique plain name
+    /// Checks the library (for the rig, the experiments and the synthetic
+    /// camera, which use it): at least one wig, each with a unique plain name
     /// (names go into CSV files and plots unquoted) and a geometry in range.
     pub(super) fn check(&self) -> Result<(), ConfigError> {
         if self.0.is_empty() {
@@ -134,14 +135,17 @@ impl WigLibrary {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{Config, refused};
+    use super::super::{Config, rig_refused};
 
     #[test]
     fn wig_errors_name_the_wig_and_what_is_allowed() {
         let with = |change: fn(&mut Config)| {
             let mut config = Config::default();
+            // A camera that renders no wig of the library: only the rig checks it.
+            config.camera.synthetic_curl = Some(0.3);
             change(&mut config);
-            config.validate().unwrap_err().to_string()
+            config.validate().unwrap();
+            config.check_rig().unwrap_err().to_string()
         };
         assert_eq!(
             with(|c| c.wigs.0[2].radius_mm = 30.0),
@@ -175,7 +179,7 @@ mod tests {
     #[test]
     fn an_empty_library_is_refused() {
         assert_eq!(
-            refused("wigs = []\n"),
+            rig_refused("wigs = []\n[camera]\nsynthetic_curl = 0.3\n"),
             "wigs = []: must list at least one wig"
         );
     }
