@@ -1,7 +1,9 @@
 //! System tests of what `deploy/` installs: each service binary tells
 //! systemd it is ready once its channels are open and keeps pinging its
-//! watchdog (a fake `NOTIFY_SOCKET`, as systemd would give it), and
-//! `install.sh` is idempotent and `uninstall.sh` undoes it.
+//! watchdog (a fake `NOTIFY_SOCKET`, as systemd would give it),
+//! `install.sh` is idempotent, writes a robot's configuration and udev
+//! rules, and `uninstall.sh` undoes it; a robot's configuration is taken by
+//! its processes and refused by the rig.
 
 use std::collections::BTreeMap;
 use std::os::unix::net::UnixDatagram;
@@ -302,9 +304,11 @@ fn install_twice_is_install_once_and_uninstall_removes_it() {
     assert_eq!(config.camera.source, FrameSourceKind::Webcam);
     assert_eq!(config.camera.path, "/dev/detangle-camera");
     let text = std::fs::read_to_string(root.join("etc/detangle/detangle.toml")).unwrap();
+    let table: toml_edit::DocumentMut = text.parse().unwrap();
     assert!(
-        !text.contains("[rig]") && !text.contains("[[wigs]]"),
-        "a robot's configuration has nothing of the simulated rig"
+        !table.contains_key("rig") && !table.contains_key("wigs"),
+        "a robot's configuration has nothing of the simulated rig: {:?}",
+        table.iter().map(|(key, _)| key).collect::<Vec<_>>()
     );
     let rules = std::fs::read_to_string(root.join("etc/udev/rules.d/99-detangle.rules")).unwrap();
     assert!(
@@ -395,6 +399,42 @@ fn two_devices_with_the_same_usb_ids_are_told_apart_by_serial_number() {
         stderr.contains(r#"CAMERA_SERIAL="a/b""#) && stderr.contains("a serial number is"),
         "{stderr}"
     );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_robots_hair_of_any_length_is_taken_by_its_processes_and_refused_by_the_rig() {
+    let _turn = util::one_at_a_time();
+    let name = "deploy-robot-hair";
+    let dir = run_dir(name);
+    let mut config = util::config(name, &dir);
+    config.session.hair_length_mm = 230.0;
+    config.validate().unwrap();
+    let refusal = "session.hair_length_mm = 230: must be the length of the wig in the rig";
+
+    // A robot's process starts on it.
+    let mut robot =
+        System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Watchdog]).unwrap();
+    robot
+        .wait_ready(Duration::from_secs(30), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    assert!(robot.shutdown().is_clean());
+
+    // The rig refuses it, in the launcher (the demo, the benches) and in its own process.
+    let err = System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Rig])
+        .err()
+        .expect("the launcher refuses a rig whose wig is not the hair's length");
+    assert!(err.to_string().starts_with(refusal), "{err}");
+    let file = dir.join("robot.toml");
+    std::fs::write(&file, config.to_toml()).unwrap();
+    let output = Command::new(bin_dir().join("detangle-rig"))
+        .arg("--config")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains(refusal), "{stderr}");
     let _ = std::fs::remove_dir_all(dir);
 }
 
