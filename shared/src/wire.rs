@@ -85,6 +85,13 @@ mod tests {
     }
 
     #[test]
+    fn the_bring_up_guides_example_is_sample_17_at_minus_67796_counts() {
+        // docs/bring-up.md, "The load-cell board".
+        let frame = [0xA5, 0x5A, 0x11, 0x00, 0x2C, 0xF7, 0xFE, 0x62];
+        assert_eq!(encode_frame(17, -67_796), frame);
+    }
+
+    #[test]
     fn frames_round_trip_across_the_whole_range() {
         for (counter, count) in [
             (0, 0),
