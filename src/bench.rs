@@ -1,9 +1,10 @@
 //! The benchmarks of `detangle bench`, measured on the real processes:
 //! the force-to-stop path over the simulated rig ([`stop`]) and on the
-//! real GRBL firmware ([`firmware`]), and the sensor's parser and delay
-//! ([`sensor`]). The curl ratio's bench lives with the estimator's other
+//! real GRBL firmware ([`firmware`]), the operator's emergency stop
+//! ([`estop`]), and the sensor's parser and delay ([`sensor`]). The curl ratio's bench lives with the estimator's other
 //! checks, in [`crate::vision`].
 
+pub mod estop;
 pub mod firmware;
 pub mod live_client;
 pub mod sensor;
@@ -165,6 +166,18 @@ pub fn run_stop(
         }))
         .map_err(OutputError::from)?;
         output::write_text(path, &(text + "\n"))?;
+    }
+    Ok(())
+}
+
+/// `detangle bench estop`: `runs` emergency stops by `detangle stop`,
+/// beside its baselines; prints the table and writes the figures to `json`.
+pub fn run_estop(config: &Config, runs: usize, json: Option<&Path>) -> Result<(), BenchError> {
+    let shutdown = launch::install_shutdown()?;
+    let figures = estop::run(config, &launch::bin_dir()?, runs, &shutdown)?;
+    print!("{}", estop::table(&figures));
+    if let Some(path) = json {
+        output::write_json(path, &figures)?;
     }
     Ok(())
 }

@@ -383,6 +383,10 @@ pub enum BenchCommand {
     /// lines at 1 kHz, binary frames at 2 kHz), beside baselines measured in
     /// the same run.
     Sensor(BenchSensorArgs),
+    /// The operator's emergency stop: `detangle stop` launched → the arm
+    /// bridge's stop byte, beside an empty command's launch and a STOP at
+    /// F_T measured in the same run.
+    Estop(BenchEstopArgs),
     /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
     /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
     /// images then sums (the baseline) in the same run.
@@ -390,6 +394,20 @@ pub enum BenchCommand {
     /// The receiving process of the one-hop baseline (started by `bench stop`).
     #[command(hide = true)]
     HopReceiver(HopReceiverArgs),
+}
+
+/// `detangle bench estop`.
+#[derive(Args)]
+pub struct BenchEstopArgs {
+    /// Configuration file (TOML); the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Emergency stops (and F_T stops, and empty launches).
+    #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
+    pub runs: usize,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 /// `detangle bench stop`.

@@ -94,6 +94,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             args.seconds,
             args.json.as_deref(),
         )?,
+        Command::Bench(BenchCommand::Estop(args)) => bench::run_estop(
+            &Config::load(args.config.as_deref())?,
+            args.runs,
+            args.json.as_deref(),
+        )?,
         Command::Bench(BenchCommand::Vision(args)) => {
             vision::run_bench(args.runs as usize, args.json.as_deref())?
         }

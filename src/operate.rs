@@ -66,8 +66,19 @@ pub struct Bus {
 impl Bus {
     /// Opens the instance of the configuration `given` (or the installed
     /// one), as `command` (the node's name).
+    ///
+    /// Under sudo (as group `detangle` runs them, as the services' user)
+    /// only the installed configuration is taken: the services' user reads
+    /// no file a member of the group names.
     pub fn open(given: Option<&Path>, command: &str) -> Result<Bus, BusError> {
-        let source = ConfigSource::choose(given, Path::new(INSTALLED_CONFIG));
+        let installed = Path::new(INSTALLED_CONFIG);
+        let by_sudo = std::env::var_os("SUDO_UID").is_some() && !nix::unistd::Uid::current().is_root();
+        if let Some(path) = given.filter(|p| by_sudo && *p != installed) {
+            return Err(BusError::PermissionDenied {
+                what: format!("--config {} under sudo (only {INSTALLED_CONFIG} is taken there)", path.display()),
+            });
+        }
+        let source = ConfigSource::choose(given, installed);
         let config = source.load()?;
         Bus::on(config, &source.describe(), command)
     }
@@ -77,6 +88,13 @@ impl Bus {
     pub fn on(config: Config, config_name: &str, command: &str) -> Result<Bus, BusError> {
         let node = bus::node(&config.ipc, &format!("detangle-{command}"), config_name)?;
         Ok(Bus { config, node })
+    }
+
+    /// True when the simulated rig runs on this instance (its fault
+    /// channel exists): a robot has none.
+    fn rig_runs(&self) -> Result<bool, BusError> {
+        let rig = bus::subscribe(&self.node, &ipc::RIG_COMMAND, &self.config.ipc.prefix)?;
+        Ok(rig.is_some())
     }
 
     fn subscribe<T>(
@@ -233,6 +251,10 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
         hang_wig(bus, &mut session, wig)?;
     }
     session.validate()?;
+    if bus.rig_runs()? {
+        // The rig's hair is its wig's length: another is asked with --wig.
+        session.check_rig()?;
+    }
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
     let stamp = request_stamp();
     let request = SessionRequest {

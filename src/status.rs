@@ -18,7 +18,7 @@ use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc;
 use detangle_shared::messages::{
     ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
-    SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
+    SensorLink, SessionOutcome, SessionPhase, SessionState, StopCause, StrokeReport, TareOutcome,
 };
 use serde::Serialize;
 
@@ -55,6 +55,8 @@ pub struct Heard {
     pub arm: Option<ArmState>,
     /// The controller's latest stroke report.
     pub report: Option<StrokeReport>,
+    /// The controller's latest state of the sessions.
+    pub sessions: Option<SessionState>,
 }
 
 impl Heard {
@@ -91,6 +93,7 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
     let health = subscribe(&node, &ipc::SENSOR_HEALTH, prefix)?;
     let arm = subscribe(&node, &ipc::ARM_STATE, prefix)?;
     let reports = subscribe(&node, &ipc::STROKE_REPORT, prefix)?;
+    let sessions = subscribe(&node, &ipc::SESSION, prefix)?;
 
     let mut heard = Heard::default();
     let end = Instant::now() + window;
@@ -104,6 +107,7 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
         take(&health, |h| heard.health = Some(*h));
         take(&arm, |a| heard.arm = Some(*a));
         take(&reports, |r| heard.report = Some(*r));
+        take(&sessions, |s| heard.sessions = Some(*s));
         if Instant::now() >= end {
             break;
         }
@@ -263,6 +267,9 @@ pub struct Status {
     pub arm: Option<ArmStatus>,
     /// Where the session stands.
     pub session: SessionStatus,
+    /// The controller's state of the sessions: the running one, or the
+    /// last and how it ended; none before the controller said anything.
+    pub sessions: Option<SessionState>,
 }
 
 /// Milliseconds from `then_ns` to `now_ns` on the monotonic clock (0 if ahead).
@@ -354,6 +361,7 @@ impl Status {
             sensor_health,
             arm,
             session: session_status(heard.report.as_ref(), config, now_ns),
+            sessions: heard.sessions,
         }
     }
 
@@ -542,7 +550,36 @@ pub fn render(status: &Status, source: &ConfigSource) -> String {
         }
         _ => "session     no stroke reported yet\n".into(),
     };
+    out += &sessions_line(status.sessions.as_ref());
     out
+}
+
+/// The controller's line: the session running, or at rest and how the
+/// last one ended.
+fn sessions_line(state: Option<&SessionState>) -> String {
+    let Some(s) = state else {
+        return "controller  no state heard\n".into();
+    };
+    let session = format!(
+        "session {} ({} mm, {}, {} strokes)",
+        s.session_id,
+        s.hair_length_mm,
+        s.strategy.name(),
+        s.strokes
+    );
+    match s.phase {
+        SessionPhase::Running => format!("controller  {session} running\n"),
+        SessionPhase::Stopping => {
+            format!("controller  {session} ends after its current stroke\n")
+        }
+        SessionPhase::Idle if s.session_id == 0 => {
+            "controller  at rest, no session yet; `detangle session start` starts one\n".into()
+        }
+        SessionPhase::Idle => format!(
+            "controller  at rest; last {session}: {}\n",
+            s.outcome.describe()
+        ),
+    }
 }
 
 /// Reads the status once and prints it (as JSON with `json`); the exit

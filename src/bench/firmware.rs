@@ -15,7 +15,7 @@ use detangle_shared::Config;
 use detangle_shared::config::{MIN_RELEASE_DWELL_MS, RigArm};
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, Stamper, StrokeCommand,
+    ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, Role, Stamper, StrokeCommand,
 };
 use detangle_shared::process::Shutdown;
 use serde::Serialize;
@@ -133,7 +133,7 @@ fn drive(
     let commands = ipc::publisher(node, &ipc::STROKE_COMMAND)?;
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
-    let mut released = Released::new(&clears, &safety, &arm);
+    let mut released = Released::new(&clears, &safety, &arm, Role::Controller);
     let (mut rig_stamper, mut command_stamper) = (Stamper::default(), Stamper::default());
     let mut lease_stamper = Stamper::default();
     let lease_ns = (config.controller.lease_ms * 1e6) as u64;

@@ -341,7 +341,7 @@ fn drive_trips(
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let stops = ipc::subscriber(node, &ipc::STOP_REPORT)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
-    let mut released = Released::new(&clears, &safety, &arm);
+    let mut released = Released::new(&clears, &safety, &arm, Role::Controller);
     let mut rig_stamper = Stamper::default();
     let mut reports = Vec::with_capacity(trips);
     let spike_n = 2.0 * config.session.pain_threshold_n;
@@ -407,22 +407,26 @@ pub(crate) struct Released<'a> {
     clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
     safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
     arm: &'a Subscriber<ipc::Service, ArmState, ()>,
+    requester: Role,
     stamper: Stamper,
     latest: Option<SafetyState>,
     phase: Option<ArmPhase>,
 }
 
 impl<'a> Released<'a> {
-    /// Clears through `clears`, judged from `safety` and `arm`.
+    /// Clears through `clears` as `requester` (the operator's stop is
+    /// cleared for the operator only), judged from `safety` and `arm`.
     pub fn new(
         clears: &'a Publisher<ipc::Service, ClearRequest, ()>,
         safety: &'a Subscriber<ipc::Service, SafetyState, ()>,
         arm: &'a Subscriber<ipc::Service, ArmState, ()>,
+        requester: Role,
     ) -> Self {
         Released {
             clears,
             safety,
             arm,
+            requester,
             stamper: Stamper::default(),
             latest: None,
             phase: None,
@@ -460,7 +464,7 @@ impl<'a> Released<'a> {
             if !released && asked.elapsed() > Duration::from_millis(20) {
                 let request = ClearRequest {
                     stamp: self.stamper.stamp(),
-                    requester: Role::Controller,
+                    requester: self.requester,
                     withdraw: false,
                 };
                 ipc::send(self.clears, request);

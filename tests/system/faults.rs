@@ -23,7 +23,8 @@ use detangle_shared::messages::{
 use nix::sys::signal::Signal;
 
 use crate::util::{
-    self, Harness, Observer, Rng, Row, bin_dir, last_motion, now_ns, read_record, run_dir, travel,
+    self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir,
+    braking_mm, last_motion, now_ns, read_record, run_dir, travel,
 };
 
 /// Fault moments per process, on the model and on the firmware (whose
@@ -34,12 +35,6 @@ const FIRMWARE_MOMENTS: usize = 3;
 /// stroke's end: the stroke then outlasts the time to notice the fault, so
 /// the arm is still at the stroke's feed when it is stopped.
 const FIRMWARE_CLEARANCE_MM: f64 = 40.0;
-/// How long GRBL 1.1h runs on at full speed after a stop byte before it
-/// decelerates (its step segment buffer: 40–50 ms, measured on the
-/// firmware, and the rig's model does the same), seconds.
-const GRBL_HOLD_DELAY_S: f64 = 0.05;
-/// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
-const FIRMWARE_MARGIN_MM: f64 = 1.0;
 /// The stated margin on every stop bound, milliseconds: what a shared
 /// two-core machine without real-time scheduling may add to a process's
 /// wake-up (the stop path itself takes well under a millisecond).
@@ -82,13 +77,6 @@ fn rig_command(
 fn braking_ms(config: &Config) -> f64 {
     let speed = config.controller.feed_mm_per_min / 60.0;
     1000.0 * (GRBL_HOLD_DELAY_S + speed / config.rig.accel_mm_per_s2)
-}
-
-/// How far GRBL (the firmware, and the rig's model of it) runs after a
-/// stop byte from `speed` mm/s: at full speed through its segment buffer,
-/// then braking at `$120`…
-fn braking_mm(speed: f64, config: &Config) -> f64 {
-    speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
 }
 
 /// On the firmware, how far the arm may go after a fault of `role`,

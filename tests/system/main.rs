@@ -15,6 +15,9 @@ mod deploy;
 mod faults;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
+// The operator's commands on a running robot: session start and stop,
+// the emergency stop and the clear, on the real firmware.
+mod operate;
 // The operator's commands on files: `curl` on wigs of known curl, and
 // every command given a file of the wrong kind.
 mod operator;

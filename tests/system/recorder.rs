@@ -1,5 +1,6 @@
 //! System tests of the session recorder: the real recorder process writes
-//! what the real rig and sensor publish; its file opens with any MCAP
+//! what the real rig and sensor publish while the test says, as the
+//! controller does, that a session runs; its file opens with any MCAP
 //! reader, closed cleanly or killed with SIGKILL.
 
 use std::path::{Path, PathBuf};
@@ -8,15 +9,23 @@ use std::time::Duration;
 use detangle::launch::System;
 use detangle::report;
 use detangle_shared::Config;
-use detangle_shared::messages::Role;
+use detangle_shared::config::Strategy;
+use detangle_shared::ipc::{self, Service};
+use detangle_shared::messages::{
+    Role, SessionOutcome, SessionPhase, SessionRefusal, SessionState, Stamp, StopCause,
+};
+use iceoryx2::port::publisher::Publisher;
 
 use detangle_testkit::wait_until;
 
 use crate::util::{self, bin_dir, run_dir};
 
+/// What the test says of the session, in the controller's place.
+type Sessions = Publisher<Service, SessionState, ()>;
+
 /// Starts the recorder, the rig and the sensor in a run directory of
-/// `name`, and waits until they are ready.
-fn start_recording(name: &str) -> (System, Config, PathBuf) {
+/// `name`, waits until they are ready, and says that session 7 runs.
+fn start_recording(name: &str) -> (System, Config, PathBuf, Sessions) {
     let dir = run_dir(name);
     let config = util::config(name, &dir);
     let roles = [Role::Recorder, Role::Rig, Role::Sensor];
@@ -24,16 +33,39 @@ fn start_recording(name: &str) -> (System, Config, PathBuf) {
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
-    (system, config, dir)
+    let sessions = ipc::publisher(system.node(), &ipc::SESSION).unwrap();
+    ipc::send(&sessions, session(7, SessionPhase::Running, 1));
+    (system, config, dir, sessions)
+}
+
+/// Session `id` in `phase`, as the controller publishes it.
+fn session(id: u64, phase: SessionPhase, sequence: u64) -> SessionState {
+    SessionState {
+        stamp: Stamp {
+            timestamp_ns: util::now_ns(),
+            sequence,
+        },
+        session_id: id,
+        phase,
+        outcome: SessionOutcome::Brushing,
+        hair_length_mm: 200.0,
+        strategy: Strategy::Adaptive,
+        strokes: 0,
+        request: 0,
+        refusal: SessionRefusal::None,
+        not_ready: Role::Operator,
+        latched_cause: StopCause::None,
+    }
 }
 
 /// Records for `seconds`, then ends the recorder with `stop`; returns the
 /// recording.
 fn record(name: &str, seconds: f64, stop: impl FnOnce(&mut System)) -> (PathBuf, PathBuf) {
     let _turn = util::one_at_a_time();
-    let (mut system, config, dir) = start_recording(name);
+    let (mut system, config, dir, sessions) = start_recording(name);
     std::thread::sleep(Duration::from_secs_f64(seconds));
     stop(&mut system);
+    drop(sessions);
     let leftovers = system.shutdown();
     assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
     let files: Vec<PathBuf> = std::fs::read_dir(&config.recorder.dir)
@@ -142,7 +174,7 @@ fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
 #[test]
 fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     let _turn = util::one_at_a_time();
-    let (mut system, config, dir) = start_recording("rec-repair");
+    let (mut system, config, dir, sessions) = start_recording("rec-repair");
     std::thread::sleep(Duration::from_secs(2));
     system.crash(Role::Recorder);
     let recordings = Path::new(&config.recorder.dir);
@@ -164,12 +196,22 @@ fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     assert!(streamed > 1000, "{streamed} messages before the cut");
 
     system.spawn(Role::Recorder, &bin_dir()).unwrap();
+    let mut sequence = 1;
     let repaired = wait_until(Duration::from_secs(30), || {
+        // The session goes on, and the controller says so once a second:
+        // the new recorder takes it up in a file of its own.
+        sequence += 1;
+        ipc::send(&sessions, session(7, SessionPhase::Running, sequence));
         std::fs::read(&cut_path)
             .ok()
             .and_then(|bytes| mcap::Summary::read(&bytes).ok().flatten())
             .is_some()
     });
+    for _ in 0..10 {
+        sequence += 1;
+        ipc::send(&sessions, session(7, SessionPhase::Running, sequence));
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let log = std::fs::read_to_string(system.log_path(Role::Recorder)).unwrap();
     assert!(repaired, "not repaired; the recorder's log:\n{log}");
     let bytes = std::fs::read(&cut_path).unwrap();
@@ -186,6 +228,7 @@ fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     assert_self_describing(&cut_path);
     let session = report::read(&cut_path).unwrap();
     assert!(session.cut_short.is_none(), "{:?}", session.cut_short);
+    drop(sessions);
     let leftovers = system.shutdown();
     assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
     // The old file, repaired, and the new recorder's own, closed cleanly.
@@ -197,3 +240,59 @@ fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn each_session_has_a_file_of_its_own_named_by_its_id_and_nothing_is_recorded_between() {
+    let _turn = util::one_at_a_time();
+    let (system, config, dir, sessions) = start_recording("rec-sessions");
+    std::thread::sleep(Duration::from_secs(1));
+    ipc::send(&sessions, session(7, SessionPhase::Idle, 2));
+    // Between sessions: a second of samples that no file may hold.
+    std::thread::sleep(Duration::from_secs(1));
+    let between = util::now_ns();
+    std::thread::sleep(Duration::from_millis(200));
+    ipc::send(&sessions, session(8, SessionPhase::Running, 3));
+    std::thread::sleep(Duration::from_secs(1));
+    ipc::send(&sessions, session(8, SessionPhase::Idle, 4));
+    std::thread::sleep(Duration::from_millis(500));
+    drop(sessions);
+    let leftovers = system.shutdown();
+    assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&config.recorder.dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    for (name, id) in names.iter().zip([7, 8]) {
+        let prefix = format!("session-{id}-");
+        let utc = name
+            .strip_prefix(&prefix)
+            .and_then(|rest| rest.strip_suffix(".mcap"))
+            .unwrap_or_else(|| panic!("{name} is not {prefix}<UTC>.mcap"));
+        assert!(
+            utc.len() == 16 && utc.as_bytes()[8] == b'T' && utc.ends_with('Z'),
+            "{name}"
+        );
+    }
+    for (file, closed) in files.iter().zip([between, util::now_ns()]) {
+        let bytes = std::fs::read(file).unwrap();
+        assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "{file:?}");
+        let recorded = report::read(file).unwrap();
+        assert!(recorded.forces.len() > 500, "{file:?}: {}", recorded.forces.len());
+        let last = recorded.forces.iter().map(|f| f.0).max().unwrap();
+        assert!(last < closed, "{file:?} holds samples after its session ended");
+    }
+    let second = report::read(&files[1]).unwrap();
+    let first = second.forces.iter().map(|f| f.0).min().unwrap();
+    assert!(
+        first >= between,
+        "the second file holds samples from between the sessions"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+

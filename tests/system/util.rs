@@ -367,6 +367,20 @@ pub fn travel(rows: &[Row], from: u64, to: u64) -> f64 {
         .sum()
 }
 
+/// How long GRBL 1.1h runs on at full speed after a stop byte before it
+/// decelerates (its step segment buffer: 40–50 ms, measured on the
+/// firmware, and the rig's model does the same), seconds.
+pub const GRBL_HOLD_DELAY_S: f64 = 0.05;
+/// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
+pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
+
+/// How far GRBL (the firmware, and the rig's model of it) runs after a
+/// stop byte from `speed` mm/s: at full speed through its segment buffer,
+/// then braking at `$120`…
+pub fn braking_mm(speed: f64, config: &Config) -> f64 {
+    speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
+}
+
 /// A small seeded generator, so that fault moments are reproducible.
 pub struct Rng(u64);
 

@@ -5,7 +5,7 @@
 //! It starts at rest and moves nothing until an operator asks: each
 //! session begins on a start request and ends on its own, on a STOP that
 //! will not clear, or after the stroke under way when the operator asks it
-//! to stop; any number run one after another ([`operator`]).
+//! to stop; any number run one after another (`operator.rs`).
 //!
 //! It is not on the stop path: the watchdog stops the arm without it. It
 //! notices a STOP, asks the watchdog to clear it once the force is calm

@@ -73,11 +73,27 @@ impl Recording {
             source,
         })?;
         let now = wall_ns();
-        let path = dir.join(format!(
-            "session-{session_id}-{}.mcap",
+        // A recorder restarted within the same second as its predecessor
+        // began the session's file must not truncate it: a suffix tells
+        // them apart.
+        let stem = format!(
+            "session-{session_id}-{}",
             clock::utc_compact(now / 1_000_000)
-        ));
-        let file = File::create(&path)
+        );
+        let (path, file) = (1..)
+            .map(|n| match n {
+                1 => dir.join(format!("{stem}.mcap")),
+                n => dir.join(format!("{stem}-{n}.mcap")),
+            })
+            .map(|path| {
+                let file = File::options().write(true).create_new(true).open(&path);
+                (path, file)
+            })
+            .find(|(_, file)| {
+                !matches!(file, Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists)
+            })
+            .expect("some suffix is free");
+        let file = file
             .and_then(|file| crate::repair::hold(&file).map(|()| file))
             .map_err(|source| RecordingError::File {
                 path: path.clone(),
