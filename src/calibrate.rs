@@ -237,7 +237,9 @@ impl Port {
     }
 }
 
-fn describe_rejected(rejected: &[u64]) -> String {
+/// The rejected inputs by kind, `3 banner, 1 not-a-number`, or `nothing`;
+/// `detangle check` names them the same way.
+pub fn describe_rejected(rejected: &[u64]) -> String {
     let kinds: Vec<String> = BadInput::ALL
         .iter()
         .filter(|kind| rejected[kind.index()] > 0)

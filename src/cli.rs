@@ -64,6 +64,45 @@ pub enum Command {
     /// section and stroke.
     #[command(after_help = STATUS_HELP)]
     Status(StatusArgs),
+    /// Preflight: judge the load cell, the GRBL board, the camera and the
+    /// watchdog's bounds against the configuration, one line per item, and
+    /// name the setting to change for each failure. With the services
+    /// stopped it opens the devices itself; with them running it reads the
+    /// bus for every device whose service runs.
+    #[command(after_help = CHECK_HELP)]
+    Check(CheckArgs),
+}
+
+/// `detangle check --help`, after the flags.
+const CHECK_HELP: &str = "\
+Items (docs/check.md): the load cell's format, rate against sensor.rate_hz,
+resolution, noise and zero at rest, repeats and counter; GRBL's banner, $10,
+$20, $22 with the Alarm state, $110-$112 against the feeds, $120-$122 as
+braking distances, $130-$132 against the reach, the planner from an idle
+Bf:; the camera's frame, hair and curl; the watchdog's staleness and stuck
+bounds against the measured line. Run it with nothing touching the brush.
+
+Configuration: --config, else /etc/detangle/detangle.toml if it exists,
+else the built-in defaults; the first line says which.
+
+Exit codes:
+  0  every item passed
+  1  another error (the configuration, iceoryx2)
+  2  bad arguments
+  3  an item failed (its line names the setting to change)
+  5  permission denied on the configuration or the channels: run
+     `sudo -u detangle detangle check`";
+
+/// `detangle check`.
+#[derive(Args)]
+pub struct CheckArgs {
+    /// Configuration file (TOML); /etc/detangle/detangle.toml if it
+    /// exists, else the built-in defaults.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object (fields in docs/check.md) instead of the lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `detangle curl`.

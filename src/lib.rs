@@ -9,6 +9,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod check;
 pub mod curl;
 pub mod demo;
 pub mod experiment;

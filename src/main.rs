@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser as _;
 use cli::{BenchCommand, Cli, Command};
-use detangle::{bench, calibrate, curl, demo, experiment, fit_k, report, status, vision};
+use detangle::{bench, calibrate, check, curl, demo, experiment, fit_k, report, status, vision};
 use detangle_shared::Config;
 
 fn main() -> ExitCode {
@@ -115,6 +115,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     }
                 },
             );
+        }
+        Command::Check(args) => {
+            return Ok(match check::run(args.config.as_deref(), args.json) {
+                Ok(code) => code,
+                Err(e) => {
+                    let code = e.exit_code();
+                    eprintln!("detangle check: {}", with_causes(&e.into()));
+                    ExitCode::from(code)
+                }
+            });
         }
     }
     Ok(ExitCode::SUCCESS)

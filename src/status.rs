@@ -16,8 +16,8 @@ use detangle_shared::clock;
 use detangle_shared::config::{ConfigError, IpcConfig};
 use detangle_shared::ipc::{self, Service, Topic};
 use detangle_shared::messages::{
-    ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
-    SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
+    ArmPhase, ArmState, BadInput, CurlEstimate, ForceSample, Heartbeat, Role, SafetyState,
+    SensorHealth, SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
 };
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::subscriber::Subscriber;
@@ -167,6 +167,11 @@ pub struct Heard {
     pub force: Option<ForceSample>,
     /// Force samples heard in the window.
     pub force_samples: u64,
+    /// Every force sample heard in the window, oldest first, for `detangle
+    /// check`'s rate and noise; `status` shows only the latest.
+    pub forces: Vec<ForceSample>,
+    /// The camera's latest curl estimate.
+    pub curl: Option<CurlEstimate>,
     /// The sensor's latest health.
     pub health: Option<SensorHealth>,
     /// The arm's latest state.
@@ -307,6 +312,7 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
     let health = subscribe(&node, &ipc::SENSOR_HEALTH, prefix)?;
     let arm = subscribe(&node, &ipc::ARM_STATE, prefix)?;
     let reports = subscribe(&node, &ipc::STROKE_REPORT, prefix)?;
+    let curl = subscribe(&node, &ipc::CURL, prefix)?;
 
     let mut heard = Heard::default();
     let end = Instant::now() + window;
@@ -316,7 +322,9 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
         take(&forces, |f| {
             heard.force = Some(*f);
             heard.force_samples += 1;
+            heard.forces.push(*f);
         });
+        take(&curl, |c| heard.curl = Some(*c));
         take(&health, |h| heard.health = Some(*h));
         take(&arm, |a| heard.arm = Some(*a));
         take(&reports, |r| heard.report = Some(*r));

@@ -49,6 +49,20 @@ impl From<&Config> for Needs {
     }
 }
 
+impl Needs {
+    /// The fastest feed each axis X, Y, Z is asked for, mm/min, with the
+    /// keys that ask it: what `$110`–`$112` must reach.
+    pub fn feeds(&self) -> [(f64, &'static str); 3] {
+        self.feeds
+    }
+
+    /// The farthest each axis X, Y, Z is asked to go, millimetres, with the
+    /// keys that ask it: what `$130`–`$132` must cover.
+    pub fn reach(&self) -> [(f64, &'static str); 3] {
+        self.reach
+    }
+}
+
 /// The settings that fit, for the log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fit {
@@ -104,10 +118,14 @@ impl Board {
         self.values.insert(number, value);
     }
 
+    /// The value `$number` was reported with, if it was: for `detangle
+    /// check`, which judges each setting on its own.
+    pub fn setting(&self, number: u16) -> Option<f64> {
+        self.values.get(&number).copied()
+    }
+
     fn get(&self, number: u16) -> Result<f64, String> {
-        self.values
-            .get(&number)
-            .copied()
+        self.setting(number)
             .ok_or_else(|| format!("GRBL's $$ did not report ${number}"))
     }
 

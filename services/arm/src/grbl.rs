@@ -240,7 +240,10 @@ pub fn parse_status(report: &str) -> Result<Status, ParseError> {
     })
 }
 
-fn parse_state(text: &str) -> Option<MachineState> {
+/// The state of a status report's first field (`Idle`, `Hold:0`, …); for
+/// `detangle check`, which names the state of a report it cannot read
+/// whole (no `MPos` under `$10=0`).
+pub fn parse_state(text: &str) -> Option<MachineState> {
     Some(match text {
         "Idle" => MachineState::Idle,
         "Run" => MachineState::Run,
