@@ -38,6 +38,9 @@ pub const EXIT_FAILED: u8 = 3;
 /// How long the load cell is read, or the bus listened to: 20 samples of a
 /// 10 Hz board, and two of the camera's republished estimates.
 pub const WINDOW: Duration = Duration::from_secs(2);
+/// How long check first listens for heartbeats (every 100 ms), to tell
+/// which services run.
+pub const PRESENCE: Duration = Duration::from_millis(300);
 
 /// What an item is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -162,8 +165,19 @@ impl Report {
     }
 }
 
-/// The services heard on the bus, if an instance runs: `None` when none does.
+/// The services heard on the bus, if an instance runs (`None` when none
+/// does): a short listen for heartbeats, then, if a service of a device
+/// runs, [`WINDOW`] of its messages.
 fn listen(config: &Config, source: &ConfigSource) -> Result<Option<Heard>, StatusError> {
+    let heard = match status::listen(&config.ipc, &source.describe(), PRESENCE) {
+        Ok(heard) => Some(heard),
+        Err(StatusError::NoInstance { .. }) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let devices = [Role::Sensor, Role::Arm, Role::Camera];
+    if devices.iter().all(|&role| alive(&heard, role).is_none()) {
+        return Ok(heard);
+    }
     match status::listen(&config.ipc, &source.describe(), WINDOW) {
         Ok(heard) => Ok(Some(heard)),
         Err(StatusError::NoInstance { .. }) => Ok(None),

@@ -11,20 +11,20 @@ use super::loadcell::{
 };
 use super::{Device, Item, significant};
 
-/// The staleness bound must cover this many of the board's periods…
+/// The staleness bound must cover this many of the board's periods, as
+/// the automatic bound does. The longest gap seen is shown, not judged: it
+/// is as much this process's scheduling (no real-time priority) as the
+/// board's.
 pub const STALE_PERIODS: f64 = 3.0;
-/// …and the longest gap seen, times this.
-pub const STALE_GAP_MARGIN: f64 = 1.5;
 
 /// The watchdog's items: staleness and stuck.
 pub fn items(capture: &Capture, config: &Config) -> Vec<Item> {
     vec![staleness(capture, config), stuck(capture, config)]
 }
 
-/// The staleness bound a line of `rate_hz` with gaps up to `max_gap_ms`
-/// needs, milliseconds.
-pub fn stale_needed_ms(rate_hz: f64, max_gap_ms: f64) -> f64 {
-    (STALE_PERIODS * 1000.0 / rate_hz).max(STALE_GAP_MARGIN * max_gap_ms)
+/// The staleness bound a line of `rate_hz` needs, milliseconds.
+pub fn stale_needed_ms(rate_hz: f64) -> f64 {
+    STALE_PERIODS * 1000.0 / rate_hz
 }
 
 /// The automatic bound (`watchdog.stale_after_ms = 0`) at `rate_hz`, milliseconds.
@@ -36,14 +36,14 @@ fn staleness(capture: &Capture, config: &Config) -> Item {
     let bound_ms = config.stale_after_ns() as f64 / 1e6;
     let rate = measured_rate(capture, config);
     let gap = max_gap_ms(&capture.samples.iter().map(|s| s.at_ns).collect::<Vec<_>>());
-    let needed = stale_needed_ms(rate, gap);
+    let needed = stale_needed_ms(rate);
     let how = if config.watchdog.stale_after_ms > 0.0 {
         "watchdog.stale_after_ms".to_string()
     } else {
         format!("automatic from sensor.rate_hz = {}", config.sensor.rate_hz)
     };
     let text = format!(
-        "bound {bound_ms:.0} ms ({how}); the line at {rate:.1} Hz with gaps up to {gap:.1} ms needs {needed:.0} ms"
+        "bound {bound_ms:.0} ms ({how}); the line at {rate:.1} Hz needs {needed:.0} ms (longest gap seen {gap:.1} ms)"
     );
     if bound_ms >= needed {
         return Item::pass(Device::Watchdog, "staleness", text);
@@ -121,10 +121,8 @@ mod tests {
     #[test]
     fn a_slow_board_needs_three_of_its_periods() {
         // HX711 at 10 Hz: 300 ms; at 80 Hz: 37.5 ms.
-        assert_eq!(stale_needed_ms(10.0, 100.0), 300.0);
-        assert_eq!(stale_needed_ms(80.0, 12.5), 37.5);
-        // At 1 kHz the bursts of the line decide.
-        assert_eq!(stale_needed_ms(1000.0, 6.0), 9.0);
+        assert_eq!(stale_needed_ms(10.0), 300.0);
+        assert_eq!(stale_needed_ms(80.0), 37.5);
         assert_eq!(auto_stale_ms(10.0), 300.0);
         assert_eq!(auto_stale_ms(1000.0), MIN_AUTO_STALE_MS);
     }

@@ -9,6 +9,9 @@ mod util;
 
 // The camera replaying a directory of wig images.
 mod camera;
+// `detangle check` on the rig's devices, the real firmware, misconfigured
+// versions of each, and the running services.
+mod check;
 // Deployment: systemd notifications, install and uninstall, permissions.
 mod deploy;
 // Processes killed or frozen while a session runs, and the load-cell faults.
