@@ -73,6 +73,10 @@ impl Capture {
                     "the device the board is on (a udev rule names it; ls /dev/serial/by-id)",
                 )
             })?;
+        // What waits from before the open is old, and on a pseudo-terminal
+        // nobody read it may hold a line cut by a full buffer and joined to
+        // a later one (`48` + `1.111`): drop it, as `detangle calibrate` does.
+        let _ = serialport::SerialPort::clear(&port, serialport::ClearBuffer::Input);
         let mut decoder = Decoder::new(sensor);
         decoder.reset();
         let calibration = Calibration::new(sensor);

@@ -7,7 +7,8 @@ use detangle_shared::Config;
 use detangle_shared::config::MIN_AUTO_STALE_MS;
 
 use super::loadcell::{
-    Capture, has_counter, longest_run, max_gap_ms, measured_rate, outlasts_stuck_window,
+    Capture, RATE_TOLERANCE, has_counter, longest_run, max_gap_ms, measured_rate,
+    outlasts_stuck_window,
 };
 use super::{Device, Item, significant};
 
@@ -45,11 +46,14 @@ fn staleness(capture: &Capture, config: &Config) -> Item {
     let text = format!(
         "bound {bound_ms:.0} ms ({how}); the line at {rate:.1} Hz needs {needed:.0} ms (longest gap seen {gap:.1} ms)"
     );
-    if bound_ms >= needed {
+    // Within the rate's tolerance: a board measured 1 % slower than
+    // `sensor.rate_hz` under the automatic bound is fine.
+    let covers = |bound_ms: f64| bound_ms >= needed * (1.0 - RATE_TOLERANCE);
+    if covers(bound_ms) {
         return Item::pass(Device::Watchdog, "staleness", text);
     }
     let suggested_rate = significant(rate.clamp(10.0, 2000.0), 2);
-    if config.watchdog.stale_after_ms == 0.0 && auto_stale_ms(suggested_rate) >= needed {
+    if config.watchdog.stale_after_ms == 0.0 && covers(auto_stale_ms(suggested_rate)) {
         return Item::fail(
             Device::Watchdog,
             "staleness",

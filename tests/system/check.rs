@@ -125,10 +125,11 @@ fn set(port: &str, lines: &[&str]) {
     }
 }
 
-/// Puts the board in Alarm: a soft reset while it jogs, `ALARM:3`.
+/// Puts the board in Alarm: a soft reset while it jogs (up, clear of the
+/// hair), `ALARM:3`.
 fn raise_alarm(port: &str) {
     let mut link = Link::open(port, 115_200).unwrap();
-    link.write(b"$J=G91 X5 F300\n").unwrap();
+    link.write(b"$J=G91 Z5 F300\n").unwrap();
     read_until(&mut link, "ok to the jog", |l| l == "ok");
     let end = Instant::now() + Duration::from_secs(10);
     loop {
@@ -145,12 +146,14 @@ fn raise_alarm(port: &str) {
     read_until(&mut link, "word to unlock", |l| l.contains("to unlock"));
 }
 
-/// The rig alone, with `config`, in `dir`.
+/// The rig alone, with `config`, in `dir`, its board set up as detangle
+/// needs it (`$10=3`: GRBL's default reports carry no `Bf:`).
 fn rig(config: &Config, dir: &Path) -> System {
     let mut system = System::start_some(config.clone(), &bin_dir(), dir, &[Role::Rig]).unwrap();
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap();
+    set(&config.arm.port, &["$10=3"]);
     system
 }
 
@@ -325,7 +328,6 @@ fn check_on_the_real_firmware_passes_when_set_up_and_names_each_bad_setting() {
         return;
     };
     let system = rig(&config, &dir);
-    set(&config.arm.port, &["$10=3"]);
     let good = check(&config, &dir, "good");
     assert_passes(&good);
     let banner = good.items().iter().find(|i| i["name"] == "banner").unwrap();
