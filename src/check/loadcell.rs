@@ -178,10 +178,15 @@ pub fn format(capture: &Capture, config: &Config) -> Item {
     let readings = capture.samples.len();
     let bad = capture.bad();
     let measured = format!(
-        "{} as {}: {readings} readings, rejected {}",
+        "{} as {}: {readings} readings, rejected {}{}",
         sensor.port,
         format_name(sensor),
-        describe_rejected(&capture.rejected)
+        describe_rejected(&capture.rejected),
+        if capture.published.is_some() {
+            " since the sensor started"
+        } else {
+            ""
+        }
     );
     let weighed = capture.published.map_or(readings, |n| n as usize);
     if recognised(readings, 0) && recognised(weighed, bad) {
@@ -442,7 +447,11 @@ fn noise(capture: &Capture, config: &Config) -> Item {
 fn zero(capture: &Capture, config: &Config) -> Item {
     let (mean, _, _) = spread(&capture.forces());
     let limit = config.sensor.tare_limit_n;
-    let text = format!("mean at rest {mean:.3} N");
+    // `+ 0.0` prints a mean of -0.0001 as 0.000, not -0.000.
+    let text = format!(
+        "mean at rest {:.3} N",
+        (mean * 1000.0).round() / 1000.0 + 0.0
+    );
     if mean.abs() <= limit {
         return Item::pass(Device::LoadCell, "zero", text);
     }
