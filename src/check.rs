@@ -195,6 +195,15 @@ fn alive(heard: &Option<Heard>, role: Role) -> Option<u32> {
         .map(|h| h.pid)
 }
 
+/// The source line of a device opened because its service does not run.
+fn opened(device: Device, role: Role, what: String) -> Source {
+    Source {
+        device,
+        bus: false,
+        what: format!("opened {what} (detangle-{} is not running)", role.name()),
+    }
+}
+
 /// The source line of a device read from the bus.
 fn from_bus(device: Device, role: Role, pid: u32) -> Source {
     Source {
@@ -220,15 +229,11 @@ pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, StatusErr
             Ok(loadcell::Capture::from_bus(heard))
         }
         None => {
-            sources.push(Source {
-                device: Device::LoadCell,
-                bus: false,
-                what: format!(
-                    "opened {} for {} s (detangle-sensor is not running)",
-                    config.sensor.port,
-                    WINDOW.as_secs_f64()
-                ),
-            });
+            sources.push(opened(
+                Device::LoadCell,
+                Role::Sensor,
+                format!("{} for {} s", config.sensor.port, WINDOW.as_secs_f64()),
+            ));
             loadcell::Capture::from_port(&config.sensor, WINDOW)
         }
     };
@@ -251,11 +256,7 @@ pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, StatusErr
             items.push(grbl::bridge(heard.as_ref().and_then(|h| h.arm)));
         }
         None => {
-            sources.push(Source {
-                device: Device::Grbl,
-                bus: false,
-                what: format!("opened {} (detangle-arm is not running)", config.arm.port),
-            });
+            sources.push(opened(Device::Grbl, Role::Arm, config.arm.port.clone()));
             items.extend(grbl::items(&config.arm, config));
         }
     }
@@ -266,14 +267,11 @@ pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, StatusErr
             items.push(camera::from_bus(heard.as_ref().and_then(|h| h.curl)));
         }
         None => {
-            sources.push(Source {
-                device: Device::Camera,
-                bus: false,
-                what: format!(
-                    "opened {} (detangle-camera is not running)",
-                    camera::describe(&config.camera)
-                ),
-            });
+            sources.push(opened(
+                Device::Camera,
+                Role::Camera,
+                camera::describe(&config.camera),
+            ));
             items.extend(camera::items(config));
         }
     }

@@ -297,36 +297,47 @@ fn short_of(value: f64, needed: f64) -> bool {
     value.is_nan() || value < needed
 }
 
-fn max_rates(board: &Board, needs: &Needs) -> Item {
+/// `$first`–`$first+2` against what each axis X, Y, Z needs: the
+/// settings as text, and the first axis short of its need (its setting's
+/// number, the need and the keys that ask it).
+fn per_axis(
+    board: &Board,
+    first: u16,
+    needs: [(f64, &'static str); 3],
+) -> (String, Option<(u16, f64, &'static str)>) {
     let mut text = vec![];
-    let mut low = vec![];
-    for (axis, (feed, keys)) in needs.feeds().into_iter().enumerate() {
-        let number = 110 + axis as u16;
-        let rate = setting(board, number);
-        text.push(format!("${number}={rate}"));
-        if short_of(rate, feed) {
-            low.push((number, feed, keys));
+    let mut short = None;
+    for (axis, (needed, keys)) in needs.into_iter().enumerate() {
+        let number = first + axis as u16;
+        let value = setting(board, number);
+        text.push(format!("${number}={value}"));
+        if short.is_none() && short_of(value, needed) {
+            short = Some((number, needed, keys));
         }
     }
-    let text = text.join(" ");
-    match low.first() {
-        None => Item::pass(
+    (text.join(" "), short)
+}
+
+fn max_rates(board: &Board, needs: &Needs) -> Item {
+    let (text, short) = per_axis(board, 110, needs.feeds());
+    let Some((number, feed, keys)) = short else {
+        return Item::pass(
             Device::Grbl,
             "$110-$112",
             format!("{text} mm/min: every feed fits"),
+        );
+    };
+    Item::fail(
+        Device::Grbl,
+        "$110-$112",
+        format!(
+            "{text} mm/min: the {} axis is slower than {keys} ({feed} mm/min)",
+            AXES[usize::from(number - 110)]
         ),
-        Some(&(number, feed, keys)) => Item::fail(
-            Device::Grbl,
-            "$110-$112",
-            format!(
-                "{text} mm/min: the {} axis is slower than {keys} ({feed} mm/min)",
-                AXES[usize::from(number - 110)]
-            ),
-            format!("${number}"),
-            feed.to_string(),
-            format!("GRBL would clamp the feed; or lower {keys}"),
-        ),
-    }
+        format!("${number}"),
+        feed.to_string(),
+        format!("GRBL would clamp the feed; or lower {keys}"),
+    )
 }
 
 /// How far GRBL runs after a stop byte from `speed` mm/s at `accel` mm/s²:
@@ -410,35 +421,25 @@ fn braking(board: &Board, config: &Config) -> Item {
 }
 
 fn max_travel(board: &Board, needs: &Needs) -> Item {
-    let mut text = vec![];
-    let mut short = vec![];
-    for (axis, (reach, keys)) in needs.reach().into_iter().enumerate() {
-        let number = 130 + axis as u16;
-        let travel = setting(board, number);
-        text.push(format!("${number}={travel}"));
-        if short_of(travel, reach) {
-            short.push((number, reach, keys));
-        }
-    }
-    let text = text.join(" ");
-    match short.first() {
-        None => Item::pass(
+    let (text, short) = per_axis(board, 130, needs.reach());
+    let Some((number, reach, keys)) = short else {
+        return Item::pass(
             Device::Grbl,
             "$130-$132",
             format!("{text} mm: every target in reach"),
+        );
+    };
+    Item::fail(
+        Device::Grbl,
+        "$130-$132",
+        format!(
+            "{text} mm: the {} axis is shorter than {keys} ({reach} mm)",
+            AXES[usize::from(number - 130)]
         ),
-        Some(&(number, reach, keys)) => Item::fail(
-            Device::Grbl,
-            "$130-$132",
-            format!(
-                "{text} mm: the {} axis is shorter than {keys} ({reach} mm)",
-                AXES[usize::from(number - 130)]
-            ),
-            format!("${number}"),
-            format!("{} (the axis's length, at least)", reach.ceil()),
-            "the bridge jogs to machine coordinates up to there; or move the hair",
-        ),
-    }
+        format!("${number}"),
+        format!("{} (the axis's length, at least)", reach.ceil()),
+        "the bridge jogs to machine coordinates up to there; or move the hair",
+    )
 }
 
 fn planner(probe: &Probe) -> Item {
