@@ -261,6 +261,16 @@ fn homing(probe: &Probe) -> Item {
         .state
         .map_or("no status".to_string(), |s| format!("{s:?}"));
     let text = format!("$22={homing}, state {state}");
+    if probe.state.is_none() {
+        return Item::fail(
+            Device::Grbl,
+            "$22",
+            format!("{text}: no answer to ?"),
+            "arm.port and arm.baud",
+            "the GRBL board's device at 115200",
+            "whether the board is in Alarm shows only in its status report",
+        );
+    }
     if probe.state != Some(MachineState::Alarm) {
         return Item::pass(Device::Grbl, "$22", text);
     }

@@ -428,6 +428,13 @@ fn check_reads_the_bus_while_the_services_run_and_opens_no_device() {
         names.contains(&"rate") && names.contains(&"staleness"),
         "{names:?}"
     );
+    // The rig's board saw one client open its port: the sensor.
+    let log = std::fs::read_to_string(system.log_path(Role::Rig)).unwrap();
+    assert_eq!(
+        log.matches("load-cell client opened the port").count(),
+        1,
+        "{log}"
+    );
     assert!(system.shutdown().is_clean());
     let _ = std::fs::remove_dir_all(&dir);
 }
