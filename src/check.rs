@@ -28,7 +28,8 @@ use detangle_shared::Config;
 use detangle_shared::messages::Role;
 use serde::Serialize;
 
-use crate::status::{self, ConfigSource, Heard, INSTALLED_CONFIG, StatusError};
+use crate::bus::{BusError, ConfigSource, INSTALLED_CONFIG};
+use crate::status::{self, Heard};
 
 /// Exit code: every item passed.
 pub const EXIT_PASSED: u8 = 0;
@@ -168,10 +169,10 @@ impl Report {
 /// The services heard on the bus, if an instance runs (`None` when none
 /// does): a short listen for heartbeats, then, if a service of a device
 /// runs, [`WINDOW`] of its messages.
-fn listen(config: &Config, source: &ConfigSource) -> Result<Option<Heard>, StatusError> {
+fn listen(config: &Config, source: &ConfigSource) -> Result<Option<Heard>, BusError> {
     let heard = match status::listen(&config.ipc, &source.describe(), PRESENCE) {
         Ok(heard) => Some(heard),
-        Err(StatusError::NoInstance { .. }) => return Ok(None),
+        Err(BusError::NoInstance { .. }) => return Ok(None),
         Err(e) => return Err(e),
     };
     let devices = [Role::Sensor, Role::Arm, Role::Camera];
@@ -180,7 +181,7 @@ fn listen(config: &Config, source: &ConfigSource) -> Result<Option<Heard>, Statu
     }
     match status::listen(&config.ipc, &source.describe(), WINDOW) {
         Ok(heard) => Ok(Some(heard)),
-        Err(StatusError::NoInstance { .. }) => Ok(None),
+        Err(BusError::NoInstance { .. }) => Ok(None),
         Err(e) => Err(e),
     }
 }
@@ -217,7 +218,7 @@ fn from_bus(device: Device, role: Role, pid: u32) -> Source {
 }
 
 /// Checks everything `config` names.
-pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, StatusError> {
+pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, BusError> {
     let heard = listen(config, source)?;
     let mut sources = vec![];
     let mut items = vec![];
@@ -317,7 +318,7 @@ pub fn render(report: &Report, source: &ConfigSource) -> String {
 }
 
 /// `detangle check`: checks, prints, and gives the exit code.
-pub fn run(config: Option<&Path>, json: bool) -> Result<ExitCode, StatusError> {
+pub fn run(config: Option<&Path>, json: bool) -> Result<ExitCode, BusError> {
     let source = ConfigSource::choose(config, Path::new(INSTALLED_CONFIG));
     let config = source.load()?;
     let report = check(&config, &source)?;

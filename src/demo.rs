@@ -10,6 +10,7 @@ use detangle_shared::messages::{Role, SessionOutcome};
 use detangle_shared::process::Shutdown;
 
 use crate::launch::{self, LaunchError, System};
+use crate::operate::Start;
 use crate::table::{self, Summary};
 
 /// Why `detangle demo --wig NAME` was refused.
@@ -37,7 +38,7 @@ pub enum WigError {
 }
 
 /// Hangs the library's wig `name` in the rig: `rig.wig` and the hair's
-/// length `session.hair_length_mm` in one step, since the configuration
+/// length `session.hair_length_mm` in one step, since the rig
 /// refuses one without the other (the camera renders that wig too, unless
 /// `camera.synthetic_curl` is set).
 pub fn hang_wig(config: &mut Config, name: &str) -> Result<(), WigError> {
@@ -124,7 +125,11 @@ pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchErr
 /// until the session ends.
 fn follow(system: &mut System, shutdown: &Shutdown) -> Result<Summary, LaunchError> {
     system.wait_ready(Duration::from_secs(30), shutdown)?;
-    println!("all seven processes ready; brushing");
+    let started = system.start_session(&Start::default(), Duration::from_secs(30), shutdown)?;
+    println!(
+        "all seven processes ready; session {} started (as `detangle session start` does); brushing",
+        started.session_id
+    );
     println!("{}", table::HEADER);
     let reports =
         system.reports_until_the_end(shutdown, |report| println!("{}", table::row(report)))?;
@@ -153,7 +158,7 @@ mod tests {
             (config.rig.wig.as_str(), config.session.hair_length_mm),
             ("curly-knotted-300", 300.0)
         );
-        config.validate().unwrap();
+        config.check_rig().unwrap();
         assert_eq!(config.synthetic_curl(), 0.5);
         let err = hang_wig(&mut config, "bald").unwrap_err().to_string();
         assert!(

@@ -9,13 +9,18 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
-use detangle_shared::config::IpcConfig;
+use detangle_shared::config::{ConfigError, IpcConfig};
 use detangle_shared::ipc::{self, Service};
-use detangle_shared::messages::{Heartbeat, Role, SessionOutcome, StrokeReport};
+use detangle_shared::messages::{
+    Heartbeat, Role, SessionOutcome, SessionRefusal, SessionState, StrokeReport,
+};
 use detangle_shared::process::Shutdown;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
 use nix::sys::signal::{Signal, kill};
+
+use crate::bus::BusError;
+use crate::operate::{self, Bus};
 use nix::unistd::Pid;
 
 /// How long a child gets to exit after SIGTERM before it is killed.
@@ -65,9 +70,22 @@ pub enum LaunchError {
     /// The operator asked to stop.
     #[error("interrupted")]
     Interrupted,
+    /// The controller refused the session.
+    #[error("the session was refused: {why}")]
+    Refused {
+        /// The controller's reason, as the operator's command says it.
+        why: String,
+    },
+    /// The launcher could not ask the controller for a session.
+    #[error(transparent)]
+    Bus(#[from] BusError),
     /// The session's own iceoryx2 ports could not be opened.
     #[error(transparent)]
     Ipc(#[from] ipc::IpcError),
+    /// The configuration breaks a rule of the simulated rig it starts
+    /// ([`Config::check_rig`]).
+    #[error(transparent)]
+    Rig(#[from] ConfigError),
     /// Ctrl-C could not be caught, so a session could not be shut down
     /// cleanly on it.
     #[error("installing the Ctrl-C handler")]
@@ -184,13 +202,18 @@ impl System {
         System::start_some(config, bin_dir, run_dir, &Role::ALL)
     }
 
-    /// Like [`System::start`], but only the processes in `roles`, in that order.
+    /// Like [`System::start`], but only the processes in `roles`, in that
+    /// order; with the rig among them, the configuration must pass
+    /// [`Config::check_rig`] first.
     pub fn start_some(
         config: Config,
         bin_dir: &Path,
         run_dir: &Path,
         roles: &[Role],
     ) -> Result<System, LaunchError> {
+        if roles.contains(&Role::Rig) {
+            config.check_rig()?;
+        }
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| LaunchError::Io { path, source }
@@ -314,6 +337,40 @@ impl System {
             std::thread::sleep(Duration::from_millis(10));
         }
         Ok(())
+    }
+
+    /// Asks the controller for the session `start` describes, as an
+    /// operator's `detangle session start` does, asking again while a
+    /// process is still getting ready (the arm bridge connecting to its
+    /// board, say), for up to `timeout`.
+    pub fn start_session(
+        &mut self,
+        start: &operate::Start,
+        timeout: Duration,
+        shutdown: &Shutdown,
+    ) -> Result<SessionState, LaunchError> {
+        let deadline = Instant::now() + timeout;
+        let bus = Bus::on(
+            self.config.clone(),
+            "the launcher's configuration",
+            "launcher",
+        )?;
+        loop {
+            self.check_children(shutdown)?;
+            let waiting = Instant::now() < deadline;
+            match operate::request_start(&bus, start) {
+                Ok(state) if state.refusal == SessionRefusal::None => return Ok(state),
+                Ok(state) if state.refusal == SessionRefusal::NotReady && waiting => {}
+                Ok(state) => {
+                    return Err(LaunchError::Refused {
+                        why: operate::refusal_message(&state),
+                    });
+                }
+                Err(BusError::NotRunning { .. }) if waiting => {}
+                Err(e) => return Err(e.into()),
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
 
     /// Waits for the controller's next stroke report; `silence` bounds the

@@ -8,6 +8,7 @@
 //! the tests run a session exactly as the demo does.
 
 pub mod bench;
+pub mod bus;
 pub mod calibrate;
 pub mod check;
 pub mod curl;
@@ -15,6 +16,7 @@ pub mod demo;
 pub mod experiment;
 pub mod fit_k;
 pub mod launch;
+pub mod operate;
 pub mod output;
 pub mod report;
 pub mod status;

@@ -229,6 +229,7 @@ fn check_passes_on_the_rigs_devices_and_each_misconfiguration_fails_by_name() {
             force_n: 0.0,
             duration_ms: 60,
             bad_input: BadInput::Empty,
+            wig: 0,
         };
         ipc::send(&faults, freeze);
     }
