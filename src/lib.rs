@@ -10,6 +10,7 @@
 pub mod bench;
 pub mod bus;
 pub mod calibrate;
+pub mod check;
 pub mod curl;
 pub mod demo;
 pub mod experiment;

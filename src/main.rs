@@ -10,7 +10,7 @@ use clap::Parser as _;
 use cli::{BenchCommand, Cli, Command, SessionCommand};
 use detangle::bus::BusError;
 use detangle::operate::{self, Bus};
-use detangle::{bench, calibrate, curl, demo, experiment, fit_k, report, status, vision};
+use detangle::{bench, calibrate, check, curl, demo, experiment, fit_k, report, status, vision};
 use detangle_shared::Config;
 
 fn main() -> ExitCode {
@@ -140,6 +140,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let result = Bus::open(args.config.as_deref(), "clear")
                 .and_then(|bus| operate::clear(&bus, args.json));
             return Ok(exit_code("clear", result));
+        }
+        Command::Check(args) => {
+            let result = check::run(args.config.as_deref(), args.json);
+            return Ok(exit_code("check", result));
         }
     }
     Ok(ExitCode::SUCCESS)

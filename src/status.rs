@@ -17,8 +17,9 @@ use detangle_shared::clock;
 use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
-    SensorLink, SessionOutcome, SessionPhase, SessionState, StopCause, StrokeReport, TareOutcome,
+    ArmPhase, ArmState, BadInput, CurlEstimate, ForceSample, Heartbeat, Role, SafetyState,
+    SensorHealth, SensorLink, SessionOutcome, SessionPhase, SessionState, StopCause, StrokeReport,
+    TareOutcome,
 };
 use serde::Serialize;
 
@@ -49,6 +50,11 @@ pub struct Heard {
     pub force: Option<ForceSample>,
     /// Force samples heard in the window.
     pub force_samples: u64,
+    /// Every force sample heard in the window, oldest first, for `detangle
+    /// check`'s rate and noise; `status` shows only the latest.
+    pub forces: Vec<ForceSample>,
+    /// The camera's latest curl estimate.
+    pub curl: Option<CurlEstimate>,
     /// The sensor's latest health.
     pub health: Option<SensorHealth>,
     /// The arm's latest state.
@@ -94,6 +100,7 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
     let arm = subscribe(&node, &ipc::ARM_STATE, prefix)?;
     let reports = subscribe(&node, &ipc::STROKE_REPORT, prefix)?;
     let sessions = subscribe(&node, &ipc::SESSION, prefix)?;
+    let curl = subscribe(&node, &ipc::CURL, prefix)?;
 
     let mut heard = Heard::default();
     let end = Instant::now() + window;
@@ -103,7 +110,9 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
         take(&forces, |f| {
             heard.force = Some(*f);
             heard.force_samples += 1;
+            heard.forces.push(*f);
         });
+        take(&curl, |c| heard.curl = Some(*c));
         take(&health, |h| heard.health = Some(*h));
         take(&arm, |a| heard.arm = Some(*a));
         take(&reports, |r| heard.report = Some(*r));
