@@ -296,7 +296,7 @@ pub fn session_start(bus: &Bus, start: &Start, json: bool) -> Result<ExitCode, B
         println!("{started}");
         println!("{}", table::HEADER);
     }
-    let end = follow(&states, &reports, state.session_id, json);
+    let end = follow(&states, &reports, &state, json);
     let message = format!(
         "session {} over: {}",
         end.session_id,
@@ -307,25 +307,32 @@ pub fn session_start(bus: &Bus, start: &Start, json: bool) -> Result<ExitCode, B
     Ok(say(json, finished, &message, end, code))
 }
 
-/// Prints each stroke of session `id` as it ends, until the controller
-/// says the session is over; returns that last state.
+/// Prints each stroke of the session `started` as it ends, until the
+/// controller says the session is over; returns that last state. The
+/// reports' topic keeps its last report for a late reader: one from
+/// before the start is the last session's, and is not printed.
 fn follow(
     states: &Subscriber<Service, SessionState, ()>,
     reports: &Subscriber<Service, StrokeReport, ()>,
-    id: u64,
+    started: &SessionState,
     json: bool,
 ) -> SessionState {
+    let (id, since_ns) = (started.session_id, started.stamp.timestamp_ns);
+    let print = |report: &StrokeReport| {
+        if report.stamp.timestamp_ns < since_ns {
+            return;
+        }
+        if json {
+            println!(
+                "{}",
+                serde_json::to_string(report).expect("a report is plain data")
+            );
+        } else {
+            println!("{}", table::row(report));
+        }
+    };
     loop {
-        ipc::drain(reports, |report| {
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string(report).expect("a report is plain data")
-                );
-            } else {
-                println!("{}", table::row(report));
-            }
-        });
+        ipc::drain(reports, print);
         let mut over = None;
         ipc::drain(states, |s| {
             if s.session_id == id && s.phase == SessionPhase::Idle {
@@ -334,11 +341,7 @@ fn follow(
         });
         if let Some(state) = over {
             // The last report went out before the state that ends the session.
-            ipc::drain(reports, |report| {
-                if !json {
-                    println!("{}", table::row(report));
-                }
-            });
+            ipc::drain(reports, print);
             return state;
         }
         std::thread::sleep(Duration::from_millis(10));
