@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use detangle_shared::ipc::{self, Service, Topic};
 use detangle_shared::messages::{
     ArmState, ClearRequest, CurlEstimate, ForceSample, Lease, SafetyState, SensorHealth,
-    StopReport, StrokeCommand, StrokeReport, TareRequest,
+    SessionState, StopReport, StopRequest, StrokeCommand, StrokeReport, TareRequest,
 };
 use detangle_shared::process::Context;
 use detangle_view::{self as view, Limits, SafetyLog};
@@ -140,7 +140,9 @@ struct Taps {
     clears: Tap<ClearRequest>,
     tares: Tap<TareRequest>,
     stops: Tap<StopReport>,
+    stop_requests: Tap<StopRequest>,
     reports: Tap<StrokeReport>,
+    sessions: Tap<SessionState>,
     frames: ipc::FrameSubscriber,
     camera: Channel<CompressedImage>,
     brush: Channel<FrameTransform>,
@@ -170,7 +172,9 @@ impl Taps {
             clears: Tap::open(ctx, fox, &ipc::CLEAR_REQUEST)?,
             tares: Tap::open(ctx, fox, &ipc::TARE_REQUEST)?,
             stops: Tap::open(ctx, fox, &ipc::STOP_REPORT)?,
+            stop_requests: Tap::open(ctx, fox, &ipc::STOP_REQUEST)?,
             reports: Tap::open(ctx, fox, &ipc::STROKE_REPORT)?,
+            sessions: Tap::open(ctx, fox, &ipc::SESSION)?,
             frames: ipc::frame_subscriber(&ctx.node)?,
             camera: ChannelBuilder::new(view::CAMERA).context(fox).build(),
             brush: ChannelBuilder::new(view::BRUSH).context(fox).build(),
@@ -208,6 +212,8 @@ impl Taps {
         self.leases.forward(|_| {});
         self.clears.forward(|_| {});
         self.tares.forward(|_| {});
+        self.stop_requests.forward(|_| {});
+        self.sessions.forward(|_| {});
         let (brush, log) = (&self.brush, &self.log);
         self.arm
             .forward(|arm| brush.log(&view::brush_transform(arm)));
