@@ -72,10 +72,14 @@ impl Bus {
     /// no file a member of the group names.
     pub fn open(given: Option<&Path>, command: &str) -> Result<Bus, BusError> {
         let installed = Path::new(INSTALLED_CONFIG);
-        let by_sudo = std::env::var_os("SUDO_UID").is_some() && !nix::unistd::Uid::current().is_root();
+        let by_sudo =
+            std::env::var_os("SUDO_UID").is_some() && !nix::unistd::Uid::current().is_root();
         if let Some(path) = given.filter(|p| by_sudo && *p != installed) {
             return Err(BusError::PermissionDenied {
-                what: format!("--config {} under sudo (only {INSTALLED_CONFIG} is taken there)", path.display()),
+                what: format!(
+                    "--config {} under sudo (only {INSTALLED_CONFIG} is taken there)",
+                    path.display()
+                ),
             });
         }
         let source = ConfigSource::choose(given, installed);
@@ -503,5 +507,69 @@ pub fn clear(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
             }
         };
         return Ok(say(json, true, &message, state, 0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refused(refusal: SessionRefusal) -> SessionState {
+        SessionState {
+            stamp: Stamp::default(),
+            session_id: 42,
+            phase: SessionPhase::Running,
+            outcome: SessionOutcome::Brushing,
+            hair_length_mm: 230.0,
+            strategy: Strategy::Adaptive,
+            strokes: 3,
+            request: 9,
+            refusal,
+            not_ready: Role::Arm,
+            latched_cause: StopCause::OperatorStop,
+        }
+    }
+
+    #[test]
+    fn a_refusal_names_the_process_or_the_stops_cause_with_its_exit_code() {
+        let cases = [
+            (
+                SessionRefusal::NotReady,
+                "refused: detangle-arm is not ready",
+                bus::EXIT_MISSING,
+            ),
+            (
+                SessionRefusal::Latched,
+                "refused: a STOP is latched (the operator's emergency stop)",
+                EXIT_LATCHED,
+            ),
+            (
+                SessionRefusal::AlreadyRunning,
+                "refused: session 42 is already running",
+                EXIT_SESSION,
+            ),
+            (
+                SessionRefusal::NotRunning,
+                "refused: no session is running",
+                EXIT_SESSION,
+            ),
+        ];
+        for (refusal, message, code) in cases {
+            let state = refused(refusal);
+            assert!(
+                refusal_message(&state).starts_with(message),
+                "{}",
+                refusal_message(&state)
+            );
+            assert_eq!(refusal_code(refusal), code);
+        }
+        assert_eq!(refusal_code(SessionRefusal::None), 0);
+    }
+
+    #[test]
+    fn a_commands_request_is_numbered_by_the_clock() {
+        let (a, b) = (request_stamp(), request_stamp());
+        assert_eq!(a.sequence, a.timestamp_ns);
+        assert!(b.sequence >= a.sequence);
     }
 }

@@ -828,10 +828,45 @@ mod tests {
             "sensor_health",
             "arm",
             "session",
+            "sessions",
         ] {
             assert!(value.get(key).is_some(), "{key} missing: {value}");
         }
         assert_eq!(value["processes"][4]["name"], "watchdog");
         assert_eq!(value["processes"][4]["heartbeat_age_ms"], 3.0);
+    }
+
+    #[test]
+    fn the_controller_line_says_whether_a_session_runs_and_how_the_last_ended() {
+        use detangle_shared::config::Strategy;
+        use detangle_shared::messages::SessionRefusal;
+        assert_eq!(sessions_line(None), "controller  no state heard\n");
+        let mut state = SessionState {
+            stamp: stamp(0),
+            session_id: 0,
+            phase: SessionPhase::Idle,
+            outcome: SessionOutcome::Brushing,
+            hair_length_mm: 230.0,
+            strategy: Strategy::Paper,
+            strokes: 0,
+            request: 0,
+            refusal: SessionRefusal::None,
+            not_ready: Role::Operator,
+            latched_cause: StopCause::None,
+        };
+        assert!(sessions_line(Some(&state)).contains("no session yet"));
+        state.session_id = 7;
+        state.phase = SessionPhase::Running;
+        state.strokes = 3;
+        assert_eq!(
+            sessions_line(Some(&state)),
+            "controller  session 7 (230 mm, paper, 3 strokes) running\n"
+        );
+        state.phase = SessionPhase::Idle;
+        state.outcome = SessionOutcome::OperatorStopped;
+        assert_eq!(
+            sessions_line(Some(&state)),
+            "controller  at rest; last session 7 (230 mm, paper, 3 strokes): not finished: stopped by the operator\n"
+        );
     }
 }

@@ -158,7 +158,9 @@ fn stops(
             return Err(LaunchError::Interrupted.into());
         }
         progress(&format!("emergency stop {n}/{runs}, and a STOP at F_T"));
-        released.wait().map_err(|why| BenchError::NoClear { trip: n, why })?;
+        released
+            .wait()
+            .map_err(|why| BenchError::NoClear { trip: n, why })?;
         ipc::drain(&reports, |_| {});
         let launched = clock::now_ns();
         let status = Command::new(detangle)
@@ -175,7 +177,9 @@ fn stops(
             measured.launched.push(launched);
         }
 
-        released.wait().map_err(|why| BenchError::NoClear { trip: n, why })?;
+        released
+            .wait()
+            .map_err(|why| BenchError::NoClear { trip: n, why })?;
         ipc::drain(&reports, |_| {});
         let spiked = clock::now_ns();
         let spike = RigCommand {
@@ -214,7 +218,10 @@ fn next_stop(
         }
         std::thread::sleep(Duration::from_micros(200));
     }
-    eprintln!("bench: no stop report ({}) within {STOP_TIMEOUT:?}", cause.describe());
+    eprintln!(
+        "bench: no stop report ({}) within {STOP_TIMEOUT:?}",
+        cause.describe()
+    );
     None
 }
 
@@ -236,10 +243,19 @@ pub fn table(f: &EstopFigures) -> String {
     out += &row("detangle stop launched -> stop byte", &f.launch_to_stop);
     out += &row("  launched -> request sent", &f.launch_to_request);
     out += &row("  request sent -> stop byte", &f.request_to_stop);
-    out += &row("baseline: detangle --version, launch -> exit", &f.empty_command);
-    out += &row("baseline: STOP at F_T, sensor read -> stop byte", &f.force_to_stop);
+    out += &row(
+        "baseline: detangle --version, launch -> exit",
+        &f.empty_command,
+    );
+    out += &row(
+        "baseline: STOP at F_T, sensor read -> stop byte",
+        &f.force_to_stop,
+    );
     if f.missed > 0 {
-        out += &format!("{} of {} emergency stops brought no stop report\n", f.missed, f.runs);
+        out += &format!(
+            "{} of {} emergency stops brought no stop report\n",
+            f.missed, f.runs
+        );
     }
     out
 }

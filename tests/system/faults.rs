@@ -23,8 +23,8 @@ use detangle_shared::messages::{
 use nix::sys::signal::Signal;
 
 use crate::util::{
-    self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir,
-    braking_mm, last_motion, now_ns, read_record, run_dir, travel,
+    self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
+    last_motion, now_ns, read_record, run_dir, travel,
 };
 
 /// Fault moments per process, on the model and on the firmware (whose

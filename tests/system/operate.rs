@@ -73,7 +73,10 @@ fn nothing_moves_before_a_start_and_sessions_run_one_after_another_without_a_res
     assert_eq!(jogs, 0, "jogs sent before any start");
     assert!(moved < 1e-3, "the arm moved {moved} mm before any start");
     assert!(
-        h.seen.sessions.iter().all(|s| s.phase == SessionPhase::Idle),
+        h.seen
+            .sessions
+            .iter()
+            .all(|s| s.phase == SessionPhase::Idle),
         "{:?}",
         h.seen.sessions
     );
@@ -105,7 +108,10 @@ fn nothing_moves_before_a_start_and_sessions_run_one_after_another_without_a_res
     let mut ids: Vec<u64> = ended.iter().map(|e| e.0).collect();
     ids.dedup();
     assert_eq!(ids.len(), 2, "{ended:?}");
-    assert!(ended.iter().all(|e| e.1 == SessionOutcome::Finished), "{ended:?}");
+    assert!(
+        ended.iter().all(|e| e.1 == SessionOutcome::Finished),
+        "{ended:?}"
+    );
     let (_, leftovers) = h.shutdown();
     assert!(leftovers.is_clean(), "{leftovers:?}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -120,7 +126,8 @@ fn an_emergency_stop_mid_stroke_stops_the_arm_within_its_braking_and_holds_it_un
     let mut h = Harness::start(config.clone(), &dir);
     assert!(
         h.pump_until(Duration::from_secs(120), |s| s.stroking()
-            && s.arm.is_some_and(|a| a.z_mm > config.session.free_end_z_mm + 40.0)),
+            && s.arm
+                .is_some_and(|a| a.z_mm > config.session.free_end_z_mm + 40.0)),
         "no stroke; logs in {}",
         dir.display()
     );
@@ -128,8 +135,14 @@ fn an_emergency_stop_mid_stroke_stops_the_arm_within_its_braking_and_holds_it_un
     let out = detangle(&dir, &["stop", "--json"]);
     assert_eq!(out.status.code(), Some(0), "{}", said(&out));
     let answer: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(answer["state"]["safety"]["cause"], "OperatorStop", "{answer:#}");
-    assert!(answer["state"]["arm"].is_object(), "no stop by the arm: {answer:#}");
+    assert_eq!(
+        answer["state"]["safety"]["cause"], "OperatorStop",
+        "{answer:#}"
+    );
+    assert!(
+        answer["state"]["arm"].is_object(),
+        "no stop by the arm: {answer:#}"
+    );
 
     // The session ends: a STOP only the operator clears.
     assert!(
@@ -152,7 +165,12 @@ fn an_emergency_stop_mid_stroke_stops_the_arm_within_its_braking_and_holds_it_un
 
     // A start is refused while it is latched, and nothing moves.
     let refused = detangle(&dir, &["session", "start"]);
-    assert_eq!(refused.status.code(), Some(i32::from(EXIT_LATCHED)), "{}", said(&refused));
+    assert_eq!(
+        refused.status.code(),
+        Some(i32::from(EXIT_LATCHED)),
+        "{}",
+        said(&refused)
+    );
     assert!(
         String::from_utf8_lossy(&refused.stderr).contains("the operator's emergency stop"),
         "{}",
@@ -222,7 +240,12 @@ fn a_session_stop_ends_the_session_after_its_current_stroke_and_parks() {
     let arm = h.seen.arm.unwrap();
     assert!(arm.x_mm.abs() < 0.5, "not parked: {arm:?}");
     let again = detangle(&dir, &["session", "stop"]);
-    assert_eq!(again.status.code(), Some(i32::from(EXIT_SESSION)), "{}", said(&again));
+    assert_eq!(
+        again.status.code(),
+        Some(i32::from(EXIT_SESSION)),
+        "{}",
+        said(&again)
+    );
     let (_, leftovers) = h.shutdown();
     assert!(leftovers.is_clean(), "{leftovers:?}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -256,7 +279,12 @@ fn the_operators_commands_are_refused_to_a_user_outside_the_services_group() {
         &["clear"],
     ] {
         let out = run(args, OTHER_USER);
-        assert_eq!(out.status.code(), Some(i32::from(EXIT_PERMISSION)), "{args:?}: {}", said(&out));
+        assert_eq!(
+            out.status.code(),
+            Some(i32::from(EXIT_PERMISSION)),
+            "{args:?}: {}",
+            said(&out)
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(
             stderr.contains("permission denied on ") && stderr.contains("group `detangle`"),
@@ -266,9 +294,19 @@ fn the_operators_commands_are_refused_to_a_user_outside_the_services_group() {
     // The services' own user reaches them: the watchdog answers (with no
     // load cell it clears nothing), and no controller runs.
     let clear = run(&["clear"], SERVICE_USER);
-    assert_eq!(clear.status.code(), Some(i32::from(EXIT_LATCHED)), "{}", said(&clear));
+    assert_eq!(
+        clear.status.code(),
+        Some(i32::from(EXIT_LATCHED)),
+        "{}",
+        said(&clear)
+    );
     let start = run(&["session", "start"], SERVICE_USER);
-    assert_eq!(start.status.code(), Some(i32::from(EXIT_MISSING)), "{}", said(&start));
+    assert_eq!(
+        start.status.code(),
+        Some(i32::from(EXIT_MISSING)),
+        "{}",
+        said(&start)
+    );
     assert!(
         String::from_utf8_lossy(&start.stderr).contains("detangle-controller is not running"),
         "{}",

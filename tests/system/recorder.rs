@@ -283,9 +283,16 @@ fn each_session_has_a_file_of_its_own_named_by_its_id_and_nothing_is_recorded_be
         let bytes = std::fs::read(file).unwrap();
         assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "{file:?}");
         let recorded = report::read(file).unwrap();
-        assert!(recorded.forces.len() > 500, "{file:?}: {}", recorded.forces.len());
+        assert!(
+            recorded.forces.len() > 500,
+            "{file:?}: {}",
+            recorded.forces.len()
+        );
         let last = recorded.forces.iter().map(|f| f.0).max().unwrap();
-        assert!(last < closed, "{file:?} holds samples after its session ended");
+        assert!(
+            last < closed,
+            "{file:?} holds samples after its session ended"
+        );
     }
     let second = report::read(&files[1]).unwrap();
     let first = second.forces.iter().map(|f| f.0).min().unwrap();
@@ -295,4 +302,3 @@ fn each_session_has_a_file_of_its_own_named_by_its_id_and_nothing_is_recorded_be
     );
     let _ = std::fs::remove_dir_all(dir);
 }
-
