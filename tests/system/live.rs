@@ -145,6 +145,8 @@ fn expected() -> BTreeMap<String, (String, String, String)> {
         (ipc::TARE_REQUEST.name.into(), json("TareRequest")),
         (ipc::STOP_REPORT.name.into(), json("StopReport")),
         (ipc::STROKE_REPORT.name.into(), json("StrokeReport")),
+        (ipc::STOP_REQUEST.name.into(), json("StopRequest")),
+        (ipc::SESSION.name.into(), json("SessionState")),
         (detangle_view::LIMITS.into(), json("Limits")),
         (
             detangle_view::CAMERA.into(),

@@ -1,7 +1,8 @@
 //! The operator's commands on a running robot, run as an operator runs
 //! them (the `detangle` binary, on the instance's configuration file), on
-//! the real GRBL 1.1h firmware: nothing moves before a start; sessions run
-//! one after another; an emergency stop mid-stroke stops the arm within
+//! the real GRBL 1.1h firmware: nothing moves before a start; a start is
+//! refused, saying why, while a process is not ready, while a STOP is
+//! latched and while a session runs; sessions run one after another; an emergency stop mid-stroke stops the arm within
 //! its braking bound and holds it until `detangle clear`; a start is
 //! refused while a STOP is latched; a session stop ends the session after
 //! its current stroke; a user outside the services' group is refused.
@@ -15,11 +16,11 @@ use detangle::bus::{EXIT_MISSING, EXIT_PERMISSION};
 use detangle::operate::{EXIT_LATCHED, EXIT_SESSION};
 use detangle_shared::Config;
 use detangle_shared::ipc;
-use detangle_shared::messages::{SessionOutcome, SessionPhase, StopCause};
+use detangle_shared::messages::{Role, SessionOutcome, SessionPhase, StopCause};
 use serde_json::Value;
 
 use crate::util::{
-    self, FIRMWARE_MARGIN_MM, Harness, braking_mm, now_ns, read_record, run_dir, travel,
+    self, FIRMWARE_MARGIN_MM, Harness, bin_dir, braking_mm, now_ns, read_record, run_dir, travel,
 };
 
 /// The `detangle` binary with `args`, on the instance of `dir`'s
@@ -84,10 +85,83 @@ fn nothing_moves_before_a_start_and_sessions_run_one_after_another_without_a_res
     let recordings = Path::new(&config.recorder.dir);
     let files = || std::fs::read_dir(recordings).map_or(0, |d| d.count());
     assert_eq!(files(), 0, "a recording before any session");
-    assert!(ready > 0);
+
+    // The operator clears the watchdog's start-up latch; then a process
+    // that is not ready is named, and the STOP its absence latched given.
+    let cleared = detangle(&dir, &["clear"]);
+    assert_eq!(cleared.status.code(), Some(0), "{}", said(&cleared));
+    h.system.crash(Role::Sensor);
+    std::thread::sleep(Duration::from_millis(1500));
+    let refused = detangle(&dir, &["session", "start"]);
+    assert_eq!(
+        refused.status.code(),
+        Some(i32::from(EXIT_MISSING)),
+        "{}",
+        said(&refused)
+    );
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("refused: detangle-sensor is not ready"),
+        "{}",
+        said(&refused)
+    );
+    h.system.spawn(Role::Sensor, &bin_dir()).unwrap();
+    let back = now_ns();
+    assert!(
+        h.pump_until(Duration::from_secs(30), |s| s
+            .forces
+            .last()
+            .is_some_and(|f| f.stamp.timestamp_ns > back)),
+        "the sensor did not come back"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let latched = detangle(&dir, &["session", "start"]);
+    assert_eq!(
+        latched.status.code(),
+        Some(i32::from(EXIT_LATCHED)),
+        "{}",
+        said(&latched)
+    );
+    assert!(
+        String::from_utf8_lossy(&latched.stderr).contains("refused: a STOP is latched ("),
+        "{}",
+        said(&latched)
+    );
+    let cleared = detangle(&dir, &["clear"]);
+    assert_eq!(cleared.status.code(), Some(0), "{}", said(&cleared));
+    assert!(
+        motion(&dir, ready, now_ns()).1 == 0,
+        "jogs sent before any start"
+    );
 
     for n in 1..=2 {
-        let out = detangle(&dir, &["session", "start", "--wait"]);
+        let first = Command::new(env!("CARGO_BIN_EXE_detangle"))
+            .args(["session", "start", "--wait", "--config"])
+            .arg(dir.join("detangle.toml"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        assert!(
+            h.pump_until(Duration::from_secs(60), |s| s
+                .sessions
+                .last()
+                .is_some_and(|s| s.phase == SessionPhase::Running)),
+            "session {n} did not start"
+        );
+        let second = detangle(&dir, &["session", "start"]);
+        assert_eq!(
+            second.status.code(),
+            Some(i32::from(EXIT_SESSION)),
+            "{}",
+            said(&second)
+        );
+        assert!(
+            String::from_utf8_lossy(&second.stderr).contains("is already running"),
+            "{}",
+            said(&second)
+        );
+        let out = first.wait_with_output().unwrap();
         assert_eq!(out.status.code(), Some(0), "session {n}: {}", said(&out));
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(

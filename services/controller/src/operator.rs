@@ -177,16 +177,13 @@ impl Session<'_> {
         SessionRefusal::None
     }
 
-    /// The first process not ready for a session, or the STOP the
+    /// The first process not ready for a session, or else the STOP the
     /// watchdog holds (any but its start-up latch).
     fn blocker(&self) -> Option<Blocker> {
         let view = &self.view;
         let fresh = |at: Option<Instant>| at.is_some_and(|at| at.elapsed() <= FRESH);
         if !fresh(view.last_safety) {
             return Some(Blocker::NotReady(Role::Watchdog));
-        }
-        if let Some(cause) = view.latched().filter(|&c| c != StopCause::Startup) {
-            return Some(Blocker::Latched(cause));
         }
         if !fresh(view.last_sample) {
             return Some(Blocker::NotReady(Role::Sensor));
@@ -208,7 +205,9 @@ impl Session<'_> {
         if view.curl.is_none() {
             return Some(Blocker::NotReady(Role::Camera));
         }
-        None
+        view.latched()
+            .filter(|&c| c != StopCause::Startup)
+            .map(Blocker::Latched)
     }
 
     /// The session is over: the state says how it ended, and the

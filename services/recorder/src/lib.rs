@@ -326,13 +326,15 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
                     taps.drain_all(&mut old, &ctx.config)?;
                     finish(old)?;
                 }
-                let mut new = taps.start(&ctx.config, state.session_id)?;
+                let mut new = taps.start(&session_config(&ctx.config, state), state.session_id)?;
                 tracing::info!(session = state.session_id, "a session began");
                 new.write(taps.sessions.channel, state)?;
                 recording = Some((state.session_id, new));
-            } else if let Some((id, file)) = &mut recording {
+            } else if let Some((_, file)) = &mut recording {
                 file.write(taps.sessions.channel, state)?;
-                if !running && *id == state.session_id {
+                // At rest, whatever session it names: a controller restarted
+                // mid-session knows nothing of the one it lost.
+                if !running {
                     // The session's last messages went out before its end.
                     taps.drain_all(file, &ctx.config)?;
                     let (_, file) = recording.take().expect("a recording is open");
@@ -355,6 +357,17 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     }
     let _ = repairs.join();
     Ok(())
+}
+
+/// The configuration a session ran with: the file's, with the hair length
+/// and strategy its start asked for, as the controller took them.
+fn session_config(config: &Config, state: &SessionState) -> Config {
+    let mut config = config.clone();
+    if config.sections.is_empty() {
+        config.session.hair_length_mm = state.hair_length_mm;
+    }
+    config.controller.strategy = state.strategy;
+    config
 }
 
 /// Closes a session's file with its summary and footer.
