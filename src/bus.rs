@@ -21,6 +21,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 /// The configuration `deploy/install.sh` installs and the systemd units
 /// read: what the operator's commands read when no `--config` is given
@@ -154,8 +156,36 @@ impl ConfigSource {
 /// A subscriber of `T` on the instance, if its topic exists.
 type Port<T> = Option<Subscriber<Service, T, ()>>;
 
-/// Subscribes to `topic` if it exists, taking its settings as they are:
-/// an operator's command never creates a topic.
+/// The service of `topic` if it exists, opened with its settings as they
+/// are: an operator's command never creates a topic.
+fn open_existing<T>(
+    node: &Node<Service>,
+    topic: &Topic<T>,
+    prefix: &str,
+) -> Result<Option<PortFactory<Service, T, ()>>, BusError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let name = ServiceName::new(topic.name).map_err(|e| BusError::Open {
+        what: topic.name.into(),
+        error: format!("{e:?}"),
+    })?;
+    match node.service_builder(&name).publish_subscribe::<T>().open() {
+        Ok(service) => Ok(Some(service)),
+        Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
+        Err(PublishSubscribeOpenError::InsufficientPermissions) => {
+            Err(BusError::PermissionDenied {
+                what: format!("the channel {} (/dev/shm/{prefix}…)", topic.name),
+            })
+        }
+        Err(e) => Err(BusError::Open {
+            what: format!("the channel {}", topic.name),
+            error: format!("{e:?}"),
+        }),
+    }
+}
+
+/// Subscribes to `topic` if it exists (see [`open_existing`]).
 pub fn subscribe<T>(
     node: &Node<Service>,
     topic: &Topic<T>,
@@ -164,24 +194,8 @@ pub fn subscribe<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    let name = ServiceName::new(topic.name).map_err(|e| BusError::Open {
-        what: topic.name.into(),
-        error: format!("{e:?}"),
-    })?;
-    let service = match node.service_builder(&name).publish_subscribe::<T>().open() {
-        Ok(service) => service,
-        Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
-        Err(PublishSubscribeOpenError::InsufficientPermissions) => {
-            return Err(BusError::PermissionDenied {
-                what: format!("the channel {} (/dev/shm/{prefix}…)", topic.name),
-            });
-        }
-        Err(e) => {
-            return Err(BusError::Open {
-                what: format!("the channel {}", topic.name),
-                error: format!("{e:?}"),
-            });
-        }
+    let Some(service) = open_existing(node, topic, prefix)? else {
+        return Ok(None);
     };
     let buffer = topic
         .buffer
@@ -274,30 +288,10 @@ pub fn publisher<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    let name = ServiceName::new(topic.name).map_err(|e| BusError::Open {
-        what: topic.name.into(),
-        error: format!("{e:?}"),
+    let service = open_existing(node, topic, prefix)?.ok_or(BusError::NotRunning {
+        role: owner,
+        topic: topic.name.into(),
     })?;
-    let service = match node.service_builder(&name).publish_subscribe::<T>().open() {
-        Ok(service) => service,
-        Err(PublishSubscribeOpenError::DoesNotExist) => {
-            return Err(BusError::NotRunning {
-                role: owner,
-                topic: topic.name.into(),
-            });
-        }
-        Err(PublishSubscribeOpenError::InsufficientPermissions) => {
-            return Err(BusError::PermissionDenied {
-                what: format!("the channel {} (/dev/shm/{prefix}…)", topic.name),
-            });
-        }
-        Err(e) => {
-            return Err(BusError::Open {
-                what: format!("the channel {}", topic.name),
-                error: format!("{e:?}"),
-            });
-        }
-    };
     service
         .publisher_builder()
         .create()
