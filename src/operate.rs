@@ -115,16 +115,19 @@ impl Bus {
         })
     }
 
-    /// Sends `request` on `topic` to `owner`, then waits until `answer`
-    /// finds the answer in what `answers` brings.
+    /// Sends the request `make` builds on `topic` to `owner`, then waits
+    /// until `answer` finds the answer in what `answers` brings; returns it
+    /// with the request's stamp. The stamp is taken once the ports are
+    /// open, right before the request goes out, so that it times the
+    /// request and not the opening.
     fn ask<T, A>(
         &self,
         topic: &ipc::Topic<T>,
-        request: T,
         owner: Role,
+        make: impl FnOnce(Stamp) -> T,
         answers: &Subscriber<Service, A, ()>,
-        mut answer: impl FnMut(&A) -> bool,
-    ) -> Result<A, BusError>
+        mut answer: impl FnMut(&A, &Stamp) -> bool,
+    ) -> Result<(A, Stamp), BusError>
     where
         T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
         A: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
@@ -134,7 +137,8 @@ impl Bus {
             Role::Watchdog => Some(bus::notifier(&self.node, &ipc::REQUEST_EVENT, owner)?),
             _ => None,
         };
-        ipc::send(&publisher, request);
+        let stamp = request_stamp();
+        ipc::send(&publisher, make(stamp));
         if let Some(rung) = &rung {
             ipc::notify(rung);
         }
@@ -142,12 +146,12 @@ impl Bus {
         while Instant::now() < deadline {
             let mut found = None;
             ipc::drain(answers, |a| {
-                if found.is_none() && answer(a) {
+                if found.is_none() && answer(a, &stamp) {
                     found = Some(*a);
                 }
             });
             if let Some(found) = found {
-                return Ok(found);
+                return Ok((found, stamp));
             }
             std::thread::sleep(POLL);
         }
@@ -260,20 +264,25 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
         session.check_rig()?;
     }
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
-    let stamp = request_stamp();
-    let request = SessionRequest {
+    let request = |stamp| SessionRequest {
         stamp,
         action: SessionAction::Start,
         hair_length_mm: session.session.hair_length_mm,
         strategy: session.controller.strategy,
     };
-    bus.ask(
+    let (state, _) = bus.ask(
         &ipc::SESSION_REQUEST,
-        request,
         Role::Controller,
+        request,
         &states,
-        |s| s.request == stamp.sequence,
-    )
+        answers,
+    )?;
+    Ok(state)
+}
+
+/// True for the controller's answer to the request stamped `stamp`.
+fn answers(state: &SessionState, stamp: &Stamp) -> bool {
+    state.request == stamp.sequence
 }
 
 /// `detangle session start`: asks the controller for a session, and with
@@ -387,19 +396,18 @@ fn hang_wig(bus: &Bus, session: &mut Config, name: &str) -> Result<(), BusError>
 /// session after its current stroke.
 pub fn session_stop(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
-    let stamp = request_stamp();
-    let request = SessionRequest {
+    let request = |stamp| SessionRequest {
         stamp,
         action: SessionAction::Stop,
         hair_length_mm: 0.0,
         strategy: bus.config.controller.strategy,
     };
-    let state = bus.ask(
+    let (state, _) = bus.ask(
         &ipc::SESSION_REQUEST,
-        request,
         Role::Controller,
+        request,
         &states,
-        |s| s.request == stamp.sequence,
+        answers,
     )?;
     if state.refusal != SessionRefusal::None {
         let code = refusal_code(state.refusal);
@@ -429,15 +437,20 @@ pub struct Stopped {
 pub fn emergency_stop(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let safety = bus.subscribe(&ipc::SAFETY, Role::Watchdog)?;
     let stops = bus::subscribe(&bus.node, &ipc::STOP_REPORT, &bus.config.ipc.prefix)?;
-    let stamp = request_stamp();
-    let request = StopRequest {
+    let request = |stamp| StopRequest {
         stamp,
         requester: Role::Operator,
         cause: StopCause::OperatorStop,
     };
-    let state = bus.ask(&ipc::STOP_REQUEST, request, Role::Watchdog, &safety, |s| {
-        s.latched && s.cause.operator_clears() && s.stamp.timestamp_ns >= stamp.timestamp_ns
-    })?;
+    let (state, stamp) = bus.ask(
+        &ipc::STOP_REQUEST,
+        Role::Watchdog,
+        request,
+        &safety,
+        |s, stamp| {
+            s.latched && s.cause.operator_clears() && s.stamp.timestamp_ns >= stamp.timestamp_ns
+        },
+    )?;
     let mut arm = None;
     let deadline = Instant::now() + Duration::from_millis(500);
     while let Some(stops) = stops
@@ -481,15 +494,18 @@ pub fn clear(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let dwell = Duration::from_secs_f64(bus.config.watchdog.release_dwell_ms / 1e3);
     let give_up = Instant::now() + dwell + Duration::from_secs(1);
     loop {
-        let stamp = request_stamp();
-        let request = ClearRequest {
+        let request = |stamp| ClearRequest {
             stamp,
             requester: Role::Operator,
             withdraw: false,
         };
-        let state = bus.ask(&ipc::CLEAR_REQUEST, request, Role::Watchdog, &safety, |s| {
-            s.clear_request == stamp.sequence
-        })?;
+        let (state, _) = bus.ask(
+            &ipc::CLEAR_REQUEST,
+            Role::Watchdog,
+            request,
+            &safety,
+            |s, stamp| s.clear_request == stamp.sequence,
+        )?;
         let message = match state.clear_refusal {
             ClearRefusal::None => "cleared: the watchdog is armed".to_string(),
             ClearRefusal::NotLatched => "no STOP is latched: nothing to clear".to_string(),
