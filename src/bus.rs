@@ -185,7 +185,8 @@ where
     }
 }
 
-/// Subscribes to `topic` if it exists (see [`open_existing`]).
+/// Subscribes to `topic` if it exists, taking its settings as they are:
+/// an operator's command never creates a topic.
 pub fn subscribe<T>(
     node: &Node<Service>,
     topic: &Topic<T>,
