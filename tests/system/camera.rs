@@ -7,7 +7,8 @@ use std::time::Duration;
 use detangle::launch::System;
 use detangle::vision;
 use detangle_shared::config::FrameSourceKind;
-use detangle_shared::messages::Role;
+use detangle_shared::ipc;
+use detangle_shared::messages::{Role, SessionPhase};
 
 use crate::util::{self, bin_dir, run_dir};
 
@@ -37,11 +38,15 @@ fn a_replayed_directory_gives_each_images_curl_in_order_and_the_recording_keeps_
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    // A session runs, as the controller would say: the recorder records it.
+    let sessions = ipc::publisher(system.node(), &ipc::SESSION).unwrap();
+    ipc::send(&sessions, util::session_state(1, SessionPhase::Running, 1));
     system.spawn(Role::Camera, &bin_dir()).unwrap();
     system
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
     std::thread::sleep(Duration::from_secs(3));
+    drop(sessions);
     let leftovers = system.shutdown();
     assert!(leftovers.shm_files.is_empty(), "{leftovers:?}");
 

@@ -9,11 +9,8 @@ use std::time::Duration;
 use detangle::launch::System;
 use detangle::report;
 use detangle_shared::Config;
-use detangle_shared::config::Strategy;
 use detangle_shared::ipc::{self, Service};
-use detangle_shared::messages::{
-    Role, SessionOutcome, SessionPhase, SessionRefusal, SessionState, Stamp, StopCause,
-};
+use detangle_shared::messages::{Role, SessionPhase, SessionState};
 use iceoryx2::port::publisher::Publisher;
 
 use detangle_testkit::wait_until;
@@ -34,28 +31,8 @@ fn start_recording(name: &str) -> (System, Config, PathBuf, Sessions) {
         .wait_ready(Duration::from_secs(60), &util::shutdown())
         .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
     let sessions = ipc::publisher(system.node(), &ipc::SESSION).unwrap();
-    ipc::send(&sessions, session(7, SessionPhase::Running, 1));
+    ipc::send(&sessions, util::session_state(7, SessionPhase::Running, 1));
     (system, config, dir, sessions)
-}
-
-/// Session `id` in `phase`, as the controller publishes it.
-fn session(id: u64, phase: SessionPhase, sequence: u64) -> SessionState {
-    SessionState {
-        stamp: Stamp {
-            timestamp_ns: util::now_ns(),
-            sequence,
-        },
-        session_id: id,
-        phase,
-        outcome: SessionOutcome::Brushing,
-        hair_length_mm: 200.0,
-        strategy: Strategy::Adaptive,
-        strokes: 0,
-        request: 0,
-        refusal: SessionRefusal::None,
-        not_ready: Role::Operator,
-        latched_cause: StopCause::None,
-    }
 }
 
 /// Records for `seconds`, then ends the recorder with `stop`; returns the
@@ -201,7 +178,10 @@ fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
         // The session goes on, and the controller says so once a second:
         // the new recorder takes it up in a file of its own.
         sequence += 1;
-        ipc::send(&sessions, session(7, SessionPhase::Running, sequence));
+        ipc::send(
+            &sessions,
+            util::session_state(7, SessionPhase::Running, sequence),
+        );
         std::fs::read(&cut_path)
             .ok()
             .and_then(|bytes| mcap::Summary::read(&bytes).ok().flatten())
@@ -209,7 +189,10 @@ fn a_restarted_recorder_repairs_the_file_its_killed_predecessor_cut() {
     });
     for _ in 0..10 {
         sequence += 1;
-        ipc::send(&sessions, session(7, SessionPhase::Running, sequence));
+        ipc::send(
+            &sessions,
+            util::session_state(7, SessionPhase::Running, sequence),
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     let log = std::fs::read_to_string(system.log_path(Role::Recorder)).unwrap();
@@ -246,14 +229,14 @@ fn each_session_has_a_file_of_its_own_named_by_its_id_and_nothing_is_recorded_be
     let _turn = util::one_at_a_time();
     let (system, config, dir, sessions) = start_recording("rec-sessions");
     std::thread::sleep(Duration::from_secs(1));
-    ipc::send(&sessions, session(7, SessionPhase::Idle, 2));
+    ipc::send(&sessions, util::session_state(7, SessionPhase::Idle, 2));
     // Between sessions: a second of samples that no file may hold.
     std::thread::sleep(Duration::from_secs(1));
     let between = util::now_ns();
     std::thread::sleep(Duration::from_millis(200));
-    ipc::send(&sessions, session(8, SessionPhase::Running, 3));
+    ipc::send(&sessions, util::session_state(8, SessionPhase::Running, 3));
     std::thread::sleep(Duration::from_secs(1));
-    ipc::send(&sessions, session(8, SessionPhase::Idle, 4));
+    ipc::send(&sessions, util::session_state(8, SessionPhase::Idle, 4));
     std::thread::sleep(Duration::from_millis(500));
     drop(sessions);
     let leftovers = system.shutdown();

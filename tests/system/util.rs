@@ -10,10 +10,11 @@ use detangle::launch::{self, Leftovers, System};
 use detangle::operate::Start;
 use detangle_shared::Config;
 use detangle_shared::clock;
+use detangle_shared::config::Strategy;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ArmPhase, ArmState, ForceSample, Heartbeat, Role, SafetyState, SensorHealth, SessionOutcome,
-    SessionState, StopReport, StrokeReport,
+    SessionPhase, SessionRefusal, SessionState, Stamp, StopCause, StopReport, StrokeReport,
 };
 use detangle_shared::process::Shutdown;
 use detangle_testkit::{unique_prefix, wait_until};
@@ -379,6 +380,26 @@ pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
 /// then braking at `$120`…
 pub fn braking_mm(speed: f64, config: &Config) -> f64 {
     speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
+}
+
+/// Session `id` in `phase`, as the controller publishes it.
+pub fn session_state(id: u64, phase: SessionPhase, sequence: u64) -> SessionState {
+    SessionState {
+        stamp: Stamp {
+            timestamp_ns: now_ns(),
+            sequence,
+        },
+        session_id: id,
+        phase,
+        outcome: SessionOutcome::Brushing,
+        hair_length_mm: 200.0,
+        strategy: Strategy::Adaptive,
+        strokes: 0,
+        request: 0,
+        refusal: SessionRefusal::None,
+        not_ready: Role::Operator,
+        latched_cause: StopCause::None,
+    }
 }
 
 /// A small seeded generator, so that fault moments are reproducible.
