@@ -66,8 +66,23 @@ pub struct Bus {
 impl Bus {
     /// Opens the instance of the configuration `given` (or the installed
     /// one), as `command` (the node's name).
+    ///
+    /// Under sudo (as group `detangle` runs them, as the services' user)
+    /// only the installed configuration is taken: the services' user reads
+    /// no file a member of the group names.
     pub fn open(given: Option<&Path>, command: &str) -> Result<Bus, BusError> {
-        let source = ConfigSource::choose(given, Path::new(INSTALLED_CONFIG));
+        let installed = Path::new(INSTALLED_CONFIG);
+        let by_sudo =
+            std::env::var_os("SUDO_UID").is_some() && !nix::unistd::Uid::current().is_root();
+        if let Some(path) = given.filter(|p| by_sudo && *p != installed) {
+            return Err(BusError::PermissionDenied {
+                what: format!(
+                    "--config {} under sudo (only {INSTALLED_CONFIG} is taken there)",
+                    path.display()
+                ),
+            });
+        }
+        let source = ConfigSource::choose(given, installed);
         let config = source.load()?;
         Bus::on(config, &source.describe(), command)
     }
@@ -77,6 +92,13 @@ impl Bus {
     pub fn on(config: Config, config_name: &str, command: &str) -> Result<Bus, BusError> {
         let node = bus::node(&config.ipc, &format!("detangle-{command}"), config_name)?;
         Ok(Bus { config, node })
+    }
+
+    /// True when the simulated rig runs on this instance (its fault
+    /// channel exists): a robot has none.
+    fn rig_runs(&self) -> Result<bool, BusError> {
+        let rig = bus::subscribe(&self.node, &ipc::RIG_COMMAND, &self.config.ipc.prefix)?;
+        Ok(rig.is_some())
     }
 
     fn subscribe<T>(
@@ -93,16 +115,19 @@ impl Bus {
         })
     }
 
-    /// Sends `request` on `topic` to `owner`, then waits until `answer`
-    /// finds the answer in what `answers` brings.
+    /// Sends the request `make` builds on `topic` to `owner`, then waits
+    /// until `answer` finds the answer in what `answers` brings; returns it
+    /// with the request's stamp. The stamp is taken once the ports are
+    /// open, right before the request goes out, so that it times the
+    /// request and not the opening.
     fn ask<T, A>(
         &self,
         topic: &ipc::Topic<T>,
-        request: T,
         owner: Role,
+        make: impl FnOnce(Stamp) -> T,
         answers: &Subscriber<Service, A, ()>,
-        mut answer: impl FnMut(&A) -> bool,
-    ) -> Result<A, BusError>
+        mut answer: impl FnMut(&A, &Stamp) -> bool,
+    ) -> Result<(A, Stamp), BusError>
     where
         T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
         A: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
@@ -112,7 +137,8 @@ impl Bus {
             Role::Watchdog => Some(bus::notifier(&self.node, &ipc::REQUEST_EVENT, owner)?),
             _ => None,
         };
-        ipc::send(&publisher, request);
+        let stamp = request_stamp();
+        ipc::send(&publisher, make(stamp));
         if let Some(rung) = &rung {
             ipc::notify(rung);
         }
@@ -120,12 +146,12 @@ impl Bus {
         while Instant::now() < deadline {
             let mut found = None;
             ipc::drain(answers, |a| {
-                if found.is_none() && answer(a) {
+                if found.is_none() && answer(a, &stamp) {
                     found = Some(*a);
                 }
             });
             if let Some(found) = found {
-                return Ok(found);
+                return Ok((found, stamp));
             }
             std::thread::sleep(POLL);
         }
@@ -233,21 +259,30 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
         hang_wig(bus, &mut session, wig)?;
     }
     session.validate()?;
+    if bus.rig_runs()? {
+        // The rig's hair is its wig's length: another is asked with --wig.
+        session.check_rig()?;
+    }
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
-    let stamp = request_stamp();
-    let request = SessionRequest {
+    let request = |stamp| SessionRequest {
         stamp,
         action: SessionAction::Start,
         hair_length_mm: session.session.hair_length_mm,
         strategy: session.controller.strategy,
     };
-    bus.ask(
+    let (state, _) = bus.ask(
         &ipc::SESSION_REQUEST,
-        request,
         Role::Controller,
+        request,
         &states,
-        |s| s.request == stamp.sequence,
-    )
+        answers,
+    )?;
+    Ok(state)
+}
+
+/// True for the controller's answer to the request stamped `stamp`.
+fn answers(state: &SessionState, stamp: &Stamp) -> bool {
+    state.request == stamp.sequence
 }
 
 /// `detangle session start`: asks the controller for a session, and with
@@ -274,7 +309,7 @@ pub fn session_start(bus: &Bus, start: &Start, json: bool) -> Result<ExitCode, B
         println!("{started}");
         println!("{}", table::HEADER);
     }
-    let end = follow(&states, &reports, state.session_id, json);
+    let end = follow(&states, &reports, &state, json);
     let message = format!(
         "session {} over: {}",
         end.session_id,
@@ -285,25 +320,32 @@ pub fn session_start(bus: &Bus, start: &Start, json: bool) -> Result<ExitCode, B
     Ok(say(json, finished, &message, end, code))
 }
 
-/// Prints each stroke of session `id` as it ends, until the controller
-/// says the session is over; returns that last state.
+/// Prints each stroke of the session `started` as it ends, until the
+/// controller says the session is over; returns that last state. The
+/// reports' topic keeps its last report for a late reader: one from
+/// before the start is the last session's, and is not printed.
 fn follow(
     states: &Subscriber<Service, SessionState, ()>,
     reports: &Subscriber<Service, StrokeReport, ()>,
-    id: u64,
+    started: &SessionState,
     json: bool,
 ) -> SessionState {
+    let (id, since_ns) = (started.session_id, started.stamp.timestamp_ns);
+    let print = |report: &StrokeReport| {
+        if report.stamp.timestamp_ns < since_ns {
+            return;
+        }
+        if json {
+            println!(
+                "{}",
+                serde_json::to_string(report).expect("a report is plain data")
+            );
+        } else {
+            println!("{}", table::row(report));
+        }
+    };
     loop {
-        ipc::drain(reports, |report| {
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string(report).expect("a report is plain data")
-                );
-            } else {
-                println!("{}", table::row(report));
-            }
-        });
+        ipc::drain(reports, print);
         let mut over = None;
         ipc::drain(states, |s| {
             if s.session_id == id && s.phase == SessionPhase::Idle {
@@ -312,11 +354,7 @@ fn follow(
         });
         if let Some(state) = over {
             // The last report went out before the state that ends the session.
-            ipc::drain(reports, |report| {
-                if !json {
-                    println!("{}", table::row(report));
-                }
-            });
+            ipc::drain(reports, print);
             return state;
         }
         std::thread::sleep(Duration::from_millis(10));
@@ -358,19 +396,18 @@ fn hang_wig(bus: &Bus, session: &mut Config, name: &str) -> Result<(), BusError>
 /// session after its current stroke.
 pub fn session_stop(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
-    let stamp = request_stamp();
-    let request = SessionRequest {
+    let request = |stamp| SessionRequest {
         stamp,
         action: SessionAction::Stop,
         hair_length_mm: 0.0,
         strategy: bus.config.controller.strategy,
     };
-    let state = bus.ask(
+    let (state, _) = bus.ask(
         &ipc::SESSION_REQUEST,
-        request,
         Role::Controller,
+        request,
         &states,
-        |s| s.request == stamp.sequence,
+        answers,
     )?;
     if state.refusal != SessionRefusal::None {
         let code = refusal_code(state.refusal);
@@ -400,15 +437,20 @@ pub struct Stopped {
 pub fn emergency_stop(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let safety = bus.subscribe(&ipc::SAFETY, Role::Watchdog)?;
     let stops = bus::subscribe(&bus.node, &ipc::STOP_REPORT, &bus.config.ipc.prefix)?;
-    let stamp = request_stamp();
-    let request = StopRequest {
+    let request = |stamp| StopRequest {
         stamp,
         requester: Role::Operator,
         cause: StopCause::OperatorStop,
     };
-    let state = bus.ask(&ipc::STOP_REQUEST, request, Role::Watchdog, &safety, |s| {
-        s.latched && s.cause.operator_clears() && s.stamp.timestamp_ns >= stamp.timestamp_ns
-    })?;
+    let (state, stamp) = bus.ask(
+        &ipc::STOP_REQUEST,
+        Role::Watchdog,
+        request,
+        &safety,
+        |s, stamp| {
+            s.latched && s.cause.operator_clears() && s.stamp.timestamp_ns >= stamp.timestamp_ns
+        },
+    )?;
     let mut arm = None;
     let deadline = Instant::now() + Duration::from_millis(500);
     while let Some(stops) = stops
@@ -452,15 +494,18 @@ pub fn clear(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
     let dwell = Duration::from_secs_f64(bus.config.watchdog.release_dwell_ms / 1e3);
     let give_up = Instant::now() + dwell + Duration::from_secs(1);
     loop {
-        let stamp = request_stamp();
-        let request = ClearRequest {
+        let request = |stamp| ClearRequest {
             stamp,
             requester: Role::Operator,
             withdraw: false,
         };
-        let state = bus.ask(&ipc::CLEAR_REQUEST, request, Role::Watchdog, &safety, |s| {
-            s.clear_request == stamp.sequence
-        })?;
+        let (state, _) = bus.ask(
+            &ipc::CLEAR_REQUEST,
+            Role::Watchdog,
+            request,
+            &safety,
+            |s, stamp| s.clear_request == stamp.sequence,
+        )?;
         let message = match state.clear_refusal {
             ClearRefusal::None => "cleared: the watchdog is armed".to_string(),
             ClearRefusal::NotLatched => "no STOP is latched: nothing to clear".to_string(),
@@ -478,5 +523,69 @@ pub fn clear(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
             }
         };
         return Ok(say(json, true, &message, state, 0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refused(refusal: SessionRefusal) -> SessionState {
+        SessionState {
+            stamp: Stamp::default(),
+            session_id: 42,
+            phase: SessionPhase::Running,
+            outcome: SessionOutcome::Brushing,
+            hair_length_mm: 230.0,
+            strategy: Strategy::Adaptive,
+            strokes: 3,
+            request: 9,
+            refusal,
+            not_ready: Role::Arm,
+            latched_cause: StopCause::OperatorStop,
+        }
+    }
+
+    #[test]
+    fn a_refusal_names_the_process_or_the_stops_cause_with_its_exit_code() {
+        let cases = [
+            (
+                SessionRefusal::NotReady,
+                "refused: detangle-arm is not ready",
+                bus::EXIT_MISSING,
+            ),
+            (
+                SessionRefusal::Latched,
+                "refused: a STOP is latched (the operator's emergency stop)",
+                EXIT_LATCHED,
+            ),
+            (
+                SessionRefusal::AlreadyRunning,
+                "refused: session 42 is already running",
+                EXIT_SESSION,
+            ),
+            (
+                SessionRefusal::NotRunning,
+                "refused: no session is running",
+                EXIT_SESSION,
+            ),
+        ];
+        for (refusal, message, code) in cases {
+            let state = refused(refusal);
+            assert!(
+                refusal_message(&state).starts_with(message),
+                "{}",
+                refusal_message(&state)
+            );
+            assert_eq!(refusal_code(refusal), code);
+        }
+        assert_eq!(refusal_code(SessionRefusal::None), 0);
+    }
+
+    #[test]
+    fn a_commands_request_is_numbered_by_the_clock() {
+        let (a, b) = (request_stamp(), request_stamp());
+        assert_eq!(a.sequence, a.timestamp_ns);
+        assert!(b.sequence >= a.sequence);
     }
 }

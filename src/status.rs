@@ -17,10 +17,14 @@ use detangle_shared::clock;
 use detangle_shared::config::IpcConfig;
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ArmState, BadInput, ForceSample, Heartbeat, Role, SafetyState, SensorHealth,
-    SensorLink, SessionOutcome, StopCause, StrokeReport, TareOutcome,
+    ArmPhase, ArmState, BadInput, CurlEstimate, ForceSample, Heartbeat, Role, SafetyState,
+    SensorHealth, SensorLink, SessionOutcome, SessionPhase, SessionState, StopCause, StrokeReport,
+    TareOutcome,
 };
 use serde::Serialize;
+
+mod screen;
+pub use screen::{format_age, format_utc, render};
 
 /// The processes of every session: each is reported, alive or missing.
 /// Any other role (the simulated rig, a live view) is reported when its
@@ -49,12 +53,19 @@ pub struct Heard {
     pub force: Option<ForceSample>,
     /// Force samples heard in the window.
     pub force_samples: u64,
+    /// Every force sample heard in the window, oldest first, for `detangle
+    /// check`'s rate and noise; `status` shows only the latest.
+    pub forces: Vec<ForceSample>,
+    /// The camera's latest curl estimate.
+    pub curl: Option<CurlEstimate>,
     /// The sensor's latest health.
     pub health: Option<SensorHealth>,
     /// The arm's latest state.
     pub arm: Option<ArmState>,
     /// The controller's latest stroke report.
     pub report: Option<StrokeReport>,
+    /// The controller's latest state of the sessions.
+    pub sessions: Option<SessionState>,
 }
 
 impl Heard {
@@ -91,6 +102,8 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
     let health = subscribe(&node, &ipc::SENSOR_HEALTH, prefix)?;
     let arm = subscribe(&node, &ipc::ARM_STATE, prefix)?;
     let reports = subscribe(&node, &ipc::STROKE_REPORT, prefix)?;
+    let sessions = subscribe(&node, &ipc::SESSION, prefix)?;
+    let curl = subscribe(&node, &ipc::CURL, prefix)?;
 
     let mut heard = Heard::default();
     let end = Instant::now() + window;
@@ -100,10 +113,13 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
         take(&forces, |f| {
             heard.force = Some(*f);
             heard.force_samples += 1;
+            heard.forces.push(*f);
         });
+        take(&curl, |c| heard.curl = Some(*c));
         take(&health, |h| heard.health = Some(*h));
         take(&arm, |a| heard.arm = Some(*a));
         take(&reports, |r| heard.report = Some(*r));
+        take(&sessions, |s| heard.sessions = Some(*s));
         if Instant::now() >= end {
             break;
         }
@@ -263,6 +279,9 @@ pub struct Status {
     pub arm: Option<ArmStatus>,
     /// Where the session stands.
     pub session: SessionStatus,
+    /// The controller's state of the sessions: the running one, or the
+    /// last and how it ended; none before the controller said anything.
+    pub sessions: Option<SessionState>,
 }
 
 /// Milliseconds from `then_ns` to `now_ns` on the monotonic clock (0 if ahead).
@@ -354,6 +373,7 @@ impl Status {
             sensor_health,
             arm,
             session: session_status(heard.report.as_ref(), config, now_ns),
+            sessions: heard.sessions,
         }
     }
 
@@ -406,143 +426,6 @@ pub fn session_status(
             age_s: age_ms(now_ns, r.stamp.timestamp_ns) / 1e3,
         }),
     }
-}
-
-/// An age for people: milliseconds under a second, then seconds, minutes, hours.
-pub fn format_age(ms: f64) -> String {
-    if ms < 1000.0 {
-        format!("{ms:.0} ms")
-    } else if ms < 60_000.0 {
-        format!("{:.1} s", ms / 1e3)
-    } else if ms < 3_600_000.0 {
-        let s = (ms / 1e3) as u64;
-        format!("{} min {} s", s / 60, s % 60)
-    } else {
-        let min = (ms / 60_000.0) as u64;
-        format!("{} h {} min", min / 60, min % 60)
-    }
-}
-
-/// A Unix time in milliseconds as `HH:MM:SS UTC`.
-pub fn format_utc(unix_ms: u64) -> String {
-    let s = (unix_ms / 1000) % 86_400;
-    format!("{:02}:{:02}:{:02} UTC", s / 3600, (s / 60) % 60, s % 60)
-}
-
-/// The screen: one line per process, then safety, force, sensor, arm, session.
-pub fn render(status: &Status, source: &ConfigSource) -> String {
-    let mut out = format!(
-        "detangle status: {}; instance {} in {}; listened {} ms\n",
-        source.describe(),
-        status.prefix,
-        status.root_path,
-        status.window_ms
-    );
-    for p in &status.processes {
-        let line = match (p.alive, p.heartbeat_age_ms, p.pid) {
-            (true, Some(age), Some(pid)) => {
-                format!("alive    heartbeat {} ago, pid {pid}", format_age(age))
-            }
-            _ => format!("MISSING  no heartbeat in {} ms", status.window_ms),
-        };
-        out += &format!("  {:<12}{line}\n", p.name);
-    }
-    out += &match &status.safety {
-        None => "safety      no safety state heard: is the watchdog running?\n".into(),
-        Some(s) if !s.latched => format!(
-            "safety      clear (published {} ago)\n",
-            format_age(s.age_ms)
-        ),
-        Some(s) => {
-            let mut line = format!("safety      STOP LATCHED: {}", s.cause_text);
-            if s.force_n != 0.0 {
-                line += &format!(", {:.2} N", s.force_n);
-            }
-            if let (Some(age), Some(unix)) = (s.latched_age_s, s.latched_unix_ms) {
-                line += &format!(", at {} ({} ago)", format_utc(unix), format_age(age * 1e3));
-            }
-            if s.withdraw_allowed {
-                line += "; withdrawing the brush allowed";
-            }
-            line + "\n"
-        }
-    };
-    out += &match &status.force {
-        None => "force       no sample heard\n".into(),
-        Some(f) => format!(
-            "force       {:.3} N, {} ago (sample {}; {} samples in {} ms)\n",
-            f.force_n,
-            format_age(f.age_ms),
-            f.sequence,
-            f.samples_in_window,
-            status.window_ms
-        ),
-    };
-    out += &match &status.sensor_health {
-        None => "sensor      no health heard\n".into(),
-        Some(h) => {
-            let rejected: Vec<String> = h
-                .rejected
-                .iter()
-                .filter(|(_, n)| **n > 0)
-                .map(|(k, n)| format!("{k} {n}"))
-                .collect();
-            format!(
-                "sensor      link {:?} (opened {}), {} samples, {} lost, rejected: {}; zero {:.6}, tare {:?}\n",
-                h.link,
-                h.opened,
-                h.samples,
-                h.lost,
-                if rejected.is_empty() {
-                    "none".into()
-                } else {
-                    rejected.join(", ")
-                },
-                h.zero,
-                h.tare
-            )
-        }
-    };
-    out += &match &status.arm {
-        None => "arm         no state heard\n".into(),
-        Some(a) => {
-            let mut line = format!(
-                "arm         {:?}, motion {}, z {:.2} mm, x {:.2} mm ({} ago)",
-                a.phase,
-                a.motion,
-                a.z_mm,
-                a.x_mm,
-                format_age(a.age_ms)
-            );
-            if a.stop_cause != StopCause::None {
-                line += &format!("; stopped: {}", a.stop_cause.describe());
-            }
-            line + "\n"
-        }
-    };
-    let s = &status.session;
-    out += &match (&s.last_report, s.outcome) {
-        (Some(r), Some(outcome)) => {
-            let section = match (s.section, &s.section_name) {
-                (Some(i), Some(name)) => format!("section {i} ({name})"),
-                (Some(i), None) => format!("section {i}"),
-                _ => "no section".into(),
-            };
-            let now = match s.stroke {
-                Some(n) => format!("stroke {n} under way"),
-                None => outcome.describe().to_string(),
-            };
-            format!(
-                "session     {section}, {now}; last report: stroke {}, peak {:.2} N{}, {} ago\n",
-                r.stroke,
-                r.peak_force_n,
-                if r.stopped { ", stopped" } else { "" },
-                format_age(r.age_s * 1e3)
-            )
-        }
-        _ => "session     no stroke reported yet\n".into(),
-    };
-    out
 }
 
 /// Reads the status once and prints it (as JSON with `json`); the exit
@@ -714,14 +597,14 @@ mod tests {
                 y_mm: 0.0,
                 length_mm: 200.0,
                 curl_ratio: None,
-                wig: "wavy-200".into(),
+                wig: None,
             },
             detangle_shared::config::Section {
                 name: "right".into(),
                 y_mm: 80.0,
                 length_mm: 200.0,
                 curl_ratio: None,
-                wig: "wavy-200".into(),
+                wig: None,
             },
         ];
         let going_on = session_status(
@@ -782,10 +665,46 @@ mod tests {
             "sensor_health",
             "arm",
             "session",
+            "sessions",
         ] {
             assert!(value.get(key).is_some(), "{key} missing: {value}");
         }
         assert_eq!(value["processes"][4]["name"], "watchdog");
         assert_eq!(value["processes"][4]["heartbeat_age_ms"], 3.0);
+    }
+
+    #[test]
+    fn the_controller_line_says_whether_a_session_runs_and_how_the_last_ended() {
+        use super::screen::sessions_line;
+        use detangle_shared::config::Strategy;
+        use detangle_shared::messages::SessionRefusal;
+        assert_eq!(sessions_line(None), "controller  no state heard\n");
+        let mut state = SessionState {
+            stamp: stamp(0),
+            session_id: 0,
+            phase: SessionPhase::Idle,
+            outcome: SessionOutcome::Brushing,
+            hair_length_mm: 230.0,
+            strategy: Strategy::Paper,
+            strokes: 0,
+            request: 0,
+            refusal: SessionRefusal::None,
+            not_ready: Role::Operator,
+            latched_cause: StopCause::None,
+        };
+        assert!(sessions_line(Some(&state)).contains("no session yet"));
+        state.session_id = 7;
+        state.phase = SessionPhase::Running;
+        state.strokes = 3;
+        assert_eq!(
+            sessions_line(Some(&state)),
+            "controller  session 7 (230 mm, paper, 3 strokes) running\n"
+        );
+        state.phase = SessionPhase::Idle;
+        state.outcome = SessionOutcome::OperatorStopped;
+        assert_eq!(
+            sessions_line(Some(&state)),
+            "controller  at rest; last session 7 (230 mm, paper, 3 strokes): not finished: stopped by the operator\n"
+        );
     }
 }

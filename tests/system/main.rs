@@ -11,12 +11,18 @@ mod util;
 mod alarm;
 // The camera replaying a directory of wig images.
 mod camera;
+// `detangle check` on the rig's devices, the real firmware, misconfigured
+// versions of each, and the running services.
+mod check;
 // Deployment: systemd notifications, install and uninstall, permissions.
 mod deploy;
 // Processes killed or frozen while a session runs, and the load-cell faults.
 mod faults;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
+// The operator's commands on a running robot: session start and stop,
+// the emergency stop and the clear, on the real firmware.
+mod operate;
 // The operator's commands on files: `curl` on wigs of known curl, and
 // every command given a file of the wrong kind.
 mod operator;

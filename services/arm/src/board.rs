@@ -49,6 +49,20 @@ impl From<&Config> for Needs {
     }
 }
 
+impl Needs {
+    /// The fastest feed each axis X, Y, Z is asked for, mm/min, with the
+    /// keys that ask it: what `$110`–`$112` must reach.
+    pub fn feeds(&self) -> [(f64, &'static str); 3] {
+        self.feeds
+    }
+
+    /// The farthest each axis X, Y, Z is asked to go, millimetres, with the
+    /// keys that ask it: what `$130`–`$132` must cover.
+    pub fn reach(&self) -> [(f64, &'static str); 3] {
+        self.reach
+    }
+}
+
 /// The settings that fit, for the log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fit {
@@ -104,15 +118,14 @@ impl Board {
         self.values.insert(number, value);
     }
 
-    /// The value of setting `$number`, if the report gave it.
-    pub fn value(&self, number: u16) -> Option<f64> {
+    /// The value `$number` was reported with, if it was: for `detangle
+    /// check`, which judges each setting on its own.
+    pub fn setting(&self, number: u16) -> Option<f64> {
         self.values.get(&number).copied()
     }
 
     fn get(&self, number: u16) -> Result<f64, String> {
-        self.values
-            .get(&number)
-            .copied()
+        self.setting(number)
             .ok_or_else(|| format!("GRBL's $$ did not report ${number}"))
     }
 
@@ -129,7 +142,7 @@ impl Board {
                 "$10={mask}: status reports give WPos, and the bridge reads MPos: set $10=1 (or 3, which adds the buffer state)"
             ));
         }
-        if let Some(inches) = self.value(13).filter(|&v| v != 0.0) {
+        if let Some(inches) = self.setting(13).filter(|&v| v != 0.0) {
             return Err(format!(
                 "$13={inches}: status reports give inches, and the bridge reads millimetres: set $13=0"
             ));

@@ -68,7 +68,7 @@ impl HomingSettings {
     pub fn read(board: &Board) -> Result<HomingSettings, String> {
         let get = |number: u16| {
             board
-                .value(number)
+                .setting(number)
                 .ok_or_else(|| format!("GRBL's $$ did not report ${number}, which homing needs"))
         };
         Ok(HomingSettings {
