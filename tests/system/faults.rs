@@ -22,6 +22,8 @@ use detangle_shared::messages::{
 };
 use nix::sys::signal::Signal;
 
+use detangle::operate::Start;
+
 use crate::util::{
     self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
     last_motion, now_ns, read_record, run_dir, travel,
@@ -135,18 +137,17 @@ fn inject(role: Role, seed: u64, arm: Arm) {
     let mut moments = vec![];
     let mut sessions = 1;
     while moments.len() < wanted {
-        if h.seen.session_over() {
-            // The hair is done before every moment came: a new session,
-            // from a freshly started controller.
-            assert_eq!(
-                h.seen.reports.last().unwrap().outcome,
-                SessionOutcome::Finished
-            );
-            h.system.crash(Role::Controller);
-            h.system.spawn(Role::Controller, &bin_dir()).unwrap();
-            h.pump_until(Duration::from_secs(10), |s| {
-                !s.session_over() || s.stroking()
-            });
+        if h.seen.at_rest() {
+            // The hair is done before every moment came, or a killed
+            // controller came back at rest: the operator starts a session.
+            if h.seen.session_over() {
+                assert_eq!(
+                    h.seen.reports.last().unwrap().outcome,
+                    SessionOutcome::Finished
+                );
+            }
+            h.start_session(&Start::default());
+            h.pump_until(Duration::from_secs(60), |s| s.stroking());
             sessions += 1;
         }
         let stroking = h.pump_until(Duration::from_secs(60), |s| s.stroking());
@@ -187,6 +188,14 @@ fn inject(role: Role, seed: u64, arm: Arm) {
                 role.name(),
                 dir.display()
             );
+            if role == Role::Controller {
+                // A restarted controller starts at rest: nothing moves
+                // until the operator asks again (the loop's next turn).
+                assert!(
+                    h.pump_until(Duration::from_secs(5), |s| s.at_rest()),
+                    "the restarted controller is not at rest"
+                );
+            }
         }
         moments.push(Moment {
             fault,
@@ -198,8 +207,12 @@ fn inject(role: Role, seed: u64, arm: Arm) {
         // sees every motion fail in a row rightly gives up).
         let reported = h.seen.reports.len();
         h.pump_until(Duration::from_secs(60), |s| {
-            s.reports.len() >= reported + 2 || s.session_over()
+            s.reports.len() >= reported + 2 || s.at_rest()
         });
+    }
+    if h.seen.at_rest() && !h.seen.session_over() {
+        // The last fault was the controller's: it came back at rest.
+        h.start_session(&Start::default());
     }
     let (seen, leftovers) = h.finish_session(Duration::from_secs(240));
     // Every process ends, nothing is left in /dev/shm. (An exit status of

@@ -272,11 +272,20 @@ impl Observer {
         self.arm.is_some_and(|a| a.phase == ArmPhase::Stroking)
     }
 
-    /// True once the latest report ended a session.
+    /// True once the controller said a session it ran is over (its
+    /// latest state is at rest, naming that session).
     pub fn session_over(&self) -> bool {
-        self.reports
+        self.sessions
             .last()
-            .is_some_and(|r| r.outcome != SessionOutcome::Brushing)
+            .is_some_and(|s| s.phase == SessionPhase::Idle && s.session_id != 0)
+    }
+
+    /// True while the controller says it is at rest: a session is over,
+    /// or a restarted controller has run none yet.
+    pub fn at_rest(&self) -> bool {
+        self.sessions
+            .last()
+            .is_some_and(|s| s.phase == SessionPhase::Idle)
     }
 
     /// True once `role` has sent a heartbeat from the process `pid`.

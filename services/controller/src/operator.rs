@@ -193,11 +193,14 @@ impl Session<'_> {
             .dynamic_config()
             .number_of_subscribers()
             > 0;
+        // A board locked by an alarm refuses every motion until a person
+        // unlocks it: the arm is not ready, whatever its phase.
         let at_rest = view.arm.is_some_and(|a| {
-            matches!(
-                a.phase,
-                ArmPhase::Idle | ArmPhase::Stopped | ArmPhase::Fault
-            )
+            a.alarm == 0
+                && matches!(
+                    a.phase,
+                    ArmPhase::Idle | ArmPhase::Stopped | ArmPhase::Fault
+                )
         });
         if !listening || !at_rest {
             return Some(Blocker::NotReady(Role::Arm));
