@@ -10,7 +10,7 @@
 //! writes it into MCAP files any reader can open.
 //!
 //! Every type that crosses a process boundary is in this one file (about
-//! 880 lines before its tests), on purpose: a field added to one message
+//! 890 lines before its tests), on purpose: a field added to one message
 //! changes the shared-memory layout of every process, so the types and
 //! their versions are reviewed together.
 
