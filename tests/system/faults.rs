@@ -150,7 +150,12 @@ fn inject(role: Role, seed: u64, arm: Arm) {
             h.pump_until(Duration::from_secs(60), |s| s.stroking());
             sessions += 1;
         }
-        let stroking = h.pump_until(Duration::from_secs(60), |s| s.stroking());
+        // The stroke reports may come before the controller's word that
+        // the session is over: that word, too, ends the wait.
+        let stroking = h.pump_until(Duration::from_secs(60), |s| s.stroking() || s.at_rest());
+        if h.seen.at_rest() {
+            continue;
+        }
         assert!(
             stroking,
             "no stroke to interrupt; logs in {}",
