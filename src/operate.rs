@@ -263,13 +263,30 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
         // The rig's hair is its wig's length: another is asked with --wig.
         session.check_rig()?;
     }
+    ask_controller(
+        bus,
+        SessionAction::Start,
+        session.session.hair_length_mm,
+        session.controller.strategy,
+    )
+}
+
+/// Asks the controller to `action` a session (with this hair length and
+/// strategy, for a start); returns its answer, a refusal included.
+fn ask_controller(
+    bus: &Bus,
+    action: SessionAction,
+    hair_length_mm: f64,
+    strategy: Strategy,
+) -> Result<SessionState, BusError> {
     let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
     let request = |stamp| SessionRequest {
         stamp,
-        action: SessionAction::Start,
-        hair_length_mm: session.session.hair_length_mm,
-        strategy: session.controller.strategy,
+        action,
+        hair_length_mm,
+        strategy,
     };
+    let answers = |state: &SessionState, stamp: &Stamp| state.request == stamp.sequence;
     let (state, _) = bus.ask(
         &ipc::SESSION_REQUEST,
         Role::Controller,
@@ -278,11 +295,6 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
         answers,
     )?;
     Ok(state)
-}
-
-/// True for the controller's answer to the request stamped `stamp`.
-fn answers(state: &SessionState, stamp: &Stamp) -> bool {
-    state.request == stamp.sequence
 }
 
 /// `detangle session start`: asks the controller for a session, and with
@@ -395,20 +407,8 @@ fn hang_wig(bus: &Bus, session: &mut Config, name: &str) -> Result<(), BusError>
 /// `detangle session stop`: asks the controller to end the running
 /// session after its current stroke.
 pub fn session_stop(bus: &Bus, json: bool) -> Result<ExitCode, BusError> {
-    let states = bus.subscribe(&ipc::SESSION, Role::Controller)?;
-    let request = |stamp| SessionRequest {
-        stamp,
-        action: SessionAction::Stop,
-        hair_length_mm: 0.0,
-        strategy: bus.config.controller.strategy,
-    };
-    let (state, _) = bus.ask(
-        &ipc::SESSION_REQUEST,
-        Role::Controller,
-        request,
-        &states,
-        answers,
-    )?;
+    let strategy = bus.config.controller.strategy;
+    let state = ask_controller(bus, SessionAction::Stop, 0.0, strategy)?;
     if state.refusal != SessionRefusal::None {
         let code = refusal_code(state.refusal);
         return Ok(say(json, false, &refusal_message(&state), state, code));
