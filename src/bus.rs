@@ -78,6 +78,9 @@ pub enum BusError {
         /// The channel looked for.
         topic: String,
     },
+    /// Every seat of the command's kind is taken, or the seats could not be opened.
+    #[error(transparent)]
+    Seat(#[from] ipc::SeatError),
     /// iceoryx2 refused for another reason.
     #[error("cannot open {what}: {error}")]
     Open {
@@ -95,7 +98,7 @@ impl BusError {
             BusError::PermissionDenied { .. } => EXIT_PERMISSION,
             BusError::NoInstance { .. } => EXIT_NO_INSTANCE,
             BusError::NotRunning { .. } => EXIT_MISSING,
-            BusError::Config(_) | BusError::Open { .. } => 1,
+            BusError::Config(_) | BusError::Seat(_) | BusError::Open { .. } => 1,
         }
     }
 }
@@ -228,10 +231,34 @@ fn writable(root: &Path) -> bool {
     access(root, AccessFlags::W_OK | AccessFlags::X_OK).is_ok()
 }
 
+/// This process's node on an instance, with the seat it holds while it
+/// runs: without a seat no command gets on the bus, so that however many
+/// run at once they never take the ports a restarted service needs (see
+/// [`ipc::VIEWER_SEAT`]). It stands for its node wherever one is asked.
+pub struct BusNode {
+    node: Node<Service>,
+    _seat: ipc::Seat,
+}
+
+impl std::ops::Deref for BusNode {
+    type Target = Node<Service>;
+
+    fn deref(&self) -> &Node<Service> {
+        &self.node
+    }
+}
+
 /// Opens this process's node, named `name`, on the instance `ipc` names
-/// (`config_name` says which configuration named it), creating nothing
-/// there but the node itself.
-pub fn node(ipc: &IpcConfig, name: &str, config_name: &str) -> Result<Node<Service>, BusError> {
+/// (`config_name` says which configuration named it), and takes one of
+/// `seats` there ([`ipc::VIEWER_SEAT`] for a command that only looks,
+/// [`ipc::OPERATOR_SEAT`] for one that sends a request), creating nothing
+/// but the node and its seat.
+pub fn node(
+    ipc: &IpcConfig,
+    name: &str,
+    config_name: &str,
+    seats: &ipc::Event,
+) -> Result<BusNode, BusError> {
     let no_instance = |why: String| BusError::NoInstance {
         prefix: ipc.prefix.clone(),
         root_path: ipc.root_path.clone(),
@@ -275,7 +302,8 @@ pub fn node(ipc: &IpcConfig, name: &str, config_name: &str) -> Result<Node<Servi
                 error: format!("{other:?}"),
             },
         })?;
-    Ok(node)
+    let seat = ipc::take_seat(&node, seats)?;
+    Ok(BusNode { node, _seat: seat })
 }
 
 /// A publisher on `topic`, which `owner` makes: a missing topic means

@@ -22,7 +22,6 @@ use detangle_shared::messages::{
     SessionOutcome, SessionPhase, SessionRefusal, SessionRequest, SessionState, Stamp, StopCause,
     StopReport, StopRequest, StrokeReport,
 };
-use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use serde::Serialize;
 
@@ -60,7 +59,7 @@ pub struct Start {
 pub struct Bus {
     /// The configuration that named the instance.
     pub config: Config,
-    node: Node<Service>,
+    node: bus::BusNode,
 }
 
 impl Bus {
@@ -90,7 +89,8 @@ impl Bus {
     /// Opens the instance `config` names (`config_name` says which file
     /// that was), as `command`.
     pub fn on(config: Config, config_name: &str, command: &str) -> Result<Bus, BusError> {
-        let node = bus::node(&config.ipc, &format!("detangle-{command}"), config_name)?;
+        let name = format!("detangle-{command}");
+        let node = bus::node(&config.ipc, &name, config_name, &ipc::OPERATOR_SEAT)?;
         Ok(Bus { config, node })
     }
 

@@ -88,7 +88,7 @@ pub fn listen(ipc: &IpcConfig, config_name: &str, window: Duration) -> Result<He
         config: config_name.into(),
         why,
     };
-    let node = bus::node(ipc, "detangle-status", config_name)?;
+    let node = bus::node(ipc, "detangle-status", config_name, &ipc::VIEWER_SEAT)?;
     let prefix = &ipc.prefix;
     let Some(heartbeats) = subscribe(&node, &ipc::HEARTBEAT, prefix)? else {
         return Err(no_instance(format!(

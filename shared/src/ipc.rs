@@ -34,8 +34,10 @@ pub struct Topic<T> {
     pub buffer: usize,
     /// How many past samples a late subscriber receives (1 for state topics).
     pub history: usize,
-    /// How many processes may publish at once (a restarted publisher may
-    /// briefly overlap its dead predecessor).
+    /// How many processes may publish at once: 1 where a single process
+    /// owns the topic and any other publisher would be an impostor on the
+    /// stop path (a restarted owner first removes its dead predecessor's
+    /// port, see [`publisher`]).
     pub max_publishers: usize,
     payload: PhantomData<fn() -> T>,
 }
@@ -59,15 +61,16 @@ pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v2/force", 1024, 0, 2
 /// a late subscriber gets the latest.
 pub const SENSOR_HEALTH: Topic<SensorHealth> = Topic::new("detangle/v1/sensor-health", 16, 1, 2);
 /// Tare requests, controller (or operator) → sensor.
-pub const TARE_REQUEST: Topic<TareRequest> = Topic::new("detangle/v1/tare-request", 4, 0, 4);
+pub const TARE_REQUEST: Topic<TareRequest> =
+    Topic::new("detangle/v1/tare-request", 4, 0, REQUESTERS);
 /// The curl ratio, camera → controller; a late controller still gets the last one.
 pub const CURL: Topic<CurlEstimate> = Topic::new("detangle/v1/curl", 4, 1, 2);
 /// Motions, controller → arm bridge.
-pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v2/stroke-command", 8, 0, 2);
+pub const STROKE_COMMAND: Topic<StrokeCommand> = Topic::new("detangle/v2/stroke-command", 8, 0, 1);
 /// The arm's state, arm bridge → controller.
 pub const ARM_STATE: Topic<ArmState> = Topic::new("detangle/v1/arm-state", 64, 1, 2);
 /// The latched STOP, watchdog → arm bridge and controller.
-pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v2/safety", 64, 1, 2);
+pub const SAFETY: Topic<SafetyState> = Topic::new("detangle/v2/safety", 64, 1, 1);
 /// Liveness of every process, for the demo, the tests and (later) the recorder.
 pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256, 0, 16);
 /// One line per stroke, controller → whoever shows the session; a late
@@ -76,22 +79,24 @@ pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("detangle/v1/heartbeat", 256,
 pub const STROKE_REPORT: Topic<StrokeReport> = Topic::new("detangle/v3/stroke-report", 256, 1, 2);
 
 /// Requests to clear a latched STOP, controller (or operator) → watchdog.
-pub const CLEAR_REQUEST: Topic<ClearRequest> = Topic::new("detangle/v2/clear-request", 16, 0, 4);
+pub const CLEAR_REQUEST: Topic<ClearRequest> =
+    Topic::new("detangle/v2/clear-request", 16, 0, REQUESTERS);
 /// Requests to latch a STOP, operator (`detangle stop`) or arm bridge (a
 /// firmware alarm) → watchdog; the sender rings [`REQUEST_EVENT`] after.
-pub const STOP_REQUEST: Topic<StopRequest> = Topic::new("detangle/v1/stop-request", 16, 0, 4);
+pub const STOP_REQUEST: Topic<StopRequest> =
+    Topic::new("detangle/v1/stop-request", 16, 0, REQUESTERS);
 /// Requests to start or end a session, operator → controller.
 pub const SESSION_REQUEST: Topic<SessionRequest> =
-    Topic::new("detangle/v1/session-request", 16, 0, 4);
+    Topic::new("detangle/v1/session-request", 16, 0, REQUESTERS);
 /// The sessions' state and the answer to the last request, controller →
 /// operator and recorder; a late subscriber gets the latest.
 pub const SESSION: Topic<SessionState> = Topic::new("detangle/v1/session", 64, 1, 2);
 /// Leases on the running motion, controller → arm bridge.
-pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 2);
+pub const LEASE: Topic<Lease> = Topic::new("detangle/v1/lease", 16, 1, 1);
 /// Every STOP the arm bridge carried out, with its timing.
 pub const STOP_REPORT: Topic<StopReport> = Topic::new("detangle/v1/stop-report", 256, 0, 2);
 /// Faults for the simulated rig to inject (tests and benchmarks only).
-pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v3/rig-command", 16, 0, 4);
+pub const RIG_COMMAND: Topic<RigCommand> = Topic::new("detangle/v3/rig-command", 16, 0, REQUESTERS);
 
 /// The frame each curl estimate came from, camera → recorder: grey pixels
 /// row by row, a [`FrameHeader`] saying whose and how large; a late
@@ -166,25 +171,66 @@ pub fn send_frame(publisher: &FramePublisher, header: FrameHeader, pixels: &[u8]
 pub struct Event {
     /// Versioned service name.
     pub name: &'static str,
+    /// How many processes may ring it at once: 1 where a single process
+    /// owns it, as with [`Topic::max_publishers`].
+    pub max_notifiers: usize,
+    /// How many processes may listen at once.
+    pub max_listeners: usize,
 }
 
 /// Rung by the sensor after every sample it publishes; the watchdog sleeps on it.
 pub const FORCE_EVENT: Event = Event {
     name: "detangle/v1/force-event",
+    max_notifiers: SERVICE_PORTS,
+    max_listeners: SERVICE_PORTS,
 };
 /// Rung by the watchdog the instant it latches a STOP; the arm bridge's stop thread sleeps on it.
+/// Only the watchdog may ring it: a second notifier is refused.
 pub const STOP_EVENT: Event = Event {
     name: "detangle/v1/stop-event",
+    max_notifiers: 1,
+    max_listeners: SERVICE_PORTS,
 };
 /// Rung after a request to the watchdog ([`STOP_REQUEST`], [`CLEAR_REQUEST`]),
 /// so that it answers at once and not only at its next sample (a 10 Hz
 /// load cell would leave an operator's stop waiting up to 100 ms).
 pub const REQUEST_EVENT: Event = Event {
     name: "detangle/v1/watchdog-request-event",
+    max_notifiers: REQUESTERS,
+    max_listeners: SERVICE_PORTS,
+};
+/// The viewers' seats: every process that only looks at the bus
+/// (`detangle status`, `check`, the live view) holds one of these listeners
+/// while it runs, and none gets on the bus without one. So viewers take at
+/// most [`VIEWER_SEATS`] ports of a topic, and however many run at once,
+/// the ports beside theirs stay free for the services (a restarted
+/// watchdog or arm bridge always finds its own) and for the operator.
+pub const VIEWER_SEAT: Event = Event {
+    name: "detangle/v1/viewer-seat",
+    max_notifiers: 1,
+    max_listeners: VIEWER_SEATS,
+};
+/// The operator's seats, as [`VIEWER_SEAT`], for the commands that send a
+/// request (`detangle session`, `stop`, `clear`): viewers filling their
+/// own seats never keep an emergency stop off the bus.
+pub const OPERATOR_SEAT: Event = Event {
+    name: "detangle/v1/operator-seat",
+    max_notifiers: 1,
+    max_listeners: OPERATOR_SEATS,
 };
 
-const MAX_SUBSCRIBERS: usize = 8;
-const MAX_EVENT_PORTS: usize = 8;
+/// How many viewers may be on the bus at once (see [`VIEWER_SEAT`]).
+pub const VIEWER_SEATS: usize = 8;
+/// How many operator's commands may be on the bus at once (see [`OPERATOR_SEAT`]).
+pub const OPERATOR_SEATS: usize = 4;
+/// The ports of one kind the instance's own processes may open on a topic
+/// or event, beyond the seats: its services, and a launcher's or a test's
+/// observer. The most any topic has is four (the safety state: the arm
+/// bridge's stop thread, the controller, the recorder, an observer).
+const SERVICE_PORTS: usize = 8;
+/// Senders of requests: the services that send them and the operator's seats.
+const REQUESTERS: usize = SERVICE_PORTS + OPERATOR_SEATS;
+const MAX_SUBSCRIBERS: usize = SERVICE_PORTS + VIEWER_SEATS + OPERATOR_SEATS;
 
 /// Why an iceoryx2 node, service or port could not be made: what was
 /// being opened, with iceoryx2's own error kept as it came, so that a
@@ -302,8 +348,8 @@ fn open_event(
     let name = ServiceName::new(event.name).map_err(failed(event.name))?;
     node.service_builder(&name)
         .event()
-        .max_notifiers(MAX_EVENT_PORTS)
-        .max_listeners(MAX_EVENT_PORTS)
+        .max_notifiers(event.max_notifiers)
+        .max_listeners(event.max_listeners)
         .disable_notifier_created_event()
         .disable_notifier_dropped_event()
         .disable_notifier_dead_event()
@@ -311,20 +357,74 @@ fn open_event(
         .map_err(failed(format!("event {}", event.name)))
 }
 
-/// A notifier on `event`.
+/// A notifier on `event`; a single-owner event refuses a second one.
 pub fn notifier(node: &Node<Service>, event: &Event) -> Result<Notifier<Service>, IpcError> {
-    open_event(node, event)?
-        .notifier_builder()
-        .create()
-        .map_err(failed(format!("notifier of {}", event.name)))
+    use iceoryx2::port::notifier::NotifierCreateError;
+    let service = open_event(node, event)?;
+    create_port(
+        node,
+        || {
+            format!(
+                "notifier of {}: all {} notifiers it allows are taken",
+                event.name, event.max_notifiers
+            )
+        },
+        |e| *e == NotifierCreateError::ExceedsMaxSupportedNotifiers,
+        || service.notifier_builder().create(),
+    )
+}
+
+/// A seat on the bus, a viewer's or the operator's (see [`VIEWER_SEAT`]):
+/// held for as long as its process runs, given back when it is dropped or
+/// its process dies.
+pub type Seat = Listener<Service>;
+
+/// Why a process found no seat.
+#[derive(Debug, thiserror::Error)]
+pub enum SeatError {
+    /// Every seat of its kind is taken.
+    #[error(
+        "all {allowed} seats of {seats} are taken (every process of that kind holds one while \
+         it runs, so that none takes the ports a restarted service needs): end one and try again"
+    )]
+    Full {
+        /// The seats' event, which names their kind.
+        seats: &'static str,
+        /// How many there are.
+        allowed: usize,
+    },
+    /// iceoryx2 refused for another reason.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// Takes one of `seats` ([`VIEWER_SEAT`] or [`OPERATOR_SEAT`]); a dead
+/// process's seat is freed first.
+pub fn take_seat(node: &Node<Service>, seats: &Event) -> Result<Seat, SeatError> {
+    use iceoryx2::port::listener::ListenerCreateError;
+    listener(node, seats).map_err(|e| {
+        let full = ListenerCreateError::ExceedsMaxSupportedListeners;
+        if e.error.downcast_ref::<ListenerCreateError>() == Some(&full) {
+            SeatError::Full {
+                seats: seats.name,
+                allowed: seats.max_listeners,
+            }
+        } else {
+            SeatError::Ipc(e)
+        }
+    })
 }
 
 /// A listener on `event`.
 pub fn listener(node: &Node<Service>, event: &Event) -> Result<Listener<Service>, IpcError> {
-    open_event(node, event)?
-        .listener_builder()
-        .create()
-        .map_err(failed(format!("listener of {}", event.name)))
+    use iceoryx2::port::listener::ListenerCreateError;
+    let service = open_event(node, event)?;
+    create_port(
+        node,
+        || format!("listener of {}", event.name),
+        |e| *e == ListenerCreateError::ExceedsMaxSupportedListeners,
+        || service.listener_builder().create(),
+    )
 }
 
 /// Rings `notifier`, logging instead of failing, as [`send`] does.
@@ -334,7 +434,39 @@ pub fn notify(notifier: &Notifier<Service>) {
     }
 }
 
-/// A publisher on `topic`.
+/// How long a process waits for a dead predecessor's ports to be removed
+/// before it calls a full topic taken: removal runs in whichever process
+/// first sees the death, and takes it a moment.
+const PREDECESSOR_CLEANUP: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Creates a port with `create`. Where every slot is taken (`full`), as
+/// when a killed owner of a single-owner topic is being restarted, dead
+/// nodes are removed and the port asked again for up to
+/// [`PREDECESSOR_CLEANUP`]; after that the slots are live processes', and
+/// the error (`what`) says how many the topic allows.
+fn create_port<P, E>(
+    node: &Node<Service>,
+    what: impl FnOnce() -> String,
+    full: impl Fn(&E) -> bool,
+    mut create: impl FnMut() -> Result<P, E>,
+) -> Result<P, IpcError>
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let deadline = std::time::Instant::now() + PREDECESSOR_CLEANUP;
+    loop {
+        match create() {
+            Err(e) if full(&e) && std::time::Instant::now() < deadline => {
+                node.try_cleanup_dead_nodes();
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            result => return result.map_err(failed(what())),
+        }
+    }
+}
+
+/// A publisher on `topic`. A single-owner topic refuses a second
+/// publisher, and the error says so.
 pub fn publisher<T>(
     node: &Node<Service>,
     topic: &Topic<T>,
@@ -342,10 +474,24 @@ pub fn publisher<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    open(node, topic)?
-        .publisher_builder()
-        .create()
-        .map_err(failed(format!("publisher of {}", topic.name)))
+    use iceoryx2::port::publisher::PublisherCreateError;
+    let service = open(node, topic)?;
+    let what = || match topic.max_publishers {
+        1 => format!(
+            "publisher of {}: only one process may publish there, and one does",
+            topic.name
+        ),
+        n => format!(
+            "publisher of {}: all {n} publishers it allows are taken",
+            topic.name
+        ),
+    };
+    create_port(
+        node,
+        what,
+        |e| *e == PublisherCreateError::ExceedsMaxSupportedPublishers,
+        || service.publisher_builder().create(),
+    )
 }
 
 /// A subscriber on `topic` with the topic's full buffer.
@@ -356,11 +502,19 @@ pub fn subscriber<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    open(node, topic)?
-        .subscriber_builder()
-        .buffer_size(topic.buffer)
-        .create()
-        .map_err(failed(format!("subscriber of {}", topic.name)))
+    use iceoryx2::port::subscriber::SubscriberCreateError;
+    let service = open(node, topic)?;
+    create_port(
+        node,
+        || format!("subscriber of {}", topic.name),
+        |e| *e == SubscriberCreateError::ExceedsMaxSupportedSubscribers,
+        || {
+            service
+                .subscriber_builder()
+                .buffer_size(topic.buffer)
+                .create()
+        },
+    )
 }
 
 /// Sends one message, logging instead of failing: a message that cannot be
@@ -491,5 +645,51 @@ mod tests {
         };
         let err = node(&ipc, "unit-test").unwrap_err();
         assert!(err.to_string().contains("ipc.prefix"), "{err}");
+    }
+
+    #[test]
+    fn a_single_owner_topic_refuses_a_second_publisher_and_takes_the_next_owner() {
+        let ipc = test_ipc("o");
+        let node = node(&ipc, "unit-test").unwrap();
+        let owner = publisher(&node, &SAFETY).unwrap();
+        let impostor = publisher(&node, &SAFETY).unwrap_err();
+        assert!(
+            impostor
+                .to_string()
+                .contains("only one process may publish there"),
+            "{impostor}"
+        );
+        let ringer = notifier(&node, &STOP_EVENT).unwrap();
+        assert!(notifier(&node, &STOP_EVENT).is_err());
+        drop((owner, ringer));
+        let next = publisher(&node, &SAFETY).unwrap();
+        drop(next);
+        close(&ipc, node);
+    }
+
+    #[test]
+    fn seats_run_out_at_their_number_and_a_freed_seat_is_taken_again() {
+        let ipc = test_ipc("s");
+        let node = node(&ipc, "unit-test").unwrap();
+        let mut seats: Vec<Seat> = (0..VIEWER_SEATS)
+            .map(|_| take_seat(&node, &VIEWER_SEAT).unwrap())
+            .collect();
+        let full = take_seat(&node, &VIEWER_SEAT).unwrap_err();
+        assert!(
+            matches!(
+                full,
+                SeatError::Full {
+                    allowed: VIEWER_SEATS,
+                    ..
+                }
+            ),
+            "{full}"
+        );
+        // The operator's seats are apart from the viewers'.
+        let operator = take_seat(&node, &OPERATOR_SEAT).unwrap();
+        seats.pop();
+        seats.push(take_seat(&node, &VIEWER_SEAT).unwrap());
+        drop((seats, operator));
+        close(&ipc, node);
     }
 }

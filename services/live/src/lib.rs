@@ -304,6 +304,9 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     yield_the_cpu();
     let address = ctx.config.live.address()?;
     let fox = foxglove::Context::new();
+    // A viewer: it holds a seat, so that it never takes a port a restarted
+    // service needs, and no publisher but its own heartbeat.
+    let _seat = ipc::take_seat(&ctx.node, &ipc::VIEWER_SEAT)?;
     let taps = Taps::open(ctx, &fox)?;
     let server = WebSocketServer::new()
         .context(&fox)
