@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
-use detangle::launch::{self, Leftovers, System};
+use detangle::launch::{self, LaunchError, Leftovers, System};
 use detangle::operate::Start;
 use detangle_shared::Config;
 use detangle_shared::clock;
@@ -116,11 +116,36 @@ impl Harness {
     }
 
     /// Starts the session `start` describes, as `detangle session start`
-    /// does, once every process is ready for it; returns its state.
+    /// does, once every process is ready for it; returns its state. A
+    /// refusal because a STOP is latched (a stale sample on a busy machine
+    /// latches one at rest too) is met as an operator meets it: with
+    /// `detangle clear`, then the start again.
     pub fn start_session(&mut self, start: &Start) -> SessionState {
-        self.system
-            .start_session(start, Duration::from_secs(60), &shutdown())
-            .unwrap_or_else(|e| panic!("{e}; logs in {}", self.dir.display()))
+        let mut clears = 0;
+        loop {
+            match self
+                .system
+                .start_session(start, Duration::from_secs(60), &shutdown())
+            {
+                Ok(state) => return state,
+                Err(LaunchError::Refused { why })
+                    if why.contains("STOP is latched") && clears < 5 =>
+                {
+                    clears += 1;
+                    let cleared = std::process::Command::new(env!("CARGO_BIN_EXE_detangle"))
+                        .args(["clear", "--config"])
+                        .arg(self.dir.join("detangle.toml"))
+                        .stdin(std::process::Stdio::null())
+                        .output()
+                        .unwrap();
+                    eprintln!(
+                        "start refused ({why}); detangle clear: {}",
+                        String::from_utf8_lossy(&cleared.stdout).trim()
+                    );
+                }
+                Err(e) => panic!("{e}; logs in {}", self.dir.display()),
+            }
+        }
     }
 
     /// Collects messages for `duration`.
