@@ -60,9 +60,9 @@ pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v2/force", 1024, 0, 2
 /// The sensor's line: link state, rejected inputs by kind, lost samples, tare;
 /// a late subscriber gets the latest.
 pub const SENSOR_HEALTH: Topic<SensorHealth> = Topic::new("detangle/v1/sensor-health", 16, 1, 2);
-/// Tare requests, controller (or operator) → sensor.
-pub const TARE_REQUEST: Topic<TareRequest> =
-    Topic::new("detangle/v1/tare-request", 4, 0, REQUESTERS);
+/// Tare requests, the controller's alone → sensor, which takes one only
+/// with the arm at rest clear of the hair.
+pub const TARE_REQUEST: Topic<TareRequest> = Topic::new("detangle/v1/tare-request", 4, 0, 1);
 /// The curl ratio, camera → controller; a late controller still gets the last one.
 pub const CURL: Topic<CurlEstimate> = Topic::new("detangle/v1/curl", 4, 1, 2);
 /// Motions, controller → arm bridge.

@@ -173,7 +173,7 @@ pub enum SensorLink {
 /// How the last tare went.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.TareOutcome")]
+#[type_name("detangle.v2.TareOutcome")]
 pub enum TareOutcome {
     /// No tare was asked for yet.
     None,
@@ -189,13 +189,17 @@ pub enum TareOutcome {
     Unsteady,
     /// Refused: the device vanished before enough samples came.
     NoSamples,
+    /// Refused: the arm was not at rest clear of the hair (see
+    /// [`ArmState::clear_of_the_hair`]), or no arm state was known, so the
+    /// reading may hold a pull that a tare would hide; the zero stays.
+    ArmNotClear,
 }
 
 /// The sensor's account of its line, published a few times a second and
 /// whenever the link changes.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v1.SensorHealth")]
+#[type_name("detangle.v2.SensorHealth")]
 pub struct SensorHealth {
     /// Stamped when published.
     pub stamp: Stamp,
@@ -370,6 +374,19 @@ pub struct ArmState {
     /// Fault), 0 for none: what ends a session with the alarm's meaning
     /// ([`crate::grbl::alarm_meaning`]), until someone unlocks the board by hand.
     pub alarm: u16,
+}
+
+impl ArmState {
+    /// How near X = 0 (where a park leaves the brush) the brush must be to
+    /// count as clear of the hair, millimetres.
+    pub const CLEAR_X_MM: f64 = 0.5;
+
+    /// True when the arm is at rest with the brush clear of the hair: the
+    /// only state in which nothing pulls on the load cell, so the only one
+    /// in which a tare may take the reading as zero.
+    pub fn clear_of_the_hair(&self) -> bool {
+        self.phase == ArmPhase::Idle && self.x_mm.abs() <= Self::CLEAR_X_MM
+    }
 }
 
 /// Why a STOP was latched.

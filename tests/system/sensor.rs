@@ -1,7 +1,8 @@
 //! System tests of the load-cell line: the real sensor process reads the
 //! real rig process's firmware over a pseudo-terminal, in each format, and
 //! the tests compare what the board sent (its counter, the rig's record of
-//! every bad input) with what the sensor published.
+//! every bad input) with what the sensor published; and a tare is taken
+//! only with the arm at rest clear of the hair.
 
 use std::time::Duration;
 
@@ -10,7 +11,8 @@ use detangle_shared::Config;
 use detangle_shared::config::SensorFormat;
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
-    BadInput, ForceSample, LineFault, RigCommand, Role, SensorHealth, SensorLink, Stamper,
+    ArmPhase, ArmState, BadInput, ForceSample, LineFault, RigCommand, Role, SensorHealth,
+    SensorLink, Stamper, StopCause, TareOutcome, TareRequest,
 };
 use detangle_testkit::wait_until;
 use iceoryx2::port::publisher::Publisher;
@@ -439,4 +441,60 @@ fn calibrate_finds_the_boards_zero_and_scale_and_keeps_the_rest_of_the_file() {
         .collect();
     assert_eq!(changed, ["zero = 0.0", "scale = 1.0"]);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_tare_is_refused_unless_the_arm_is_at_rest_clear_of_the_hair() {
+    let _turn = util::one_at_a_time();
+    let mut line = LoadCellLine::start("tare", |_| {});
+    let node = line.system.node();
+    let tares = ipc::publisher(node, &ipc::TARE_REQUEST).unwrap();
+    let arm = ipc::publisher(node, &ipc::ARM_STATE).unwrap();
+    let mut stamper = Stamper::default();
+    let mut tare = |line: &mut LoadCellLine, state: Option<(ArmPhase, f64)>| {
+        if let Some((phase, x_mm)) = state {
+            let state = ArmState {
+                stamp: stamper.stamp(),
+                stroke: 1,
+                phase,
+                z_mm: 100.0,
+                x_mm,
+                stop_cause: StopCause::None,
+                alarm: 0,
+            };
+            ipc::send(&arm, state);
+        }
+        let stamp = stamper.stamp();
+        ipc::send(&tares, TareRequest { stamp });
+        let answered = line.pump_until(Duration::from_secs(5), |l| {
+            l.health.last().is_some_and(|h| {
+                h.tare_request_ns == stamp.timestamp_ns && h.tare != TareOutcome::Running
+            })
+        });
+        assert!(
+            answered,
+            "no answer to the tare; logs in {}",
+            line.dir.display()
+        );
+        line.health.last().unwrap().tare
+    };
+    // No arm state known, mid-stroke, and at rest but with the brush in the hair.
+    for state in [
+        None,
+        Some((ArmPhase::Stroking, 30.0)),
+        Some((ArmPhase::Stopped, 0.0)),
+        Some((ArmPhase::Idle, 30.0)),
+    ] {
+        assert_eq!(
+            tare(&mut line, state),
+            TareOutcome::ArmNotClear,
+            "{state:?}"
+        );
+    }
+    assert_eq!(
+        tare(&mut line, Some((ArmPhase::Idle, 0.0))),
+        TareOutcome::Done
+    );
+    drop((tares, arm));
+    line.finish();
 }

@@ -26,9 +26,9 @@ use std::time::{Duration, Instant};
 use detangle_shared::clock;
 use detangle_shared::config::SensorConfig;
 use detangle_shared::ipc::{self, Service};
-use detangle_shared::messages::TareRequest;
 use detangle_shared::messages::{
-    BadInput, ForceSample, SensorHealth, SensorLink, Stamp, Stamper, TareOutcome,
+    ArmState, BadInput, ForceSample, SensorHealth, SensorLink, Stamp, Stamper, TareOutcome,
+    TareRequest,
 };
 use detangle_shared::process::Context;
 use iceoryx2::port::notifier::Notifier;
@@ -57,6 +57,8 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         force_event: ipc::notifier(&ctx.node, &ipc::FORCE_EVENT)?,
         health_port: ipc::publisher(&ctx.node, &ipc::SENSOR_HEALTH)?,
         tares: ipc::subscriber(&ctx.node, &ipc::TARE_REQUEST)?,
+        arm_states: ipc::subscriber(&ctx.node, &ipc::ARM_STATE)?,
+        arm: None,
         decoder: Decoder::new(&config),
         calibration: Calibration::new(&config),
         gaps: CounterGaps::default(),
@@ -128,6 +130,10 @@ struct Ingest {
     force_event: Notifier<Service>,
     health_port: Publisher<Service, SensorHealth, ()>,
     tares: Subscriber<Service, TareRequest, ()>,
+    arm_states: Subscriber<Service, ArmState, ()>,
+    /// The arm bridge's latest state: a tare is taken only with the arm at
+    /// rest clear of the hair.
+    arm: Option<ArmState>,
     decoder: Decoder,
     calibration: Calibration,
     gaps: CounterGaps,
@@ -209,9 +215,18 @@ impl Ingest {
         ipc::drain(&self.tares, |request| {
             requested = Some(request.stamp.timestamp_ns)
         });
+        ipc::drain(&self.arm_states, |state| self.arm = Some(*state));
         if let Some(requested_ns) = requested {
             self.health.tare_request_ns = requested_ns;
-            if self.health.link == SensorLink::Open {
+            if !self.arm.is_some_and(|a| a.clear_of_the_hair()) {
+                tracing::warn!(
+                    arm = ?self.arm.map(|a| (a.phase, a.x_mm)),
+                    "tare requested while the arm is not at rest clear of the hair (idle, X within \
+                     {} mm of 0); refused",
+                    ArmState::CLEAR_X_MM
+                );
+                self.health.tare = TareOutcome::ArmNotClear;
+            } else if self.health.link == SensorLink::Open {
                 tracing::info!("tare requested");
                 self.calibration.start_tare();
                 self.tare_deadline = Some(Instant::now() + self.tare_time);

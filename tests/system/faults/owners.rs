@@ -1,6 +1,6 @@
 //! Who may speak on the stop path (issue 24, item 7): only the watchdog
 //! publishes the safety state and rings the stop event, and only the
-//! controller publishes leases and motions, so a second publisher, from
+//! controller publishes leases, motions and tares, so a second publisher, from
 //! any process of the services' user, is refused; and viewers, however
 //! many run at once, never take the ports a restarted watchdog or arm
 //! bridge needs, nor keep the operator's emergency stop off the bus.
@@ -45,6 +45,7 @@ fn a_second_publisher_of_the_safety_state_the_stop_event_the_lease_or_the_motion
         ("safety", ipc::publisher(node, &ipc::SAFETY).err()),
         ("lease", ipc::publisher(node, &ipc::LEASE).err()),
         ("motions", ipc::publisher(node, &ipc::STROKE_COMMAND).err()),
+        ("tares", ipc::publisher(node, &ipc::TARE_REQUEST).err()),
     ];
     for (what, refusal) in refusals {
         let refusal =
