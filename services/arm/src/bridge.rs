@@ -27,7 +27,7 @@ use crate::grbl::{
     CYCLE_START, MachineState, Position, Response, SOFT_RESET, STATUS_QUERY, Status, parse_line,
 };
 use crate::homing::{self, Stage};
-use crate::lease::Permit;
+use crate::lease::{self, Permit};
 use crate::plan::{MotionPlan, MotionSettings};
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::{Streamer, Unanswered};
@@ -68,7 +68,8 @@ pub struct Bridge {
     /// An alarm not yet taken by [`Bridge::take_alarm`].
     alarm_untaken: Option<u16>,
     status_period_ns: u64,
-    /// How long a motion may wait for its first lease, nanoseconds.
+    /// `controller.lease_ms`, nanoseconds: how long a motion may wait for
+    /// its first lease, and the longest any lease is held from its receipt.
     lease_ns: u64,
     /// A serial line is open: bytes may be written.
     online: bool,
@@ -95,12 +96,16 @@ pub struct Bridge {
     /// planned all the same). Cleared when GRBL is seen idle with every
     /// line answered, or restarts. (An earlier client's leftovers need no
     /// flag: a holding GRBL leaves the lines that wake it unanswered.)
+    /// Set by every STOP that halts a motion with a jog sent: that jog's
+    /// `ok` may have been read in the pass before the STOP was taken in.
     planner_may_hold: bool,
     plan: Option<MotionPlan>,
     /// The lease standing for the motion in `plan`.
     permit: Option<Permit>,
     /// The newest lease received, for a command that arrives after its lease.
     last_lease: Option<Lease>,
+    /// The motion whose lease was last cut to `controller.lease_ms` (said once per motion).
+    lease_cut_for: Option<u32>,
     /// A motion was accepted but waits for a status report showing the arm at rest.
     waiting_for_rest: bool,
     /// The last motion was abandoned: the phase is Fault, with this cause
@@ -149,6 +154,7 @@ impl Bridge {
             plan: None,
             permit: None,
             last_lease: None,
+            lease_cut_for: None,
             waiting_for_rest: false,
             fault: None,
             subject: 0,
@@ -290,8 +296,19 @@ impl Bridge {
         self.stops_seen
     }
 
-    /// A lease from the controller, for the running motion or the next one.
+    /// A lease from the controller, for the running motion or the next
+    /// one, held no longer than `controller.lease_ms` from `now_ns`, its receipt.
     pub fn on_lease(&mut self, lease: &Lease, now_ns: u64) {
+        let (lease, cut) = lease::capped(lease, now_ns, self.lease_ns);
+        if cut && self.lease_cut_for != Some(lease.stroke) {
+            self.lease_cut_for = Some(lease.stroke);
+            warn!(
+                stroke = lease.stroke,
+                lease_ms = self.lease_ns as f64 / 1e6,
+                "a lease reached further than controller.lease_ms from its receipt: held for lease_ms only"
+            );
+        }
+        let lease = &lease;
         self.last_lease = Some(*lease);
         if let Some(permit) = self.permit.as_mut() {
             permit.renew(lease, now_ns);
@@ -582,6 +599,12 @@ impl Bridge {
         }
         self.latched = Some(cause);
         let cancelled = self.plan.take();
+        if cancelled.as_ref().is_some_and(|p| p.last_sent().is_some()) {
+            // A jog of this motion may have been planned behind the hold
+            // with its `ok` read before this STOP was taken in (in the
+            // same pass), so that no abandoned line showed it.
+            self.planner_may_hold = true;
+        }
         if let Some(plan) = &cancelled {
             self.subject = plan.stroke();
         } else if self.connected && self.fault.is_none() {
@@ -1327,6 +1350,8 @@ mod tests {
             (StopAction::FeedHold, FEED_HOLD),
         ] {
             let (mut bridge, _arm) = mid_stroke(action);
+            // Much later, the lease renewed: a status query is due.
+            bridge.on_lease(&lease(7, FOREVER), u64::MAX / 2);
             bridge.poll(u64::MAX / 2);
             bridge.on_stop(stopped(StopCause::ForceThreshold, 1, false), 100);
             assert_eq!(bridge.take_output(), [byte, STATUS_QUERY], "{action:?}");
@@ -2050,6 +2075,46 @@ mod tests {
         bridge.take_output();
         bridge.on_line(held, 24);
         assert_eq!(bridge.take_output(), [CYCLE_START]);
+    }
+
+    #[test]
+    fn a_jog_accepted_in_the_read_that_came_before_the_stop_is_reset_out_of_the_hold() {
+        // No `Bf:`. The stop thread wrote `!` just after this pass took in
+        // its decision (no STOP yet). GRBL, idle between two jogs inside the
+        // parse of the next, held, planned it all the same and answered
+        // `ok`, which the same pass read as an ordinary acceptance: the
+        // line was answered before the STOP marked it abandoned. `~` would
+        // run it once a later motion resumes the hold.
+        let mut bridge = connected(StopAction::FeedHold);
+        start(&mut bridge, 2, MotionKind::Retract, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F15000.000"]);
+        bridge.on_stop(released(0), 12);
+        bridge.on_line("ok", 12);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 13);
+        bridge.on_stop(released(1), 14);
+        start(&mut bridge, 3, MotionKind::Park, 15);
+        bridge.take_output();
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>", 16);
+        assert_eq!(bridge.take_output(), [SOFT_RESET], "reset, not resumed");
+    }
+
+    #[test]
+    fn a_lease_reaching_further_than_lease_ms_runs_out_one_lease_after_it_came() {
+        let mut bridge = connected(StopAction::FeedHold);
+        // valid_until_ns = u64::MAX: a controller's clock or sum gone wrong.
+        start(&mut bridge, 2, MotionKind::Park, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.poll(10 + LEASE_NS - 1);
+        assert_ne!(bridge.phase(), ArmPhase::Fault, "the lease holds");
+        bridge.take_states();
+        bridge.poll(10 + LEASE_NS);
+        let last = bridge.take_states().pop().expect("a state");
+        assert_eq!(
+            (last.phase, last.stop_cause),
+            (ArmPhase::Fault, StopCause::LeaseExpired)
+        );
     }
 
     #[test]

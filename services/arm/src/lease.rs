@@ -2,8 +2,25 @@
 //! the motion runs. Without a valid lease the bridge streams nothing, and
 //! when the lease runs out (or none arrives in time) the motion is
 //! cancelled, so a controller that died or hung never leaves the arm moving.
+//!
+//! A lease is never believed for longer than `controller.lease_ms` from the
+//! moment the bridge received it ([`capped`]): a controller whose clock or
+//! arithmetic is wrong (a `valid_until_ns` far ahead) cannot grant more
+//! motion than a live one renewing at its rate.
 
 use detangle_shared::messages::Lease;
+
+/// `lease` as the bridge holds it: valid until the controller said, but no
+/// longer than `lease_ns` after `received_ns`, the bridge's clock when it
+/// arrived; and whether it was cut, for the log.
+pub fn capped(lease: &Lease, received_ns: u64, lease_ns: u64) -> (Lease, bool) {
+    let cap = received_ns.saturating_add(lease_ns);
+    let capped = Lease {
+        valid_until_ns: lease.valid_until_ns.min(cap),
+        ..*lease
+    };
+    (capped, lease.valid_until_ns > cap)
+}
 
 /// The lease standing for one motion.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,6 +112,22 @@ mod tests {
         // An older lease arriving late does not shorten it.
         permit.renew(&lease(3, 1100), 1045);
         assert!(permit.allows(1150));
+    }
+
+    #[test]
+    fn a_lease_is_never_held_longer_than_lease_ms_from_its_receipt() {
+        // `controller.lease_ms` = 100 ms by default.
+        let lease_ns = 100_000_000;
+        let (held, cut) = capped(&lease(3, u64::MAX), 5_000, lease_ns);
+        assert_eq!((held.valid_until_ns, cut), (5_000 + lease_ns, true));
+        assert_eq!(held.stroke, 3);
+        let (held, cut) = capped(&lease(3, 60_000_000), 5_000, lease_ns);
+        assert_eq!((held.valid_until_ns, cut), (60_000_000, false));
+        // A permit renewed with a lease far ahead runs out one lease after it came.
+        let mut permit = Permit::awaiting(3, 1000, lease_ns);
+        permit.renew(&capped(&lease(3, u64::MAX), 2000, lease_ns).0, 2000);
+        assert!(permit.allows(2000 + lease_ns - 1));
+        assert!(permit.expired(2000 + lease_ns));
     }
 
     #[test]
