@@ -10,6 +10,7 @@ pub mod config;
 pub mod file_start;
 pub mod grbl;
 pub mod ipc;
+pub mod log;
 pub mod messages;
 pub mod model;
 pub mod process;

@@ -2,6 +2,7 @@
 //! logging, turn SIGINT/SIGTERM into a clean shutdown, lock its memory when
 //! asked, create its node and send its heartbeat; under systemd, say when
 //! it is ready and ping systemd's watchdog from the same main-loop call.
+//! Logs go to stderr through a queue that never blocks ([`crate::log`]).
 //!
 //! A service's `main` is one call to [`main`] with its role and its `run`.
 
@@ -18,6 +19,7 @@ use iceoryx2::prelude::Node;
 
 use crate::config::Config;
 use crate::ipc::{self, Service};
+use crate::log;
 use crate::messages::{Heartbeat, Role, Stamper};
 
 /// How often a process says it is alive.
@@ -173,7 +175,7 @@ pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> 
     init_logging();
     let outcome = start(role).and_then(|mut context| run(&mut context));
     notify(&[sd_notify::NotifyState::Stopping]);
-    match outcome {
+    let code = match outcome {
         Ok(()) => {
             tracing::info!(process = role.name(), "stopped");
             ExitCode::SUCCESS
@@ -182,8 +184,13 @@ pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> 
             tracing::error!(process = role.name(), error = %e, "failed");
             ExitCode::FAILURE
         }
-    }
+    };
+    log::flush(FINAL_FLUSH);
+    code
 }
+
+/// Longest a process that ends waits for its last log lines to be written.
+const FINAL_FLUSH: Duration = Duration::from_secs(2);
 
 /// Set (to anything but `0`) in the environment, the process locks all its
 /// memory, now and future, before it opens anything: the units of the
@@ -205,18 +212,22 @@ fn start(role: Role) -> Result<Context, Box<dyn Error>> {
     Ok(Context::open(config, role, Shutdown::install()?)?)
 }
 
-/// Starts `tracing` on stderr, one line per event; `DETANGLE_LOG` (or
-/// `RUST_LOG`) sets the filter, `info` by default.
+/// Starts `tracing` on stderr, one line per event, through a bounded queue
+/// that never blocks the thread that logs ([`crate::log`]; synchronously
+/// only if its writer thread cannot start); `DETANGLE_LOG` (or `RUST_LOG`)
+/// sets the filter, `info` by default.
 pub fn init_logging() {
     let filter = std::env::var("DETANGLE_LOG")
         .or_else(|_| std::env::var("RUST_LOG"))
         .unwrap_or_else(|_| "info".into());
-    let _ = tracing_subscriber::fmt()
+    let builder = tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
-        .with_writer(std::io::stderr)
         .with_target(false)
-        .with_ansi(std::io::stderr().is_terminal())
-        .try_init();
+        .with_ansi(std::io::stderr().is_terminal());
+    let _ = match log::stderr_queue() {
+        Some(queue) => builder.with_writer(queue.clone()).try_init(),
+        None => builder.with_writer(std::io::stderr).try_init(),
+    };
 }
 
 fn config_path_from_args(role: Role) -> Result<Option<PathBuf>, String> {

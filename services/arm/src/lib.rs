@@ -48,7 +48,7 @@ use tracing::{error, info, warn};
 use crate::bridge::{ANSWER_TIMEOUT_NS, Bridge};
 use crate::link::{Link, LinkError};
 use crate::stop_link::StopLink;
-use crate::stop_thread::StopSettings;
+use crate::stop_thread::{StopSettings, Watch};
 
 /// First wait before reopening the serial line, doubled after each failure.
 const FIRST_RETRY: Duration = Duration::from_millis(50);
@@ -107,7 +107,9 @@ pub fn cycle(
 pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
     let arm = ctx.config.arm.clone();
     let stop_link = Arc::new(StopLink::default());
-    let stop_thread = stop_thread::spawn(StopSettings::from(&ctx.config), stop_link.clone())?;
+    let stop_settings = StopSettings::from(&ctx.config);
+    let mut watch = Watch::new(stop_settings.stall_ns(), stop_link.beats(), clock::now_ns());
+    let stop_thread = stop_thread::spawn(stop_settings, stop_link.clone())?;
     let leases = ipc::subscriber(&ctx.node, &ipc::LEASE)?;
     let commands = ipc::subscriber(&ctx.node, &ipc::STROKE_COMMAND)?;
     let states = ipc::publisher(&ctx.node, &ipc::ARM_STATE)?;
@@ -138,6 +140,24 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
             } else {
                 Ok(())
             };
+        }
+        if let Some(quiet_ns) = watch.hung_for(stop_link.beats(), clock::now_ns()) {
+            // The stop thread may be parked anywhere, even holding its
+            // side of the line: the main loop stops the arm on its own
+            // descriptor, and leaves without waiting for the thread.
+            bridge.shutdown();
+            let written = link.as_mut().map(|open| open.write(&bridge.take_output()));
+            let quiet_ms = quiet_ns as f64 / 1e6;
+            error!(
+                quiet_ms,
+                stop_byte_written = matches!(written, Some(Ok(()))),
+                "the stop thread stopped responding: the arm is stopped and the bridge exits"
+            );
+            return Err(format!(
+                "the stop thread made no pass for {quiet_ms:.0} ms (at most {} ms allowed): a STOP would not reach the arm; the stop byte was sent and the bridge exits",
+                watch.stall_ns() / 1_000_000
+            )
+            .into());
         }
         match link.as_mut() {
             Some(open) => {

@@ -167,6 +167,15 @@ impl StopDecider {
         }
     }
 
+    /// The first instant at which the watchdog counts as silent: the stamp
+    /// of its newest fresh state plus the timeout, and a nanosecond
+    /// (silence is longer than the timeout). `None` before it was heard.
+    /// The stop thread sleeps no later than this.
+    pub fn silent_from_ns(&self) -> Option<u64> {
+        self.last_heard_ns
+            .map(|heard| heard.saturating_add(self.timeout_ns).saturating_add(1))
+    }
+
     /// Time passed: a watchdog not heard for longer than the timeout is a
     /// STOP (or, if the arm is already stopped, the reason it stays stopped).
     pub fn on_time(&mut self, now_ns: u64) -> Change {
@@ -415,6 +424,17 @@ mod tests {
             })
         ));
         assert!(!decider.withdraw());
+    }
+
+    #[test]
+    fn silence_begins_one_nanosecond_after_the_newest_stamp_plus_the_timeout() {
+        let mut decider = StopDecider::new(TIMEOUT);
+        assert_eq!(decider.silent_from_ns(), None);
+        decider.on_safety(&clear(1000 * MS), 1003 * MS);
+        let from = decider.silent_from_ns().unwrap();
+        assert_eq!(from, 1000 * MS + TIMEOUT + 1);
+        assert_eq!(decider.on_time(from - 1), Change::Same);
+        assert!(matches!(decider.on_time(from), Change::Trip(_)));
     }
 
     #[test]

@@ -12,7 +12,7 @@
 
 use std::fs::File;
 use std::io::{self, Write};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use detangle_shared::clock;
@@ -29,6 +29,9 @@ pub struct StopLink {
     halted: AtomicBool,
     /// The stop thread's latest decision.
     state: Mutex<StopState>,
+    /// Passes the stop thread has made through its loop: the main loop
+    /// watches it advance ([`crate::stop_thread::Watch`]).
+    beats: AtomicU64,
 }
 
 /// What became of a stop byte.
@@ -51,6 +54,7 @@ impl Default for StopLink {
             port: Mutex::new(None),
             halted: AtomicBool::new(StopState::INITIAL.cause.is_some()),
             state: Mutex::new(StopState::INITIAL),
+            beats: AtomicU64::new(0),
         }
     }
 }
@@ -113,6 +117,16 @@ impl StopLink {
         self.halted
             .store(state.cause.is_some() && !state.withdraw, Ordering::SeqCst);
         *lock(&self.state) = state;
+    }
+
+    /// The stop thread is alive and looking: one more pass through its loop.
+    pub fn beat(&self) {
+        self.beats.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// Passes the stop thread has made through its loop so far.
+    pub fn beats(&self) -> u64 {
+        self.beats.load(Ordering::SeqCst)
     }
 
     /// The stop thread's latest decision.

@@ -24,8 +24,13 @@ use crate::stop_link::{StopLink, StopWrite};
 
 /// The stop thread's iceoryx2 node.
 pub const NODE_NAME: &str = "detangle-arm-stop";
-/// Longest the thread sleeps between looks at the safety state in event mode.
+/// Longest the thread sleeps between looks at the safety state in event
+/// mode, and so between two of its heartbeats.
 const LONGEST_WAIT: Duration = Duration::from_millis(10);
+/// The least time the main loop waits for the stop thread's heartbeat
+/// before it counts it as hung: ten of its longest waits, so that a busy
+/// machine's scheduling does not end a working bridge.
+pub const SHORTEST_STALL: Duration = Duration::from_millis(100);
 
 /// What the stop thread needs from the configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,10 +54,11 @@ impl From<&Config> for StopSettings {
 }
 
 impl StopSettings {
-    /// How long one wait for the STOP event lasts: a tenth of the timeout,
-    /// so that silence is noticed soon after it runs out.
-    fn event_wait(&self) -> Duration {
-        Duration::from_nanos(self.timeout_ns / 10).min(LONGEST_WAIT)
+    /// How long the stop thread may make no pass through its loop before
+    /// the main loop counts it as hung: twice the watchdog's timeout, and
+    /// never less than [`SHORTEST_STALL`].
+    pub fn stall_ns(&self) -> u64 {
+        (2 * self.timeout_ns).max(SHORTEST_STALL.as_nanos() as u64)
     }
 }
 
@@ -90,6 +96,19 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
     pub fn on_tick(&mut self, now_ns: u64) {
         let change = self.decider.on_time(now_ns);
         self.apply(change);
+    }
+
+    /// How long to wait for the STOP event from `now_ns`: until exactly
+    /// the moment the watchdog would count as silent, so that its silence
+    /// is noticed when it begins, not up to a wait later; and no longer
+    /// than [`LONGEST_WAIT`], to read its states and beat.
+    pub fn wait(&self, now_ns: u64) -> Duration {
+        match self.decider.silent_from_ns() {
+            Some(silent_ns) if silent_ns > now_ns => {
+                Duration::from_nanos(silent_ns - now_ns).min(LONGEST_WAIT)
+            }
+            _ => LONGEST_WAIT,
+        }
     }
 
     fn apply(&mut self, change: Change) {
@@ -234,11 +253,16 @@ fn serve(
         WaitMode::Event => Some(ipc::listener(&node, &ipc::STOP_EVENT)?),
         WaitMode::Spin => None,
     };
+    // Timers fire when asked, not up to the default 50 µs of slack later.
+    if let Err(e) = nix::sys::prctl::set_timerslack(1) {
+        warn!(error = %e, "cannot tighten the stop thread's timer slack");
+    }
     let _ = ready.send(Ok(()));
     info!(wait_mode = ?settings.ipc.wait_mode, timeout_ms = settings.timeout_ns as f64 / 1e6, "stop thread ready");
     let mut stopper = Stopper::new(settings, link, |report| ipc::send(&reports, report));
-    let wait = settings.event_wait();
     while !quit.load(Ordering::SeqCst) {
+        link.beat();
+        let wait = stopper.wait(clock::now_ns());
         if let Some(listener) = &wakeups
             && let Err(e) = listener.timed_wait(|_| {}, wait)
         {
@@ -257,6 +281,51 @@ fn serve(
         }
     }
     Ok(())
+}
+
+/// The main loop's watch on the stop thread: the thread's heartbeat
+/// ([`StopLink::beats`]) must advance within [`StopSettings::stall_ns`]
+/// while the main loop itself keeps running. A main loop that was not
+/// running (the whole process frozen, say) starts the count afresh, so
+/// that it does not take its own absence for the stop thread's.
+#[derive(Debug, Clone)]
+pub struct Watch {
+    stall_ns: u64,
+    beats: u64,
+    since_ns: u64,
+    last_look_ns: u64,
+}
+
+impl Watch {
+    /// A watch started at `now_ns` on a thread that has made `beats` passes.
+    pub fn new(stall_ns: u64, beats: u64, now_ns: u64) -> Watch {
+        Watch {
+            stall_ns,
+            beats,
+            since_ns: now_ns,
+            last_look_ns: now_ns,
+        }
+    }
+
+    /// How long the stop thread may make no pass, nanoseconds.
+    pub fn stall_ns(&self) -> u64 {
+        self.stall_ns
+    }
+
+    /// The main loop looks at `now_ns` and sees `beats`: the nanoseconds
+    /// the stop thread has made no pass for, when that exceeds the stall
+    /// bound; `None` while it is alive.
+    pub fn hung_for(&mut self, beats: u64, now_ns: u64) -> Option<u64> {
+        let away = now_ns.saturating_sub(self.last_look_ns) > self.stall_ns / 2;
+        self.last_look_ns = now_ns;
+        if beats != self.beats || away {
+            self.beats = beats;
+            self.since_ns = now_ns;
+            return None;
+        }
+        let quiet = now_ns.saturating_sub(self.since_ns);
+        (quiet > self.stall_ns).then_some(quiet)
+    }
 }
 
 #[cfg(test)]
@@ -300,7 +369,51 @@ mod tests {
         let s = settings();
         // Feed hold by default: it cancels a jog as 0x85 does, and holds a board at rest.
         assert_eq!((s.timeout_ns, s.stop_byte), (50 * MS, b'!'));
-        assert_eq!(s.event_wait(), Duration::from_millis(5));
+        assert_eq!(s.stall_ns(), 100 * MS);
+    }
+
+    #[test]
+    fn the_thread_sleeps_until_exactly_the_watchdogs_silence_begins() {
+        let link = StopLink::default();
+        let mut stopper = Stopper::new(&settings(), &link, |_| {});
+        assert_eq!(
+            stopper.wait(0),
+            LONGEST_WAIT,
+            "never heard: already stopped"
+        );
+        stopper.on_safety(&safety(false, 1000 * MS), 1002 * MS);
+        assert_eq!(stopper.wait(1002 * MS), LONGEST_WAIT);
+        // 5 ms and a nanosecond before the silence: not a tenth of the timeout later.
+        assert_eq!(stopper.wait(1045 * MS), Duration::from_nanos(5 * MS + 1));
+        let at = 1045 * MS + stopper.wait(1045 * MS).as_nanos() as u64;
+        stopper.on_tick(at);
+        assert_eq!(link.state().cause, Some(StopCause::WatchdogSilent));
+        assert_eq!(stopper.wait(at), LONGEST_WAIT);
+    }
+
+    #[test]
+    fn a_stop_thread_that_makes_no_pass_is_hung_but_a_frozen_main_loop_is_not() {
+        let stall = settings().stall_ns();
+        let mut watch = Watch::new(stall, 0, 0);
+        let mut beats = 0;
+        for t in 1..100 {
+            beats += 1;
+            assert_eq!(watch.hung_for(beats, t * MS), None);
+        }
+        // The thread stops beating; the main loop looks every millisecond.
+        let stuck_at = 99 * MS;
+        let mut hung = None;
+        for t in 100..400 {
+            hung = hung.or(watch.hung_for(beats, t * MS).map(|q| (t * MS, q)));
+        }
+        let (when, quiet) = hung.expect("hung");
+        assert_eq!(when, stuck_at + stall + MS);
+        assert_eq!(quiet, stall + MS);
+        // The whole process was frozen for a second: the main loop's first
+        // look after it does not blame the stop thread.
+        let mut watch = Watch::new(stall, 5, 0);
+        assert_eq!(watch.hung_for(5, 1000 * MS), None);
+        assert_eq!(watch.hung_for(6, 1001 * MS), None);
     }
 
     #[test]
