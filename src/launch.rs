@@ -244,6 +244,26 @@ impl System {
     /// Starts (or restarts) one process from `bin_dir`; its log is appended
     /// to `run_dir/<name>.log`.
     pub fn spawn(&mut self, role: Role, bin_dir: &Path) -> Result<(), LaunchError> {
+        let log_path = self.log_path(role);
+        let log_err = File::options()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|source| LaunchError::Io {
+                path: log_path.clone(),
+                source,
+            })?;
+        self.spawn_logging_to(role, bin_dir, log_err.into())
+    }
+
+    /// Like [`System::spawn`], but the process's stderr, where it logs, is
+    /// `stderr` (a pipe a test fills, say); its stdout still goes to its log.
+    pub fn spawn_logging_to(
+        &mut self,
+        role: Role,
+        bin_dir: &Path,
+        stderr: Stdio,
+    ) -> Result<(), LaunchError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| LaunchError::Io { path, source }
@@ -255,13 +275,12 @@ impl System {
             .append(true)
             .open(&log_path)
             .map_err(io(&log_path))?;
-        let log_err = log.try_clone().map_err(io(&log_path))?;
         let child = Command::new(&binary)
             .arg("--config")
             .arg(self.run_dir.join("detangle.toml"))
             .stdin(Stdio::null())
             .stdout(log)
-            .stderr(log_err)
+            .stderr(stderr)
             .spawn()
             .map_err(|source| LaunchError::Spawn { binary, source })?;
         self.children.retain(|(r, _)| *r != role);

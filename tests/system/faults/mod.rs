@@ -24,6 +24,8 @@ use nix::sys::signal::Signal;
 
 use detangle::operate::Start;
 
+mod arm_stop;
+
 use crate::util::{
     self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
     last_motion, now_ns, read_record, run_dir, travel,
