@@ -12,9 +12,7 @@
 use std::time::{Duration, Instant};
 
 use detangle_arm::board::{Board, Needs};
-use detangle_arm::grbl::{
-    self, MachineState, PLANNER_BLOCKS_WHEN_EMPTY, Response, SOFT_RESET, STATUS_QUERY, Status,
-};
+use detangle_arm::grbl::{self, MachineState, Response, SOFT_RESET, STATUS_QUERY, Status};
 use detangle_arm::link::{Link, LinkError};
 use detangle_shared::Config;
 use detangle_shared::config::ArmConfig;
@@ -483,23 +481,20 @@ fn planner(probe: &Probe) -> Item {
         status.state,
         buffers.blocks_free + 1
     );
-    if buffers.blocks_free == PLANNER_BLOCKS_WHEN_EMPTY {
+    if matches!(status.state, MachineState::Idle | MachineState::Alarm) {
         return Item::pass(
             Device::Grbl,
             "planner",
-            format!("{text}, as the bridge assumes"),
+            format!("{text}, which the bridge reads at connect"),
         );
     }
     Item::fail(
         Device::Grbl,
         "planner",
-        format!(
-            "{text}; the bridge assumes {} (GRBL 1.1h on an Uno)",
-            PLANNER_BLOCKS_WHEN_EMPTY + 1
-        ),
-        "the board's firmware",
-        "GRBL 1.1h built for an Uno (a 16-block planner), at rest",
-        "the bridge counts the blocks it queued from Bf:",
+        format!("{text}; the planner's size shows only at rest"),
+        "the board",
+        "at rest (Idle), nothing queued",
+        "the bridge reads the planner's size from a report at rest",
     )
 }
 

@@ -116,7 +116,7 @@ fn read_until(link: &mut Link, what: &str, done: impl Fn(&str) -> bool) -> Strin
 }
 
 /// Sets the board's settings as an operator does, each line answered `ok`.
-fn set(port: &str, lines: &[&str]) {
+pub(crate) fn set(port: &str, lines: &[&str]) {
     let mut link = Link::open(port, 115_200).unwrap();
     for line in lines {
         link.write(format!("{line}\n").as_bytes()).unwrap();

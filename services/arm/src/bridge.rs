@@ -29,6 +29,7 @@ use crate::grbl::{
 use crate::homing::{self, Stage};
 use crate::lease::{self, Permit};
 use crate::plan::{MotionPlan, MotionSettings};
+use crate::planner::Planner;
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::{Streamer, Unanswered};
 
@@ -52,6 +53,8 @@ pub struct Bridge {
     needs: Needs,
     /// The board's settings, as `$$` reported them on this line.
     board: Board,
+    /// The size of the board's planner, as its reports at rest showed it.
+    planner: Planner,
     /// Why the bridge cannot work with this board; set once, fatal.
     refusal: Option<String>,
     /// `arm.home`: the board is homed when the line opens.
@@ -131,6 +134,7 @@ impl Bridge {
             stop_byte: stop_byte(arm.stop_action),
             needs: Needs::from(config),
             board: Board::default(),
+            planner: Planner::default(),
             refusal: None,
             home: arm.home,
             home_timeout_s: arm.home_timeout_s,
@@ -189,6 +193,7 @@ impl Bridge {
         self.connected = false;
         self.stage = Stage::Settings;
         self.board = Board::default();
+        self.planner = Planner::default();
         self.streamer.reset();
         self.cancelling = false;
         self.resetting = false;
@@ -634,7 +639,9 @@ impl Bridge {
             );
             self.alarm = 0;
         }
-        self.streamer.on_report(status.buffers);
+        self.planner.on_report(status);
+        self.streamer
+            .on_report(status.buffers.and_then(|b| self.planner.queued(b)));
         if status.state != MachineState::Jog {
             self.cancelling = false;
         } else if self.latched.is_some() && !self.withdrawing() && !self.cancelling {
@@ -701,13 +708,19 @@ impl Bridge {
             self.board = Board::default();
             return;
         }
-        match self.board.check(&self.needs) {
+        let mask = self.board.setting(10).unwrap_or_default();
+        let checked = self
+            .board
+            .check(&self.needs)
+            .and_then(|fit| self.planner.check(mask).map(|()| fit));
+        match checked {
             Ok(summary) => {
                 info!(
                     max_rate_mm_per_min = ?summary.max_rate_mm_per_min,
                     accel_mm_per_s2 = ?summary.accel_mm_per_s2,
                     travel_mm = ?summary.travel_mm,
                     braking_at_stroke_feed_mm = summary.braking_mm,
+                    planner_blocks_free_when_empty = ?self.planner.free_when_empty(),
                     "GRBL settings fit the configuration"
                 );
                 self.settings_fit(now_ns);
@@ -734,7 +747,8 @@ impl Bridge {
         }
         let lines_waiting = !self.streamer.all_answered();
         let blocks_may_wait = match status.buffers {
-            Some(buffers) => buffers.blocks_queued() > 0,
+            // A size not read yet: assume the worst.
+            Some(buffers) => self.planner.queued(buffers).is_none_or(|q| q > 0),
             None => self.planner_may_hold,
         };
         if lines_waiting || blocks_may_wait {
@@ -765,7 +779,7 @@ impl Bridge {
             self.abandon(StopCause::None, now_ns);
             return;
         }
-        let at_rest = status.at_rest() && self.streamer.all_answered();
+        let at_rest = self.planner.at_rest(status) && self.streamer.all_answered();
         if self.waiting_for_rest {
             if at_rest {
                 // The motion begins where the arm came to rest.
@@ -776,7 +790,7 @@ impl Bridge {
         }
         plan.observe(
             &status.position,
-            status.buffers.map(|b| b.blocks_queued()),
+            status.buffers.and_then(|b| self.planner.queued(b)),
             at_rest,
         );
         if !at_rest {
@@ -1142,6 +1156,71 @@ mod tests {
             (ArmPhase::Idle, 0, StopCause::None)
         );
         assert!(bridge.take_output().is_empty());
+    }
+
+    /// A line opened to a board at rest that reports `idle`, its `$$`
+    /// with `$10` as `mask` says; the watchdog heard and not latched.
+    fn connected_to(idle: &str, mask: &str) -> Bridge {
+        let mut bridge = Bridge::new(&config(StopAction::FeedHold));
+        bridge.link_opened(0);
+        bridge.take_output();
+        bridge.on_line("ok", 1);
+        bridge.on_line("ok", 1);
+        bridge.on_line(idle, 1);
+        assert_eq!(bridge.take_output(), b"$$\n");
+        bridge.on_stop(released(0), 1);
+        for line in SETTINGS {
+            bridge.on_line(if line.starts_with("$10=") { mask } else { line }, 1);
+        }
+        bridge.take_states();
+        bridge
+    }
+
+    /// Grbl-Mega at rest: a 36-block planner, 35 free.
+    const MEGA_IDLE: &str = "<Idle|MPos:0.000,0.000,0.000|Bf:35,128|FS:0,0>";
+
+    #[test]
+    fn a_board_with_a_bigger_planner_is_given_no_more_than_two_jogs() {
+        let mut bridge = connected_to(MEGA_IDLE, "$10=3");
+        assert_eq!((bridge.refusal(), bridge.phase()), (None, ArmPhase::Idle));
+        // 20 mm down to 5: three jogs of 5 mm.
+        start(&mut bridge, 2, MotionKind::Stroke, 10);
+        bridge.on_line(MEGA_IDLE, 11);
+        let first = pump(&mut bridge, 11);
+        assert_eq!(first.len(), 2, "{first:?}");
+        bridge.on_line("ok", 12);
+        bridge.on_line("ok", 12);
+        // Both in the planner: 33 of 35 free.
+        bridge.on_line("<Jog|MPos:0.000,0.000,19.000|Bf:33,128|FS:6000,0>", 13);
+        assert!(pump(&mut bridge, 13).is_empty(), "two blocks already");
+        bridge.on_line("<Jog|MPos:0.000,0.000,14.000|Bf:34,128|FS:6000,0>", 14);
+        assert_eq!(pump(&mut bridge, 14).len(), 1, "one ran out: one more");
+    }
+
+    #[test]
+    fn a_hold_with_a_block_in_a_bigger_planner_is_reset_not_resumed() {
+        let mut bridge = connected_to(MEGA_IDLE, "$10=3");
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        bridge.on_stop(released(1), 6);
+        start(&mut bridge, 2, MotionKind::Park, 7);
+        bridge.take_output();
+        // One block waits behind the hold: 34 of 35 free.
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|Bf:34,128|FS:0,0>", 8);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
+    }
+
+    #[test]
+    fn a_board_asked_for_bf_that_reports_none_is_refused() {
+        let bridge = connected_to("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", "$10=3");
+        let refusal = bridge.refusal().expect("refused");
+        assert!(
+            refusal.contains("$10=3") && refusal.contains("Bf:"),
+            "{refusal}"
+        );
+        assert_eq!(bridge.phase(), ArmPhase::Connecting);
+        // With $10=1 the bridge counts its own jogs.
+        let bridge = connected_to("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", "$10=1");
+        assert_eq!((bridge.refusal(), bridge.phase()), (None, ArmPhase::Idle));
     }
 
     #[test]

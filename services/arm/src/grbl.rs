@@ -21,8 +21,6 @@ pub const JOG_CANCEL: u8 = 0x85;
 /// Realtime byte: soft reset. At rest it empties the receive buffer and
 /// the planner and keeps the position; while moving it raises an alarm.
 pub const SOFT_RESET: u8 = 0x18;
-/// `Bf:` blocks available when GRBL's 16-block planner is empty (one block is reserved).
-pub const PLANNER_BLOCKS_WHEN_EMPTY: u16 = 15;
 /// Size of GRBL's serial receive buffer, bytes.
 pub const RX_BUFFER_BYTES: usize = 128;
 
@@ -67,16 +65,18 @@ pub struct Position {
 /// GRBL's buffers as reported in `Bf:B,R`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Buffers {
-    /// Planner blocks available, [`PLANNER_BLOCKS_WHEN_EMPTY`] when nothing is queued.
+    /// Planner blocks available: the planner's size less one when nothing
+    /// is queued (`plan_get_block_buffer_available`).
     pub blocks_free: u16,
     /// Bytes free in the serial receive buffer.
     pub rx_free: u16,
 }
 
 impl Buffers {
-    /// Motion blocks in the planner, including the one running.
-    pub fn blocks_queued(&self) -> usize {
-        PLANNER_BLOCKS_WHEN_EMPTY.saturating_sub(self.blocks_free) as usize
+    /// Motion blocks in the planner, including the one running, on a
+    /// board whose empty planner reports `free_when_empty` blocks.
+    pub fn blocks_queued(&self, free_when_empty: u16) -> usize {
+        free_when_empty.saturating_sub(self.blocks_free) as usize
     }
 }
 
@@ -89,16 +89,6 @@ pub struct Status {
     pub position: Position,
     /// The planner and receive buffers, when GRBL reports them (`$10` bit 1).
     pub buffers: Option<Buffers>,
-}
-
-impl Status {
-    /// At rest with nothing queued: every block GRBL accepted has been run.
-    pub fn at_rest(&self) -> bool {
-        self.state == MachineState::Idle
-            && self
-                .buffers
-                .is_none_or(|b| b.blocks_free >= PLANNER_BLOCKS_WHEN_EMPTY)
-    }
 }
 
 /// One line from GRBL.
@@ -343,7 +333,8 @@ mod tests {
                     rx_free: 101
                 })
             );
-            assert_eq!(s.buffers.unwrap().blocks_queued(), 2);
+            assert_eq!(s.buffers.unwrap().blocks_queued(15), 2);
+            assert_eq!(s.buffers.unwrap().blocks_queued(35), 22);
         }
     }
 
@@ -352,15 +343,7 @@ mod tests {
         let s =
             status("<Idle|MPos:0.000,0.000,5.000|FS:0,0|WCO:0.000,0.000,0.000|Ov:100,100,100>\r");
         assert_eq!(s.buffers, None);
-        assert!(s.at_rest());
         assert_eq!(s.position.z, 5.0);
-    }
-
-    #[test]
-    fn at_rest_needs_idle_and_an_empty_planner() {
-        assert!(status("<Idle|MPos:0,0,0|Bf:15,128>").at_rest());
-        assert!(!status("<Idle|MPos:0,0,0|Bf:14,128>").at_rest());
-        assert!(!status("<Jog|MPos:0,0,0|Bf:15,128>").at_rest());
     }
 
     #[test]

@@ -19,6 +19,7 @@
 //! The logic lives in plain structs with no IPC, each unit-tested on its own:
 //! [`grbl`] (the protocol), [`board`] (the board's `$$` settings against
 //! the configuration), [`homing`] (homing and the alarm lock at connect), [`plan`] (commands into jogs, and phases),
+//! [`planner`] (the size of the board's planner, from its reports),
 //! [`streamer`] (flow control), [`lease`] (motion permits), [`stop`] (when
 //! to stop) and [`bridge`] (all of the main loop's decisions). [`link`] is
 //! the serial line.
@@ -30,6 +31,7 @@ pub mod homing;
 pub mod lease;
 pub mod link;
 pub mod plan;
+pub mod planner;
 pub mod stop;
 pub mod stop_link;
 pub mod stop_thread;

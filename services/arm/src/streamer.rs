@@ -6,14 +6,15 @@
 //!   (`ok`/`error`) never exceed [`MAX_UNANSWERED_BYTES`], so GRBL's 128-byte
 //!   receive buffer cannot overflow;
 //! - planner depth: at most [`MAX_PLANNER_BLOCKS`] motion blocks may be in
-//!   the arm's planner (the running one and one queued behind it), counted as
-//!   `15 − B` from the last status report's `Bf:B,R` plus every line that may
-//!   have entered the planner since. If the bridge dies, the arm has at most
-//!   that much motion left.
+//!   the arm's planner (the running one and one queued behind it), counted
+//!   from the last status report's `Bf:B,R` (the planner's free blocks when
+//!   empty, read from the board, less `B`: see [`crate::planner`]) plus
+//!   every line that may have entered the planner since. If the bridge
+//!   dies, the arm has at most that much motion left.
 
 use std::collections::VecDeque;
 
-use crate::grbl::{Buffers, RX_BUFFER_BYTES};
+use crate::grbl::RX_BUFFER_BYTES;
 
 /// Most bytes of written, unanswered lines: one less than GRBL's receive buffer.
 pub const MAX_UNANSWERED_BYTES: usize = RX_BUFFER_BYTES - 1;
@@ -35,7 +36,8 @@ pub struct Unanswered {
 pub struct Streamer {
     unanswered: VecDeque<Unanswered>,
     unanswered_bytes: usize,
-    reported: Option<Buffers>,
+    /// Blocks in the planner by the last status report, where it said.
+    reported: Option<usize>,
     since_report: usize,
 }
 
@@ -51,7 +53,7 @@ impl Streamer {
     /// Upper bound on the motion blocks in the arm's planner.
     pub fn planner_blocks(&self, in_flight: usize) -> usize {
         match self.reported {
-            Some(buffers) => buffers.blocks_queued() + self.since_report,
+            Some(queued) => queued + self.since_report,
             None => in_flight,
         }
     }
@@ -74,12 +76,13 @@ impl Streamer {
         Some(line)
     }
 
-    /// Takes in a status report's buffers. Lines still unanswered were not in
-    /// the planner when GRBL made the report (it answers a line when the line
-    /// enters the planner, and its answers and reports leave in order), so
-    /// they still count on top of the report.
-    pub fn on_report(&mut self, buffers: Option<Buffers>) {
-        self.reported = buffers;
+    /// Takes in the blocks a status report shows in the planner (`None`
+    /// without `Bf:`). Lines still unanswered were not in the planner when
+    /// GRBL made the report (it answers a line when the line enters the
+    /// planner, and its answers and reports leave in order), so they still
+    /// count on top of the report.
+    pub fn on_report(&mut self, queued: Option<usize>) {
+        self.reported = queued;
         self.since_report = self.unanswered.len();
     }
 
@@ -115,11 +118,8 @@ impl Streamer {
 mod tests {
     use super::*;
 
-    fn empty_planner() -> Option<Buffers> {
-        Some(Buffers {
-            blocks_free: 15,
-            rx_free: 128,
-        })
+    fn empty_planner() -> Option<usize> {
+        Some(0)
     }
 
     #[test]
@@ -191,15 +191,9 @@ mod tests {
         streamer.answered();
         streamer.answered();
         // GRBL accepted both, then reported one running and one queued.
-        streamer.on_report(Some(Buffers {
-            blocks_free: 13,
-            rx_free: 128,
-        }));
+        streamer.on_report(Some(2));
         assert!(!streamer.may_send(26, 0));
-        streamer.on_report(Some(Buffers {
-            blocks_free: 14,
-            rx_free: 128,
-        }));
+        streamer.on_report(Some(1));
         assert!(streamer.may_send(26, 0));
     }
 

@@ -77,9 +77,9 @@ use crate::status::GrblError;
 
 /// What GRBL prints when it starts or is reset.
 pub const BANNER: &str = "\r\nGrbl 1.1h ['$' for help]\r\n";
-/// GRBL's planner ring size (`BLOCK_BUFFER_SIZE`).
-pub const BLOCK_BUFFER_SIZE: usize = motion::PLANNER_BLOCKS + 1;
-/// Blocks the planner holds at once: the ring keeps one slot free.
+/// Blocks GRBL 1.1h's planner holds at once on an Uno: its ring of
+/// `BLOCK_BUFFER_SIZE` 16 keeps one slot free. Other builds hold more
+/// (`rig.planner_blocks`).
 pub const PLANNER_BLOCKS: usize = motion::PLANNER_BLOCKS;
 /// GRBL's serial receive buffer, which clients count characters against.
 pub const RX_BUFFER_SIZE: usize = 128;
@@ -89,10 +89,8 @@ const LINE_BUFFER_SIZE: usize = 80;
 const HELP: &str = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]\r\n";
 /// `$G`: the parser's modes, which only g-code (never a jog) changes.
 const GCODE_MODES: &str = "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\n";
-/// `$I`: the build info.
-const BUILD_INFO: &str = "[VER:1.1h.20190830:]\r\n[OPT:V,15,128]\r\n";
-/// `$I` of a build with `HOMING_FORCE_SET_ORIGIN`.
-const BUILD_INFO_FORCE_ORIGIN: &str = "[VER:1.1h.20190830:]\r\n[OPT:VZ,15,128]\r\n";
+/// `$I`: the build info's version line; the options line follows.
+const BUILD_VERSION: &str = "[VER:1.1h.20190830:]\r\n";
 /// `$N`: the startup lines, none stored.
 const STARTUP_LINES: &str = "$N0=\r\n$N1=\r\n";
 /// What a reset prints after the banner while in alarm.
@@ -134,6 +132,9 @@ pub enum Event {
     Realtime(u8),
     /// A command line as received, without its line end.
     Line(String),
+    /// A jog entered the planner, which now holds this many blocks
+    /// (the one running included).
+    Planned(usize),
 }
 
 /// The machine state a status report shows.
@@ -398,7 +399,7 @@ impl Grbl {
             self.state = State::Idle;
         }
         if !self.cancelling
-            && self.motion.queued() < PLANNER_BLOCKS
+            && self.motion.queued() < self.settings.planner_blocks()
             && let Some(jog) = self.waiting.take()
         {
             self.plan(jog);
@@ -494,7 +495,7 @@ impl Grbl {
         if self.settings.report_buffer_state() {
             report.push_str(&format!(
                 "|Bf:{},{}",
-                PLANNER_BLOCKS - self.motion.queued(),
+                self.settings.planner_blocks() - self.motion.queued(),
                 RX_BUFFER_SIZE - self.rx.len()
             ));
         }
@@ -732,11 +733,17 @@ impl Grbl {
                 return Err(GrblError::UnsupportedCommand);
             }
             b'I' if rest.len() == 1 => {
-                let info = if self.settings.forces_origin() {
-                    BUILD_INFO_FORCE_ORIGIN
+                // `report_build_info`: `Z` for HOMING_FORCE_SET_ORIGIN, then
+                // BLOCK_BUFFER_SIZE − 1 and the receive buffer's size.
+                let options = if self.settings.forces_origin() {
+                    "VZ"
                 } else {
-                    BUILD_INFO
+                    "V"
                 };
+                let info = format!(
+                    "{BUILD_VERSION}[OPT:{options},{},{RX_BUFFER_SIZE}]\r\n",
+                    self.settings.planner_blocks()
+                );
                 self.out.extend_from_slice(info.as_bytes());
             }
             b'I' => {
@@ -825,7 +832,7 @@ impl Grbl {
         if self.settings.soft_limits() && self.settings.exceeds_travel(jog.target) {
             return Err(GrblError::TravelExceeded);
         }
-        if self.motion.queued() >= PLANNER_BLOCKS {
+        if self.motion.queued() >= self.settings.planner_blocks() {
             // mc_line waits for planner space.
             self.waiting = Some(jog);
             return Ok(Reply::Waiting);
@@ -840,6 +847,9 @@ impl Grbl {
             .motion
             .plan(jog.target, jog.feed_mm_per_min, &self.settings.machine());
         self.parser_position = jog.target;
+        if planned {
+            self.events.push(Event::Planned(self.motion.queued()));
+        }
         if planned && self.state == State::Idle {
             self.state = State::Jog;
         }
@@ -999,8 +1009,11 @@ mod tests {
         assert_eq!(g.position(), [2.0, 0.0, 1.0]);
         let events = g.take_events();
         assert_eq!(
-            events[0],
-            Event::Line("$j=g91 x10 (ten) z5 f6000 ; go".into())
+            events[..2],
+            [
+                Event::Planned(1),
+                Event::Line("$j=g91 x10 (ten) z5 f6000 ; go".into())
+            ]
         );
     }
 
@@ -1016,6 +1029,7 @@ mod tests {
             g.take_events(),
             vec![
                 Event::Realtime(b'?'),
+                Event::Planned(1),
                 Event::Line("$J=G91 X10 F6000".into())
             ]
         );
@@ -1404,6 +1418,38 @@ mod tests {
         assert_eq!(send(&mut g, b"$20=0\n"), "error:8\r\n");
         // But $$ and $G are answered while jogging.
         assert!(send(&mut g, b"$$\n").ends_with("ok\r\n"));
+    }
+
+    #[test]
+    fn a_build_with_a_bigger_planner_reports_and_holds_its_size() {
+        // Grbl-Mega: BLOCK_BUFFER_SIZE 36.
+        let rig = RigConfig {
+            planner_blocks: 35,
+            ..RigConfig::default()
+        };
+        let mut g = Grbl::new(Settings::new(&rig));
+        g.take_output();
+        send(&mut g, b"$10=3\n");
+        assert!(status(&mut g).contains("|Bf:35,128|"));
+        assert!(send(&mut g, b"$I\n").contains("[OPT:V,35,128]"));
+        let mut lines = String::new();
+        for i in 0..36 {
+            let z = if i % 2 == 0 { 1 } else { 0 };
+            lines.push_str(&format!("$J=Z{z}F60\n"));
+        }
+        for chunk in lines.as_bytes().chunks(100) {
+            send(&mut g, chunk);
+        }
+        assert!(status(&mut g).contains("|Bf:0,"));
+        let planned: Vec<usize> = g
+            .take_events()
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Planned(n) => Some(n),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(planned, (1..=35).collect::<Vec<_>>());
     }
 
     #[test]

@@ -10,6 +10,10 @@
 //!   queries `?` are left out).
 //! - `line`: a command line, without its line end, when it was executed
 //!   (at once, or when planner space let a waiting jog in).
+//! - `planner`: a jog entered the planner of the rig's model of GRBL
+//!   (just before its `line` row, or later for a jog that waited for
+//!   space), detail the blocks it now holds, the one running included
+//!   (the real firmware's planner is not seen).
 //! - `force`: the hair's pull crossing 1 N, detail `up` or `down`.
 //! - `fault`: an injected load-cell fault starting, detail `spike <force_n>`
 //!   (newtons), `stuck <ms>`, `silence <ms>`, `garbage <ms>`, `unplug <ms>`,
@@ -49,6 +53,8 @@ pub enum Row<'a> {
     Realtime(u8),
     /// A command line arrived.
     Line(&'a str),
+    /// A jog entered the planner, which holds this many blocks now.
+    Planner(usize),
     /// The pull rose through 1 N (`true`) or fell through it.
     Force(bool),
     /// A load-cell fault started.
@@ -105,6 +111,7 @@ impl Recorder {
             Row::Position(state) => ("pos", state.into()),
             Row::Realtime(byte) => ("rt", realtime_name(byte)),
             Row::Line(line) => ("line", csv_field(line)),
+            Row::Planner(blocks) => ("planner", Cow::Owned(blocks.to_string())),
             Row::Force(up) => ("force", if up { "up" } else { "down" }.into()),
             Row::Fault(fault) => ("fault", fault.to_string().into()),
             Row::Spike(force_n) => ("spike", Cow::Owned(format!("{force_n:.4}"))),

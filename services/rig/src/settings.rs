@@ -59,6 +59,8 @@ pub struct Settings {
     /// A build option, not a setting: the firmware was built with
     /// `HOMING_FORCE_SET_ORIGIN`, so homing sets machine 0 where it ends.
     force_origin: bool,
+    /// A build option too: the blocks the planner holds (`rig.planner_blocks`).
+    planner_blocks: usize,
 }
 
 impl Settings {
@@ -97,6 +99,7 @@ impl Settings {
             acceleration: [accel; 3],
             max_travel: TRAVEL_MM.map(|t| -t),
             force_origin: rig.homing,
+            planner_blocks: rig.planner_blocks as usize,
         }
     }
 
@@ -117,6 +120,12 @@ impl Settings {
     /// Whether the build sets the origin at home (`$I` lists `Z`).
     pub fn forces_origin(&self) -> bool {
         self.force_origin
+    }
+
+    /// Blocks the build's planner holds (`BLOCK_BUFFER_SIZE` − 1): what an
+    /// idle `Bf:` reports free and `$I` prints.
+    pub fn planner_blocks(&self) -> usize {
+        self.planner_blocks
     }
 
     /// What the planner needs: per-axis steps per millimetre (`$100`–`$102`),

@@ -419,6 +419,7 @@ impl Sim {
                 Event::Realtime(STATUS_QUERY) => {}
                 Event::Realtime(byte) => self.record(t, Row::Realtime(byte)),
                 Event::Line(line) => self.record(t, Row::Line(&line)),
+                Event::Planned(blocks) => self.record(t, Row::Planner(blocks)),
             }
         }
     }

@@ -51,7 +51,16 @@ pub struct RigConfig {
     /// plays a build with `HOMING_FORCE_SET_ORIGIN`, its switches at the
     /// low end of each axis (grbl-sim has none).
     pub homing: bool,
+    /// Blocks the rig's GRBL model holds in its planner, as an idle `Bf:`
+    /// reports them (its `BLOCK_BUFFER_SIZE` less the slot the ring keeps
+    /// free): 15 for GRBL 1.1h on an Uno, 35 for Grbl-Mega. A build
+    /// option of the board's firmware, not a `$` setting. The real
+    /// firmware (`arm = "grbl-1.1h"`, built for an Uno) holds 15 only.
+    pub planner_blocks: u32,
 }
+
+/// Blocks GRBL 1.1h's planner holds on an Uno (`BLOCK_BUFFER_SIZE` 16).
+pub const UNO_PLANNER_BLOCKS: u32 = 15;
 
 impl Default for RigConfig {
     fn default() -> Self {
@@ -71,6 +80,7 @@ impl Default for RigConfig {
             adc_zero_counts: 8_000.0,
             adc_counts_per_newton: 42_000.0,
             homing: false,
+            planner_blocks: UNO_PLANNER_BLOCKS,
         }
     }
 }
@@ -128,6 +138,22 @@ impl RigConfig {
             1e6,
         )?;
         range("rig.accel_mm_per_s2", self.accel_mm_per_s2, 10.0, 50_000.0)?;
+        // A status report prints the free blocks as one byte.
+        range(
+            "rig.planner_blocks",
+            f64::from(self.planner_blocks),
+            2.0,
+            254.0,
+        )?;
+        if self.arm == RigArm::Grbl11h && self.planner_blocks != UNO_PLANNER_BLOCKS {
+            return invalid(
+                "rig.planner_blocks".into(),
+                self.planner_blocks.to_string(),
+                format!(
+                    "the real firmware (rig.arm = \"grbl-1.1h\") is built for an Uno and holds {UNO_PLANNER_BLOCKS}; a bigger planner is the model's (rig.arm = \"model\")"
+                ),
+            );
+        }
         range(
             "rig.max_feed_mm_per_min",
             self.max_feed_mm_per_min,
@@ -241,6 +267,20 @@ mod tests {
             let config = Config::parse(text, name).unwrap();
             config.check_rig().unwrap_or_else(|e| panic!("{name}: {e}"));
         }
+    }
+
+    #[test]
+    fn a_bigger_planner_is_the_models_only() {
+        let config = Config::parse("[rig]\nplanner_blocks = 35\n", "test").unwrap();
+        config.check_rig().unwrap();
+        assert_eq!(
+            rig_refused("[rig]\narm = \"grbl-1.1h\"\nplanner_blocks = 35\n"),
+            "rig.planner_blocks = 35: the real firmware (rig.arm = \"grbl-1.1h\") is built for an Uno and holds 15; a bigger planner is the model's (rig.arm = \"model\")"
+        );
+        assert_eq!(
+            rig_refused("[rig]\nplanner_blocks = 1\n"),
+            "rig.planner_blocks = 1: must be between 2 and 254"
+        );
     }
 
     #[test]

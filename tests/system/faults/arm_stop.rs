@@ -279,3 +279,60 @@ fn a_stop_thread_that_stops_responding_makes_the_bridge_stop_the_arm_and_exit() 
         "{after_ms} ms: the stall bound is {stall_ms} ms plus the {MARGIN_MS} ms margin"
     );
 }
+
+#[test]
+fn a_board_with_a_bigger_planner_never_holds_more_than_two_jogs() {
+    let _turn = util::one_at_a_time();
+    let name = "arm-planner-35";
+    let dir = run_dir(name);
+    let mut config = util::config(name, &dir);
+    // Grbl-Mega's build: a 36-block planner, `Bf:35` at rest.
+    config.rig.planner_blocks = 35;
+    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Rig]).unwrap();
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    // Its reports with MPos and Bf, as the docs recommend.
+    crate::check::set(&config.arm.port, &["$10=3"]);
+    for role in Role::ALL.into_iter().filter(|&r| r != Role::Rig) {
+        system.spawn(role, &bin_dir()).unwrap();
+    }
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    system
+        .start_session(
+            &Start::default(),
+            Duration::from_secs(60),
+            &util::shutdown(),
+        )
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    let reports = system
+        .reports_until_the_end(&util::shutdown(), |_| {})
+        .unwrap_or_else(|e| panic!("{e}; logs in {}", dir.display()));
+    let leftovers = system.shutdown();
+    assert_eq!(
+        reports.last().map(|r| r.outcome),
+        Some(SessionOutcome::Finished),
+        "{reports:#?}"
+    );
+    assert!(leftovers.is_clean(), "{leftovers:?}");
+    let rows = read_record(std::path::Path::new(&config.rig.record));
+    let held: Vec<usize> = rows
+        .iter()
+        .filter(|r| r.event == "planner")
+        .map(|r| r.detail.parse().unwrap())
+        .collect();
+    let most = held.iter().copied().max().unwrap_or(0);
+    eprintln!(
+        "planner of 35: {} jogs planned, at most {most} blocks held",
+        held.len()
+    );
+    assert!(held.len() > 10, "the session jogged: {held:?}");
+    assert!(most <= 2, "the planner held {most} blocks: {held:?}");
+    let log = std::fs::read_to_string(dir.join("arm.log")).unwrap();
+    assert!(
+        log.contains("planner_blocks_free_when_empty=Some(35)"),
+        "the bridge read the planner's size"
+    );
+}
