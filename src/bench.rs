@@ -1,11 +1,12 @@
 //! The benchmarks of `detangle bench`, measured on the real processes:
 //! the force-to-stop path over the simulated rig ([`stop`]) and on the
 //! real GRBL firmware ([`firmware`]), the operator's emergency stop
-//! ([`estop`]), and the sensor's parser and delay ([`sensor`]). The curl ratio's bench lives with the estimator's other
+//! ([`estop`]), a watchdog frozen mid-stroke ([`freeze`]), and the sensor's parser and delay ([`sensor`]). The curl ratio's bench lives with the estimator's other
 //! checks, in [`crate::vision`].
 
 pub mod estop;
 pub mod firmware;
+pub mod freeze;
 pub mod live_client;
 pub mod sensor;
 pub mod stop;
@@ -176,6 +177,18 @@ pub fn run_estop(config: &Config, runs: usize, json: Option<&Path>) -> Result<()
     let shutdown = launch::install_shutdown()?;
     let figures = estop::run(config, &launch::bin_dir()?, runs, &shutdown)?;
     print!("{}", estop::table(&figures));
+    if let Some(path) = json {
+        output::write_json(path, &figures)?;
+    }
+    Ok(())
+}
+
+/// `detangle bench freeze`: `freezes` SIGSTOPs of the watchdog mid-stroke,
+/// each stop's bound in its parts; prints the table and writes the figures to `json`.
+pub fn run_freeze(config: &Config, freezes: usize, json: Option<&Path>) -> Result<(), BenchError> {
+    let shutdown = launch::install_shutdown()?;
+    let figures = freeze::run(config, &launch::bin_dir()?, freezes, &shutdown)?;
+    print!("{}", freeze::table(&figures));
     if let Some(path) = json {
         output::write_json(path, &figures)?;
     }

@@ -426,6 +426,11 @@ pub enum BenchCommand {
     /// bridge's stop byte, beside an empty command's launch and a STOP at
     /// F_T measured in the same run.
     Estop(BenchEstopArgs),
+    /// The frozen watchdog's bound: SIGSTOP the watchdog mid-stroke, and
+    /// time the arm bridge's stop byte from the watchdog's last state, in
+    /// its parts (the timeout, the stop thread's wake-up, the byte on the
+    /// wire).
+    Freeze(BenchFreezeArgs),
     /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
     /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
     /// images then sums (the baseline) in the same run.
@@ -444,6 +449,20 @@ pub struct BenchEstopArgs {
     /// Emergency stops (and F_T stops, and empty launches).
     #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
     pub runs: usize,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `detangle bench freeze`.
+#[derive(Args)]
+pub struct BenchFreezeArgs {
+    /// Configuration file (TOML); the built-in defaults otherwise.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Freezes of the watchdog, one per stroke.
+    #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
+    pub freezes: usize,
     /// Also write the figures as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,

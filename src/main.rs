@@ -99,6 +99,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             args.runs,
             args.json.as_deref(),
         )?,
+        Command::Bench(BenchCommand::Freeze(args)) => bench::run_freeze(
+            &Config::load(args.config.as_deref())?,
+            args.freezes,
+            args.json.as_deref(),
+        )?,
         Command::Bench(BenchCommand::Vision(args)) => {
             vision::run_bench(args.runs as usize, args.json.as_deref())?
         }

@@ -17,6 +17,12 @@ use detangle_shared::clock;
 use detangle_shared::config::{Config, IpcConfig, WaitMode};
 use detangle_shared::ipc::{self, IpcError};
 use detangle_shared::messages::{SafetyState, Stamper, StopReport};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::FileDescriptorBased;
+use nix::errno::Errno;
+use nix::poll::{PollFd, PollFlags, ppoll};
+use nix::sys::time::TimeSpec;
+use std::os::fd::BorrowedFd;
 use tracing::{error, info, warn};
 
 use crate::stop::{Change, StopDecider, StopState, Trip, stop_byte};
@@ -264,9 +270,9 @@ fn serve(
         link.beat();
         let wait = stopper.wait(clock::now_ns());
         if let Some(listener) = &wakeups
-            && let Err(e) = listener.timed_wait(|_| {}, wait)
+            && let Err(e) = wait_for_event(listener, wait)
         {
-            warn!(error = ?e, "waiting for the STOP event failed");
+            warn!(error = %e, "waiting for the STOP event failed");
             std::thread::sleep(wait);
         }
         let mut arrived = false;
@@ -281,6 +287,26 @@ fn serve(
         }
     }
     Ok(())
+}
+
+/// Waits on `listener` for the STOP event, for `timeout` to the
+/// microsecond, then takes its notifications. iceoryx2's own timed wait
+/// (a socket receive timeout) rounds up to the kernel's tick and woke up
+/// to 10 ms late; `ppoll` on the listener's descriptor keeps to a
+/// high-resolution timer.
+fn wait_for_event(listener: &Listener<ipc::Service>, timeout: Duration) -> Result<(), String> {
+    // SAFETY: the descriptor is the listener's own, open for as long as
+    // `listener`, which outlives this borrow.
+    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    match ppoll(&mut fds, Some(TimeSpec::from_duration(timeout)), None) {
+        Ok(_) | Err(Errno::EINTR) => {}
+        Err(e) => return Err(format!("ppoll on the STOP event's listener: {e}")),
+    }
+    listener
+        .try_wait(|_| {})
+        .map(|_| ())
+        .map_err(|e| format!("taking the STOP event's notifications: {e:?}"))
 }
 
 /// The main loop's watch on the stop thread: the thread's heartbeat
