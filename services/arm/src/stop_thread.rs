@@ -107,7 +107,7 @@ impl<'a, R: FnMut(StopReport)> Stopper<'a, R> {
     /// How long to wait for the STOP event from `now_ns`: until exactly
     /// the moment the watchdog would count as silent, so that its silence
     /// is noticed when it begins, not up to a wait later; and no longer
-    /// than [`LONGEST_WAIT`], to read its states and beat.
+    /// than 10 ms, to read its states and beat.
     pub fn wait(&self, now_ns: u64) -> Duration {
         match self.decider.silent_from_ns() {
             Some(silent_ns) if silent_ns > now_ns => {

@@ -278,10 +278,18 @@ struct Harness {
     link: Link,
     stop: Arc<StopLink>,
     states: Vec<ArmState>,
+    /// The motion whose lease every pass renews, as a live controller does
+    /// (the bridge holds a lease for `controller.lease_ms` at most).
+    renewing: Option<u32>,
 }
 
 impl Harness {
     fn pass(&mut self, leases: &[Lease], commands: &[StrokeCommand]) -> Result<(), LinkError> {
+        if let Some(granted) = leases.last() {
+            self.renewing = Some(granted.stroke);
+        }
+        let renewed: Vec<Lease> = self.renewing.map(lease).into_iter().collect();
+        let leases = if leases.is_empty() { &renewed } else { leases };
         let result = cycle(
             &mut self.bridge,
             &mut self.link,
@@ -326,12 +334,12 @@ fn command(stroke: u32) -> StrokeCommand {
     }
 }
 
-/// A lease long enough for the whole test, as a live controller keeps renewing it.
+/// A lease of `controller.lease_ms` from now, for `stroke`.
 fn lease(stroke: u32) -> Lease {
     Lease {
         stamp: Stamper::default().stamp(),
         stroke,
-        valid_until_ns: clock::now_ns() + 60_000_000_000,
+        valid_until_ns: clock::now_ns() + 100_000_000,
     }
 }
 
@@ -385,6 +393,7 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
         link,
         stop: stop_link,
         states: Vec::new(),
+        renewing: None,
     };
     harness.bridge.link_opened(clock::now_ns());
     harness.link.write(&harness.bridge.take_output()).unwrap();
@@ -612,6 +621,7 @@ fn connect(config: &Config) -> (Harness, stop_thread::StopThread) {
         link,
         stop: stop_link,
         states: Vec::new(),
+        renewing: None,
     };
     harness.bridge.link_opened(clock::now_ns());
     harness.link.write(&harness.bridge.take_output()).unwrap();
