@@ -20,7 +20,13 @@ use detangle_shared::ipc;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
-use crate::launch::{self, LaunchError};
+use std::time::Duration;
+
+use detangle_shared::messages::{Lease, MotionKind, Stamper, StrokeCommand};
+use detangle_shared::process::Shutdown;
+use iceoryx2::port::publisher::Publisher;
+
+use crate::launch::{self, LaunchError, System};
 use crate::output::{self, OutputError};
 
 /// Why the stop bench could not run.
@@ -90,6 +96,83 @@ fn read_record(config: &Config) -> Result<String, BenchError> {
         path: PathBuf::from(&config.rig.record),
         source,
     })
+}
+
+/// Runs `drive` on the stop path's processes ([`stop::STOP_PATH`]) with
+/// `config`, isolated under `name` in the temporary directory, the rig
+/// recording the arm; returns what `drive` gave and the configuration run
+/// (its record still there), once every process is shut down.
+fn on_the_stop_path<T>(
+    mut config: Config,
+    name: &str,
+    bin_dir: &Path,
+    shutdown: &Shutdown,
+    drive: impl FnOnce(&System, &Config) -> Result<T, BenchError>,
+) -> Result<(T, Config, PathBuf), BenchError> {
+    let pid = std::process::id();
+    let run_dir = std::env::temp_dir().join(format!("detangle-bench-{name}-{pid}"));
+    launch::isolate(&mut config, &run_dir, &format!("dtb{name}{pid}_"));
+    config.rig.record = run_dir.join("rig-record.csv").display().to_string();
+    let mut system = System::start_some(config.clone(), bin_dir, &run_dir, &stop::STOP_PATH)?;
+    let result = system
+        .wait_ready(Duration::from_secs(60), shutdown)
+        .map_err(BenchError::from)
+        .and_then(|()| drive(&system, &config));
+    let leftovers = system.shutdown();
+    if !leftovers.is_clean() {
+        eprintln!("bench: processes left something behind: {leftovers:?}");
+    }
+    Ok((result?, config, run_dir))
+}
+
+/// The bench playing the controller: a stroke and the lease it renews.
+struct Stroker {
+    leases: Publisher<ipc::Service, Lease, ()>,
+    commands: Publisher<ipc::Service, StrokeCommand, ()>,
+    lease_stamper: Stamper,
+    command_stamper: Stamper,
+    lease_ns: u64,
+}
+
+impl Stroker {
+    /// Publishers on `system`'s node, for leases of `controller.lease_ms`.
+    fn new(system: &System, config: &Config) -> Result<Stroker, BenchError> {
+        let node = system.node();
+        Ok(Stroker {
+            leases: ipc::publisher(node, &ipc::LEASE)?,
+            commands: ipc::publisher(node, &ipc::STROKE_COMMAND)?,
+            lease_stamper: Stamper::default(),
+            command_stamper: Stamper::default(),
+            lease_ns: (config.controller.lease_ms * 1e6) as u64,
+        })
+    }
+
+    /// Renews the lease of `stroke` for `controller.lease_ms`.
+    fn renew(&mut self, stroke: u32) {
+        let stamp = self.lease_stamper.stamp();
+        let lease = Lease {
+            stamp,
+            stroke,
+            valid_until_ns: stamp.timestamp_ns + self.lease_ns,
+        };
+        ipc::send(&self.leases, lease);
+    }
+
+    /// Leases and commands `stroke`: from `from_z_mm` down to the free end
+    /// at the stroke's feed.
+    fn start(&mut self, stroke: u32, from_z_mm: f64, config: &Config) {
+        self.renew(stroke);
+        let command = StrokeCommand {
+            stamp: self.command_stamper.stamp(),
+            stroke,
+            kind: MotionKind::Stroke,
+            y_mm: 0.0,
+            start_z_mm: from_z_mm,
+            end_z_mm: config.session.free_end_z_mm,
+            feed_mm_per_min: config.controller.feed_mm_per_min,
+        };
+        ipc::send(&self.commands, command);
+    }
 }
 
 /// Latency percentiles of one path, microseconds.

@@ -14,15 +14,13 @@ use std::time::{Duration, Instant};
 use detangle_shared::Config;
 use detangle_shared::config::{MIN_RELEASE_DWELL_MS, RigArm};
 use detangle_shared::ipc;
-use detangle_shared::messages::{
-    ArmPhase, BadInput, Lease, LineFault, MotionKind, RigCommand, Role, Stamper, StrokeCommand,
-};
+use detangle_shared::messages::{ArmPhase, BadInput, LineFault, RigCommand, Role, Stamper};
 use detangle_shared::process::Shutdown;
 use serde::Serialize;
 
-use super::stop::{Released, STOP_PATH};
-use super::{BenchError, progress};
-use crate::launch::{self, LaunchError, System};
+use super::stop::Released;
+use super::{BenchError, Stroker, progress};
+use crate::launch::{LaunchError, System};
 
 /// The firmware's configuration beside the checkout's defaults.
 const FIRMWARE_CONFIG: &str = include_str!("../../deploy/rig-grbl-1.1h.toml");
@@ -91,20 +89,10 @@ pub fn run(
     config.watchdog.stale_after_ms = firmware.watchdog.stale_after_ms;
     // The shortest dwell allowed: trips follow each other quickly.
     config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
-    let pid = std::process::id();
-    let run_dir = std::env::temp_dir().join(format!("detangle-bench-grbl-{pid}"));
-    launch::isolate(&mut config, &run_dir, &format!("dtbgrbl{pid}_"));
-    config.rig.record = run_dir.join("rig-record.csv").display().to_string();
-    let mut system = System::start_some(config.clone(), bin_dir, &run_dir, &STOP_PATH)?;
-    let result = system
-        .wait_ready(Duration::from_secs(60), shutdown)
-        .map_err(BenchError::from)
-        .and_then(|()| drive(&system, &config, trips, shutdown));
-    let leftovers = system.shutdown();
-    if !leftovers.is_clean() {
-        eprintln!("bench: processes left something behind: {leftovers:?}");
-    }
-    result?;
+    let ((), config, run_dir) =
+        super::on_the_stop_path(config, "grbl", bin_dir, shutdown, |system, config| {
+            drive(system, config, trips, shutdown)
+        })?;
     progress("");
     let record = super::read_record(&config)?;
     let (time_ms, distance_mm) = stops_in(&record);
@@ -129,14 +117,11 @@ fn drive(
     let node = system.node();
     let rig = ipc::publisher(node, &ipc::RIG_COMMAND)?;
     let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
-    let leases = ipc::publisher(node, &ipc::LEASE)?;
-    let commands = ipc::publisher(node, &ipc::STROKE_COMMAND)?;
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
     let mut released = Released::new(&clears, &safety, &arm, Role::Controller);
-    let (mut rig_stamper, mut command_stamper) = (Stamper::default(), Stamper::default());
-    let mut lease_stamper = Stamper::default();
-    let lease_ns = (config.controller.lease_ms * 1e6) as u64;
+    let mut stroker = Stroker::new(system, config)?;
+    let mut rig_stamper = Stamper::default();
     let mut trip = 1;
     let mut retries = 0;
     while trip <= trips {
@@ -147,30 +132,7 @@ fn drive(
             return Err(BenchError::NoClear { trip, why });
         }
         let stroke = (trip + retries) as u32;
-        let renew = |stamper: &mut Stamper| {
-            let stamp = stamper.stamp();
-            ipc::send(
-                &leases,
-                Lease {
-                    stamp,
-                    stroke,
-                    valid_until_ns: stamp.timestamp_ns + lease_ns,
-                },
-            );
-        };
-        renew(&mut lease_stamper);
-        ipc::send(
-            &commands,
-            StrokeCommand {
-                stamp: command_stamper.stamp(),
-                stroke,
-                kind: MotionKind::Stroke,
-                y_mm: 0.0,
-                start_z_mm: STROKE_FROM_MM,
-                end_z_mm: config.session.free_end_z_mm,
-                feed_mm_per_min: config.controller.feed_mm_per_min,
-            },
-        );
+        stroker.start(stroke, STROKE_FROM_MM, config);
         // Renew the lease until the brush is low enough, then spike. A
         // stroke stopped before that (host noise tripping the staleness
         // bound, say) is tried again.
@@ -180,7 +142,7 @@ fn drive(
             if Instant::now() > deadline || shutdown.requested() {
                 return Err(BenchError::NoStroke { trip });
             }
-            renew(&mut lease_stamper);
+            stroker.renew(stroke);
             ipc::drain(&arm, |a| {
                 if a.stroke != stroke {
                     return;

@@ -21,17 +21,15 @@ use detangle_shared::Config;
 use detangle_shared::clock;
 use detangle_shared::config::MIN_RELEASE_DWELL_MS;
 use detangle_shared::ipc;
-use detangle_shared::messages::{
-    ArmPhase, Lease, MotionKind, Role, Stamper, StopCause, StopReport, StrokeCommand,
-};
+use detangle_shared::messages::{ArmPhase, Role, StopCause, StopReport};
 use detangle_shared::process::Shutdown;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde::Serialize;
 
-use super::stop::{Released, STOP_PATH};
-use super::{BenchError, Percentiles, progress};
-use crate::launch::{self, LaunchError, System};
+use super::stop::Released;
+use super::{BenchError, Percentiles, Stroker, progress};
+use crate::launch::{LaunchError, System};
 
 /// The stroke each freeze interrupts, machine Z millimetres, from up here
 /// down to the free end.
@@ -78,20 +76,10 @@ pub fn run(
     let mut config = base.clone();
     // The shortest dwell allowed: freezes follow each other quickly.
     config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
-    let pid = std::process::id();
-    let run_dir = std::env::temp_dir().join(format!("detangle-bench-freeze-{pid}"));
-    launch::isolate(&mut config, &run_dir, &format!("dtbfreeze{pid}_"));
-    config.rig.record = run_dir.join("rig-record.csv").display().to_string();
-    let mut system = System::start_some(config.clone(), bin_dir, &run_dir, &STOP_PATH)?;
-    let result = system
-        .wait_ready(Duration::from_secs(60), shutdown)
-        .map_err(BenchError::from)
-        .and_then(|()| drive(&system, &config, freezes, shutdown));
-    let leftovers = system.shutdown();
-    if !leftovers.is_clean() {
-        eprintln!("bench: processes left something behind: {leftovers:?}");
-    }
-    let (measured, missed) = result?;
+    let ((measured, missed), config, run_dir) =
+        super::on_the_stop_path(config, "freeze", bin_dir, shutdown, |system, config| {
+            drive(system, config, freezes, shutdown)
+        })?;
     progress("");
     let record = super::read_record(&config)?;
     let _ = std::fs::remove_dir_all(&run_dir);
@@ -144,14 +132,11 @@ fn drive(
     let node = system.node();
     let watchdog = Pid::from_raw(system.pid(Role::Watchdog).expect("the watchdog runs") as i32);
     let clears = ipc::publisher(node, &ipc::CLEAR_REQUEST)?;
-    let leases = ipc::publisher(node, &ipc::LEASE)?;
-    let commands = ipc::publisher(node, &ipc::STROKE_COMMAND)?;
     let safety = ipc::subscriber(node, &ipc::SAFETY)?;
     let arm = ipc::subscriber(node, &ipc::ARM_STATE)?;
     let reports = ipc::subscriber(node, &ipc::STOP_REPORT)?;
     let mut released = Released::new(&clears, &safety, &arm, Role::Controller);
-    let (mut lease_stamper, mut command_stamper) = (Stamper::default(), Stamper::default());
-    let lease_ns = (config.controller.lease_ms * 1e6) as u64;
+    let mut stroker = Stroker::new(system, config)?;
     let mut measured = vec![];
     let mut missed = 0;
     let mut stroke = 0;
@@ -164,26 +149,7 @@ fn drive(
             .wait()
             .map_err(|why| BenchError::NoClear { trip, why })?;
         stroke += 1;
-        let renew = |stamper: &mut Stamper| {
-            let stamp = stamper.stamp();
-            let lease = Lease {
-                stamp,
-                stroke,
-                valid_until_ns: stamp.timestamp_ns + lease_ns,
-            };
-            ipc::send(&leases, lease);
-        };
-        renew(&mut lease_stamper);
-        let command = StrokeCommand {
-            stamp: command_stamper.stamp(),
-            stroke,
-            kind: MotionKind::Stroke,
-            y_mm: 0.0,
-            start_z_mm: STROKE_FROM_MM,
-            end_z_mm: config.session.free_end_z_mm,
-            feed_mm_per_min: config.controller.feed_mm_per_min,
-        };
-        ipc::send(&commands, command);
+        stroker.start(stroke, STROKE_FROM_MM, config);
         // Renew the lease until the stroke is under way; a stroke stopped
         // before (host noise tripping a bound) is tried again.
         let deadline = Instant::now() + Duration::from_secs(120);
@@ -192,7 +158,7 @@ fn drive(
             if Instant::now() > deadline || shutdown.requested() {
                 return Err(BenchError::NoStroke { trip });
             }
-            renew(&mut lease_stamper);
+            stroker.renew(stroke);
             ipc::drain(&arm, |a| {
                 if a.stroke == stroke {
                     match a.phase {
@@ -212,7 +178,7 @@ fn drive(
         ipc::drain(&reports, |_| {});
         let sigstop_ns = clock::now_ns();
         let _ = kill(watchdog, Signal::SIGSTOP);
-        let report = silent_stop(&reports, sigstop_ns, &mut || renew(&mut lease_stamper));
+        let report = silent_stop(&reports, sigstop_ns, &mut || stroker.renew(stroke));
         let _ = kill(watchdog, Signal::SIGCONT);
         match report {
             Some(report) => measured.push(Freeze { sigstop_ns, report }),
