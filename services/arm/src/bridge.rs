@@ -27,8 +27,9 @@ use crate::grbl::{
     CYCLE_START, MachineState, Position, Response, SOFT_RESET, STATUS_QUERY, Status, parse_line,
 };
 use crate::homing::{self, Stage};
-use crate::lease::Permit;
+use crate::lease::{self, Permit};
 use crate::plan::{MotionPlan, MotionSettings};
+use crate::planner::Planner;
 use crate::stop::{StopState, stop_byte};
 use crate::streamer::{Streamer, Unanswered};
 
@@ -52,6 +53,8 @@ pub struct Bridge {
     needs: Needs,
     /// The board's settings, as `$$` reported them on this line.
     board: Board,
+    /// The size of the board's planner, as its reports at rest showed it.
+    planner: Planner,
     /// Why the bridge cannot work with this board; set once, fatal.
     refusal: Option<String>,
     /// `arm.home`: the board is homed when the line opens.
@@ -68,7 +71,8 @@ pub struct Bridge {
     /// An alarm not yet taken by [`Bridge::take_alarm`].
     alarm_untaken: Option<u16>,
     status_period_ns: u64,
-    /// How long a motion may wait for its first lease, nanoseconds.
+    /// `controller.lease_ms`, nanoseconds: how long a motion may wait for
+    /// its first lease, and the longest any lease is held from its receipt.
     lease_ns: u64,
     /// A serial line is open: bytes may be written.
     online: bool,
@@ -95,12 +99,16 @@ pub struct Bridge {
     /// planned all the same). Cleared when GRBL is seen idle with every
     /// line answered, or restarts. (An earlier client's leftovers need no
     /// flag: a holding GRBL leaves the lines that wake it unanswered.)
+    /// Set by every STOP that halts a motion with a jog sent: that jog's
+    /// `ok` may have been read in the pass before the STOP was taken in.
     planner_may_hold: bool,
     plan: Option<MotionPlan>,
     /// The lease standing for the motion in `plan`.
     permit: Option<Permit>,
     /// The newest lease received, for a command that arrives after its lease.
     last_lease: Option<Lease>,
+    /// The motion whose lease was last cut to `controller.lease_ms` (said once per motion).
+    lease_cut_for: Option<u32>,
     /// A motion was accepted but waits for a status report showing the arm at rest.
     waiting_for_rest: bool,
     /// The last motion was abandoned: the phase is Fault, with this cause
@@ -126,6 +134,7 @@ impl Bridge {
             stop_byte: stop_byte(arm.stop_action),
             needs: Needs::from(config),
             board: Board::default(),
+            planner: Planner::default(),
             refusal: None,
             home: arm.home,
             home_timeout_s: arm.home_timeout_s,
@@ -149,6 +158,7 @@ impl Bridge {
             plan: None,
             permit: None,
             last_lease: None,
+            lease_cut_for: None,
             waiting_for_rest: false,
             fault: None,
             subject: 0,
@@ -183,6 +193,7 @@ impl Bridge {
         self.connected = false;
         self.stage = Stage::Settings;
         self.board = Board::default();
+        self.planner = Planner::default();
         self.streamer.reset();
         self.cancelling = false;
         self.resetting = false;
@@ -290,8 +301,19 @@ impl Bridge {
         self.stops_seen
     }
 
-    /// A lease from the controller, for the running motion or the next one.
+    /// A lease from the controller, for the running motion or the next
+    /// one, held no longer than `controller.lease_ms` from `now_ns`, its receipt.
     pub fn on_lease(&mut self, lease: &Lease, now_ns: u64) {
+        let (lease, cut) = lease::capped(lease, now_ns, self.lease_ns);
+        if cut && self.lease_cut_for != Some(lease.stroke) {
+            self.lease_cut_for = Some(lease.stroke);
+            warn!(
+                stroke = lease.stroke,
+                lease_ms = self.lease_ns as f64 / 1e6,
+                "a lease reached further than controller.lease_ms from its receipt: held for lease_ms only"
+            );
+        }
+        let lease = &lease;
         self.last_lease = Some(*lease);
         if let Some(permit) = self.permit.as_mut() {
             permit.renew(lease, now_ns);
@@ -582,6 +604,12 @@ impl Bridge {
         }
         self.latched = Some(cause);
         let cancelled = self.plan.take();
+        if cancelled.as_ref().is_some_and(|p| p.last_sent().is_some()) {
+            // A jog of this motion may have been planned behind the hold
+            // with its `ok` read before this STOP was taken in (in the
+            // same pass), so that no abandoned line showed it.
+            self.planner_may_hold = true;
+        }
         if let Some(plan) = &cancelled {
             self.subject = plan.stroke();
         } else if self.connected && self.fault.is_none() {
@@ -611,7 +639,9 @@ impl Bridge {
             );
             self.alarm = 0;
         }
-        self.streamer.on_report(status.buffers);
+        self.planner.on_report(status);
+        self.streamer
+            .on_report(status.buffers.and_then(|b| self.planner.queued(b)));
         if status.state != MachineState::Jog {
             self.cancelling = false;
         } else if self.latched.is_some() && !self.withdrawing() && !self.cancelling {
@@ -678,13 +708,19 @@ impl Bridge {
             self.board = Board::default();
             return;
         }
-        match self.board.check(&self.needs) {
+        let mask = self.board.setting(10).unwrap_or_default();
+        let checked = self
+            .board
+            .check(&self.needs)
+            .and_then(|fit| self.planner.check(mask).map(|()| fit));
+        match checked {
             Ok(summary) => {
                 info!(
                     max_rate_mm_per_min = ?summary.max_rate_mm_per_min,
                     accel_mm_per_s2 = ?summary.accel_mm_per_s2,
                     travel_mm = ?summary.travel_mm,
                     braking_at_stroke_feed_mm = summary.braking_mm,
+                    planner_blocks_free_when_empty = ?self.planner.free_when_empty(),
                     "GRBL settings fit the configuration"
                 );
                 self.settings_fit(now_ns);
@@ -711,7 +747,8 @@ impl Bridge {
         }
         let lines_waiting = !self.streamer.all_answered();
         let blocks_may_wait = match status.buffers {
-            Some(buffers) => buffers.blocks_queued() > 0,
+            // A size not read yet: assume the worst.
+            Some(buffers) => self.planner.queued(buffers).is_none_or(|q| q > 0),
             None => self.planner_may_hold,
         };
         if lines_waiting || blocks_may_wait {
@@ -742,7 +779,7 @@ impl Bridge {
             self.abandon(StopCause::None, now_ns);
             return;
         }
-        let at_rest = status.at_rest() && self.streamer.all_answered();
+        let at_rest = self.planner.at_rest(status) && self.streamer.all_answered();
         if self.waiting_for_rest {
             if at_rest {
                 // The motion begins where the arm came to rest.
@@ -753,7 +790,7 @@ impl Bridge {
         }
         plan.observe(
             &status.position,
-            status.buffers.map(|b| b.blocks_queued()),
+            status.buffers.and_then(|b| self.planner.queued(b)),
             at_rest,
         );
         if !at_rest {
@@ -1121,6 +1158,71 @@ mod tests {
         assert!(bridge.take_output().is_empty());
     }
 
+    /// A line opened to a board at rest that reports `idle`, its `$$`
+    /// with `$10` as `mask` says; the watchdog heard and not latched.
+    fn connected_to(idle: &str, mask: &str) -> Bridge {
+        let mut bridge = Bridge::new(&config(StopAction::FeedHold));
+        bridge.link_opened(0);
+        bridge.take_output();
+        bridge.on_line("ok", 1);
+        bridge.on_line("ok", 1);
+        bridge.on_line(idle, 1);
+        assert_eq!(bridge.take_output(), b"$$\n");
+        bridge.on_stop(released(0), 1);
+        for line in SETTINGS {
+            bridge.on_line(if line.starts_with("$10=") { mask } else { line }, 1);
+        }
+        bridge.take_states();
+        bridge
+    }
+
+    /// Grbl-Mega at rest: a 36-block planner, 35 free.
+    const MEGA_IDLE: &str = "<Idle|MPos:0.000,0.000,0.000|Bf:35,128|FS:0,0>";
+
+    #[test]
+    fn a_board_with_a_bigger_planner_is_given_no_more_than_two_jogs() {
+        let mut bridge = connected_to(MEGA_IDLE, "$10=3");
+        assert_eq!((bridge.refusal(), bridge.phase()), (None, ArmPhase::Idle));
+        // 20 mm down to 5: three jogs of 5 mm.
+        start(&mut bridge, 2, MotionKind::Stroke, 10);
+        bridge.on_line(MEGA_IDLE, 11);
+        let first = pump(&mut bridge, 11);
+        assert_eq!(first.len(), 2, "{first:?}");
+        bridge.on_line("ok", 12);
+        bridge.on_line("ok", 12);
+        // Both in the planner: 33 of 35 free.
+        bridge.on_line("<Jog|MPos:0.000,0.000,19.000|Bf:33,128|FS:6000,0>", 13);
+        assert!(pump(&mut bridge, 13).is_empty(), "two blocks already");
+        bridge.on_line("<Jog|MPos:0.000,0.000,14.000|Bf:34,128|FS:6000,0>", 14);
+        assert_eq!(pump(&mut bridge, 14).len(), 1, "one ran out: one more");
+    }
+
+    #[test]
+    fn a_hold_with_a_block_in_a_bigger_planner_is_reset_not_resumed() {
+        let mut bridge = connected_to(MEGA_IDLE, "$10=3");
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 5);
+        bridge.on_stop(released(1), 6);
+        start(&mut bridge, 2, MotionKind::Park, 7);
+        bridge.take_output();
+        // One block waits behind the hold: 34 of 35 free.
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|Bf:34,128|FS:0,0>", 8);
+        assert_eq!(bridge.take_output(), [SOFT_RESET]);
+    }
+
+    #[test]
+    fn a_board_asked_for_bf_that_reports_none_is_refused() {
+        let bridge = connected_to("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", "$10=3");
+        let refusal = bridge.refusal().expect("refused");
+        assert!(
+            refusal.contains("$10=3") && refusal.contains("Bf:"),
+            "{refusal}"
+        );
+        assert_eq!(bridge.phase(), ArmPhase::Connecting);
+        // With $10=1 the bridge counts its own jogs.
+        let bridge = connected_to("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", "$10=1");
+        assert_eq!((bridge.refusal(), bridge.phase()), (None, ArmPhase::Idle));
+    }
+
     #[test]
     fn a_stroke_goes_through_its_phases_as_the_arm_reports_progress() {
         for buffers in [false, true] {
@@ -1327,6 +1429,8 @@ mod tests {
             (StopAction::FeedHold, FEED_HOLD),
         ] {
             let (mut bridge, _arm) = mid_stroke(action);
+            // Much later, the lease renewed: a status query is due.
+            bridge.on_lease(&lease(7, FOREVER), u64::MAX / 2);
             bridge.poll(u64::MAX / 2);
             bridge.on_stop(stopped(StopCause::ForceThreshold, 1, false), 100);
             assert_eq!(bridge.take_output(), [byte, STATUS_QUERY], "{action:?}");
@@ -2050,6 +2154,46 @@ mod tests {
         bridge.take_output();
         bridge.on_line(held, 24);
         assert_eq!(bridge.take_output(), [CYCLE_START]);
+    }
+
+    #[test]
+    fn a_jog_accepted_in_the_read_that_came_before_the_stop_is_reset_out_of_the_hold() {
+        // No `Bf:`. The stop thread wrote `!` just after this pass took in
+        // its decision (no STOP yet). GRBL, idle between two jogs inside the
+        // parse of the next, held, planned it all the same and answered
+        // `ok`, which the same pass read as an ordinary acceptance: the
+        // line was answered before the STOP marked it abandoned. `~` would
+        // run it once a later motion resumes the hold.
+        let mut bridge = connected(StopAction::FeedHold);
+        start(&mut bridge, 2, MotionKind::Retract, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F15000.000"]);
+        bridge.on_stop(released(0), 12);
+        bridge.on_line("ok", 12);
+        bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 13);
+        bridge.on_stop(released(1), 14);
+        start(&mut bridge, 3, MotionKind::Park, 15);
+        bridge.take_output();
+        bridge.on_line("<Hold:0|MPos:0.000,0.000,0.000|FS:0,0>", 16);
+        assert_eq!(bridge.take_output(), [SOFT_RESET], "reset, not resumed");
+    }
+
+    #[test]
+    fn a_lease_reaching_further_than_lease_ms_runs_out_one_lease_after_it_came() {
+        let mut bridge = connected(StopAction::FeedHold);
+        // valid_until_ns = u64::MAX: a controller's clock or sum gone wrong.
+        start(&mut bridge, 2, MotionKind::Park, 10);
+        bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
+        assert_eq!(pump(&mut bridge, 11).len(), 2);
+        bridge.poll(10 + LEASE_NS - 1);
+        assert_ne!(bridge.phase(), ArmPhase::Fault, "the lease holds");
+        bridge.take_states();
+        bridge.poll(10 + LEASE_NS);
+        let last = bridge.take_states().pop().expect("a state");
+        assert_eq!(
+            (last.phase, last.stop_cause),
+            (ArmPhase::Fault, StopCause::LeaseExpired)
+        );
     }
 
     #[test]
