@@ -446,7 +446,7 @@ impl StopCause {
 /// that its absence is noticed.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v3.SafetyState")]
+#[type_name("detangle.v4.SafetyState")]
 pub struct SafetyState {
     /// Stamped when the watchdog published it.
     pub stamp: Stamp,
@@ -470,7 +470,7 @@ pub struct SafetyState {
 /// Why the watchdog refused to clear a STOP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v3.ClearRefusal")]
+#[type_name("detangle.v4.ClearRefusal")]
 pub enum ClearRefusal {
     /// Not refused: the STOP was cleared (or there was nothing to answer).
     None,
@@ -490,6 +490,17 @@ pub enum ClearRefusal {
     /// The STOP's cause is one a person clears ([`StopCause::operator_clears`])
     /// and the request did not come from the operator.
     OperatorClears,
+    /// The watchdog has seen no sign of life from the load cell since it
+    /// started (no counter advancing, no reading changing): a board frozen
+    /// from power-up, or before a restart of the watchdog, looks calm.
+    LoadCellUnproven,
+    /// A withdrawal was stopped by a rising pull: no other is allowed, and
+    /// only the operator's clear (`detangle clear`) ends the STOP, once a
+    /// person has freed the brush and the pull is calm.
+    WithdrawalStopped,
+    /// A withdrawal under the watchdog's start-up latch: a restarted
+    /// watchdog cannot know whether one was stopped before it started.
+    WithdrawalAfterStartup,
 }
 
 impl ClearRefusal {
@@ -507,6 +518,15 @@ impl ClearRefusal {
             ClearRefusal::SensorStuck => "the load cell froze and has not counted or changed since",
             ClearRefusal::OperatorClears => {
                 "this STOP is cleared only by the operator (`detangle clear`)"
+            }
+            ClearRefusal::LoadCellUnproven => {
+                "the load cell has shown no sign of life since the watchdog started (no counter advancing, no reading changing)"
+            }
+            ClearRefusal::WithdrawalStopped => {
+                "a withdrawal was stopped by a rising pull: a person frees the brush, then the operator clears (`detangle clear`)"
+            }
+            ClearRefusal::WithdrawalAfterStartup => {
+                "no withdrawal under the watchdog's start-up latch: it cannot know whether one was stopped before it started"
             }
         }
     }
@@ -589,7 +609,7 @@ pub struct StopReport {
 /// injection and the latency benchmark. Real hardware never listens to this.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v4.LineFault")]
+#[type_name("detangle.v5.LineFault")]
 pub enum LineFault {
     /// One sample of `force_n` (above F_T to trip a STOP).
     Spike,
@@ -625,12 +645,17 @@ pub enum LineFault {
     /// the rig's model of GRBL raises `ALARM:1`. grbl-sim has no switches
     /// and ignores it.
     LimitSwitch,
+    /// The board goes on counting but its reading freezes for the
+    /// duration: each sample repeats the last value, with a fresh counter
+    /// and clock, as a non-blocking HX711 loop reprints its cached value
+    /// when the chip stops converting (or a bridge wire breaks).
+    FrozenReading,
 }
 
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v5.RigCommand")]
+#[type_name("detangle.v6.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,
@@ -638,8 +663,8 @@ pub struct RigCommand {
     pub fault: LineFault,
     /// The spike's, the load's or the snag's force, newtons.
     pub force_n: f64,
-    /// How long a stuck value, silence, garbage, unplug or malformed input
-    /// lasts, milliseconds.
+    /// How long a stuck value, silence, garbage, unplug, malformed input or
+    /// frozen reading lasts, milliseconds.
     pub duration_ms: u32,
     /// The kind of input a `Malformed` fault sends.
     pub bad_input: BadInput,

@@ -78,6 +78,14 @@ impl Session<'_> {
                 && safety.clear_refusal != ClearRefusal::None
             {
                 refusal = safety.clear_refusal;
+                if refusal == ClearRefusal::WithdrawalStopped {
+                    // Only the operator clears after a stopped withdrawal.
+                    let why = format!(
+                        "the watchdog would not clear the STOP: {}",
+                        refusal.describe()
+                    );
+                    return Err(Halt::Outcome(SessionOutcome::Stopped, why));
+                }
                 tracing::info!(reason = refusal.describe(), "clear refused; asking again");
             }
             if Instant::now() > deadline {

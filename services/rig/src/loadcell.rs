@@ -113,6 +113,14 @@ pub enum Fault {
     },
     /// A change of the arm's limit pin: the arm's controller takes it.
     LimitSwitch,
+    /// The board counts on but its reading freezes: each sample prints the
+    /// last reading again with its own counter and clock, as a
+    /// non-blocking HX711 loop reprints its cached value when the chip
+    /// stops converting.
+    FrozenReading {
+        /// How long, milliseconds.
+        duration_ms: u32,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -145,13 +153,16 @@ impl From<&RigCommand> for Fault {
             },
             LineFault::HangWig => Fault::HangWig { wig: command.wig },
             LineFault::LimitSwitch => Fault::LimitSwitch,
+            LineFault::FrozenReading => Fault::FrozenReading {
+                duration_ms: command.duration_ms,
+            },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
 /// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
-/// `snag 6`, `hang-wig 3`, `limit-switch`.
+/// `snag 6`, `hang-wig 3`, `limit-switch`, `frozen-reading 200`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -167,6 +178,7 @@ impl fmt::Display for Fault {
             Fault::Snag { force_n } => write!(f, "snag {force_n}"),
             Fault::HangWig { wig } => write!(f, "hang-wig {wig}"),
             Fault::LimitSwitch => write!(f, "limit-switch"),
+            Fault::FrozenReading { duration_ms } => write!(f, "frozen-reading {duration_ms}"),
         }
     }
 }
@@ -176,6 +188,7 @@ impl fmt::Display for Fault {
 enum Active {
     Spike { force_n: f64 },
     Stuck { until_ns: u64 },
+    FrozenReading { until_ns: u64 },
     Silence { until_ns: u64 },
     Garbage { until_ns: u64, sent: usize },
     Malformed { until_ns: u64, kind: BadInput },
@@ -357,6 +370,8 @@ pub struct Firmware {
     boot_ns: u64,
     /// The last sample's bytes, which a stuck line repeats.
     bytes: Vec<u8>,
+    /// The last reading printed, newtons, which a frozen reading repeats.
+    reading_n: Option<f64>,
 }
 
 impl Firmware {
@@ -369,6 +384,7 @@ impl Firmware {
             counter: 0,
             boot_ns: now_ns,
             bytes: Vec::with_capacity(256),
+            reading_n: None,
         }
     }
 
@@ -388,6 +404,9 @@ impl Firmware {
             }
             Fault::Spike { force_n } => Active::Spike { force_n },
             Fault::Stuck { duration_ms } => Active::Stuck {
+                until_ns: until(duration_ms),
+            },
+            Fault::FrozenReading { duration_ms } => Active::FrozenReading {
                 until_ns: until(duration_ms),
             },
             Fault::Silence { duration_ms } => Active::Silence {
@@ -452,6 +471,11 @@ impl Firmware {
                     self.print(counter, t_ms, force_n);
                 }
             }
+            Some(Active::FrozenReading { until_ns }) if t_ns < until_ns => {
+                // The cached conversion, counted and timed afresh.
+                let frozen_n = self.reading_n.unwrap_or(force_n);
+                self.print(counter, t_ms, frozen_n);
+            }
             Some(Active::Silence { until_ns }) if t_ns < until_ns => return None,
             Some(Active::Garbage {
                 until_ns,
@@ -485,6 +509,7 @@ impl Firmware {
     }
 
     fn print(&mut self, counter: u64, t_ms: u64, force_n: f64) {
+        self.reading_n = Some(force_n);
         self.bytes.clear();
         self.printer
             .reading(&mut self.bytes, counter, t_ms, force_n);
@@ -817,6 +842,23 @@ mod tests {
     }
 
     #[test]
+    fn a_frozen_reading_repeats_the_value_with_the_counter_counting_on() {
+        let mut csv = config(SensorFormat::Csv, ForceUnit::Newtons);
+        csv.sensor.csv_field = 2;
+        csv.sensor.csv_counter_field = 1;
+        let mut board = Firmware::new(&csv, 0);
+        assert_eq!(text(&mut board, 0, 1.5).as_deref(), Some("0,1.5000\n"));
+        board.start(Fault::FrozenReading { duration_ms: 2 }, MS / 2);
+        assert_eq!(text(&mut board, MS, 1.6).as_deref(), Some("1,1.5000\n"));
+        assert_eq!(text(&mut board, 2 * MS, 1.7).as_deref(), Some("2,1.5000\n"));
+        assert_eq!(
+            text(&mut board, 3 * MS, 1.8).as_deref(),
+            Some("3,1.8000\n"),
+            "converting again"
+        );
+    }
+
+    #[test]
     fn silence_skips_the_samples_due_and_never_sends_them_late() {
         let silence = Fault::Silence { duration_ms: 5 };
         // Polled every 3 ms, so several samples fall due at each poll.
@@ -918,5 +960,8 @@ mod tests {
         let snag = Fault::from(&command(LineFault::Snag, 6.0, 0));
         assert_eq!(snag, Fault::Snag { force_n: 6.0 });
         assert_eq!(snag.to_string(), "snag 6");
+        let frozen = Fault::from(&command(LineFault::FrozenReading, 0.0, 300));
+        assert_eq!(frozen, Fault::FrozenReading { duration_ms: 300 });
+        assert_eq!(frozen.to_string(), "frozen-reading 300");
     }
 }

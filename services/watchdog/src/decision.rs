@@ -17,7 +17,15 @@
 //! a withdrawal ([`Watchdog::on_withdraw_request`]): the arm may back the brush
 //! out, and the allowance ends, with a STOP, the moment the pull rises above
 //! the lowest seen since (by more than the noise allowance) or any trip
-//! condition holds.
+//! condition holds. A withdrawal stopped by a rising pull is not allowed
+//! again, nor is the STOP cleared, until the operator clears it: each new
+//! leave would start from the higher pull, and ratchet it up to F_T. A
+//! watchdog under its start-up latch allows none either: it cannot know
+//! whether one was stopped before it started.
+//!
+//! Nothing is granted, clear or leave, before the load cell has shown life
+//! since the watchdog started ([`StuckTest::shown_life`]): a line frozen
+//! before then looks calm, and the stuck test has no evidence against it.
 
 use detangle_shared::config::Config;
 use detangle_shared::messages::{ClearRefusal, ForceSample, Role, StopCause};
@@ -111,6 +119,9 @@ pub struct Watchdog {
     /// While latched, a withdrawal is allowed: the largest pull allowed now
     /// (the lowest since, plus the noise allowance), newtons.
     withdrawal_ceiling_n: Option<f64>,
+    /// A withdrawal was stopped by a rising pull since the operator last
+    /// cleared: no other is allowed, and only the operator clears.
+    withdrawal_stopped: bool,
     /// When [`Watchdog::on_tick`] last ran.
     last_tick_ns: Option<u64>,
     longest_gap_ns: u64,
@@ -134,6 +145,7 @@ impl Watchdog {
             calm_since_ns: None,
             stuck: StuckTest::new(limits.stuck_after_ns, limits.stuck_after_samples),
             withdrawal_ceiling_n: None,
+            withdrawal_stopped: false,
             last_tick_ns: None,
             longest_gap_ns: 0,
         }
@@ -311,11 +323,21 @@ impl Watchdog {
 
     /// Answers `requester`'s request, at `now_ns`, to clear the latched
     /// STOP. A refusal leaves everything as it was; a grant arms the
-    /// watchdog. A STOP a person must clear is cleared for the operator
-    /// only, and by the same rules as any other.
+    /// watchdog. A STOP a person must clear, or one after a stopped
+    /// withdrawal, is cleared for the operator only, and by the same rules
+    /// as any other.
+    ///
+    /// The dwell is the calm the samples showed: from the first calm
+    /// sample to the last, not to now, so that silence within the
+    /// staleness bound (200 ms of it at 10 Hz) never counts as calm.
     pub fn on_clear_request(&mut self, requester: Role, now_ns: u64) -> Result<(), ClearRefusal> {
-        if self.needs_operator() && requester != Role::Operator {
-            return Err(ClearRefusal::OperatorClears);
+        if requester != Role::Operator {
+            if self.needs_operator() {
+                return Err(ClearRefusal::OperatorClears);
+            }
+            if self.withdrawal_stopped {
+                return Err(ClearRefusal::WithdrawalStopped);
+            }
         }
         self.judgeable(now_ns)?;
         let limits = &self.limits;
@@ -325,32 +347,38 @@ impl Watchdog {
         {
             return Err(ClearRefusal::ForceTooHigh);
         }
-        if self.stuck.frozen().is_some() {
-            return Err(ClearRefusal::SensorStuck);
-        }
+        self.trusted_line()?;
+        // While the calm lasts, the last valid sample is the last calm one.
+        let calm_until_ns = self.last_valid_ns.unwrap_or(0);
         if self
             .calm_since_ns
-            .is_none_or(|since| now_ns.saturating_sub(since) < limits.release_dwell_ns)
+            .is_none_or(|since| calm_until_ns.saturating_sub(since) < limits.release_dwell_ns)
         {
             return Err(ClearRefusal::DwellNotMet);
         }
         self.state = State::Armed;
         self.withdrawal_ceiling_n = None;
+        self.withdrawal_stopped &= requester != Role::Operator;
         Ok(())
     }
 
     /// Answers a request, at `now_ns`, to allow a withdrawal of the brush
     /// while the STOP stays latched. It is allowed only on readings that can
-    /// be trusted (the sensor alive, a fresh valid sample, not stuck) and
-    /// below F_T.
-    /// Never under a STOP a person must clear.
+    /// be trusted (the sensor alive, a fresh valid sample, a load cell that
+    /// has shown life and is not stuck) and below F_T. Never under a STOP a
+    /// person must clear, after a withdrawal stopped by a rising pull
+    /// (until the operator clears), or under the start-up latch.
     pub fn on_withdraw_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
         if self.needs_operator() {
             return Err(ClearRefusal::OperatorClears);
         }
+        if self.withdrawal_stopped {
+            return Err(ClearRefusal::WithdrawalStopped);
+        }
         self.judgeable(now_ns)?;
-        if self.stuck.frozen().is_some() {
-            return Err(ClearRefusal::SensorStuck);
+        self.trusted_line()?;
+        if matches!(self.state, State::Latched(trip) if trip.cause == StopCause::Startup) {
+            return Err(ClearRefusal::WithdrawalAfterStartup);
         }
         let Some(force_n) = self.latest_force_n.filter(|f| f.is_finite()) else {
             return Err(ClearRefusal::NoSamples);
@@ -368,6 +396,18 @@ impl Watchdog {
     /// True while latched with a cause only a person clears.
     fn needs_operator(&self) -> bool {
         matches!(self.state, State::Latched(trip) if trip.cause.operator_clears())
+    }
+
+    /// What a grant needs of the load cell's line: not frozen, and shown
+    /// life since the watchdog started.
+    fn trusted_line(&self) -> Result<(), ClearRefusal> {
+        if self.stuck.frozen().is_some() {
+            return Err(ClearRefusal::SensorStuck);
+        }
+        if !self.stuck.shown_life() {
+            return Err(ClearRefusal::LoadCellUnproven);
+        }
+        Ok(())
     }
 
     /// What any answer to a request needs: a STOP to answer for, a live
@@ -394,6 +434,7 @@ impl Watchdog {
         let ceiling_n = self.withdrawal_ceiling_n?;
         let pull_n = force_n.abs();
         if pull_n > ceiling_n {
+            self.withdrawal_stopped = true;
             return self.end_withdrawal(Trip {
                 cause: StopCause::PullRose,
                 force_n,
@@ -683,7 +724,9 @@ mod tests {
 
     #[test]
     fn identical_readings_at_rest_are_a_quiet_cell_not_a_stuck_one() {
-        // 10 Hz, two decimals, 2 mN of noise: at rest every reading is 0.00.
+        // 10 Hz, two decimals, 2 mN of noise: at rest nearly every reading
+        // is 0.00; now and then the noise crosses the last digit, the one
+        // sign of life such a board gives without a counter.
         let mut w = Watchdog::new(LIMITS, 0);
         assert_eq!(w.on_sensor_check(true, 0), None);
         let slow = Limits {
@@ -693,7 +736,8 @@ mod tests {
         w.limits = slow;
         for i in 1..=30 {
             let t = i * 100 * MS;
-            assert_eq!(w.on_sample(&sample(i, t, 0.0), t), None, "sample {i}");
+            let force_n = if i == 15 { 0.01 } else { 0.0 };
+            assert_eq!(w.on_sample(&sample(i, t, force_n), t), None, "sample {i}");
             assert_eq!(w.on_tick(t), None);
         }
         assert_eq!(w.on_clear_request(Role::Controller, 3000 * MS), Ok(()));
@@ -740,7 +784,7 @@ mod tests {
             assert_eq!(w.on_sample(&counted(i, 1000 + i, t), t), None);
         }
         assert_eq!(w.on_clear_request(Role::Controller, 5000 * MS), Ok(()));
-        assert_eq!(w.line_kind(), LineKind::Counted);
+        assert!(w.line_kind().counted);
         // The board repeats its last line: the counter stands still.
         let trip = w
             .on_sample(&counted(51, 1050, 5100 * MS), 5100 * MS)
@@ -894,13 +938,14 @@ mod tests {
         line.calm(&mut w, 1);
         let since = line.t;
         assert_eq!(w.calm_since_ns(), Some(since));
-        line.calm(&mut w, 200);
-        let due = since + LIMITS.release_dwell_ns;
+        line.calm(&mut w, 199);
         assert_eq!(
-            w.on_clear_request(Role::Controller, due - 1),
+            w.on_clear_request(Role::Controller, line.t),
             Err(ClearRefusal::DwellNotMet)
         );
-        assert_eq!(w.on_clear_request(Role::Controller, due), Ok(()));
+        line.calm(&mut w, 1);
+        assert_eq!(line.t, since + LIMITS.release_dwell_ns);
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
         assert_eq!(w.state(), State::Armed);
     }
 
@@ -1189,6 +1234,156 @@ mod tests {
             .on_stop_request(StopCause::ForceThreshold, line.t)
             .unwrap();
         assert_eq!(trip.cause, StopCause::OperatorStop);
+    }
+
+    #[test]
+    fn a_restarted_watchdog_on_a_frozen_line_grants_no_clear_and_no_leave() {
+        // The line froze before this watchdog started: one line repeated.
+        let (mut w, mut line) = started();
+        for _ in 0..2000 {
+            assert_eq!(line.send(&mut w, 1.234), None, "no evidence to trip on");
+        }
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::LoadCellUnproven)
+        );
+        assert_eq!(
+            w.on_clear_request(Role::Operator, line.t),
+            Err(ClearRefusal::LoadCellUnproven)
+        );
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::LoadCellUnproven)
+        );
+        // It converts again: the calm it showed counts once it has changed.
+        line.calm(&mut w, 2);
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
+    }
+
+    #[test]
+    fn a_quiet_board_shows_life_by_its_counter_or_its_first_change() {
+        // Two decimals over 2 mN at rest: 0.00 for ever.
+        let (mut w, mut line) = started();
+        for _ in 0..2000 {
+            assert_eq!(line.send(&mut w, 0.0), None);
+        }
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::LoadCellUnproven)
+        );
+        assert_eq!(line.send(&mut w, 0.01), None);
+        assert_eq!(line.send(&mut w, 0.0), None);
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
+
+        // The same board with its counter: alive from its second sample.
+        let (mut w, mut line) = started();
+        for _ in 0..300 {
+            line.sequence += 1;
+            line.t += MS;
+            let mut reading = sample(line.sequence, line.t, 0.0);
+            reading.device_counter = line.sequence;
+            assert_eq!(w.on_sample(&reading, line.t), None);
+        }
+        assert_eq!(w.on_clear_request(Role::Controller, line.t), Ok(()));
+    }
+
+    #[test]
+    fn a_stopped_withdrawal_is_not_tried_again_until_the_operator_clears() {
+        let (mut w, mut line) = snagged();
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        assert_eq!(line.send(&mut w, 6.0), None);
+        let trip = line.send(&mut w, 6.3).unwrap();
+        assert_eq!(trip.cause, StopCause::PullRose);
+        // A restarted controller asks again: no second leave, at any pull.
+        for pull in [6.3, 5.9, 9.0] {
+            assert_eq!(line.send(&mut w, pull), None);
+            assert_eq!(
+                w.on_withdraw_request(line.t),
+                Err(ClearRefusal::WithdrawalStopped),
+                "{pull} N"
+            );
+        }
+        // A person frees the brush: the pull is calm, but only the operator clears.
+        line.calm(&mut w, 250);
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::WithdrawalStopped)
+        );
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::WithdrawalStopped)
+        );
+        assert_eq!(w.on_clear_request(Role::Operator, line.t), Ok(()));
+        // A new snag after the operator's clear may be withdrawn again.
+        line.send(&mut w, 10.5).unwrap();
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
+        }
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+    }
+
+    #[test]
+    fn the_operators_clear_of_a_stopped_withdrawal_waits_for_a_calm_pull() {
+        let (mut w, mut line) = snagged();
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        line.send(&mut w, 6.6).unwrap();
+        assert_eq!(
+            w.on_clear_request(Role::Operator, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::WithdrawalStopped),
+            "a refused clear keeps the stopped withdrawal"
+        );
+    }
+
+    #[test]
+    fn a_restarted_watchdog_gives_no_leave_under_its_startup_latch() {
+        // Snagged when the watchdog restarted: it cannot know whether a
+        // withdrawal was stopped before.
+        let (mut w, mut line) = started();
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
+        }
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::ForceTooHigh)
+        );
+        assert_eq!(
+            w.on_withdraw_request(line.t),
+            Err(ClearRefusal::WithdrawalAfterStartup)
+        );
+        assert!(!w.is_withdrawing());
+    }
+
+    #[test]
+    fn the_dwell_counts_only_to_the_last_calm_sample() {
+        // 10 Hz, with the staleness bound of three periods.
+        let limits = Limits {
+            stale_after_ns: 300 * MS,
+            ..LIMITS
+        };
+        let mut w = Watchdog::new(limits, 0);
+        assert_eq!(w.on_sensor_check(true, 0), None);
+        let mut t = 0;
+        for sequence in 1..=2 {
+            t += 100 * MS;
+            let force_n = 1.0 + 0.01 * sequence as f64;
+            assert_eq!(w.on_sample(&sample(sequence, t, force_n), t), None);
+        }
+        // One calm period, then 200 ms of silence, still fresh.
+        let asked = t + 200 * MS;
+        assert_eq!(
+            w.on_clear_request(Role::Controller, asked),
+            Err(ClearRefusal::DwellNotMet)
+        );
+        for sequence in 3..=4 {
+            t += 100 * MS;
+            assert_eq!(w.on_sample(&sample(sequence, t, 1.0), t), None);
+        }
+        // Calm samples over 300 ms now.
+        assert_eq!(w.on_clear_request(Role::Controller, t), Ok(()));
     }
 
     #[test]

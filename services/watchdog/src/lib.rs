@@ -40,7 +40,7 @@ use iceoryx2::prelude::*;
 
 use decision::{Limits, State, Trip, Watchdog};
 use liveness::Liveness;
-use stuck::LineKind;
+use stuck::{LineKind, Readings};
 
 /// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
 const MAX_WAIT: Duration = Duration::from_millis(50);
@@ -190,7 +190,10 @@ impl Watch {
                 format!("detangle-{}", Role::Sensor.name()),
                 check_every,
             )?,
-            line: LineKind::Unknown,
+            line: LineKind {
+                counted: false,
+                readings: Readings::Unknown,
+            },
             judged_ns: now,
             publish_every: Duration::from_secs_f64(1.0 / config.watchdog.publish_hz),
             check_every,
@@ -220,7 +223,7 @@ impl Watch {
         self.judge_samples();
         let line = self.watchdog.line_kind();
         if line != self.line {
-            if line == LineKind::Quiet {
+            if line.readings == Readings::Quiet && !line.counted {
                 tracing::warn!(
                     "the load cell repeats its readings and sends no counter: a frozen board cannot be told from a quiet one (a format with the board's counter can)"
                 );

@@ -7,18 +7,26 @@
 //!   so a counter that does not advance is a frozen board, at once.
 //! - **The last printed digit**, where the line is noisy at it: readings
 //!   exactly equal for `watchdog.stuck_after_ms` and
-//!   `watchdog.stuck_after_samples` are then a frozen amplifier. A quiet
-//!   board (a well-filtered HX711 printing two decimals over 2 mN of noise)
-//!   repeats its reading for ever at rest, and for seconds while a brush
-//!   slides through detangled hair, where the pull is friction and barely
-//!   changes; there, equal readings prove nothing, and the test by value is
-//!   off. A line is quiet once it has shown a run of equal readings longer
-//!   than the stuck window that ended in a change without having tripped
-//!   (a quiet board shows one at rest, before the first stroke), and it
-//!   stays quiet: brushing makes any line look noisy for a while.
+//!   `watchdog.stuck_after_samples` are then a frozen amplifier, counter or
+//!   not: a board can count on while its reading is frozen (a non-blocking
+//!   HX711 loop reprinting its cached value when the chip stops
+//!   converting). A quiet board (a well-filtered HX711 printing two
+//!   decimals over 2 mN of noise) repeats its reading for ever at rest, and
+//!   for seconds while a brush slides through detangled hair, where the
+//!   pull is friction and barely changes; there, equal readings prove
+//!   nothing, and the test by value is off. A line is quiet once it has
+//!   shown a run of equal readings longer than the stuck window that ended
+//!   in a change without having tripped (a quiet board shows one at rest,
+//!   before the first stroke), and it stays quiet: brushing makes any line
+//!   look noisy for a while.
 //!
 //! So a quiet line without a counter has no stuck test: the watchdog says so
 //! once, and the remedy is a board format with a counter.
+//!
+//! A test that starts on a line already frozen (a board frozen from
+//! power-up, or a watchdog restarted after it froze) has no evidence to
+//! trip on: it only knows that the line has not yet shown life. The
+//! watchdog grants nothing until it has ([`StuckTest::shown_life`]).
 
 use detangle_shared::messages::ForceSample;
 
@@ -38,21 +46,28 @@ struct Run {
 pub enum Frozen {
     /// The board's counter did not advance.
     Counter(u64),
-    /// The reading stayed at this value on a noisy line.
+    /// The reading stayed at this value on a line noisy at its last digit.
     Value(f64),
+}
+
+/// What the line's readings are known to be like, for the test by value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Readings {
+    /// Not enough seen yet.
+    Unknown,
+    /// Noisy at the last digit: judged by value.
+    Noisy,
+    /// Quiet: equal readings prove nothing, and are not judged.
+    Quiet,
 }
 
 /// What the line is known to be like.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LineKind {
-    /// Not enough seen yet.
-    Unknown,
+pub struct LineKind {
     /// It carries the board's counter.
-    Counted,
-    /// No counter, noisy at its last digit: judged by value.
-    Noisy,
-    /// No counter and quiet: no stuck test is possible.
-    Quiet,
+    pub counted: bool,
+    /// What its readings are like.
+    pub readings: Readings,
 }
 
 /// Follows the line for a frozen board.
@@ -61,13 +76,15 @@ pub struct StuckTest {
     after_ns: u64,
     after_samples: u64,
     last_counter: Option<u64>,
+    /// The counter has advanced since the test started.
+    counted_on: bool,
     run: Option<Run>,
     /// Samples in completed runs, up to [`HISTORY_SAMPLES`].
     history: u64,
     /// A run longer than the stuck window ended in a change without
     /// tripping: the line is quiet.
     quiet: bool,
-    /// What froze, until a sign of life.
+    /// What froze, until a sign of life of that kind.
     frozen: Option<Frozen>,
 }
 
@@ -79,6 +96,7 @@ impl StuckTest {
             after_ns,
             after_samples,
             last_counter: None,
+            counted_on: false,
             run: None,
             history: 0,
             quiet: false,
@@ -87,21 +105,31 @@ impl StuckTest {
     }
 
     /// What froze, from the moment it was found until the line showed life
-    /// again (the counter advanced, or the value changed).
+    /// of that kind again (the counter advanced, or the reading changed).
     pub fn frozen(&self) -> Option<Frozen> {
         self.frozen
     }
 
+    /// True once the line has shown life since the test started: its
+    /// counter advanced, or its reading changed (a run of equal readings
+    /// ended). A line frozen before the test started has not: a constant
+    /// is no sign of life, however calm it looks.
+    pub fn shown_life(&self) -> bool {
+        self.counted_on || self.history > 0
+    }
+
     /// What the line is known to be like.
     pub fn kind(&self) -> LineKind {
-        if self.last_counter.is_some() {
-            LineKind::Counted
-        } else if self.quiet {
-            LineKind::Quiet
+        let readings = if self.quiet {
+            Readings::Quiet
         } else if self.history < HISTORY_SAMPLES {
-            LineKind::Unknown
+            Readings::Unknown
         } else {
-            LineKind::Noisy
+            Readings::Noisy
+        };
+        LineKind {
+            counted: self.last_counter.is_some(),
+            readings,
         }
     }
 
@@ -110,14 +138,19 @@ impl StuckTest {
         run.samples >= self.after_samples && at_ns.saturating_sub(run.since_ns) >= self.after_ns
     }
 
-    /// Takes one valid sample read at `at_ns`; true if it shows the line frozen.
+    /// Takes one valid sample read at `at_ns`; true if it shows the line
+    /// frozen: its counter standing, or its reading unchanged for the stuck
+    /// window on a noisy line (with a counter or without).
     pub fn observe(&mut self, sample: &ForceSample, at_ns: u64) -> bool {
         let force_n = sample.force_n;
         let counter =
             (sample.device_counter != ForceSample::NO_COUNTER).then_some(sample.device_counter);
         let counter_stuck = counter.is_some() && self.last_counter == counter;
         if counter.is_some() && !counter_stuck {
-            self.frozen = None;
+            self.counted_on |= self.last_counter.is_some();
+            if matches!(self.frozen, Some(Frozen::Counter(_))) {
+                self.frozen = None;
+            }
         }
         if counter.is_some() {
             self.last_counter = counter;
@@ -133,9 +166,9 @@ impl StuckTest {
                     self.history = (self.history + run.samples).min(HISTORY_SAMPLES);
                     let tripped = matches!(self.frozen, Some(Frozen::Value(_)));
                     self.quiet |= !tripped && self.outlasts_the_window(&run, at_ns);
-                }
-                if counter.is_none() {
-                    self.frozen = None;
+                    if tripped {
+                        self.frozen = None;
+                    }
                 }
                 self.run = Some(Run {
                     value: force_n,
@@ -149,7 +182,7 @@ impl StuckTest {
             self.frozen = counter.map(Frozen::Counter);
             return true;
         }
-        if value_stuck && self.kind() == LineKind::Noisy {
+        if value_stuck && self.kind().readings == Readings::Noisy {
             self.frozen = Some(Frozen::Value(force_n));
             return true;
         }
@@ -198,15 +231,15 @@ mod tests {
         let mut t = 0;
         let noisy = |i: u64| (1.0 + 0.001 * (i % 7) as f64, NONE);
         assert_eq!(feed(&mut test, &mut t, 500, noisy), None);
-        assert_eq!(test.kind(), LineKind::Noisy);
+        assert_eq!(test.kind().readings, Readings::Noisy);
         // Frozen at 1.234: the first equal reading starts the run.
         assert_eq!(feed(&mut test, &mut t, 200, |_| (1.234, NONE)), Some(100));
         assert_eq!(test.frozen(), Some(Frozen::Value(1.234)));
         assert_eq!(feed(&mut test, &mut t, 1, |_| (1.235, NONE)), None);
         assert_eq!(test.frozen(), None, "a change is a sign of life");
         assert_eq!(
-            test.kind(),
-            LineKind::Noisy,
+            test.kind().readings,
+            Readings::Noisy,
             "a frozen run is no sign of a quiet line"
         );
         assert_eq!(feed(&mut test, &mut t, 200, |_| (2.0, NONE)), Some(100));
@@ -220,8 +253,8 @@ mod tests {
         let mut t = 0;
         assert_eq!(feed(&mut test, &mut t, 20_000, |_| (0.0, NONE)), None);
         assert_eq!(
-            test.kind(),
-            LineKind::Unknown,
+            test.kind().readings,
+            Readings::Unknown,
             "a run still going is no history"
         );
         let stroke = |i: u64| {
@@ -238,7 +271,7 @@ mod tests {
             assert_eq!(feed(&mut test, &mut t, 3100, stroke), None);
             assert_eq!(feed(&mut test, &mut t, 5000, |_| (0.0, NONE)), None);
         }
-        assert_eq!(test.kind(), LineKind::Quiet);
+        assert_eq!(test.kind().readings, Readings::Quiet);
     }
 
     #[test]
@@ -247,10 +280,75 @@ mod tests {
         let mut t = 0;
         // A quiet board with a counter: equal readings are fine while it counts.
         assert_eq!(feed(&mut test, &mut t, 1000, |i| (0.0, i)), None);
-        assert_eq!(test.kind(), LineKind::Counted);
+        assert!(test.kind().counted);
         assert_eq!(feed(&mut test, &mut t, 3, |_| (0.0, 999)), Some(0));
         assert_eq!(test.frozen(), Some(Frozen::Counter(999)));
         assert_eq!(feed(&mut test, &mut t, 1, |_| (0.0, 1000)), None);
         assert_eq!(test.frozen(), None, "counting again");
+    }
+
+    #[test]
+    fn a_counted_noisy_line_whose_reading_freezes_trips_while_the_counter_counts() {
+        // A non-blocking HX711 loop: the MCU counts on, reprinting the last
+        // conversion once the chip stops converting.
+        let mut test = StuckTest::new(100 * MS, 5);
+        let mut t = 0;
+        let noisy = |i: u64| (1.0 + 0.001 * (i % 7) as f64, i);
+        assert_eq!(feed(&mut test, &mut t, 500, noisy), None);
+        let frozen = |i: u64| (1.234, 500 + i);
+        assert_eq!(feed(&mut test, &mut t, 200, frozen), Some(100));
+        assert_eq!(test.frozen(), Some(Frozen::Value(1.234)));
+        assert_eq!(
+            feed(&mut test, &mut t, 1, |_| (1.234, 700)),
+            Some(0),
+            "the counter counting on is no sign of life of the reading"
+        );
+        assert_eq!(feed(&mut test, &mut t, 1, |_| (1.235, 701)), None);
+        assert_eq!(test.frozen(), None, "converting again");
+    }
+
+    #[test]
+    fn a_quiet_counted_line_is_not_judged_by_its_value() {
+        // The quiet board of the test above, with its counter.
+        let mut test = StuckTest::new(100 * MS, 5);
+        let mut t = 0;
+        let mut n = 0;
+        let mut counted = |force_n: f64| {
+            n += 1;
+            (force_n, n)
+        };
+        for _ in 0..20 {
+            for _ in 0..5000 {
+                let (f, c) = counted(0.0);
+                assert_eq!(feed(&mut test, &mut t, 1, |_| (f, c)), None);
+            }
+            for i in 0..3100 {
+                let f = if i < 3000 {
+                    0.33
+                } else {
+                    0.30 + 0.01 * (i % 3) as f64
+                };
+                let (f, c) = counted(f);
+                assert_eq!(feed(&mut test, &mut t, 1, |_| (f, c)), None);
+            }
+        }
+    }
+
+    #[test]
+    fn a_line_has_shown_life_once_it_counted_or_changed_since_the_start() {
+        // Frozen before the test started: one line repeated, counter and all.
+        let mut test = StuckTest::new(100 * MS, 5);
+        let mut t = 0;
+        assert_eq!(feed(&mut test, &mut t, 5000, |_| (1.234, NONE)), None);
+        assert!(!test.shown_life(), "a constant is no sign of life");
+        assert_eq!(feed(&mut test, &mut t, 1, |_| (1.235, NONE)), None);
+        assert!(test.shown_life());
+
+        // A quiet board with a counter at rest: its counter is its life.
+        let mut test = StuckTest::new(100 * MS, 5);
+        assert_eq!(feed(&mut test, &mut t, 1, |_| (0.0, 7)), None);
+        assert!(!test.shown_life(), "one count is no advance");
+        assert_eq!(feed(&mut test, &mut t, 1, |_| (0.0, 8)), None);
+        assert!(test.shown_life());
     }
 }

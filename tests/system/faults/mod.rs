@@ -12,6 +12,8 @@
 //! bounds are distances: how far the arm may go, at the stroke's feed,
 //! before the fault is noticed, plus the firmware's braking.
 
+mod evidence;
+
 use std::time::Duration;
 
 use detangle_shared::Config;
