@@ -15,15 +15,14 @@ use detangle_shared::messages::{
 };
 
 use super::{FIRMWARE_CLEARANCE_MM, rig_command};
-use crate::util::{self, Harness, Row, bin_dir, last_motion, now_ns, read_record, run_dir};
+use crate::util::{
+    self, FIRMWARE_MARGIN_MM, Harness, Row, bin_dir, braking_mm, last_motion, now_ns, read_record,
+    run_dir, travel,
+};
 
 /// How long a restarted watchdog is watched on a frozen line: the issue's
 /// 25 s, in which the arm made 112 jogs.
 const WATCHED: Duration = Duration::from_secs(25);
-/// How long the firmware takes to brake to rest after a stop byte, with
-/// room for its slow clock (the fault suite's own allowance).
-const SETTLED_NS: u64 = 1_000_000_000;
-
 /// Waits for a stroke well clear of its end, so that the arm is at the
 /// stroke's feed when the fault comes.
 fn wait_for_a_stroke(h: &mut Harness) {
@@ -71,7 +70,7 @@ fn on_the_real_firmware_a_restarted_watchdog_grants_nothing_on_a_frozen_load_cel
     let Some(config) = util::firmware_config("frozen", &dir) else {
         return;
     };
-    let mut h = Harness::start(config, &dir);
+    let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
     wait_for_a_stroke(&mut h);
@@ -108,19 +107,25 @@ fn on_the_real_firmware_a_restarted_watchdog_grants_nothing_on_a_frozen_load_cel
     drop(rig);
     let (seen, leftovers) = h.shutdown();
     assert!(leftovers.is_clean(), "{leftovers:?}");
+    // From the stuck STOP to the end of the watch, the arm only brakes
+    // from the stroke's feed (the firmware's slow clock stretches that
+    // past the restart), and the bridge writes no jog line.
     let rows = read_record(&dir.join("rig-record.csv"));
-    let from = restarted_ns.max(latch.stamp.timestamp_ns + SETTLED_NS);
-    let jogs = lines_written(&rows, from, watched_ns);
-    let moved = last_motion(&rows, from, watched_ns);
+    let stopped_ns = latch.stamp.timestamp_ns;
+    let jogs = lines_written(&rows, stopped_ns, watched_ns);
+    let ran = travel(&rows, stopped_ns, watched_ns);
+    let speed = config.controller.feed_mm_per_min / 60.0;
+    let limit = braking_mm(speed, &config) + FIRMWARE_MARGIN_MM;
+    let at_rest_s = (last_motion(&rows, stopped_ns, watched_ns) - stopped_ns) as f64 / 1e9;
     eprintln!(
-        "restarted on a frozen line: {jogs} jog lines and the arm still over {:.1} s; refusals seen {:?}",
-        (watched_ns - from) as f64 / 1e9,
-        refusals.iter().find(|r| **r != ClearRefusal::None)
+        "restarted on a frozen line: {jogs} jog lines in {:.1} s after the restart; the arm ran \
+         {ran:.2} mm from the STOP (braking {limit:.2}), at rest {at_rest_s:.1} s after it",
+        (watched_ns - restarted_ns) as f64 / 1e9
     );
     assert_eq!(jogs, 0, "jog lines went out on a frozen load cell");
-    assert_eq!(
-        moved, from,
-        "the arm moved at {moved} on a frozen load cell"
+    assert!(
+        ran <= limit,
+        "the arm ran {ran:.2} mm after the STOP on a frozen load cell (braking {limit:.2})"
     );
     assert!(
         seen.reports
@@ -230,8 +235,14 @@ fn on_the_real_firmware_a_stopped_withdrawal_is_not_tried_again_after_a_restart(
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
     wait_for_a_stroke(&mut h);
-    // Down in the hair, between the root and the free end, where a snag holds.
-    h.pump_for(Duration::from_millis(300));
+    // Well down in the hair, below the root, where a snag holds.
+    let top_mm = h.seen.arm.map_or(0.0, |a| a.z_mm);
+    assert!(
+        h.pump_until(Duration::from_secs(60), |s| s.stroking()
+            && s.arm.is_some_and(|a| a.z_mm < top_mm - 10.0)),
+        "the stroke did not go down into the hair; logs in {}",
+        dir.display()
+    );
     let stops = h.seen.stops.len();
     let spike_n = config.session.pain_threshold_n * 1.5;
     ipc::send(
