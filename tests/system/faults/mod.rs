@@ -12,6 +12,8 @@
 //! bounds are distances: how far the arm may go, at the stroke's feed,
 //! before the fault is noticed, plus the firmware's braking.
 
+mod arm_stop;
+mod evidence;
 mod owners;
 
 use std::time::Duration;
@@ -25,8 +27,6 @@ use detangle_shared::messages::{
 use nix::sys::signal::Signal;
 
 use detangle::operate::Start;
-
-mod arm_stop;
 
 use crate::util::{
     self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
