@@ -5,6 +5,7 @@
 //! A service depends on this crate and on its own libraries, never on another
 //! service, so that what crosses a process boundary is defined exactly once.
 
+pub mod braking;
 pub mod clock;
 pub mod config;
 pub mod file_start;

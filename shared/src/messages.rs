@@ -589,7 +589,7 @@ pub struct StopReport {
 /// injection and the latency benchmark. Real hardware never listens to this.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v4.LineFault")]
+#[type_name("detangle.v5.LineFault")]
 pub enum LineFault {
     /// One sample of `force_n` (above F_T to trip a STOP).
     Spike,
@@ -625,18 +625,28 @@ pub enum LineFault {
     /// the rig's model of GRBL raises `ALARM:1`. grbl-sim has no switches
     /// and ignores it.
     LimitSwitch,
+    /// The next time the brush moves in X while in the hair, a lock of
+    /// hair hooks on its tines where it is: from then on each millimetre
+    /// of X travel away from there stretches the lock, anchored at its
+    /// root, and pulls `force_n` newtons harder (N/mm), whichever way the
+    /// brush goes; Z travel slides the tines along the lock and changes
+    /// nothing. It lets go only when the brush comes back to where it
+    /// hooked. For the system tests of the motions that sweep X through
+    /// the hair (docs/rig.md).
+    Hook,
 }
 
 /// A fault for the rig to inject now.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
-#[type_name("detangle.v5.RigCommand")]
+#[type_name("detangle.v6.RigCommand")]
 pub struct RigCommand {
     /// Stamped when sent.
     pub stamp: Stamp,
     /// Which fault.
     pub fault: LineFault,
-    /// The spike's, the load's or the snag's force, newtons.
+    /// The spike's, the load's or the snag's force, newtons (a hook's
+    /// stiffness, newtons per millimetre).
     pub force_n: f64,
     /// How long a stuck value, silence, garbage, unplug or malformed input
     /// lasts, milliseconds.

@@ -17,6 +17,7 @@ use detangle_arm::grbl::{
 };
 use detangle_arm::link::{Link, LinkError};
 use detangle_shared::Config;
+use detangle_shared::braking;
 use detangle_shared::config::ArmConfig;
 use detangle_shared::messages::{ArmPhase, ArmState};
 
@@ -28,10 +29,6 @@ const ANSWER: Duration = Duration::from_secs(3);
 /// How long the line is listened to after it opens, for a board that
 /// resets (and prints its banner) when its port opens.
 const ON_OPEN: Duration = Duration::from_millis(300);
-
-/// The fraction of a second GRBL runs at full speed after a stop byte (its
-/// step segment buffer), shortest and longest: docs/firmware.md.
-pub const RUN_ON_S: (f64, f64) = (0.040, 0.050);
 
 /// What the board said.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -352,10 +349,14 @@ fn max_rates(board: &Board, needs: &Needs) -> Item {
 
 /// How far GRBL runs after a stop byte from `speed` mm/s at `accel` mm/s²:
 /// its step segment buffer at full speed, then braking,
-/// `v · (40–50 ms) + v² / 2a`, shortest and longest, millimetres.
+/// `v · (40–50 ms) + v² / 2a`, shortest and longest, millimetres
+/// ([`braking::stop_distance_mm`] at each end of [`braking::RUN_ON_S`]).
 pub fn stop_distance_mm(speed: f64, accel: f64) -> (f64, f64) {
-    let braking = speed * speed / (2.0 * accel);
-    (speed * RUN_ON_S.0 + braking, speed * RUN_ON_S.1 + braking)
+    let (short, long) = braking::RUN_ON_S;
+    (
+        braking::stop_distance_mm(speed, accel, short),
+        braking::stop_distance_mm(speed, accel, long),
+    )
 }
 
 /// The fastest speed GRBL reaches with `blocks` segments of `segment_mm`

@@ -9,6 +9,7 @@ use std::time::Duration;
 use detangle::launch::{self, Leftovers, System};
 use detangle::operate::Start;
 use detangle_shared::Config;
+use detangle_shared::braking;
 use detangle_shared::clock;
 use detangle_shared::config::Strategy;
 use detangle_shared::ipc::{self, Service};
@@ -379,8 +380,8 @@ pub fn travel(rows: &[Row], from: u64, to: u64) -> f64 {
 
 /// How long GRBL 1.1h runs on at full speed after a stop byte before it
 /// decelerates (its step segment buffer: 40–50 ms, measured on the
-/// firmware, and the rig's model does the same), seconds.
-pub const GRBL_HOLD_DELAY_S: f64 = 0.05;
+/// firmware, and the rig's model does the same), seconds: the longest.
+pub const GRBL_HOLD_DELAY_S: f64 = braking::RUN_ON_S.1;
 /// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
 pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
 
@@ -388,7 +389,7 @@ pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
 /// stop byte from `speed` mm/s: at full speed through its segment buffer,
 /// then braking at `$120`…
 pub fn braking_mm(speed: f64, config: &Config) -> f64 {
-    speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
+    braking::stop_distance_mm(speed, config.rig.accel_mm_per_s2, GRBL_HOLD_DELAY_S)
 }
 
 /// Session `id` in `phase`, as the controller publishes it.

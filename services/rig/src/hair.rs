@@ -31,10 +31,14 @@
 //!   (`LineFault::Snag`): then the next rest in the hair catches, and the
 //!   brush is held there, pulling harder the further down it goes, until it
 //!   backs up out of the tangle or leaves the hair in X.
+//! - Hook: a lock of hair caught on the tines as the brush moves in X in
+//!   the hair (`LineFault::Hook`, [`crate::hook`]): each millimetre of X
+//!   travel from there pulls harder, until a person frees the brush.
 
 use detangle_shared::Config;
 use detangle_shared::config::Wig;
 
+use crate::hook::Hook;
 use crate::noise::Noise;
 
 /// Bins along the hair's length.
@@ -121,6 +125,7 @@ pub struct Hair {
     noise: Noise,
     noise_n: f64,
     snag: Option<Snag>,
+    hook: Hook,
 }
 
 /// An injected snag (`LineFault::Snag`): a tangle that holds a brush that
@@ -218,6 +223,7 @@ impl Hair {
             noise: Noise::new(rig.seed),
             noise_n: rig.noise_n,
             snag: None,
+            hook: Hook::None,
         }
     }
 
@@ -244,6 +250,19 @@ impl Hair {
         }
     }
 
+    /// Arms a hook of `n_per_mm` newtons per millimetre (`LineFault::Hook`),
+    /// in place of any before: the next move in X with the brush in the
+    /// hair catches it (see [`crate::hook`]). 0 or less removes it.
+    pub fn arm_hook(&mut self, n_per_mm: f64) {
+        self.hook = Hook::armed(n_per_mm);
+    }
+
+    /// True while a hooked lock holds the brush, so that whoever armed one
+    /// on several hairs can keep it on the one that caught.
+    pub fn hook_caught(&self) -> bool {
+        self.hook.is_caught()
+    }
+
     /// True while a snag holds the brush, so that whoever armed one on
     /// several hairs can keep it on the one that caught.
     pub fn snag_caught(&self) -> bool {
@@ -267,6 +286,10 @@ impl Hair {
             return;
         };
         self.follow_snag(x_mm == last_x && z_mm == last_z, dt_s);
+        let height = self.fraction(z_mm);
+        let between = 0.0 < height && height < 1.0;
+        let engaged = last_x.max(x_mm) >= self.in_hair_x_mm;
+        self.hook.follow(last_x, x_mm, engaged && between);
         if dt_s > 0.0 {
             self.speed_mm_s = (z_mm - last_z).abs() / dt_s;
         }
@@ -292,7 +315,7 @@ impl Hair {
     }
 
     /// The pull on the brush now, newtons, without noise: the hair's, and a
-    /// caught snag's on top of it.
+    /// caught snag's and a caught hook's on top of it.
     pub fn force_n(&self) -> f64 {
         let hair = if self.stroking {
             let jam = (self.load / JAM_LOAD).powi(JAM_POWER);
@@ -301,7 +324,8 @@ impl Hair {
         } else {
             0.0
         };
-        hair + self.snag_pull_n()
+        let hooked = self.brush.map_or(0.0, |(x, _)| self.hook.pull_n(x));
+        hair + self.snag_pull_n() + hooked
     }
 
     /// A caught snag's pull: `force_n` where it caught, less
@@ -792,6 +816,44 @@ mod tests {
         }
         both([&mut hair, &mut plain], x, 115.0);
         assert_eq!(hair.force_n(), SNAG_N + 5.0 * SNAG_STIFFNESS_N_PER_MM);
+    }
+
+    #[test]
+    fn a_hook_catches_as_the_brush_moves_in_x_in_the_hair_and_pulls_with_the_travel() {
+        let config = quiet();
+        let x = config.arm.engage_x_mm;
+        let mut hair = Hair::new(config.wig(), &config);
+        hair.arm_hook(1.5);
+        // The engage's last millimetre is in the hair: it catches there.
+        hair.advance(0.0, 150.0, 0.0);
+        hair.advance(x, 150.0, 0.01);
+        assert!(hair.hook_caught());
+        // Stroking down moves no X: it does not catch.
+        let mut hair = Hair::new(config.wig(), &config);
+        hair.advance(x, 150.0, 0.0);
+        hair.advance(x, 140.0, 0.01);
+        hair.advance(x, 140.0, 0.01);
+        hair.arm_hook(1.5);
+        hair.advance(x, 135.0, 0.01);
+        assert!(!hair.hook_caught());
+        // Retracting in X from where it stopped: each millimetre pulls 1.5 N
+        // harder, in the hair and out of it.
+        let resting = {
+            hair.advance(x, 135.0, 0.01);
+            hair.force_n()
+        };
+        for back in 1..=20 {
+            hair.advance(x - f64::from(back), 135.0, 0.01);
+            let pull = hair.force_n() - resting;
+            assert!((pull - 1.5 * f64::from(back)).abs() < 1e-9, "{pull} at {back} mm");
+        }
+        assert!(hair.hook_caught());
+        // Up or down in Z changes nothing; freed by hand, it pulls nothing.
+        let at = hair.force_n();
+        hair.advance(x - 20.0, 140.0, 0.01);
+        assert_eq!(hair.force_n(), at);
+        hair.arm_hook(0.0);
+        assert_eq!(hair.force_n(), 0.0);
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod gcode;
 pub mod grbl;
 pub mod hair;
 pub mod homing;
+pub mod hook;
 pub mod loadcell;
 pub mod motion;
 pub mod noise;

@@ -113,6 +113,12 @@ pub enum Fault {
     },
     /// A change of the arm's limit pin: the arm's controller takes it.
     LimitSwitch,
+    /// A hook in the hair, armed now: the next move in X with the brush in
+    /// the hair hooks a lock on it (`Hair::arm_hook`, [`crate::hook`]).
+    Hook {
+        /// How much harder the lock pulls per millimetre of X travel, newtons per millimetre.
+        n_per_mm: f64,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -145,13 +151,16 @@ impl From<&RigCommand> for Fault {
             },
             LineFault::HangWig => Fault::HangWig { wig: command.wig },
             LineFault::LimitSwitch => Fault::LimitSwitch,
+            LineFault::Hook => Fault::Hook {
+                n_per_mm: command.force_n,
+            },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
 /// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
-/// `snag 6`, `hang-wig 3`, `limit-switch`.
+/// `snag 6`, `hang-wig 3`, `limit-switch`, `hook 1.5`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -167,6 +176,7 @@ impl fmt::Display for Fault {
             Fault::Snag { force_n } => write!(f, "snag {force_n}"),
             Fault::HangWig { wig } => write!(f, "hang-wig {wig}"),
             Fault::LimitSwitch => write!(f, "limit-switch"),
+            Fault::Hook { n_per_mm } => write!(f, "hook {n_per_mm}"),
         }
     }
 }
@@ -380,6 +390,7 @@ impl Firmware {
         self.active = Some(match fault {
             Fault::Unplug { .. }
             | Fault::Snag { .. }
+            | Fault::Hook { .. }
             | Fault::HangWig { .. }
             | Fault::LimitSwitch => return,
             Fault::Load { force_n } => {

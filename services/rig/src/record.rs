@@ -13,7 +13,8 @@
 //! - `force`: the hair's pull crossing 1 N, detail `up` or `down`.
 //! - `fault`: an injected load-cell fault starting, detail `spike <force_n>`
 //!   (newtons), `stuck <ms>`, `silence <ms>`, `garbage <ms>`, `unplug <ms>`,
-//!   `malformed <kind> <ms>`, `load <force_n>` or `snag <force_n>`.
+//!   `malformed <kind> <ms>`, `load <force_n>`, `snag <force_n>` or
+//!   `hook <n_per_mm>`.
 //! - `spike`: the spike's sample written to the load cell's terminal,
 //!   stamped just before the write; detail is its force in newtons.
 //!   With the next `rt` row it gives the rig-to-rig stop latency.

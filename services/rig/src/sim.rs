@@ -93,11 +93,15 @@ impl Head {
                 hair.arm_moving();
             }
         }
-        // A snag catches once: the section that caught it keeps it.
-        if self.brushed().snag_caught() {
-            for (i, (_, hair)) in self.sections.iter_mut().enumerate() {
-                if i != self.brushed {
+        // A snag or a hook catches once: the section that caught it keeps it.
+        let (snag, hook) = (self.brushed().snag_caught(), self.brushed().hook_caught());
+        for (i, (_, hair)) in self.sections.iter_mut().enumerate() {
+            if i != self.brushed {
+                if snag {
                     hair.arm_snag(0.0);
+                }
+                if hook {
+                    hair.arm_hook(0.0);
                 }
             }
         }
@@ -108,6 +112,14 @@ impl Head {
     fn snag(&mut self, force_n: f64) {
         for (_, hair) in &mut self.sections {
             hair.arm_snag(force_n);
+        }
+    }
+
+    /// Arms a hook of `n_per_mm` on every section, since the brush may
+    /// move in X in any of them; the first to catch it keeps it.
+    fn hook(&mut self, n_per_mm: f64) {
+        for (_, hair) in &mut self.sections {
+            hair.arm_hook(n_per_mm);
         }
     }
 
@@ -435,6 +447,7 @@ impl Sim {
                     self.unplug(t + u64::from(duration_ms) * 1_000_000)?
                 }
                 Fault::Snag { force_n } => self.head.snag(force_n),
+                Fault::Hook { n_per_mm } => self.head.hook(n_per_mm),
                 Fault::LimitSwitch => self.controller.limit_pin_changed(),
                 Fault::HangWig { wig } => match Head::hanging(&self.config, wig) {
                     Some(head) => self.head = head,
