@@ -100,6 +100,10 @@ mod tests {
         // One that brakes harder may go faster, up to the travel feed.
         let hard = hair_feed_mm_per_min(6000.0, 2000.0, 8000.0, 15000.0);
         assert!(hard > 6000.0 && hard < 15000.0, "{hard}");
-        assert_eq!(hair_feed_mm_per_min(6000.0, 2000.0, 1e6, 15000.0), 15000.0);
+        assert_eq!(hair_feed_mm_per_min(6000.0, 2000.0, 8000.0, 7000.0), 7000.0);
+        // However hard it brakes, the run-on alone may not pass the bound:
+        // 7.5 mm in 50 ms is 150 mm/s.
+        let instant = hair_feed_mm_per_min(6000.0, 2000.0, 1e9, 15000.0);
+        assert!((instant - 9000.0).abs() < 1.0, "{instant}");
     }
 }
