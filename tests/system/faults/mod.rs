@@ -29,6 +29,8 @@ use crate::util::{
     last_motion, now_ns, read_record, run_dir, travel,
 };
 
+mod sweep;
+
 /// Fault moments per process, on the model and on the firmware (whose
 /// sessions take about 2.5 times as long).
 const MOMENTS: usize = 10;
