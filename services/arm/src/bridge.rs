@@ -122,7 +122,7 @@ impl Bridge {
     pub fn new(config: &Config) -> Bridge {
         let arm = &config.arm;
         Bridge {
-            settings: MotionSettings::from(arm),
+            settings: MotionSettings::new(config),
             stop_byte: stop_byte(arm.stop_action),
             needs: Needs::from(config),
             board: Board::default(),
@@ -680,11 +680,13 @@ impl Bridge {
         }
         match self.board.check(&self.needs) {
             Ok(summary) => {
+                self.settings.on_board(summary.accel_mm_per_s2);
                 info!(
                     max_rate_mm_per_min = ?summary.max_rate_mm_per_min,
                     accel_mm_per_s2 = ?summary.accel_mm_per_s2,
                     travel_mm = ?summary.travel_mm,
                     braking_at_stroke_feed_mm = summary.braking_mm,
+                    hair_feed_mm_per_min = self.settings.hair_feed_mm_per_min,
                     "GRBL settings fit the configuration"
                 );
                 self.settings_fit(now_ns);
@@ -922,6 +924,13 @@ mod tests {
         "ok",
     ];
 
+    /// The motion settings the bridge plans with once it has read [`SETTINGS`].
+    fn board_settings(config: &Config) -> MotionSettings {
+        let mut settings = MotionSettings::new(config);
+        settings.on_board([2000.0; 3]);
+        settings
+    }
+
     /// A line just opened to an idle arm: the wake-up answered, the
     /// settings asked for; the watchdog heard and not latched.
     fn opened(stop_action: StopAction) -> Bridge {
@@ -1139,7 +1148,7 @@ mod tests {
             }
             let expected: Vec<String> = MotionPlan::new(
                 &command(7, MotionKind::Stroke),
-                &MotionSettings::from(&ArmConfig::default()),
+                &board_settings(&Config::default()),
                 &Position::default(),
             )
             .unwrap()
@@ -1182,13 +1191,13 @@ mod tests {
         let engage = pump(&mut bridge, 13);
         assert_eq!(
             engage,
-            ["$J=G90 X5.000 F15000.000", "$J=G90 X10.000 F15000.000"]
+            ["$J=G90 X5.000 F6000.000", "$J=G90 X10.000 F6000.000"]
         );
         bridge.on_line("ok", 14);
         bridge.on_line("ok", 14);
         // Blending through X5 without stopping there: the next segment goes out.
         bridge.on_line(&at("Jog", 6.2), 15);
-        assert_eq!(pump(&mut bridge, 15), ["$J=G90 X15.000 F15000.000"]);
+        assert_eq!(pump(&mut bridge, 15), ["$J=G90 X15.000 F6000.000"]);
         for (x, next) in [(12.0, "X20"), (17.5, "X25"), (21.0, "X30"), (26.0, "Z15")] {
             bridge.on_line("ok", 16);
             bridge.on_line(&at("Jog", x), 16);
@@ -1233,7 +1242,7 @@ mod tests {
         assert_eq!(
             arm.received,
             [
-                "$J=G90 X0.000 F15000.000",
+                "$J=G90 X0.000 F6000.000",
                 "$J=G90 Y0.000 Z5.000 F15000.000",
                 "$J=G90 Y0.000 Z10.000 F15000.000",
                 "$J=G90 Y0.000 Z15.000 F15000.000",
@@ -1873,7 +1882,7 @@ mod tests {
         assert_eq!(bridge.phase(), ArmPhase::Approaching);
         assert_eq!(
             pump(&mut bridge, 13),
-            ["$J=G90 X5.000 F15000.000", "$J=G90 X10.000 F15000.000"]
+            ["$J=G90 X5.000 F6000.000", "$J=G90 X10.000 F6000.000"]
         );
     }
 
@@ -2074,7 +2083,7 @@ mod tests {
         let mut bridge = connected(StopAction::FeedHold);
         start(&mut bridge, 2, MotionKind::Retract, 10);
         bridge.on_line(IDLE, 11);
-        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F15000.000"]);
+        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F6000.000"]);
         // Its `ok` arrives garbled.
         bridge.on_line("oP", 12);
         bridge.on_line(IDLE, 13);

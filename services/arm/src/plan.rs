@@ -10,11 +10,19 @@
 //! plans the last block it holds to end at rest, so the arm stops within
 //! it whatever the feed.
 //!
+//! Every move in X, into the hair, out of it or with the brush able to
+//! reach it, runs at the hair feed ([`MotionSettings::hair_feed_mm_per_min`]):
+//! the fastest whose stop distance on the firmware is within the stroke's
+//! own, so that a STOP during the engage or a disengage lets the brush run
+//! no further through the hair than a STOP mid-stroke does. Only the travel
+//! at X = 0, clear of the hair, runs at the travel feed.
+//!
 //! A jog is done once the reported position has passed its target along
 //! the jog's own direction: collinear segments blend at their junctions, so
 //! a moving arm never reports a segment's exact target.
 
-use detangle_shared::config::ArmConfig;
+use detangle_shared::Config;
+use detangle_shared::braking;
 use detangle_shared::messages::{ArmPhase, MotionKind, StrokeCommand};
 
 use crate::grbl::{Position, jog_line};
@@ -22,11 +30,18 @@ use crate::grbl::{Position, jog_line};
 /// How close the reported position must come to a jog's target for the jog to count as done, millimetres.
 pub const REACHED_MM: f64 = 0.05;
 
-/// The parts of the arm's configuration that shape a motion.
+/// The parts of the arm's configuration, and of the board's settings, that
+/// shape a motion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotionSettings {
-    /// Feed for moves clear of the hair, millimetres per minute.
+    /// Feed for moves clear of the hair (at X = 0), millimetres per minute.
     pub travel_feed_mm_per_min: f64,
+    /// The stroke's feed (`controller.feed_mm_per_min`), millimetres per
+    /// minute: its stop distance is the bound of every move in the hair.
+    pub stroke_feed_mm_per_min: f64,
+    /// Feed for every move in X, millimetres per minute: see
+    /// [`MotionSettings::on_board`].
+    pub hair_feed_mm_per_min: f64,
     /// X at which the brush is in the hair, millimetres.
     pub engage_x_mm: f64,
     /// Longest jog of any motion, millimetres.
@@ -37,15 +52,39 @@ pub struct MotionSettings {
     pub withdraw_feed_mm_per_min: f64,
 }
 
-impl From<&ArmConfig> for MotionSettings {
-    fn from(arm: &ArmConfig) -> Self {
+impl MotionSettings {
+    /// The settings `config` asks for, before the board has said how its
+    /// axes brake: until [`on_board`](Self::on_board), every move in X runs
+    /// at the withdrawal's feed, the one slow feed the configuration holds
+    /// safe in the hair. (The bridge takes no motion before the board's
+    /// `$$` was read, so this is never the feed of a motion it runs.)
+    pub fn new(config: &Config) -> MotionSettings {
+        let arm = &config.arm;
         MotionSettings {
             travel_feed_mm_per_min: arm.travel_feed_mm_per_min,
+            stroke_feed_mm_per_min: config.controller.feed_mm_per_min,
+            hair_feed_mm_per_min: arm.withdraw_feed_mm_per_min,
             engage_x_mm: arm.engage_x_mm,
             segment_mm: arm.segment_mm,
             withdraw_back_mm: arm.withdraw_back_mm,
             withdraw_feed_mm_per_min: arm.withdraw_feed_mm_per_min,
         }
+    }
+
+    /// Takes in the board's accelerations (`$120`–`$122`, mm/s², X Y Z) and
+    /// derives the hair feed from them: the fastest feed whose stop distance
+    /// on X ([`braking::hair_feed_mm_per_min`], `v · 50 ms + v² / 2a` at
+    /// `$120`) is within the stroke's on Z (the stroke's feed at `$122`),
+    /// and never faster than the travel feed. With X and Z alike that is
+    /// the stroke's feed: 6000 mm/min, 7.5 mm of stop at 2000 mm/s², where
+    /// the travel feed's 15000 runs 25–28 mm.
+    pub fn on_board(&mut self, accel_mm_per_s2: [f64; 3]) {
+        self.hair_feed_mm_per_min = braking::hair_feed_mm_per_min(
+            self.stroke_feed_mm_per_min,
+            accel_mm_per_s2[2],
+            accel_mm_per_s2[0],
+            self.travel_feed_mm_per_min,
+        );
     }
 }
 
@@ -371,12 +410,13 @@ fn withdrawal_legs(at: Point, settings: &MotionSettings) -> Vec<Leg> {
     ]
 }
 
-/// The straight parts of a checked command, in order.
+/// The straight parts of a checked command, in order: every move in X at
+/// the hair feed, the travel (at X = 0) at the travel feed.
 fn legs(command: &StrokeCommand, settings: &MotionSettings) -> Vec<Leg> {
     let travel = settings.travel_feed_mm_per_min;
     let x = |x, phase| Leg {
         target: [Some(x), None, None],
-        feed_mm_per_min: travel,
+        feed_mm_per_min: settings.hair_feed_mm_per_min,
         phase,
     };
     if command.kind == MotionKind::Retract {
@@ -410,6 +450,8 @@ mod tests {
     fn settings() -> MotionSettings {
         MotionSettings {
             travel_feed_mm_per_min: 15000.0,
+            stroke_feed_mm_per_min: 6000.0,
+            hair_feed_mm_per_min: 6000.0,
             engage_x_mm: 30.0,
             segment_mm: 5.0,
             withdraw_back_mm: 10.0,
@@ -446,17 +488,17 @@ mod tests {
         // The arm already clear of the hair, at the start height.
         let plan = plan(MotionKind::Stroke, 120.0, 5.0, at(0.0, 0.0, 120.0));
         let mut expected = vec![
-            "$J=G90 X0.000 F15000.000".to_string(),
+            "$J=G90 X0.000 F6000.000".to_string(),
             "$J=G90 Y0.000 Z120.000 F15000.000".into(),
         ];
         for x in [5, 10, 15, 20, 25, 30] {
-            expected.push(format!("$J=G90 X{x}.000 F15000.000"));
+            expected.push(format!("$J=G90 X{x}.000 F6000.000"));
         }
         for i in 1..=23 {
             expected.push(format!("$J=G90 Z{:.3} F6000.000", 120.0 - 5.0 * i as f64));
         }
         for x in [25, 20, 15, 10, 5, 0] {
-            expected.push(format!("$J=G90 X{x}.000 F15000.000"));
+            expected.push(format!("$J=G90 X{x}.000 F6000.000"));
         }
         assert_eq!(lines(&plan), expected);
         let phases: Vec<_> = plan.jogs().iter().map(|j| j.phase).collect();
@@ -527,12 +569,73 @@ mod tests {
     }
 
     #[test]
+    fn every_move_in_x_runs_at_the_hair_feed_and_only_the_travel_clear_of_it_faster() {
+        for (kind, from) in [
+            (MotionKind::Stroke, at(0.0, 0.0, 120.0)),
+            // A STOP left the brush in the hair: its way out is at the hair feed too.
+            (MotionKind::Stroke, at(30.0, 0.0, 80.0)),
+            (MotionKind::Park, at(30.0, 0.0, 80.0)),
+            (MotionKind::Retract, at(12.0, 40.0, 80.0)),
+        ] {
+            let mut command = command(kind, 150.0, 5.0);
+            command.y_mm = 40.0;
+            let plan = MotionPlan::new(&command, &settings(), &from).unwrap();
+            for jog in plan.jogs() {
+                if jog.axes[0] {
+                    assert_eq!(jog.feed_mm_per_min, 6000.0, "{kind:?}: {jog:?}");
+                } else if jog.feed_mm_per_min == 15000.0 {
+                    assert!(jog.from[0] == 0.0 && jog.to[0] == 0.0, "{kind:?}: {jog:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_hair_feed_stops_within_the_strokes_braking_on_the_boards_axes() {
+        let config = Config::default();
+        let stroke = config.controller.feed_mm_per_min;
+        let mut settings = MotionSettings::new(&config);
+        // Before the board has said how it brakes: the withdrawal's feed.
+        assert_eq!(
+            settings.hair_feed_mm_per_min,
+            config.arm.withdraw_feed_mm_per_min
+        );
+        let run_on = braking::RUN_ON_S.1;
+        for accel in [[2000.0; 3], [500.0, 2000.0, 2000.0], [8000.0, 2000.0, 1000.0]] {
+            settings.on_board(accel);
+            let feed = settings.hair_feed_mm_per_min;
+            let bound = braking::stop_distance_mm(stroke / 60.0, accel[2], run_on);
+            let stops = braking::stop_distance_mm(feed / 60.0, accel[0], run_on);
+            assert!(stops <= bound + 1e-9, "{accel:?}: {stops} mm > {bound} mm");
+            assert!(feed <= config.arm.travel_feed_mm_per_min);
+            let plan = MotionPlan::new(
+                &command(MotionKind::Stroke, 120.0, 5.0),
+                &settings,
+                &at(30.0, 0.0, 60.0),
+            )
+            .unwrap();
+            assert!(
+                plan.jogs()
+                    .iter()
+                    .filter(|j| j.axes[0])
+                    .all(|j| j.feed_mm_per_min == feed)
+            );
+        }
+        // X and Z alike: the stroke's own feed, where the travel feed's
+        // 15000 mm/min would run 28 mm after a stop byte.
+        settings.on_board([2000.0; 3]);
+        assert!((settings.hair_feed_mm_per_min - stroke).abs() < 1e-6);
+        let travel = braking::stop_distance_mm(250.0, 2000.0, run_on);
+        assert!((travel - 28.125).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_park_disengages_and_travels() {
         let plan = plan(MotionKind::Park, 150.0, 0.0, at(0.0, 0.0, 145.0));
         assert_eq!(
             lines(&plan),
             [
-                "$J=G90 X0.000 F15000.000",
+                "$J=G90 X0.000 F6000.000",
                 "$J=G90 Y0.000 Z150.000 F15000.000"
             ]
         );
@@ -562,7 +665,7 @@ mod tests {
     #[test]
     fn a_retract_only_disengages() {
         let plan = plan(MotionKind::Retract, 80.0, 80.0, at(4.0, 0.0, 60.0));
-        assert_eq!(lines(&plan), ["$J=G90 X0.000 F15000.000"]);
+        assert_eq!(lines(&plan), ["$J=G90 X0.000 F6000.000"]);
         assert_eq!(plan.phase(), ArmPhase::Retracting);
     }
 
@@ -633,7 +736,7 @@ mod tests {
         plan.observe(&at(12.3, 0.0, 20.0), None, false);
         assert_eq!(
             plan.first_unreached().unwrap().line(),
-            "$J=G90 X15.000 F15000.000"
+            "$J=G90 X15.000 F6000.000"
         );
         plan.observe(&at(30.0, 0.0, 16.2), None, false);
         assert_eq!(plan.phase(), ArmPhase::Stroking);

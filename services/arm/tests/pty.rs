@@ -403,7 +403,9 @@ fn the_stop_thread_stops_a_stroke_before_any_further_line() {
     assert_eq!(harness.last(), (ArmPhase::Idle, 0, StopCause::None));
 
     // A whole stroke: exactly the planned lines, never more than two blocks queued.
-    let settings = MotionSettings::from(&config.arm);
+    // As the bridge plans once the board's `$$` gave its accelerations.
+    let mut settings = MotionSettings::new(&config);
+    settings.on_board([config.rig.accel_mm_per_s2; 3]);
     let expected: Vec<String> = MotionPlan::new(&command(1), &settings, &Position::default())
         .unwrap()
         .jogs()
