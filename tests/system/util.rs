@@ -296,13 +296,17 @@ impl Observer {
             .any(|h| h.role == role && h.pid == pid)
     }
 
-    /// The latch intervals the watchdog published: (latched at, cleared at),
-    /// monotonic nanoseconds; `u64::MAX` while still latched.
+    /// The intervals in which the watchdog held the arm still: (latched
+    /// at, cleared at), monotonic nanoseconds, `u64::MAX` while still
+    /// latched. A leave to withdraw the brush ends one (the arm may move
+    /// under it) and the end of the leave, the STOP still latched, starts
+    /// the next.
     pub fn latches(&self) -> Vec<(u64, u64)> {
         let mut intervals = vec![];
         let mut open: Option<u64> = None;
         for state in &self.safety {
-            match (state.latched, open) {
+            let held = state.latched && !state.withdraw_allowed;
+            match (held, open) {
                 (true, None) => open = Some(state.stamp.timestamp_ns),
                 (false, Some(start)) => {
                     intervals.push((start, state.stamp.timestamp_ns));

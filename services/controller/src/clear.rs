@@ -1,31 +1,96 @@
-//! Clearing a STOP after a stroke: asking the watchdog to clear it until
-//! it does (the force must first stay calm for its dwell time), and
-//! withdrawing a brush snagged in the hair, whose pull keeps the clear away,
-//! under the watchdog's leave.
+//! Clearing a STOP after a stroke: taking the brush out of the hair first,
+//! under the watchdog's leave, wherever a STOP left it there, then asking
+//! the watchdog to clear the STOP until it does (the force must first stay
+//! calm for its dwell time).
+//!
+//! A brush stopped in the hair may be pulling (a snag, a lock hooked on its
+//! tines) or may start to as soon as it moves, whatever it pulls at rest.
+//! So it never leaves by a Park at travel feed: it is withdrawn slowly with
+//! the STOP latched, and the watchdog ends the withdrawal the moment the
+//! pull rises (docs/safety.md, "Motions in the hair").
 
 use std::time::{Duration, Instant};
 
 use detangle_shared::ipc;
 use detangle_shared::messages::{
-    ArmPhase, ClearRefusal, ClearRequest, MotionKind, Role, SessionOutcome,
+    ArmPhase, ArmState, ClearRefusal, ClearRequest, MotionKind, Role, SessionOutcome,
 };
 
 use crate::{Halt, MotionEnd, Session};
 
 /// How often a clear request is repeated while the watchdog refuses it.
 const CLEAR_RETRY: Duration = Duration::from_millis(100);
-/// How long the pull must have kept a clear away before the brush counts as
-/// snagged and is withdrawn: the arm has come to rest (braking takes well
-/// under a second) and the pull has settled, so that the withdrawal's
-/// "never rising" starts from a pull that is no longer changing.
-const SNAGGED_AFTER: Duration = Duration::from_secs(1);
+/// How long the arm must have stood still after a STOP before the brush is
+/// withdrawn: braking takes well under a second, and the pull then settles,
+/// so that the withdrawal's "never rising" starts from a pull that is no
+/// longer changing.
+const AT_REST_FOR: Duration = Duration::from_secs(1);
+/// The fewest fresh reports of the arm's position, all the same, that show
+/// it at rest: a firmware starved of the CPU answers no status query, so
+/// its pause in mid-braking does not pass for rest.
+const AT_REST_REPORTS: u32 = 20;
+/// X beyond which the brush counts as in the hair or able to reach it,
+/// millimetres: every move clear of the hair goes to X = 0 (and a jog
+/// counts as at its target within 0.05 mm).
+const CLEAR_X_MM: f64 = 0.05;
 /// How often a withdrawal the arm bridge refused (its stop thread had not
 /// yet seen the watchdog's leave) is asked again.
 const WITHDRAW_TRIES: u32 = 5;
 
+/// How a withdrawal under the watchdog's leave went.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Withdrawal {
+    /// The brush is out of the hair.
+    Done,
+    /// The watchdog gave no leave, for this reason (or did not answer):
+    /// nothing moved, and it may be asked again.
+    Refused(ClearRefusal),
+    /// The leave ended while the brush moved (the pull rose, or another
+    /// trip): it stays where it stopped.
+    Stopped,
+    /// SIGINT/SIGTERM arrived.
+    Interrupted,
+}
+
+/// Whether the arm has come to rest, from its fresh reports.
+#[derive(Debug, Default)]
+struct Stillness {
+    /// The last report's sequence number and position (X, Z).
+    last: Option<(u64, f64, f64)>,
+    /// Fresh reports of that same position since it was first reported.
+    same: u32,
+    /// When the position was first reported.
+    since: Option<Instant>,
+}
+
+impl Stillness {
+    fn observe(&mut self, arm: Option<ArmState>) {
+        let Some(arm) = arm else {
+            return;
+        };
+        match self.last {
+            Some((sequence, ..)) if sequence == arm.stamp.sequence => return,
+            Some((_, x, z)) if x == arm.x_mm && z == arm.z_mm => self.same += 1,
+            _ => {
+                self.same = 0;
+                self.since = Some(Instant::now());
+            }
+        }
+        self.last = Some((arm.stamp.sequence, arm.x_mm, arm.z_mm));
+    }
+
+    fn at_rest(&self) -> bool {
+        self.same >= AT_REST_REPORTS && self.since.is_some_and(|t| t.elapsed() >= AT_REST_FOR)
+    }
+}
+
 impl Session<'_> {
-    /// Waits until no STOP is latched and the arm bridge is idle, asking the
-    /// watchdog to clear its STOP meanwhile and repeating the request while
+    /// Waits until no STOP is latched and the arm bridge is idle. A brush
+    /// that a STOP left in the hair is first withdrawn under the watchdog's
+    /// leave, once the arm is at rest, whatever it pulls; no clear is asked
+    /// while it is in the hair, and a withdrawal that was stopped ends the
+    /// session with the STOP latched, for a person to free the brush. Then
+    /// the watchdog is asked to clear its STOP, the request repeated while
     /// it refuses (the force must first stay calm for the dwell time). A
     /// restarted watchdog starts latched and a dead one leaves the arm
     /// stopped, so both are waited out here. Gives up after
@@ -35,8 +100,8 @@ impl Session<'_> {
         let mut deadline = Instant::now() + timeout;
         let mut asked: Option<(u64, Instant)> = None;
         let mut refusal = ClearRefusal::None;
-        let mut withdrawn = false;
-        let mut too_high_since: Option<Instant> = None;
+        let mut withdrawal_refused: Option<(ClearRefusal, Instant)> = None;
+        let mut stillness = Stillness::default();
         loop {
             if self.idle_step() {
                 return Err(Halt::Interrupted);
@@ -53,24 +118,28 @@ impl Session<'_> {
                 );
                 return Err(Halt::Outcome(SessionOutcome::Stopped, why));
             }
-            if refusal != ClearRefusal::ForceTooHigh {
-                too_high_since = None;
-            } else if too_high_since.is_none() {
-                too_high_since = Some(Instant::now());
-            }
+            stillness.observe(self.view.arm);
+            let in_hair = self.view.arm.is_some_and(|a| a.x_mm > CLEAR_X_MM);
             let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
-            let snagged = too_high_since.is_some_and(|t| t.elapsed() >= SNAGGED_AFTER);
-            if latched && stopped && !withdrawn && snagged {
-                // Still pulling after the STOP: the brush is snagged, and no
-                // clear comes while it pulls. Withdrawn once, with leave.
-                withdrawn = true;
-                if self.withdraw() == MotionEnd::Interrupted {
-                    return Err(Halt::Interrupted);
+            let retry_due = withdrawal_refused.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY);
+            if latched && in_hair && stopped && stillness.at_rest() && retry_due {
+                match self.withdraw() {
+                    Withdrawal::Interrupted => return Err(Halt::Interrupted),
+                    Withdrawal::Stopped => {
+                        let why = "the withdrawal of the brush from the hair was stopped: it \
+                                   stays where it is, the STOP latched, until a person frees it";
+                        return Err(Halt::Outcome(SessionOutcome::Stopped, why.into()));
+                    }
+                    Withdrawal::Refused(reason) => {
+                        withdrawal_refused = Some((reason, Instant::now()));
+                    }
+                    Withdrawal::Done => {
+                        // The withdrawal takes its time; the wait for a clear starts again.
+                        deadline = Instant::now() + timeout;
+                        asked = None;
+                        continue;
+                    }
                 }
-                // The withdrawal takes its time; the wait for a clear starts again.
-                deadline = Instant::now() + timeout;
-                asked = None;
-                continue;
             }
             if let Some(safety) = self.view.safety
                 && asked.is_some_and(|(sequence, _)| safety.clear_request == sequence)
@@ -81,7 +150,17 @@ impl Session<'_> {
                 tracing::info!(reason = refusal.describe(), "clear refused; asking again");
             }
             if Instant::now() > deadline {
-                let why = if latched {
+                let why = if latched && in_hair {
+                    match withdrawal_refused {
+                        Some((reason, _)) => format!(
+                            "the watchdog would not let the brush be withdrawn from the hair: {}",
+                            reason.describe()
+                        ),
+                        None => "the arm did not come to rest in the hair after the STOP, so \
+                                 the brush was not withdrawn"
+                            .to_string(),
+                    }
+                } else if latched {
                     format!(
                         "the watchdog would not clear the STOP: {}",
                         refusal.describe()
@@ -93,27 +172,29 @@ impl Session<'_> {
                 };
                 return Err(Halt::Outcome(SessionOutcome::Stopped, why));
             }
-            if latched && asked.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY) {
+            // Never cleared with the brush in the hair: it comes out first.
+            if latched && !in_hair && asked.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY) {
                 asked = Some((self.ask_clear(false), Instant::now()));
             }
         }
     }
 
-    /// Asks the watchdog's leave to withdraw a snagged brush and, once
-    /// given, has the arm bridge back it out slowly while the STOP stays
-    /// latched. The watchdog ends the leave, with a STOP, if the pull rises.
-    fn withdraw(&mut self) -> MotionEnd {
+    /// Asks the watchdog's leave to withdraw the brush from the hair and,
+    /// once given, has the arm bridge back it out slowly while the STOP
+    /// stays latched. The watchdog ends the leave, with a STOP, if the pull
+    /// rises.
+    fn withdraw(&mut self) -> Withdrawal {
         let sequence = self.ask_clear(true);
         let asked = Instant::now();
         let answer = loop {
             if self.idle_step() {
-                return MotionEnd::Interrupted;
+                return Withdrawal::Interrupted;
             }
             match self.view.safety {
                 Some(s) if s.clear_request == sequence => break s,
                 _ if asked.elapsed() > CLEAR_RETRY * 10 => {
                     tracing::warn!("the watchdog did not answer the withdrawal request");
-                    return MotionEnd::Fault;
+                    return Withdrawal::Refused(ClearRefusal::None);
                 }
                 _ => {}
             }
@@ -121,11 +202,11 @@ impl Session<'_> {
         if !answer.withdraw_allowed {
             tracing::warn!(
                 reason = answer.clear_refusal.describe(),
-                "the watchdog refused to let the brush be withdrawn"
+                "the watchdog refused to let the brush be withdrawn; asking again"
             );
-            return MotionEnd::Stopped(answer.cause);
+            return Withdrawal::Refused(answer.clear_refusal);
         }
-        tracing::warn!("the brush is snagged: withdrawing it slowly while the STOP stays latched");
+        tracing::warn!("withdrawing the brush from the hair slowly while the STOP stays latched");
         let z = self.view.arm.map_or(0.0, |a| a.z_mm);
         let mut end = self.run_motion(MotionKind::Retract, z, z, true);
         for _ in 1..WITHDRAW_TRIES {
@@ -138,18 +219,24 @@ impl Session<'_> {
             end = self.run_motion(MotionKind::Retract, z, z, true);
         }
         match end {
-            MotionEnd::Done => tracing::info!("the brush is withdrawn"),
-            MotionEnd::Stopped(cause) => tracing::warn!(
-                cause = cause.describe(),
-                "the withdrawal was stopped; the brush stays where it is"
-            ),
-            MotionEnd::Fault | MotionEnd::Interrupted => {}
+            MotionEnd::Done => {
+                tracing::info!("the brush is withdrawn");
+                Withdrawal::Done
+            }
+            MotionEnd::Stopped(cause) => {
+                tracing::warn!(
+                    cause = cause.describe(),
+                    "the withdrawal was stopped; the brush stays where it is"
+                );
+                Withdrawal::Stopped
+            }
+            MotionEnd::Fault => Withdrawal::Stopped,
+            MotionEnd::Interrupted => Withdrawal::Interrupted,
         }
-        end
     }
 
     /// Asks the watchdog to clear its STOP, or with `withdraw` for leave to
-    /// withdraw a snagged brush while it stays latched; returns the
+    /// withdraw the brush from the hair while it stays latched; returns the
     /// request's sequence number, which the watchdog's answer names.
     fn ask_clear(&mut self, withdraw: bool) -> u64 {
         let stamp = self.clears.stamp();

@@ -294,8 +294,9 @@ impl Session<'_> {
                 MotionEnd::Fault => StrokeEnd::Fault,
             };
             // A stopped stroke pulls on while the arm brakes: its peak is
-            // read once the STOP has settled (the arm still, the watchdog
-            // cleared), the samples of the braking counted.
+            // read once the STOP has settled (the arm still, the brush
+            // withdrawn from the hair, the watchdog cleared), the samples of
+            // the braking and the withdrawal counted.
             let settled = match end {
                 StrokeEnd::Stopped(_) => self.settle(),
                 _ => Ok(()),
@@ -419,7 +420,11 @@ impl Session<'_> {
         }
     }
 
-    /// Pulls the brush out of the hair where it stands, before the next stroke.
+    /// Takes the brush to X = 0 where it stands, before the next stroke.
+    /// After a STOP in the hair, [`settle`](Self::settle) has withdrawn it
+    /// already, under the watchdog's leave, and this moves nothing; from
+    /// anywhere else its X move runs at the arm's hair feed, which stops
+    /// within the stroke's braking.
     fn retract(&mut self) -> Result<(), Halt> {
         let z = self
             .view
@@ -454,7 +459,10 @@ impl Session<'_> {
         let timeout = Duration::from_secs_f64(self.config().controller.motion_timeout_s);
         let stroke = self.motions.stamp().sequence as u32;
         self.view.update(&self.ports);
-        self.view.peak_n = f64::NEG_INFINITY;
+        if !withdrawal {
+            // A withdrawal's pull counts towards the stopped stroke's peak.
+            self.view.peak_n = f64::NEG_INFINITY;
+        }
         self.renew_lease(stroke, lease_ns);
         let command = StrokeCommand {
             stamp: self.commands.stamp(),

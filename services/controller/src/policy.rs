@@ -47,9 +47,10 @@ pub enum Recovery {
     Settle,
     /// Pull the brush out of the hair where it stands: it stopped inside
     /// the hair, and the next stroke or the park must not drag it through.
-    /// After a STOP the live controller has already waited for the clear
-    /// (it reads the peak only once the arm stands still), so a retract is
-    /// all that is left.
+    /// After a STOP the live controller has already withdrawn the brush
+    /// slowly under the watchdog's leave and waited for the clear (it reads
+    /// the peak only once the arm stands still), so the retract finds it
+    /// clear of the hair.
     Retract,
 }
 
