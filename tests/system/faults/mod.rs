@@ -527,8 +527,10 @@ fn line_faults_trip_the_right_stop_cause() {
                 "STOP {after_ms:.1} ms after the unplug, bound {bound_ms} ms"
             );
         }
+        // The brush is first withdrawn from the hair, slowly (40 mm at
+        // `arm.withdraw_feed_mm_per_min`: 8 s), then the STOP cleared.
         assert!(
-            h.pump_until(Duration::from_secs(10), |s| s
+            h.pump_until(Duration::from_secs(30), |s| s
                 .safety
                 .last()
                 .is_some_and(|s| !s.latched)),
