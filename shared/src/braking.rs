@@ -77,8 +77,11 @@ mod tests {
 
     #[test]
     fn the_fastest_speed_within_a_bound_inverts_the_stop_distance() {
-        for (speed, accel, run_on) in [(100.0, 2000.0, 0.05), (250.0, 500.0, 0.04), (3.0, 10.0, 0.0)]
-        {
+        for (speed, accel, run_on) in [
+            (100.0, 2000.0, 0.05),
+            (250.0, 500.0, 0.04),
+            (3.0, 10.0, 0.0),
+        ] {
             let bound = stop_distance_mm(speed, accel, run_on);
             let back = fastest_speed_within(bound, accel, run_on);
             assert!((back - speed).abs() < 1e-9, "{speed} -> {bound} -> {back}");

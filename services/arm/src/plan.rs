@@ -601,7 +601,11 @@ mod tests {
             config.arm.withdraw_feed_mm_per_min
         );
         let run_on = braking::RUN_ON_S.1;
-        for accel in [[2000.0; 3], [500.0, 2000.0, 2000.0], [8000.0, 2000.0, 1000.0]] {
+        for accel in [
+            [2000.0; 3],
+            [500.0, 2000.0, 2000.0],
+            [8000.0, 2000.0, 1000.0],
+        ] {
             settings.on_board(accel);
             let feed = settings.hair_feed_mm_per_min;
             let bound = braking::stop_distance_mm(stroke / 60.0, accel[2], run_on);

@@ -36,6 +36,10 @@ const CLEAR_X_MM: f64 = 0.05;
 /// How often a withdrawal the arm bridge refused (its stop thread had not
 /// yet seen the watchdog's leave) is asked again.
 const WITHDRAW_TRIES: u32 = 5;
+/// How many withdrawals may end with the brush still in the hair (the arm
+/// bridge stopped one on its own, for a silent watchdog) before the session
+/// gives up: each backs the brush up `arm.withdraw_back_mm` again.
+const WITHDRAWALS: u32 = 3;
 
 /// How a withdrawal under the watchdog's leave went.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,6 +106,7 @@ impl Session<'_> {
         let mut refusal = ClearRefusal::None;
         let mut withdrawal_refused: Option<(ClearRefusal, Instant)> = None;
         let mut stillness = Stillness::default();
+        let mut withdrawals = 0;
         loop {
             if self.idle_step() {
                 return Err(Halt::Interrupted);
@@ -123,6 +128,13 @@ impl Session<'_> {
             let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
             let retry_due = withdrawal_refused.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY);
             if latched && in_hair && stopped && stillness.at_rest() && retry_due {
+                if withdrawals == WITHDRAWALS {
+                    let why = format!(
+                        "{WITHDRAWALS} withdrawals left the brush in the hair: it stays where \
+                         it is, the STOP latched, until a person frees it"
+                    );
+                    return Err(Halt::Outcome(SessionOutcome::Stopped, why));
+                }
                 match self.withdraw() {
                     Withdrawal::Interrupted => return Err(Halt::Interrupted),
                     Withdrawal::Stopped => {
@@ -134,7 +146,12 @@ impl Session<'_> {
                         withdrawal_refused = Some((reason, Instant::now()));
                     }
                     Withdrawal::Done => {
-                        // The withdrawal takes its time; the wait for a clear starts again.
+                        // The withdrawal takes its time; the wait for a clear
+                        // starts again. (If the brush is still in the hair,
+                        // the arm bridge stopped it short: once at rest, it
+                        // is withdrawn again from there.)
+                        withdrawals += 1;
+                        stillness = Stillness::default();
                         deadline = Instant::now() + timeout;
                         asked = None;
                         continue;

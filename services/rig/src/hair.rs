@@ -845,7 +845,10 @@ mod tests {
         for back in 1..=20 {
             hair.advance(x - f64::from(back), 135.0, 0.01);
             let pull = hair.force_n() - resting;
-            assert!((pull - 1.5 * f64::from(back)).abs() < 1e-9, "{pull} at {back} mm");
+            assert!(
+                (pull - 1.5 * f64::from(back)).abs() < 1e-9,
+                "{pull} at {back} mm"
+            );
         }
         assert!(hair.hook_caught());
         // Up or down in Z changes nothing; freed by hand, it pulls nothing.

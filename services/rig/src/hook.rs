@@ -67,7 +67,10 @@ impl Hook {
     /// The lock's pull with the brush at `x_mm`, newtons.
     pub fn pull_n(&self, x_mm: f64) -> f64 {
         match *self {
-            Hook::Caught { n_per_mm, x_mm: hooked } => n_per_mm * (x_mm - hooked).abs(),
+            Hook::Caught {
+                n_per_mm,
+                x_mm: hooked,
+            } => n_per_mm * (x_mm - hooked).abs(),
             Hook::None | Hook::Armed { .. } => 0.0,
         }
     }

@@ -23,7 +23,7 @@ const HOOK_N_PER_MM: f64 = 1.0;
 /// left in the hair with the STOP latched for a person to free.
 #[test]
 fn on_the_real_firmware_a_brush_hooked_after_a_stop_pulls_no_more_than_f_t_and_the_strokes_braking()
- {
+{
     let _turn = util::one_at_a_time();
     let dir = run_dir("hook-grbl");
     let Some(mut config) = util::firmware_config("hook", &dir) else {
