@@ -68,7 +68,8 @@ struct Stillness {
 }
 
 impl Stillness {
-    fn observe(&mut self, arm: Option<ArmState>) {
+    /// Takes in the arm's latest report, as seen at `now`.
+    fn observe(&mut self, arm: Option<ArmState>, now: Instant) {
         let Some(arm) = arm else {
             return;
         };
@@ -77,14 +78,16 @@ impl Stillness {
             Some((_, x, z)) if x == arm.x_mm && z == arm.z_mm => self.same += 1,
             _ => {
                 self.same = 0;
-                self.since = Some(Instant::now());
+                self.since = Some(now);
             }
         }
         self.last = Some((arm.stamp.sequence, arm.x_mm, arm.z_mm));
     }
 
-    fn at_rest(&self) -> bool {
-        self.same >= AT_REST_REPORTS && self.since.is_some_and(|t| t.elapsed() >= AT_REST_FOR)
+    /// True once [`AT_REST_REPORTS`] fresh reports over [`AT_REST_FOR`]
+    /// up to `now` gave the same position.
+    fn at_rest(&self, now: Instant) -> bool {
+        self.same >= AT_REST_REPORTS && self.since.is_some_and(|t| now - t >= AT_REST_FOR)
     }
 }
 
@@ -123,11 +126,12 @@ impl Session<'_> {
                 );
                 return Err(Halt::Outcome(SessionOutcome::Stopped, why));
             }
-            stillness.observe(self.view.arm);
+            let now = Instant::now();
+            stillness.observe(self.view.arm, now);
             let in_hair = self.view.arm.is_some_and(|a| a.x_mm > CLEAR_X_MM);
             let stopped = self.view.arm.is_some_and(|a| a.phase == ArmPhase::Stopped);
             let retry_due = withdrawal_refused.is_none_or(|(_, at)| at.elapsed() >= CLEAR_RETRY);
-            if latched && in_hair && stopped && stillness.at_rest() && retry_due {
+            if latched && in_hair && stopped && stillness.at_rest(now) && retry_due {
                 if withdrawals == WITHDRAWALS {
                     let why = format!(
                         "{WITHDRAWALS} withdrawals left the brush in the hair: it stays where \
@@ -265,5 +269,54 @@ impl Session<'_> {
         ipc::send(&self.ports.clears, request);
         ipc::notify(&self.ports.requests_rung);
         stamp.sequence
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use detangle_shared::messages::{Stamp, StopCause};
+
+    use super::*;
+
+    fn report(sequence: u64, x_mm: f64, z_mm: f64) -> Option<ArmState> {
+        Some(ArmState {
+            stamp: Stamp {
+                timestamp_ns: sequence,
+                sequence,
+            },
+            stroke: 1,
+            phase: ArmPhase::Stopped,
+            z_mm,
+            x_mm,
+            stop_cause: StopCause::ForceThreshold,
+            alarm: 0,
+        })
+    }
+
+    #[test]
+    fn the_arm_is_at_rest_only_after_fresh_reports_of_one_position_for_a_second() {
+        let start = Instant::now();
+        let at = |ms: u64| start + Duration::from_millis(ms);
+        let mut stillness = Stillness::default();
+        // Braking: the position changes with every report.
+        for i in 0..10 {
+            stillness.observe(report(i, 30.0, 100.0 - i as f64), at(i * 20));
+        }
+        // Then stands: one report read again and again is one report (a
+        // starved firmware answers no query), so a second of it is no rest.
+        for ms in (200..1500).step_by(20) {
+            stillness.observe(report(10, 30.0, 90.0), at(ms));
+        }
+        assert!(!stillness.at_rest(at(1500)));
+        // Fresh reports of that position: at rest once there are enough of
+        // them and a second has passed since it was first reported.
+        for i in 11..40 {
+            stillness.observe(report(i, 30.0, 90.0), at(1500 + (i - 11) * 20));
+        }
+        assert!(stillness.at_rest(at(2100)));
+        assert!(!stillness.at_rest(at(1100)), "less than a second");
+        // It moves again: no longer at rest.
+        stillness.observe(report(40, 30.0, 89.9), at(2200));
+        assert!(!stillness.at_rest(at(3000)));
     }
 }
