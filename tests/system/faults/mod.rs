@@ -17,9 +17,12 @@ use std::time::Duration;
 use detangle_shared::Config;
 use detangle_shared::config::SensorFormat;
 use detangle_shared::ipc;
+use detangle_shared::ipc::Service;
+use detangle_shared::messages::StopReport;
 use detangle_shared::messages::{
     BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
 };
+use iceoryx2::port::publisher::Publisher;
 use nix::sys::signal::Signal;
 
 use detangle::operate::Start;
@@ -74,6 +77,38 @@ fn rig_command(
         bad_input: BadInput::Empty,
         wig: 0,
     }
+}
+
+/// The rig's fault line, as a test publishes on it.
+type RigLine = Publisher<Service, RigCommand, ()>;
+
+/// On the firmware: waits for a stroke far enough above its end that it
+/// outlasts a STOP's braking, then sends a spike of 1.5 F_T there, and
+/// returns the report of the STOP it brought.
+fn stop_mid_stroke(
+    h: &mut Harness,
+    rig: &RigLine,
+    stamper: &mut Stamper,
+    config: &Config,
+) -> StopReport {
+    assert!(
+        h.pump_until(Duration::from_secs(120), |s| s.stroking()
+            && s.arm.is_some_and(
+                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+            )),
+        "no stroke; logs in {}",
+        h.dir.display()
+    );
+    h.pump_for(Duration::from_millis(300));
+    let stops = h.seen.stops.len();
+    let spike_n = config.session.pain_threshold_n * 1.5;
+    ipc::send(rig, rig_command(stamper, LineFault::Spike, spike_n, 0));
+    assert!(
+        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
+        "the spike brought no STOP; logs in {}",
+        h.dir.display()
+    );
+    h.seen.stops[stops]
 }
 
 /// Milliseconds the arm takes from a stop byte to rest from brushing
@@ -765,30 +800,12 @@ fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising(
     let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
-    assert!(
-        h.pump_until(Duration::from_secs(120), |s| s.stroking()
-            && s.arm.is_some_and(
-                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
-            )),
-        "no stroke; logs in {}",
-        dir.display()
-    );
-    h.pump_for(Duration::from_millis(300));
     let before = h.seen.safety.len();
     let samples_from = h.seen.forces.len();
-    let stops = h.seen.stops.len();
     // A pull at F_T stops the arm; the snag then catches where it comes to
     // rest (armed only after the STOP, so that no pause of the stroke
     // itself catches it).
-    let spike_n = config.session.pain_threshold_n * 1.5;
-    ipc::send(
-        &rig,
-        rig_command(&mut stamper, LineFault::Spike, spike_n, 0),
-    );
-    assert!(
-        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
-        "the spike brought no STOP"
-    );
+    stop_mid_stroke(&mut h, &rig, &mut stamper, &config);
     ipc::send(&rig, rig_command(&mut stamper, LineFault::Snag, snag_n, 0));
     // The STOP, the snag holding the pull, the leave to withdraw, the clear.
     let cleared = h.pump_until(Duration::from_secs(120), |s| {

@@ -41,25 +41,8 @@ fn on_the_real_firmware_a_brush_hooked_after_a_stop_pulls_no_more_than_f_t_and_t
     let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
-    assert!(
-        h.pump_until(Duration::from_secs(120), |s| s.stroking()
-            && s.arm.is_some_and(
-                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
-            )),
-        "no stroke; logs in {}",
-        dir.display()
-    );
-    h.pump_for(Duration::from_millis(300));
     let stops = h.seen.stops.len();
-    ipc::send(
-        &rig,
-        rig_command(&mut stamper, LineFault::Spike, threshold * 1.5, 0),
-    );
-    assert!(
-        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
-        "the spike brought no STOP"
-    );
-    let stop = h.seen.stops[stops];
+    let stop = stop_mid_stroke(&mut h, &rig, &mut stamper, &config);
     assert_eq!(stop.cause, StopCause::ForceThreshold);
     // Armed after the STOP: the next X move in the hair is the way out.
     ipc::send(
