@@ -48,7 +48,7 @@ enum Withdrawal {
     Done,
     /// The watchdog gave no leave, for this reason (or did not answer):
     /// nothing moved, and it may be asked again.
-    Refused(ClearRefusal),
+    Refused(&'static str),
     /// The leave ended while the brush moved (the pull rose, or another
     /// trip): it stays where it stopped.
     Stopped,
@@ -107,7 +107,7 @@ impl Session<'_> {
         let mut deadline = Instant::now() + timeout;
         let mut asked: Option<(u64, Instant)> = None;
         let mut refusal = ClearRefusal::None;
-        let mut withdrawal_refused: Option<(ClearRefusal, Instant)> = None;
+        let mut withdrawal_refused: Option<(&'static str, Instant)> = None;
         let mut stillness = Stillness::default();
         let mut withdrawals = 0;
         loop {
@@ -174,8 +174,7 @@ impl Session<'_> {
                 let why = if latched && in_hair {
                     match withdrawal_refused {
                         Some((reason, _)) => format!(
-                            "the watchdog would not let the brush be withdrawn from the hair: {}",
-                            reason.describe()
+                            "the watchdog would not let the brush be withdrawn from the hair: {reason}"
                         ),
                         None => "the arm did not come to rest in the hair after the STOP, so \
                                  the brush was not withdrawn"
@@ -215,7 +214,7 @@ impl Session<'_> {
                 Some(s) if s.clear_request == sequence => break s,
                 _ if asked.elapsed() > CLEAR_RETRY * 10 => {
                     tracing::warn!("the watchdog did not answer the withdrawal request");
-                    return Withdrawal::Refused(ClearRefusal::None);
+                    return Withdrawal::Refused("the watchdog did not answer");
                 }
                 _ => {}
             }
@@ -225,7 +224,7 @@ impl Session<'_> {
                 reason = answer.clear_refusal.describe(),
                 "the watchdog refused to let the brush be withdrawn; asking again"
             );
-            return Withdrawal::Refused(answer.clear_refusal);
+            return Withdrawal::Refused(answer.clear_refusal.describe());
         }
         tracing::warn!("withdrawing the brush from the hair slowly while the STOP stays latched");
         let z = self.view.arm.map_or(0.0, |a| a.z_mm);
