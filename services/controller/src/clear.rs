@@ -36,22 +36,28 @@ const CLEAR_X_MM: f64 = 0.05;
 /// How often a withdrawal the arm bridge refused (its stop thread had not
 /// yet seen the watchdog's leave) is asked again.
 const WITHDRAW_TRIES: u32 = 5;
-/// How many withdrawals may end with the brush still in the hair (the arm
-/// bridge stopped one on its own, for a silent watchdog) before the session
-/// gives up: each backs the brush up `arm.withdraw_back_mm` again.
+/// How many withdrawals may end with the brush still in the hair (cut
+/// short by a fault STOP, or by the arm bridge on its own for a silent
+/// watchdog) before the session gives up: each backs the brush up
+/// `arm.withdraw_back_mm` again.
 const WITHDRAWALS: u32 = 3;
 
 /// How a withdrawal under the watchdog's leave went.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Withdrawal {
-    /// The brush is out of the hair.
+    /// It ran to its end (the brush is out of the hair, unless the arm
+    /// bridge cut it short on its own).
     Done,
     /// The watchdog gave no leave, for this reason (or did not answer):
     /// nothing moved, and it may be asked again.
     Refused(&'static str),
-    /// The leave ended while the brush moved (the pull rose, or another
-    /// trip): it stays where it stopped.
-    Stopped,
+    /// It was stopped while the pull had not risen (a fault STOP: samples
+    /// late, a silent watchdog, a lost lease): withdrawn again from where
+    /// the brush stands.
+    Cut,
+    /// The leave ended with the pull risen above the lowest it had been:
+    /// the brush is held, and stays where it stopped for a person.
+    PullRose,
     /// SIGINT/SIGTERM arrived.
     Interrupted,
 }
@@ -95,8 +101,10 @@ impl Session<'_> {
     /// Waits until no STOP is latched and the arm bridge is idle. A brush
     /// that a STOP left in the hair is first withdrawn under the watchdog's
     /// leave, once the arm is at rest, whatever it pulls; no clear is asked
-    /// while it is in the hair, and a withdrawal that was stopped ends the
-    /// session with the STOP latched, for a person to free the brush. Then
+    /// while it is in the hair. A withdrawal stopped by a rising pull ends
+    /// the session with the STOP latched, for a person to free the brush;
+    /// one cut short with the pull not risen (a fault STOP) is withdrawn
+    /// again from where the brush stands, [`WITHDRAWALS`] in all. Then
     /// the watchdog is asked to clear its STOP, the request repeated while
     /// it refuses (the force must first stay calm for the dwell time). A
     /// restarted watchdog starts latched and a dead one leaves the arm
@@ -141,19 +149,19 @@ impl Session<'_> {
                 }
                 match self.withdraw() {
                     Withdrawal::Interrupted => return Err(Halt::Interrupted),
-                    Withdrawal::Stopped => {
-                        let why = "the withdrawal of the brush from the hair was stopped: it \
-                                   stays where it is, the STOP latched, until a person frees it";
+                    Withdrawal::PullRose => {
+                        let why = "the pull rose while the brush was withdrawn from the hair: \
+                                   it stays where it is, the STOP latched, until a person frees it";
                         return Err(Halt::Outcome(SessionOutcome::Stopped, why.into()));
                     }
                     Withdrawal::Refused(reason) => {
                         withdrawal_refused = Some((reason, Instant::now()));
                     }
-                    Withdrawal::Done => {
+                    Withdrawal::Done | Withdrawal::Cut => {
                         // The withdrawal takes its time; the wait for a clear
                         // starts again. (If the brush is still in the hair,
-                        // the arm bridge stopped it short: once at rest, it
-                        // is withdrawn again from there.)
+                        // it was cut short: once at rest, it is withdrawn
+                        // again from there.)
                         withdrawals += 1;
                         stillness = Stillness::default();
                         deadline = Instant::now() + timeout;
@@ -228,6 +236,7 @@ impl Session<'_> {
         }
         tracing::warn!("withdrawing the brush from the hair slowly while the STOP stays latched");
         let z = self.view.arm.map_or(0.0, |a| a.z_mm);
+        self.view.lowest_pull_n = f64::INFINITY;
         let mut end = self.run_motion(MotionKind::Retract, z, z, true);
         for _ in 1..WITHDRAW_TRIES {
             // Refused before the bridge's stop thread saw the leave: asked again.
@@ -238,19 +247,31 @@ impl Session<'_> {
             std::thread::sleep(CLEAR_RETRY / 5);
             end = self.run_motion(MotionKind::Retract, z, z, true);
         }
+        // Half the watchdog's allowance: the noise, well below it, does
+        // not pass for a rise, and a pull that ended the leave stays above.
+        let rise_n = self.view.last_pull_n - self.view.lowest_pull_n;
+        let rose = rise_n > self.config().watchdog.withdraw_rise_n / 2.0;
         match end {
             MotionEnd::Done => {
                 tracing::info!("the brush is withdrawn");
                 Withdrawal::Done
             }
+            MotionEnd::Stopped(_) if rose => {
+                tracing::warn!(
+                    rise_n,
+                    "the withdrawal was stopped by a rising pull; the brush stays where it is"
+                );
+                Withdrawal::PullRose
+            }
             MotionEnd::Stopped(cause) => {
                 tracing::warn!(
                     cause = cause.describe(),
-                    "the withdrawal was stopped; the brush stays where it is"
+                    rise_n,
+                    "the withdrawal was stopped, the pull not risen; withdrawing again once at rest"
                 );
-                Withdrawal::Stopped
+                Withdrawal::Cut
             }
-            MotionEnd::Fault => Withdrawal::Stopped,
+            MotionEnd::Fault => Withdrawal::Cut,
             MotionEnd::Interrupted => Withdrawal::Interrupted,
         }
     }

@@ -69,6 +69,10 @@ struct View {
     safety: Option<SafetyState>,
     sensor: Option<SensorHealth>,
     peak_n: f64,
+    /// The smallest pull (`|force|`) since a withdrawal began, and the
+    /// latest: whether the pull rose when a withdrawal was stopped.
+    lowest_pull_n: f64,
+    last_pull_n: f64,
     samples: u64,
     /// When the last force sample and the last safety state arrived.
     last_sample: Option<Instant>,
@@ -89,6 +93,8 @@ impl View {
             self.samples += 1;
             self.last_sample = Some(now);
             self.peak_n = self.peak_n.max(f.force_n);
+            self.lowest_pull_n = self.lowest_pull_n.min(f.force_n.abs());
+            self.last_pull_n = f.force_n.abs();
         });
     }
 
