@@ -333,8 +333,9 @@ fn assert_stopped_in_distance(role: Role, config: &Config, rows: &[Row], moments
     }
 }
 
-/// The arm never moved while a STOP was latched: once it had time to
-/// brake, its position stays put until the STOP is cleared. On the
+/// The arm never moved while a STOP was latched, but under the watchdog's
+/// leave to withdraw the brush: once it had time to brake, its position
+/// stays put until the STOP is cleared or the leave given. On the
 /// firmware, whose clock is slower than real time, braking is judged by
 /// distance: from the latch to the clear it goes no further than braking
 /// from the fastest feed, and it has come to rest a second later.
