@@ -383,16 +383,19 @@ pub fn read_record(path: &Path) -> Vec<Row> {
 /// The last time in `[from, to)` at which the recorded arm position changed,
 /// or `from` if it never did: when the arm stopped moving.
 pub fn last_motion(rows: &[Row], from: u64, to: u64) -> u64 {
+    motions(rows, from, to).last().copied().unwrap_or(from)
+}
+
+/// Every time in `[from, to)` at which the recorded arm position changed
+/// (a `pos` row at another place than the one before), in order.
+pub fn motions(rows: &[Row], from: u64, to: u64) -> Vec<u64> {
     let positions: Vec<&Row> = rows.iter().filter(|r| r.event == "pos").collect();
-    let mut last = from;
-    for pair in positions.windows(2) {
-        let (a, b) = (pair[0], pair[1]);
-        let moved = (a.x_mm - b.x_mm).abs() > 1e-3 || (a.z_mm - b.z_mm).abs() > 1e-3;
-        if moved && b.t_ns >= from && b.t_ns < to {
-            last = b.t_ns;
-        }
-    }
-    last
+    positions
+        .windows(2)
+        .filter(|p| (p[0].x_mm - p[1].x_mm).abs() > 1e-3 || (p[0].z_mm - p[1].z_mm).abs() > 1e-3)
+        .map(|p| p[1].t_ns)
+        .filter(|t| (from..to).contains(t))
+        .collect()
 }
 
 /// How far the arm travelled in `[from, to)`, millimetres.

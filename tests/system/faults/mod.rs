@@ -31,7 +31,7 @@ use detangle::operate::Start;
 
 use crate::util::{
     self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
-    last_motion, now_ns, read_record, run_dir, travel,
+    last_motion, motions, now_ns, read_record, run_dir, travel,
 };
 
 mod sweep;
@@ -336,35 +336,48 @@ fn assert_stopped_in_distance(role: Role, config: &Config, rows: &[Row], moments
 }
 
 /// The arm never moved while a STOP was latched, but under the watchdog's
-/// leave to withdraw the brush: once it had time to brake, its position
-/// stays put until the STOP is cleared or the leave given. On the
-/// firmware, whose clock is slower than real time, braking is judged by
-/// distance: from the latch to the clear it goes no further than braking
-/// from the fastest feed, and it has come to rest a second later.
+/// leave to withdraw the brush: once it had braked, its position stays put
+/// until the STOP is cleared or the leave given. On the model, braking
+/// takes its configured time. On the firmware, whose clock runs slower
+/// than real time (and slower still on a loaded host: its quarter of a
+/// second of braking was seen to take 1.5 s of wall time), braking is
+/// judged by distance, from the latch to the clear no further than braking
+/// from the fastest feed, and by its being one run: once the arm has stood
+/// still for a second, it does not move again.
 fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config, arm: Arm) {
-    let settle_ms = match arm {
-        Arm::Model => braking_ms(config) + MARGIN_MS,
-        Arm::Firmware => {
-            let fastest = config.arm.travel_feed_mm_per_min / 60.0;
-            let limit = braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
-            for (latched, cleared) in seen.latches() {
-                let ran = travel(rows, latched, cleared);
-                assert!(
-                    ran <= limit,
-                    "the arm ran {ran:.2} mm while STOP was latched at {latched} (limit {limit:.2})"
-                );
-            }
-            1000.0
+    if arm == Arm::Firmware {
+        let fastest = config.arm.travel_feed_mm_per_min / 60.0;
+        let limit = braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
+        for (latched, cleared) in seen.latches() {
+            let ran = travel(rows, latched, cleared);
+            assert!(
+                ran <= limit,
+                "the arm ran {ran:.2} mm while STOP was latched at {latched} (limit {limit:.2})"
+            );
         }
-    };
-    let settle_ns = (settle_ms * 1e6) as u64;
+    }
+    let settle_ns = (1e6 * (braking_ms(config) + MARGIN_MS)) as u64;
+    let still_ns = 1_000_000_000;
     for (latched, cleared) in seen.latches() {
-        let from = latched + settle_ns;
+        let from = match arm {
+            Arm::Model => latched + settle_ns,
+            Arm::Firmware => {
+                // The first second without motion since the latch.
+                let mut last = latched;
+                for moved in motions(rows, latched, cleared) {
+                    if moved >= last + still_ns {
+                        break;
+                    }
+                    last = moved;
+                }
+                last + still_ns
+            }
+        };
         if from < cleared {
             let moved = last_motion(rows, from, cleared);
             assert_eq!(
                 moved, from,
-                "the arm moved at {moved} while STOP was latched ({latched}..{cleared})"
+                "the arm moved at {moved} while STOP was latched ({latched}..{cleared}), at rest from {from}"
             );
         }
     }
