@@ -667,6 +667,15 @@ pub enum LineFault {
     /// and clock, as a non-blocking HX711 loop reprints its cached value
     /// when the chip stops converting (or a bridge wire breaks).
     FrozenReading,
+    /// The next time the brush moves in X while in the hair, a lock of
+    /// hair hooks on its tines where it is: from then on each millimetre
+    /// of X travel away from there stretches the lock, anchored at its
+    /// root, and pulls `force_n` newtons harder (N/mm), whichever way the
+    /// brush goes; Z travel slides the tines along the lock and changes
+    /// nothing. It lets go only when the brush comes back to where it
+    /// hooked. For the system tests of the motions that sweep X through
+    /// the hair (docs/rig.md).
+    Hook,
 }
 
 /// A fault for the rig to inject now.
@@ -678,7 +687,8 @@ pub struct RigCommand {
     pub stamp: Stamp,
     /// Which fault.
     pub fault: LineFault,
-    /// The spike's, the load's or the snag's force, newtons.
+    /// The spike's, the load's or the snag's force, newtons (a hook's
+    /// stiffness, newtons per millimetre).
     pub force_n: f64,
     /// How long a stuck value, silence, garbage, unplug, malformed input or
     /// frozen reading lasts, milliseconds.

@@ -9,6 +9,7 @@ use std::time::Duration;
 use detangle::launch::{self, LaunchError, Leftovers, System};
 use detangle::operate::Start;
 use detangle_shared::Config;
+use detangle_shared::braking;
 use detangle_shared::clock;
 use detangle_shared::config::Strategy;
 use detangle_shared::ipc::{self, Service};
@@ -320,13 +321,17 @@ impl Observer {
             .any(|h| h.role == role && h.pid == pid)
     }
 
-    /// The latch intervals the watchdog published: (latched at, cleared at),
-    /// monotonic nanoseconds; `u64::MAX` while still latched.
+    /// The intervals in which the watchdog held the arm still: (latched
+    /// at, cleared at), monotonic nanoseconds, `u64::MAX` while still
+    /// latched. A leave to withdraw the brush ends one (the arm may move
+    /// under it) and the end of the leave, the STOP still latched, starts
+    /// the next.
     pub fn latches(&self) -> Vec<(u64, u64)> {
         let mut intervals = vec![];
         let mut open: Option<u64> = None;
         for state in &self.safety {
-            match (state.latched, open) {
+            let held = state.latched && !state.withdraw_allowed;
+            match (held, open) {
                 (true, None) => open = Some(state.stamp.timestamp_ns),
                 (false, Some(start)) => {
                     intervals.push((start, state.stamp.timestamp_ns));
@@ -378,16 +383,19 @@ pub fn read_record(path: &Path) -> Vec<Row> {
 /// The last time in `[from, to)` at which the recorded arm position changed,
 /// or `from` if it never did: when the arm stopped moving.
 pub fn last_motion(rows: &[Row], from: u64, to: u64) -> u64 {
+    motions(rows, from, to).last().copied().unwrap_or(from)
+}
+
+/// Every time in `[from, to)` at which the recorded arm position changed
+/// (a `pos` row at another place than the one before), in order.
+pub fn motions(rows: &[Row], from: u64, to: u64) -> Vec<u64> {
     let positions: Vec<&Row> = rows.iter().filter(|r| r.event == "pos").collect();
-    let mut last = from;
-    for pair in positions.windows(2) {
-        let (a, b) = (pair[0], pair[1]);
-        let moved = (a.x_mm - b.x_mm).abs() > 1e-3 || (a.z_mm - b.z_mm).abs() > 1e-3;
-        if moved && b.t_ns >= from && b.t_ns < to {
-            last = b.t_ns;
-        }
-    }
-    last
+    positions
+        .windows(2)
+        .filter(|p| (p[0].x_mm - p[1].x_mm).abs() > 1e-3 || (p[0].z_mm - p[1].z_mm).abs() > 1e-3)
+        .map(|p| p[1].t_ns)
+        .filter(|t| (from..to).contains(t))
+        .collect()
 }
 
 /// How far the arm travelled in `[from, to)`, millimetres.
@@ -404,8 +412,8 @@ pub fn travel(rows: &[Row], from: u64, to: u64) -> f64 {
 
 /// How long GRBL 1.1h runs on at full speed after a stop byte before it
 /// decelerates (its step segment buffer: 40–50 ms, measured on the
-/// firmware, and the rig's model does the same), seconds.
-pub const GRBL_HOLD_DELAY_S: f64 = 0.05;
+/// firmware, and the rig's model does the same), seconds: the longest.
+pub const GRBL_HOLD_DELAY_S: f64 = braking::RUN_ON_S.1;
 /// What the firmware's record may add to a distance (its 1 ms trace rows), millimetres.
 pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
 
@@ -413,7 +421,7 @@ pub const FIRMWARE_MARGIN_MM: f64 = 1.0;
 /// stop byte from `speed` mm/s: at full speed through its segment buffer,
 /// then braking at `$120`…
 pub fn braking_mm(speed: f64, config: &Config) -> f64 {
-    speed * GRBL_HOLD_DELAY_S + speed * speed / (2.0 * config.rig.accel_mm_per_s2)
+    braking::stop_distance_mm(speed, config.rig.accel_mm_per_s2, GRBL_HOLD_DELAY_S)
 }
 
 /// Session `id` in `phase`, as the controller publishes it.

@@ -121,6 +121,12 @@ pub enum Fault {
         /// How long, milliseconds.
         duration_ms: u32,
     },
+    /// A hook in the hair, armed now: the next move in X with the brush in
+    /// the hair hooks a lock on it (`Hair::arm_hook`, [`crate::hook`]).
+    Hook {
+        /// How much harder the lock pulls per millimetre of X travel, newtons per millimetre.
+        n_per_mm: f64,
+    },
 }
 
 impl From<&RigCommand> for Fault {
@@ -156,13 +162,16 @@ impl From<&RigCommand> for Fault {
             LineFault::FrozenReading => Fault::FrozenReading {
                 duration_ms: command.duration_ms,
             },
+            LineFault::Hook => Fault::Hook {
+                n_per_mm: command.force_n,
+            },
         }
     }
 }
 
 /// As the record writes it: `spike 25`, `stuck 200`, `silence 200`,
 /// `garbage 200`, `unplug 200`, `malformed not-utf8 200`, `load 4.9`,
-/// `snag 6`, `hang-wig 3`, `limit-switch`, `frozen-reading 200`.
+/// `snag 6`, `hang-wig 3`, `limit-switch`, `frozen-reading 200`, `hook 1.5`.
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -179,6 +188,7 @@ impl fmt::Display for Fault {
             Fault::HangWig { wig } => write!(f, "hang-wig {wig}"),
             Fault::LimitSwitch => write!(f, "limit-switch"),
             Fault::FrozenReading { duration_ms } => write!(f, "frozen-reading {duration_ms}"),
+            Fault::Hook { n_per_mm } => write!(f, "hook {n_per_mm}"),
         }
     }
 }
@@ -396,6 +406,7 @@ impl Firmware {
         self.active = Some(match fault {
             Fault::Unplug { .. }
             | Fault::Snag { .. }
+            | Fault::Hook { .. }
             | Fault::HangWig { .. }
             | Fault::LimitSwitch => return,
             Fault::Load { force_n } => {

@@ -21,17 +21,22 @@ use std::time::Duration;
 use detangle_shared::Config;
 use detangle_shared::config::SensorFormat;
 use detangle_shared::ipc;
+use detangle_shared::ipc::Service;
+use detangle_shared::messages::StopReport;
 use detangle_shared::messages::{
     BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
 };
+use iceoryx2::port::publisher::Publisher;
 use nix::sys::signal::Signal;
 
 use detangle::operate::Start;
 
 use crate::util::{
     self, FIRMWARE_MARGIN_MM, GRBL_HOLD_DELAY_S, Harness, Observer, Rng, Row, bin_dir, braking_mm,
-    last_motion, now_ns, read_record, run_dir, travel,
+    last_motion, motions, now_ns, read_record, run_dir, travel,
 };
+
+mod sweep;
 
 /// Fault moments per process, on the model and on the firmware (whose
 /// sessions take about 2.5 times as long).
@@ -76,6 +81,38 @@ fn rig_command(
         bad_input: BadInput::Empty,
         wig: 0,
     }
+}
+
+/// The rig's fault line, as a test publishes on it.
+type RigLine = Publisher<Service, RigCommand, ()>;
+
+/// On the firmware: waits for a stroke far enough above its end that it
+/// outlasts a STOP's braking, then sends a spike of 1.5 F_T there, and
+/// returns the report of the STOP it brought.
+fn stop_mid_stroke(
+    h: &mut Harness,
+    rig: &RigLine,
+    stamper: &mut Stamper,
+    config: &Config,
+) -> StopReport {
+    assert!(
+        h.pump_until(Duration::from_secs(120), |s| s.stroking()
+            && s.arm.is_some_and(
+                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
+            )),
+        "no stroke; logs in {}",
+        h.dir.display()
+    );
+    h.pump_for(Duration::from_millis(300));
+    let stops = h.seen.stops.len();
+    let spike_n = config.session.pain_threshold_n * 1.5;
+    ipc::send(rig, rig_command(stamper, LineFault::Spike, spike_n, 0));
+    assert!(
+        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
+        "the spike brought no STOP; logs in {}",
+        h.dir.display()
+    );
+    h.seen.stops[stops]
 }
 
 /// Milliseconds the arm takes from a stop byte to rest from brushing
@@ -300,35 +337,49 @@ fn assert_stopped_in_distance(role: Role, config: &Config, rows: &[Row], moments
     }
 }
 
-/// The arm never moved while a STOP was latched: once it had time to
-/// brake, its position stays put until the STOP is cleared. On the
-/// firmware, whose clock is slower than real time, braking is judged by
-/// distance: from the latch to the clear it goes no further than braking
-/// from the fastest feed, and it has come to rest a second later.
+/// The arm never moved while a STOP was latched, but under the watchdog's
+/// leave to withdraw the brush: once it had braked, its position stays put
+/// until the STOP is cleared or the leave given. On the model, braking
+/// takes its configured time. On the firmware, whose clock runs slower
+/// than real time (and slower still on a loaded host: its quarter of a
+/// second of braking was seen to take 1.5 s of wall time), braking is
+/// judged by distance, from the latch to the clear no further than braking
+/// from the fastest feed, and by its being one run: once the arm has stood
+/// still for a second, it does not move again.
 fn assert_still_while_latched(rows: &[Row], seen: &Observer, config: &Config, arm: Arm) {
-    let settle_ms = match arm {
-        Arm::Model => braking_ms(config) + MARGIN_MS,
-        Arm::Firmware => {
-            let fastest = config.arm.travel_feed_mm_per_min / 60.0;
-            let limit = braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
-            for (latched, cleared) in seen.latches() {
-                let ran = travel(rows, latched, cleared);
-                assert!(
-                    ran <= limit,
-                    "the arm ran {ran:.2} mm while STOP was latched at {latched} (limit {limit:.2})"
-                );
-            }
-            1000.0
+    if arm == Arm::Firmware {
+        let fastest = config.arm.travel_feed_mm_per_min / 60.0;
+        let limit = braking_mm(fastest, config) + FIRMWARE_MARGIN_MM;
+        for (latched, cleared) in seen.latches() {
+            let ran = travel(rows, latched, cleared);
+            assert!(
+                ran <= limit,
+                "the arm ran {ran:.2} mm while STOP was latched at {latched} (limit {limit:.2})"
+            );
         }
-    };
-    let settle_ns = (settle_ms * 1e6) as u64;
+    }
+    let settle_ns = (1e6 * (braking_ms(config) + MARGIN_MS)) as u64;
+    let still_ns = 1_000_000_000;
     for (latched, cleared) in seen.latches() {
-        let from = latched + settle_ns;
+        let from = match arm {
+            Arm::Model => latched + settle_ns,
+            Arm::Firmware => {
+                // The first second without motion since the latch.
+                let mut last = latched;
+                for moved in motions(rows, latched, cleared) {
+                    if moved >= last + still_ns {
+                        break;
+                    }
+                    last = moved;
+                }
+                last + still_ns
+            }
+        };
         if from < cleared {
             let moved = last_motion(rows, from, cleared);
             assert_eq!(
                 moved, from,
-                "the arm moved at {moved} while STOP was latched ({latched}..{cleared})"
+                "the arm moved at {moved} while STOP was latched ({latched}..{cleared}), at rest from {from}"
             );
         }
     }
@@ -529,8 +580,10 @@ fn line_faults_trip_the_right_stop_cause() {
                 "STOP {after_ms:.1} ms after the unplug, bound {bound_ms} ms"
             );
         }
+        // The brush is first withdrawn from the hair, slowly (40 mm at
+        // `arm.withdraw_feed_mm_per_min`: 8 s), then the STOP cleared.
         assert!(
-            h.pump_until(Duration::from_secs(10), |s| s
+            h.pump_until(Duration::from_secs(30), |s| s
                 .safety
                 .last()
                 .is_some_and(|s| !s.latched)),
@@ -765,30 +818,12 @@ fn on_the_real_firmware_a_snagged_brush_is_withdrawn_with_the_pull_never_rising(
     let mut h = Harness::start(config.clone(), &dir);
     let rig = ipc::publisher(h.system.node(), &ipc::RIG_COMMAND).unwrap();
     let mut stamper = Stamper::default();
-    assert!(
-        h.pump_until(Duration::from_secs(120), |s| s.stroking()
-            && s.arm.is_some_and(
-                |a| a.z_mm > config.session.free_end_z_mm + FIRMWARE_CLEARANCE_MM
-            )),
-        "no stroke; logs in {}",
-        dir.display()
-    );
-    h.pump_for(Duration::from_millis(300));
     let before = h.seen.safety.len();
     let samples_from = h.seen.forces.len();
-    let stops = h.seen.stops.len();
     // A pull at F_T stops the arm; the snag then catches where it comes to
     // rest (armed only after the STOP, so that no pause of the stroke
     // itself catches it).
-    let spike_n = config.session.pain_threshold_n * 1.5;
-    ipc::send(
-        &rig,
-        rig_command(&mut stamper, LineFault::Spike, spike_n, 0),
-    );
-    assert!(
-        h.pump_until(Duration::from_secs(5), |s| s.stops.len() > stops),
-        "the spike brought no STOP"
-    );
+    stop_mid_stroke(&mut h, &rig, &mut stamper, &config);
     ipc::send(&rig, rig_command(&mut stamper, LineFault::Snag, snag_n, 0));
     // The STOP, the snag holding the pull, the leave to withdraw, the clear.
     let cleared = h.pump_until(Duration::from_secs(120), |s| {
