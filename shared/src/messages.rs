@@ -10,7 +10,7 @@
 //! writes it into MCAP files any reader can open.
 //!
 //! Every type that crosses a process boundary is in this one file (about
-//! 890 lines before its tests), on purpose: a field added to one message
+//! 950 lines before its tests), on purpose: a field added to one message
 //! changes the shared-memory layout of every process, so the types and
 //! their versions are reviewed together.
 
@@ -515,9 +515,6 @@ pub enum ClearRefusal {
     /// only the operator's clear (`detangle clear`) ends the STOP, once a
     /// person has freed the brush and the pull is calm.
     WithdrawalStopped,
-    /// A withdrawal under the watchdog's start-up latch: a restarted
-    /// watchdog cannot know whether one was stopped before it started.
-    WithdrawalAfterStartup,
 }
 
 impl ClearRefusal {
@@ -541,9 +538,6 @@ impl ClearRefusal {
             }
             ClearRefusal::WithdrawalStopped => {
                 "a withdrawal was stopped by a rising pull: a person frees the brush, then the operator clears (`detangle clear`)"
-            }
-            ClearRefusal::WithdrawalAfterStartup => {
-                "no withdrawal under the watchdog's start-up latch: it cannot know whether one was stopped before it started"
             }
         }
     }

@@ -20,7 +20,8 @@ use detangle_shared::messages::{Role, SessionOutcome, SessionPhase, StopCause};
 use serde_json::Value;
 
 use crate::util::{
-    self, FIRMWARE_MARGIN_MM, Harness, bin_dir, braking_mm, now_ns, read_record, run_dir, travel,
+    self, FIRMWARE_MARGIN_MM, Harness, bin_dir, braking_mm, now_ns, read_record, run_dir, said,
+    travel,
 };
 
 /// The `detangle` binary with `args`, on the instance of `dir`'s
@@ -33,16 +34,6 @@ fn detangle(dir: &Path, args: &[&str]) -> Output {
         .stdin(Stdio::null())
         .output()
         .unwrap()
-}
-
-/// Its output, for an assertion's message.
-fn said(output: &Output) -> String {
-    format!(
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        output.status.code(),
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    )
 }
 
 /// The firmware's configuration, or `None` (said) where it cannot be built.

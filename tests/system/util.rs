@@ -596,3 +596,13 @@ impl Drop for WatchdogAs {
         }
     }
 }
+
+/// A command's exit and output, for an assertion's message.
+pub fn said(output: &std::process::Output) -> String {
+    format!(
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    )
+}

@@ -10,7 +10,7 @@
 //! thread's job; the bridge does what follows a STOP: it discards the
 //! queue, reports Stopped with the cause and refuses motion until release.
 //!
-//! It is one file of about 860 lines before its tests: one state machine
+//! It is one file of about 900 lines before its tests: one state machine
 //! whose every transition (a STOP, a hold, a reset, a lease, a lost line)
 //! must be read against the others for the stop contract to hold; the
 //! parts that stand alone (flow control, the plan, the board's settings,

@@ -63,7 +63,7 @@
 //! homing cycle (dropped), the safety door and the override bytes (`0x84`,
 //! `0x90`–`0xA1`), which are dropped.
 //!
-//! It is one file of about 850 lines before its tests: one state machine,
+//! It is one file of about 860 lines before its tests: one state machine,
 //! kept whole so that it reads beside GRBL's `protocol.c`, `serial.c` and
 //! `jog.c`, which it follows transition by transition.
 

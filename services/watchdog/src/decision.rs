@@ -151,6 +151,20 @@ impl Watchdog {
         }
     }
 
+    /// True while a withdrawal stopped by a rising pull holds the STOP for
+    /// the operator: what the watchdog keeps on disk, so that a restart
+    /// does not forget it.
+    pub fn withdrawal_held(&self) -> bool {
+        self.withdrawal_stopped
+    }
+
+    /// Takes over a predecessor's stopped withdrawal (a restart after it):
+    /// no leave, and only the operator clears, as if this watchdog had
+    /// stopped it.
+    pub fn remember_stopped_withdrawal(&mut self) {
+        self.withdrawal_stopped = true;
+    }
+
     /// The limits it enforces.
     pub fn limits(&self) -> &Limits {
         &self.limits
@@ -366,8 +380,9 @@ impl Watchdog {
     /// while the STOP stays latched. It is allowed only on readings that can
     /// be trusted (the sensor alive, a fresh valid sample, a load cell that
     /// has shown life and is not stuck) and below F_T. Never under a STOP a
-    /// person must clear, after a withdrawal stopped by a rising pull
-    /// (until the operator clears), or under the start-up latch.
+    /// person must clear, or after a withdrawal stopped by a rising pull
+    /// (until the operator clears), even one a predecessor remembered
+    /// ([`Watchdog::remember_stopped_withdrawal`]).
     pub fn on_withdraw_request(&mut self, now_ns: u64) -> Result<(), ClearRefusal> {
         if self.needs_operator() {
             return Err(ClearRefusal::OperatorClears);
@@ -377,9 +392,6 @@ impl Watchdog {
         }
         self.judgeable(now_ns)?;
         self.trusted_line()?;
-        if matches!(self.state, State::Latched(trip) if trip.cause == StopCause::Startup) {
-            return Err(ClearRefusal::WithdrawalAfterStartup);
-        }
         let Some(force_n) = self.latest_force_n.filter(|f| f.is_finite()) else {
             return Err(ClearRefusal::NoSamples);
         };
@@ -1339,22 +1351,32 @@ mod tests {
     }
 
     #[test]
-    fn a_restarted_watchdog_gives_no_leave_under_its_startup_latch() {
-        // Snagged when the watchdog restarted: it cannot know whether a
-        // withdrawal was stopped before.
+    fn a_restarted_watchdog_that_remembers_a_stopped_withdrawal_gives_no_leave() {
+        // Snagged when the watchdog restarted: with no memory, a leave.
         let (mut w, mut line) = started();
         for i in 0..300 {
             assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
         }
-        assert_eq!(
-            w.on_clear_request(Role::Controller, line.t),
-            Err(ClearRefusal::ForceTooHigh)
-        );
+        assert_eq!(w.on_withdraw_request(line.t), Ok(()));
+        // Remembering its predecessor's stopped withdrawal: none, and only
+        // the operator clears.
+        let (mut w, mut line) = started();
+        w.remember_stopped_withdrawal();
+        for i in 0..300 {
+            assert_eq!(line.send(&mut w, 6.0 - 0.01 * f64::from(i % 3)), None);
+        }
         assert_eq!(
             w.on_withdraw_request(line.t),
-            Err(ClearRefusal::WithdrawalAfterStartup)
+            Err(ClearRefusal::WithdrawalStopped)
         );
-        assert!(!w.is_withdrawing());
+        assert!(!w.is_withdrawing() && w.withdrawal_held());
+        line.calm(&mut w, 300);
+        assert_eq!(
+            w.on_clear_request(Role::Controller, line.t),
+            Err(ClearRefusal::WithdrawalStopped)
+        );
+        assert_eq!(w.on_clear_request(Role::Operator, line.t), Ok(()));
+        assert!(!w.withdrawal_held());
     }
 
     #[test]

@@ -14,12 +14,16 @@
 //! is published only once every sample that arrived before it was judged,
 //! and is stamped with the time of that judgement.
 //!
+//! A withdrawal stopped by a rising pull is kept on disk ([`memory`]), so
+//! that a restart holds the STOP for the operator as its predecessor did.
+//!
 //! Whether the sensor process is alive is looked at on a thread of its own
 //! ([`liveness`]): iceoryx2's cleanup of a dead node can block for seconds,
 //! and it must never delay a sample's judgement.
 
 pub mod decision;
 pub mod liveness;
+pub mod memory;
 pub mod stuck;
 
 use std::error::Error;
@@ -40,6 +44,7 @@ use iceoryx2::prelude::*;
 
 use decision::{Limits, State, Trip, Watchdog};
 use liveness::Liveness;
+use memory::Memory;
 use stuck::{LineKind, Readings};
 
 /// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
@@ -165,6 +170,8 @@ struct Watch {
     liveness: Liveness,
     /// What the load cell's line was last known to be like.
     line: LineKind,
+    /// A stopped withdrawal, kept across restarts.
+    memory: Memory,
     /// When every sample received so far was last judged.
     judged_ns: u64,
     publish_every: Duration,
@@ -176,8 +183,18 @@ impl Watch {
         let config = &ctx.config;
         let check_every = Duration::from_secs_f64(config.watchdog.sensor_check_ms / 1e3);
         let now = clock::now_ns();
+        let mut watchdog = Watchdog::new(Limits::from_config(config), now);
+        let memory = Memory::open(std::path::Path::new(&config.ipc.root_path));
+        if memory.held() {
+            tracing::warn!(
+                "a withdrawal stopped by a rising pull before this start holds the STOP: no leave, \
+                 and only the operator clears it"
+            );
+            watchdog.remember_stopped_withdrawal();
+        }
         Ok(Watch {
-            watchdog: Watchdog::new(Limits::from_config(config), now),
+            watchdog,
+            memory,
             forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
             clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
             stop_requests: ipc::subscriber(&ctx.node, &ipc::STOP_REQUEST)?,
@@ -252,6 +269,7 @@ impl Watch {
         if due.publish {
             self.publish();
         }
+        self.memory.keep(self.watchdog.withdrawal_held());
     }
 
     /// Judges every sample received, then the staleness bound at the time

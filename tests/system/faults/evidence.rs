@@ -300,7 +300,8 @@ fn on_the_real_firmware_a_stopped_withdrawal_is_not_tried_again_after_a_restart(
         }
         other => panic!("a session started over the latched STOP: {other:?}"),
     }
-    // A restarted watchdog too: its start-up latch lets a session in.
+    // A restarted watchdog too: its start-up latch lets a session in, but
+    // it remembers the stopped withdrawal (its predecessor's file).
     restart(&mut h, Role::Watchdog);
     h.start_session(&Start::default());
     // It ends (its clear refused), or a leave was granted, which the
@@ -320,8 +321,9 @@ fn on_the_real_firmware_a_stopped_withdrawal_is_not_tried_again_after_a_restart(
     );
     let refusals: Vec<ClearRefusal> = states.iter().map(|s| s.clear_refusal).collect();
     assert!(
-        refusals.contains(&ClearRefusal::WithdrawalAfterStartup),
-        "the leave was not refused for the restart: {refusals:?}"
+        refusals.contains(&ClearRefusal::WithdrawalStopped),
+        "the restarted watchdog did not refuse the leave for its predecessor's stopped withdrawal: \
+         {refusals:?}"
     );
     let pull_after_n = h.seen.forces[from_force..]
         .iter()

@@ -5,13 +5,13 @@
 //! many run at once, never take the ports a restarted watchdog or arm
 //! bridge needs, nor keep the operator's emergency stop off the bus.
 
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::ipc;
 use detangle_shared::messages::{Role, StopCause};
 
-use crate::util::{self, Harness, bin_dir, now_ns, run_dir};
+use crate::util::{self, Harness, bin_dir, now_ns, run_dir, said};
 
 /// Runs the `detangle` binary with `args` on `dir`'s instance.
 fn detangle(dir: &std::path::Path, args: &[&str]) -> Command {
@@ -24,15 +24,6 @@ fn detangle(dir: &std::path::Path, args: &[&str]) -> Command {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     command
-}
-
-fn said(output: &Output) -> String {
-    format!(
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        output.status.code(),
-        String::from_utf8_lossy(&output.stdout),
-        String::from_utf8_lossy(&output.stderr)
-    )
 }
 
 #[test]
