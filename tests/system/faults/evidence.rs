@@ -344,7 +344,8 @@ fn on_the_real_firmware_a_stopped_withdrawal_is_not_tried_again_after_a_restart(
         "the operator's clear did not end the STOP; logs in {}",
         dir.display()
     );
-    drop(rig);
+    // The operator's command ends (its seat is given back) before the system.
+    drop((rig, bus));
     let (_, leftovers) = h.shutdown();
     assert!(leftovers.is_clean(), "{leftovers:?}");
     let rows = read_record(&dir.join("rig-record.csv"));
