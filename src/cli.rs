@@ -2,6 +2,10 @@
 //! flag, its default and its allowed range, so that a value out of range is
 //! refused by clap, naming the flag, before anything runs. The few methods
 //! turn a record into what the library's functions take.
+//!
+//! It is one file of about 600 lines, on purpose: every command's flags
+//! and help text side by side, so that a flag's name, range and wording
+//! stay alike across commands; most of its length is the help's text.
 
 use std::ops::RangeInclusive;
 use std::path::PathBuf;

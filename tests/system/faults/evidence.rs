@@ -184,9 +184,11 @@ fn on_the_real_firmware_a_counted_line_whose_reading_freezes_is_stopped() {
         counted.windows(2).all(|w| w[0] > w[1]),
         "the board's counter stood still: {counted:?}"
     );
-    // Once it converts again, the STOP clears and the session goes on.
+    // Once it converts again, the brush is withdrawn from the hair (40 mm
+    // at the withdrawal's feed, on the firmware's slow clock), then the
+    // STOP clears and the session goes on.
     assert!(
-        h.pump_until(Duration::from_secs(30), |s| s.safety[before..]
+        h.pump_until(Duration::from_secs(120), |s| s.safety[before..]
             .iter()
             .skip_while(|s| !s.latched)
             .any(|s| !s.latched)),
