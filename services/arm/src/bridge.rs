@@ -2176,7 +2176,7 @@ mod tests {
         let mut bridge = connected(StopAction::FeedHold);
         start(&mut bridge, 2, MotionKind::Retract, 10);
         bridge.on_line("<Idle|MPos:0.000,0.000,0.000|FS:0,0>", 11);
-        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F15000.000"]);
+        assert_eq!(pump(&mut bridge, 11), ["$J=G90 X0.000 F6000.000"]);
         bridge.on_stop(released(0), 12);
         bridge.on_line("ok", 12);
         bridge.on_stop(stopped(StopCause::ForceThreshold, 1, true), 13);
