@@ -66,7 +66,7 @@ fn isolated(mut config: Config, name: &str, dir: &Path) -> Config {
 pub fn firmware_config(name: &str, dir: &Path) -> Option<Config> {
     match detangle_rig::firmware::build() {
         Ok(_) => {}
-        Err(e @ detangle_rig::firmware::FirmwareError::NoSource(_)) => {
+        Err(e @ detangle_rig::error::FirmwareError::NoSource(_)) => {
             assert!(
                 std::env::var("CI").as_deref() != Ok("true"),
                 "CI must test on the real firmware: {e}"

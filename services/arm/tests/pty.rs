@@ -790,7 +790,7 @@ fn a_board_in_alarm_is_refused_or_homed_and_a_hard_limit_locks_it() {
 fn an_alarm_from_the_firmware_mid_stroke_locks_the_bridge() {
     match detangle_rig::firmware::build() {
         Ok(_) => {}
-        Err(e @ detangle_rig::firmware::FirmwareError::NoSource(_)) => {
+        Err(e @ detangle_rig::error::FirmwareError::NoSource(_)) => {
             assert!(std::env::var("CI").as_deref() != Ok("true"), "{e}");
             eprintln!("SKIPPED: no test on the real GRBL firmware here: {e}");
             return;

@@ -2,6 +2,7 @@
 //! configuration key and the path it was about.
 
 use std::io;
+use std::path::PathBuf;
 
 /// Everything that can go wrong in the rig, with the input it concerns.
 #[derive(Debug, thiserror::Error)]
@@ -41,8 +42,42 @@ pub enum RigError {
     FirmwareExited,
     /// The GRBL firmware could not be built or started.
     #[error("rig.arm = \"grbl-1.1h\": {0}")]
-    Firmware(#[from] Box<crate::firmware::FirmwareError>),
+    Firmware(#[from] Box<FirmwareError>),
     /// The real-time loop panicked (its message went to stderr).
     #[error("rig loop panicked")]
     LoopPanicked,
+}
+
+/// Why the firmware could not be built or started.
+#[derive(Debug, thiserror::Error)]
+pub enum FirmwareError {
+    /// The source folder is not where it was looked for.
+    #[error(
+        "GRBL 1.1h source not found at {0}: it belongs in ../shared/peers/grbl-1.1h beside the checkout, or set DETANGLE_GRBL_SOURCE"
+    )]
+    NoSource(PathBuf),
+    /// `make` failed; its output is in the log.
+    #[error("building GRBL 1.1h failed ({status}); see {log}")]
+    Build {
+        /// How make ended.
+        status: std::process::ExitStatus,
+        /// The build's output.
+        log: PathBuf,
+    },
+    /// A file operation failed.
+    #[error("{what} {path}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        source: io::Error,
+    },
+    /// The firmware's terminal could not be set up.
+    #[error(transparent)]
+    Pty(#[from] RigError),
+    /// The firmware did not say what it should have during setup.
+    #[error("GRBL 1.1h firmware: {0}")]
+    Dialogue(String),
 }

@@ -49,7 +49,7 @@ use std::time::{Duration, Instant};
 
 use nix::fcntl::{Flock, FlockArg};
 
-use crate::error::RigError;
+use crate::error::FirmwareError;
 use crate::motion::Vec3;
 use crate::pty::{Pty, queued};
 
@@ -80,40 +80,6 @@ const FEED_POLL: Duration = Duration::from_micros(50);
 /// How long the firmware may take to start and to answer each setup line.
 /// Generous: grbl-sim runs slower than real time on a busy machine.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(20);
-
-/// Why the firmware could not be built or started.
-#[derive(Debug, thiserror::Error)]
-pub enum FirmwareError {
-    /// The source folder is not where it was looked for.
-    #[error(
-        "GRBL 1.1h source not found at {0}: it belongs in ../shared/peers/grbl-1.1h beside the checkout, or set DETANGLE_GRBL_SOURCE"
-    )]
-    NoSource(PathBuf),
-    /// `make` failed; its output is in the log.
-    #[error("building GRBL 1.1h failed ({status}); see {log}")]
-    Build {
-        /// How make ended.
-        status: std::process::ExitStatus,
-        /// The build's output.
-        log: PathBuf,
-    },
-    /// A file operation failed.
-    #[error("{what} {path}: {source}")]
-    Io {
-        /// What was being done.
-        what: &'static str,
-        /// The path.
-        path: PathBuf,
-        /// What the OS said.
-        source: io::Error,
-    },
-    /// The firmware's terminal could not be set up.
-    #[error(transparent)]
-    Pty(#[from] RigError),
-    /// The firmware did not say what it should have during setup.
-    #[error("GRBL 1.1h firmware: {0}")]
-    Dialogue(String),
-}
 
 fn io_error<'a>(
     what: &'static str,
