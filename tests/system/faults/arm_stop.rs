@@ -1,4 +1,4 @@
-//! The arm bridge's own stop path under faults of its own (issue 24):
+//! The arm bridge's own stop path under faults of its own:
 //! a stderr that blocks every log write, a stop thread that stops
 //! responding, and a board whose planner is bigger than GRBL's 16 blocks.
 //! Each on the rig's model of GRBL, judged from the bridge's stop reports

@@ -1,5 +1,5 @@
 //! What the watchdog must have seen before it lets the arm move, on the
-//! real firmware (issue 24, items 1 to 3): a restarted watchdog on a load
+//! real firmware: a restarted watchdog on a load
 //! cell frozen before it started, a board that counts on while its reading
 //! is frozen, and a withdrawal stopped by a rising pull, which no restart
 //! may try again.

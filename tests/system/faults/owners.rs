@@ -1,4 +1,4 @@
-//! Who may speak on the stop path (issue 24, item 7): only the watchdog
+//! Who may speak on the stop path: only the watchdog
 //! publishes the safety state and rings the stop event, and only the
 //! controller publishes leases, motions and tares, so a second publisher, from
 //! any process of the services' user, is refused; and viewers, however

@@ -1,4 +1,4 @@
-//! Motions that sweep the brush through the hair in X (issue 24, item 4):
+//! Motions that sweep the brush through the hair in X:
 //! after a STOP mid-stroke the brush stands in the hair, and whatever
 //! takes it out must not drag it there faster than a STOP can stop it.
 //!
