@@ -22,7 +22,8 @@
 
 use std::time::{Duration, Instant};
 
-use detangle_rig::firmware::{self, Firmware, FirmwareError};
+use detangle_rig::error::FirmwareError;
+use detangle_rig::firmware::{self, Firmware};
 use detangle_rig::grbl::Grbl;
 use detangle_rig::settings::Settings;
 use detangle_shared::config::RigConfig;
