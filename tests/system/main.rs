@@ -20,6 +20,8 @@ mod deploy;
 mod faults;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
+// The viewers' own code from npm, run against what the live view serves.
+mod peers;
 // The operator's commands on a running robot: session start and stop,
 // the emergency stop and the clear, on the real firmware.
 mod operate;

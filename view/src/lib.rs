@@ -25,8 +25,11 @@ use foxglove::Encode;
 use foxglove::messages::{
     CompressedImage, FrameTransform, Log, Quaternion, Timestamp, Vector3, log::Level,
 };
-use schemars::JsonSchema;
+use schemars::generate::SchemaSettings;
+use schemars::transform::RecursiveTransform;
+use schemars::{JsonSchema, Schema};
 use serde::Serialize;
+use serde_json::Value;
 
 /// The camera frame each curl estimate came from, as a PNG.
 pub const CAMERA: &str = "detangle/camera";
@@ -81,14 +84,45 @@ pub struct Limits {
 }
 
 /// The JSON Schema of `T`, named as schemars names it, as a Foxglove (and
-/// MCAP) schema of encoding `jsonschema`.
+/// MCAP) schema of encoding `jsonschema`, in the subset of JSON Schema that
+/// Lichtblick's and Foxglove's reader (`parseJsonSchema` of their
+/// `mcap-support`) takes: every definition inline (it follows no `$ref`),
+/// one type per field (it takes no type list), and an enum as a string
+/// field listing its names (its `oneOf` holds only numeric constants). A
+/// channel whose schema it cannot read is dropped whole, and with it every
+/// panel on that topic. The schema describes the serialised form, which is
+/// what a channel carries.
 pub fn json_schema<T: JsonSchema>() -> Result<foxglove::Schema, ViewError> {
-    let schema = schemars::schema_for!(T);
+    let schema = SchemaSettings::draft2020_12()
+        .for_serialize()
+        .with(|s| s.inline_subschemas = true)
+        .with_transform(RecursiveTransform(names_as_strings))
+        .into_generator()
+        .into_root_schema_for::<T>();
     Ok(foxglove::Schema::new(
         T::schema_name(),
         JSON_SCHEMA_ENCODING,
         serde_json::to_vec(&schema)?,
     ))
+}
+
+/// An enum serialised as its variants' names, which schemars writes as a
+/// `oneOf` of string constants (one per documented variant), written
+/// instead as one string field with their `enum`; the variants' own
+/// descriptions stay in the code.
+fn names_as_strings(schema: &mut Schema) {
+    let Some(alternatives) = schema.get("oneOf").and_then(Value::as_array) else {
+        return;
+    };
+    let names: Option<Vec<Value>> = alternatives
+        .iter()
+        .map(|a| (a.get("type")? == "string").then(|| a.get("const").cloned())?)
+        .collect();
+    if let Some(names) = names {
+        schema.remove("oneOf");
+        schema.insert("type".into(), "string".into());
+        schema.insert("enum".into(), names.into());
+    }
 }
 
 /// Encoding of the JSON channels' schemas, as MCAP and Foxglove name it.

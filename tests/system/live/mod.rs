@@ -1,172 +1,22 @@
 //! System test of the live view: a WebSocket client, speaking the Foxglove
 //! WebSocket protocol from its specification (not the SDK's own client),
 //! connects to the real `detangle-live` during a real session, and the
-//! recorder's file of the same session is compared with what it was served.
+//! recorder's file of the same session is compared with what it was
+//! served; every JSON channel of both is read with the viewers' own code.
+
+mod client;
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use detangle_shared::ipc;
 use detangle_shared::messages::{ClearRequest, ForceSample, Role};
-use detangle_shared::{Config, ipc};
-use futures_util::{SinkExt, StreamExt};
+use futures_util::SinkExt;
 use serde_json::{Value, json};
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::{Bytes, Message};
 
 use crate::util::{self, Harness, bin_dir};
-
-/// The subprotocol the SDK's server speaks (`foxglove.sdk.v1`, the
-/// protocol once named `foxglove.websocket.v1`).
-const SUBPROTOCOL: &str = "foxglove.sdk.v1";
-
-/// What the test was told by the server, op by op.
-#[derive(Default)]
-struct Served {
-    info: Option<Value>,
-    /// Advertised channels by id: topic, message encoding, schema name,
-    /// schema encoding.
-    channels: BTreeMap<u64, (String, String, String, String)>,
-    /// Status messages (errors among them).
-    statuses: Vec<Value>,
-    /// Binary message data by subscription (= channel) id.
-    data: BTreeMap<u64, Vec<Vec<u8>>>,
-}
-
-impl Served {
-    fn take(&mut self, message: Message) {
-        match message {
-            Message::Text(text) => {
-                let value: Value = serde_json::from_str(&text).unwrap();
-                match value["op"].as_str().unwrap() {
-                    "serverInfo" => self.info = Some(value),
-                    "advertise" => {
-                        for c in value["channels"].as_array().unwrap() {
-                            let text = |key: &str| c[key].as_str().unwrap_or_default().to_string();
-                            self.channels.insert(
-                                c["id"].as_u64().unwrap(),
-                                (
-                                    text("topic"),
-                                    text("encoding"),
-                                    text("schemaName"),
-                                    text("schemaEncoding"),
-                                ),
-                            );
-                        }
-                    }
-                    "status" => self.statuses.push(value),
-                    _ => {}
-                }
-            }
-            // Opcode 1, "message data": subscription id (u32), log time (u64), payload.
-            Message::Binary(bytes) if bytes.first() == Some(&1) => {
-                let id = u32::from_le_bytes(bytes[1..5].try_into().unwrap());
-                self.data
-                    .entry(u64::from(id))
-                    .or_default()
-                    .push(bytes[13..].to_vec());
-            }
-            _ => {}
-        }
-    }
-
-    fn channel(&self, topic: &str) -> u64 {
-        *self
-            .channels
-            .iter()
-            .find(|(_, c)| c.0 == topic)
-            .unwrap_or_else(|| panic!("{topic} is not advertised: {:?}", self.channels))
-            .0
-    }
-
-    fn on(&self, topic: &str) -> &[Vec<u8>] {
-        self.data
-            .get(&self.channel(topic))
-            .map_or(&[], |d| d.as_slice())
-    }
-
-    /// Topic → (message encoding, schema name, schema encoding).
-    fn described(&self) -> BTreeMap<String, (String, String, String)> {
-        self.channels
-            .values()
-            .map(|(t, e, n, s)| (t.clone(), (e.clone(), n.clone(), s.clone())))
-            .collect()
-    }
-}
-
-type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-/// Takes in what the server sends, and what the bus carries, for
-/// `duration` or until `done` holds.
-async fn read_for(
-    socket: &mut Socket,
-    served: &mut Served,
-    bus: &mut util::Observer,
-    duration: Duration,
-    done: &dyn Fn(&Served) -> bool,
-) {
-    let until = Instant::now() + duration;
-    while Instant::now() < until && !done(served) {
-        bus.pump();
-        if let Ok(Some(message)) =
-            tokio::time::timeout(Duration::from_millis(10), socket.next()).await
-        {
-            served.take(message.unwrap());
-        }
-    }
-}
-
-/// Every JSON topic the live view and the recorder carry, and the
-/// channels in Foxglove's own schemas.
-fn expected() -> BTreeMap<String, (String, String, String)> {
-    let json = |name: &str| {
-        (
-            "json".to_string(),
-            name.to_string(),
-            "jsonschema".to_string(),
-        )
-    };
-    let protobuf = |name: &str| {
-        (
-            "protobuf".to_string(),
-            name.to_string(),
-            "protobuf".to_string(),
-        )
-    };
-    BTreeMap::from([
-        (ipc::FORCE.name.into(), json("ForceSample")),
-        (ipc::SENSOR_HEALTH.name.into(), json("SensorHealth")),
-        (ipc::CURL.name.into(), json("CurlEstimate")),
-        (ipc::STROKE_COMMAND.name.into(), json("StrokeCommand")),
-        (ipc::LEASE.name.into(), json("Lease")),
-        (ipc::ARM_STATE.name.into(), json("ArmState")),
-        (ipc::SAFETY.name.into(), json("SafetyState")),
-        (ipc::CLEAR_REQUEST.name.into(), json("ClearRequest")),
-        (ipc::TARE_REQUEST.name.into(), json("TareRequest")),
-        (ipc::STOP_REPORT.name.into(), json("StopReport")),
-        (ipc::STROKE_REPORT.name.into(), json("StrokeReport")),
-        (ipc::STOP_REQUEST.name.into(), json("StopRequest")),
-        (ipc::SESSION.name.into(), json("SessionState")),
-        (detangle_view::LIMITS.into(), json("Limits")),
-        (
-            detangle_view::CAMERA.into(),
-            protobuf("foxglove.CompressedImage"),
-        ),
-        (
-            detangle_view::BRUSH.into(),
-            protobuf("foxglove.FrameTransform"),
-        ),
-        (detangle_view::LOG.into(), protobuf("foxglove.Log")),
-    ])
-}
-
-fn judged(mut config: Config, port: u16) -> Config {
-    // This test judges the view, not the stop bounds (see session.rs).
-    config.watchdog.stale_after_ms = 250.0;
-    config.arm.watchdog_timeout_ms = 250.0;
-    config.live.bind = format!("127.0.0.1:{port}");
-    config
-}
+use client::{Served, expected, judged, read_for};
 
 #[test]
 fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
@@ -184,41 +34,16 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
         .build()
         .unwrap();
     let served = runtime.block_on(async {
-        let mut request = format!("ws://127.0.0.1:{port}")
-            .into_client_request()
-            .unwrap();
-        request
-            .headers_mut()
-            .insert("sec-websocket-protocol", SUBPROTOCOL.parse().unwrap());
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let mut socket = loop {
-            match tokio_tungstenite::connect_async(request.clone()).await {
-                Ok((socket, _)) => break socket,
-                Err(_) if Instant::now() < deadline => {
-                    tokio::time::sleep(Duration::from_millis(100)).await;
-                }
-                Err(e) => panic!("the live view never answered on port {port}: {e}; logs in {}", dir.display()),
-            }
-        };
+        let mut socket = client::connect(port, &dir).await;
         let mut served = Served::default();
         let every_topic = expected();
         read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(20), &|s| {
-            every_topic.keys().all(|t| s.channels.values().any(|c| &c.0 == t))
+            every_topic.keys().all(|t| s.channels.values().any(|c| &c.topic == t))
         })
         .await;
 
         // Subscribe to everything, as the app's layout would.
-        let subscriptions: Vec<Value> = served
-            .channels
-            .keys()
-            .map(|id| json!({ "id": id, "channelId": id }))
-            .collect();
-        socket
-            .send(Message::text(
-                json!({ "op": "subscribe", "subscriptions": subscriptions }).to_string(),
-            ))
-            .await
-            .unwrap();
+        client::subscribe_all(&mut socket, &served).await;
         // Until a stroke report, a camera frame, a log line and plenty of force came.
         read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(90), &|s| {
             s.on(ipc::FORCE.name).len() > 2000
@@ -374,8 +199,20 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
     assert_eq!(recorded_topics, live_topics);
     assert_eq!(recorded, described);
 
+    // Foxglove's and Lichtblick's reader takes every JSON channel, served
+    // and recorded, and every message validates against its schema.
+    let mut channels = served.json_channels();
+    channels.extend(client::recorded_json_channels(&bytes));
+    assert_eq!(
+        channels.len(),
+        2 * 14,
+        "every JSON channel, live and recorded"
+    );
+    let account = client::read_as_the_viewers_do(&channels, &dir);
+    eprintln!("{account}");
+
     // The layout in deploy/foxglove shows only what is served.
-    let layout = include_str!("../../deploy/foxglove/detangle-layout.json");
+    let layout = include_str!("../../../deploy/foxglove/detangle-layout.json");
     for topic in util::layout_topics(layout) {
         assert!(
             described.contains_key(&topic),
