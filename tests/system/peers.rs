@@ -8,7 +8,7 @@
 //! the tests that need them fail, saying so; they never skip.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 
 use serde_json::Value;
@@ -87,22 +87,29 @@ fn run(command: &mut Command) {
     );
 }
 
-/// Runs the Node script `name` (in `tests/system/node`) with the peers'
-/// folder and `input` (written to a file in `work`) as its arguments;
-/// returns its output, or panics with it if the script failed.
-pub fn node(name: &str, input: &Value, work: &Path) -> String {
+/// The Node script `name` (in `tests/system/node`), given the peers'
+/// folder and `input` (written to a file in `work`) as its arguments.
+fn script(name: &str, input: &Value, work: &Path) -> Command {
     let script = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/system/node")
         .join(name);
     let file = work.join(format!("{name}.json"));
     std::fs::write(&file, serde_json::to_vec(input).unwrap()).unwrap();
-    let out = Command::new("node")
-        .arg(&script)
+    let mut command = Command::new("node");
+    command
+        .arg(script)
         .arg(dir())
-        .arg(&file)
-        .stdin(Stdio::null())
+        .arg(file)
+        .stdin(Stdio::null());
+    command
+}
+
+/// Runs the Node script `name` on `input` to its end; returns its output,
+/// or panics with it if the script failed.
+pub fn node(name: &str, input: &Value, work: &Path) -> String {
+    let out = script(name, input, work)
         .output()
-        .unwrap_or_else(|e| panic!("node {}: {e}", script.display()));
+        .unwrap_or_else(|e| panic!("node {name}: {e}"));
     let said = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
@@ -114,4 +121,13 @@ pub fn node(name: &str, input: &Value, work: &Path) -> String {
         out.status
     );
     said
+}
+
+/// Starts the Node script `name` on `input`, its output piped.
+pub fn spawn_node(name: &str, input: &Value, work: &Path) -> Child {
+    script(name, input, work)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("node {name}: {e}"))
 }

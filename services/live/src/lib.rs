@@ -42,6 +42,14 @@ const POLL: Duration = Duration::from_millis(10);
 const LIMITS_EVERY: Duration = Duration::from_secs(1);
 /// How often the newest camera frame goes out again while watched.
 const FRAME_AGAIN: Duration = Duration::from_secs(2);
+/// How long the server stays up after the last message went to its
+/// clients' queues, while a client is connected. The SDK's `stop` drops
+/// whatever a client's queue still holds (its poller takes the stop
+/// before the queue: foxglove 0.30, `websocket/connected_client/poller.rs`)
+/// and it offers no way to see that queue empty; a client that keeps up
+/// takes a full backlog in milliseconds. Well inside the five seconds a
+/// launcher waits for a process to stop.
+const LINGER: Duration = Duration::from_millis(500);
 
 /// The name a client sees in the server's info.
 pub const SERVER_NAME: &str = "detangle-live";
@@ -324,6 +332,10 @@ pub fn run(ctx: &mut Context) -> Result<(), Box<dyn Error>> {
         "serving the bus to Foxglove, read-only"
     );
     serve(ctx, taps);
+    let until = Instant::now() + LINGER;
+    while server.client_count() > 0 && Instant::now() < until {
+        std::thread::sleep(POLL);
+    }
     server.stop().wait_blocking();
     Ok(())
 }
@@ -342,6 +354,8 @@ fn serve(ctx: &mut Context, mut taps: Taps) {
         }
         std::thread::sleep(POLL);
     }
+    // What came since the last look, the session's end among it.
+    taps.forward();
 }
 
 #[cfg(test)]

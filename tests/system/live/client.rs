@@ -14,7 +14,6 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 use crate::peers;
-use crate::util;
 
 /// The subprotocol the SDK's server speaks (`foxglove.sdk.v1`, the
 /// protocol once named `foxglove.websocket.v1`).
@@ -239,18 +238,19 @@ pub async fn subscribe_all(socket: &mut Socket, served: &Served) {
         .unwrap();
 }
 
-/// Takes in what the server sends, and what the bus carries, for
-/// `duration` or until `done` holds or the server closes the connection.
+/// Takes in what the server sends, calling `pump` between messages (to
+/// take in what the bus carries), for `duration` or until `done` holds or
+/// the connection ends.
 pub async fn read_for(
     socket: &mut Socket,
     served: &mut Served,
-    bus: &mut util::Observer,
+    pump: &mut dyn FnMut(),
     duration: Duration,
     done: &dyn Fn(&Served) -> bool,
 ) {
     let until = Instant::now() + duration;
     while Instant::now() < until && !done(served) {
-        bus.pump();
+        pump();
         match tokio::time::timeout(Duration::from_millis(10), socket.next()).await {
             Ok(Some(Ok(message))) => served.take(message),
             Ok(Some(Err(_)) | None) => return,

@@ -5,6 +5,8 @@
 //! served; every JSON channel of both is read with the viewers' own code.
 
 mod client;
+mod shutdown;
+mod ws_protocol;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
@@ -37,7 +39,7 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
         let mut socket = client::connect(port, &dir).await;
         let mut served = Served::default();
         let every_topic = expected();
-        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(20), &|s| {
+        read_for(&mut socket, &mut served, &mut || h.seen.pump(), Duration::from_secs(20), &|s| {
             every_topic.keys().all(|t| s.channels.values().any(|c| &c.topic == t))
         })
         .await;
@@ -45,7 +47,7 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
         // Subscribe to everything, as the app's layout would.
         client::subscribe_all(&mut socket, &served).await;
         // Until a stroke report, a camera frame, a log line and plenty of force came.
-        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(90), &|s| {
+        read_for(&mut socket, &mut served, &mut || h.seen.pump(), Duration::from_secs(90), &|s| {
             s.on(ipc::FORCE.name).len() > 2000
                 && !s.on(detangle_view::CAMERA).is_empty()
                 && !s.on(ipc::STROKE_REPORT.name).is_empty()
@@ -74,7 +76,7 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
             .send(Message::Binary(Bytes::from(attempt)))
             .await
             .unwrap();
-        read_for(&mut socket, &mut served, &mut h.seen, Duration::from_secs(2), &|s| {
+        read_for(&mut socket, &mut served, &mut || h.seen.pump(), Duration::from_secs(2), &|s| {
             !s.statuses.is_empty()
         })
         .await;
@@ -142,6 +144,25 @@ fn a_foxglove_client_sees_the_session_as_the_bus_and_the_recording_carry_it() {
             curl["image_width"].as_u64().unwrap() as u32,
             curl["image_height"].as_u64().unwrap() as u32
         )
+    );
+    // Each copy of a frame (the newest goes out again every 2 s) carries
+    // the time the camera took it, and is sent after it.
+    let camera = served.channel(detangle_view::CAMERA);
+    let mut stamps: BTreeMap<Vec<u8>, BTreeSet<(u32, u32)>> = BTreeMap::new();
+    for (data, log_time) in served.data[&camera].iter().zip(&served.log_times[&camera]) {
+        let copy = foxglove::messages::CompressedImage::decode(data.as_slice()).unwrap();
+        let stamp = copy.timestamp.unwrap();
+        let taken_ns = u64::from(stamp.sec()) * 1_000_000_000 + u64::from(stamp.nsec());
+        assert!(taken_ns <= *log_time, "a frame sent before it was taken");
+        stamps
+            .entry(copy.data.to_vec())
+            .or_default()
+            .insert((stamp.sec(), stamp.nsec()));
+    }
+    assert!(
+        stamps.values().all(|s| s.len() == 1),
+        "a frame's copies differ in time: {:?}",
+        stamps.values()
     );
     for data in served.on(detangle_view::BRUSH) {
         util::decode_well_known("foxglove.FrameTransform", data);
