@@ -248,6 +248,7 @@ pub fn request_start(bus: &Bus, start: &Start) -> Result<SessionState, BusError>
                  length",
                 config.sections.len()
             ),
+            file: None,
         }));
     }
     let mut session = config.clone();

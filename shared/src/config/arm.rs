@@ -116,9 +116,8 @@ mod tests {
 
     #[test]
     fn out_of_range_value_names_key_and_range() {
-        let err = Config::parse("[arm]\nsegment_mm = 0\n", "test").unwrap_err();
         assert_eq!(
-            err.to_string(),
+            refused("[arm]\nsegment_mm = 0\n"),
             "arm.segment_mm = 0: must be between 0.5 and 50"
         );
     }
@@ -126,9 +125,8 @@ mod tests {
     #[test]
     fn a_homing_timeout_is_derived_or_within_an_hour() {
         assert!(Config::parse("[arm]\nhome = true\nhome_timeout_s = 90\n", "test").is_ok());
-        let err = Config::parse("[arm]\nhome_timeout_s = 0.5\n", "test").unwrap_err();
         assert_eq!(
-            err.to_string(),
+            refused("[arm]\nhome_timeout_s = 0.5\n"),
             "arm.home_timeout_s = 0.5: must be between 1 and 3600"
         );
     }

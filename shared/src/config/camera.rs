@@ -229,12 +229,12 @@ impl CameraConfig {
 
 #[cfg(test)]
 mod tests {
-    use super::super::Config;
+    use super::super::{Config, after_the_file};
     use super::*;
 
     #[test]
     fn camera_errors_name_the_key_and_what_is_allowed() {
-        let parse = |text: &str| Config::parse(text, "test").map_err(|e| e.to_string());
+        let parse = |text: &str| Config::parse(text, "test").map_err(after_the_file);
         assert_eq!(
             parse("[camera]\nsource = \"webcam\"\n").unwrap_err(),
             "camera.path = \"\": must name the V4L2 device, such as /dev/video0, to read when camera.source is Webcam"

@@ -10,6 +10,7 @@ pub(super) fn invalid<T>(key: String, value: String, allowed: String) -> Result<
         key,
         value,
         allowed,
+        file: None,
     })
 }
 

@@ -39,7 +39,10 @@ pub enum ConfigError {
         error: toml::de::Error,
     },
     /// A value lies outside what is allowed.
-    #[error("{key} = {value}: {allowed}")]
+    #[error(
+        "{}{key} = {value}: {allowed}",
+        .file.as_ref().map(|file| format!("configuration {file}: ")).unwrap_or_default()
+    )]
     Invalid {
         /// `section.key`.
         key: String,
@@ -47,5 +50,8 @@ pub enum ConfigError {
         value: String,
         /// What would have been accepted.
         allowed: String,
+        /// The file it was read from (or what the text was said to be);
+        /// `None` for a value of the built-in defaults or set in code.
+        file: Option<String>,
     },
 }

@@ -74,6 +74,23 @@ pub struct Config {
     /// The sections of the head, brushed in turn; empty for one section
     /// of `session.hair_length_mm` at Y 0 with the wig `rig.wig`.
     pub sections: Vec<Section>,
+    /// The file it was read from, which every error of its checks names;
+    /// not a setting (never read from nor written to TOML).
+    #[serde(skip)]
+    pub origin: Origin,
+}
+
+/// Where a configuration was read from: the file (or what
+/// [`Config::parse`] was told the text is), or nothing for the built-in
+/// defaults. It is not one of the values: two configurations of the same
+/// values are equal whatever they were read from.
+#[derive(Debug, Clone, Default)]
+pub struct Origin(Option<String>);
+
+impl PartialEq for Origin {
+    fn eq(&self, _: &Origin) -> bool {
+        true
+    }
 }
 
 impl Config {
@@ -95,10 +112,11 @@ impl Config {
 
     /// Parses and checks configuration text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let config: Config = toml::from_str(text).map_err(|error| ConfigError::Parse {
+        let mut config: Config = toml::from_str(text).map_err(|error| ConfigError::Parse {
             origin: origin.to_string(),
             error,
         })?;
+        config.origin = Origin(Some(origin.to_string()));
         config.validate()?;
         Ok(config)
     }
@@ -161,6 +179,7 @@ impl Config {
                     "must name a wig of the library: {}",
                     self.wigs.names().join(", ")
                 ),
+                file: None,
             })
     }
 
@@ -187,6 +206,21 @@ impl Config {
     /// where the rig runs; the wig library is checked here only when the
     /// synthetic camera renders one of its wigs.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_values().map_err(|e| self.in_file(e))
+    }
+
+    /// `error`, naming the file this configuration was read from, if any.
+    fn in_file(&self, mut error: ConfigError) -> ConfigError {
+        if let (ConfigError::Invalid { file: file @ None, .. }, Some(origin)) =
+            (&mut error, &self.origin.0)
+        {
+            *file = Some(origin.clone());
+        }
+        error
+    }
+
+    /// [`Config::validate`]'s checks, before the error is given the file.
+    fn check_values(&self) -> Result<(), ConfigError> {
         self.ipc.check()?;
         self.session.check()?;
         self.recorder.check()?;
@@ -247,22 +281,59 @@ impl Config {
     }
 }
 
-/// What `text` is refused with, for the tests of each section's messages.
+/// What `text` is refused with, for the tests of each section's messages:
+/// after the file's name, which every message starts with.
 #[cfg(test)]
 fn refused(text: &str) -> String {
-    Config::parse(text, "test").unwrap_err().to_string()
+    after_the_file(Config::parse(text, "test").unwrap_err())
 }
 
 /// What the rig refuses `text` with, a configuration a robot accepts.
 #[cfg(test)]
 fn rig_refused(text: &str) -> String {
     let config = Config::parse(text, "test").expect("a robot accepts it");
-    config.check_rig().unwrap_err().to_string()
+    after_the_file(config.check_rig().unwrap_err())
+}
+
+/// `error`'s message after `configuration test: `, which it must start with.
+#[cfg(test)]
+fn after_the_file(error: ConfigError) -> String {
+    let message = error.to_string();
+    match message.strip_prefix("configuration test: ") {
+        Some(rest) => rest.to_string(),
+        None => panic!("{message:?} does not name the file"),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_value_out_of_range_names_the_file_it_was_read_from() {
+        let path = std::env::temp_dir().join(format!("detangle-range-{}.toml", std::process::id()));
+        std::fs::write(&path, "[arm]\nsegment_mm = 0\n").unwrap();
+        let err = Config::load(Some(&path)).unwrap_err().to_string();
+        assert_eq!(
+            err,
+            format!(
+                "configuration {}: arm.segment_mm = 0: must be between 0.5 and 50",
+                path.display()
+            )
+        );
+        // The rig's own rules name it too (a robot accepts this length).
+        std::fs::write(&path, "[session]\nhair_length_mm = 250\n").unwrap();
+        let config = Config::load(Some(&path)).unwrap();
+        let err = config.check_rig().unwrap_err().to_string();
+        std::fs::remove_file(&path).unwrap();
+        let file = format!("configuration {}: session.hair_length_mm = 250", path.display());
+        assert!(err.starts_with(&file), "{err}");
+        // The built-in defaults come from no file.
+        let mut defaults = Config::default();
+        defaults.arm.segment_mm = 0.0;
+        let err = defaults.validate().unwrap_err().to_string();
+        assert!(err.starts_with("arm.segment_mm = 0: "), "{err}");
+    }
     use std::collections::BTreeSet;
 
     #[test]

@@ -173,6 +173,11 @@ impl Config {
     /// demo, the benches and the tests, the experiments); a robot's
     /// processes never do, so a robot's hair may be any valid length.
     pub fn check_rig(&self) -> Result<(), ConfigError> {
+        self.check_rig_values().map_err(|e| self.in_file(e))
+    }
+
+    /// [`Config::check_rig`]'s checks, before the error is given the file.
+    fn check_rig_values(&self) -> Result<(), ConfigError> {
         let (session, sensor, rig) = (&self.session, &self.sensor, &self.rig);
         rig.check()?;
         self.wigs.check()?;

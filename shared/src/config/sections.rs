@@ -83,7 +83,7 @@ mod tests {
         );
         let text = "[[sections]]\nname = \"left\"\ny_mm = 0.0\nlength_mm = 300.0\nwig = \"straight-300\"\n\
                     [[sections]]\nname = \"right\"\ny_mm = 20.0\nlength_mm = 200.0\ncurl_ratio = 0.4\nwig = \"wavy-200\"\n";
-        let err = Config::parse(text, "test").unwrap_err().to_string();
+        let err = refused(text);
         assert!(
             err.starts_with("sections[1].y_mm = 20: must be at least 40 mm"),
             "{err}"

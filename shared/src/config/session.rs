@@ -48,14 +48,13 @@ impl SessionConfig {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{Config, refused};
+    use super::super::refused;
 
     #[test]
     fn nan_is_rejected() {
-        let err = Config::parse("[session]\npain_threshold_n = nan\n", "test").unwrap_err();
+        let err = refused("[session]\npain_threshold_n = nan\n");
         assert!(
-            err.to_string()
-                .starts_with("session.pain_threshold_n = NaN"),
+            err.starts_with("session.pain_threshold_n = NaN"),
             "{err}"
         );
     }

@@ -123,14 +123,13 @@ impl WatchdogConfig {
 
 #[cfg(test)]
 mod tests {
-    use super::super::Config;
+    use super::super::{Config, refused};
     use super::*;
 
     #[test]
     fn a_release_dwell_below_its_floor_is_refused() {
-        let err = Config::parse("[watchdog]\nrelease_dwell_ms = 0\n", "test").unwrap_err();
         assert_eq!(
-            err.to_string(),
+            refused("[watchdog]\nrelease_dwell_ms = 0\n"),
             "watchdog.release_dwell_ms = 0: must be between 50 and 10000"
         );
         let config = Config::parse("[watchdog]\nrelease_dwell_ms = 50\n", "test").unwrap();
