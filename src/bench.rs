@@ -77,7 +77,7 @@ pub enum BenchError {
         /// Which trip.
         trip: usize,
     },
-    /// The `--json` file could not be written.
+    /// The `--out` file could not be written.
     #[error(transparent)]
     Output(#[from] OutputError),
 }
@@ -223,14 +223,14 @@ pub(crate) fn progress(line: &str) {
 
 /// `detangle bench stop`: `trips` trips of the stop path in each of
 /// `modes` (beside the live view and a client of it, with `live`), then,
-/// given `firmware_trips`, that many stops on the real GRBL firmware; prints the tables and writes the figures to `json`.
+/// given `firmware_trips`, that many stops on the real GRBL firmware; prints the tables and writes the figures as JSON to `out`.
 pub fn run_stop(
     config: &Config,
     trips: usize,
     modes: &[WaitMode],
     firmware_trips: Option<usize>,
     live: bool,
-    json: Option<&Path>,
+    out: Option<&Path>,
 ) -> Result<(), BenchError> {
     let shutdown = launch::install_shutdown()?;
     let figures = stop::run(config, &launch::bin_dir()?, modes, trips, live, &shutdown)?;
@@ -243,7 +243,7 @@ pub fn run_stop(
         }
         None => None,
     };
-    if let Some(path) = json {
+    if let Some(path) = out {
         let text = serde_json::to_string_pretty(&serde_json::json!({
             "wait_modes": figures,
             "firmware": firmware,
@@ -255,24 +255,24 @@ pub fn run_stop(
 }
 
 /// `detangle bench estop`: `runs` emergency stops by `detangle stop`,
-/// beside its baselines; prints the table and writes the figures to `json`.
-pub fn run_estop(config: &Config, runs: usize, json: Option<&Path>) -> Result<(), BenchError> {
+/// beside its baselines; prints the table and writes the figures as JSON to `out`.
+pub fn run_estop(config: &Config, runs: usize, out: Option<&Path>) -> Result<(), BenchError> {
     let shutdown = launch::install_shutdown()?;
     let figures = estop::run(config, &launch::bin_dir()?, runs, &shutdown)?;
     print!("{}", estop::table(&figures));
-    if let Some(path) = json {
+    if let Some(path) = out {
         output::write_json(path, &figures)?;
     }
     Ok(())
 }
 
 /// `detangle bench freeze`: `freezes` SIGSTOPs of the watchdog mid-stroke,
-/// each stop's bound in its parts; prints the table and writes the figures to `json`.
-pub fn run_freeze(config: &Config, freezes: usize, json: Option<&Path>) -> Result<(), BenchError> {
+/// each stop's bound in its parts; prints the table and writes the figures as JSON to `out`.
+pub fn run_freeze(config: &Config, freezes: usize, out: Option<&Path>) -> Result<(), BenchError> {
     let shutdown = launch::install_shutdown()?;
     let figures = freeze::run(config, &launch::bin_dir()?, freezes, &shutdown)?;
     print!("{}", freeze::table(&figures));
-    if let Some(path) = json {
+    if let Some(path) = out {
         output::write_json(path, &figures)?;
     }
     Ok(())
@@ -280,11 +280,11 @@ pub fn run_freeze(config: &Config, freezes: usize, json: Option<&Path>) -> Resul
 
 /// `detangle bench sensor`: the parser's throughput on every format, then
 /// `seconds` of number lines at 1 kHz and of binary frames at 2 kHz
-/// through the real sensor; prints the tables and writes the figures to `json`.
+/// through the real sensor; prints the tables and writes the figures as JSON to `out`.
 pub fn run_sensor(
     config: &Config,
     seconds: f64,
-    json: Option<&Path>,
+    out: Option<&Path>,
 ) -> Result<(), sensor::SensorBenchError> {
     let shutdown = launch::install_shutdown()?;
     let runs = [
@@ -293,7 +293,7 @@ pub fn run_sensor(
     ];
     let figures = sensor::run(config, &launch::bin_dir()?, &runs, seconds, &shutdown)?;
     print!("{}", sensor::table(&figures));
-    if let Some(path) = json {
+    if let Some(path) = out {
         output::write_json(path, &figures)?;
     }
     Ok(())

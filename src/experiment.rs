@@ -1,7 +1,8 @@
 //! `detangle experiment`: runs the paper's experiments (from
-//! `detangle-experiments`) in simulated time and, with `compare --live
-//! WIG`, brushes one wig with each strategy through the real processes for
-//! comparison.
+//! `detangle-experiments`) in simulated time, each into its CSV and plot
+//! (and compare's summary per strategy into `compare.json`) and, with
+//! `compare --live WIG`, brushes one wig with each strategy through the
+//! real processes for comparison.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -20,19 +21,16 @@ use crate::table::Summary;
 /// Why `detangle experiment` could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentRunError {
-    /// The name is no experiment; the message lists those there are.
-    #[error("{0}, or all")]
-    UnknownName(String),
-    /// `--json` or `--live` was given without the compare experiment.
-    #[error("--json and --live are for the compare experiment only")]
+    /// `--live` was given without the compare experiment.
+    #[error("--live is for the compare experiment only")]
     CompareOnly,
     /// An experiment failed.
     #[error(transparent)]
     Experiment(#[from] ExperimentError),
-    /// The compare experiment's CSV could not be read back for `--json`.
+    /// The compare experiment's CSV could not be read back for its summary.
     #[error(transparent)]
     Table(#[from] TableError),
-    /// The `--json` file could not be written.
+    /// `compare.json` could not be written.
     #[error(transparent)]
     Output(#[from] OutputError),
     /// `--live` names no wig of the library.
@@ -51,40 +49,38 @@ pub enum ExperimentRunError {
     Launch(#[from] LaunchError),
 }
 
-/// Runs the experiment called `name` (or all of them) into `out`, printing
-/// each one's summary and files; for compare, also writes its summary per
-/// strategy to `json` and brushes the wig `live` through the real processes.
+/// Runs `experiments` into `out`, printing each one's summary and files;
+/// compare also writes its summary per strategy to `compare.json` beside
+/// its CSV, and then brushes the wig `live` through the real processes.
 pub fn run(
-    name: &str,
+    experiments: &[Experiment],
     out: &Path,
     config: &Config,
     options: &Options,
-    json: Option<&Path>,
     live: Option<&str>,
 ) -> Result<(), ExperimentRunError> {
-    let experiments = if name == "all" {
-        Experiment::ALL.to_vec()
-    } else {
-        vec![Experiment::from_name(name).map_err(ExperimentRunError::UnknownName)?]
-    };
-    if (json.is_some() || live.is_some()) && !experiments.contains(&Experiment::Compare) {
+    if live.is_some() && !experiments.contains(&Experiment::Compare) {
         return Err(ExperimentRunError::CompareOnly);
     }
-    for experiment in experiments {
+    for &experiment in experiments {
         let started = Instant::now();
         let outcome = detangle_experiments::run(experiment, config, options, out)?;
-        if let (Experiment::Compare, Some(path)) = (experiment, json) {
+        let mut files = vec![outcome.csv.clone(), outcome.png.clone()];
+        if experiment == Experiment::Compare {
             let table = Table::read(&outcome.csv)?;
             let summary = detangle_experiments::compare::Summary::of(&table);
-            output::write_json(path, &summary)?;
+            let json = outcome.csv.with_extension("json");
+            output::write_json(&json, &summary)?;
+            files.push(json);
         }
         println!(
-            "{} ({:.1} s)\n  {}\n  {}",
+            "{} ({:.1} s)",
             outcome.summary.trim_end(),
             started.elapsed().as_secs_f64(),
-            outcome.csv.display(),
-            outcome.png.display()
         );
+        for file in files {
+            println!("  {}", file.display());
+        }
     }
     if let Some(wig) = live {
         live_compare(config, wig)?;
@@ -167,17 +163,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn json_and_live_need_the_compare_experiment() {
+    fn live_needs_the_compare_experiment() {
         let out = std::env::temp_dir().join(format!("detangle-experiment-{}", std::process::id()));
         let config = Config::default();
         let options = Options::default();
-        let json = Some(Path::new("compare.json"));
-        let err = run("repeat", &out, &config, &options, json, None).unwrap_err();
+        let live = Some("wavy-200");
+        let err = run(&[Experiment::Fit], &out, &config, &options, live).unwrap_err();
         assert!(matches!(err, ExperimentRunError::CompareOnly), "{err}");
-        let err = run("fit", &out, &config, &options, None, Some("wavy-200")).unwrap_err();
-        assert!(matches!(err, ExperimentRunError::CompareOnly), "{err}");
-        let err = run("nope", &out, &config, &options, json, None).unwrap_err();
-        assert!(err.to_string().ends_with(", or all"), "{err}");
         assert!(!out.exists(), "nothing ran");
     }
 

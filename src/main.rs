@@ -1,12 +1,14 @@
 //! `detangle`: the operator's command line. It parses the arguments
 //! ([`cli`]), loads the configuration, and calls the command's function in
-//! the `detangle` library; an error is printed with its causes.
+//! the `detangle` library; an error is printed with its causes, as
+//! `detangle <command>: <message>` on stderr (clap's refusals of bad
+//! arguments too), and with `--json` also as a JSON object on stdout.
 mod cli;
 
 use std::process::ExitCode;
 
 use anyhow::Result;
-use clap::Parser as _;
+use clap::{CommandFactory as _, FromArgMatches as _};
 use cli::{BenchCommand, Cli, Command, SessionCommand};
 use detangle::bus::BusError;
 use detangle::operate::{self, Bus};
@@ -14,13 +16,50 @@ use detangle::{bench, calibrate, check, curl, demo, experiment, fit_k, report, s
 use detangle_shared::Config;
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let args: Vec<String> = std::env::args().collect();
+    let name = command_name(&args);
+    let cli = match Cli::command()
+        .try_get_matches_from(&args)
+        .and_then(|matches| Cli::from_arg_matches(&matches))
+    {
+        Ok(cli) => cli,
+        Err(e) => refuse_arguments(&name, e),
+    };
+    match run(cli, &name) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("detangle: {}", with_causes(&e));
+            eprintln!("{name}: {}", with_causes(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// `detangle` and the subcommands named in `args`, as the prefix of every
+/// error: `detangle bench stop`. The walk stops at the first flag, where
+/// clap stops looking for a subcommand too.
+fn command_name(args: &[String]) -> String {
+    let mut name = String::from("detangle");
+    let mut command = Cli::command();
+    for arg in args.iter().skip(1).take_while(|arg| !arg.starts_with('-')) {
+        let Some(sub) = command.find_subcommand(arg).cloned() else {
+            break;
+        };
+        name = format!("{name} {}", sub.get_name());
+        command = sub;
+    }
+    name
+}
+
+/// Exits as clap would on `error` (2 for bad arguments, 0 for --help and
+/// --version), with its message after `name` in place of clap's `error:`.
+fn refuse_arguments(name: &str, error: clap::Error) -> ! {
+    if !error.use_stderr() {
+        error.exit();
+    }
+    let text = error.render().to_string();
+    let text = text.strip_prefix("error: ").unwrap_or(&text);
+    eprint!("{name}: {text}");
+    std::process::exit(error.exit_code());
 }
 
 /// The error and each of its causes once. Some errors of other crates
@@ -38,7 +77,9 @@ fn with_causes(error: &anyhow::Error) -> String {
     text
 }
 
-fn run(cli: Cli) -> Result<ExitCode> {
+/// Runs the command; `name` (`detangle status`) prefixes the errors the
+/// operator's commands print themselves.
+fn run(cli: Cli, name: &str) -> Result<ExitCode> {
     match cli.command {
         Command::Demo(args) => {
             let mut config = Config::load(args.config.as_deref())?;
@@ -53,11 +94,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             });
         }
         Command::Experiment(args) => experiment::run(
-            &args.name,
+            &args.name.experiments(),
             &args.out,
             &Config::load(args.config.as_deref())?,
             &args.options(),
-            args.json.as_deref(),
             args.live.as_deref(),
         )?,
         Command::Calibrate(args) => calibrate::run(
@@ -68,7 +108,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         )?,
         Command::FitK(args) => fit_k::run(
             &args.inputs,
-            &args.png,
+            &args.out,
             &Config::load(args.config.as_deref())?,
         )?,
         Command::Report(args) => report::run(&args.file, &args.out)?,
@@ -78,7 +118,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::VisionEval(args) => vision::run_eval(
             &Config::load(args.config.as_deref())?,
             &args.out,
-            args.json.as_deref(),
             args.curls,
         )?,
         Command::Bench(BenchCommand::Stop(args)) => bench::run_stop(
@@ -87,25 +126,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
             &args.wait_modes(),
             args.firmware_trips(),
             args.live,
-            args.json.as_deref(),
+            args.out.as_deref(),
         )?,
         Command::Bench(BenchCommand::Sensor(args)) => bench::run_sensor(
             &Config::load(args.config.as_deref())?,
             args.seconds,
-            args.json.as_deref(),
+            args.out.as_deref(),
         )?,
         Command::Bench(BenchCommand::Estop(args)) => bench::run_estop(
             &Config::load(args.config.as_deref())?,
             args.runs,
-            args.json.as_deref(),
+            args.out.as_deref(),
         )?,
         Command::Bench(BenchCommand::Freeze(args)) => bench::run_freeze(
             &Config::load(args.config.as_deref())?,
             args.freezes,
-            args.json.as_deref(),
+            args.out.as_deref(),
         )?,
         Command::Bench(BenchCommand::Vision(args)) => {
-            vision::run_bench(args.runs as usize, args.json.as_deref())?
+            vision::run_bench(args.runs as usize, args.out.as_deref())?
         }
         Command::Bench(BenchCommand::HopReceiver(args)) => {
             bench::stop::hop_receiver(&args.ipc(), args.samples, &args.out)?
@@ -118,7 +157,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Status(args) => {
             let window = std::time::Duration::from_millis(args.window_ms);
             let status = status::run(args.config.as_deref(), args.json, window);
-            return Ok(exit_code("status", status));
+            return Ok(exit_code(name, args.json, status));
         }
         Command::Session(SessionCommand::Start(args)) => {
             let start = operate::Start {
@@ -129,47 +168,81 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let result = Bus::open(args.config.as_deref(), "session")
                 .and_then(|bus| operate::session_start(&bus, &start, args.json));
-            return Ok(exit_code("session start", result));
+            return Ok(exit_code(name, args.json, result));
         }
         Command::Session(SessionCommand::Stop(args)) => {
             let result = Bus::open(args.config.as_deref(), "session")
                 .and_then(|bus| operate::session_stop(&bus, args.json));
-            return Ok(exit_code("session stop", result));
+            return Ok(exit_code(name, args.json, result));
         }
         Command::Stop(args) => {
             let result = Bus::open(args.config.as_deref(), "stop")
                 .and_then(|bus| operate::emergency_stop(&bus, args.json));
-            return Ok(exit_code("stop", result));
+            return Ok(exit_code(name, args.json, result));
         }
         Command::Clear(args) => {
             let result = Bus::open(args.config.as_deref(), "clear")
                 .and_then(|bus| operate::clear(&bus, args.json));
-            return Ok(exit_code("clear", result));
+            return Ok(exit_code(name, args.json, result));
         }
         Command::Check(args) => {
             let result = check::run(args.config.as_deref(), args.json);
-            return Ok(exit_code("check", result));
+            return Ok(exit_code(name, args.json, result));
         }
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// An operator's command's exit code: its own, or its error's, printed.
-fn exit_code(command: &str, result: Result<ExitCode, BusError>) -> ExitCode {
+/// An operator's command's exit code: its own, or its error's, printed
+/// after `name` on stderr and, with `json`, as [`json_error`] on stdout,
+/// so that a script reading stdout always gets one object.
+fn exit_code(name: &str, json: bool, result: Result<ExitCode, BusError>) -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
             let code = e.exit_code();
-            eprintln!("detangle {command}: {}", with_causes(&e.into()));
+            let message = with_causes(&e.into());
+            eprintln!("{name}: {message}");
+            if json {
+                println!("{}", json_error(name, &message, code));
+            }
             ExitCode::from(code)
         }
     }
+}
+
+/// The JSON object an operator's command prints with `--json` when it
+/// fails before it has anything else to print: `{"command": "detangle
+/// status", "error": "no detangle instance runs …", "exit_code": 4}`.
+fn json_error(name: &str, message: &str, code: u8) -> serde_json::Value {
+    serde_json::json!({ "command": name, "error": message, "exit_code": code })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::io::{Error, ErrorKind};
+
+    #[test]
+    fn errors_are_prefixed_with_the_command_named() {
+        let args = |list: &[&str]| list.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(command_name(&args(&["detangle"])), "detangle");
+        assert_eq!(command_name(&args(&["detangle", "curl", "a.png"])), "detangle curl");
+        assert_eq!(
+            command_name(&args(&["detangle", "bench", "stop", "--trips", "0"])),
+            "detangle bench stop"
+        );
+        assert_eq!(
+            command_name(&args(&["detangle", "session", "start", "--wait"])),
+            "detangle session start"
+        );
+        assert_eq!(command_name(&args(&["detangle", "nope", "stop"])), "detangle");
+        let object = json_error("detangle status", "no instance", 4);
+        assert_eq!(
+            object,
+            serde_json::json!({"command": "detangle status", "error": "no instance", "exit_code": 4})
+        );
+    }
 
     #[test]
     fn each_cause_is_printed_once() {

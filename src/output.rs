@@ -1,5 +1,5 @@
-//! The files a command writes on request (`--json FILE`, the fitted
-//! calibration), with one error that names the file.
+//! The files a command writes (`--out FILE` of a bench, the fitted
+//! calibration, the JSON beside a plot), with one error that names the file.
 
 use std::path::{Path, PathBuf};
 

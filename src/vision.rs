@@ -71,6 +71,23 @@ pub enum VisionError {
     SumsDiffer,
 }
 
+/// The smallest frame side `wig-image` draws, pixels: below it the hair of
+/// a dim image is too few pixels for the camera's automatic crop to find
+/// (at 32×32, 3 of the 315 images of 21 curls are refused by `curl`; at
+/// 64×64 none of the 1,515 of 101 curls).
+pub const MIN_FRAME_SIDE: u32 = 64;
+
+/// The largest frame side `wig-image` draws, pixels: beyond a 4K webcam's
+/// 3840, and a 4096×4096 frame's buffers stay under 200 MB.
+pub const MAX_FRAME_SIDE: u32 = 4096;
+
+/// The fewest values of `R/P` a set spans: both ends, 0 and 1 (a
+/// calibration is fitted on at least two distinct ratios).
+pub const MIN_CURLS: usize = 2;
+
+/// The most values of `R/P` a set spans: steps of 0.01, 1,515 images.
+pub const MAX_CURLS: usize = 101;
+
 /// The file name `wig-image` gives `wig`: its curl, colour, lighting and seed.
 pub fn file_name(wig: &WigImage) -> String {
     format!(
@@ -164,14 +181,9 @@ pub fn write_wig_images(
 }
 
 /// `detangle vision-eval`: measures the 640×480 set of `curls` values with
-/// the camera `config` sets up, prints the table, and writes the scatter
-/// and the fitted calibration into `out` (and everything to `json`).
-pub fn run_eval(
-    config: &Config,
-    out: &Path,
-    json: Option<&Path>,
-    curls: usize,
-) -> Result<(), VisionError> {
+/// the camera `config` sets up, prints the table, and writes the scatter,
+/// the fitted calibration and every case with the figures into `out`.
+pub fn run_eval(config: &Config, out: &Path, curls: usize) -> Result<(), VisionError> {
     let cases = eval_set(curls, 640, 480);
     let evaluation = evaluate(&cases, &config.camera)?;
     print!("{}", evaluation.table());
@@ -183,26 +195,26 @@ pub fn run_eval(
         &calibration,
         &format!("[camera]\n{}", evaluation.calibration_toml()),
     )?;
+    let json = out.join("vision-eval.json");
+    output::write_json(&json, &evaluation)?;
     println!(
-        "fitted: {}{}\n{}",
+        "fitted: {}{}\n{}\n{}",
         evaluation.calibration_toml(),
         png.display(),
-        calibration.display()
+        calibration.display(),
+        json.display()
     );
-    if let Some(path) = json {
-        output::write_json(path, &evaluation)?;
-    }
     Ok(())
 }
 
 /// `detangle bench vision`: times both paths `runs` times on 640×480,
-/// 1280×720 and 1920×1080 frames, prints the table (and writes it to
-/// `json`), and fails if the paths disagree.
-pub fn run_bench(runs: usize, json: Option<&Path>) -> Result<(), VisionError> {
+/// 1280×720 and 1920×1080 frames, prints the table (and writes it as JSON
+/// to `out`), and fails if the paths disagree.
+pub fn run_bench(runs: usize, out: Option<&Path>) -> Result<(), VisionError> {
     let sizes = [(640, 480), (1280, 720), (1920, 1080)];
     let timings = bench(&sizes, runs);
     print!("{}", bench_table(&timings));
-    if let Some(path) = json {
+    if let Some(path) = out {
         output::write_json(path, &timings)?;
     }
     if timings.iter().any(|t| !t.same_result) {

@@ -72,18 +72,17 @@ impl Experiment {
         }
     }
 
-    /// The experiment called `name`, or an error listing the names there are.
-    pub fn from_name(name: &str) -> Result<Experiment, String> {
-        Experiment::ALL
-            .into_iter()
-            .find(|e| e.name() == name)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Experiment::ALL.iter().map(|e| e.name()).collect();
-                format!(
-                    "no experiment {name:?}: must be one of {}",
-                    names.join(", ")
-                )
-            })
+    /// What it shows, in a line: the help `detangle experiment --help`
+    /// lists it with.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Experiment::Repeat => "Fig. 6: repeated strokes at one height",
+            Experiment::Length => "Fig. 7: peak force against stroke length, by curl",
+            Experiment::Speed => "Fig. 8: peak force against brushing speed",
+            Experiment::Fit => "Fig. 9: the longest safe first stroke of each wig, and k fitted under them",
+            Experiment::Compare => "Fig. 11: Algorithm 1 against the naive thirds on every wig",
+            Experiment::Headroom => "beyond the paper: how fast a session can be with no stroke at F_T",
+        }
     }
 }
 

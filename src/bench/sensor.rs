@@ -80,7 +80,7 @@ pub enum SensorBenchError {
     /// The sensor left a process or a file behind.
     #[error("the sensor left {0:?}")]
     Leftovers(Leftovers),
-    /// The `--json` file could not be written.
+    /// The `--out` file could not be written.
     #[error(transparent)]
     Output(#[from] OutputError),
 }

@@ -1,22 +1,38 @@
 //! The `detangle` command line as plain records, one per command: each
 //! flag, its default and its allowed range, so that a value out of range is
-//! refused by clap, naming the flag, before anything runs. The few methods
-//! turn a record into what the library's functions take.
+//! refused by clap, naming the flag and the range, before anything runs
+//! (exit 2). The few methods turn a record into what the library's
+//! functions take.
 //!
-//! It is one file of about 600 lines, on purpose: every command's flags
-//! and help text side by side, so that a flag's name, range and wording
-//! stay alike across commands; most of its length is the help's text.
+//! The conventions every command follows (docs/cli.md): `--json` is a
+//! switch that prints JSON on stdout in place of the text; `--out` is
+//! where files are written (a folder, or the one file); `--config`, `-c`
+//! the configuration. The benchmarks' flags are in [`bench`].
+
+mod bench;
 
 use std::ops::RangeInclusive;
 use std::path::PathBuf;
 
-use clap::builder::RangedU64ValueParser;
+use clap::builder::{PossibleValue, RangedU64ValueParser};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use detangle_shared::config::{IpcConfig, Strategy, WaitMode};
+use detangle::vision::{MAX_CURLS, MAX_FRAME_SIDE, MIN_CURLS, MIN_FRAME_SIDE};
+use detangle_experiments::Experiment;
+use detangle_shared::config::Strategy;
 
-/// Robotic hair brushing that never pulls harder than the pain threshold.
+pub use bench::BenchCommand;
+
+/// The operator's command line of detangle, the robot that brushes hair
+/// without pulling harder than the pain threshold.
+///
+/// The demo on the simulated rig; the running robot's status, checks,
+/// sessions and stops; the camera's judgement of photos; the paper's
+/// experiments, reports and benchmarks.
+///
+/// Exit codes: 0 done, 1 an error (named), 2 bad arguments; the operator's
+/// commands have more (each one's --help; all in docs/cli.md).
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -29,7 +45,7 @@ pub enum Command {
     /// print a table of the strokes, shut everything down.
     Demo(DemoArgs),
     /// Run one of the paper's experiments on the simulated wig library in
-    /// simulated time; writes NAME.csv and NAME.png.
+    /// simulated time; writes NAME.csv and NAME.png (and compare.json).
     Experiment(ExperimentArgs),
     /// Calibrate the load cell: its zero with nothing on the brush, its
     /// scale from a known mass; writes sensor.zero and sensor.scale into the
@@ -38,7 +54,8 @@ pub enum Command {
     Calibrate(CalibrateArgs),
     /// Fit the sigmoid's steepness k below measured (curl ratio, longest
     /// safe stroke) points, from CSV files (such as the fit experiment's
-    /// fit.csv) or recorded sessions (.mcap); prints k and draws Fig. 9.
+    /// fit.csv) or recorded sessions (.mcap); prints k and draws Fig. 9
+    /// (--out).
     FitK(FitKArgs),
     /// Plot a recorded session: the force trace of each stroke, the start
     /// height and peak force of each, and a one-page summary.
@@ -144,7 +161,7 @@ pub struct SessionStartArgs {
     pub config: Option<PathBuf>,
     /// The hair's length for this session, millimetres (20-1500);
     /// `session.hair_length_mm` otherwise.
-    #[arg(long, value_parser = hair_length)]
+    #[arg(long, value_parser = f64_in(20.0..=1500.0))]
     pub hair_length: Option<f64>,
     /// Hang this wig of the library in the simulated rig first (the rig
     /// only), with its length as the hair's.
@@ -181,18 +198,6 @@ impl StrategyArg {
             StrategyArg::Naive => Strategy::Naive,
             StrategyArg::Adaptive => Strategy::Adaptive,
         }
-    }
-}
-
-/// A hair length in millimetres, as `session.hair_length_mm` allows it.
-fn hair_length(text: &str) -> Result<f64, String> {
-    let mm: f64 = text
-        .parse()
-        .map_err(|_| format!("{text:?} is not a number of millimetres"))?;
-    if (20.0..=1500.0).contains(&mm) {
-        Ok(mm)
-    } else {
-        Err(format!("{mm} mm: must be between 20 and 1500"))
     }
 }
 
@@ -303,10 +308,10 @@ pub struct DemoArgs {
 /// `detangle experiment`.
 #[derive(Args)]
 pub struct ExperimentArgs {
-    /// Which: repeat (Fig. 6), length (Fig. 7), speed (Fig. 8), fit
-    /// (Fig. 9), compare (Fig. 11), or all.
-    pub name: String,
-    /// Folder for the CSV and the plot.
+    /// Which experiment.
+    pub name: ExperimentName,
+    /// Folder for the CSV and the plot (and compare's summary per
+    /// strategy, compare.json).
     #[arg(long, default_value = "experiments-out")]
     pub out: PathBuf,
     /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
@@ -315,16 +320,58 @@ pub struct ExperimentArgs {
     /// The wigs to brush, by name, comma-separated, or all.
     #[arg(long, value_delimiter = ',', default_value = "all")]
     pub wigs: Vec<String>,
-    /// Seeds (fresh wigs with their own noise) per wig; each experiment has its default.
-    #[arg(long)]
+    /// Seeds (fresh wigs with their own noise) per wig, 1-1000; each
+    /// experiment has its default.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1000))]
     pub seeds: Option<u64>,
-    /// compare: also write its summary per strategy to this JSON file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
     /// compare: also brush this wig with each strategy through the real
     /// processes, in real time, for comparison.
     #[arg(long)]
     pub live: Option<String>,
+}
+
+/// An experiment's name on the command line: each of the library's
+/// ([`Experiment::ALL`]), or all of them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExperimentName {
+    /// One experiment.
+    One(Experiment),
+    /// Every experiment, in the paper's order.
+    All,
+}
+
+/// Every name `experiment` takes, in the order `--help` lists them.
+const EXPERIMENT_NAMES: [ExperimentName; Experiment::ALL.len() + 1] = {
+    let mut names = [ExperimentName::All; Experiment::ALL.len() + 1];
+    let mut i = 0;
+    while i < Experiment::ALL.len() {
+        names[i] = ExperimentName::One(Experiment::ALL[i]);
+        i += 1;
+    }
+    names
+};
+
+impl ValueEnum for ExperimentName {
+    fn value_variants<'a>() -> &'a [Self] {
+        &EXPERIMENT_NAMES
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(match self {
+            ExperimentName::One(e) => PossibleValue::new(e.name()).help(e.describe()),
+            ExperimentName::All => PossibleValue::new("all").help("every one, in this order"),
+        })
+    }
+}
+
+impl ExperimentName {
+    /// The experiments to run, in order.
+    pub fn experiments(self) -> Vec<Experiment> {
+        match self {
+            ExperimentName::One(e) => vec![e],
+            ExperimentName::All => Experiment::ALL.to_vec(),
+        }
+    }
 }
 
 impl ExperimentArgs {
@@ -363,9 +410,9 @@ pub struct FitKArgs {
     /// CSV files with columns curl_ratio and longest_safe_fraction, or MCAP recordings.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
-    /// The plot to write.
+    /// The plot to write (PNG).
     #[arg(long, default_value = "fit-k.png")]
-    pub png: PathBuf,
+    pub out: PathBuf,
     /// Configuration file (TOML) for the sigmoid's centre c; the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
@@ -387,14 +434,14 @@ pub struct WigImageArgs {
     /// Folder for the PNG files and truth.csv.
     #[arg(long, default_value = "wig-images")]
     pub out: PathBuf,
-    /// How many values of R/P, evenly from 0 to 1.
-    #[arg(long, default_value_t = 11)]
+    /// How many values of R/P, evenly from 0 to 1 (each in 15 images).
+    #[arg(long, default_value_t = 11, value_parser = curls())]
     pub curls: usize,
     /// Frame width, pixels.
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, default_value_t = 640, value_parser = frame_side())]
     pub width: u32,
     /// Frame height, pixels.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 480, value_parser = frame_side())]
     pub height: u32,
 }
 
@@ -404,188 +451,25 @@ pub struct VisionEvalArgs {
     /// Configuration file (TOML) for the crop and the calibration in use; the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Folder for vision-eval.png and calibration.toml.
+    /// Folder for vision-eval.png, calibration.toml and vision-eval.json
+    /// (every case and the figures).
     #[arg(long, default_value = "vision-eval")]
     pub out: PathBuf,
-    /// Also write every case and the figures to this JSON file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-    /// How many values of R/P, evenly from 0 to 1.
-    #[arg(long, default_value_t = 11)]
+    /// How many values of R/P, evenly from 0 to 1 (each in 15 images).
+    #[arg(long, default_value_t = 11, value_parser = curls())]
     pub curls: usize,
 }
 
-/// The benchmarks of `detangle bench`.
-#[derive(Subcommand)]
-pub enum BenchCommand {
-    /// The force-to-stop path (sensor → watchdog → arm bridge), beside a raw
-    /// iceoryx2 one-hop baseline measured in the same run.
-    Stop(BenchStopArgs),
-    /// The sensor: its parser's throughput on every format, and the delay
-    /// from the board writing a sample to the sensor publishing it (number
-    /// lines at 1 kHz, binary frames at 2 kHz), beside baselines measured in
-    /// the same run.
-    Sensor(BenchSensorArgs),
-    /// The operator's emergency stop: `detangle stop` launched → the arm
-    /// bridge's stop byte, beside an empty command's launch and a STOP at
-    /// F_T measured in the same run.
-    Estop(BenchEstopArgs),
-    /// The frozen watchdog's bound: SIGSTOP the watchdog mid-stroke, and
-    /// time the arm bridge's stop byte from the watchdog's last state, in
-    /// its parts (the timeout, the stop thread's wake-up, the byte on the
-    /// wire).
-    Freeze(BenchFreezeArgs),
-    /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
-    /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
-    /// images then sums (the baseline) in the same run.
-    Vision(BenchVisionArgs),
-    /// The receiving process of the one-hop baseline (started by `bench stop`).
-    #[command(hide = true)]
-    HopReceiver(HopReceiverArgs),
+/// The parser of a count of values of R/P: both ends at least, and a set
+/// that fits in memory and in minutes.
+fn curls() -> RangedU64ValueParser<usize> {
+    RangedU64ValueParser::new().range(MIN_CURLS as u64..=MAX_CURLS as u64)
 }
 
-/// `detangle bench estop`.
-#[derive(Args)]
-pub struct BenchEstopArgs {
-    /// Configuration file (TOML); the built-in defaults otherwise.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Emergency stops (and F_T stops, and empty launches).
-    #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
-    pub runs: usize,
-    /// Also write the figures as JSON to this file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
-
-/// `detangle bench freeze`.
-#[derive(Args)]
-pub struct BenchFreezeArgs {
-    /// Configuration file (TOML); the built-in defaults otherwise.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Freezes of the watchdog, one per stroke.
-    #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
-    pub freezes: usize,
-    /// Also write the figures as JSON to this file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
-
-/// `detangle bench stop`.
-#[derive(Args)]
-pub struct BenchStopArgs {
-    /// Configuration file (TOML); the built-in defaults otherwise.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Trips (and baseline samples) per wait mode.
-    #[arg(long, default_value_t = 10_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
-    pub trips: usize,
-    /// Wait modes to measure.
-    #[arg(long, value_enum, default_values_t = [Mode::Event, Mode::Spin])]
-    pub mode: Vec<Mode>,
-    /// Also measure the firmware's side of the stop on the real GRBL
-    /// 1.1h firmware: how long and how far the arm runs after the stop byte.
-    #[arg(long, value_enum)]
-    pub arm: Option<ArmKind>,
-    /// Stops measured on the firmware, with `--arm grbl-1.1h`.
-    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
-    pub firmware_trips: u32,
-    /// Run the live view beside the stop path, with one Foxglove client
-    /// subscribed to everything it serves: what watching costs the stop.
-    #[arg(long)]
-    pub live: bool,
-    /// Also write the figures to this JSON file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
-
-impl BenchStopArgs {
-    /// The wait modes to measure, in the order given.
-    pub fn wait_modes(&self) -> Vec<WaitMode> {
-        self.mode.iter().map(|&m| m.into()).collect()
-    }
-
-    /// Stops to measure on the firmware: none without `--arm`.
-    pub fn firmware_trips(&self) -> Option<usize> {
-        self.arm.map(|_| self.firmware_trips as usize)
-    }
-}
-
-/// `detangle bench sensor`.
-#[derive(Args)]
-pub struct BenchSensorArgs {
-    /// Configuration file (TOML); the built-in defaults otherwise.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Seconds of samples per delay run.
-    #[arg(long, default_value_t = 10.0, value_parser = f64_in(1.0..=600.0))]
-    pub seconds: f64,
-    /// Also write the figures to this JSON file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
-
-/// `detangle bench vision`.
-#[derive(Args)]
-pub struct BenchVisionArgs {
-    /// Runs per size and path.
-    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
-    pub runs: u32,
-    /// Also write the figures to this JSON file.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
-
-/// `detangle bench hop-receiver`: the other process of `bench stop`'s
-/// one-hop baseline, told by it where to listen.
-#[derive(Args)]
-pub struct HopReceiverArgs {
-    #[arg(long)]
-    pub prefix: String,
-    #[arg(long)]
-    pub root_path: String,
-    #[arg(long, value_enum)]
-    pub mode: Mode,
-    #[arg(long)]
-    pub samples: usize,
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-impl HopReceiverArgs {
-    /// The baseline's private iceoryx2 instance, as `bench stop` made it.
-    pub fn ipc(&self) -> IpcConfig {
-        IpcConfig {
-            prefix: self.prefix.clone(),
-            root_path: self.root_path.clone(),
-            wait_mode: self.mode.into(),
-        }
-    }
-}
-
-/// What plays the arm, on the command line.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ArmKind {
-    /// The real GRBL 1.1h firmware.
-    #[value(name = "grbl-1.1h")]
-    Grbl11h,
-}
-
-/// A wait mode on the command line.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Mode {
-    Event,
-    Spin,
-}
-
-impl From<Mode> for WaitMode {
-    fn from(mode: Mode) -> WaitMode {
-        match mode {
-            Mode::Event => WaitMode::Event,
-            Mode::Spin => WaitMode::Spin,
-        }
-    }
+/// The parser of a frame's side: an image the camera finds hair in, and a
+/// frame that fits in memory.
+fn frame_side() -> RangedU64ValueParser<u32> {
+    RangedU64ValueParser::new().range(u64::from(MIN_FRAME_SIDE)..=u64::from(MAX_FRAME_SIDE))
 }
 
 /// A parser for a decimal flag that must lie in `range`, giving clap's own
@@ -611,14 +495,15 @@ fn f64_in(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::CommandFactory as _;
     use clap::error::ErrorKind;
 
-    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+    pub(super) fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
         Cli::try_parse_from(std::iter::once("detangle").chain(args.iter().copied()))
     }
 
     /// The message clap gives for `args`, which must be refused as out of range.
-    fn refused(args: &[&str]) -> String {
+    pub(super) fn refused(args: &[&str]) -> String {
         match parse(args) {
             Ok(_) => panic!("{args:?} was accepted"),
             Err(e) => {
@@ -670,52 +555,6 @@ mod tests {
     }
 
     #[test]
-    fn bench_stop_needs_a_trip_and_keeps_its_defaults() {
-        let Command::Bench(BenchCommand::Stop(args)) = parse(&["bench", "stop"]).unwrap().command
-        else {
-            panic!("not bench stop");
-        };
-        assert_eq!(args.trips, 10_000);
-        assert_eq!(args.wait_modes(), [WaitMode::Event, WaitMode::Spin]);
-        assert_eq!(args.firmware_trips(), None);
-        let message = refused(&["bench", "stop", "--trips", "0"]);
-        assert!(message.contains("'--trips <TRIPS>'"), "{message}");
-        assert!(message.contains("0 is not in 1.."), "{message}");
-        let message = refused(&["bench", "stop", "--firmware-trips", "0"]);
-        assert!(
-            message.contains("'--firmware-trips <FIRMWARE_TRIPS>'"),
-            "{message}"
-        );
-        let Command::Bench(BenchCommand::Stop(args)) =
-            parse(&["bench", "stop", "--trips", "1", "--arm", "grbl-1.1h"])
-                .unwrap()
-                .command
-        else {
-            panic!("not bench stop");
-        };
-        assert_eq!((args.trips, args.firmware_trips()), (1, Some(200)));
-    }
-
-    #[test]
-    fn bench_sensor_runs_between_one_second_and_ten_minutes() {
-        for seconds in ["1", "600", "2.5"] {
-            assert!(
-                parse(&["bench", "sensor", "--seconds", seconds]).is_ok(),
-                "{seconds}"
-            );
-        }
-        let message = refused(&["bench", "sensor", "--seconds", "0.5"]);
-        assert!(message.contains("'--seconds <SECONDS>'"), "{message}");
-        assert!(message.contains("0.5 is not in 1..=600"), "{message}");
-        assert!(
-            refused(&["bench", "sensor", "--seconds", "601"]).contains("601 is not in 1..=600")
-        );
-        assert!(refused(&["bench", "sensor", "--seconds", "inf"]).contains("inf is not in"));
-        let message = refused(&["bench", "vision", "--runs", "0"]);
-        assert!(message.contains("'--runs <RUNS>'"), "{message}");
-    }
-
-    #[test]
     fn experiment_options_read_all_as_every_wig() {
         let options = |args: &[&str]| match parse(args).unwrap().command {
             Command::Experiment(args) => args.options(),
@@ -730,32 +569,141 @@ mod tests {
         );
     }
 
+    /// Every subcommand, by its path: `["bench", "stop"]`.
+    fn every_command() -> Vec<(Vec<String>, clap::Command)> {
+        fn walk(path: Vec<String>, command: &clap::Command, all: &mut Vec<(Vec<String>, clap::Command)>) {
+            for sub in command.get_subcommands() {
+                let mut path = path.clone();
+                path.push(sub.get_name().to_string());
+                walk(path.clone(), sub, all);
+                all.push((path, sub.clone()));
+            }
+        }
+        let mut all = vec![];
+        walk(vec![], &Cli::command(), &mut all);
+        all
+    }
+
     #[test]
-    fn the_hop_receiver_listens_where_bench_stop_says() {
-        let Command::Bench(BenchCommand::HopReceiver(args)) = parse(&[
-            "bench",
-            "hop-receiver",
-            "--prefix",
-            "dtbevent1_hop_",
-            "--root-path",
-            "/tmp/x",
-            "--mode",
-            "spin",
-            "--samples",
-            "5",
-            "--out",
-            "o.txt",
-        ])
-        .unwrap()
-        .command
-        else {
-            panic!("not hop-receiver");
+    fn every_numeric_flag_refuses_zero_and_a_huge_value_naming_its_range() {
+        use std::any::TypeId;
+        let numeric = [
+            TypeId::of::<u32>(),
+            TypeId::of::<u64>(),
+            TypeId::of::<usize>(),
+            TypeId::of::<f64>(),
+        ];
+        let mut checked = vec![];
+        for (path, command) in every_command() {
+            for arg in command.get_arguments() {
+                let Some(long) = arg.get_long() else { continue };
+                if !numeric.iter().any(|t| arg.get_value_parser().type_id() == *t) {
+                    continue;
+                }
+                for value in ["0", "4294967295"] {
+                    let mut args: Vec<&str> = path.iter().map(String::as_str).collect();
+                    // The required flags of the commands that have them, but this one.
+                    let required: &[[&str; 2]] = match args.as_slice() {
+                        ["calibrate"] => &[["-c", "d.toml"], ["--mass-g", "5"]],
+                        ["bench", "hop-receiver"] => &[
+                            ["--prefix", "p_"],
+                            ["--root-path", "/tmp/x"],
+                            ["--mode", "spin"],
+                            ["--samples", "5"],
+                            ["--out", "o"],
+                        ],
+                        _ => &[],
+                    };
+                    let flag = format!("--{long}");
+                    for pair in required.iter().filter(|pair| pair[0] != flag) {
+                        args.extend(pair);
+                    }
+                    args.extend([flag.as_str(), value]);
+                    let message = refused(&args);
+                    assert!(message.contains(&format!("'{flag} <")), "{args:?}: {message}");
+                    assert!(message.contains(" is not in "), "{args:?}: {message}");
+                }
+                checked.push(format!("{} --{long}", path.join(" ")));
+            }
+        }
+        // The count guards the introspection itself: every numeric flag was seen.
+        assert_eq!(checked.len(), 16, "{checked:?}");
+    }
+
+    #[test]
+    fn wig_image_takes_frames_the_camera_can_judge_and_memory_can_hold() {
+        let Command::WigImage(args) = parse(&["wig-image"]).unwrap().command else {
+            panic!("not wig-image");
         };
-        let ipc = args.ipc();
-        assert_eq!(
-            (ipc.prefix.as_str(), ipc.root_path.as_str(), ipc.wait_mode),
-            ("dtbevent1_hop_", "/tmp/x", WaitMode::Spin)
-        );
-        assert_eq!(args.samples, 5);
+        assert_eq!((args.curls, args.width, args.height), (11, 640, 480));
+        let message = refused(&["wig-image", "--width", "0"]);
+        assert!(message.contains("'--width <WIDTH>'"), "{message}");
+        assert!(message.contains("0 is not in 64..=4096"), "{message}");
+        assert!(refused(&["wig-image", "--width", "2"]).contains("2 is not in 64..=4096"));
+        let message = refused(&["wig-image", "--height", "100000"]);
+        assert!(message.contains("'--height <HEIGHT>'"), "{message}");
+        let message = refused(&["wig-image", "--curls", "0"]);
+        assert!(message.contains("0 is not in 2..=101"), "{message}");
+        assert!(refused(&["vision-eval", "--curls", "1"]).contains("1 is not in 2..=101"));
+        assert!(parse(&["wig-image", "--width", "64", "--height", "4096", "--curls", "101"]).is_ok());
+    }
+
+    #[test]
+    fn json_is_a_switch_everywhere_and_files_are_written_to_out() {
+        for (path, command) in every_command() {
+            for arg in command.get_arguments() {
+                if arg.get_long() == Some("json") {
+                    assert!(!arg.get_action().takes_values(), "{path:?}: --json takes a value");
+                }
+            }
+        }
+        let Command::FitK(args) = parse(&["fit-k", "a.csv", "--out", "k.png"]).unwrap().command else {
+            panic!("not fit-k");
+        };
+        assert_eq!(args.out, PathBuf::from("k.png"));
+        for old in [
+            &["fit-k", "a.csv", "--png", "k.png"][..],
+            &["vision-eval", "--json", "e.json"],
+            &["bench", "vision", "--json", "v.json"],
+            &["experiment", "compare", "--json", "c.json"],
+        ] {
+            assert!(parse(old).is_err(), "{old:?} was accepted");
+        }
+    }
+
+    #[test]
+    fn experiment_names_every_experiment_and_refuses_others_listing_them() {
+        for experiment in Experiment::ALL {
+            let Command::Experiment(args) = parse(&["experiment", experiment.name()]).unwrap().command
+            else {
+                panic!("not experiment");
+            };
+            assert_eq!(args.name.experiments(), [experiment]);
+        }
+        let Command::Experiment(args) = parse(&["experiment", "all"]).unwrap().command else {
+            panic!("not experiment");
+        };
+        assert_eq!(args.name.experiments(), Experiment::ALL);
+        let err = parse(&["experiment", "nope"]).err().expect("refused");
+        assert_eq!(err.kind(), ErrorKind::InvalidValue);
+        assert_eq!(err.exit_code(), 2);
+        let message = err.to_string();
+        assert!(message.contains("headroom") && message.contains("all"), "{message}");
+        let mut experiment = Cli::command();
+        let help = experiment
+            .find_subcommand_mut("experiment")
+            .unwrap()
+            .render_long_help()
+            .to_string();
+        for e in Experiment::ALL {
+            assert!(help.contains(e.name()) && help.contains(e.describe()), "{help}");
+        }
+    }
+
+    #[test]
+    fn the_top_level_help_is_the_clis_own() {
+        let help = Cli::command().render_help().to_string();
+        assert!(help.contains("The operator's command line of detangle"), "{help}");
+        assert!(!help.contains("system tests"), "{help}");
     }
 }
