@@ -168,25 +168,47 @@ impl Context {
     }
 }
 
+/// Exit code of a service that stopped when asked.
+pub const EXIT_STOPPED: u8 = 0;
+/// Exit code of a service that failed: its configuration, a device,
+/// iceoryx2 (the message names which).
+pub const EXIT_FAILED: u8 = 1;
+/// Exit code of a service given arguments other than `--config FILE`.
+pub const EXIT_BAD_ARGUMENTS: u8 = 2;
+
 /// Runs a service: reads `--config FILE`, starts logging, installs the
-/// signal handler, creates the node and hands all of it to `run`. Any error
-/// is logged and turned into exit code 1.
+/// signal handler, creates the node and hands all of it to `run`. An
+/// error is printed after the log, as `detangle-<role>: <message>` (the
+/// operator CLI's form), with exit code [`EXIT_FAILED`], or
+/// [`EXIT_BAD_ARGUMENTS`] for bad arguments.
 pub fn main(role: Role, run: fn(&mut Context) -> Result<(), Box<dyn Error>>) -> ExitCode {
-    init_logging();
-    let outcome = start(role).and_then(|mut context| run(&mut context));
-    notify(&[sd_notify::NotifyState::Stopping]);
-    let code = match outcome {
-        Ok(()) => {
-            tracing::info!(process = role.name(), "stopped");
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            tracing::error!(process = role.name(), error = %e, "failed");
-            ExitCode::FAILURE
+    let path = match config_path_from_args(role) {
+        Ok(path) => path,
+        Err(usage) => {
+            eprintln!("{}", failure_line(role, &usage));
+            return ExitCode::from(EXIT_BAD_ARGUMENTS);
         }
     };
-    log::flush(FINAL_FLUSH);
-    code
+    init_logging();
+    let outcome = start(role, path).and_then(|mut context| run(&mut context));
+    notify(&[sd_notify::NotifyState::Stopping]);
+    match outcome {
+        Ok(()) => {
+            tracing::info!(process = role.name(), "stopped");
+            log::flush(FINAL_FLUSH);
+            ExitCode::from(EXIT_STOPPED)
+        }
+        Err(e) => {
+            log::flush(FINAL_FLUSH);
+            eprintln!("{}", failure_line(role, &e));
+            ExitCode::from(EXIT_FAILED)
+        }
+    }
+}
+
+/// The line a service that fails ends with: `detangle-arm: <message>`.
+fn failure_line(role: Role, message: &dyn std::fmt::Display) -> String {
+    format!("detangle-{}: {message}", role.name())
 }
 
 /// Longest a process that ends waits for its last log lines to be written.
@@ -198,8 +220,8 @@ const FINAL_FLUSH: Duration = Duration::from_secs(2);
 /// never delays a STOP.
 pub const LOCK_MEMORY_ENV: &str = "DETANGLE_LOCK_MEMORY";
 
-fn start(role: Role) -> Result<Context, Box<dyn Error>> {
-    let config = Config::load(config_path_from_args(role)?.as_deref())?;
+fn start(role: Role, path: Option<PathBuf>) -> Result<Context, Box<dyn Error>> {
+    let config = Config::load(path.as_deref())?;
     if std::env::var(LOCK_MEMORY_ENV).is_ok_and(|v| v != "0") {
         use nix::sys::mman::{MlockAllFlags, mlockall};
         mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).map_err(|e| {

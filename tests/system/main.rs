@@ -11,6 +11,8 @@ mod util;
 mod alarm;
 // The camera replaying a directory of wig images.
 mod camera;
+// The command line's refusals: flags out of range, errors' form.
+mod cli;
 // `detangle check` on the rig's devices, the real firmware, misconfigured
 // versions of each, and the running services.
 mod check;

@@ -281,7 +281,7 @@ fn report_and_fit_k_refuse_a_file_that_is_not_mcap_and_say_what_it_starts_with()
         assert!(stderr.contains(&expected), "{stderr}");
         assert!(!out.exists(), "report drew plots of {}", path.display());
         let png = dir.join("fit.png");
-        let stderr = failed(&detangle(&["fit-k", arg(path), "--png", arg(&png)]));
+        let stderr = failed(&detangle(&["fit-k", arg(path), "--out", arg(&png)]));
         assert!(stderr.contains(&expected), "{stderr}");
     }
 
@@ -292,7 +292,7 @@ fn report_and_fit_k_refuse_a_file_that_is_not_mcap_and_say_what_it_starts_with()
         (&wrong.toml, "it starts with the text \"[camera]\"".into()),
     ] {
         let png = dir.join("fit.png");
-        let stderr = failed(&detangle(&["fit-k", arg(path), "--png", arg(&png)]));
+        let stderr = failed(&detangle(&["fit-k", arg(path), "--out", arg(&png)]));
         assert!(
             stderr.contains(&format!(
                 "{}: neither an MCAP recording nor a CSV file with columns curl_ratio and longest_safe_fraction ({start})",

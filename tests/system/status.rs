@@ -162,6 +162,13 @@ fn status_without_an_instance_says_where_it_looked_and_exits_4() {
         "{stdout}{stderr}"
     );
     assert!(stderr.contains(ipc::HEARTBEAT.name), "{stderr}");
+    // A script reading stdout gets an object saying so, with the exit code.
+    let value: Value = serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("{e}: {stdout:?}"));
+    assert_eq!(value["command"], "detangle status", "{value}");
+    assert_eq!(value["exit_code"], EXIT_NO_INSTANCE, "{value}");
+    let error = value["error"].as_str().unwrap();
+    assert!(stderr.contains(error), "{error} is not what stderr says: {stderr}");
+    assert!(error.contains(ipc::HEARTBEAT.name), "{error}");
     // SAFETY: status has exited; nothing else uses this instance.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();
     assert!(ipc::shm_files(&config.ipc).is_empty());
