@@ -120,7 +120,7 @@ fn on_the_stop_path<T>(
         .and_then(|()| drive(&system, &config));
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
-        eprintln!("bench: processes left something behind: {leftovers:?}");
+        eprintln!("detangle bench {name}: processes left something behind: {leftovers:?}");
     }
     Ok((result?, config, run_dir))
 }

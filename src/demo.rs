@@ -92,17 +92,17 @@ pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchErr
 
     let mut clean = leftovers.is_clean();
     for role in &leftovers.killed {
-        eprintln!("detangle-{} ignored SIGTERM and was killed", role.name());
+        eprintln!("detangle demo: detangle-{} ignored SIGTERM and was killed", role.name());
     }
     for (role, status) in &leftovers.failed {
         eprintln!(
-            "detangle-{} exited with {status}; see its log in {}",
+            "detangle demo: detangle-{} exited with {status}; see its log in {}",
             role.name(),
             run_dir.display()
         );
     }
     for file in &leftovers.shm_files {
-        eprintln!("shared memory left behind: {}", file.display());
+        eprintln!("detangle demo: shared memory left behind: {}", file.display());
     }
     if !keep && clean {
         let _ = std::fs::remove_dir_all(&run_dir);

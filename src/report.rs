@@ -108,7 +108,7 @@ pub fn run(file: &Path, out: &Path) -> Result<(), ReportError> {
     }
     if let Some(why) = &session.cut_short {
         eprintln!(
-            "{}: read up to its last completed chunk, {} ({why}); its recorder repairs it when it starts again",
+            "detangle report: {}: read up to its last completed chunk, {} ({why}); its recorder repairs it when it starts again",
             file.display(),
             session.read_so_far()
         );

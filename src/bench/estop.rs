@@ -88,7 +88,7 @@ pub fn run(
         .and_then(|()| stops(&system, &config, &detangle, &run_dir, runs, shutdown));
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
-        eprintln!("bench: processes left something behind: {leftovers:?}");
+        eprintln!("detangle bench estop: processes left something behind: {leftovers:?}");
     }
     let Measured {
         operator,
@@ -170,7 +170,7 @@ fn stops(
             .status()
             .map_err(BenchError::file(detangle))?;
         if !status.success() {
-            eprintln!("bench: `detangle stop` {n} exited {status}");
+            eprintln!("detangle bench estop: `detangle stop` {n} exited {status}");
         }
         if let Some(report) = next_stop(&reports, StopCause::OperatorStop, launched) {
             measured.operator.push(report);
@@ -219,7 +219,7 @@ fn next_stop(
         std::thread::sleep(Duration::from_micros(200));
     }
     eprintln!(
-        "bench: no stop report ({}) within {STOP_TIMEOUT:?}",
+        "detangle bench estop: no stop report ({}) within {STOP_TIMEOUT:?}",
         cause.describe()
     );
     None

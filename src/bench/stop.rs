@@ -315,7 +315,7 @@ fn stop_trips(
     });
     let leftovers = system.shutdown();
     if !leftovers.is_clean() {
-        eprintln!("bench: processes left something behind: {leftovers:?}");
+        eprintln!("detangle bench stop: processes left something behind: {leftovers:?}");
     }
     let ((reports, skipped), raw_loaded, live_client) = result?;
     let record = super::read_record(config)?;
@@ -360,7 +360,7 @@ fn drive_trips(
             skipped += 1;
             in_a_row += 1;
             eprintln!(
-                "bench: trip {trip} ({mode}) skipped: {why}; logs in {}",
+                "detangle bench stop: trip {trip} ({mode}) skipped: {why}; logs in {}",
                 run_dir.display()
             );
             if in_a_row >= MAX_UNRELEASED {
@@ -387,7 +387,7 @@ fn drive_trips(
             }
             if Instant::now() > deadline {
                 eprintln!(
-                    "bench: trip {trip} ({mode}): no stop report within {TRIP_TIMEOUT:?}; logs in {}",
+                    "detangle bench stop: trip {trip} ({mode}): no stop report within {TRIP_TIMEOUT:?}; logs in {}",
                     run_dir.display()
                 );
                 break;

@@ -233,7 +233,7 @@ fn demo_with_an_unknown_wig_names_it_and_the_library() {
     let names = detangle_shared::Config::default().wigs.names().join(", ");
     assert_eq!(
         stderr.trim_end(),
-        format!("detangle: --wig bald: no such wig; the library has {names}")
+        format!("detangle demo: --wig bald: no such wig; the library has {names}")
     );
     assert!(output.stdout.is_empty(), "nothing was started");
 }
