@@ -54,11 +54,11 @@ pub struct BenchEstopArgs {
     /// Configuration file (TOML); the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Emergency stops (and F_T stops, and empty launches).
+    /// Emergency stops (and F_T stops, and empty launches), 1-10000.
     #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
     pub runs: usize,
     /// Also write the figures as JSON to this file.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
 
@@ -68,11 +68,11 @@ pub struct BenchFreezeArgs {
     /// Configuration file (TOML); the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Freezes of the watchdog, one per stroke.
+    /// Freezes of the watchdog, one per stroke, 1-10000.
     #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
     pub freezes: usize,
     /// Also write the figures as JSON to this file.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
 
@@ -82,7 +82,7 @@ pub struct BenchStopArgs {
     /// Configuration file (TOML); the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Trips (and baseline samples) per wait mode.
+    /// Trips (and baseline samples) per wait mode, 1-1000000.
     #[arg(long, default_value_t = 10_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..=MAX_TRIPS))]
     pub trips: usize,
     /// Wait modes to measure.
@@ -92,7 +92,7 @@ pub struct BenchStopArgs {
     /// 1.1h firmware: how long and how far the arm runs after the stop byte.
     #[arg(long, value_enum)]
     pub arm: Option<ArmKind>,
-    /// Stops measured on the firmware, with `--arm grbl-1.1h`.
+    /// Stops measured on the firmware, with `--arm grbl-1.1h`, 1-10000.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=i64::from(MAX_FIRMWARE_TRIPS)))]
     pub firmware_trips: u32,
     /// Run the live view beside the stop path, with one Foxglove client
@@ -100,7 +100,7 @@ pub struct BenchStopArgs {
     #[arg(long)]
     pub live: bool,
     /// Also write the figures as JSON to this file.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
 
@@ -122,22 +122,22 @@ pub struct BenchSensorArgs {
     /// Configuration file (TOML); the built-in defaults otherwise.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Seconds of samples per delay run.
+    /// Seconds of samples per delay run, 1-600.
     #[arg(long, default_value_t = 10.0, value_parser = f64_in(1.0..=600.0))]
     pub seconds: f64,
     /// Also write the figures as JSON to this file.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
 
 /// `detangle bench vision`.
 #[derive(Args)]
 pub struct BenchVisionArgs {
-    /// Runs per size and path (each of the 1920x1080 frame, about 10 ms).
+    /// Runs per size and path, 1-100000.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub runs: u32,
     /// Also write the figures as JSON to this file.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
 

@@ -135,7 +135,8 @@ pub struct CheckArgs {
     /// exists, else the built-in defaults.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Print one JSON object (fields in docs/check.md) instead of the lines.
+    /// Print one JSON object (fields in docs/check.md) instead of the
+    /// lines; on an error, {command, error, exit_code}.
     #[arg(long)]
     pub json: bool,
 }
@@ -174,7 +175,8 @@ pub struct SessionStartArgs {
     /// says whether it finished.
     #[arg(long)]
     pub wait: bool,
-    /// Print the answer (and with --wait each stroke) as JSON lines.
+    /// Print the answer (and with --wait each stroke) as JSON lines; on
+    /// an error, {command, error, exit_code}.
     #[arg(long)]
     pub json: bool,
 }
@@ -208,7 +210,8 @@ pub struct OperatorArgs {
     /// exists, else the built-in defaults.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Print the answer as one JSON object.
+    /// Print the answer as one JSON object; on an error, {command, error,
+    /// exit_code}.
     #[arg(long)]
     pub json: bool,
 }
@@ -278,10 +281,12 @@ pub struct StatusArgs {
     /// exists, else the built-in defaults.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Print one JSON object (fields in docs/robot-pc.md) instead of the screen.
+    /// Print one JSON object (fields in docs/robot-pc.md) instead of the
+    /// screen; on an error (no instance, say), {command, error, exit_code}.
     #[arg(long)]
     pub json: bool,
-    /// How long to listen for heartbeats and force samples, milliseconds.
+    /// How long to listen for heartbeats and force samples, milliseconds,
+    /// 120-10000.
     #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(120..=10_000))]
     pub window_ms: u64,
 }
@@ -312,7 +317,7 @@ pub struct ExperimentArgs {
     pub name: ExperimentName,
     /// Folder for the CSV and the plot (and compare's summary per
     /// strategy, compare.json).
-    #[arg(long, default_value = "experiments-out")]
+    #[arg(long, value_name = "DIR", default_value = "experiments-out")]
     pub out: PathBuf,
     /// Configuration file (TOML) with the wig library; the built-in defaults otherwise.
     #[arg(long, short)]
@@ -396,10 +401,10 @@ pub struct CalibrateArgs {
     /// The configuration file to read the port from and write the calibration to.
     #[arg(long, short)]
     pub config: PathBuf,
-    /// The known mass to hang from the brush, grams.
+    /// The known mass to hang from the brush, grams, 1-100000.
     #[arg(long, value_parser = f64_in(1.0..=100_000.0))]
     pub mass_g: f64,
-    /// Readings averaged with and without the mass.
+    /// Readings averaged with and without the mass, 10-100000.
     #[arg(long, default_value_t = 500, value_parser = RangedU64ValueParser::<usize>::new().range(10..=100_000))]
     pub samples: usize,
 }
@@ -411,7 +416,7 @@ pub struct FitKArgs {
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
     /// The plot to write (PNG).
-    #[arg(long, default_value = "fit-k.png")]
+    #[arg(long, value_name = "FILE", default_value = "fit-k.png")]
     pub out: PathBuf,
     /// Configuration file (TOML) for the sigmoid's centre c; the built-in defaults otherwise.
     #[arg(long, short)]
@@ -424,7 +429,7 @@ pub struct ReportArgs {
     /// The recorder's MCAP file.
     pub file: PathBuf,
     /// Folder for the PNG files.
-    #[arg(long, default_value = "report")]
+    #[arg(long, value_name = "DIR", default_value = "report")]
     pub out: PathBuf,
 }
 
@@ -432,15 +437,16 @@ pub struct ReportArgs {
 #[derive(Args)]
 pub struct WigImageArgs {
     /// Folder for the PNG files and truth.csv.
-    #[arg(long, default_value = "wig-images")]
+    #[arg(long, value_name = "DIR", default_value = "wig-images")]
     pub out: PathBuf,
-    /// How many values of R/P, evenly from 0 to 1 (each in 15 images).
+    /// How many values of R/P, evenly from 0 to 1, 2-101 (each in 15
+    /// images).
     #[arg(long, default_value_t = 11, value_parser = curls())]
     pub curls: usize,
-    /// Frame width, pixels.
+    /// Frame width, pixels, 64-4096.
     #[arg(long, default_value_t = 640, value_parser = frame_side())]
     pub width: u32,
-    /// Frame height, pixels.
+    /// Frame height, pixels, 64-4096.
     #[arg(long, default_value_t = 480, value_parser = frame_side())]
     pub height: u32,
 }
@@ -453,9 +459,10 @@ pub struct VisionEvalArgs {
     pub config: Option<PathBuf>,
     /// Folder for vision-eval.png, calibration.toml and vision-eval.json
     /// (every case and the figures).
-    #[arg(long, default_value = "vision-eval")]
+    #[arg(long, value_name = "DIR", default_value = "vision-eval")]
     pub out: PathBuf,
-    /// How many values of R/P, evenly from 0 to 1 (each in 15 images).
+    /// How many values of R/P, evenly from 0 to 1, 2-101 (each in 15
+    /// images).
     #[arg(long, default_value_t = 11, value_parser = curls())]
     pub curls: usize,
 }
