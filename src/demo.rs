@@ -92,7 +92,10 @@ pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchErr
 
     let mut clean = leftovers.is_clean();
     for role in &leftovers.killed {
-        eprintln!("detangle demo: detangle-{} ignored SIGTERM and was killed", role.name());
+        eprintln!(
+            "detangle demo: detangle-{} ignored SIGTERM and was killed",
+            role.name()
+        );
     }
     for (role, status) in &leftovers.failed {
         eprintln!(
@@ -102,7 +105,10 @@ pub fn run(mut config: Config, keep: bool, live: bool) -> Result<bool, LaunchErr
         );
     }
     for file in &leftovers.shm_files {
-        eprintln!("detangle demo: shared memory left behind: {}", file.display());
+        eprintln!(
+            "detangle demo: shared memory left behind: {}",
+            file.display()
+        );
     }
     if !keep && clean {
         let _ = std::fs::remove_dir_all(&run_dir);

@@ -227,7 +227,10 @@ mod tests {
     fn errors_are_prefixed_with_the_command_named() {
         let args = |list: &[&str]| list.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         assert_eq!(command_name(&args(&["detangle"])), "detangle");
-        assert_eq!(command_name(&args(&["detangle", "curl", "a.png"])), "detangle curl");
+        assert_eq!(
+            command_name(&args(&["detangle", "curl", "a.png"])),
+            "detangle curl"
+        );
         assert_eq!(
             command_name(&args(&["detangle", "bench", "stop", "--trips", "0"])),
             "detangle bench stop"
@@ -236,7 +239,10 @@ mod tests {
             command_name(&args(&["detangle", "session", "start", "--wait"])),
             "detangle session start"
         );
-        assert_eq!(command_name(&args(&["detangle", "nope", "stop"])), "detangle");
+        assert_eq!(
+            command_name(&args(&["detangle", "nope", "stop"])),
+            "detangle"
+        );
         let object = json_error("detangle status", "no instance", 4);
         assert_eq!(
             object,

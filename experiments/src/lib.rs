@@ -79,9 +79,13 @@ impl Experiment {
             Experiment::Repeat => "Fig. 6: repeated strokes at one height",
             Experiment::Length => "Fig. 7: peak force against stroke length, by curl",
             Experiment::Speed => "Fig. 8: peak force against brushing speed",
-            Experiment::Fit => "Fig. 9: the longest safe first stroke of each wig, and k fitted under them",
+            Experiment::Fit => {
+                "Fig. 9: the longest safe first stroke of each wig, and k fitted under them"
+            }
             Experiment::Compare => "Fig. 11: Algorithm 1 against the naive thirds on every wig",
-            Experiment::Headroom => "beyond the paper: how fast a session can be with no stroke at F_T",
+            Experiment::Headroom => {
+                "beyond the paper: how fast a session can be with no stroke at F_T"
+            }
         }
     }
 }

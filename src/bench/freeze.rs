@@ -211,7 +211,9 @@ fn silent_stop(
         renew();
         thread::sleep(Duration::from_micros(200));
     }
-    eprintln!("detangle bench freeze: no stop report for a frozen watchdog within {STOP_TIMEOUT:?}");
+    eprintln!(
+        "detangle bench freeze: no stop report for a frozen watchdog within {STOP_TIMEOUT:?}"
+    );
     None
 }
 

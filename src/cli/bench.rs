@@ -192,11 +192,10 @@ impl From<Mode> for WaitMode {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
+    use super::super::Command;
     use super::super::tests::{parse, refused};
-    use super::super::{Cli, Command};
     use super::*;
 
     #[test]

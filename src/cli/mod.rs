@@ -578,7 +578,11 @@ mod tests {
 
     /// Every subcommand, by its path: `["bench", "stop"]`.
     fn every_command() -> Vec<(Vec<String>, clap::Command)> {
-        fn walk(path: Vec<String>, command: &clap::Command, all: &mut Vec<(Vec<String>, clap::Command)>) {
+        fn walk(
+            path: Vec<String>,
+            command: &clap::Command,
+            all: &mut Vec<(Vec<String>, clap::Command)>,
+        ) {
             for sub in command.get_subcommands() {
                 let mut path = path.clone();
                 path.push(sub.get_name().to_string());
@@ -604,7 +608,10 @@ mod tests {
         for (path, command) in every_command() {
             for arg in command.get_arguments() {
                 let Some(long) = arg.get_long() else { continue };
-                if !numeric.iter().any(|t| arg.get_value_parser().type_id() == *t) {
+                if !numeric
+                    .iter()
+                    .any(|t| arg.get_value_parser().type_id() == *t)
+                {
                     continue;
                 }
                 for value in ["0", "4294967295"] {
@@ -627,7 +634,10 @@ mod tests {
                     }
                     args.extend([flag.as_str(), value]);
                     let message = refused(&args);
-                    assert!(message.contains(&format!("'{flag} <")), "{args:?}: {message}");
+                    assert!(
+                        message.contains(&format!("'{flag} <")),
+                        "{args:?}: {message}"
+                    );
                     assert!(message.contains(" is not in "), "{args:?}: {message}");
                 }
                 checked.push(format!("{} --{long}", path.join(" ")));
@@ -652,7 +662,18 @@ mod tests {
         let message = refused(&["wig-image", "--curls", "0"]);
         assert!(message.contains("0 is not in 2..=101"), "{message}");
         assert!(refused(&["vision-eval", "--curls", "1"]).contains("1 is not in 2..=101"));
-        assert!(parse(&["wig-image", "--width", "64", "--height", "4096", "--curls", "101"]).is_ok());
+        assert!(
+            parse(&[
+                "wig-image",
+                "--width",
+                "64",
+                "--height",
+                "4096",
+                "--curls",
+                "101"
+            ])
+            .is_ok()
+        );
     }
 
     #[test]
@@ -660,11 +681,17 @@ mod tests {
         for (path, command) in every_command() {
             for arg in command.get_arguments() {
                 if arg.get_long() == Some("json") {
-                    assert!(!arg.get_action().takes_values(), "{path:?}: --json takes a value");
+                    assert!(
+                        !arg.get_action().takes_values(),
+                        "{path:?}: --json takes a value"
+                    );
                 }
             }
         }
-        let Command::FitK(args) = parse(&["fit-k", "a.csv", "--out", "k.png"]).unwrap().command else {
+        let Command::FitK(args) = parse(&["fit-k", "a.csv", "--out", "k.png"])
+            .unwrap()
+            .command
+        else {
             panic!("not fit-k");
         };
         assert_eq!(args.out, PathBuf::from("k.png"));
@@ -681,7 +708,8 @@ mod tests {
     #[test]
     fn experiment_names_every_experiment_and_refuses_others_listing_them() {
         for experiment in Experiment::ALL {
-            let Command::Experiment(args) = parse(&["experiment", experiment.name()]).unwrap().command
+            let Command::Experiment(args) =
+                parse(&["experiment", experiment.name()]).unwrap().command
             else {
                 panic!("not experiment");
             };
@@ -695,7 +723,10 @@ mod tests {
         assert_eq!(err.kind(), ErrorKind::InvalidValue);
         assert_eq!(err.exit_code(), 2);
         let message = err.to_string();
-        assert!(message.contains("headroom") && message.contains("all"), "{message}");
+        assert!(
+            message.contains("headroom") && message.contains("all"),
+            "{message}"
+        );
         let mut experiment = Cli::command();
         let help = experiment
             .find_subcommand_mut("experiment")
@@ -703,14 +734,20 @@ mod tests {
             .render_long_help()
             .to_string();
         for e in Experiment::ALL {
-            assert!(help.contains(e.name()) && help.contains(e.describe()), "{help}");
+            assert!(
+                help.contains(e.name()) && help.contains(e.describe()),
+                "{help}"
+            );
         }
     }
 
     #[test]
     fn the_top_level_help_is_the_clis_own() {
         let help = Cli::command().render_help().to_string();
-        assert!(help.contains("The operator's command line of detangle"), "{help}");
+        assert!(
+            help.contains("The operator's command line of detangle"),
+            "{help}"
+        );
         assert!(!help.contains("system tests"), "{help}");
     }
 }

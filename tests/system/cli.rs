@@ -32,15 +32,31 @@ fn wig_image_refuses_frames_and_counts_out_of_range_with_exit_2_writing_nothing(
     let out = dir.join("images");
     let out = out.to_str().unwrap();
     for (args, flag, allowed) in [
-        (&["--width", "0"][..], "'--width <WIDTH>'", "0 is not in 64..=4096"),
-        (&["--width", "2"], "'--width <WIDTH>'", "2 is not in 64..=4096"),
+        (
+            &["--width", "0"][..],
+            "'--width <WIDTH>'",
+            "0 is not in 64..=4096",
+        ),
+        (
+            &["--width", "2"],
+            "'--width <WIDTH>'",
+            "2 is not in 64..=4096",
+        ),
         (
             &["--width", "100000", "--height", "100000"],
             "'--width <WIDTH>'",
             "100000 is not in 64..=4096",
         ),
-        (&["--height", "63"], "'--height <HEIGHT>'", "63 is not in 64..=4096"),
-        (&["--curls", "0"], "'--curls <CURLS>'", "0 is not in 2..=101"),
+        (
+            &["--height", "63"],
+            "'--height <HEIGHT>'",
+            "63 is not in 64..=4096",
+        ),
+        (
+            &["--curls", "0"],
+            "'--curls <CURLS>'",
+            "0 is not in 2..=101",
+        ),
     ] {
         let mut all = vec!["wig-image", "--out", out];
         all.extend(args);
@@ -50,7 +66,10 @@ fn wig_image_refuses_frames_and_counts_out_of_range_with_exit_2_writing_nothing(
             stderr.starts_with("detangle wig-image: invalid value "),
             "{all:?}: {stderr}"
         );
-        assert!(stderr.contains(flag) && stderr.contains(allowed), "{all:?}: {stderr}");
+        assert!(
+            stderr.contains(flag) && stderr.contains(allowed),
+            "{all:?}: {stderr}"
+        );
         assert!(!stderr.contains("panicked"), "{stderr}");
         assert!(!Path::new(out).exists(), "{all:?} wrote {out}");
     }
@@ -63,7 +82,15 @@ fn the_smallest_wig_images_are_every_one_judged_by_curl() {
     let out = dir.join("images");
     let made = run(
         "detangle",
-        &["wig-image", "--out", out.to_str().unwrap(), "--width", "64", "--height", "64"],
+        &[
+            "wig-image",
+            "--out",
+            out.to_str().unwrap(),
+            "--width",
+            "64",
+            "--height",
+            "64",
+        ],
     );
     assert!(made.status.success(), "{}", refusal(&made).1);
     let mut images: Vec<String> = std::fs::read_dir(&out)
@@ -131,7 +158,10 @@ fn a_configuration_error_names_its_file_in_the_cli_and_in_a_service() {
 
     let (code, stderr) = refusal(&run("detangle-sensor", &["--config", path]));
     assert_eq!(code, Some(1), "{stderr}");
-    assert_eq!(stderr.lines().last(), Some(format!("detangle-sensor: {error}").as_str()));
+    assert_eq!(
+        stderr.lines().last(),
+        Some(format!("detangle-sensor: {error}").as_str())
+    );
     let (code, stderr) = refusal(&run("detangle-sensor", &["--confg", path]));
     assert_eq!(code, Some(2), "{stderr}");
     assert!(

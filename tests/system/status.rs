@@ -167,7 +167,10 @@ fn status_without_an_instance_says_where_it_looked_and_exits_4() {
     assert_eq!(value["command"], "detangle status", "{value}");
     assert_eq!(value["exit_code"], EXIT_NO_INSTANCE, "{value}");
     let error = value["error"].as_str().unwrap();
-    assert!(stderr.contains(error), "{error} is not what stderr says: {stderr}");
+    assert!(
+        stderr.contains(error),
+        "{error} is not what stderr says: {stderr}"
+    );
     assert!(error.contains(ipc::HEARTBEAT.name), "{error}");
     // SAFETY: status has exited; nothing else uses this instance.
     unsafe { ipc::remove_instance(&config.ipc) }.unwrap();

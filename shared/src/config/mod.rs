@@ -211,8 +211,12 @@ impl Config {
 
     /// `error`, naming the file this configuration was read from, if any.
     fn in_file(&self, mut error: ConfigError) -> ConfigError {
-        if let (ConfigError::Invalid { file: file @ None, .. }, Some(origin)) =
-            (&mut error, &self.origin.0)
+        if let (
+            ConfigError::Invalid {
+                file: file @ None, ..
+            },
+            Some(origin),
+        ) = (&mut error, &self.origin.0)
         {
             *file = Some(origin.clone());
         }
@@ -326,7 +330,10 @@ mod tests {
         let config = Config::load(Some(&path)).unwrap();
         let err = config.check_rig().unwrap_err().to_string();
         std::fs::remove_file(&path).unwrap();
-        let file = format!("configuration {}: session.hair_length_mm = 250", path.display());
+        let file = format!(
+            "configuration {}: session.hair_length_mm = 250",
+            path.display()
+        );
         assert!(err.starts_with(&file), "{err}");
         // The built-in defaults come from no file.
         let mut defaults = Config::default();

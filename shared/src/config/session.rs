@@ -53,10 +53,7 @@ mod tests {
     #[test]
     fn nan_is_rejected() {
         let err = refused("[session]\npain_threshold_n = nan\n");
-        assert!(
-            err.starts_with("session.pain_threshold_n = NaN"),
-            "{err}"
-        );
+        assert!(err.starts_with("session.pain_threshold_n = NaN"), "{err}");
     }
 
     #[test]
