@@ -13,52 +13,6 @@ use crate::launch::{self, LaunchError, System};
 use crate::operate::Start;
 use crate::table::{self, Summary};
 
-/// Why `detangle demo --wig NAME` was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum WigError {
-    /// The name is not a wig of the configuration's library.
-    #[error("--wig {wig}: no such wig; the library has {library}")]
-    Unknown {
-        /// The name given.
-        wig: String,
-        /// The library's wigs, comma-separated.
-        library: String,
-    },
-    /// The configuration brushes sections, each hung with its own wig.
-    #[error(
-        "--wig {wig}: the configuration brushes {count} [[sections]], each with its own wig; \
-         leave out --wig or the sections"
-    )]
-    Sections {
-        /// The name given.
-        wig: String,
-        /// How many sections the configuration has.
-        count: usize,
-    },
-}
-
-/// Hangs the library's wig `name` in the rig: `rig.wig` and the hair's
-/// length `session.hair_length_mm` in one step, since the rig
-/// refuses one without the other (the camera renders that wig too, unless
-/// `camera.synthetic_curl` is set).
-pub fn hang_wig(config: &mut Config, name: &str) -> Result<(), WigError> {
-    if !config.sections.is_empty() {
-        return Err(WigError::Sections {
-            wig: name.to_string(),
-            count: config.sections.len(),
-        });
-    }
-    let Some(wig) = config.wigs.get(name) else {
-        return Err(WigError::Unknown {
-            wig: name.to_string(),
-            library: config.wigs.names().join(", "),
-        });
-    };
-    config.session.hair_length_mm = wig.length_mm;
-    config.rig.wig = wig.name.clone();
-    Ok(())
-}
-
 /// Runs the session `config` describes in a run directory of its own,
 /// kept afterwards with `keep` (or when something was left behind), and
 /// says where it was recorded; with `live`, the live view serves it to
@@ -155,29 +109,6 @@ fn newest_recording(dir: &Path) -> Option<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_wig_is_hung_with_its_length_and_an_unknown_one_is_named() {
-        let mut config = Config::default();
-        hang_wig(&mut config, "curly-knotted-300").unwrap();
-        assert_eq!(
-            (config.rig.wig.as_str(), config.session.hair_length_mm),
-            ("curly-knotted-300", 300.0)
-        );
-        config.check_rig().unwrap();
-        assert_eq!(config.synthetic_curl(), 0.5);
-        let err = hang_wig(&mut config, "bald").unwrap_err().to_string();
-        assert!(
-            err.starts_with(
-                "--wig bald: no such wig; the library has straight-500, straight-300, wavy-200,"
-            ),
-            "{err}"
-        );
-        assert_eq!(config.rig.wig, "curly-knotted-300", "left as it was");
-        config.sections = Config::default().sections();
-        let err = hang_wig(&mut config, "wavy-200").unwrap_err().to_string();
-        assert!(err.contains("brushes 1 [[sections]]"), "{err}");
-    }
 
     #[test]
     fn the_newest_recording_is_the_last_mcap_file_written() {

@@ -84,7 +84,7 @@ fn run(cli: Cli, name: &str) -> Result<ExitCode> {
         Command::Demo(args) => {
             let mut config = Config::load(args.config.as_deref())?;
             if let Some(wig) = &args.wig {
-                demo::hang_wig(&mut config, wig)?;
+                config.hang_wig(wig)?;
             }
             let clean = demo::run(config, args.keep, args.live)?;
             return Ok(if clean {

@@ -377,7 +377,7 @@ fn follow(
 /// Hangs the library's wig `name` in the running rig, and takes its
 /// length as the session's hair length.
 fn hang_wig(bus: &Bus, session: &mut Config, name: &str) -> Result<(), BusError> {
-    crate::demo::hang_wig(session, name).map_err(|e| BusError::Open {
+    session.hang_wig(name).map_err(|e| BusError::Open {
         what: "--wig".into(),
         error: e.to_string(),
     })?;

@@ -181,7 +181,7 @@ fn the_camera_sees_the_wig_in_the_rig_and_the_first_stroke_starts_where_eq_3_put
     let dir = util::run_dir("curly-wig");
     let mut config = judging_the_brushing(util::config("curly-wig", &dir));
     // What `detangle demo --wig curly-knotted-300` does.
-    detangle::demo::hang_wig(&mut config, "curly-knotted-300").unwrap();
+    config.hang_wig("curly-knotted-300").unwrap();
     config.validate().unwrap();
     let (k, c) = (config.controller.k, config.controller.c);
     let pain_threshold_n = config.session.pain_threshold_n;

@@ -40,7 +40,7 @@ pub use sections::{SECTION_SPACING_MM, Section};
 pub use sensor::{ForceUnit, SensorConfig, SensorFormat};
 pub use session::SessionConfig;
 pub use watchdog::{MIN_AUTO_STALE_MS, MIN_RELEASE_DWELL_MS, WatchdogConfig};
-pub use wigs::{DEFAULT_WIG, Knot, Wig, WigLibrary};
+pub use wigs::{DEFAULT_WIG, Knot, Wig, WigError, WigLibrary};
 
 use check::{invalid, range};
 

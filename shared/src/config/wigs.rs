@@ -133,9 +133,81 @@ impl WigLibrary {
     }
 }
 
+/// Why `--wig NAME` (of `detangle demo` or `detangle session start`) was
+/// refused.
+#[derive(Debug, thiserror::Error)]
+pub enum WigError {
+    /// The name is not a wig of the configuration's library.
+    #[error("--wig {wig}: no such wig; the library has {library}")]
+    Unknown {
+        /// The name given.
+        wig: String,
+        /// The library's wigs, comma-separated.
+        library: String,
+    },
+    /// The configuration brushes sections, each hung with its own wig.
+    #[error(
+        "--wig {wig}: the configuration brushes {count} [[sections]], each with its own wig; \
+         leave out --wig or the sections"
+    )]
+    Sections {
+        /// The name given.
+        wig: String,
+        /// How many sections the configuration has.
+        count: usize,
+    },
+}
+
+impl super::Config {
+    /// Hangs the library's wig `name` in the rig: `rig.wig` and the hair's
+    /// length `session.hair_length_mm` in one step, since the rig refuses
+    /// one without the other (the camera renders that wig too, unless
+    /// `camera.synthetic_curl` is set). Nothing changes when it is refused.
+    pub fn hang_wig(&mut self, name: &str) -> Result<(), WigError> {
+        if !self.sections.is_empty() {
+            return Err(WigError::Sections {
+                wig: name.to_string(),
+                count: self.sections.len(),
+            });
+        }
+        let Some(wig) = self.wigs.get(name) else {
+            return Err(WigError::Unknown {
+                wig: name.to_string(),
+                library: self.wigs.names().join(", "),
+            });
+        };
+        self.session.hair_length_mm = wig.length_mm;
+        self.rig.wig = wig.name.clone();
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::{Config, rig_refused};
+
+    #[test]
+    fn a_wig_is_hung_with_its_length_and_an_unknown_one_is_named() {
+        let mut config = Config::default();
+        config.hang_wig("curly-knotted-300").unwrap();
+        assert_eq!(
+            (config.rig.wig.as_str(), config.session.hair_length_mm),
+            ("curly-knotted-300", 300.0)
+        );
+        config.check_rig().unwrap();
+        assert_eq!(config.synthetic_curl(), 0.5);
+        let err = config.hang_wig("bald").unwrap_err().to_string();
+        assert!(
+            err.starts_with(
+                "--wig bald: no such wig; the library has straight-500, straight-300, wavy-200,"
+            ),
+            "{err}"
+        );
+        assert_eq!(config.rig.wig, "curly-knotted-300", "left as it was");
+        config.sections = Config::default().sections();
+        let err = config.hang_wig("wavy-200").unwrap_err().to_string();
+        assert!(err.contains("brushes 1 [[sections]]"), "{err}");
+    }
 
     #[test]
     fn wig_errors_name_the_wig_and_what_is_allowed() {
