@@ -24,7 +24,8 @@ use detangle_shared::ipc;
 use detangle_shared::ipc::Service;
 use detangle_shared::messages::StopReport;
 use detangle_shared::messages::{
-    BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, Stamper, StopCause,
+    BadInput, LineFault, RigCommand, Role, SensorLink, SessionOutcome, SessionPhase, Stamper,
+    StopCause,
 };
 use iceoryx2::port::publisher::Publisher;
 use nix::sys::signal::Signal;
@@ -696,6 +697,37 @@ fn on_the_real_firmware_a_killed_sensors_cleanup_never_holds_up_the_watchdog() {
         dir.display()
     );
     drop(rig);
+    let last = h
+        .wait_for_end(Duration::from_secs(600))
+        .unwrap_or_else(|e| panic!("{e}"));
+    if last.outcome != SessionOutcome::Finished {
+        // The sensor's STOP (its death, a line it left cut, or the gap)
+        // left the brush in the hair, so the controller withdraws it under
+        // the watchdog's leave; a spike that lands in that withdrawal is a
+        // rising pull, and the session ends with the STOP held for an
+        // operator (docs/safety.md). Any other end fails.
+        assert!(
+            last.outcome == SessionOutcome::Stopped
+                && matches!(
+                    last.stop_cause,
+                    StopCause::SensorGone | StopCause::InvalidSample | StopCause::StaleSamples
+                ),
+            "the session ended {:?} after {:?}: {:#?}; logs in {}",
+            last.outcome,
+            last.stop_cause,
+            h.seen.reports,
+            dir.display()
+        );
+        eprintln!("a spike landed in the withdrawal: the operator clears, and a new session runs");
+        let next = h.start_session(&Start::default()).session_id;
+        assert!(
+            h.pump_until(Duration::from_secs(30), |s| s.sessions.last().is_some_and(
+                |s| s.session_id == next && s.phase != SessionPhase::Idle
+            )),
+            "session {next} was not seen running; logs in {}",
+            dir.display()
+        );
+    }
     let (seen, leftovers) = h.finish_session(Duration::from_secs(600));
     assert!(leftovers.is_clean(), "{leftovers:?}");
     assert_every_overload_answered(&seen);
