@@ -4,13 +4,14 @@
 //! Straight hair hanging down is all vertical edges, which the horizontal
 //! derivative `Gx` sees; curls turn the edges, and `Gy` grows with them.
 //!
-//! The sums are taken in one pass over the crop without gradient images:
-//! per row, the Sobel kernel is split into a vertical smoothing and a
-//! horizontal difference (for `Gx`) and a vertical difference and a
-//! horizontal smoothing (for `Gy`), in `i16` lanes the compiler vectorises.
-//! Borders repeat the edge pixel, as imageproc's `filter_clamped` does, so
-//! the sums equal imageproc's exactly ([`gradient_sums_baseline`] is the
-//! straightforward path the tests and `detangle bench vision` compare with).
+//! The sums are taken in integers without gradient images, reading only
+//! the crop: on a CPU with AVX2 by [`avx2`]'s strips, which keep every
+//! row's filters in registers, and elsewhere (or on a crop narrower than
+//! 34 pixels) by [`rows`]' one pass per row. Borders repeat the edge
+//! pixel, as imageproc's `filter_clamped` and OpenCV's `BORDER_REPLICATE`
+//! do, so both kernels' sums equal imageproc's exactly
+//! ([`gradient_sums_baseline`] is the straightforward path the tests and
+//! `detangle bench vision` compare with).
 
 use detangle_shared::messages::{CurlEstimate, PixelRect, Stamp};
 use detangle_shared::model;
@@ -18,6 +19,10 @@ use image::GrayImage;
 use imageproc::gradients::{horizontal_sobel, vertical_sobel};
 
 use crate::error::{CameraError, Crop};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+mod rows;
 
 /// `(Σ|Gx|, Σ|Gy|)` of the Sobel gradients over `crop` of `image`, the crop
 /// treated as an image of its own (its edge pixels repeat outwards); `(0,
@@ -27,62 +32,43 @@ use crate::error::{CameraError, Crop};
 ///
 /// When the crop reaches past the image; [`checked_crop`] says so as an error.
 pub fn gradient_sums(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
-    if crop.width == 0 || crop.height == 0 {
+    let Some(rows) = CropRows::new(image, crop) else {
         return (0, 0);
-    }
-    let stride = image.width() as usize;
-    let (x0, y0) = (crop.x as usize, crop.y as usize);
-    let (w, h) = (crop.width as usize, crop.height as usize);
-    let pixels = image.as_raw();
-    let row = |y: usize| &pixels[(y0 + y) * stride + x0..][..w];
-    // Rows padded by one repeated pixel each side, for the three rows the
-    // kernel sees; reused across rows.
-    let mut padded = [vec![0i16; w + 2], vec![0i16; w + 2], vec![0i16; w + 2]];
-    let fill = |dst: &mut Vec<i16>, src: &[u8]| {
-        dst[0] = i16::from(src[0]);
-        for (d, &s) in dst[1..=w].iter_mut().zip(src) {
-            *d = i16::from(s);
-        }
-        dst[w + 1] = i16::from(src[w - 1]);
     };
-    let (mut smooth, mut diff) = (vec![0i16; w + 2], vec![0i16; w + 2]);
-    let (mut sum_x, mut sum_y) = (0u64, 0u64);
-    fill(&mut padded[0], row(0));
-    fill(&mut padded[1], row(0));
-    for y in 0..h {
-        fill(&mut padded[2], row((y + 1).min(h - 1)));
-        let [above, here, below] = &padded;
-        for (((s, d), (a, c)), b) in smooth
-            .iter_mut()
-            .zip(diff.iter_mut())
-            .zip(above.iter().zip(here))
-            .zip(below)
-        {
-            *s = a + 2 * c + b;
-            *d = b - a;
-        }
-        sum_x += row_sum(&smooth, &diff, w, |s, _, _, _, _, s2| s2 - s);
-        sum_y += row_sum(&smooth, &diff, w, |_, d0, d1, d2, _, _| d0 + 2 * d1 + d2);
-        padded.rotate_left(1);
+    #[cfg(target_arch = "x86_64")]
+    if rows.width >= avx2::MIN_WIDTH && avx2::available() {
+        return avx2::gradient_sums(&rows);
     }
-    (sum_x, sum_y)
+    rows::gradient_sums(&rows)
 }
 
-/// Σ over one row of `|g|`, where `g` is computed from the columns
-/// `i, i+1, i+2` of the smoothed and differenced rows.
-#[inline(always)]
-fn row_sum(
-    smooth: &[i16],
-    diff: &[i16],
-    w: usize,
-    g: impl Fn(i16, i16, i16, i16, i16, i16) -> i16,
-) -> u64 {
-    let mut total = 0u32;
-    let (s, d) = (&smooth[..w + 2], &diff[..w + 2]);
-    for i in 0..w {
-        total += u32::from(g(s[i], d[i], d[i + 1], d[i + 2], s[i + 1], s[i + 2]).unsigned_abs());
+/// A non-empty crop's rows, as slices of the image's buffer, for the kernels.
+struct CropRows<'a> {
+    pixels: &'a [u8],
+    stride: usize,
+    x: usize,
+    y: usize,
+    width: usize,
+    height: usize,
+}
+
+impl<'a> CropRows<'a> {
+    /// `None` for an empty crop.
+    fn new(image: &'a GrayImage, crop: PixelRect) -> Option<CropRows<'a>> {
+        (crop.width > 0 && crop.height > 0).then(|| CropRows {
+            pixels: image.as_raw(),
+            stride: image.width() as usize,
+            x: crop.x as usize,
+            y: crop.y as usize,
+            width: crop.width as usize,
+            height: crop.height as usize,
+        })
     }
-    u64::from(total)
+
+    /// Row `y` of the crop (0 is its top), `width` pixels.
+    fn row(&self, y: usize) -> &'a [u8] {
+        &self.pixels[(self.y + y) * self.stride + self.x..][..self.width]
+    }
 }
 
 /// The same sums the straightforward way: imageproc's two Sobel images of
@@ -206,8 +192,30 @@ mod tests {
         assert_eq!(ratio(0.5), 1.0);
     }
 
+    /// Every kernel this CPU can run, by name, with its sums over `crop`.
+    fn kernels(image: &GrayImage, crop: PixelRect) -> Vec<(&'static str, (u64, u64))> {
+        let rows = CropRows::new(image, crop).unwrap();
+        let mut sums = vec![
+            ("dispatched", gradient_sums(image, crop)),
+            ("rows", rows::gradient_sums(&rows)),
+        ];
+        #[cfg(target_arch = "x86_64")]
+        if rows.width >= avx2::MIN_WIDTH && avx2::available() {
+            sums.push(("avx2", avx2::gradient_sums(&rows)));
+        }
+        sums
+    }
+
+    fn assert_kernels_agree(image: &GrayImage, crop: PixelRect) {
+        let expected = gradient_sums_baseline(image, crop);
+        for (kernel, sums) in kernels(image, crop) {
+            let (w, h) = image.dimensions();
+            assert_eq!(sums, expected, "{kernel} on {crop:?} of {w}x{h}");
+        }
+    }
+
     #[test]
-    fn the_one_pass_sums_equal_imageprocs_on_any_image_and_crop() {
+    fn every_kernels_sums_equal_imageprocs_on_any_image_and_crop() {
         let noise = WigImage {
             noise: 40.0,
             ..wig(0.3)
@@ -218,46 +226,75 @@ mod tests {
         });
         for image in [wig(0.0).render(), wig(0.7).render(), noise, extremes] {
             let (w, h) = image.dimensions();
-            let crops = [
-                PixelRect {
-                    x: 0,
-                    y: 0,
-                    width: w,
-                    height: h,
-                },
-                PixelRect {
-                    x: 3,
-                    y: 5,
-                    width: w - 10,
-                    height: h - 7,
-                },
-                PixelRect {
-                    x: w - 1,
-                    y: 0,
-                    width: 1,
-                    height: h,
-                },
-                PixelRect {
-                    x: 0,
-                    y: h - 1,
-                    width: w,
-                    height: 1,
-                },
-                PixelRect {
-                    x: 2,
-                    y: 2,
-                    width: 2,
-                    height: 2,
-                },
-            ];
-            for crop in crops {
-                assert_eq!(
-                    gradient_sums(&image, crop),
-                    gradient_sums_baseline(&image, crop),
-                    "{crop:?} of {w}x{h}"
-                );
+            let crop = |x, y, width, height| PixelRect {
+                x,
+                y,
+                width,
+                height,
+            };
+            for c in [
+                crop(0, 0, w, h),
+                crop(3, 5, w - 10, h - 7),
+                crop(w - 1, 0, 1, h),
+                crop(0, h - 1, w, 1),
+                crop(2, 2, 2, 2),
+                crop(w - 35, h - 3, 35, 3),
+            ] {
+                assert_kernels_agree(&image, c);
             }
         }
+    }
+
+    /// Widths around the AVX2 strips' edges (a last strip that overlaps
+    /// the one before it by 1 to 31 columns) and heights around the rows a
+    /// `u16` lane adds up before it is widened.
+    #[test]
+    fn the_kernels_agree_at_every_width_and_height_around_their_blocks() {
+        let image = WigImage {
+            width: 140,
+            height: 140,
+            noise: 30.0,
+            ..wig(0.4)
+        }
+        .render();
+        for width in (1..=70).chain([95, 96, 97, 98, 99, 130, 131]) {
+            for height in [1, 2, 3, 63, 64, 65, 129] {
+                let crop = PixelRect {
+                    x: 5,
+                    y: 7,
+                    width,
+                    height,
+                };
+                assert_kernels_agree(&image, crop);
+            }
+        }
+    }
+
+    /// The largest gradient, 4 × 255 = 1020, at every pixel over more rows
+    /// than a `u16` lane holds without widening: no sum wraps.
+    #[test]
+    fn the_largest_gradients_everywhere_do_not_wrap() {
+        let (w, h) = (100u32, 300u32);
+        let columns =
+            GrayImage::from_fn(w, h, |x, _| image::Luma([[0, 0, 255, 255][x as usize % 4]]));
+        let rows = GrayImage::from_fn(w, h, |_, y| image::Luma([[0, 0, 255, 255][y as usize % 4]]));
+        let whole = PixelRect {
+            x: 0,
+            y: 0,
+            width: w,
+            height: h,
+        };
+        // Inside the edges, every |Gx| (columns) or |Gy| (rows) is 1020.
+        let inner = u64::from((w - 2) * h) * 1020;
+        for (kernel, (sum_x, _)) in kernels(&columns, whole) {
+            assert!(sum_x >= inner, "{kernel}: {sum_x} < {inner}");
+        }
+        let inner = u64::from(w * (h - 2)) * 1020;
+        for (kernel, (_, sum_y)) in kernels(&rows, whole) {
+            assert!(sum_y >= inner, "{kernel}: {sum_y} < {inner}");
+        }
+        assert_kernels_agree(&columns, whole);
+        assert_kernels_agree(&rows, whole);
     }
 
     #[test]
