@@ -144,9 +144,12 @@ fn run(cli: Cli, name: &str) -> Result<ExitCode> {
             args.freezes,
             args.out.as_deref(),
         )?,
-        Command::Bench(BenchCommand::Vision(args)) => {
-            vision::run_bench(args.runs as usize, args.out.as_deref())?
-        }
+        Command::Bench(BenchCommand::Vision(args)) => vision::bench::run(vision::bench::Options {
+            runs: args.runs as usize,
+            rounds: args.rounds as usize,
+            opencv: args.opencv.as_deref(),
+            out: args.out.as_deref(),
+        })?,
         Command::Bench(BenchCommand::HopReceiver(args)) => {
             bench::stop::hop_receiver(&args.ipc(), args.samples, &args.out)?
         }

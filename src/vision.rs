@@ -1,5 +1,6 @@
 //! The camera's estimator checked against ground truth and timed:
-//! `detangle wig-image`, `detangle vision-eval` and `detangle bench vision`.
+//! `detangle wig-image`, `detangle vision-eval` and `detangle bench vision`
+//! ([`bench`]).
 //!
 //! The ground truth is the synthetic wig of `detangle_camera::synthetic`:
 //! helices of known `R/P` under perspective, in five hair colours and three
@@ -8,18 +9,18 @@
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
-use detangle_camera::curl::{gradient_sums, gradient_sums_baseline};
 use detangle_camera::synthetic::{HairColour, Lighting};
 use detangle_camera::{Calibration, CameraError, Estimator, WigImage};
 use detangle_experiments::plot::{self, Panel, PlotError, Series, Style};
 use detangle_shared::Config;
 use detangle_shared::config::CameraConfig;
-use detangle_shared::messages::PixelRect;
 use serde::Serialize;
 
 use crate::output::{self, OutputError};
+
+pub mod bench;
+mod opencv;
 
 /// Why a vision command could not finish.
 #[derive(Debug, thiserror::Error)]
@@ -65,10 +66,24 @@ pub enum VisionError {
     /// A requested output file could not be written.
     #[error(transparent)]
     Output(#[from] OutputError),
-    /// The bench's fast path disagreed with the baseline, so its timings
-    /// mean nothing.
-    #[error("the fast path's sums differ from imageproc's")]
-    SumsDiffer,
+    /// detangle's sums at a frame size disagreed with imageproc's or
+    /// OpenCV's, so the bench's timings mean nothing.
+    #[error("at {width}x{height}, detangle's sums {ours:?} differ from {peer}'s {theirs:?}")]
+    SumsDiffer {
+        /// Frame width, pixels.
+        width: u32,
+        /// Frame height, pixels.
+        height: u32,
+        /// `imageproc` or `OpenCV`.
+        peer: &'static str,
+        /// detangle's `(Σ|Gx|, Σ|Gy|)`.
+        ours: (u64, u64),
+        /// The peer's.
+        theirs: (f64, f64),
+    },
+    /// The OpenCV peer failed after it had started.
+    #[error("the OpenCV peer: {0}")]
+    OpenCv(String),
 }
 
 /// The smallest frame side `wig-image` draws, pixels: below it the hair of
@@ -204,22 +219,6 @@ pub fn run_eval(config: &Config, out: &Path, curls: usize) -> Result<(), VisionE
         calibration.display(),
         json.display()
     );
-    Ok(())
-}
-
-/// `detangle bench vision`: times both paths `runs` times on 640×480,
-/// 1280×720 and 1920×1080 frames, prints the table (and writes it as JSON
-/// to `out`), and fails if the paths disagree.
-pub fn run_bench(runs: usize, out: Option<&Path>) -> Result<(), VisionError> {
-    let sizes = [(640, 480), (1280, 720), (1920, 1080)];
-    let timings = bench(&sizes, runs);
-    print!("{}", bench_table(&timings));
-    if let Some(path) = out {
-        output::write_json(path, &timings)?;
-    }
-    if timings.iter().any(|t| !t.same_result) {
-        return Err(VisionError::SumsDiffer);
-    }
     Ok(())
 }
 
@@ -442,101 +441,6 @@ fn progress(what: &str, done: usize, total: usize) {
             let _ = writeln!(err);
         }
     }
-}
-
-/// One frame size's timings.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SizeTiming {
-    /// Frame width, pixels.
-    pub width: u32,
-    /// Frame height, pixels.
-    pub height: u32,
-    /// Runs timed, each path.
-    pub runs: usize,
-    /// detangle's one-pass sums: median, milliseconds.
-    pub fast_median_ms: f64,
-    /// detangle's one-pass sums: 99th percentile, milliseconds.
-    pub fast_p99_ms: f64,
-    /// imageproc's two Sobel images then sums: median, milliseconds.
-    pub baseline_median_ms: f64,
-    /// The baseline's 99th percentile, milliseconds.
-    pub baseline_p99_ms: f64,
-    /// Baseline median over fast median.
-    pub speedup: f64,
-    /// Both paths gave the same sums.
-    pub same_result: bool,
-}
-
-/// Times both paths on a synthetic greyscale frame of each size.
-pub fn bench(sizes: &[(u32, u32)], runs: usize) -> Vec<SizeTiming> {
-    sizes
-        .iter()
-        .map(|&(width, height)| {
-            let image = WigImage {
-                width,
-                height,
-                curl: 0.3,
-                strands: width / 5,
-                ..WigImage::default()
-            }
-            .render();
-            let whole = PixelRect {
-                x: 0,
-                y: 0,
-                width,
-                height,
-            };
-            let time = |f: &dyn Fn() -> (u64, u64)| -> (Vec<f64>, (u64, u64)) {
-                let result = f();
-                let mut times: Vec<f64> = (0..runs)
-                    .map(|_| {
-                        let start = Instant::now();
-                        std::hint::black_box(f());
-                        start.elapsed().as_secs_f64() * 1e3
-                    })
-                    .collect();
-                times.sort_by(f64::total_cmp);
-                (times, result)
-            };
-            let (fast, fast_sums) = time(&|| gradient_sums(std::hint::black_box(&image), whole));
-            let (base, base_sums) =
-                time(&|| gradient_sums_baseline(std::hint::black_box(&image), whole));
-            let at = |t: &[f64], q: f64| t[((t.len() - 1) as f64 * q).round() as usize];
-            SizeTiming {
-                width,
-                height,
-                runs,
-                fast_median_ms: at(&fast, 0.5),
-                fast_p99_ms: at(&fast, 0.99),
-                baseline_median_ms: at(&base, 0.5),
-                baseline_p99_ms: at(&base, 0.99),
-                speedup: at(&base, 0.5) / at(&fast, 0.5),
-                same_result: fast_sums == base_sums,
-            }
-        })
-        .collect()
-}
-
-/// The bench's table.
-pub fn bench_table(timings: &[SizeTiming]) -> String {
-    let mut out = format!(
-        "R_C of a greyscale frame: detangle's one-pass Sobel sums vs imageproc's Sobel images then sums (baseline), milliseconds\n{:<11} {:>5} {:>9} {:>9} {:>13} {:>13} {:>8} {:>6}\n",
-        "size", "runs", "p50", "p99", "baseline p50", "baseline p99", "speedup", "same"
-    );
-    for t in timings {
-        out += &format!(
-            "{:<11} {:>5} {:>9.3} {:>9.3} {:>13.3} {:>13.3} {:>7.1}x {:>6}\n",
-            format!("{}x{}", t.width, t.height),
-            t.runs,
-            t.fast_median_ms,
-            t.fast_p99_ms,
-            t.baseline_median_ms,
-            t.baseline_p99_ms,
-            t.speedup,
-            if t.same_result { "yes" } else { "NO" }
-        );
-    }
-    out
 }
 
 #[cfg(test)]

@@ -133,9 +133,18 @@ pub struct BenchSensorArgs {
 /// `detangle bench vision`.
 #[derive(Args)]
 pub struct BenchVisionArgs {
-    /// Runs per size and path, 1-100000.
+    /// Runs per size and round of detangle and OpenCV, 1-100000
+    /// (imageproc runs a tenth as many, at least 3).
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub runs: u32,
+    /// Rounds over every size, 1-100: their median and spread are printed.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub rounds: u32,
+    /// Times OpenCV beside detangle, in this Python (`python3` when none
+    /// is given), which needs opencv-python-headless and numpy; skipped,
+    /// saying why, when it has no cv2.
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub opencv: Option<PathBuf>,
     /// Also write the figures as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -242,6 +251,32 @@ mod tests {
         assert!(refused(&["bench", "sensor", "--seconds", "inf"]).contains("inf is not in"));
         let message = refused(&["bench", "vision", "--runs", "0"]);
         assert!(message.contains("'--runs <RUNS>'"), "{message}");
+    }
+
+    #[test]
+    fn bench_vision_runs_opencv_in_python3_unless_told_another_python() {
+        let vision = |args: &[&str]| {
+            let Command::Bench(BenchCommand::Vision(args)) =
+                parse(&[&["bench", "vision"], args].concat())
+                    .unwrap()
+                    .command
+            else {
+                panic!("{args:?} is not bench vision");
+            };
+            (args.opencv, args.rounds)
+        };
+        assert_eq!(vision(&[]), (None, 1));
+        assert_eq!(vision(&["--opencv"]), (Some("python3".into()), 1));
+        assert_eq!(
+            vision(&["--opencv", "/venv/bin/python", "--rounds", "5"]),
+            (Some("/venv/bin/python".into()), 5)
+        );
+        assert_eq!(
+            vision(&["--opencv", "--rounds", "5"]),
+            (Some("python3".into()), 5)
+        );
+        let message = refused(&["bench", "vision", "--rounds", "0"]);
+        assert!(message.contains("0 is not in 1..=100"), "{message}");
     }
 
     #[test]

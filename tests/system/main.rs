@@ -22,7 +22,7 @@ mod deploy;
 mod faults;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
-// The viewers' own code from npm, run against what the live view serves.
+// The peers' own code: the viewers' from npm, OpenCV from PyPI.
 mod peers;
 // The operator's commands on a running robot: session start and stop,
 // the emergency stop and the clear, on the real firmware.
@@ -38,3 +38,5 @@ mod sensor;
 mod session;
 // `detangle status` against a session, no instance, and another user.
 mod status;
+// `bench vision` beside OpenCV.
+mod vision;

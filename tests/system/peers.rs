@@ -1,11 +1,14 @@
-//! The viewers' own code, from npm, that the live view's tests run against
-//! what detangle serves and records: Foxglove's JSON-schema reader (the
-//! code Lichtblick forked), ajv for JSON Schema 2020-12, and Foxglove's
-//! WebSocket client library. Pinned versions, installed once into a folder
+//! The peers' own code the tests run against detangle: from npm, the
+//! viewers' (Foxglove's JSON-schema reader, the code Lichtblick forked, ajv
+//! for JSON Schema 2020-12, and Foxglove's WebSocket client library) that
+//! the live view's tests run against what detangle serves and records; from
+//! PyPI, OpenCV and numpy in a virtual environment, which `bench vision`
+//! times beside detangle. Pinned versions, installed once into a folder
 //! outside the repository: `$DETANGLE_TEST_PEERS` (`.ci/run` makes a
 //! temporary one), or `detangle-test-peers` under the system's temporary
-//! directory for a developer's `cargo test`. Without npm or its registry
-//! the tests that need them fail, saying so; they never skip.
+//! directory for a developer's `cargo test`. Without npm, Python's venv or
+//! their registries the tests that need them fail, saying so; they never
+//! skip.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -29,15 +32,51 @@ const STUDIO_BASE: (&str, &str) = (
 /// That file, inside the package's tarball.
 const CHUNK: &str = "package/assets/8790.5c6f3a8be23824eb6d67.js";
 
-/// The folder holding every package, installed at the first call.
+/// OpenCV and numpy, from PyPI: the versions `bench vision`'s figures in
+/// docs/vision.md were measured with.
+const PYTHON_PACKAGES: &[&str] = &["opencv-python-headless==5.1.0.95", "numpy==2.4.6"];
+
+/// The folder the peers go in.
+fn root() -> PathBuf {
+    std::env::var_os("DETANGLE_TEST_PEERS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join("detangle-test-peers"))
+}
+
+/// The folder holding every npm package, installed at the first call.
 pub fn dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = std::env::var_os("DETANGLE_TEST_PEERS")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| std::env::temp_dir().join("detangle-test-peers"));
+        let dir = root();
         install(&dir);
         dir
+    })
+}
+
+/// The Python of a virtual environment holding [`PYTHON_PACKAGES`], made
+/// at the first call.
+pub fn opencv_python() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| {
+        let venv = root().join("opencv-venv");
+        let python = venv.join("bin/python");
+        let stamp = venv.join("detangle-installed");
+        let wanted = PYTHON_PACKAGES.join("\n");
+        if std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted) {
+            return python;
+        }
+        run(Command::new("python3").arg("-m").arg("venv").arg(&venv));
+        run(Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+            ])
+            .args(PYTHON_PACKAGES));
+        std::fs::write(&stamp, wanted).unwrap();
+        python
     })
 }
 
@@ -73,14 +112,13 @@ fn npm(dir: &Path, args: &[&str]) {
 
 fn run(command: &mut Command) {
     let shown = format!("{command:?}");
-    let out = command
-        .stdin(Stdio::null())
-        .output()
-        .unwrap_or_else(|e| panic!("{shown}: {e} (the live view's tests need Node 20 and npm)"));
+    let out = command.stdin(Stdio::null()).output().unwrap_or_else(|e| {
+        panic!("{shown}: {e} (the peers need Node 20 with npm, and Python 3 with venv)")
+    });
     assert!(
         out.status.success(),
-        "{shown} failed ({}), so the viewers' code the tests run is missing \
-         (is the npm registry reachable?):\n{}{}",
+        "{shown} failed ({}), so the peers' code the tests run is missing \
+         (is the npm registry or PyPI reachable?):\n{}{}",
         out.status,
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)

@@ -35,11 +35,42 @@ pub fn gradient_sums(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
     let Some(rows) = CropRows::new(image, crop) else {
         return (0, 0);
     };
-    #[cfg(target_arch = "x86_64")]
-    if rows.width >= avx2::MIN_WIDTH && avx2::available() {
-        return avx2::gradient_sums(&rows);
+    match Kernel::for_width(crop.width) {
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2Strips => avx2::gradient_sums(&rows),
+        Kernel::Rows => rows::gradient_sums(&rows),
     }
-    rows::gradient_sums(&rows)
+}
+
+/// Which kernel takes the sums, so that a benchmark can say what it timed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// [`avx2`]'s strips, on a CPU with AVX2 and a crop at least 34 wide.
+    #[cfg(target_arch = "x86_64")]
+    Avx2Strips,
+    /// [`rows`]' portable pass.
+    Rows,
+}
+
+impl Kernel {
+    /// The kernel for a crop `width` pixels wide on this CPU.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
+    pub fn for_width(width: u32) -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        if width as usize >= avx2::MIN_WIDTH && avx2::available() {
+            return Kernel::Avx2Strips;
+        }
+        Kernel::Rows
+    }
+
+    /// A short name for a table.
+    pub fn name(self) -> &'static str {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Strips => "AVX2 strips",
+            Kernel::Rows => "portable rows",
+        }
+    }
 }
 
 /// A non-empty crop's rows, as slices of the image's buffer, for the kernels.
@@ -200,7 +231,7 @@ mod tests {
             ("rows", rows::gradient_sums(&rows)),
         ];
         #[cfg(target_arch = "x86_64")]
-        if rows.width >= avx2::MIN_WIDTH && avx2::available() {
+        if Kernel::for_width(crop.width) == Kernel::Avx2Strips {
             sums.push(("avx2", avx2::gradient_sums(&rows)));
         }
         sums
