@@ -1,6 +1,6 @@
 //! The camera's estimator checked against ground truth and timed:
 //! `detangle wig-image`, `detangle vision-eval` and `detangle bench vision`
-//! ([`bench`]).
+//! ([`mod@bench`]).
 //!
 //! The ground truth is the synthetic wig of `detangle_camera::synthetic`:
 //! helices of known `R/P` under perspective, in five hair colours and three

@@ -5,9 +5,9 @@
 //! derivative `Gx` sees; curls turn the edges, and `Gy` grows with them.
 //!
 //! The sums are taken in integers without gradient images, reading only
-//! the crop: on a CPU with AVX2 by [`avx2`]'s strips, which keep every
+//! the crop: on a CPU with AVX2 by `avx2`'s strips, which keep every
 //! row's filters in registers, and elsewhere (or on a crop narrower than
-//! 34 pixels) by [`rows`]' one pass per row. Borders repeat the edge
+//! 34 pixels) by `rows`' one pass per row. Borders repeat the edge
 //! pixel, as imageproc's `filter_clamped` and OpenCV's `BORDER_REPLICATE`
 //! do, so both kernels' sums equal imageproc's exactly
 //! ([`gradient_sums_baseline`] is the straightforward path the tests and
@@ -45,10 +45,10 @@ pub fn gradient_sums(image: &GrayImage, crop: PixelRect) -> (u64, u64) {
 /// Which kernel takes the sums, so that a benchmark can say what it timed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// [`avx2`]'s strips, on a CPU with AVX2 and a crop at least 34 wide.
+    /// The AVX2 strips, on a CPU with AVX2 and a crop at least 34 wide.
     #[cfg(target_arch = "x86_64")]
     Avx2Strips,
-    /// [`rows`]' portable pass.
+    /// The portable row pass.
     Rows,
 }
 
