@@ -11,7 +11,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use detangle_camera::curl::{self, Kernel, gradient_sums, gradient_sums_baseline};
-use detangle_camera::{Estimator, WigImage, webcam};
+use detangle_camera::{Estimator, WigImage, grey, webcam};
 use detangle_shared::config::CameraConfig;
 use detangle_shared::messages::PixelRect;
 use image::GrayImage;
@@ -120,7 +120,7 @@ pub struct CameraCost {
     pub fps: f64,
     /// Decoding the webcam's Motion-JPEG frame to RGB.
     pub decode: Times,
-    /// RGB to Rec. 709 grey, as the webcam source does (`image`'s `into_luma8`).
+    /// RGB to Rec. 709 grey, as the webcam source does.
     pub grey: Times,
     /// The automatic crop.
     pub crop: Times,
@@ -391,7 +391,7 @@ pub fn camera_cost(width: u32, height: u32) -> CameraCost {
         let start = Instant::now();
         let decoded = webcam::decode_mjpeg(&jpeg, width, height).expect("the frame decodes");
         let decoded_at = Instant::now();
-        let grey = image::DynamicImage::ImageRgb8(decoded).into_luma8();
+        let grey = grey::rec709(decoded);
         let grey_at = Instant::now();
         let crop = estimator.crop(&grey).expect("the wig is found");
         let crop_at = Instant::now();

@@ -13,6 +13,7 @@ pub mod calibration;
 pub mod curl;
 pub mod error;
 pub mod file;
+pub mod grey;
 pub mod roi;
 pub mod source;
 pub mod synthetic;
