@@ -2,7 +2,7 @@
 //! the force-to-stop path over the simulated rig ([`stop`]) and on the
 //! real GRBL firmware ([`firmware`]), the operator's emergency stop
 //! ([`estop`]), a watchdog frozen mid-stroke ([`freeze`]), and the sensor's parser and delay ([`sensor`]). The curl ratio's bench lives with the estimator's other
-//! checks, in [`crate::vision`].
+//! checks, in [`mod@crate::vision::bench`].
 
 pub mod estop;
 pub mod firmware;

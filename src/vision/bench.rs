@@ -14,7 +14,7 @@ use detangle_camera::curl::{self, Kernel, gradient_sums, gradient_sums_baseline}
 use detangle_camera::{Estimator, WigImage, grey, webcam};
 use detangle_shared::config::CameraConfig;
 use detangle_shared::messages::PixelRect;
-use image::GrayImage;
+use image::{DynamicImage, GrayImage};
 use serde::Serialize;
 
 use super::VisionError;
@@ -122,6 +122,8 @@ pub struct CameraCost {
     pub decode: Times,
     /// RGB to Rec. 709 grey, as the webcam source does.
     pub grey: Times,
+    /// The same grey by `image`'s `into_luma8`, the baseline of `grey`.
+    pub grey_by_image: Times,
     /// The automatic crop.
     pub crop: Times,
     /// The sums and the ratio of the crop.
@@ -383,32 +385,45 @@ pub fn camera_cost(width: u32, height: u32) -> CameraCost {
     let jpeg = jpeg.into_inner();
     let estimator = Estimator::new(&CameraConfig::default());
     let period = Duration::from_secs_f64(1.0 / CAMERA_FPS);
-    let mut stages: [Vec<f64>; 5] = Default::default();
+    let mut stages: [Vec<f64>; 6] = Default::default();
     let mut next = Instant::now();
-    for _ in 0..CAMERA_FRAMES {
+    for frame in 0..CAMERA_FRAMES {
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
         next += period;
-        let start = Instant::now();
-        let decoded = webcam::decode_mjpeg(&jpeg, width, height).expect("the frame decodes");
-        let decoded_at = Instant::now();
-        let grey = grey::rec709(decoded);
-        let grey_at = Instant::now();
-        let crop = estimator.crop(&grey).expect("the wig is found");
-        let crop_at = Instant::now();
-        std::hint::black_box(curl::measure(&grey, crop).expect("the wig is measured"));
-        let end = Instant::now();
-        let ms = |from: Instant, to: Instant| (to - from).as_secs_f64() * 1e3;
-        for (stage, time) in stages.iter_mut().zip([
-            ms(start, decoded_at),
-            ms(decoded_at, grey_at),
-            ms(grey_at, crop_at),
-            ms(crop_at, end),
-            ms(decoded_at, end),
-        ]) {
+        let timed = |f: &mut dyn FnMut()| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        };
+        let mut decoded = None;
+        let decode = timed(&mut || {
+            decoded = Some(webcam::decode_mjpeg(&jpeg, width, height).expect("the frame decodes"))
+        });
+        let decoded = decoded.expect("decoded");
+        // The baseline and detangle's grey take turns at going first, so
+        // that neither always finds the frame in the cache.
+        let mut copy = Some(DynamicImage::ImageRgb8(decoded.clone()));
+        let mut by_image = || timed(&mut || drop(copy.take().map(DynamicImage::into_luma8)));
+        let baseline = if frame % 2 == 0 { by_image() } else { 0.0 };
+        let mut grey_image = None;
+        let grey = timed(&mut || grey_image = Some(grey::rec709(&decoded)));
+        let baseline = if frame % 2 == 1 { by_image() } else { baseline };
+        let grey_image = grey_image.expect("greyed");
+        let mut found = None;
+        let crop =
+            timed(&mut || found = Some(estimator.crop(&grey_image).expect("the wig is found")));
+        let sums = timed(&mut || {
+            std::hint::black_box(curl::measure(&grey_image, found.flatten()).expect("measured"));
+        });
+        for (stage, time) in
+            stages
+                .iter_mut()
+                .zip([decode, baseline, grey, crop, sums, grey + crop + sums])
+        {
             stage.push(time);
         }
     }
-    let [decode, grey, crop, sums, measure] = stages.map(Times::of);
+    let [decode, grey_by_image, grey, crop, sums, measure] = stages.map(Times::of);
     CameraCost {
         width,
         height,
@@ -417,6 +432,7 @@ pub fn camera_cost(width: u32, height: u32) -> CameraCost {
         with_decode_share_of_core: (measure.mean_ms + decode.mean_ms) * CAMERA_FPS / 1e3,
         decode,
         grey,
+        grey_by_image,
         crop,
         sums,
         measure,
@@ -432,6 +448,7 @@ pub fn camera_table(cost: &CameraCost) -> String {
     for (stage, times) in [
         ("decode Motion-JPEG", cost.decode),
         ("grey (Rec. 709)", cost.grey),
+        ("  the same by image", cost.grey_by_image),
         ("automatic crop", cost.crop),
         ("sums and ratio", cost.sums),
         ("measuring: all but decode", cost.measure),

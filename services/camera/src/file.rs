@@ -33,7 +33,7 @@ pub fn load(path: &Path) -> Result<GrayImage, CameraError> {
         });
     }
     match reader.decode() {
-        Ok(image::DynamicImage::ImageRgb8(rgb)) => Ok(crate::grey::rec709(rgb)),
+        Ok(image::DynamicImage::ImageRgb8(rgb)) => Ok(crate::grey::rec709(&rgb)),
         Ok(image) => Ok(image.into_luma8()),
         Err(ImageError::Unsupported(e)) => Err(CameraError::UnknownFormat {
             path: path.to_path_buf(),

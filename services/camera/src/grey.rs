@@ -18,7 +18,7 @@ use image::{GrayImage, RgbImage};
 
 /// The grey image of `rgb`, pixel for pixel what `image`'s `into_luma8`
 /// gives.
-pub fn rec709(rgb: RgbImage) -> GrayImage {
+pub fn rec709(rgb: &RgbImage) -> GrayImage {
     let (width, height) = rgb.dimensions();
     let mut grey = vec![0u8; width as usize * height as usize];
     let (raw, coefficients) = (rgb.as_raw(), coefficients());
@@ -144,7 +144,7 @@ mod tests {
         let mut portable = vec![0; theirs.len()];
         convert(every.as_raw(), &mut portable, coefficients());
         for (path, ours) in [
-            ("dispatched", rec709(every.clone()).into_raw()),
+            ("dispatched", rec709(&every).into_raw()),
             ("portable", portable),
         ] {
             let differ = every
@@ -156,10 +156,7 @@ mod tests {
         let odd = RgbImage::from_fn(37, 3, |x, y| {
             Rgb([(x * 7) as u8, (y * 90) as u8, (x * y) as u8])
         });
-        assert_eq!(
-            rec709(odd.clone()),
-            DynamicImage::ImageRgb8(odd).into_luma8()
-        );
+        assert_eq!(rec709(&odd), DynamicImage::ImageRgb8(odd).into_luma8());
     }
 
     #[test]

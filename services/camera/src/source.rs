@@ -152,7 +152,7 @@ impl FrameSource for WebcamSource {
         let captured = device.capture();
         let rgb = captured.inspect_err(|_| self.device = None)?;
         Ok(Some(Frame {
-            image: crate::grey::rec709(rgb),
+            image: crate::grey::rec709(&rgb),
             input: format!("webcam {}", self.path.display()),
         }))
     }

@@ -215,7 +215,7 @@ impl WigImage {
 
     /// The wig in grey, as the estimator sees it.
     pub fn render(&self) -> GrayImage {
-        crate::grey::rec709(self.render_rgb())
+        crate::grey::rec709(&self.render_rgb())
     }
 
     /// Paints one strand into `canvas` (linear RGB, row-major `w`×`h`).
