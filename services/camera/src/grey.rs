@@ -59,9 +59,14 @@ fn convert(rgb: &[u8], grey: &mut [u8], [kr, kg, kb]: [f32; 3]) {
         .chunks_exact_mut(BLOCK)
         .zip(rgb.chunks_exact(3 * BLOCK));
     for (out, pixels) in blocks {
-        let channel =
-            |c: usize| -> [f32; BLOCK] { std::array::from_fn(|i| f32::from(pixels[3 * i + c])) };
-        let (r, g, b) = (channel(0), channel(1), channel(2));
+        let (mut r, mut g, mut b) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+        for (i, pixel) in pixels.chunks_exact(3).enumerate() {
+            (r[i], g[i], b[i]) = (
+                f32::from(pixel[0]),
+                f32::from(pixel[1]),
+                f32::from(pixel[2]),
+            );
+        }
         for i in 0..BLOCK {
             out[i] = luma(r[i], g[i], b[i]);
         }
