@@ -649,7 +649,7 @@ mod tests {
             }
         }
         // The count guards the introspection itself: every numeric flag was seen.
-        assert_eq!(checked.len(), 16, "{checked:?}");
+        assert_eq!(checked.len(), 17, "{checked:?}");
     }
 
     #[test]
