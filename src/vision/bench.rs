@@ -29,6 +29,9 @@ pub const SIZES: [(u32, u32); 3] = [(640, 480), (1280, 720), (1920, 1080)];
 /// exactly.
 pub const OPENCV_SUMS_TOLERANCE: f64 = 0.0015;
 
+/// Runs of detangle, then of OpenCV, in each of their turns.
+pub const BATCH: usize = 50;
+
 /// The frame rate the camera's own cost is measured at.
 pub const CAMERA_FPS: f64 = 30.0;
 
@@ -227,21 +230,17 @@ fn time_size(
         width,
         height,
     };
-    let time = |runs: usize, f: &dyn Fn() -> (u64, u64)| -> ((u64, u64), Times) {
-        let sums = f();
-        let times = (0..runs)
+    let time = |runs: usize, f: &dyn Fn() -> (u64, u64)| -> Vec<f64> {
+        (0..runs)
             .map(|_| {
                 let start = Instant::now();
                 std::hint::black_box(f());
                 start.elapsed().as_secs_f64() * 1e3
             })
-            .collect();
-        (sums, Times::of(times))
+            .collect()
     };
-    let (ours, detangle) = time(runs, &|| gradient_sums(std::hint::black_box(&image), whole));
-    let (theirs, imageproc) = time((runs / 10).max(3), &|| {
-        gradient_sums_baseline(std::hint::black_box(&image), whole)
-    });
+    let ours = gradient_sums(&image, whole);
+    let theirs = gradient_sums_baseline(&image, whole);
     let differ = |peer, theirs| VisionError::SumsDiffer {
         width,
         height,
@@ -252,17 +251,29 @@ fn time_size(
     if ours != theirs {
         return Err(differ("imageproc", (theirs.0 as f64, theirs.1 as f64)));
     }
-    let opencv = match opencv {
-        Some(peer) => {
-            let timing = peer.time(&image, runs)?;
+    // detangle and OpenCV take turns, a batch each, so that both see the
+    // same machine: on a shared VM its speed swings within seconds.
+    let (mut detangle, mut opencv_times) = (vec![], vec![]);
+    let mut peer = opencv;
+    for batch in (0..runs).step_by(BATCH) {
+        let n = BATCH.min(runs - batch);
+        detangle.extend(time(n, &|| {
+            gradient_sums(std::hint::black_box(&image), whole)
+        }));
+        if let Some(peer) = peer.as_deref_mut() {
+            let timing = peer.time(&image, n)?;
             let off = |ours: u64, theirs: f64| (ours as f64 - theirs).abs() / theirs.max(1.0);
             if off(ours.0, timing.sum_x).max(off(ours.1, timing.sum_y)) > OPENCV_SUMS_TOLERANCE {
                 return Err(differ("OpenCV", (timing.sum_x, timing.sum_y)));
             }
-            Some(Times::of(timing.times_ms))
+            opencv_times.extend(timing.times_ms);
         }
-        None => None,
-    };
+    }
+    let detangle = Times::of(detangle);
+    let opencv = peer.map(|_| Times::of(opencv_times));
+    let imageproc = Times::of(time((runs / 10).max(3), &|| {
+        gradient_sums_baseline(std::hint::black_box(&image), whole)
+    }));
     Ok(SizeTiming {
         width,
         height,
