@@ -232,11 +232,7 @@ fn time_size(
     };
     let time = |runs: usize, f: &dyn Fn() -> (u64, u64)| -> Vec<f64> {
         (0..runs)
-            .map(|_| {
-                let start = Instant::now();
-                std::hint::black_box(f());
-                start.elapsed().as_secs_f64() * 1e3
-            })
+            .map(|_| timed(|| std::hint::black_box(f())).1)
             .collect()
     };
     let ours = gradient_sums(&image, whole);
@@ -283,6 +279,13 @@ fn time_size(
         over_opencv: opencv.map(|o| o.median_ms / detangle.median_ms),
         opencv,
     })
+}
+
+/// `f`'s value and how long it took, milliseconds.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let start = Instant::now();
+    let value = f();
+    (value, start.elapsed().as_secs_f64() * 1e3)
 }
 
 /// One round's table.
@@ -401,31 +404,23 @@ pub fn camera_cost(width: u32, height: u32) -> CameraCost {
     for frame in 0..CAMERA_FRAMES {
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
         next += period;
-        let timed = |f: &mut dyn FnMut()| {
-            let start = Instant::now();
-            f();
-            start.elapsed().as_secs_f64() * 1e3
-        };
-        let mut decoded = None;
-        let decode = timed(&mut || {
-            decoded = Some(webcam::decode_mjpeg(&jpeg, width, height).expect("the frame decodes"))
-        });
-        let decoded = decoded.expect("decoded");
+        let (decoded, decode) =
+            timed(|| webcam::decode_mjpeg(&jpeg, width, height).expect("the frame decodes"));
         // The baseline and detangle's grey take turns at going first, so
         // that neither always finds the frame in the cache.
-        let mut copy = Some(DynamicImage::ImageRgb8(decoded.clone()));
-        let mut by_image = || timed(&mut || drop(copy.take().map(DynamicImage::into_luma8)));
-        let baseline = if frame % 2 == 0 { by_image() } else { 0.0 };
-        let mut grey_image = None;
-        let grey = timed(&mut || grey_image = Some(grey::rec709(&decoded)));
-        let baseline = if frame % 2 == 1 { by_image() } else { baseline };
-        let grey_image = grey_image.expect("greyed");
-        let mut found = None;
-        let crop =
-            timed(&mut || found = Some(estimator.crop(&grey_image).expect("the wig is found")));
-        let sums = timed(&mut || {
-            std::hint::black_box(curl::measure(&grey_image, found.flatten()).expect("measured"));
-        });
+        let copy = DynamicImage::ImageRgb8(decoded.clone());
+        let ((grey_image, grey), baseline) = if frame % 2 == 0 {
+            let baseline = timed(|| std::hint::black_box(copy.into_luma8())).1;
+            (timed(|| grey::rec709(&decoded)), baseline)
+        } else {
+            let ours = timed(|| grey::rec709(&decoded));
+            (ours, timed(|| std::hint::black_box(copy.into_luma8())).1)
+        };
+        let (found, crop) = timed(|| estimator.crop(&grey_image).expect("the wig is found"));
+        let sums = timed(|| {
+            std::hint::black_box(curl::measure(&grey_image, found).expect("the wig is measured"))
+        })
+        .1;
         for (stage, time) in
             stages
                 .iter_mut()

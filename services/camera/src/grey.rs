@@ -21,15 +21,18 @@ use image::{GrayImage, RgbImage};
 pub fn rec709(rgb: &RgbImage) -> GrayImage {
     let (width, height) = rgb.dimensions();
     let mut grey = vec![0u8; width as usize * height as usize];
-    let (raw, coefficients) = (rgb.as_raw(), coefficients());
+    convert_fastest(rgb.as_raw(), &mut grey, coefficients());
+    GrayImage::from_raw(width, height, grey).expect("one byte per pixel")
+}
+
+/// [`convert`] on the widest vectors this CPU has.
+fn convert_fastest(rgb: &[u8], grey: &mut [u8], coefficients: [f32; 3]) {
     #[cfg(target_arch = "x86_64")]
     if is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked above.
-        unsafe { convert_avx2(raw, &mut grey, coefficients) };
-        return GrayImage::from_raw(width, height, grey).expect("one byte per pixel");
+        return unsafe { convert_avx2(rgb, grey, coefficients) };
     }
-    convert(raw, &mut grey, coefficients);
-    GrayImage::from_raw(width, height, grey).expect("one byte per pixel")
+    convert(rgb, grey, coefficients);
 }
 
 /// Pixels converted per block: the channels are gathered into arrays
