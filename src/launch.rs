@@ -9,7 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use detangle_shared::Config;
-use detangle_shared::config::{ConfigError, IpcConfig};
+use detangle_shared::config::{ConfigError, IpcConfig, RigArm};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     Heartbeat, Role, SessionOutcome, SessionRefusal, SessionState, StrokeReport,
@@ -160,6 +160,17 @@ pub fn isolate(config: &mut Config, run_dir: &Path, prefix: &str) {
     config.sensor.port = run_dir.join("loadcell").display().to_string();
     config.arm.port = run_dir.join("arm").display().to_string();
     config.recorder.dir = run_dir.join("sessions").display().to_string();
+    if config.rig.arm == RigArm::FrankySim && config.franka.hostname.starts_with("127.") {
+        // The simulator's robot port is libfranka's fixed 1337: each run
+        // binds it on a loopback address of its own.
+        let id = std::process::id();
+        config.franka.hostname = format!(
+            "127.{}.{}.{}",
+            (id >> 16) & 0xff,
+            (id >> 8) & 0xff,
+            (id & 0xff).max(2)
+        );
+    }
 }
 
 /// The running processes of one session.

@@ -57,6 +57,10 @@ impl<T> Topic<T> {
 /// Every load-cell sample, sensor → watchdog and controller. One second of
 /// samples at 1 kHz is buffered so a busy controller loses none.
 pub const FORCE: Topic<ForceSample> = Topic::new("detangle/v2/force", 1024, 0, 2);
+/// Franka's external force estimate, arm bridge → watchdog: a second force
+/// source beside the load cell, at the robot's 1 kHz (`arm.family =
+/// "franka"` only).
+pub const ARM_FORCE: Topic<ForceSample> = Topic::new("detangle/v1/arm-force", 1024, 0, 2);
 /// The sensor's line: link state, rejected inputs by kind, lost samples, tare;
 /// a late subscriber gets the latest.
 pub const SENSOR_HEALTH: Topic<SensorHealth> = Topic::new("detangle/v1/sensor-health", 16, 1, 2);

@@ -429,6 +429,10 @@ pub enum StopCause {
     /// itself; it is unlocked by hand, and only the operator's `detangle
     /// clear` clears the STOP.
     ArmAlarm,
+    /// The arm's own safety ended the motion: a Franka reflex (a
+    /// collision threshold passed, commands lost); only the operator's
+    /// `detangle clear` clears the STOP.
+    ArmReflex,
 }
 
 impl StopCause {
@@ -449,13 +453,17 @@ impl StopCause {
             StopCause::PullRose => "the pull rose while the brush was withdrawn",
             StopCause::OperatorStop => "the operator's emergency stop",
             StopCause::ArmAlarm => "the arm's firmware raised an alarm",
+            StopCause::ArmReflex => "the arm's own reflex stopped the motion",
         }
     }
 
     /// True for the causes a person must clear: the controller's clear
     /// requests are refused for them, and no session starts over them.
     pub fn operator_clears(self) -> bool {
-        matches!(self, StopCause::OperatorStop | StopCause::ArmAlarm)
+        matches!(
+            self,
+            StopCause::OperatorStop | StopCause::ArmAlarm | StopCause::ArmReflex
+        )
     }
 }
 
@@ -559,7 +567,8 @@ pub struct ClearRequest {
 }
 
 /// A request to the watchdog to latch a STOP: the operator's emergency
-/// stop, or the arm bridge's report that its firmware raised an alarm.
+/// stop, or the arm bridge's report that its firmware raised an alarm or
+/// its robot a reflex.
 /// Whoever sends one rings [`crate::ipc::REQUEST_EVENT`] after it, so that
 /// the watchdog acts on it at once rather than at its next sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, JsonSchema)]
@@ -570,9 +579,9 @@ pub struct StopRequest {
     pub stamp: Stamp,
     /// Who asks.
     pub requester: Role,
-    /// The cause to latch: [`StopCause::OperatorStop`] or
-    /// [`StopCause::ArmAlarm`]; the watchdog latches any other as the
-    /// operator's stop.
+    /// The cause to latch: [`StopCause::OperatorStop`],
+    /// [`StopCause::ArmAlarm`] or [`StopCause::ArmReflex`]; the watchdog
+    /// latches any other as the operator's stop.
     pub cause: StopCause,
 }
 
@@ -612,7 +621,8 @@ pub struct StopReport {
     pub received_ns: u64,
     /// When the arm bridge wrote the stop byte to the arm.
     pub written_ns: u64,
-    /// The byte written: `0x85` (jog cancel) or `!` (feed hold).
+    /// The byte written: `0x85` (jog cancel) or `!` (feed hold); 0 for a
+    /// Franka FR3, stopped by libfranka's `StopMove`.
     pub stop_byte: u8,
 }
 

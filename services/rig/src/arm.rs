@@ -9,6 +9,7 @@
 //! gave.
 
 use crate::firmware::Firmware;
+use crate::franky::FrankySim;
 use crate::grbl::{CYCLE_START, Event, FEED_HOLD, Grbl, JOG_CANCEL, SOFT_RESET, STATUS_QUERY};
 use crate::motion::Vec3;
 
@@ -19,6 +20,9 @@ pub enum Arm {
     Model(Grbl),
     /// The real firmware, running on its own terminal.
     Firmware(Relay),
+    /// A Franka FR3 in franky-sim, reached by the bridge over the network,
+    /// not through `arm.port`.
+    FrankySim(FrankySim),
 }
 
 impl Arm {
@@ -28,6 +32,7 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.limit_pin_changed(),
             Arm::Firmware(_) => tracing::warn!("grbl-sim has no limit switches: ignored"),
+            Arm::FrankySim(_) => tracing::warn!("the FR3 has no limit switches: ignored"),
         }
     }
 
@@ -36,6 +41,8 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.receive(bytes),
             Arm::Firmware(relay) => relay.receive(bytes),
+            // The FR3 is not on the terminal: whatever is written there is lost.
+            Arm::FrankySim(_) => {}
         }
     }
 
@@ -45,6 +52,7 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.step(dt_s),
             Arm::Firmware(relay) => relay.poll(),
+            Arm::FrankySim(sim) => sim.poll(),
         }
     }
 
@@ -53,6 +61,7 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.take_output(),
             Arm::Firmware(relay) => std::mem::take(&mut relay.output),
+            Arm::FrankySim(_) => Vec::new(),
         }
     }
 
@@ -61,6 +70,7 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.take_events(),
             Arm::Firmware(relay) => std::mem::take(&mut relay.events),
+            Arm::FrankySim(_) => Vec::new(),
         }
     }
 
@@ -69,6 +79,7 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.position(),
             Arm::Firmware(relay) => relay.rest_position.unwrap_or(relay.firmware.position()),
+            Arm::FrankySim(sim) => sim.position(),
         }
     }
 
@@ -78,13 +89,17 @@ impl Arm {
             Arm::Model(grbl) => grbl.speed_mm_per_min(),
             Arm::Firmware(relay) if relay.rest_position.is_some() => 0.0,
             Arm::Firmware(relay) => relay.firmware.speed_mm_per_s() * 60.0,
+            Arm::FrankySim(sim) => sim.speed_mm_per_s() * 60.0,
         }
     }
 
     /// The arm's newest status says its motion has ended: the arm's own
     /// word, which its position alone does not give (see [`Relay`]).
     pub fn reports_rest(&self) -> bool {
-        is_rest(self.state_name())
+        match self {
+            Arm::FrankySim(sim) => sim.at_rest(),
+            _ => is_rest(self.state_name()),
+        }
     }
 
     /// The machine state as a status report names it (`Idle`, `Jog`, `Hold:0`…).
@@ -92,6 +107,8 @@ impl Arm {
         match self {
             Arm::Model(grbl) => grbl.state().name(),
             Arm::Firmware(relay) => &relay.state,
+            Arm::FrankySim(sim) if sim.at_rest() => "Idle",
+            Arm::FrankySim(_) => "Run",
         }
     }
 
@@ -100,6 +117,14 @@ impl Arm {
         match self {
             Arm::Model(_) => true,
             Arm::Firmware(relay) => relay.firmware.is_running(),
+            Arm::FrankySim(sim) => sim.is_alive(),
+        }
+    }
+
+    /// The hair's pull on the brush, newtons, for an arm that feels it.
+    pub fn pull(&mut self, force_n: f64) {
+        if let Arm::FrankySim(sim) = self {
+            sim.pull(force_n);
         }
     }
 }

@@ -43,6 +43,9 @@ pub enum RigError {
     /// The GRBL firmware could not be built or started.
     #[error("rig.arm = \"grbl-1.1h\": {0}")]
     Firmware(#[from] Box<FirmwareError>),
+    /// The FR3's simulator (`rig.arm = "franky-sim"`) could not start, or ended.
+    #[error("rig.arm = \"franky-sim\": {0}")]
+    FrankySim(String),
     /// The real-time loop panicked (its message went to stderr).
     #[error("rig loop panicked")]
     LoopPanicked,

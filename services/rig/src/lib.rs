@@ -10,6 +10,7 @@ pub mod arm;
 pub mod brush;
 pub mod error;
 pub mod firmware;
+pub mod franky;
 pub mod gcode;
 pub mod grbl;
 pub mod hair;
@@ -41,6 +42,7 @@ use detangle_shared::process::Context;
 use crate::arm::{Arm, Relay};
 use crate::error::RigError;
 use crate::firmware::Firmware;
+use crate::franky::FrankySim;
 use crate::grbl::Grbl;
 use crate::loadcell::Fault;
 use crate::pty::{ExclusiveWatch, Link, Pty};
@@ -166,6 +168,7 @@ fn controller(config: &Config) -> Result<Arm, RigError> {
             tracing::info!(exe = %exe.display(), dir = %dir.display(), "GRBL 1.1h firmware ready");
             Ok(Arm::Firmware(Relay::new(firmware)))
         }
+        RigArm::FrankySim => Ok(Arm::FrankySim(FrankySim::start(config)?)),
     }
 }
 

@@ -279,6 +279,7 @@ impl Sim {
                 STEP_NS as f64 * 1e-9,
                 arm_at_rest,
             );
+            self.controller.pull(self.head.brushed().force_n());
             self.record_events(t);
             self.record_step(t);
             self.send_samples(t)?;
@@ -522,6 +523,11 @@ impl Sim {
 
     fn housekeeping(&mut self, now: u64) -> Result<(), RigError> {
         if !self.controller.is_alive() {
+            if matches!(self.controller, Arm::FrankySim(_)) {
+                return Err(RigError::FrankySim(
+                    "the simulator exited; its last lines are in the rig's log".into(),
+                ));
+            }
             return Err(RigError::FirmwareExited);
         }
         self.replug_if_due(now)?;

@@ -9,6 +9,9 @@ use super::check::{check_baud, check_path, range};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ArmConfig {
+    /// Which arm the bridge drives: a GRBL board on `arm.port`, or a
+    /// Franka FR3 at `franka.hostname`.
+    pub family: ArmFamily,
     /// Serial device of the GRBL board.
     pub port: String,
     /// Baud rate of that line.
@@ -46,6 +49,7 @@ pub struct ArmConfig {
 impl Default for ArmConfig {
     fn default() -> Self {
         Self {
+            family: ArmFamily::Grbl,
             port: "/tmp/detangle/arm".into(),
             baud: 115_200,
             stop_action: StopAction::FeedHold,
@@ -60,6 +64,16 @@ impl Default for ArmConfig {
             home_timeout_s: 0.0,
         }
     }
+}
+
+/// The arm families the bridge drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmFamily {
+    /// A gantry on a GRBL 1.1 board (docs/firmware.md).
+    Grbl,
+    /// A Franka FR3 through libfranka's network protocol (docs/franka.md).
+    Franka,
 }
 
 /// How GRBL is told to stop.

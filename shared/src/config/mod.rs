@@ -14,6 +14,7 @@ mod camera;
 mod check;
 mod controller;
 mod error;
+mod franka;
 mod ipc;
 mod live;
 mod recorder;
@@ -28,10 +29,11 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-pub use arm::{ArmConfig, StopAction};
+pub use arm::{ArmConfig, ArmFamily, StopAction};
 pub use camera::{CameraConfig, DEFAULT_CALIBRATION, FrameSourceKind, Roi};
 pub use controller::{ControllerConfig, Strategy};
 pub use error::ConfigError;
+pub use franka::FrankaConfig;
 pub use ipc::{IpcConfig, MAX_IPC_PATH_BYTES, WaitMode};
 pub use live::LiveConfig;
 pub use recorder::RecorderConfig;
@@ -61,6 +63,8 @@ pub struct Config {
     pub controller: ControllerConfig,
     /// The arm bridge.
     pub arm: ArmConfig,
+    /// A Franka FR3, for `arm.family = "franka"`.
+    pub franka: FrankaConfig,
     /// The independent stop.
     pub watchdog: WatchdogConfig,
     /// The simulated rig.
@@ -233,6 +237,7 @@ impl Config {
         self.camera.check()?;
         self.controller.check()?;
         self.arm.check()?;
+        self.franka.check()?;
         self.watchdog.check()?;
         sections::check(&self.sections)?;
 
@@ -260,6 +265,16 @@ impl Config {
                 format!(
                     "must not exceed session.free_end_z_mm ({}), or strokes would end below machine zero",
                     session.free_end_z_mm
+                ),
+            );
+        }
+        if self.franka.collision_force_n >= session.pain_threshold_n {
+            return invalid(
+                "franka.collision_force_n".into(),
+                self.franka.collision_force_n.to_string(),
+                format!(
+                    "must stay below session.pain_threshold_n ({}), or Franka's reflex would not be a second layer under the watchdog",
+                    session.pain_threshold_n
                 ),
             );
         }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::check::{invalid, range};
 use super::wigs::DEFAULT_WIG;
-use super::{Config, ConfigError};
+use super::{ArmFamily, Config, ConfigError};
 
 /// The simulated wig and hardware.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,6 +57,9 @@ pub struct RigConfig {
     /// option of the board's firmware, not a `$` setting. The real
     /// firmware (`arm = "grbl-1.1h"`, built for an Uno) holds 15 only.
     pub planner_blocks: u32,
+    /// The Python with franky-sim installed that runs the FR3's
+    /// simulator (`rig.arm = "franky-sim"`).
+    pub python: String,
 }
 
 /// Blocks GRBL 1.1h's planner holds on an Uno (`BLOCK_BUFFER_SIZE` 16).
@@ -81,6 +84,7 @@ impl Default for RigConfig {
             adc_counts_per_newton: 42_000.0,
             homing: false,
             planner_blocks: UNO_PLANNER_BLOCKS,
+            python: "python3".into(),
         }
     }
 }
@@ -97,6 +101,11 @@ pub enum RigArm {
     /// whose step trace moves the brush.
     #[serde(rename = "grbl-1.1h")]
     Grbl11h,
+    /// A Franka FR3 in franky-sim's MuJoCo simulator, serving libfranka's
+    /// protocol at `franka.hostname`; the hair's pull acts on its brush
+    /// (docs/franka.md). Needs `arm.family = "franka"`.
+    #[serde(rename = "franky-sim")]
+    FrankySim,
 }
 
 /// How the simulated board ends each text line.
@@ -154,6 +163,13 @@ impl RigConfig {
                 ),
             );
         }
+        if self.python.trim().is_empty() {
+            return invalid(
+                "rig.python".into(),
+                "\"\"".into(),
+                "must name a Python with franky-sim installed, such as python3".into(),
+            );
+        }
         range(
             "rig.max_feed_mm_per_min",
             self.max_feed_mm_per_min,
@@ -180,6 +196,19 @@ impl Config {
     fn check_rig_values(&self) -> Result<(), ConfigError> {
         let (session, sensor, rig) = (&self.session, &self.sensor, &self.rig);
         rig.check()?;
+        let franka_rig = rig.arm == RigArm::FrankySim;
+        if franka_rig != (self.arm.family == ArmFamily::Franka) {
+            return invalid(
+                "rig.arm".into(),
+                match rig.arm {
+                    RigArm::Model => "\"model\"",
+                    RigArm::Grbl11h => "\"grbl-1.1h\"",
+                    RigArm::FrankySim => "\"franky-sim\"",
+                }
+                .into(),
+                "must be \"franky-sim\" exactly when arm.family = \"franka\": the rig plays the arm the bridge drives".into(),
+            );
+        }
         self.wigs.check()?;
         let wig = self.library_wig("rig.wig".into(), Some(&rig.wig))?;
         if (wig.length_mm - session.hair_length_mm).abs() > 1e-9 {

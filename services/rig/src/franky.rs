@@ -1,0 +1,182 @@
+//! The rig's Franka FR3 (`rig.arm = "franky-sim"`): franky-sim's MuJoCo
+//! simulator, run with `rig.python` as a child of the rig by
+//! `franky_sim.py`, which serves libfranka's protocol at `franka.hostname`
+//! to the real arm bridge. The child reports the TCP's position each
+//! simulated millisecond; the rig sends back the hair's pull, which the
+//! simulator applies at the brush, so that the same pull shows in the
+//! load cell and in Franka's wrench estimate.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use detangle_shared::Config;
+use nix::fcntl::{FcntlArg, OFlag, fcntl};
+
+use crate::error::RigError;
+use crate::motion::Vec3;
+
+/// The simulator's source, run as `python -c`.
+const SCRIPT: &str = include_str!("franky_sim.py");
+/// Longest wait for the simulator to bind the robot's port.
+const START_TIMEOUT: Duration = Duration::from_secs(120);
+/// Below this speed the brush counts as at rest, millimetres per second.
+const REST_MM_PER_S: f64 = 0.5;
+
+/// The running simulator.
+#[derive(Debug)]
+pub struct FrankySim {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: ChildStdout,
+    pending: Vec<u8>,
+    origin_m: [f64; 3],
+    /// The TCP's newest position, machine millimetres, and its simulated time.
+    position: Vec3,
+    time_s: f64,
+    speed_mm_per_s: f64,
+}
+
+impl FrankySim {
+    /// Starts the simulator and waits until the robot's port is bound.
+    pub fn start(config: &Config) -> Result<FrankySim, RigError> {
+        let python = &config.rig.python;
+        let failed = |why: String| RigError::FrankySim(why);
+        let mut child = Command::new(python)
+            .arg("-c")
+            .arg(SCRIPT)
+            .arg(&config.franka.hostname)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| failed(format!("rig.python {python}: cannot start it: {e}")))?;
+        let mut stdout = child.stdout.take().expect("piped");
+        let stdin = child.stdin.take().expect("piped");
+        let stderr = child.stderr.take().expect("piped");
+        let mut first = String::new();
+        let started = Instant::now();
+        let mut reader = BufReader::new(&mut stdout);
+        // The first line comes once the port is bound, or never.
+        let got = reader.read_line(&mut first);
+        let buffered = reader.buffer().to_vec();
+        if got.is_err() || !first.starts_with("ready ") {
+            let _ = child.kill();
+            let mut why = String::new();
+            let _ = BufReader::new(stderr).read_to_string(&mut why);
+            let last = why
+                .lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("no output");
+            return Err(failed(format!(
+                "rig.python {python} could not run franky-sim ({last}); install it with `pip install franky-sim==1.0.4` (docs/franka.md)"
+            )));
+        }
+        if started.elapsed() > START_TIMEOUT {
+            tracing::warn!(
+                seconds = started.elapsed().as_secs(),
+                "franky-sim was slow to start"
+            );
+        }
+        std::thread::Builder::new()
+            .name("franky-sim-log".into())
+            .spawn(move || {
+                for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                    tracing::info!(line, "franky-sim");
+                }
+            })
+            .map_err(|e| failed(format!("cannot start its log thread: {e}")))?;
+        fcntl(&stdout, FcntlArg::F_SETFL(OFlag::O_NONBLOCK))
+            .map_err(|e| failed(format!("cannot read it without blocking: {e}")))?;
+        tracing::info!(
+            hostname = first.trim_start_matches("ready ").trim(),
+            "franky-sim ready"
+        );
+        let mut sim = FrankySim {
+            child,
+            stdin,
+            stdout,
+            pending: buffered,
+            origin_m: config.franka.origin_m,
+            position: [0.0; 3],
+            time_s: 0.0,
+            speed_mm_per_s: 0.0,
+        };
+        sim.poll();
+        Ok(sim)
+    }
+
+    /// Reads the positions the simulator sent since the last call.
+    pub fn poll(&mut self) {
+        let mut chunk = [0u8; 65536];
+        while let Ok(n) = self.stdout.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            self.pending.extend_from_slice(&chunk[..n]);
+        }
+        let Some(end) = self.pending.iter().rposition(|b| *b == b'\n') else {
+            return;
+        };
+        let lines: Vec<u8> = self.pending.drain(..=end).collect();
+        for line in String::from_utf8_lossy(&lines).lines() {
+            let fields: Vec<f64> = line
+                .split_whitespace()
+                .skip(1)
+                .filter_map(|f| f.parse().ok())
+                .collect();
+            if let ("p", [t, x, y, z]) = (&line[..1.min(line.len())], fields.as_slice()) {
+                let position = [
+                    (x - self.origin_m[0]) * 1000.0,
+                    (y - self.origin_m[1]) * 1000.0,
+                    (z - self.origin_m[2]) * 1000.0,
+                ];
+                let dt = t - self.time_s;
+                if dt > 0.0 && self.time_s > 0.0 {
+                    self.speed_mm_per_s = distance(position, self.position) / dt;
+                }
+                self.position = position;
+                self.time_s = *t;
+            }
+        }
+    }
+
+    /// The hair's pull on the brush, newtons: it holds the brush back
+    /// along the hair, towards the root (up, machine +Z).
+    pub fn pull(&mut self, force_n: f64) {
+        // A simulator that ended is seen by `is_alive`; a failed write here says nothing more.
+        let _ = writeln!(self.stdin, "f 0 0 {force_n:.4}");
+    }
+
+    /// The TCP's position, machine millimetres.
+    pub fn position(&self) -> Vec3 {
+        self.position
+    }
+
+    /// The TCP's speed, millimetres per second.
+    pub fn speed_mm_per_s(&self) -> f64 {
+        self.speed_mm_per_s
+    }
+
+    /// True while the brush is at rest.
+    pub fn at_rest(&self) -> bool {
+        self.speed_mm_per_s < REST_MM_PER_S
+    }
+
+    /// True while the simulator runs.
+    pub fn is_alive(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+}
+
+impl Drop for FrankySim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn distance(a: Vec3, b: Vec3) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
