@@ -6,12 +6,42 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use detangle_shared::Config;
+use detangle_shared::config::RigArm;
 use detangle_shared::messages::{Role, SessionOutcome};
 use detangle_shared::process::Shutdown;
+
+use detangle_rig::franky;
 
 use crate::launch::{self, LaunchError, System};
 use crate::operate::Start;
 use crate::table::{self, Summary};
+
+/// The rig configuration in deploy/ for `demo --arm`, built in so that the
+/// demo runs from any folder; for franky-sim, with `rig.python` the
+/// Python of a virtual environment holding it (made on first use).
+pub fn arm_config(arm: RigArm) -> anyhow::Result<Config> {
+    let (text, name) = match arm {
+        RigArm::Model => return Ok(Config::default()),
+        RigArm::FrankySim => (
+            include_str!("../deploy/rig-franky-sim.toml"),
+            "deploy/rig-franky-sim.toml",
+        ),
+        RigArm::Grbl11h => (
+            include_str!("../deploy/rig-grbl-1.1h.toml"),
+            "deploy/rig-grbl-1.1h.toml",
+        ),
+    };
+    let mut config = Config::parse(text, name)?;
+    if arm == RigArm::FrankySim {
+        let venv = std::env::temp_dir().join("detangle-franky-sim");
+        println!(
+            "detangle demo: franky-sim from PyPI in {} (a minute, the first time)",
+            venv.display()
+        );
+        config.rig.python = franky::install_python(&venv)?.display().to_string();
+    }
+    Ok(config)
+}
 
 /// Runs the session `config` describes in a run directory of its own,
 /// kept afterwards with `keep` (or when something was left behind), and

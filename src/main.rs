@@ -82,7 +82,10 @@ fn with_causes(error: &anyhow::Error) -> String {
 fn run(cli: Cli, name: &str) -> Result<ExitCode> {
     match cli.command {
         Command::Demo(args) => {
-            let mut config = Config::load(args.config.as_deref())?;
+            let mut config = match args.arm {
+                Some(arm) => demo::arm_config(arm.rig_arm())?,
+                None => Config::load(args.config.as_deref())?,
+            };
             if let Some(wig) = &args.wig {
                 config.hang_wig(wig)?;
             }

@@ -433,6 +433,10 @@ pub enum StopCause {
     /// collision threshold passed, commands lost); only the operator's
     /// `detangle clear` clears the STOP.
     ArmReflex,
+    /// The arm's own force estimate and the load cell disagreed by more
+    /// than `franka.disagreement_n`: one of them is lying; only the
+    /// operator's `detangle clear` clears the STOP.
+    SensorsDisagree,
 }
 
 impl StopCause {
@@ -454,6 +458,7 @@ impl StopCause {
             StopCause::OperatorStop => "the operator's emergency stop",
             StopCause::ArmAlarm => "the arm's firmware raised an alarm",
             StopCause::ArmReflex => "the arm's own reflex stopped the motion",
+            StopCause::SensorsDisagree => "the arm's force estimate and the load cell disagree",
         }
     }
 
@@ -462,7 +467,10 @@ impl StopCause {
     pub fn operator_clears(self) -> bool {
         matches!(
             self,
-            StopCause::OperatorStop | StopCause::ArmAlarm | StopCause::ArmReflex
+            StopCause::OperatorStop
+                | StopCause::ArmAlarm
+                | StopCause::ArmReflex
+                | StopCause::SensorsDisagree
         )
     }
 }

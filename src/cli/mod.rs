@@ -18,7 +18,7 @@ use clap::builder::{PossibleValue, RangedU64ValueParser};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use detangle::vision::{MAX_CURLS, MAX_FRAME_SIDE, MIN_CURLS, MIN_FRAME_SIDE};
 use detangle_experiments::Experiment;
-use detangle_shared::config::Strategy;
+use detangle_shared::config::{RigArm, Strategy};
 
 pub use bench::BenchCommand;
 
@@ -295,8 +295,14 @@ pub struct StatusArgs {
 #[derive(Args)]
 pub struct DemoArgs {
     /// Configuration file (TOML); the built-in defaults otherwise.
-    #[arg(long, short)]
+    #[arg(long, short, conflicts_with = "arm")]
     pub config: Option<PathBuf>,
+    /// The arm the rig plays, with the rig configuration in deploy/ that
+    /// names it: franky-sim (a Franka FR3 in MuJoCo; franky-sim is
+    /// installed from PyPI into a virtual environment under the temp dir
+    /// on first use) or grbl-1.1h (the real firmware).
+    #[arg(long, value_enum)]
+    pub arm: Option<DemoArm>,
     /// Keep the run directory (configuration, logs) afterwards.
     #[arg(long)]
     pub keep: bool,
@@ -308,6 +314,26 @@ pub struct DemoArgs {
     /// `live.bind`, 127.0.0.1:8765 by default).
     #[arg(long)]
     pub live: bool,
+}
+
+/// The arms `detangle demo --arm` runs on.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DemoArm {
+    /// A Franka FR3 in franky-sim's MuJoCo simulator (deploy/rig-franky-sim.toml).
+    FrankySim,
+    /// The real GRBL 1.1h firmware (deploy/rig-grbl-1.1h.toml).
+    #[value(name = "grbl-1.1h")]
+    Grbl11h,
+}
+
+impl DemoArm {
+    /// The rig's arm it names.
+    pub fn rig_arm(self) -> RigArm {
+        match self {
+            DemoArm::FrankySim => RigArm::FrankySim,
+            DemoArm::Grbl11h => RigArm::Grbl11h,
+        }
+    }
 }
 
 /// `detangle experiment`.

@@ -7,6 +7,7 @@
 //! load cell and in Franka's wrench estimate.
 
 use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -15,6 +16,47 @@ use nix::fcntl::{FcntlArg, OFlag, fcntl};
 
 use crate::error::RigError;
 use crate::motion::Vec3;
+
+/// What `rig.arm = "franky-sim"` runs on, from PyPI: the versions
+/// docs/franka.md was measured with.
+pub const PACKAGES: &[&str] = &["franky-sim==1.0.4", "mujoco==4.2.0", "pin==4.1.0", "numpy==2.4.6"];
+
+/// The Python of a virtual environment in `dir` holding [`PACKAGES`],
+/// made (with `python3 -m venv` and pip, a minute on a fresh machine) if
+/// it does not hold them yet.
+pub fn install_python(dir: &Path) -> Result<PathBuf, RigError> {
+    let python = dir.join("bin/python");
+    let stamp = dir.join("detangle-installed");
+    let wanted = PACKAGES.join("\n");
+    if std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted) {
+        return Ok(python);
+    }
+    let failed = |what: &str, output: std::io::Result<std::process::Output>| {
+        let why = match output {
+            Ok(out) => String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("no output")
+                .to_string(),
+            Err(e) => e.to_string(),
+        };
+        RigError::FrankySim(format!("{what} in {} failed: {why}", dir.display()))
+    };
+    let venv = Command::new("python3").arg("-m").arg("venv").arg(dir).output();
+    if !venv.as_ref().is_ok_and(|o| o.status.success()) {
+        return Err(failed("python3 -m venv", venv));
+    }
+    let pip = Command::new(&python)
+        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+        .args(PACKAGES)
+        .output();
+    if !pip.as_ref().is_ok_and(|o| o.status.success()) {
+        return Err(failed("pip install franky-sim", pip));
+    }
+    std::fs::write(&stamp, wanted).map_err(|e| RigError::FrankySim(format!("{}: {e}", stamp.display())))?;
+    Ok(python)
+}
 
 /// The simulator's source, run as `python -c`.
 const SCRIPT: &str = include_str!("franky_sim.py");

@@ -202,6 +202,26 @@ impl Watchdog {
         self.longest_gap_ns
     }
 
+    /// The arm's own force estimate called for a STOP ([`crate::second`]),
+    /// at `at_ns`: latched as any other, unless a STOP already holds (a
+    /// disagreement still replaces one the controller could clear, since
+    /// only a person can tell which sensor lies).
+    pub fn on_second_source(&mut self, cause: StopCause, force_n: f64, at_ns: u64) -> Option<Trip> {
+        if let State::Latched(held) = self.state
+            && (held.cause.operator_clears() || !cause.operator_clears())
+        {
+            return None;
+        }
+        let trip = Trip {
+            cause,
+            force_n,
+            at_ns,
+        };
+        self.withdrawal_ceiling_n = None;
+        self.state = State::Latched(trip);
+        Some(trip)
+    }
+
     /// Judges one sample, received at `received_ns`; returns the trip if
     /// this sample latched a STOP or ended a withdrawal.
     ///

@@ -24,13 +24,14 @@
 pub mod decision;
 pub mod liveness;
 pub mod memory;
+pub mod second;
 pub mod stuck;
 
 use std::error::Error;
 use std::time::Duration;
 
 use detangle_shared::clock;
-use detangle_shared::config::WaitMode;
+use detangle_shared::config::{ArmFamily, WaitMode};
 use detangle_shared::ipc::{self, Service};
 use detangle_shared::messages::{
     ClearRefusal, ClearRequest, ForceSample, Role, SafetyState, Stamp, Stamper, StopCause,
@@ -45,6 +46,7 @@ use iceoryx2::prelude::*;
 use decision::{Limits, State, Trip, Watchdog};
 use liveness::Liveness;
 use memory::Memory;
+use second::SecondSource;
 use stuck::{LineKind, Readings};
 
 /// Longest a WaitSet wait lasts before the loop looks at the shutdown flag.
@@ -161,6 +163,9 @@ struct Answer {
 struct Watch {
     watchdog: Watchdog,
     forces: Subscriber<Service, ForceSample, ()>,
+    /// The arm's own force estimate, where the arm has one.
+    arm_forces: Option<Subscriber<Service, ForceSample, ()>>,
+    second: SecondSource,
     clears: Subscriber<Service, ClearRequest, ()>,
     stop_requests: Subscriber<Service, StopRequest, ()>,
     safety: Publisher<Service, SafetyState, ()>,
@@ -196,6 +201,14 @@ impl Watch {
             watchdog,
             memory,
             forces: ipc::subscriber(&ctx.node, &ipc::FORCE)?,
+            arm_forces: match config.arm.family {
+                ArmFamily::Franka => Some(ipc::subscriber(&ctx.node, &ipc::ARM_FORCE)?),
+                ArmFamily::Grbl => None,
+            },
+            second: SecondSource::new(
+                config.session.pain_threshold_n,
+                config.franka.disagreement_n,
+            ),
             clears: ipc::subscriber(&ctx.node, &ipc::CLEAR_REQUEST)?,
             stop_requests: ipc::subscriber(&ctx.node, &ipc::STOP_REQUEST)?,
             safety: ipc::publisher(&ctx.node, &ipc::SAFETY)?,
@@ -285,9 +298,22 @@ impl Watch {
                 }
             };
             let now = clock::now_ns();
+            self.second.on_cell(&sample);
             if let Some(trip) = self.watchdog.on_sample(&sample, now) {
                 // A STOP goes out at once, stamped when it was judged.
                 self.judged_ns = now;
+                self.latched(trip);
+            }
+        }
+        while let Some(Ok(Some(sample))) = self.arm_forces.as_ref().map(|s| s.receive()) {
+            let sample = *sample.payload();
+            if let Some((cause, force_n)) = self.second.on_arm(&sample)
+                && let Some(trip) =
+                    self.watchdog
+                        .on_second_source(cause, force_n, sample.stamp.timestamp_ns)
+            {
+                self.judged_ns = clock::now_ns();
+                tracing::warn!(force_n, "the arm's force estimate calls for a STOP");
                 self.latched(trip);
             }
         }
