@@ -20,9 +20,11 @@ mod check;
 mod deploy;
 // Processes killed or frozen while a session runs, and the load-cell faults.
 mod faults;
+// A Franka FR3 in franky-sim: a session, the stops, the reflex, the second force source.
+mod franka;
 // The live view, as a Foxglove client sees it, beside the recording.
 mod live;
-// The peers' own code: the viewers' from npm, OpenCV from PyPI.
+// The peers' own code: the viewers' from npm, OpenCV from PyPI (franky-sim's venv is the rig's).
 mod peers;
 // The operator's commands on a running robot: session start and stop,
 // the emergency stop and the clear, on the real firmware.

@@ -37,7 +37,7 @@ const CHUNK: &str = "package/assets/8790.5c6f3a8be23824eb6d67.js";
 const PYTHON_PACKAGES: &[&str] = &["opencv-python-headless==5.1.0.95", "numpy==2.4.6"];
 
 /// The folder the peers go in.
-fn root() -> PathBuf {
+pub fn root() -> PathBuf {
     std::env::var_os("DETANGLE_TEST_PEERS")
         .map(PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join("detangle-test-peers"))

@@ -82,6 +82,35 @@ pub fn firmware_config(name: &str, dir: &Path) -> Option<Config> {
     Some(isolated(config, name, dir))
 }
 
+/// The configuration of the rig with a Franka FR3 in franky-sim
+/// (`deploy/rig-franky-sim.toml`), isolated in `dir` like [`config`], its
+/// Python a virtual environment under the test peers' folder holding
+/// franky-sim (installed from PyPI on first use); `None` when it cannot be
+/// installed here, said plainly, and a failure in CI (`CI=true`).
+pub fn franka_config(name: &str, dir: &Path) -> Option<Config> {
+    static PYTHON: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    let python = PYTHON.get_or_init(|| {
+        let venv = crate::peers::root().join("franky-sim-venv");
+        detangle_rig::franky::install_python(&venv).map_err(|e| e.to_string())
+    });
+    let python = match python {
+        Ok(python) => python,
+        Err(e) => {
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "CI must test on franky-sim: {e}"
+            );
+            eprintln!("SKIPPED: no test on franky-sim here: {e}");
+            return None;
+        }
+    };
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/rig-franky-sim.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut config = Config::parse(&text, &path.display().to_string()).unwrap();
+    config.rig.python = python.display().to_string();
+    Some(isolated(config, name, dir))
+}
+
 /// A running system and what the test has seen of it.
 pub struct Harness {
     /// The processes.

@@ -19,7 +19,12 @@ use crate::motion::Vec3;
 
 /// What `rig.arm = "franky-sim"` runs on, from PyPI: the versions
 /// docs/franka.md was measured with.
-pub const PACKAGES: &[&str] = &["franky-sim==1.0.4", "mujoco==4.2.0", "pin==4.1.0", "numpy==2.4.6"];
+pub const PACKAGES: &[&str] = &[
+    "franky-sim==1.0.4",
+    "mujoco==4.2.0",
+    "pin==4.1.0",
+    "numpy==2.4.6",
+];
 
 /// The Python of a virtual environment in `dir` holding [`PACKAGES`],
 /// made (with `python3 -m venv` and pip, a minute on a fresh machine) if
@@ -43,18 +48,29 @@ pub fn install_python(dir: &Path) -> Result<PathBuf, RigError> {
         };
         RigError::FrankySim(format!("{what} in {} failed: {why}", dir.display()))
     };
-    let venv = Command::new("python3").arg("-m").arg("venv").arg(dir).output();
+    let venv = Command::new("python3")
+        .arg("-m")
+        .arg("venv")
+        .arg(dir)
+        .output();
     if !venv.as_ref().is_ok_and(|o| o.status.success()) {
         return Err(failed("python3 -m venv", venv));
     }
     let pip = Command::new(&python)
-        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+        ])
         .args(PACKAGES)
         .output();
     if !pip.as_ref().is_ok_and(|o| o.status.success()) {
         return Err(failed("pip install franky-sim", pip));
     }
-    std::fs::write(&stamp, wanted).map_err(|e| RigError::FrankySim(format!("{}: {e}", stamp.display())))?;
+    std::fs::write(&stamp, wanted)
+        .map_err(|e| RigError::FrankySim(format!("{}: {e}", stamp.display())))?;
     Ok(python)
 }
 
