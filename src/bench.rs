@@ -6,6 +6,7 @@
 
 pub mod estop;
 pub mod firmware;
+pub mod franka;
 pub mod freeze;
 pub mod live_client;
 pub mod sensor;
@@ -272,6 +273,24 @@ pub fn run_freeze(config: &Config, freezes: usize, out: Option<&Path>) -> Result
     let shutdown = launch::install_shutdown()?;
     let figures = freeze::run(config, &launch::bin_dir()?, freezes, &shutdown)?;
     print!("{}", freeze::table(&figures));
+    if let Some(path) = out {
+        output::write_json(path, &figures)?;
+    }
+    Ok(())
+}
+
+/// `detangle bench franka`: `rounds` rounds of `trips` F_T stops of a
+/// Franka FR3 on franky-sim mid-stroke, beside the raw one-hop baseline;
+/// prints each round and the summary, and writes the figures as JSON to `out`.
+pub fn run_franka(
+    config: &Config,
+    rounds: usize,
+    trips: usize,
+    out: Option<&Path>,
+) -> Result<(), BenchError> {
+    let shutdown = launch::install_shutdown()?;
+    let figures = franka::run(config, &launch::bin_dir()?, rounds, trips, &shutdown)?;
+    print!("{}", franka::table(&figures));
     if let Some(path) = out {
         output::write_json(path, &figures)?;
     }

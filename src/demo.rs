@@ -35,7 +35,7 @@ pub fn arm_config(arm: RigArm) -> anyhow::Result<Config> {
     if arm == RigArm::FrankySim {
         let venv = std::env::temp_dir().join("detangle-franky-sim");
         println!(
-            "detangle demo: franky-sim from PyPI in {} (a minute, the first time)",
+            "detangle: franky-sim from PyPI in {} (a minute, the first time)",
             venv.display()
         );
         config.rig.python = franky::install_python(&venv)?.display().to_string();

@@ -14,6 +14,7 @@ use detangle::bus::BusError;
 use detangle::operate::{self, Bus};
 use detangle::{bench, calibrate, check, curl, demo, experiment, fit_k, report, status, vision};
 use detangle_shared::Config;
+use detangle_shared::config::RigArm;
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
@@ -145,6 +146,12 @@ fn run(cli: Cli, name: &str) -> Result<ExitCode> {
         Command::Bench(BenchCommand::Freeze(args)) => bench::run_freeze(
             &Config::load(args.config.as_deref())?,
             args.freezes,
+            args.out.as_deref(),
+        )?,
+        Command::Bench(BenchCommand::Franka(args)) => bench::run_franka(
+            &demo::arm_config(RigArm::FrankySim)?,
+            args.rounds,
+            args.trips,
             args.out.as_deref(),
         )?,
         Command::Bench(BenchCommand::Vision(args)) => vision::bench::run(vision::bench::Options {

@@ -166,7 +166,7 @@ fn mode_name(mode: WaitMode) -> &'static str {
 /// process (this binary again, as `bench hop-receiver`), which waits as the
 /// watchdog waits in `mode`. Samples are paced at the load cell's period, so
 /// the receiver wakes from the same idle the watchdog wakes from.
-fn raw_one_hop(
+pub(crate) fn raw_one_hop(
     config: &Config,
     bin_dir: &Path,
     run_dir: &Path,

@@ -39,6 +39,11 @@ pub enum BenchCommand {
     /// its parts (the timeout, the stop thread's wake-up, the byte on the
     /// wire).
     Freeze(BenchFreezeArgs),
+    /// The force-to-stop path on a Franka FR3 in franky-sim: sensor read →
+    /// StopMove, and the brush at rest by the simulator's positions, and
+    /// the travel after StopMove, in rounds, beside a raw iceoryx2 one-hop
+    /// baseline measured in each (installs franky-sim on first use).
+    Franka(BenchFrankaArgs),
     /// The curl ratio's speed: detangle's one-pass Sobel sums on 640x480,
     /// 1280x720 and 1920x1080 greyscale frames, beside imageproc's Sobel
     /// images then sums (the baseline) in the same run.
@@ -57,6 +62,20 @@ pub struct BenchEstopArgs {
     /// Emergency stops (and F_T stops, and empty launches), 1-10000.
     #[arg(long, default_value_t = 20, value_parser = RangedU64ValueParser::<usize>::new().range(1..=10_000))]
     pub runs: usize,
+    /// Also write the figures as JSON to this file.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// `detangle bench franka`.
+#[derive(Args)]
+pub struct BenchFrankaArgs {
+    /// Rounds, each on a freshly started system, 1-100.
+    #[arg(long, default_value_t = 5, value_parser = RangedU64ValueParser::<usize>::new().range(1..=100))]
+    pub rounds: usize,
+    /// F_T stops per round, one per stroke, 1-1000.
+    #[arg(long, default_value_t = 10, value_parser = RangedU64ValueParser::<usize>::new().range(1..=1000))]
+    pub trips: usize,
     /// Also write the figures as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,

@@ -537,3 +537,204 @@ impl Bridge {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use detangle_shared::messages::Stamp;
+
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// A robot at `machine_mm` (in the default frame), in `mode`.
+    fn robot(message_id: u64, machine_mm: [f64; 3], mode: RobotMode) -> RobotState {
+        let frame = Frame {
+            origin_m: Config::default().franka.origin_m,
+        };
+        RobotState {
+            message_id,
+            position_m: frame.to_base(machine_mm),
+            dq: [0.0; 7],
+            wrench: [0.0; 6],
+            mode,
+            reflex: [false; protocol::ERROR_FLAGS],
+        }
+    }
+
+    fn command(stroke: u32) -> StrokeCommand {
+        StrokeCommand {
+            stamp: Stamp::default(),
+            stroke,
+            kind: MotionKind::Stroke,
+            y_mm: 0.0,
+            start_z_mm: 150.0,
+            end_z_mm: 100.0,
+            feed_mm_per_min: 6000.0,
+        }
+    }
+
+    fn lease(stroke: u32, valid_until_ns: u64) -> Lease {
+        Lease {
+            stamp: Stamp::default(),
+            stroke,
+            valid_until_ns,
+        }
+    }
+
+    fn released(count: u64) -> StopState {
+        StopState {
+            cause: None,
+            count,
+            written: true,
+            tripped: StopCause::Startup,
+            withdraw: false,
+        }
+    }
+
+    fn answer(command: Command, command_id: u32, status: u8) -> Answer {
+        Answer {
+            command,
+            command_id,
+            status,
+            rest: Vec::new(),
+        }
+    }
+
+    /// A connected bridge, released by the watchdog, with stroke 1 running
+    /// (Move answered), at `now` ms.
+    fn moving() -> (Bridge, u64) {
+        let mut bridge = Bridge::new(&Config::default());
+        bridge.connected(0);
+        assert!(!bridge.on_stop(released(1), 0), "nothing ran to stop");
+        assert_eq!(
+            bridge.on_state(robot(1, [0.0, 0.0, 200.0], RobotMode::Idle), MS),
+            None
+        );
+        bridge.on_lease(&lease(1, u64::MAX), MS);
+        bridge.on_command(&command(1), MS);
+        assert_eq!(
+            bridge.on_state(robot(2, [0.0, 0.0, 200.0], RobotMode::Idle), 2 * MS),
+            None
+        );
+        assert_eq!(bridge.take_requests(), [Request::Move]);
+        bridge.move_sent(7);
+        bridge.on_answer(&answer(Command::Move, 7, 1), 3 * MS);
+        let sent = bridge.on_state(robot(3, [0.0, 0.0, 200.0], RobotMode::Move), 3 * MS);
+        assert!(sent.is_some(), "a velocity command answers each state");
+        (bridge, 3)
+    }
+
+    #[test]
+    fn a_motion_starts_only_with_its_lease_held_and_the_watchdog_released() {
+        let mut bridge = Bridge::new(&Config::default());
+        bridge.connected(0);
+        bridge.on_state(robot(1, [0.0; 3], RobotMode::Idle), MS);
+        bridge.on_command(&command(1), MS);
+        bridge.on_state(robot(2, [0.0; 3], RobotMode::Idle), 2 * MS);
+        assert!(
+            bridge.take_requests().is_empty(),
+            "latched from the start: refused"
+        );
+        bridge.on_stop(released(1), 3 * MS);
+        bridge.on_command(&command(2), 3 * MS);
+        bridge.on_state(robot(3, [0.0; 3], RobotMode::Idle), 4 * MS);
+        assert!(bridge.take_requests().is_empty(), "no lease yet");
+        bridge.on_lease(&lease(2, u64::MAX), 5 * MS);
+        bridge.on_state(robot(4, [0.0; 3], RobotMode::Idle), 5 * MS);
+        assert_eq!(bridge.take_requests(), [Request::Move]);
+    }
+
+    #[test]
+    fn a_stop_sends_stop_move_and_no_command_follows() {
+        let (mut bridge, id) = moving();
+        let stop = StopState {
+            cause: Some(StopCause::ForceThreshold),
+            count: 2,
+            written: false,
+            tripped: StopCause::ForceThreshold,
+            withdraw: false,
+        };
+        assert!(bridge.on_stop(stop, 4 * MS));
+        assert_eq!(bridge.take_requests(), [Request::StopMove]);
+        for n in 1..10 {
+            let state = robot(id + n, [0.0, 0.0, 199.0], RobotMode::Move);
+            assert_eq!(bridge.on_state(state, (4 + n) * MS), None);
+        }
+        let state = bridge.take_states().pop().unwrap();
+        assert_eq!(
+            (state.phase, state.stop_cause),
+            (ArmPhase::Stopped, StopCause::ForceThreshold)
+        );
+    }
+
+    #[test]
+    fn a_lease_that_runs_out_stops_the_motion_as_a_fault() {
+        let mut bridge = Bridge::new(&Config::default());
+        bridge.connected(0);
+        bridge.on_stop(released(1), 0);
+        bridge.on_state(robot(1, [0.0; 3], RobotMode::Idle), MS);
+        bridge.on_lease(&lease(1, 50 * MS), MS);
+        bridge.on_command(&command(1), MS);
+        bridge.on_state(robot(2, [0.0; 3], RobotMode::Idle), 2 * MS);
+        assert_eq!(bridge.take_requests(), [Request::Move]);
+        bridge.move_sent(3);
+        bridge.on_answer(&answer(Command::Move, 3, 1), 3 * MS);
+        assert!(
+            bridge
+                .on_state(robot(3, [0.0; 3], RobotMode::Move), 49 * MS)
+                .is_some()
+        );
+        assert_eq!(
+            bridge.on_state(robot(4, [0.0; 3], RobotMode::Move), 51 * MS),
+            None
+        );
+        assert_eq!(bridge.take_requests(), [Request::StopMove]);
+        let state = bridge.take_states().pop().unwrap();
+        assert_eq!(
+            (state.phase, state.stop_cause),
+            (ArmPhase::Fault, StopCause::LeaseExpired)
+        );
+    }
+
+    #[test]
+    fn a_reflex_is_asked_of_the_watchdog_and_recovered_from_before_the_next_motion() {
+        let (mut bridge, id) = moving();
+        bridge.on_answer(&answer(Command::Move, 7, 8), 4 * MS);
+        let mut reflex = robot(id + 1, [0.0, 0.0, 199.0], RobotMode::Reflex);
+        reflex.reflex[7] = true;
+        assert_eq!(bridge.on_state(reflex, 5 * MS), None);
+        assert_eq!(bridge.take_reflexes().len(), 1, "one STOP asked");
+        let state = bridge.take_states().pop().unwrap();
+        assert_eq!(
+            (state.phase, state.stop_cause),
+            (ArmPhase::Fault, StopCause::ArmReflex)
+        );
+        // The operator cleared the STOP: the next motion recovers first.
+        bridge.on_lease(&lease(2, u64::MAX), 6 * MS);
+        bridge.on_command(&command(2), 6 * MS);
+        bridge.on_state(robot(id + 2, [0.0, 0.0, 199.0], RobotMode::Reflex), 7 * MS);
+        assert_eq!(bridge.take_requests(), [Request::Recover]);
+        bridge.on_answer(&answer(Command::AutomaticErrorRecovery, 9, 0), 8 * MS);
+        bridge.on_state(robot(id + 3, [0.0, 0.0, 199.0], RobotMode::Idle), 9 * MS);
+        assert_eq!(bridge.take_requests(), [Request::Move]);
+    }
+
+    #[test]
+    fn a_robot_that_does_not_follow_is_stopped() {
+        let (mut bridge, id) = moving();
+        // The robot stays where it was while the path runs on.
+        let mut stopped = false;
+        for n in 1..2000 {
+            bridge.on_state(
+                robot(id + n, [0.0, 0.0, 200.0], RobotMode::Move),
+                (3 + n) * MS,
+            );
+            if bridge.take_requests().contains(&Request::StopMove) {
+                stopped = true;
+                break;
+            }
+        }
+        assert!(stopped, "never stopped");
+        assert_eq!(bridge.take_states().pop().unwrap().phase, ArmPhase::Fault);
+    }
+}
