@@ -61,10 +61,13 @@ pub fn run(
     config.watchdog.release_dwell_ms = MIN_RELEASE_DWELL_MS;
     let mut figures = Vec::new();
     for round in 1..=rounds {
-        let (reports, run, run_dir) =
-            super::on_the_stop_path(config.clone(), "franka", bin_dir, shutdown, |system, config| {
-                drive(system, config, round, trips, shutdown)
-            })?;
+        let (reports, run, run_dir) = super::on_the_stop_path(
+            config.clone(),
+            "franka",
+            bin_dir,
+            shutdown,
+            |system, config| drive(system, config, round, trips, shutdown),
+        )?;
         let record = super::read_record(&run)?;
         let baseline = raw_one_hop(&run, bin_dir, &run_dir, BASELINE_SAMPLES)?;
         let _ = std::fs::remove_dir_all(&run_dir);
@@ -153,7 +156,9 @@ fn drive(
         }
         match report {
             Some(report) => measured.push(report),
-            None => eprintln!("detangle bench franka: a spike brought no StopMove within {STOP_TIMEOUT:?}"),
+            None => eprintln!(
+                "detangle bench franka: a spike brought no StopMove within {STOP_TIMEOUT:?}"
+            ),
         }
         // The brush comes to rest before the next trip's clear.
         thread::sleep(Duration::from_millis(300));
@@ -171,7 +176,11 @@ fn positions(record: &str) -> Vec<(u64, f64, f64)> {
             let mut fields = line.splitn(5, ',');
             let t = fields.next()?.parse().ok()?;
             (fields.next()? == "pos").then_some(())?;
-            Some((t, fields.next()?.parse().ok()?, fields.next()?.parse().ok()?))
+            Some((
+                t,
+                fields.next()?.parse().ok()?,
+                fields.next()?.parse().ok()?,
+            ))
         })
         .collect()
 }
@@ -184,12 +193,13 @@ fn to_rest(report: &StopReport, positions: &[(u64, f64, f64)]) -> Option<(u64, f
         .filter(|p| p.0 >= report.written_ns && p.0 <= report.written_ns + 300_000_000)
         .collect();
     let (first, last) = (after.first()?, after.last()?);
-    let away = |p: &(u64, f64, f64), q: &(u64, f64, f64)| ((p.1 - q.1).powi(2) + (p.2 - q.2).powi(2)).sqrt();
-    let rest_ns = after
-        .iter()
-        .rev()
-        .find(|p| away(p, last) > 0.05)
-        .map_or(first.0, |p| p.0);
+    let away = |p: &(u64, f64, f64), q: &(u64, f64, f64)| {
+        ((p.1 - q.1).powi(2) + (p.2 - q.2).powi(2)).sqrt()
+    };
+    // At rest from the first position after the last one away from where
+    // the brush ended (positions come every 5 ms while it moves).
+    let last_away = after.iter().rposition(|p| away(p, last) > 0.05);
+    let rest_ns = last_away.map_or(first.0, |i| after[(i + 1).min(after.len() - 1)].0);
     let travel = after.iter().map(|p| away(p, first)).fold(0.0, f64::max);
     Some((rest_ns.saturating_sub(report.trigger_ns), travel))
 }
@@ -200,7 +210,10 @@ fn round_figures(reports: &[StopReport], record: &str, baseline: &[u64]) -> Roun
         .iter()
         .map(|r| r.written_ns.saturating_sub(r.trigger_ns))
         .collect();
-    let rests: Vec<(u64, f64)> = reports.iter().filter_map(|r| to_rest(r, &positions)).collect();
+    let rests: Vec<(u64, f64)> = reports
+        .iter()
+        .filter_map(|r| to_rest(r, &positions))
+        .collect();
     let rest_ns: Vec<u64> = rests.iter().map(|r| r.0).collect();
     let mut travel: Vec<f64> = rests.iter().map(|r| r.1).collect();
     travel.sort_by(f64::total_cmp);
@@ -243,13 +256,20 @@ pub fn table(rounds: &[Round]) -> String {
             values[values.len() - 1]
         )
     };
-    let mut out = format!("Franka FR3 on franky-sim, median of {} rounds (range):\n", rounds.len());
+    let mut out = format!(
+        "Franka FR3 on franky-sim, median of {} rounds (range):\n",
+        rounds.len()
+    );
     out += &summary("raw iceoryx2 one hop p50", "µs", &|r| r.raw_one_hop.p50_us);
-    out += &summary("force → StopMove p50", "µs", &|r| r.force_to_stop_move.p50_us);
+    out += &summary("force → StopMove p50", "µs", &|r| {
+        r.force_to_stop_move.p50_us
+    });
     out += &summary("force → StopMove / one hop", "×", &|r| {
         r.force_to_stop_move.p50_us / r.raw_one_hop.p50_us.max(1e-3)
     });
-    out += &summary("force → brush at rest p50", "ms", &|r| r.force_to_rest.p50_us / 1e3);
+    out += &summary("force → brush at rest p50", "ms", &|r| {
+        r.force_to_rest.p50_us / 1e3
+    });
     out += &summary("travel after StopMove p50", "mm", &|r| r.travel_mm.0);
     out += &summary("travel after StopMove max", "mm", &|r| r.travel_mm.1);
     out

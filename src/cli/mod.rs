@@ -675,7 +675,7 @@ mod tests {
             }
         }
         // The count guards the introspection itself: every numeric flag was seen.
-        assert_eq!(checked.len(), 17, "{checked:?}");
+        assert_eq!(checked.len(), 19, "{checked:?}");
     }
 
     #[test]

@@ -44,18 +44,16 @@ fn positions(rows: &[Row], from_ns: u64) -> Vec<&Row> {
         .collect()
 }
 
-/// When the brush last moved more than 0.05 mm away from where it came to
-/// rest, after `from_ns`, and how far it went from its position at `from_ns`.
+/// When the brush was at rest after `from_ns` (the first position after
+/// the last one more than 0.05 mm from where it ended), and how far it
+/// went from its position at `from_ns`.
 fn came_to_rest(rows: &[Row], from_ns: u64) -> (u64, f64) {
     let after = positions(rows, from_ns);
     let (first, last) = (after[0], after[after.len() - 1]);
     let away =
         |r: &Row, from: &Row| ((r.x_mm - from.x_mm).powi(2) + (r.z_mm - from.z_mm).powi(2)).sqrt();
-    let rest_ns = after
-        .iter()
-        .rev()
-        .find(|r| away(r, last) > 0.05)
-        .map_or(first.t_ns, |r| r.t_ns);
+    let last_away = after.iter().rposition(|r| away(r, last) > 0.05);
+    let rest_ns = last_away.map_or(first.t_ns, |i| after[(i + 1).min(after.len() - 1)].t_ns);
     let travel = after.iter().map(|r| away(r, first)).fold(0.0, f64::max);
     (rest_ns, travel)
 }

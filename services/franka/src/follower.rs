@@ -1,5 +1,5 @@
 //! The Cartesian velocity generator: follows a motion's jogs (the same
-//! [`MotionPlan`] the GRBL bridge streams, with its phases and feeds) one
+//! [`MotionPlan`](detangle_arm::plan::MotionPlan) the GRBL bridge streams, with its phases and feeds) one
 //! millisecond at a time, as the FR3's external motion generator must.
 //!
 //! The path is integrated from the commanded velocity, not from the

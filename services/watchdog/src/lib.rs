@@ -17,6 +17,10 @@
 //! A withdrawal stopped by a rising pull is kept on disk ([`memory`]), so
 //! that a restart holds the STOP for the operator as its predecessor did.
 //!
+//! Where the arm has a force estimate of its own (a Franka FR3), it is a
+//! second source ([`second`]): either at F_T is a STOP, and the two
+//! disagreeing beyond `franka.disagreement_n` is one of its own.
+//!
 //! Whether the sensor process is alive is looked at on a thread of its own
 //! ([`liveness`]): iceoryx2's cleanup of a dead node can block for seconds,
 //! and it must never delay a sample's judgement.

@@ -22,8 +22,8 @@ pub struct FrankaConfig {
     pub accel_m_per_s2: f64,
     /// Franka's own collision threshold on the external force, newtons
     /// (`setCollisionBehavior`, upper, nominal and acceleration alike): a
-    /// second layer under the watchdog's, so it must stay below
-    /// `session.pain_threshold_n`.
+    /// second layer under the watchdog's, so with `arm.family = "franka"`
+    /// it must stay below `session.pain_threshold_n`.
     pub collision_force_n: f64,
     /// The largest difference allowed between Franka's wrench estimate
     /// and the load cell before the watchdog takes one of them for a liar,
@@ -81,7 +81,7 @@ impl FrankaConfig {
 
 #[cfg(test)]
 mod tests {
-    use super::super::refused;
+    use super::super::{Config, refused};
 
     #[test]
     fn an_empty_hostname_is_refused_with_an_example() {
@@ -100,9 +100,15 @@ mod tests {
     }
 
     #[test]
+    fn a_gantry_is_not_held_to_the_frankas_threshold() {
+        let config = Config::parse("[session]\npain_threshold_n = 8.0\n", "test").unwrap();
+        assert_eq!(config.franka.collision_force_n, 9.0);
+    }
+
+    #[test]
     fn a_collision_threshold_at_the_pain_threshold_is_refused() {
         assert_eq!(
-            refused("[franka]\ncollision_force_n = 10\n"),
+            refused("[arm]\nfamily = \"franka\"\n[franka]\ncollision_force_n = 10\n"),
             "franka.collision_force_n = 10: must stay below session.pain_threshold_n (10), or Franka's reflex would not be a second layer under the watchdog"
         );
     }

@@ -268,7 +268,9 @@ impl Config {
                 ),
             );
         }
-        if self.franka.collision_force_n >= session.pain_threshold_n {
+        if self.arm.family == ArmFamily::Franka
+            && self.franka.collision_force_n >= session.pain_threshold_n
+        {
             return invalid(
                 "franka.collision_force_n".into(),
                 self.franka.collision_force_n.to_string(),
