@@ -16,6 +16,7 @@
 //! [`render`] for the text and `serde_json` for `--json`, take them all.
 
 pub mod camera;
+pub mod franka;
 pub mod grbl;
 pub mod loadcell;
 pub mod watchdog;
@@ -25,6 +26,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use detangle_shared::Config;
+use detangle_shared::config::ArmFamily;
 use detangle_shared::messages::Role;
 use serde::Serialize;
 
@@ -51,6 +53,8 @@ pub enum Device {
     LoadCell,
     /// The GRBL board on `arm.port`.
     Grbl,
+    /// The Franka FR3 at `franka.hostname`.
+    Franka,
     /// The camera `camera.source` names.
     Camera,
     /// The watchdog's bounds.
@@ -63,6 +67,7 @@ impl Device {
         match self {
             Device::LoadCell => "load cell",
             Device::Grbl => "grbl",
+            Device::Franka => "franka",
             Device::Camera => "camera",
             Device::Watchdog => "watchdog",
         }
@@ -255,6 +260,14 @@ pub fn check(config: &Config, source: &ConfigSource) -> Result<Report, BusError>
         Some(pid) => {
             sources.push(from_bus(Device::Grbl, Role::Arm, pid));
             items.push(grbl::bridge(heard.as_ref().and_then(|h| h.arm)));
+        }
+        None if config.arm.family == ArmFamily::Franka => {
+            sources.push(opened(
+                Device::Franka,
+                Role::Arm,
+                config.franka.hostname.clone(),
+            ));
+            items.extend(franka::items(config));
         }
         None => {
             sources.push(opened(Device::Grbl, Role::Arm, config.arm.port.clone()));

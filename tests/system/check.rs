@@ -439,3 +439,33 @@ fn check_reads_the_bus_while_the_services_run_and_opens_no_device() {
     assert!(system.shutdown().is_clean());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn check_passes_on_the_fr3_rig_and_names_a_robot_that_does_not_answer() {
+    let _turn = util::one_at_a_time();
+    let dir = run_dir("check-fr3");
+    let Some(config) = util::franka_config("checkfr3", &dir) else {
+        return;
+    };
+    let mut system = System::start_some(config.clone(), &bin_dir(), &dir, &[Role::Rig]).unwrap();
+    system
+        .wait_ready(Duration::from_secs(60), &util::shutdown())
+        .unwrap();
+    let good = check(&config, &dir, "good");
+    assert_passes(&good);
+    assert!(
+        good.items()
+            .iter()
+            .any(|i| i["device"] == "franka" && i["name"] == "mode"),
+        "{:#}",
+        good.json
+    );
+    let mut elsewhere = config.clone();
+    // A loopback address no robot is bound on.
+    elsewhere.franka.hostname = "127.0.0.254".into();
+    let refused = check(&elsewhere, &dir, "elsewhere");
+    assert_eq!(refused.failed(), ["franka/connect"]);
+    assert_eq!(refused.fix("franka", "connect").0, "franka.hostname");
+    drop(system);
+    let _ = std::fs::remove_dir_all(&dir);
+}
