@@ -91,6 +91,9 @@ pub struct Bridge {
     motion: Option<Active>,
     /// A reflex the robot holds until error recovery.
     reflex: bool,
+    /// The reflex's flags were named in the log (the robot may abort the
+    /// motion on TCP a state before it sends them).
+    reflex_named: bool,
     recovering: bool,
     fault: Option<StopCause>,
     subject: u32,
@@ -124,6 +127,7 @@ impl Bridge {
             last_lease: None,
             motion: None,
             reflex: false,
+            reflex_named: false,
             recovering: false,
             fault: None,
             subject: 0,
@@ -284,6 +288,7 @@ impl Bridge {
                 if answer.status == 0 {
                     info!("the robot recovered from its reflex");
                     self.reflex = false;
+                    self.reflex_named = false;
                 } else {
                     error!(status = answer.status, "the robot refused error recovery");
                 }
@@ -342,6 +347,9 @@ impl Bridge {
         self.robot = Some(state);
         if state.mode == RobotMode::Reflex && !self.reflex {
             self.reflex_seen(now_ns);
+        } else if self.reflex && !self.reflex_named && state.reflex.contains(&true) {
+            self.reflex_named = true;
+            error!(reflex = reflex_names(&state), "the robot names its reflex");
         }
         let command = self.advance(&state, now_ns);
         let moving = self.motion.is_some();
@@ -473,19 +481,12 @@ impl Bridge {
             return;
         }
         self.reflex = true;
-        let names: Vec<String> = self
-            .robot
-            .map(|r| {
-                (0..protocol::ERROR_FLAGS)
-                    .filter(|i| r.reflex[*i])
-                    .map(protocol::reflex_name)
-                    .collect()
-            })
-            .unwrap_or_default();
-        let named = if names.is_empty() {
+        let named = self.robot.map(|r| reflex_names(&r)).unwrap_or_default();
+        self.reflex_named = !named.is_empty();
+        let named = if named.is_empty() {
             "reflex".to_string()
         } else {
-            names.join(", ")
+            named
         };
         error!(reflex = named, "the robot's reflex stopped the arm");
         if let Some(active) = self.motion.take() {
@@ -536,6 +537,15 @@ impl Bridge {
             alarm: 0,
         });
     }
+}
+
+/// The reflex flags `state` has set, by name, comma-separated.
+fn reflex_names(state: &RobotState) -> String {
+    let names: Vec<String> = (0..protocol::ERROR_FLAGS)
+        .filter(|i| state.reflex[*i])
+        .map(protocol::reflex_name)
+        .collect();
+    names.join(", ")
 }
 
 #[cfg(test)]
