@@ -302,12 +302,13 @@ impl Watch {
                 }
             };
             let now = clock::now_ns();
-            self.second.on_cell(&sample);
             if let Some(trip) = self.watchdog.on_sample(&sample, now) {
                 // A STOP goes out at once, stamped when it was judged.
                 self.judged_ns = now;
                 self.latched(trip);
             }
+            // Kept for the second source's comparison, after the stop path.
+            self.second.on_cell(&sample);
         }
         while let Some(Ok(Some(sample))) = self.arm_forces.as_ref().map(|s| s.receive()) {
             let sample = *sample.payload();
