@@ -112,31 +112,42 @@ impl FrankySim {
         let mut stdout = child.stdout.take().expect("piped");
         let stdin = child.stdin.take().expect("piped");
         let stderr = child.stderr.take().expect("piped");
-        let mut first = String::new();
+        fcntl(&stdout, FcntlArg::F_SETFL(OFlag::O_NONBLOCK))
+            .map_err(|e| failed(format!("cannot read it without blocking: {e}")))?;
+        // The first line comes once the robot's port is bound; an error,
+        // an exit or a hang first is a simulator that cannot serve.
         let started = Instant::now();
-        let mut reader = BufReader::new(&mut stdout);
-        // The first line comes once the port is bound, or never.
-        let got = reader.read_line(&mut first);
-        let buffered = reader.buffer().to_vec();
-        if got.is_err() || !first.starts_with("ready ") {
+        let mut pending = Vec::new();
+        let mut chunk = [0u8; 4096];
+        let first = loop {
+            match stdout.read(&mut chunk) {
+                Ok(0) => break None,
+                Ok(n) => pending.extend_from_slice(&chunk[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(_) => break None,
+            }
+            if let Some(end) = pending.iter().position(|b| *b == b'\n') {
+                let line: Vec<u8> = pending.drain(..=end).collect();
+                break Some(String::from_utf8_lossy(&line).trim().to_string());
+            }
+            if started.elapsed() > START_TIMEOUT || !matches!(child.try_wait(), Ok(None)) {
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let Some(first) = first.filter(|l| l.starts_with("ready ")) else {
             let _ = child.kill();
+            let _ = child.wait();
             let mut why = String::new();
             let _ = BufReader::new(stderr).read_to_string(&mut why);
-            let last = why
-                .lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("no output");
+            let last = why.lines().rev().find(|l| !l.trim().is_empty()).map_or(
+                format!("no word within {} s", START_TIMEOUT.as_secs()),
+                str::to_string,
+            );
             return Err(failed(format!(
                 "rig.python {python} could not run franky-sim ({last}); install it with `pip install franky-sim==1.0.4` (docs/franka.md)"
             )));
-        }
-        if started.elapsed() > START_TIMEOUT {
-            tracing::warn!(
-                seconds = started.elapsed().as_secs(),
-                "franky-sim was slow to start"
-            );
-        }
+        };
         std::thread::Builder::new()
             .name("franky-sim-log".into())
             .spawn(move || {
@@ -145,8 +156,6 @@ impl FrankySim {
                 }
             })
             .map_err(|e| failed(format!("cannot start its log thread: {e}")))?;
-        fcntl(&stdout, FcntlArg::F_SETFL(OFlag::O_NONBLOCK))
-            .map_err(|e| failed(format!("cannot read it without blocking: {e}")))?;
         tracing::info!(
             hostname = first.trim_start_matches("ready ").trim(),
             "franky-sim ready"
@@ -155,7 +164,7 @@ impl FrankySim {
             child,
             stdin,
             stdout,
-            pending: buffered,
+            pending,
             origin_m: config.franka.origin_m,
             position: [0.0; 3],
             time_s: 0.0,
@@ -237,4 +246,37 @@ impl Drop for FrankySim {
 
 fn distance(a: Vec3, b: Vec3) -> f64 {
     (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn started_with(python: &str) -> String {
+        let mut config = Config::default();
+        config.rig.python = python.into();
+        config.franka.hostname = "127.0.0.253".into();
+        FrankySim::start(&config).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_python_without_franky_sim_is_named_with_its_own_error_and_the_fix() {
+        let error = started_with("python3");
+        assert!(
+            error.contains("rig.python python3 could not run franky-sim (ModuleNotFoundError"),
+            "{error}"
+        );
+        assert!(error.contains("pip install franky-sim==1.0.4"), "{error}");
+    }
+
+    #[test]
+    fn a_python_that_is_not_there_is_named() {
+        let error = started_with("/nonexistent/python");
+        assert!(
+            error.starts_with(
+                "rig.arm = \"franky-sim\": rig.python /nonexistent/python: cannot start it"
+            ),
+            "{error}"
+        );
+    }
 }
