@@ -466,6 +466,6 @@ fn check_passes_on_the_fr3_rig_and_names_a_robot_that_does_not_answer() {
     let refused = check(&elsewhere, &dir, "elsewhere");
     assert_eq!(refused.failed(), ["franka/connect"]);
     assert_eq!(refused.fix("franka", "connect").0, "franka.hostname");
-    drop(system);
+    assert!(system.shutdown().is_clean());
     let _ = std::fs::remove_dir_all(&dir);
 }
