@@ -183,6 +183,13 @@ fn inject(role: Role, seed: u64, arm: Arm) {
             // The hair is done before every moment came, or a killed
             // controller came back at rest: the operator starts a session.
             if h.seen.session_over() {
+                // The session's last report may be taken in a pump after
+                // the controller's word that it is over.
+                h.pump_until(Duration::from_secs(5), |s| {
+                    s.reports
+                        .last()
+                        .is_some_and(|r| r.outcome != SessionOutcome::Brushing)
+                });
                 assert_eq!(
                     h.seen.reports.last().unwrap().outcome,
                     SessionOutcome::Finished
